@@ -1,0 +1,13 @@
+//! The domain of maneuvernet, shared by every process.
+//!
+//! Everything that is not physics or learning lives here, so that the simulator, the actor, the learner and the
+//! robot bridge cannot disagree about what an action means, what the robot observes or how a goal is scored:
+//!
+//! - [`robot`]: the RR100's parameters, the action pipeline (clip, scale, rate limit, double-Ackermann mapping)
+//!   and the kinematic model of the robot.
+//! - [`task`]: goals, the 14-value observation, success, termination and truncation.
+//! - [`rewards`]: the nine reward functions of the paper and its baselines.
+//! - [`metrics`]: SR, AE, SPL and SPL with Reeds-Shepp path lengths.
+//! - [`config`]: the run's TOML configuration with every constant of the paper as a default.
+
+pub mod robot;
