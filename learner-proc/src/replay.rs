@@ -1,0 +1,453 @@
+//! The learner's replay buffer: every transition the learner has seen, in a fixed-size ring, and the minibatch
+//! the CrossQ / SAC updates consume.
+//!
+//! Storage is struct-of-arrays (one flat `Vec` per field) so that a minibatch is gathered with row copies and
+//! the buffer's memory is exactly what it stores: per transition 31 f32 (obs 14, action 2, reward 1,
+//! next_obs 14), two flag bytes (terminated, truncated), the episode bookkeeping HER needs (episode start
+//! slot and episode length, u32 each) and a sequence number (u64): 142 B, so 142 MB for 1e6 transitions.
+//!
+//! The episode bookkeeping follows SB3's `HerReplayBuffer` (`ep_start`, `ep_length`): a slot's episode length
+//! is 0 until its episode has finished, and when the ring starts to overwrite an old episode the whole old
+//! episode is invalidated, so only finished, intact episodes are ever relabelled (see [`crate::her`]).
+//!
+//! Sampling is uniform with replacement from a ChaCha8 stream seeded by the caller; indices are drawn with an
+//! explicit integer method ([`uniform_below`]) so the same seed gives the same indices on every machine.
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use thiserror::Error;
+
+/// Observation width (SPEC §2: robot x, y; goal x, y; wheel speeds FL, FR; steering FL, FR; steering rates
+/// FL, FR; vx, vy; yaw; yaw rate).
+// TO BE REPLACED by `shared::task`'s constant once it lands.
+pub const OBS_DIM: usize = 14;
+/// Action width (SPEC §1: a0 scales omega_c, a1 scales phi_c).
+// TO BE REPLACED by `shared::task`'s constant once it lands.
+pub const ACTION_DIM: usize = 2;
+
+/// One transition as the learner receives it from the simulator.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transition {
+    pub obs: [f32; OBS_DIM],
+    pub action: [f32; ACTION_DIM],
+    pub reward: f32,
+    pub next_obs: [f32; OBS_DIM],
+    /// The episode ended in a terminal state (success): no bootstrap.
+    pub terminated: bool,
+    /// The episode was cut (time limit, left the workspace): bootstrap from next_obs.
+    pub truncated: bool,
+}
+
+impl Transition {
+    /// True when this transition closes its episode.
+    pub fn ends_episode(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// A minibatch in row-major layout, preallocated once per batch size and refilled in place by sampling.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Batch {
+    pub size: usize,
+    /// size * OBS_DIM
+    pub obs: Vec<f32>,
+    /// size * ACTION_DIM
+    pub actions: Vec<f32>,
+    pub rewards: Vec<f32>,
+    /// size * OBS_DIM
+    pub next_obs: Vec<f32>,
+    /// 1.0 where the transition terminated (no bootstrap), else 0.0. Truncation is not termination.
+    pub terminated: Vec<f32>,
+}
+
+impl Batch {
+    pub fn new(size: usize) -> Self {
+        Self {
+            size,
+            obs: vec![0.0; size * OBS_DIM],
+            actions: vec![0.0; size * ACTION_DIM],
+            rewards: vec![0.0; size],
+            next_obs: vec![0.0; size * OBS_DIM],
+            terminated: vec![0.0; size],
+        }
+    }
+}
+
+#[derive(Debug, Error, PartialEq)]
+pub enum ReplayError {
+    #[error("replay capacity must be at least 1 and below 2^32, got {0}")]
+    BadCapacity(usize),
+    #[error("batch size must be at least 1, got {0}")]
+    EmptyBatch(usize),
+    #[error("cannot sample from an empty replay buffer")]
+    Empty,
+    #[error(
+        "no finished episode in the replay buffer yet: HER samples only finished episodes \
+         (choose learning_starts above the episode time limit)"
+    )]
+    NoFinishedEpisode,
+    #[error("non-finite value in transition field `{field}` (index {index}): {value}")]
+    NonFinite { field: &'static str, index: usize, value: f32 },
+}
+
+/// Fixed-capacity ring of transitions (struct-of-arrays).
+#[derive(Clone, Debug)]
+pub struct ReplayBuffer {
+    capacity: usize,
+    /// Next slot to write.
+    pos: usize,
+    /// Number of slots holding a transition (saturates at capacity).
+    len: usize,
+    /// Sequence number the next transition gets; counts every transition ever added.
+    next_seq: u64,
+    /// Slot where the episode under way started.
+    current_ep_start: usize,
+    /// Number of slots whose episode is finished and intact (ep_length > 0).
+    valid: usize,
+    pub(crate) obs: Vec<f32>,
+    pub(crate) actions: Vec<f32>,
+    pub(crate) rewards: Vec<f32>,
+    pub(crate) next_obs: Vec<f32>,
+    pub(crate) terminated: Vec<u8>,
+    pub(crate) truncated: Vec<u8>,
+    /// Slot of the first transition of this slot's episode.
+    pub(crate) ep_start: Vec<u32>,
+    /// Length of this slot's episode once it has finished; 0 while under way or after invalidation.
+    pub(crate) ep_length: Vec<u32>,
+    pub(crate) seq: Vec<u64>,
+}
+
+impl ReplayBuffer {
+    pub fn new(capacity: usize) -> Result<Self, ReplayError> {
+        if capacity == 0 || capacity >= u32::MAX as usize {
+            return Err(ReplayError::BadCapacity(capacity));
+        }
+        Ok(Self {
+            capacity,
+            pos: 0,
+            len: 0,
+            next_seq: 0,
+            current_ep_start: 0,
+            valid: 0,
+            obs: vec![0.0; capacity * OBS_DIM],
+            actions: vec![0.0; capacity * ACTION_DIM],
+            rewards: vec![0.0; capacity],
+            next_obs: vec![0.0; capacity * OBS_DIM],
+            terminated: vec![0; capacity],
+            truncated: vec![0; capacity],
+            ep_start: vec![0; capacity],
+            ep_length: vec![0; capacity],
+            seq: vec![0; capacity],
+        })
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Number of stored transitions.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Transitions ever added (the sequence number of the next one).
+    pub fn total_added(&self) -> u64 {
+        self.next_seq
+    }
+
+    /// Stored transitions that belong to finished, intact episodes (what HER may sample).
+    pub fn valid_len(&self) -> usize {
+        self.valid
+    }
+
+    /// Bytes held by the buffer's storage (allocated for full capacity up front).
+    pub fn memory_bytes(&self) -> usize {
+        self.obs.capacity() * size_of::<f32>()
+            + self.actions.capacity() * size_of::<f32>()
+            + self.rewards.capacity() * size_of::<f32>()
+            + self.next_obs.capacity() * size_of::<f32>()
+            + self.terminated.capacity()
+            + self.truncated.capacity()
+            + self.ep_start.capacity() * size_of::<u32>()
+            + self.ep_length.capacity() * size_of::<u32>()
+            + self.seq.capacity() * size_of::<u64>()
+    }
+
+    /// Appends a transition, overwriting the oldest one when full. A non-finite value is refused (it would
+    /// poison every batch that samples it).
+    pub fn push(&mut self, t: &Transition) -> Result<(), ReplayError> {
+        check_finite("obs", &t.obs)?;
+        check_finite("action", &t.action)?;
+        check_finite("reward", &[t.reward])?;
+        check_finite("next_obs", &t.next_obs)?;
+
+        let slot = self.pos;
+        self.invalidate_episode_at(slot);
+
+        self.obs[slot * OBS_DIM..(slot + 1) * OBS_DIM].copy_from_slice(&t.obs);
+        self.actions[slot * ACTION_DIM..(slot + 1) * ACTION_DIM].copy_from_slice(&t.action);
+        self.rewards[slot] = t.reward;
+        self.next_obs[slot * OBS_DIM..(slot + 1) * OBS_DIM].copy_from_slice(&t.next_obs);
+        self.terminated[slot] = t.terminated as u8;
+        self.truncated[slot] = t.truncated as u8;
+        self.ep_start[slot] = self.current_ep_start as u32;
+        self.ep_length[slot] = 0;
+        self.seq[slot] = self.next_seq;
+
+        self.next_seq += 1;
+        self.pos = (self.pos + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+
+        if t.ends_episode() {
+            self.close_episode();
+        }
+        Ok(())
+    }
+
+    /// SB3 `add`: when the ring is about to overwrite a slot of a finished episode, that whole episode (from
+    /// this slot to its end) stops being sampleable.
+    fn invalidate_episode_at(&mut self, slot: usize) {
+        let length = self.ep_length[slot] as usize;
+        if length == 0 {
+            return;
+        }
+        let start = self.ep_start[slot] as usize;
+        let end = start + length;
+        // Slots from `slot` to the episode's end (unwrapped), as SB3's `np.arange(self.pos, episode_end)`.
+        let mut unwrapped = if slot >= start { slot } else { slot + self.capacity };
+        while unwrapped < end {
+            let i = unwrapped % self.capacity;
+            if self.ep_length[i] > 0 {
+                self.ep_length[i] = 0;
+                self.valid -= 1;
+            }
+            unwrapped += 1;
+        }
+    }
+
+    /// SB3 `_compute_episode_length`: stamps the episode's length on all its slots.
+    fn close_episode(&mut self) {
+        let start = self.current_ep_start;
+        let mut end = self.pos;
+        if end <= start {
+            end += self.capacity;
+        }
+        let length = end - start;
+        for unwrapped in start..end {
+            let i = unwrapped % self.capacity;
+            if self.ep_length[i] == 0 {
+                self.valid += 1;
+            }
+            self.ep_length[i] = length as u32;
+        }
+        self.current_ep_start = self.pos;
+    }
+
+    /// Copies slot `slot` into row `row` of `batch` as stored.
+    pub(crate) fn copy_into(&self, slot: usize, batch: &mut Batch, row: usize) {
+        batch.obs[row * OBS_DIM..(row + 1) * OBS_DIM]
+            .copy_from_slice(&self.obs[slot * OBS_DIM..(slot + 1) * OBS_DIM]);
+        batch.actions[row * ACTION_DIM..(row + 1) * ACTION_DIM]
+            .copy_from_slice(&self.actions[slot * ACTION_DIM..(slot + 1) * ACTION_DIM]);
+        batch.rewards[row] = self.rewards[slot];
+        batch.next_obs[row * OBS_DIM..(row + 1) * OBS_DIM]
+            .copy_from_slice(&self.next_obs[slot * OBS_DIM..(slot + 1) * OBS_DIM]);
+        batch.terminated[row] = self.terminated[slot] as f32;
+    }
+
+    /// A slot drawn uniformly among the stored transitions.
+    pub fn sample_slot(&self, rng: &mut ChaCha8Rng) -> Result<usize, ReplayError> {
+        if self.len == 0 {
+            return Err(ReplayError::Empty);
+        }
+        Ok(uniform_below(rng, self.len as u64) as usize)
+    }
+
+    /// A slot drawn uniformly among the transitions of finished, intact episodes (rejection from the stored
+    /// range: the rejected share is at most the episode under way plus a partly overwritten one).
+    pub fn sample_valid_slot(&self, rng: &mut ChaCha8Rng) -> Result<usize, ReplayError> {
+        if self.valid == 0 {
+            return Err(ReplayError::NoFinishedEpisode);
+        }
+        loop {
+            let slot = uniform_below(rng, self.len as u64) as usize;
+            if self.ep_length[slot] > 0 {
+                return Ok(slot);
+            }
+        }
+    }
+
+    /// Fills `batch` with `batch.size` transitions drawn uniformly with replacement (no relabelling).
+    pub fn sample_uniform(&self, rng: &mut ChaCha8Rng, batch: &mut Batch) -> Result<(), ReplayError> {
+        check_batch(batch)?;
+        for row in 0..batch.size {
+            let slot = self.sample_slot(rng)?;
+            self.copy_into(slot, batch, row);
+        }
+        Ok(())
+    }
+
+    /// Sequence number of the transition in `slot`.
+    pub fn seq_at(&self, slot: usize) -> u64 {
+        self.seq[slot]
+    }
+
+    /// Episode start slot and finished length (0 while under way) of the transition in `slot`.
+    pub fn episode_at(&self, slot: usize) -> (usize, usize) {
+        (self.ep_start[slot] as usize, self.ep_length[slot] as usize)
+    }
+}
+
+pub(crate) fn check_batch(batch: &Batch) -> Result<(), ReplayError> {
+    if batch.size == 0 {
+        return Err(ReplayError::EmptyBatch(0));
+    }
+    Ok(())
+}
+
+fn check_finite(field: &'static str, values: &[f32]) -> Result<(), ReplayError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(ReplayError::NonFinite { field, index, value: values[index] }),
+        None => Ok(()),
+    }
+}
+
+/// A uniform integer in [0, n), n > 0, by Lemire's widening multiply with rejection: exact, and defined only in
+/// terms of `next_u64`, so identical on every platform and independent of `rand`'s distribution internals.
+pub fn uniform_below(rng: &mut ChaCha8Rng, n: u64) -> u64 {
+    debug_assert!(n > 0);
+    let threshold = n.wrapping_neg() % n;
+    loop {
+        let m = (rng.next_u64() as u128) * (n as u128);
+        if (m as u64) >= threshold {
+            return (m >> 64) as u64;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn transition(step: usize, ends: bool) -> Transition {
+        let mut obs = [0.0; OBS_DIM];
+        obs[0] = step as f32;
+        let mut next_obs = obs;
+        next_obs[0] = step as f32 + 1.0;
+        Transition {
+            obs,
+            action: [0.1, -0.1],
+            reward: -(step as f32),
+            next_obs,
+            terminated: false,
+            truncated: ends,
+        }
+    }
+
+    #[test]
+    fn same_seed_gives_same_batch_and_different_seed_differs() {
+        let mut buffer = ReplayBuffer::new(1000).unwrap();
+        for step in 0..700 {
+            buffer.push(&transition(step, step % 50 == 49)).unwrap();
+        }
+        let draw = |seed: u64| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let mut batch = Batch::new(64);
+            buffer.sample_uniform(&mut rng, &mut batch).unwrap();
+            batch
+        };
+        assert_eq!(draw(7), draw(7));
+        assert_ne!(draw(7).obs, draw(8).obs);
+    }
+
+    #[test]
+    fn uniform_below_is_pinned_for_a_seed() {
+        // The first indices of seed 9527 for n = 1000: a change here means every run's sampling changed.
+        let mut rng = ChaCha8Rng::seed_from_u64(9527);
+        let first: Vec<u64> = (0..5).map(|_| uniform_below(&mut rng, 1000)).collect();
+        assert_eq!(first, [500, 495, 34, 499, 919]);
+    }
+
+    #[test]
+    fn uniform_below_covers_its_range_evenly() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut counts = [0usize; 10];
+        for _ in 0..100_000 {
+            counts[uniform_below(&mut rng, 10) as usize] += 1;
+        }
+        for c in counts {
+            assert!((9_500..10_500).contains(&c), "counts {counts:?}");
+        }
+    }
+
+    #[test]
+    fn ring_overwrites_oldest_and_keeps_sequence_numbers() {
+        let mut buffer = ReplayBuffer::new(10).unwrap();
+        for step in 0..25 {
+            buffer.push(&transition(step, false)).unwrap();
+        }
+        assert_eq!(buffer.len(), 10);
+        assert_eq!(buffer.total_added(), 25);
+        // Slot 4 was written last by step 24, slot 5 by step 15.
+        assert_eq!(buffer.seq_at(4), 24);
+        assert_eq!(buffer.seq_at(5), 15);
+        assert_eq!(buffer.obs[5 * OBS_DIM], 15.0);
+    }
+
+    #[test]
+    fn episodes_get_lengths_when_finished_and_lose_them_when_overwritten() {
+        let mut buffer = ReplayBuffer::new(10).unwrap();
+        for step in 0..4 {
+            buffer.push(&transition(step, step == 3)).unwrap();
+        }
+        for step in 0..3 {
+            buffer.push(&transition(step, false)).unwrap();
+        }
+        assert_eq!(buffer.valid_len(), 4);
+        assert_eq!(buffer.episode_at(2), (0, 4));
+        assert_eq!(buffer.episode_at(5), (4, 0));
+        // Finish the second episode across the wrap: slots 4..=9 and 0..=1 (8 steps).
+        for step in 3..8 {
+            buffer.push(&transition(step, step == 7)).unwrap();
+        }
+        // Writing slots 0 and 1 invalidated the whole first episode (slots 0..=3), before the second one
+        // finished on slots 4..=1.
+        assert_eq!(buffer.episode_at(1), (4, 8));
+        assert_eq!(buffer.episode_at(9), (4, 8));
+        assert_eq!(buffer.episode_at(2).1, 0);
+        assert_eq!(buffer.episode_at(3).1, 0);
+        assert_eq!(buffer.valid_len(), 8);
+    }
+
+    #[test]
+    fn memory_for_a_million_transitions_stays_under_200_mb() {
+        let buffer = ReplayBuffer::new(1_000_000).unwrap();
+        let bytes = buffer.memory_bytes();
+        assert_eq!(bytes, 1_000_000 * 142);
+        assert!(bytes < 200_000_000);
+    }
+
+    #[test]
+    fn non_finite_input_is_refused_with_its_field() {
+        let mut buffer = ReplayBuffer::new(4).unwrap();
+        let mut t = transition(0, false);
+        t.next_obs[3] = f32::NAN;
+        let err = buffer.push(&t).unwrap_err();
+        assert!(matches!(err, ReplayError::NonFinite { field: "next_obs", index: 3, .. }), "{err}");
+        assert!(buffer.is_empty());
+    }
+
+    #[test]
+    fn empty_buffer_and_bad_capacity_are_errors() {
+        assert_eq!(ReplayBuffer::new(0).unwrap_err(), ReplayError::BadCapacity(0));
+        let buffer = ReplayBuffer::new(4).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut batch = Batch::new(2);
+        assert_eq!(buffer.sample_uniform(&mut rng, &mut batch).unwrap_err(), ReplayError::Empty);
+    }
+}
