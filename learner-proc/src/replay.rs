@@ -86,8 +86,14 @@ pub enum ReplayError {
          (choose learning_starts above the episode time limit)"
     )]
     NoFinishedEpisode,
+    #[error("bad HER config: {0}")]
+    BadHerConfig(String),
     #[error("non-finite value in transition field `{field}` (index {index}): {value}")]
-    NonFinite { field: &'static str, index: usize, value: f32 },
+    NonFinite {
+        field: &'static str,
+        index: usize,
+        value: f32,
+    },
 }
 
 /// Fixed-capacity ring of transitions (struct-of-arrays).
@@ -218,7 +224,11 @@ impl ReplayBuffer {
         let start = self.ep_start[slot] as usize;
         let end = start + length;
         // Slots from `slot` to the episode's end (unwrapped), as SB3's `np.arange(self.pos, episode_end)`.
-        let mut unwrapped = if slot >= start { slot } else { slot + self.capacity };
+        let mut unwrapped = if slot >= start {
+            slot
+        } else {
+            slot + self.capacity
+        };
         while unwrapped < end {
             let i = unwrapped % self.capacity;
             if self.ep_length[i] > 0 {
@@ -282,7 +292,11 @@ impl ReplayBuffer {
     }
 
     /// Fills `batch` with `batch.size` transitions drawn uniformly with replacement (no relabelling).
-    pub fn sample_uniform(&self, rng: &mut ChaCha8Rng, batch: &mut Batch) -> Result<(), ReplayError> {
+    pub fn sample_uniform(
+        &self,
+        rng: &mut ChaCha8Rng,
+        batch: &mut Batch,
+    ) -> Result<(), ReplayError> {
         check_batch(batch)?;
         for row in 0..batch.size {
             let slot = self.sample_slot(rng)?;
@@ -311,7 +325,11 @@ pub(crate) fn check_batch(batch: &Batch) -> Result<(), ReplayError> {
 
 fn check_finite(field: &'static str, values: &[f32]) -> Result<(), ReplayError> {
     match values.iter().position(|v| !v.is_finite()) {
-        Some(index) => Err(ReplayError::NonFinite { field, index, value: values[index] }),
+        Some(index) => Err(ReplayError::NonFinite {
+            field,
+            index,
+            value: values[index],
+        }),
         None => Ok(()),
     }
 }
@@ -438,16 +456,32 @@ mod tests {
         let mut t = transition(0, false);
         t.next_obs[3] = f32::NAN;
         let err = buffer.push(&t).unwrap_err();
-        assert!(matches!(err, ReplayError::NonFinite { field: "next_obs", index: 3, .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                ReplayError::NonFinite {
+                    field: "next_obs",
+                    index: 3,
+                    ..
+                }
+            ),
+            "{err}"
+        );
         assert!(buffer.is_empty());
     }
 
     #[test]
     fn empty_buffer_and_bad_capacity_are_errors() {
-        assert_eq!(ReplayBuffer::new(0).unwrap_err(), ReplayError::BadCapacity(0));
+        assert_eq!(
+            ReplayBuffer::new(0).unwrap_err(),
+            ReplayError::BadCapacity(0)
+        );
         let buffer = ReplayBuffer::new(4).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let mut batch = Batch::new(2);
-        assert_eq!(buffer.sample_uniform(&mut rng, &mut batch).unwrap_err(), ReplayError::Empty);
+        assert_eq!(
+            buffer.sample_uniform(&mut rng, &mut batch).unwrap_err(),
+            ReplayError::Empty
+        );
     }
 }

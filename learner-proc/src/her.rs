@@ -1,0 +1,334 @@
+//! Hindsight Experience Replay over the replay buffer, for the sparse reward: a share of every minibatch is
+//! relabelled at sampling time with goals the robot actually reached later in the same episode.
+//!
+//! The semantics and index arithmetic are those of Stable-Baselines3 2.x `HerReplayBuffer`
+//! (`stable_baselines3/her/her_replay_buffer.py`, methods `sample`, `_get_virtual_samples`, `_sample_goals`),
+//! which the paper's SBX training used:
+//! - transitions are drawn uniformly with replacement among the finished, intact episodes only;
+//! - the first `floor(batch * n_sampled_goal / (n_sampled_goal + 1))` rows are virtual (80 % for 4 goals), the
+//!   rest are real (SB3 splits `batch_indices` at `int(her_ratio * batch_size)`);
+//! - strategy "future", inclusive: with `i = (slot - ep_start) mod capacity` the index in the episode and `L` the
+//!   episode length, the goal step `j` is uniform in `[i, L)` and the goal slot is `(ep_start + j) mod capacity`;
+//! - the new goal is the achieved position after step `j`, i.e. `next_obs[j][0..2]`, written into both `obs` and
+//!   `next_obs` at the desired-goal place `[2..4]`;
+//! - the reward is recomputed with the sparse reward from `next_obs`'s achieved position and the new goal;
+//! - the termination flag is kept as stored (SB3 keeps `dones`), even when the new goal was reached.
+
+use rand_chacha::ChaCha8Rng;
+
+use crate::replay::{Batch, OBS_DIM, ReplayBuffer, ReplayError, check_batch, uniform_below};
+
+// TO BE REPLACED by `shared::task`'s observation layout once it lands: where the robot's position (the
+// achieved goal) and the desired goal sit in the 14-value observation.
+const ACHIEVED: std::ops::Range<usize> = 0..2;
+const DESIRED: std::ops::Range<usize> = 2..4;
+
+// TO BE REPLACED by `shared::rewards`'s sparse reward once it lands: -[d > d_th].
+fn sparse_reward(achieved: &[f32], desired: &[f32], d_th: f64) -> f32 {
+    let dx = (desired[0] - achieved[0]) as f64;
+    let dy = (desired[1] - achieved[1]) as f64;
+    if dx.hypot(dy) > d_th { -1.0 } else { 0.0 }
+}
+
+/// HER settings (SPEC §4).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HerConfig {
+    /// Virtual transitions per real one: 4 relabels 80 % of a batch.
+    pub n_sampled_goal: usize,
+    /// Success distance of the sparse reward (m): training d_th.
+    pub d_th: f64,
+}
+
+impl Default for HerConfig {
+    fn default() -> Self {
+        Self {
+            n_sampled_goal: 4,
+            d_th: 0.15,
+        }
+    }
+}
+
+impl HerConfig {
+    /// Rows of a batch of `batch_size` that are relabelled (SB3: `int(her_ratio * batch_size)`, with
+    /// `her_ratio = 1 - 1 / (n_sampled_goal + 1)`, computed here in integers to avoid float rounding).
+    pub fn virtual_rows(&self, batch_size: usize) -> usize {
+        batch_size * self.n_sampled_goal / (self.n_sampled_goal + 1)
+    }
+}
+
+/// Draws HER minibatches; holds the slot scratch so that sampling does not allocate.
+#[derive(Clone, Debug)]
+pub struct HerSampler {
+    config: HerConfig,
+    slots: Vec<usize>,
+}
+
+impl HerSampler {
+    pub fn new(config: HerConfig) -> Result<Self, ReplayError> {
+        if !(config.d_th.is_finite() && config.d_th > 0.0) {
+            return Err(ReplayError::BadHerConfig(format!(
+                "d_th must be a positive distance, got {}",
+                config.d_th
+            )));
+        }
+        Ok(Self {
+            config,
+            slots: Vec::new(),
+        })
+    }
+
+    pub fn config(&self) -> &HerConfig {
+        &self.config
+    }
+
+    /// Fills `batch` in place: rows `0..virtual_rows` relabelled, the rest as stored.
+    pub fn sample(
+        &mut self,
+        buffer: &ReplayBuffer,
+        rng: &mut ChaCha8Rng,
+        batch: &mut Batch,
+    ) -> Result<(), ReplayError> {
+        check_batch(batch)?;
+        self.slots.clear();
+        for _ in 0..batch.size {
+            self.slots.push(buffer.sample_valid_slot(rng)?);
+        }
+        let n_virtual = self.config.virtual_rows(batch.size);
+        for (row, &slot) in self.slots.iter().enumerate() {
+            buffer.copy_into(slot, batch, row);
+            if row < n_virtual {
+                let goal_slot = future_goal_slot(buffer, slot, rng);
+                relabel(buffer, goal_slot, batch, row, self.config.d_th);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// SB3 `_sample_goals`, strategy "future": a slot of the same episode at or after `slot`.
+pub fn future_goal_slot(buffer: &ReplayBuffer, slot: usize, rng: &mut ChaCha8Rng) -> usize {
+    let capacity = buffer.capacity();
+    let (ep_start, ep_length) = buffer.episode_at(slot);
+    debug_assert!(ep_length > 0, "HER relabels only finished episodes");
+    let current = (slot + capacity - ep_start) % capacity;
+    let future = current + uniform_below(rng, (ep_length - current) as u64) as usize;
+    (ep_start + future) % capacity
+}
+
+/// Replaces the desired goal of row `row` by the achieved position after `goal_slot`, and its reward.
+fn relabel(buffer: &ReplayBuffer, goal_slot: usize, batch: &mut Batch, row: usize, d_th: f64) {
+    let base = goal_slot * OBS_DIM;
+    let goal = [
+        buffer.next_obs[base + ACHIEVED.start],
+        buffer.next_obs[base + ACHIEVED.start + 1],
+    ];
+    let obs = &mut batch.obs[row * OBS_DIM..(row + 1) * OBS_DIM];
+    obs[DESIRED].copy_from_slice(&goal);
+    let next_obs = &mut batch.next_obs[row * OBS_DIM..(row + 1) * OBS_DIM];
+    next_obs[DESIRED].copy_from_slice(&goal);
+    batch.rewards[row] = sparse_reward(&next_obs[ACHIEVED], &goal, d_th);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::{ACTION_DIM, Transition};
+    use rand::SeedableRng;
+
+    /// An episode of `len` steps along x at 0.1 m per step, goal far away at (10, 10), ending with truncation;
+    /// obs[4] carries the step index so a batch row can be traced back to its transition.
+    fn push_episode(buffer: &mut ReplayBuffer, len: usize, episode: f32) {
+        for step in 0..len {
+            let mut obs = [0.0; OBS_DIM];
+            obs[0] = step as f32 * 0.1;
+            obs[1] = episode;
+            obs[2] = 10.0;
+            obs[3] = 10.0;
+            obs[4] = step as f32;
+            let mut next_obs = obs;
+            next_obs[0] = (step + 1) as f32 * 0.1;
+            buffer
+                .push(&Transition {
+                    obs,
+                    action: [0.0; ACTION_DIM],
+                    reward: -1.0,
+                    next_obs,
+                    terminated: false,
+                    truncated: step + 1 == len,
+                })
+                .unwrap();
+        }
+    }
+
+    #[test]
+    fn virtual_share_follows_sb3() {
+        let her = HerConfig::default();
+        assert_eq!(her.virtual_rows(256), 204);
+        assert_eq!(her.virtual_rows(5), 4);
+        assert_eq!(
+            HerConfig {
+                n_sampled_goal: 0,
+                d_th: 0.15
+            }
+            .virtual_rows(256),
+            0
+        );
+    }
+
+    #[test]
+    fn future_goals_are_inclusive_and_never_before_the_current_step() {
+        let mut buffer = ReplayBuffer::new(100).unwrap();
+        push_episode(&mut buffer, 5, 0.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for slot in 0..5 {
+            let mut seen = [0usize; 5];
+            for _ in 0..2000 {
+                seen[future_goal_slot(&buffer, slot, &mut rng)] += 1;
+            }
+            for (goal, &count) in seen.iter().enumerate() {
+                if goal < slot {
+                    assert_eq!(count, 0, "slot {slot} drew earlier step {goal}");
+                } else {
+                    // Uniform over the 5 - slot candidates.
+                    let expected = 2000.0 / (5 - slot) as f64;
+                    assert!(
+                        (count as f64 - expected).abs() < 0.15 * expected,
+                        "slot {slot}: {seen:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn future_goals_wrap_around_the_ring() {
+        let mut buffer = ReplayBuffer::new(10).unwrap();
+        push_episode(&mut buffer, 7, 0.0);
+        // Second episode occupies slots 7, 8, 9, 0, 1 (first episode invalidated when slot 0 is rewritten).
+        push_episode(&mut buffer, 5, 1.0);
+        assert_eq!(buffer.episode_at(0), (7, 5));
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for _ in 0..200 {
+            let goal = future_goal_slot(&buffer, 9, &mut rng);
+            assert!([9, 0, 1].contains(&goal), "goal slot {goal}");
+            let goal = future_goal_slot(&buffer, 0, &mut rng);
+            assert!([0, 1].contains(&goal), "goal slot {goal}");
+        }
+    }
+
+    #[test]
+    fn relabelled_rows_get_a_reached_goal_and_the_sparse_reward() {
+        let mut buffer = ReplayBuffer::new(1000).unwrap();
+        push_episode(&mut buffer, 20, 0.0);
+        push_episode(&mut buffer, 20, 1.0);
+        // d_th below the 0.1 m step length: only the current step's own goal (j == i) counts as reached.
+        let mut sampler = HerSampler::new(HerConfig {
+            n_sampled_goal: 4,
+            d_th: 0.05,
+        })
+        .unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut batch = crate::replay::Batch::new(250);
+        sampler.sample(&buffer, &mut rng, &mut batch).unwrap();
+        let n_virtual = 200;
+        let mut reached = 0;
+        for row in 0..batch.size {
+            let obs = &batch.obs[row * OBS_DIM..(row + 1) * OBS_DIM];
+            let next_obs = &batch.next_obs[row * OBS_DIM..(row + 1) * OBS_DIM];
+            let step = obs[4];
+            if row < n_virtual {
+                // Goal = position after a step j >= step of the same episode (same y), on both observations.
+                assert_eq!(obs[2..4], next_obs[2..4]);
+                assert_eq!(obs[3], obs[1]);
+                let goal_step = (obs[2] / 0.1).round() - 1.0;
+                assert!(
+                    goal_step >= step && goal_step < 20.0,
+                    "row {row}: goal step {goal_step} at {step}"
+                );
+                let expected = if goal_step == step { 0.0 } else { -1.0 };
+                assert_eq!(batch.rewards[row], expected, "row {row}");
+                reached += (expected == 0.0) as usize;
+            } else {
+                assert_eq!(obs[2..4], [10.0, 10.0]);
+                assert_eq!(batch.rewards[row], -1.0);
+            }
+            assert_eq!(batch.terminated[row], 0.0);
+        }
+        // j == i has probability 1 / (20 - i): some rows, not all.
+        assert!(reached > 0 && reached < n_virtual, "reached {reached}");
+    }
+
+    #[test]
+    fn sparse_reward_counts_goals_within_d_th_as_reached() {
+        assert_eq!(sparse_reward(&[0.0, 0.0], &[0.1, 0.0], 0.15), 0.0);
+        assert_eq!(sparse_reward(&[0.0, 0.0], &[0.1, 0.12], 0.15), -1.0);
+    }
+
+    #[test]
+    fn eighty_percent_of_rows_carry_a_hindsight_goal() {
+        // Over many batches, the share of rows whose goal differs from the stored one is 4/5.
+        let mut buffer = ReplayBuffer::new(10_000).unwrap();
+        for e in 0..30 {
+            push_episode(&mut buffer, 40, e as f32);
+        }
+        let mut sampler = HerSampler::new(HerConfig::default()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut batch = crate::replay::Batch::new(256);
+        let mut relabelled = 0usize;
+        let rounds = 50;
+        for _ in 0..rounds {
+            sampler.sample(&buffer, &mut rng, &mut batch).unwrap();
+            relabelled += (0..batch.size)
+                .filter(|&r| batch.obs[r * OBS_DIM + 2] != 10.0)
+                .count();
+        }
+        let share = relabelled as f64 / (rounds * 256) as f64;
+        assert!((share - 204.0 / 256.0).abs() < 1e-9, "share {share}");
+    }
+
+    #[test]
+    fn unfinished_episodes_are_never_sampled() {
+        let mut buffer = ReplayBuffer::new(1000).unwrap();
+        push_episode(&mut buffer, 10, 0.0);
+        // An episode under way: 30 steps, not finished.
+        for step in 0..30 {
+            let mut obs = [0.0; OBS_DIM];
+            obs[1] = 7.0;
+            obs[4] = step as f32;
+            buffer
+                .push(&Transition {
+                    obs,
+                    action: [0.0; 2],
+                    reward: -1.0,
+                    next_obs: obs,
+                    terminated: false,
+                    truncated: false,
+                })
+                .unwrap();
+        }
+        let mut sampler = HerSampler::new(HerConfig::default()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let mut batch = crate::replay::Batch::new(512);
+        sampler.sample(&buffer, &mut rng, &mut batch).unwrap();
+        assert!((0..512).all(|r| batch.obs[r * OBS_DIM + 1] == 0.0));
+    }
+
+    #[test]
+    fn sampling_before_any_finished_episode_is_a_clear_error() {
+        let buffer = ReplayBuffer::new(10).unwrap();
+        let mut sampler = HerSampler::new(HerConfig::default()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut batch = crate::replay::Batch::new(4);
+        assert_eq!(
+            sampler.sample(&buffer, &mut rng, &mut batch).unwrap_err(),
+            ReplayError::NoFinishedEpisode
+        );
+        assert!(
+            HerSampler::new(HerConfig {
+                n_sampled_goal: 4,
+                d_th: f64::NAN
+            })
+            .is_err()
+        );
+    }
+}
