@@ -10,4 +10,8 @@
 //! - [`metrics`]: SR, AE, SPL and SPL with Reeds-Shepp path lengths.
 //! - [`config`]: the run's TOML configuration with every constant of the paper as a default.
 
+pub mod error;
 pub mod robot;
+
+pub use error::Error;
+pub mod policy;
