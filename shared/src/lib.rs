@@ -15,3 +15,4 @@ pub mod robot;
 
 pub use error::Error;
 pub mod policy;
+pub mod policy;
