@@ -243,6 +243,8 @@ impl ReplayBuffer {
     fn close_episode(&mut self) {
         let start = self.current_ep_start;
         let mut end = self.pos;
+        // SB3 tests `end < start`, which gives an episode exactly as long as the ring a length of 0; `<=`
+        // keeps it sampleable.
         if end <= start {
             end += self.capacity;
         }
@@ -303,6 +305,32 @@ impl ReplayBuffer {
             self.copy_into(slot, batch, row);
         }
         Ok(())
+    }
+
+    /// The ring's cursor (pos, len, next_seq, current_ep_start, valid), for checkpoints.
+    pub(crate) fn cursor(&self) -> (usize, usize, u64, usize, usize) {
+        (
+            self.pos,
+            self.len,
+            self.next_seq,
+            self.current_ep_start,
+            self.valid,
+        )
+    }
+
+    pub(crate) fn set_cursor(
+        &mut self,
+        pos: usize,
+        len: usize,
+        next_seq: u64,
+        current_ep_start: usize,
+        valid: usize,
+    ) {
+        self.pos = pos;
+        self.len = len;
+        self.next_seq = next_seq;
+        self.current_ep_start = current_ep_start;
+        self.valid = valid;
     }
 
     /// Sequence number of the transition in `slot`.

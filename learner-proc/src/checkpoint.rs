@@ -1,0 +1,724 @@
+//! Checkpoints: everything a run needs to resume exactly where it stopped, in one safetensors file.
+//!
+//! A checkpoint is a set of named tensors (f32 for weights, statistics and optimiser moments; u64 for step
+//! counters and RNG positions; u8 / u32 for the replay buffer's flags and episode bookkeeping) plus string
+//! metadata: the format name and version, the run's resolved config as JSON, and free counters. Sections are
+//! named by prefix (`agent/`, `replay/`, `loop/`), so one file holds the agent, the replay buffer (optional) and
+//! the training loop's own state.
+//!
+//! Files are written atomically: to a temporary file beside the target, flushed to disk, then renamed over it,
+//! so a crash leaves either the old checkpoint or the new one, never half of one. Loading checks the format,
+//! the version, the config and every tensor's name, dtype and size, and names the first thing that does not
+//! match instead of loading a state that would silently differ.
+
+use std::borrow::Cow;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use rand_chacha::ChaCha8Rng;
+use safetensors::{Dtype, SafeTensors, View};
+
+use crate::agent::{Agent, StateVisitor};
+use crate::replay::{ACTION_DIM, OBS_DIM, ReplayBuffer};
+
+/// Written into every checkpoint; a reader refuses other formats.
+pub const FORMAT_NAME: &str = "maneuvernet-checkpoint";
+/// Bumped whenever the set or meaning of the stored tensors changes.
+pub const FORMAT_VERSION: u32 = 1;
+
+const META_FORMAT: &str = "format";
+const META_VERSION: &str = "format_version";
+const META_CONFIG: &str = "config";
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("checkpoint {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("checkpoint {path} is not a readable safetensors file: {why}")]
+    Corrupt { path: PathBuf, why: String },
+    #[error("checkpoint metadata `{key}` is {got:?}, expected {expected:?}")]
+    Format {
+        key: &'static str,
+        got: String,
+        expected: String,
+    },
+    #[error("checkpoint has no tensor `{0}`")]
+    Missing(String),
+    #[error("checkpoint tensor `{name}` has dtype {got}, expected {expected}")]
+    Dtype {
+        name: String,
+        got: String,
+        expected: String,
+    },
+    #[error("checkpoint tensor `{name}` has {got} elements, expected {expected}")]
+    Size {
+        name: String,
+        got: usize,
+        expected: usize,
+    },
+    #[error(
+        "checkpoint tensors not used by the restored state (saved by another configuration?): {0:?}"
+    )]
+    Unused(Vec<String>),
+    #[error("checkpoint config differs at `{key}`: saved {saved}, current {current}")]
+    ConfigMismatch {
+        key: String,
+        saved: String,
+        current: String,
+    },
+    #[error("checkpoint value `{name}` = {value} is invalid: {why}")]
+    BadValue {
+        name: String,
+        value: String,
+        why: &'static str,
+    },
+    #[error("checkpoint replay buffer has capacity {saved}, the configured buffer {current}")]
+    ReplayCapacity { saved: u64, current: usize },
+    #[error("could not encode checkpoint: {0}")]
+    Encode(String),
+}
+
+/// One stored tensor: dtype, shape and little-endian bytes.
+#[derive(Clone, Debug, PartialEq)]
+struct Entry {
+    dtype: Dtype,
+    shape: Vec<usize>,
+    bytes: Vec<u8>,
+}
+
+impl View for &Entry {
+    fn dtype(&self) -> Dtype {
+        self.dtype
+    }
+    fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+    fn data(&self) -> Cow<'_, [u8]> {
+        Cow::Borrowed(&self.bytes)
+    }
+    fn data_len(&self) -> usize {
+        self.bytes.len()
+    }
+}
+
+/// An in-memory checkpoint: build it section by section, write it; or read it and take the sections back.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Checkpoint {
+    entries: BTreeMap<String, Entry>,
+    metadata: BTreeMap<String, String>,
+}
+
+impl Checkpoint {
+    /// An empty checkpoint for a run with `config` (serialised to JSON and compared on restore).
+    pub fn new<C: serde::Serialize>(config: &C) -> Result<Self, CheckpointError> {
+        let config =
+            serde_json::to_string(config).map_err(|e| CheckpointError::Encode(e.to_string()))?;
+        let mut metadata = BTreeMap::new();
+        metadata.insert(META_FORMAT.to_string(), FORMAT_NAME.to_string());
+        metadata.insert(META_VERSION.to_string(), FORMAT_VERSION.to_string());
+        metadata.insert(META_CONFIG.to_string(), config);
+        Ok(Self {
+            entries: BTreeMap::new(),
+            metadata,
+        })
+    }
+
+    /// Free-form metadata (e.g. human-readable counters); keys of the format itself are reserved.
+    pub fn set_meta(&mut self, key: &str, value: String) {
+        self.metadata.insert(key.to_string(), value);
+    }
+
+    pub fn meta(&self, key: &str) -> Option<&str> {
+        self.metadata.get(key).map(String::as_str)
+    }
+
+    pub fn tensor_names(&self) -> impl Iterator<Item = &str> {
+        self.entries.keys().map(String::as_str)
+    }
+
+    /// Fails with the first key whose value differs between the saved config and `current`.
+    pub fn check_config<C: serde::Serialize>(&self, current: &C) -> Result<(), CheckpointError> {
+        let current =
+            serde_json::to_value(current).map_err(|e| CheckpointError::Encode(e.to_string()))?;
+        let saved_text = self.meta(META_CONFIG).unwrap_or("null");
+        let saved: serde_json::Value =
+            serde_json::from_str(saved_text).map_err(|e| CheckpointError::Format {
+                key: META_CONFIG,
+                got: format!("unparsable JSON ({e})"),
+                expected: "the run's config as JSON".into(),
+            })?;
+        match first_difference("", &saved, &current) {
+            Some((key, saved, current)) => Err(CheckpointError::ConfigMismatch {
+                key,
+                saved,
+                current,
+            }),
+            None => Ok(()),
+        }
+    }
+
+    pub fn put_f32(&mut self, name: &str, data: &[f32]) {
+        let bytes = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.insert(name, Dtype::F32, data.len(), bytes);
+    }
+
+    pub fn put_u64(&mut self, name: &str, data: &[u64]) {
+        let bytes = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.insert(name, Dtype::U64, data.len(), bytes);
+    }
+
+    pub fn put_u32(&mut self, name: &str, data: &[u32]) {
+        let bytes = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.insert(name, Dtype::U32, data.len(), bytes);
+    }
+
+    pub fn put_u8(&mut self, name: &str, data: &[u8]) {
+        self.insert(name, Dtype::U8, data.len(), data.to_vec());
+    }
+
+    fn insert(&mut self, name: &str, dtype: Dtype, len: usize, bytes: Vec<u8>) {
+        self.entries.insert(
+            name.to_string(),
+            Entry {
+                dtype,
+                shape: vec![len],
+                bytes,
+            },
+        );
+    }
+
+    fn entry(
+        &self,
+        name: &str,
+        dtype: Dtype,
+        expected_len: usize,
+    ) -> Result<&Entry, CheckpointError> {
+        let entry = self
+            .entries
+            .get(name)
+            .ok_or_else(|| CheckpointError::Missing(name.to_string()))?;
+        if entry.dtype != dtype {
+            return Err(CheckpointError::Dtype {
+                name: name.to_string(),
+                got: format!("{:?}", entry.dtype),
+                expected: format!("{dtype:?}"),
+            });
+        }
+        let got = entry.bytes.len() / (dtype.bitsize() / 8);
+        if got != expected_len {
+            return Err(CheckpointError::Size {
+                name: name.to_string(),
+                got,
+                expected: expected_len,
+            });
+        }
+        Ok(entry)
+    }
+
+    pub fn get_f32_into(&self, name: &str, out: &mut [f32]) -> Result<(), CheckpointError> {
+        let entry = self.entry(name, Dtype::F32, out.len())?;
+        for (o, chunk) in out.iter_mut().zip(entry.bytes.chunks_exact(4)) {
+            *o = f32::from_le_bytes(chunk.try_into().expect("4-byte chunk"));
+        }
+        Ok(())
+    }
+
+    pub fn get_u64_into(&self, name: &str, out: &mut [u64]) -> Result<(), CheckpointError> {
+        let entry = self.entry(name, Dtype::U64, out.len())?;
+        for (o, chunk) in out.iter_mut().zip(entry.bytes.chunks_exact(8)) {
+            *o = u64::from_le_bytes(chunk.try_into().expect("8-byte chunk"));
+        }
+        Ok(())
+    }
+
+    pub fn get_u32_into(&self, name: &str, out: &mut [u32]) -> Result<(), CheckpointError> {
+        let entry = self.entry(name, Dtype::U32, out.len())?;
+        for (o, chunk) in out.iter_mut().zip(entry.bytes.chunks_exact(4)) {
+            *o = u32::from_le_bytes(chunk.try_into().expect("4-byte chunk"));
+        }
+        Ok(())
+    }
+
+    pub fn get_u8_into(&self, name: &str, out: &mut [u8]) -> Result<(), CheckpointError> {
+        let entry = self.entry(name, Dtype::U8, out.len())?;
+        out.copy_from_slice(&entry.bytes);
+        Ok(())
+    }
+
+    pub fn get_u64(&self, name: &str) -> Result<u64, CheckpointError> {
+        let mut value = [0u64];
+        self.get_u64_into(name, &mut value)?;
+        Ok(value[0])
+    }
+
+    /// Stored length of a tensor, if present.
+    pub fn len_of(&self, name: &str) -> Option<usize> {
+        self.entries.get(name).map(|e| e.shape.iter().product())
+    }
+
+    /// Encodes the checkpoint as safetensors bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, CheckpointError> {
+        let metadata: HashMap<String, String> = self.metadata.clone().into_iter().collect();
+        safetensors::serialize(
+            self.entries.iter().map(|(k, v)| (k.as_str(), v)),
+            Some(metadata),
+        )
+        .map_err(|e| CheckpointError::Encode(e.to_string()))
+    }
+
+    /// Decodes safetensors bytes and checks the format name and version. `origin` names the source in errors.
+    pub fn from_bytes(bytes: &[u8], origin: &Path) -> Result<Self, CheckpointError> {
+        let corrupt = |why: String| CheckpointError::Corrupt {
+            path: origin.to_path_buf(),
+            why,
+        };
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| corrupt(e.to_string()))?;
+        let tensors = SafeTensors::deserialize(bytes).map_err(|e| corrupt(e.to_string()))?;
+        let metadata: BTreeMap<String, String> = header
+            .metadata()
+            .clone()
+            .unwrap_or_default()
+            .into_iter()
+            .collect();
+        let found = |key: &'static str| {
+            metadata
+                .get(key)
+                .cloned()
+                .unwrap_or_else(|| "<absent>".into())
+        };
+        if found(META_FORMAT) != FORMAT_NAME {
+            return Err(CheckpointError::Format {
+                key: META_FORMAT,
+                got: found(META_FORMAT),
+                expected: FORMAT_NAME.into(),
+            });
+        }
+        if found(META_VERSION) != FORMAT_VERSION.to_string() {
+            return Err(CheckpointError::Format {
+                key: META_VERSION,
+                got: found(META_VERSION),
+                expected: FORMAT_VERSION.to_string(),
+            });
+        }
+        let mut entries = BTreeMap::new();
+        for (name, view) in tensors.iter() {
+            entries.insert(
+                name.to_string(),
+                Entry {
+                    dtype: view.dtype(),
+                    shape: view.shape().to_vec(),
+                    bytes: view.data().to_vec(),
+                },
+            );
+        }
+        Ok(Self { entries, metadata })
+    }
+
+    /// Writes atomically: temporary file beside `path`, fsync, rename.
+    pub fn write_atomic(&self, path: &Path) -> Result<(), CheckpointError> {
+        let bytes = self.to_bytes()?;
+        let io = |source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            fs::create_dir_all(dir).map_err(io)?;
+        }
+        let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
+        tmp_name.push(".tmp");
+        let tmp = path.with_file_name(tmp_name);
+        let mut file = fs::File::create(&tmp).map_err(io)?;
+        file.write_all(&bytes).map_err(io)?;
+        file.sync_all().map_err(io)?;
+        drop(file);
+        fs::rename(&tmp, path).map_err(io)?;
+        Ok(())
+    }
+
+    pub fn read(path: &Path) -> Result<Self, CheckpointError> {
+        let bytes = fs::read(path).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// Tensor names under `prefix` that are not in `used` (state the restoring side does not know about).
+    fn unused_under(&self, prefix: &str, used: &BTreeSet<String>) -> Vec<String> {
+        self.entries
+            .keys()
+            .filter(|k| k.starts_with(prefix) && !used.contains(*k))
+            .cloned()
+            .collect()
+    }
+}
+
+/// The first key path where two JSON values differ, with both values.
+fn first_difference(
+    path: &str,
+    saved: &serde_json::Value,
+    current: &serde_json::Value,
+) -> Option<(String, String, String)> {
+    use serde_json::Value;
+    match (saved, current) {
+        (Value::Object(a), Value::Object(b)) => {
+            let keys: BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+            for key in keys {
+                let sub = if path.is_empty() {
+                    key.clone()
+                } else {
+                    format!("{path}.{key}")
+                };
+                match (a.get(key), b.get(key)) {
+                    (Some(x), Some(y)) => {
+                        if let Some(d) = first_difference(&sub, x, y) {
+                            return Some(d);
+                        }
+                    }
+                    (x, y) => return Some((sub, show(x), show(y))),
+                }
+            }
+            None
+        }
+        _ if saved == current => None,
+        _ => Some((
+            if path.is_empty() {
+                "<root>".into()
+            } else {
+                path.into()
+            },
+            saved.to_string(),
+            current.to_string(),
+        )),
+    }
+}
+
+fn show(v: Option<&serde_json::Value>) -> String {
+    v.map_or_else(|| "<absent>".into(), |v| v.to_string())
+}
+
+const AGENT: &str = "agent/";
+
+/// Stores every tensor and counter the agent visits under `agent/`.
+pub fn save_agent(checkpoint: &mut Checkpoint, agent: &mut dyn Agent) {
+    struct Saver<'a>(&'a mut Checkpoint);
+    impl StateVisitor for Saver<'_> {
+        fn tensor(&mut self, name: &str, data: &mut [f32]) {
+            self.0.put_f32(&format!("{AGENT}{name}"), data);
+        }
+        fn counter(&mut self, name: &str, value: &mut u64) {
+            self.0.put_u64(&format!("{AGENT}{name}"), &[*value]);
+        }
+    }
+    agent.visit_state(&mut Saver(checkpoint));
+}
+
+/// Restores the agent's state from `agent/`. Every visited name must exist with the right size, and every
+/// stored `agent/` tensor must be visited. On error the agent may be partly overwritten: discard it.
+pub fn restore_agent(
+    checkpoint: &Checkpoint,
+    agent: &mut dyn Agent,
+) -> Result<(), CheckpointError> {
+    struct Loader<'a> {
+        checkpoint: &'a Checkpoint,
+        used: BTreeSet<String>,
+        error: Option<CheckpointError>,
+    }
+    impl StateVisitor for Loader<'_> {
+        fn tensor(&mut self, name: &str, data: &mut [f32]) {
+            let key = format!("{AGENT}{name}");
+            if self.error.is_none()
+                && let Err(e) = self.checkpoint.get_f32_into(&key, data)
+            {
+                self.error = Some(e);
+            }
+            self.used.insert(key);
+        }
+        fn counter(&mut self, name: &str, value: &mut u64) {
+            let key = format!("{AGENT}{name}");
+            if self.error.is_none() {
+                match self.checkpoint.get_u64(&key) {
+                    Ok(v) => *value = v,
+                    Err(e) => self.error = Some(e),
+                }
+            }
+            self.used.insert(key);
+        }
+    }
+    let mut loader = Loader {
+        checkpoint,
+        used: BTreeSet::new(),
+        error: None,
+    };
+    agent.visit_state(&mut loader);
+    if let Some(e) = loader.error {
+        return Err(e);
+    }
+    let unused = checkpoint.unused_under(AGENT, &loader.used);
+    if !unused.is_empty() {
+        return Err(CheckpointError::Unused(unused));
+    }
+    Ok(())
+}
+
+const REPLAY: &str = "replay/";
+
+/// Stores the whole replay buffer under `replay/` (about 142 B per slot of capacity).
+pub fn save_replay(checkpoint: &mut Checkpoint, buffer: &ReplayBuffer) {
+    let (pos, len, next_seq, current_ep_start, valid) = buffer.cursor();
+    checkpoint.put_u64(
+        &format!("{REPLAY}cursor"),
+        &[
+            buffer.capacity() as u64,
+            pos as u64,
+            len as u64,
+            next_seq,
+            current_ep_start as u64,
+            valid as u64,
+        ],
+    );
+    checkpoint.put_f32(&format!("{REPLAY}obs"), &buffer.obs);
+    checkpoint.put_f32(&format!("{REPLAY}actions"), &buffer.actions);
+    checkpoint.put_f32(&format!("{REPLAY}rewards"), &buffer.rewards);
+    checkpoint.put_f32(&format!("{REPLAY}next_obs"), &buffer.next_obs);
+    checkpoint.put_u8(&format!("{REPLAY}terminated"), &buffer.terminated);
+    checkpoint.put_u8(&format!("{REPLAY}truncated"), &buffer.truncated);
+    checkpoint.put_u32(&format!("{REPLAY}ep_start"), &buffer.ep_start);
+    checkpoint.put_u32(&format!("{REPLAY}ep_length"), &buffer.ep_length);
+    checkpoint.put_u64(&format!("{REPLAY}seq"), &buffer.seq);
+}
+
+/// True when the checkpoint carries a replay buffer.
+pub fn has_replay(checkpoint: &Checkpoint) -> bool {
+    checkpoint.len_of(&format!("{REPLAY}cursor")).is_some()
+}
+
+/// Restores a replay buffer of the same capacity as `buffer` from `replay/`.
+pub fn restore_replay(
+    checkpoint: &Checkpoint,
+    buffer: &mut ReplayBuffer,
+) -> Result<(), CheckpointError> {
+    let mut cursor = [0u64; 6];
+    checkpoint.get_u64_into(&format!("{REPLAY}cursor"), &mut cursor)?;
+    let [capacity, pos, len, next_seq, current_ep_start, valid] = cursor;
+    if capacity != buffer.capacity() as u64 {
+        return Err(CheckpointError::ReplayCapacity {
+            saved: capacity,
+            current: buffer.capacity(),
+        });
+    }
+    let bad = |name: &str, value: u64| CheckpointError::BadValue {
+        name: format!("{REPLAY}{name}"),
+        value: value.to_string(),
+        why: "outside the buffer's capacity",
+    };
+    for (name, value) in [
+        ("pos", pos),
+        ("len", len),
+        ("current_ep_start", current_ep_start),
+        ("valid", valid),
+    ] {
+        if value > capacity || (name != "len" && name != "valid" && value == capacity) {
+            return Err(bad(name, value));
+        }
+    }
+    checkpoint.get_f32_into(&format!("{REPLAY}obs"), &mut buffer.obs)?;
+    checkpoint.get_f32_into(&format!("{REPLAY}actions"), &mut buffer.actions)?;
+    checkpoint.get_f32_into(&format!("{REPLAY}rewards"), &mut buffer.rewards)?;
+    checkpoint.get_f32_into(&format!("{REPLAY}next_obs"), &mut buffer.next_obs)?;
+    checkpoint.get_u8_into(&format!("{REPLAY}terminated"), &mut buffer.terminated)?;
+    checkpoint.get_u8_into(&format!("{REPLAY}truncated"), &mut buffer.truncated)?;
+    checkpoint.get_u32_into(&format!("{REPLAY}ep_start"), &mut buffer.ep_start)?;
+    checkpoint.get_u32_into(&format!("{REPLAY}ep_length"), &mut buffer.ep_length)?;
+    checkpoint.get_u64_into(&format!("{REPLAY}seq"), &mut buffer.seq)?;
+    buffer.set_cursor(
+        pos as usize,
+        len as usize,
+        next_seq,
+        current_ep_start as usize,
+        valid as usize,
+    );
+    debug_assert_eq!(buffer.obs.len(), buffer.capacity() * OBS_DIM);
+    debug_assert_eq!(buffer.actions.len(), buffer.capacity() * ACTION_DIM);
+    Ok(())
+}
+
+/// Stores a ChaCha8 generator's full state as 8 u64: seed (4), stream, word position (low, high), and a zero
+/// kept for alignment of future fields.
+pub fn put_rng(checkpoint: &mut Checkpoint, name: &str, rng: &ChaCha8Rng) {
+    let seed = rng.get_seed();
+    let mut words = [0u64; 8];
+    for (i, chunk) in seed.chunks_exact(8).enumerate() {
+        words[i] = u64::from_le_bytes(chunk.try_into().expect("8-byte chunk"));
+    }
+    let pos = rng.get_word_pos();
+    words[4] = rng.get_stream();
+    words[5] = pos as u64;
+    words[6] = (pos >> 64) as u64;
+    checkpoint.put_u64(name, &words);
+}
+
+/// Rebuilds a ChaCha8 generator saved by [`put_rng`].
+pub fn get_rng(checkpoint: &Checkpoint, name: &str) -> Result<ChaCha8Rng, CheckpointError> {
+    use rand::SeedableRng;
+    let mut words = [0u64; 8];
+    checkpoint.get_u64_into(name, &mut words)?;
+    let mut seed = [0u8; 32];
+    for (i, w) in words[..4].iter().enumerate() {
+        seed[i * 8..(i + 1) * 8].copy_from_slice(&w.to_le_bytes());
+    }
+    let mut rng = ChaCha8Rng::from_seed(seed);
+    rng.set_stream(words[4]);
+    rng.set_word_pos((words[5] as u128) | ((words[6] as u128) << 64));
+    Ok(rng)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::Transition;
+    use rand::{Rng, SeedableRng};
+
+    #[derive(serde::Serialize)]
+    struct Config {
+        lr: f64,
+        critic: Net,
+    }
+    #[derive(serde::Serialize)]
+    struct Net {
+        width: usize,
+    }
+
+    fn tmp_path(name: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("maneuvernet-ckpt-{}-{name}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        dir.join("state.safetensors")
+    }
+
+    #[test]
+    fn round_trip_through_a_file_keeps_every_value() {
+        let config = Config {
+            lr: 1e-3,
+            critic: Net { width: 1024 },
+        };
+        let mut ck = Checkpoint::new(&config).unwrap();
+        ck.put_f32("a", &[1.5, -2.25, f32::MIN_POSITIVE]);
+        ck.put_u64("b", &[u64::MAX, 7]);
+        ck.put_u8("c", &[0, 1, 255]);
+        ck.put_u32("d", &[42]);
+        let path = tmp_path("round");
+        ck.write_atomic(&path).unwrap();
+        assert!(!path.with_file_name("state.safetensors.tmp").exists());
+        let back = Checkpoint::read(&path).unwrap();
+        assert_eq!(back, ck);
+        back.check_config(&config).unwrap();
+        let mut a = [0.0f32; 3];
+        back.get_f32_into("a", &mut a).unwrap();
+        assert_eq!(a, [1.5, -2.25, f32::MIN_POSITIVE]);
+        fs::remove_dir_all(path.parent().unwrap()).unwrap();
+    }
+
+    #[test]
+    fn mismatches_name_what_differs() {
+        let mut ck = Checkpoint::new(&Config {
+            lr: 1e-3,
+            critic: Net { width: 1024 },
+        })
+        .unwrap();
+        ck.put_f32("w", &[0.0; 4]);
+        let err = ck
+            .check_config(&Config {
+                lr: 1e-3,
+                critic: Net { width: 512 },
+            })
+            .unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "checkpoint config differs at `critic.width`: saved 1024, current 512"
+        );
+        let err = ck.get_f32_into("w", &mut [0.0; 5]).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "checkpoint tensor `w` has 4 elements, expected 5"
+        );
+        let err = ck.get_u64_into("w", &mut [0; 4]).unwrap_err();
+        assert!(
+            err.to_string().contains("`w` has dtype F32, expected U64"),
+            "{err}"
+        );
+        let err = ck.get_f32_into("x", &mut [0.0; 4]).unwrap_err();
+        assert_eq!(err.to_string(), "checkpoint has no tensor `x`");
+    }
+
+    #[test]
+    fn corrupt_and_foreign_files_are_refused() {
+        let mut ck = Checkpoint::new(&0u8).unwrap();
+        ck.put_f32("w", &[1.0; 16]);
+        let bytes = ck.to_bytes().unwrap();
+        let origin = Path::new("x.safetensors");
+        let err = Checkpoint::from_bytes(&bytes[..bytes.len() - 3], origin).unwrap_err();
+        assert!(matches!(err, CheckpointError::Corrupt { .. }), "{err}");
+        let err = Checkpoint::from_bytes(b"garbage", origin).unwrap_err();
+        assert!(matches!(err, CheckpointError::Corrupt { .. }), "{err}");
+
+        let mut foreign = ck.clone();
+        foreign.set_meta(META_VERSION, "0".into());
+        let err = Checkpoint::from_bytes(&foreign.to_bytes().unwrap(), origin).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "checkpoint metadata `format_version` is \"0\", expected \"1\""
+        );
+    }
+
+    #[test]
+    fn rng_resumes_mid_stream() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9527);
+        for _ in 0..13 {
+            rng.next_u32();
+        }
+        let mut ck = Checkpoint::new(&()).unwrap();
+        put_rng(&mut ck, "rng/x", &rng);
+        let mut back = get_rng(&ck, "rng/x").unwrap();
+        for _ in 0..100 {
+            assert_eq!(rng.next_u64(), back.next_u64());
+        }
+    }
+
+    #[test]
+    fn replay_buffer_round_trips() {
+        let mut buffer = ReplayBuffer::new(8).unwrap();
+        for step in 0..13 {
+            let mut obs = [0.0; OBS_DIM];
+            obs[0] = step as f32;
+            buffer
+                .push(&Transition {
+                    obs,
+                    action: [0.5, -0.5],
+                    reward: step as f32,
+                    next_obs: obs,
+                    terminated: step == 4,
+                    truncated: step == 10,
+                })
+                .unwrap();
+        }
+        let mut ck = Checkpoint::new(&()).unwrap();
+        save_replay(&mut ck, &buffer);
+        let mut back = ReplayBuffer::new(8).unwrap();
+        restore_replay(&ck, &mut back).unwrap();
+        assert_eq!(back.cursor(), buffer.cursor());
+        assert_eq!(back.obs, buffer.obs);
+        assert_eq!(back.ep_length, buffer.ep_length);
+        let mut smaller = ReplayBuffer::new(4).unwrap();
+        let err = restore_replay(&ck, &mut smaller).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "checkpoint replay buffer has capacity 8, the configured buffer 4"
+        );
+    }
+}
