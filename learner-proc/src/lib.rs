@@ -9,5 +9,6 @@
 //! - [`replay`], [`her`]: the replay buffer and hindsight relabelling.
 
 pub mod agent;
+pub mod checkpoint;
 pub mod her;
 pub mod replay;
