@@ -5,14 +5,20 @@
 //!
 //! - [`robot`]: the RR100's parameters, the action pipeline (clip, scale, rate limit, double-Ackermann mapping)
 //!   and the kinematic model of the robot.
-//! - [`task`]: goals, the 14-value observation, success, termination and truncation.
+//! - [`task`]: goals, the 14-value observation, frames, success, termination and truncation.
+//! - [`env`]: a plant wrapped with the action pipeline, the task and a reward: what learners and sims step.
 //! - [`rewards`]: the nine reward functions of the paper and its baselines.
 //! - [`metrics`]: SR, AE, SPL and SPL with Reeds-Shepp path lengths.
 //! - [`config`]: the run's TOML configuration with every constant of the paper as a default.
+//! - [`error`]: the domain's error type; every variant names the offending value or key.
 
+pub mod config;
+pub mod env;
 pub mod error;
+pub mod protocol;
+pub mod rewards;
 pub mod robot;
+pub mod task;
 
 pub use error::Error;
-pub mod policy;
 pub mod policy;

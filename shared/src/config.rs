@@ -1,0 +1,943 @@
+//! The run configuration: one TOML file with every constant of SPEC as its default, overridable from the command
+//! line with `--set section.key=value`, checked once, and written back into the run directory.
+//!
+//! Every process parses its configuration through [`Config::load`], so a file, an override and a default are
+//! checked the same way everywhere. Errors name the key path (`task.d_th`) and say what is allowed: an unknown key
+//! and a wrong type are reported by the parser with their path, a value out of range by [`Config::validate`].
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::Error;
+use crate::rewards::{RewardConfig, RewardKind};
+use crate::robot::{CentreCommand, RobotParams, double_ackermann};
+use crate::task::TaskConfig;
+
+/// The whole configuration of a run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub robot: RobotParams,
+    pub task: TaskConfig,
+    pub reward: RewardConfig,
+    pub physics: PhysicsConfig,
+    pub learner: LearnerConfig,
+    pub pipeline: PipelineConfig,
+    pub eval: EvalConfig,
+}
+
+/// The physics backend's model of the RR100 (SPEC section 1, the authors' URDF and PyBullet settings).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PhysicsConfig {
+    /// Physics time step (s).
+    pub timestep: f64,
+    /// Sub-steps per physics step (PyBullet's numSubSteps).
+    pub substeps: u32,
+    /// Physics steps per action; steps_per_action * timestep must equal robot.dt.
+    pub steps_per_action: u32,
+    /// Longitudinal position of the front axle from the chassis origin (m).
+    pub front_axle_x: f64,
+    /// Longitudinal position of the rear axle from the chassis origin (m).
+    pub rear_axle_x: f64,
+    /// Lateral distance between left and right wheel centres (m).
+    pub track: f64,
+    /// Height of the wheel centres above the ground (m).
+    pub wheel_centre_height: f64,
+    /// Chassis box: length, width, height (m).
+    pub chassis_size: [f64; 3],
+    /// Mass of the chassis body (kg).
+    pub chassis_mass: f64,
+    /// Diagonal inertia of the chassis (kg m^2).
+    pub chassis_inertia: [f64; 3],
+    /// Mass of each steering knuckle (kg).
+    pub knuckle_mass: f64,
+    /// Mass of each wheel (kg).
+    pub wheel_mass: f64,
+    /// Maximum torque of each steering position servo (N m).
+    pub steer_servo_force: f64,
+    /// Damping of each steering joint.
+    pub steer_damping: f64,
+    /// Maximum torque of each wheel velocity servo (N m).
+    pub wheel_servo_force: f64,
+    /// Lateral friction coefficient of the ground.
+    pub ground_friction: f64,
+    /// Lateral friction coefficient of the wheels (PyBullet multiplies it with the ground's).
+    pub wheel_friction: f64,
+    /// Gravity (m/s^2).
+    pub gravity: f64,
+}
+
+impl Default for PhysicsConfig {
+    fn default() -> Self {
+        Self {
+            timestep: 1.0 / 240.0,
+            substeps: 10,
+            steps_per_action: 6,
+            front_axle_x: 0.30,
+            rear_axle_x: -0.25,
+            track: 0.558,
+            wheel_centre_height: 0.21,
+            chassis_size: [0.90, 0.65, 0.80],
+            chassis_mass: 120.0,
+            chassis_inertia: [2.56, 9.17, 8.18],
+            knuckle_mass: 5.0,
+            wheel_mass: 0.1,
+            steer_servo_force: 10.0,
+            steer_damping: 0.7,
+            wheel_servo_force: 20.0,
+            ground_friction: 3.0,
+            wheel_friction: 0.5,
+            gravity: 9.81,
+        }
+    }
+}
+
+/// Which learning algorithm.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Algo {
+    /// SAC with CrossQ (ManeuverNet).
+    #[serde(rename = "crossq")]
+    CrossQ,
+    /// Plain SAC with target networks (the "standard DRL" baseline).
+    #[serde(rename = "sac")]
+    Sac,
+}
+
+/// HER goal selection strategy. Only SB3's "future" is used by the paper.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HerStrategy {
+    Future,
+}
+
+/// Learning hyperparameters shared by both algorithms (SPEC section 4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    pub algo: Algo,
+    /// Environment steps of a training run.
+    pub total_steps: u64,
+    pub batch_size: usize,
+    /// Discount gamma.
+    pub gamma: f64,
+    pub buffer_size: usize,
+    /// Random actions and no updates before this many env steps (SBX 100, CrossQ paper code 5000).
+    pub learning_starts: u64,
+    /// Gradient steps per env step (UTD ratio).
+    pub utd: u32,
+    /// Target entropy H_target of the temperature loss.
+    pub target_entropy: f64,
+    /// Temperature alpha at the start.
+    pub initial_alpha: f64,
+    /// log_std of the squashed Gaussian is clipped to [log_std_min, log_std_max].
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+    /// Seed of network initialisation, exploration and batch sampling.
+    pub seed: u64,
+    pub crossq: CrossQConfig,
+    pub sac: SacConfig,
+    pub her: HerConfig,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            algo: Algo::CrossQ,
+            total_steps: 600_000,
+            batch_size: 256,
+            gamma: 0.99,
+            buffer_size: 1_000_000,
+            learning_starts: 100,
+            utd: 1,
+            target_entropy: -2.0,
+            initial_alpha: 1.0,
+            log_std_min: -20.0,
+            log_std_max: 2.0,
+            seed: 9527,
+            crossq: CrossQConfig::default(),
+            sac: SacConfig::default(),
+            her: HerConfig::default(),
+        }
+    }
+}
+
+/// CrossQ (SBX 0.20.0 semantics).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CrossQConfig {
+    pub actor_width: usize,
+    pub actor_layers: usize,
+    /// One of 256, 512, 1024, 2048 (the CrossQ paper used 2048).
+    pub critic_width: usize,
+    pub critic_layers: usize,
+    pub n_critics: usize,
+    /// Adam learning rate of actor, critics and temperature.
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub adam_eps: f64,
+    /// beta1 of the temperature's Adam.
+    pub alpha_beta1: f64,
+    /// Actor and temperature update once every policy_delay critic updates.
+    pub policy_delay: u32,
+    pub brn_momentum: f64,
+    pub brn_eps: f64,
+    pub brn_r_max: f64,
+    pub brn_d_max: f64,
+    /// Train-mode calls of each BatchRenorm layer that use plain BatchNorm before renormalisation starts.
+    pub brn_warmup_steps: u64,
+}
+
+impl Default for CrossQConfig {
+    fn default() -> Self {
+        Self {
+            actor_width: 256,
+            actor_layers: 2,
+            critic_width: 1024,
+            critic_layers: 2,
+            n_critics: 2,
+            lr: 1e-3,
+            beta1: 0.5,
+            beta2: 0.999,
+            adam_eps: 1e-8,
+            alpha_beta1: 0.9,
+            policy_delay: 3,
+            brn_momentum: 0.99,
+            brn_eps: 1e-3,
+            brn_r_max: 3.0,
+            brn_d_max: 5.0,
+            brn_warmup_steps: 100_000,
+        }
+    }
+}
+
+/// SAC (SBX defaults).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacConfig {
+    pub actor_width: usize,
+    pub actor_layers: usize,
+    /// One of 256, 512, 1024, 2048.
+    pub critic_width: usize,
+    pub critic_layers: usize,
+    pub n_critics: usize,
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub adam_eps: f64,
+    /// Polyak factor of the target networks, applied after every critic step.
+    pub tau: f64,
+    pub policy_delay: u32,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            actor_width: 256,
+            actor_layers: 2,
+            critic_width: 256,
+            critic_layers: 2,
+            n_critics: 2,
+            lr: 3e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            adam_eps: 1e-8,
+            tau: 0.005,
+            policy_delay: 1,
+        }
+    }
+}
+
+/// Hindsight Experience Replay (SB3 semantics), for the sparse reward.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HerConfig {
+    /// Relabel with HER; requires reward.name = "sparse" (only that reward is a function of the goals alone).
+    pub enabled: bool,
+    /// Virtual goals per real one: a fraction n/(n+1) of each batch is relabelled.
+    pub n_sampled_goal: u32,
+    pub strategy: HerStrategy,
+}
+
+impl Default for HerConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            n_sampled_goal: 4,
+            strategy: HerStrategy::Future,
+        }
+    }
+}
+
+/// How the sim, actor and learner are paced against each other.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TimingMode {
+    /// The sim steps only when the learner has done the updates owed (same seeds, same run).
+    Lockstep,
+    /// The sim runs ahead with slightly stale weights, bounded by the learner's replay-ratio limiter.
+    FreeRunning,
+    /// Paced at 1/robot.dt from the robot's clock.
+    RealTime,
+}
+
+/// The multi-process pipeline.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PipelineConfig {
+    pub timing: TimingMode,
+    /// Envs stepped by one sim process.
+    pub num_envs: usize,
+    /// Env steps between checkpoints.
+    pub checkpoint_interval: u64,
+    /// Training metrics are logged every this many episodes...
+    pub log_interval_episodes: u32,
+    /// ...over a sliding window of this many episodes.
+    pub log_window_episodes: u32,
+    /// Prefix of the iceoryx2 service names; a run's services live under `<service_root>/<run>/`.
+    pub service_root: String,
+    /// Free-running mode: the most env steps the sim may be ahead of the updates owed.
+    pub max_lead_steps: u64,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            timing: TimingMode::Lockstep,
+            num_envs: 1,
+            checkpoint_interval: 50_000,
+            log_interval_episodes: 10,
+            log_window_episodes: 100,
+            service_root: "maneuver".to_string(),
+            max_lead_steps: 1_000,
+        }
+    }
+}
+
+/// The paper's evaluation protocol (SPEC section 5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalConfig {
+    /// The training seed, evaluated as "seen".
+    pub seen_seeds: Vec<u64>,
+    pub unseen_seeds: Vec<u64>,
+    /// Success radii of the test settings (m).
+    pub d_th_values: Vec<f64>,
+    /// Time limit of settings i-iii (steps).
+    pub max_episode_steps: u32,
+    /// Time limit of the continual setting iv (steps).
+    pub continual_max_episode_steps: u32,
+    /// Env steps per setting.
+    pub steps_per_setting: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            seen_seeds: vec![9527],
+            unseen_seeds: vec![10, 52, 1234],
+            d_th_values: vec![0.15, 0.10],
+            max_episode_steps: 300,
+            continual_max_episode_steps: 500,
+            steps_per_setting: 100_000,
+        }
+    }
+}
+
+/// Allowed critic widths.
+pub const CRITIC_WIDTHS: [usize; 4] = [256, 512, 1024, 2048];
+
+impl Config {
+    /// The configuration of an optional TOML file with `--set` overrides applied on top, validated.
+    pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Self, Error> {
+        let mut table = match path {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .map_err(|e| Error::invalid("config file", format!("{}: {e}", p.display())))?;
+                parse_table(&text)?
+            }
+            None => toml::Table::new(),
+        };
+        for o in overrides {
+            apply_override(&mut table, o)?;
+        }
+        from_table(table)
+    }
+
+    /// Parses and validates a TOML document. Missing keys take their defaults.
+    pub fn from_toml_str(text: &str) -> Result<Self, Error> {
+        from_table(parse_table(text)?)
+    }
+
+    /// Applies `section.key=value` overrides with the same checks as a file; on error nothing changes.
+    pub fn apply_overrides(&mut self, overrides: &[String]) -> Result<(), Error> {
+        let mut table =
+            toml::Table::try_from(&*self).map_err(|e| Error::config("(config)", e.to_string()))?;
+        for o in overrides {
+            apply_override(&mut table, o)?;
+        }
+        *self = from_table(table)?;
+        Ok(())
+    }
+
+    /// The resolved configuration as TOML, to be written into the run directory; parsing it gives `self` back.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("every config field is representable in TOML")
+    }
+
+    /// Checks every value against its allowed range, and the cross-section consistency rules.
+    pub fn validate(&self) -> Result<(), Error> {
+        self.validate_robot()?;
+        self.validate_task()?;
+        self.validate_reward()?;
+        self.validate_physics()?;
+        self.validate_learner()?;
+        self.validate_pipeline()?;
+        self.validate_eval()
+    }
+
+    fn validate_robot(&self) -> Result<(), Error> {
+        let r = &self.robot;
+        for (key, v) in [
+            ("robot.l", r.l),
+            ("robot.w", r.w),
+            ("robot.r", r.r),
+            ("robot.max_omega_c", r.max_omega_c),
+            ("robot.max_omega_c_accel", r.max_omega_c_accel),
+            ("robot.max_phi_c_rate", r.max_phi_c_rate),
+            ("robot.dt", r.dt),
+            ("robot.steering_travel", r.steering_travel),
+            ("robot.steering_max_rate", r.steering_max_rate),
+        ] {
+            positive(key, v)?;
+        }
+        in_open(
+            "robot.max_phi_c",
+            r.max_phi_c,
+            0.0,
+            std::f64::consts::FRAC_PI_2,
+        )?;
+        let full_lock = double_ackermann(
+            r,
+            &CentreCommand {
+                omega_c: 1.0,
+                phi_c: r.max_phi_c,
+            },
+        );
+        let inner = full_lock.steer[crate::robot::FL];
+        if inner > r.steering_travel {
+            return Err(Error::config(
+                "robot.max_phi_c",
+                format!(
+                    "{} puts the inner wheel at {inner:.4} rad, beyond robot.steering_travel = {}",
+                    r.max_phi_c, r.steering_travel
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn validate_task(&self) -> Result<(), Error> {
+        let t = &self.task;
+        positive("task.d_th", t.d_th)?;
+        positive("task.goal_half_size", t.goal_half_size)?;
+        positive("task.workspace_half_size", t.workspace_half_size)?;
+        if t.d_th >= t.goal_half_size {
+            return Err(Error::config(
+                "task.d_th",
+                format!(
+                    "{} must be smaller than task.goal_half_size = {}",
+                    t.d_th, t.goal_half_size
+                ),
+            ));
+        }
+        if t.goal_half_size > t.workspace_half_size {
+            return Err(Error::config(
+                "task.goal_half_size",
+                format!(
+                    "{} must be at most task.workspace_half_size = {}",
+                    t.goal_half_size, t.workspace_half_size
+                ),
+            ));
+        }
+        at_least("task.max_episode_steps", t.max_episode_steps as f64, 1.0)
+    }
+
+    fn validate_reward(&self) -> Result<(), Error> {
+        let r = &self.reward;
+        RewardKind::from_name(&r.name).map_err(|e| Error::config("reward.name", e.to_string()))?;
+        for (key, v) in [
+            ("reward.hs_c", r.hs_c),
+            ("reward.es_c", r.es_c),
+            ("reward.cl_c", r.cl_c),
+            ("reward.exp_k", r.exp_k),
+            ("reward.car_scale", r.car_scale),
+            ("reward.fastrlap_stuck_norm", r.fastrlap_stuck_norm),
+        ] {
+            positive(key, v)?;
+        }
+        for (key, v) in [
+            ("reward.exp_lambda_d", r.exp_lambda_d),
+            ("reward.exp_lambda_t", r.exp_lambda_t),
+            ("reward.car_c1", r.car_c1),
+            ("reward.car_c2", r.car_c2),
+            ("reward.fastrlap_success_bonus", r.fastrlap_success_bonus),
+            ("reward.fastrlap_stuck_penalty", r.fastrlap_stuck_penalty),
+        ] {
+            at_least(key, v, 0.0)?;
+        }
+        at_least(
+            "reward.fastrlap_stuck_window",
+            r.fastrlap_stuck_window as f64,
+            1.0,
+        )
+    }
+
+    fn validate_physics(&self) -> Result<(), Error> {
+        let p = &self.physics;
+        positive("physics.timestep", p.timestep)?;
+        at_least("physics.substeps", p.substeps as f64, 1.0)?;
+        at_least("physics.steps_per_action", p.steps_per_action as f64, 1.0)?;
+        let period = p.timestep * p.steps_per_action as f64;
+        if (period - self.robot.dt).abs() > 1e-9 * self.robot.dt {
+            return Err(Error::config(
+                "physics.steps_per_action",
+                format!(
+                    "{} x physics.timestep {} = {period} s must equal robot.dt = {} s",
+                    p.steps_per_action, p.timestep, self.robot.dt
+                ),
+            ));
+        }
+        positive("physics.front_axle_x", p.front_axle_x)?;
+        positive("physics.rear_axle_x (negated)", -p.rear_axle_x)?;
+        for (key, v) in [
+            ("physics.track", p.track),
+            ("physics.wheel_centre_height", p.wheel_centre_height),
+            ("physics.chassis_mass", p.chassis_mass),
+            ("physics.knuckle_mass", p.knuckle_mass),
+            ("physics.wheel_mass", p.wheel_mass),
+            ("physics.steer_servo_force", p.steer_servo_force),
+            ("physics.wheel_servo_force", p.wheel_servo_force),
+            ("physics.ground_friction", p.ground_friction),
+            ("physics.wheel_friction", p.wheel_friction),
+        ] {
+            positive(key, v)?;
+        }
+        for (i, v) in p.chassis_size.iter().enumerate() {
+            positive(&format!("physics.chassis_size[{i}]"), *v)?;
+        }
+        for (i, v) in p.chassis_inertia.iter().enumerate() {
+            positive(&format!("physics.chassis_inertia[{i}]"), *v)?;
+        }
+        at_least("physics.steer_damping", p.steer_damping, 0.0)?;
+        at_least("physics.gravity", p.gravity, 0.0)
+    }
+
+    fn validate_learner(&self) -> Result<(), Error> {
+        let l = &self.learner;
+        at_least("learner.total_steps", l.total_steps as f64, 1.0)?;
+        at_least("learner.batch_size", l.batch_size as f64, 1.0)?;
+        in_half_open("learner.gamma", l.gamma, 0.0, 1.0)?;
+        at_least(
+            "learner.buffer_size",
+            l.buffer_size as f64,
+            l.batch_size as f64,
+        )?;
+        at_least("learner.utd", l.utd as f64, 1.0)?;
+        finite("learner.target_entropy", l.target_entropy)?;
+        positive("learner.initial_alpha", l.initial_alpha)?;
+        finite("learner.log_std_min", l.log_std_min)?;
+        finite("learner.log_std_max", l.log_std_max)?;
+        if l.log_std_min >= l.log_std_max {
+            return Err(Error::config(
+                "learner.log_std_min",
+                format!(
+                    "{} must be below learner.log_std_max = {}",
+                    l.log_std_min, l.log_std_max
+                ),
+            ));
+        }
+        let c = &l.crossq;
+        at_least("learner.crossq.actor_width", c.actor_width as f64, 1.0)?;
+        at_least("learner.crossq.actor_layers", c.actor_layers as f64, 1.0)?;
+        critic_width("learner.crossq.critic_width", c.critic_width)?;
+        at_least("learner.crossq.critic_layers", c.critic_layers as f64, 1.0)?;
+        at_least("learner.crossq.n_critics", c.n_critics as f64, 1.0)?;
+        adam("learner.crossq", c.lr, c.beta1, c.beta2, c.adam_eps)?;
+        in_half_open("learner.crossq.alpha_beta1", c.alpha_beta1, 0.0, 1.0)?;
+        at_least("learner.crossq.policy_delay", c.policy_delay as f64, 1.0)?;
+        in_half_open("learner.crossq.brn_momentum", c.brn_momentum, 0.0, 1.0)?;
+        positive("learner.crossq.brn_eps", c.brn_eps)?;
+        at_least("learner.crossq.brn_r_max", c.brn_r_max, 1.0)?;
+        at_least("learner.crossq.brn_d_max", c.brn_d_max, 0.0)?;
+        let s = &l.sac;
+        at_least("learner.sac.actor_width", s.actor_width as f64, 1.0)?;
+        at_least("learner.sac.actor_layers", s.actor_layers as f64, 1.0)?;
+        critic_width("learner.sac.critic_width", s.critic_width)?;
+        at_least("learner.sac.critic_layers", s.critic_layers as f64, 1.0)?;
+        at_least("learner.sac.n_critics", s.n_critics as f64, 1.0)?;
+        adam("learner.sac", s.lr, s.beta1, s.beta2, s.adam_eps)?;
+        if !(s.tau > 0.0 && s.tau <= 1.0) {
+            return Err(out_of_range("learner.sac.tau", s.tau, "in (0, 1]"));
+        }
+        at_least("learner.sac.policy_delay", s.policy_delay as f64, 1.0)?;
+        let h = &l.her;
+        at_least("learner.her.n_sampled_goal", h.n_sampled_goal as f64, 1.0)?;
+        if h.enabled && self.reward.name != "sparse" {
+            return Err(Error::config(
+                "learner.her.enabled",
+                format!(
+                    "HER needs reward.name = \"sparse\" (the only reward recomputable from the goals), got \"{}\"",
+                    self.reward.name
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn validate_pipeline(&self) -> Result<(), Error> {
+        let p = &self.pipeline;
+        at_least("pipeline.num_envs", p.num_envs as f64, 1.0)?;
+        at_least(
+            "pipeline.checkpoint_interval",
+            p.checkpoint_interval as f64,
+            1.0,
+        )?;
+        at_least(
+            "pipeline.log_interval_episodes",
+            p.log_interval_episodes as f64,
+            1.0,
+        )?;
+        at_least(
+            "pipeline.log_window_episodes",
+            p.log_window_episodes as f64,
+            1.0,
+        )?;
+        at_least("pipeline.max_lead_steps", p.max_lead_steps as f64, 1.0)?;
+        let valid_name = !p.service_root.is_empty()
+            && p.service_root
+                .chars()
+                .all(|ch| ch.is_ascii_alphanumeric() || "_-/".contains(ch));
+        if !valid_name {
+            return Err(Error::config(
+                "pipeline.service_root",
+                format!(
+                    "{:?} must be non-empty ASCII letters, digits, '_', '-' or '/'",
+                    p.service_root
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn validate_eval(&self) -> Result<(), Error> {
+        let e = &self.eval;
+        for (i, d) in e.d_th_values.iter().enumerate() {
+            positive(&format!("eval.d_th_values[{i}]"), *d)?;
+            if *d >= self.task.goal_half_size {
+                return Err(out_of_range(
+                    &format!("eval.d_th_values[{i}]"),
+                    *d,
+                    "below task.goal_half_size",
+                ));
+            }
+        }
+        at_least("eval.max_episode_steps", e.max_episode_steps as f64, 1.0)?;
+        at_least(
+            "eval.continual_max_episode_steps",
+            e.continual_max_episode_steps as f64,
+            1.0,
+        )?;
+        at_least("eval.steps_per_setting", e.steps_per_setting as f64, 1.0)
+    }
+}
+
+fn out_of_range(key: &str, value: impl std::fmt::Display, allowed: &str) -> Error {
+    Error::config(key, format!("{value} is out of range: must be {allowed}"))
+}
+
+fn finite(key: &str, v: f64) -> Result<(), Error> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, "finite"))
+    }
+}
+
+fn positive(key: &str, v: f64) -> Result<(), Error> {
+    if v > 0.0 && v.is_finite() {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, "finite and > 0"))
+    }
+}
+
+fn at_least(key: &str, v: f64, lo: f64) -> Result<(), Error> {
+    if v >= lo && v.is_finite() {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, &format!("finite and >= {lo}")))
+    }
+}
+
+fn in_open(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), Error> {
+    if v > lo && v < hi {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, &format!("in ({lo}, {hi})")))
+    }
+}
+
+fn in_half_open(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), Error> {
+    if v >= lo && v < hi {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, &format!("in [{lo}, {hi})")))
+    }
+}
+
+fn critic_width(key: &str, w: usize) -> Result<(), Error> {
+    if CRITIC_WIDTHS.contains(&w) {
+        Ok(())
+    } else {
+        Err(out_of_range(key, w, "one of 256, 512, 1024, 2048"))
+    }
+}
+
+fn adam(section: &str, lr: f64, beta1: f64, beta2: f64, eps: f64) -> Result<(), Error> {
+    positive(&format!("{section}.lr"), lr)?;
+    in_half_open(&format!("{section}.beta1"), beta1, 0.0, 1.0)?;
+    in_half_open(&format!("{section}.beta2"), beta2, 0.0, 1.0)?;
+    positive(&format!("{section}.adam_eps"), eps)
+}
+
+fn parse_table(text: &str) -> Result<toml::Table, Error> {
+    toml::from_str::<toml::Table>(text).map_err(|e| Error::config("(toml syntax)", e.to_string()))
+}
+
+/// Deserialises with the key path of any unknown key or wrong type, then validates.
+fn from_table(table: toml::Table) -> Result<Config, Error> {
+    let config: Config =
+        serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
+            let key = e.path().to_string();
+            Error::config(key, e.into_inner().to_string())
+        })?;
+    config.validate()?;
+    Ok(config)
+}
+
+/// Sets `section.key=value` in a raw table. The value is read as a TOML value (number, bool, string in quotes,
+/// array...); anything that does not parse as one is taken as a bare string, so `--set reward.name=hs` works.
+fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), Error> {
+    let (path, raw) = assignment.split_once('=').ok_or_else(|| {
+        Error::invalid(
+            "override",
+            format!("{assignment:?} is not of the form section.key=value"),
+        )
+    })?;
+    let path = path.trim();
+    let raw = raw.trim();
+    let keys: Vec<&str> = path.split('.').collect();
+    if keys.len() < 2 || keys.iter().any(|k| k.is_empty()) {
+        return Err(Error::invalid(
+            "override",
+            format!("{path:?} is not a key path of the form section.key"),
+        ));
+    }
+    let value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").expect("the document defines v"),
+        Err(_) => toml::Value::String(raw.to_string()),
+    };
+    let mut node = table;
+    for (depth, key) in keys[..keys.len() - 1].iter().enumerate() {
+        let entry = node
+            .entry(key.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        node = entry.as_table_mut().ok_or_else(|| {
+            Error::config(
+                keys[..=depth].join("."),
+                "is a value, not a section: cannot set a key inside it",
+            )
+        })?;
+    }
+    node.insert(keys[keys.len() - 1].to_string(), value);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err(text: &str) -> String {
+        Config::from_toml_str(text).unwrap_err().to_string()
+    }
+
+    fn err_set(sets: &[&str]) -> String {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        Config::load(None, &sets).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn defaults_are_valid_and_match_spec() {
+        let c = Config::default();
+        c.validate().unwrap();
+        assert_eq!(c.task.d_th, 0.15);
+        assert_eq!(c.learner.crossq.critic_width, 1024);
+        assert_eq!(c.learner.crossq.policy_delay, 3);
+        assert_eq!(c.physics.steps_per_action, 6);
+        assert_eq!(Config::from_toml_str("").unwrap(), c);
+    }
+
+    #[test]
+    fn to_toml_round_trips() {
+        let mut c = Config::default();
+        c.task.d_th = 0.1;
+        c.learner.algo = Algo::Sac;
+        c.pipeline.timing = TimingMode::FreeRunning;
+        let text = c.to_toml();
+        assert!(
+            text.contains("[learner.crossq]") && text.contains("timing = \"free-running\""),
+            "{text}"
+        );
+        assert_eq!(Config::from_toml_str(&text).unwrap(), c);
+    }
+
+    #[test]
+    fn partial_file_keeps_other_defaults() {
+        let c = Config::from_toml_str(
+            "[task]\nd_th = 0.1\nmode = \"continual\"\n[learner.crossq]\ncritic_width = 2048\n",
+        )
+        .unwrap();
+        assert_eq!(c.task.d_th, 0.1);
+        assert_eq!(c.task.mode, crate::task::EpisodeMode::Continual);
+        assert_eq!(c.task.max_episode_steps, 800);
+        assert_eq!(c.learner.crossq.critic_width, 2048);
+        // An integer where a float is expected is accepted.
+        assert_eq!(
+            Config::from_toml_str("[task]\nworkspace_half_size = 3\n")
+                .unwrap()
+                .task
+                .workspace_half_size,
+            3.0
+        );
+    }
+
+    #[test]
+    fn unknown_key_is_an_error_naming_it() {
+        let e = err("[task]\nd_threshold = 0.1\n");
+        assert!(e.contains("task") && e.contains("d_threshold"), "{e}");
+        let e = err("[tsak]\nd_th = 0.1\n");
+        assert!(e.contains("tsak"), "{e}");
+        let e = err("[learner.crossq]\nwidth = 3\n");
+        assert!(e.contains("learner.crossq") && e.contains("width"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_an_error_naming_the_key() {
+        let e = err("[task]\nd_th = \"small\"\n");
+        assert!(e.contains("task.d_th"), "{e}");
+        let e = err("[learner]\nbatch_size = 2.5\n");
+        assert!(e.contains("learner.batch_size"), "{e}");
+        let e = err("[task]\nmode = \"sometimes\"\n");
+        assert!(e.contains("task.mode") && e.contains("continual"), "{e}");
+        let e = err("task = 3\n");
+        assert!(e.contains("task"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_is_an_error_naming_key_and_range() {
+        let e = err("[task]\nd_th = 0.0\n");
+        assert!(e.contains("task.d_th") && e.contains("> 0"), "{e}");
+        let e = err("[task]\nd_th = -0.1\n");
+        assert!(e.contains("task.d_th"), "{e}");
+        let e = err("[task]\nd_th = nan\n");
+        assert!(e.contains("task.d_th"), "{e}");
+        let e = err("[learner.crossq]\ncritic_width = 768\n");
+        assert!(
+            e.contains("learner.crossq.critic_width") && e.contains("256, 512, 1024, 2048"),
+            "{e}"
+        );
+        let e = err("[learner]\ngamma = 1.0\n");
+        assert!(e.contains("learner.gamma") && e.contains("[0, 1)"), "{e}");
+        let e = err("[physics]\nsteps_per_action = 5\n");
+        assert!(
+            e.contains("physics.steps_per_action") && e.contains("robot.dt"),
+            "{e}"
+        );
+        let e = err("[robot]\nmax_phi_c = 0.5\n");
+        assert!(
+            e.contains("robot.max_phi_c") && e.contains("steering_travel"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn unknown_reward_name_lists_the_valid_names() {
+        let e = err("[reward]\nname = \"hourglass\"\n");
+        assert!(
+            e.contains("reward.name")
+                && e.contains("hs, es, ch, cl, euclid, exp, car, fastrlap, sparse"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn her_needs_the_sparse_reward() {
+        let e = err("[learner.her]\nenabled = true\n");
+        assert!(e.contains("learner.her.enabled"), "{e}");
+        Config::from_toml_str("[reward]\nname = \"sparse\"\n[learner.her]\nenabled = true\n")
+            .unwrap();
+    }
+
+    #[test]
+    fn overrides_apply_with_the_same_checks() {
+        let sets = [
+            "task.d_th=0.1",
+            "reward.name=es",
+            "learner.crossq.critic_width=2048",
+            "pipeline.timing=real-time",
+        ]
+        .map(String::from);
+        let c = Config::load(None, &sets).unwrap();
+        assert_eq!(c.task.d_th, 0.1);
+        assert_eq!(c.reward.name, "es");
+        assert_eq!(c.learner.crossq.critic_width, 2048);
+        assert_eq!(c.pipeline.timing, TimingMode::RealTime);
+        let e = err_set(&["task.d_th=0"]);
+        assert!(e.contains("task.d_th"), "{e}");
+        let e = err_set(&["task.dth=0.2"]);
+        assert!(e.contains("dth"), "{e}");
+        let e = err_set(&["task.d_th=abc"]);
+        assert!(e.contains("task.d_th"), "{e}");
+        let e = err_set(&["task.d_th"]);
+        assert!(e.contains("section.key=value"), "{e}");
+        let e = err_set(&["d_th=0.1"]);
+        assert!(e.contains("d_th"), "{e}");
+        let e = err_set(&["task.d_th.x=1"]);
+        assert!(e.contains("task.d_th"), "{e}");
+        let mut c = Config::default();
+        assert!(c.apply_overrides(&["learner.gamma=2".to_string()]).is_err());
+        assert_eq!(c, Config::default(), "a failed override changes nothing");
+        c.apply_overrides(&["eval.unseen_seeds=[10, 52]".to_string()])
+            .unwrap();
+        assert_eq!(c.eval.unseen_seeds, vec![10, 52]);
+    }
+
+    #[test]
+    fn load_reads_a_file_then_overrides() {
+        let dir =
+            std::env::temp_dir().join(format!("maneuvernet-config-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.toml");
+        std::fs::write(&path, "[task]\nd_th = 0.1\nmax_episode_steps = 300\n").unwrap();
+        let c = Config::load(Some(&path), &["task.d_th=0.12".to_string()]).unwrap();
+        assert_eq!((c.task.d_th, c.task.max_episode_steps), (0.12, 300));
+        let missing = Config::load(Some(&dir.join("none.toml")), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(missing.contains("none.toml"), "{missing}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,470 @@
+//! The goal-reaching environment: a [`Plant`] wrapped with the action pipeline, the task and a reward.
+//!
+//! `Env` is what the learner's in-process loop (with the kinematic plant) and `sim-proc` (with physics) step. Its
+//! contract:
+//!
+//! - [`Env::reset`] starts the next episode and returns its first observation. In reset mode the plant and the
+//!   action pipeline are reset; in continual mode the robot keeps moving and only the episode frame is re-anchored
+//!   to the robot's current pose (see [`crate::task`]) before the new goal is drawn.
+//! - [`Env::step`] applies one action. A non-finite action is an error and changes nothing; the caller may then
+//!   apply a zero action, which [`Env::step_or_zero`] does for it. A non-finite plant state is an error too: the
+//!   episode is then poisoned and the caller must reset.
+//! - Success (d < d_th) terminates. The time limit, leaving the workspace and FastRLap's stuck rule truncate.
+//!   After either, `step` refuses until `reset` is called.
+
+use crate::config::Config;
+use crate::error::Error;
+use crate::rewards::{Reward, RewardInput};
+use crate::robot::{
+    ActionPipeline, CentreCommand, Plant, RobotParams, RobotState, double_ackermann,
+};
+use crate::task::{
+    EpisodeMode, GoalSampler, OBS_DIM, Pose2, TaskConfig, goal_in_robot_frame, is_success,
+    observation, outside_workspace,
+};
+
+/// The action applied in place of a rejected one: zero speed and zero steering targets, still rate limited,
+/// so the robot slows down smoothly.
+pub const ZERO_ACTION: [f32; 2] = [0.0, 0.0];
+
+/// Facts about the current episode that the metrics need.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EpisodeInfo {
+    /// The episode frame's origin in the plant's world frame (the robot's pose when the goal was drawn).
+    /// In the episode frame the start pose is always (0, 0, 0).
+    pub start_pose: Pose2,
+    /// The goal in the episode frame.
+    pub goal: [f64; 2],
+    /// Straight-line distance from the start position to the goal (m).
+    pub straight_distance: f64,
+    /// Length of the path the centre drove so far, forward and reverse (m).
+    pub path_length: f64,
+    /// Steps taken in this episode.
+    pub steps: u32,
+}
+
+/// The result of one step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepOutcome {
+    pub obs: [f32; OBS_DIM],
+    pub reward: f32,
+    /// Success: the episode ended in a terminal state (no bootstrapping).
+    pub terminated: bool,
+    /// Time limit, workspace exit or stuck: the episode was cut (bootstrapping).
+    pub truncated: bool,
+    pub success: bool,
+    /// Distance from the robot centre to the goal after the step (m).
+    pub distance: f64,
+    /// The centre command actually applied.
+    pub command: CentreCommand,
+    pub episode: EpisodeInfo,
+}
+
+/// A goal-reaching env on any plant.
+pub struct Env<P: Plant> {
+    plant: P,
+    task: TaskConfig,
+    pipeline: ActionPipeline,
+    goals: GoalSampler,
+    reward: Reward,
+    /// The episode frame in the plant's world frame.
+    anchor: Pose2,
+    /// Position of the centre in the episode frame after the last step or reset.
+    position: [f64; 2],
+    episode: EpisodeInfo,
+    plant_was_reset: bool,
+    episode_over: bool,
+}
+
+impl<P: Plant> Env<P> {
+    /// An env with the robot, task and reward sections of `config`, drawing goals from `seed`.
+    /// Call [`Env::reset`] before the first step.
+    pub fn new(plant: P, config: &Config, seed: u64) -> Result<Self, Error> {
+        config.validate()?;
+        Self::from_parts(
+            plant,
+            config.robot,
+            config.task.clone(),
+            Reward::new(&config.reward)?,
+            seed,
+        )
+    }
+
+    fn from_parts(
+        plant: P,
+        robot: RobotParams,
+        task: TaskConfig,
+        reward: Reward,
+        seed: u64,
+    ) -> Result<Self, Error> {
+        let goals = GoalSampler::new(seed, task.goal_half_size, task.d_th)?;
+        Ok(Self {
+            plant,
+            task,
+            pipeline: ActionPipeline::new(robot),
+            goals,
+            reward,
+            anchor: Pose2::default(),
+            position: [0.0; 2],
+            episode: EpisodeInfo::default(),
+            plant_was_reset: false,
+            episode_over: true,
+        })
+    }
+
+    /// Starts the next episode with a freshly drawn goal and returns its first observation.
+    pub fn reset(&mut self) -> [f32; OBS_DIM] {
+        self.begin_episode();
+        let goal = self.goals.next_goal();
+        self.set_goal_unchecked(goal)
+    }
+
+    /// Starts the next episode with a given goal (episode frame, i.e. relative to the robot's pose now), e.g. a
+    /// goal sent by an operator. A goal outside the workspace or not finite is an error, and nothing changes.
+    pub fn reset_with_goal(&mut self, goal: [f64; 2]) -> Result<[f32; OBS_DIM], Error> {
+        if !(goal[0].is_finite() && goal[1].is_finite())
+            || outside_workspace(goal, self.task.workspace_half_size)
+        {
+            return Err(Error::invalid(
+                "goal",
+                format!(
+                    "({}, {}) is not inside the workspace [-{h}, {h}]^2 (task.workspace_half_size)",
+                    goal[0],
+                    goal[1],
+                    h = self.task.workspace_half_size
+                ),
+            ));
+        }
+        self.begin_episode();
+        Ok(self.set_goal_unchecked(goal))
+    }
+
+    fn begin_episode(&mut self) {
+        let continual = self.task.mode == EpisodeMode::Continual && self.plant_was_reset;
+        // A continual run whose plant diverged starts over from rest rather than anchoring at NaN.
+        if !continual || !pose_is_finite(&self.plant.state()) {
+            self.plant.reset();
+            self.pipeline.reset();
+            self.plant_was_reset = true;
+        }
+        self.anchor = Pose2::of(&self.plant.state());
+        self.position = [0.0; 2];
+        self.reward.reset();
+        self.episode_over = false;
+    }
+
+    fn set_goal_unchecked(&mut self, goal: [f64; 2]) -> [f32; OBS_DIM] {
+        self.episode = EpisodeInfo {
+            start_pose: self.anchor,
+            goal,
+            straight_distance: goal[0].hypot(goal[1]),
+            path_length: 0.0,
+            steps: 0,
+        };
+        let local = self.local_state();
+        self.position = [local.x, local.y];
+        // After a reset the state is the plant's rest state re-expressed in its own frame: finite.
+        observation(&local, goal).expect("a freshly anchored state is finite")
+    }
+
+    fn local_state(&self) -> RobotState {
+        self.anchor.state_to_local(&self.plant.state())
+    }
+
+    /// Applies one action and advances the plant by one control period.
+    pub fn step(&mut self, action: [f32; 2]) -> Result<StepOutcome, Error> {
+        if self.episode_over {
+            return Err(Error::invalid(
+                "step",
+                "the episode is over (or never started): call reset() first",
+            ));
+        }
+        let command = self.pipeline.apply(action)?;
+        let targets = double_ackermann(self.pipeline.params(), &command);
+        self.plant.step(&command, &targets);
+        let state = self.local_state();
+        let obs =
+            observation(&state, self.episode.goal).inspect_err(|_| self.episode_over = true)?;
+
+        let position = [state.x, state.y];
+        self.episode.path_length +=
+            (position[0] - self.position[0]).hypot(position[1] - self.position[1]);
+        self.episode.steps += 1;
+        self.position = position;
+
+        let [dx, dy] = goal_in_robot_frame(&state, self.episode.goal);
+        let distance = dx.hypot(dy);
+        let success = is_success(distance, self.task.d_th);
+        let judged = self.reward.evaluate(&RewardInput {
+            dx,
+            dy,
+            d_th: self.task.d_th,
+            position,
+            velocity: [state.vx, state.vy],
+            goal: self.episode.goal,
+            success,
+        });
+        let terminated = success;
+        let truncated = !terminated
+            && (self.episode.steps >= self.task.max_episode_steps
+                || outside_workspace(position, self.task.workspace_half_size)
+                || judged.stuck);
+        self.episode_over = terminated || truncated;
+        Ok(StepOutcome {
+            obs,
+            reward: judged.reward as f32,
+            terminated,
+            truncated,
+            success,
+            distance,
+            command,
+            episode: self.episode,
+        })
+    }
+
+    /// Like [`Env::step`], but a non-finite action is replaced by [`ZERO_ACTION`]; the rejection is returned
+    /// beside the outcome so the caller can report it.
+    pub fn step_or_zero(
+        &mut self,
+        action: [f32; 2],
+    ) -> Result<(StepOutcome, Option<Error>), Error> {
+        match self.step(action) {
+            Err(rejected @ Error::NonFiniteAction { .. }) => {
+                Ok((self.step(ZERO_ACTION)?, Some(rejected)))
+            }
+            other => other.map(|o| (o, None)),
+        }
+    }
+
+    /// The current episode's facts.
+    pub fn episode(&self) -> &EpisodeInfo {
+        &self.episode
+    }
+
+    /// Whether the last step ended the episode (or no episode was started).
+    pub fn episode_over(&self) -> bool {
+        self.episode_over
+    }
+
+    pub fn task(&self) -> &TaskConfig {
+        &self.task
+    }
+
+    pub fn plant(&self) -> &P {
+        &self.plant
+    }
+
+    pub fn plant_mut(&mut self) -> &mut P {
+        &mut self.plant
+    }
+}
+
+fn pose_is_finite(s: &RobotState) -> bool {
+    s.x.is_finite() && s.y.is_finite() && s.yaw.is_finite()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::KinematicPlant;
+
+    fn config_with(f: impl FnOnce(&mut Config)) -> Config {
+        let mut c = Config::default();
+        f(&mut c);
+        c
+    }
+
+    fn env(config: &Config, seed: u64) -> Env<KinematicPlant> {
+        Env::new(KinematicPlant::new(config.robot), config, seed).unwrap()
+    }
+
+    #[test]
+    fn reset_observation_has_the_robot_at_the_origin_and_the_first_goal() {
+        let c = Config::default();
+        let mut e = env(&c, 9527);
+        let obs = e.reset();
+        let mut g = GoalSampler::new(9527, 2.0, 0.15).unwrap();
+        let goal = g.next_goal();
+        assert_eq!(&obs[..2], &[0.0, 0.0]);
+        assert_eq!(obs[2..4], [goal[0] as f32, goal[1] as f32]);
+        assert!(obs[4..].iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn driving_straight_reaches_a_goal_ahead_and_terminates() {
+        let c = config_with(|c| c.task.max_episode_steps = 1000);
+        let mut e = env(&c, 1);
+        e.reset_with_goal([1.0, 0.0]).unwrap();
+        let mut last = None;
+        for _ in 0..200 {
+            let o = e.step([1.0, 0.0]).unwrap();
+            last = Some(o);
+            if o.terminated || o.truncated {
+                break;
+            }
+        }
+        let o = last.unwrap();
+        assert!(o.terminated && o.success && !o.truncated);
+        assert!(o.distance < 0.15);
+        // Path length driven equals the x advance on a straight line.
+        assert!((o.episode.path_length - o.obs[0] as f64).abs() < 1e-5);
+        assert!((o.episode.straight_distance - 1.0).abs() < 1e-12);
+        assert!(
+            e.step([1.0, 0.0]).is_err(),
+            "stepping a finished episode is refused"
+        );
+    }
+
+    #[test]
+    fn time_limit_truncates() {
+        let c = config_with(|c| c.task.max_episode_steps = 5);
+        let mut e = env(&c, 3);
+        e.reset();
+        for k in 1..=5 {
+            let o = e.step([0.0, 0.0]).unwrap();
+            assert_eq!(o.truncated, k == 5);
+            assert!(!o.terminated);
+        }
+    }
+
+    #[test]
+    fn leaving_the_workspace_truncates() {
+        let c = config_with(|c| {
+            c.task.workspace_half_size = 2.5;
+            c.task.max_episode_steps = 10_000;
+        });
+        let mut e = env(&c, 3);
+        e.reset_with_goal([-2.0, 0.0]).unwrap();
+        let mut steps = 0;
+        loop {
+            steps += 1;
+            let o = e.step([1.0, 0.0]).unwrap();
+            if o.truncated {
+                assert!(o.obs[0] > 2.5);
+                break;
+            }
+            assert!(!o.terminated);
+        }
+        // 2.5 m at 0.66 m/s after a 0.5 s ramp: about 4.05 s = 162 steps.
+        assert!((155..170).contains(&steps), "{steps}");
+    }
+
+    #[test]
+    fn non_finite_action_is_an_error_and_step_or_zero_applies_zero() {
+        let c = Config::default();
+        let mut e = env(&c, 3);
+        e.reset();
+        for _ in 0..10 {
+            e.step([1.0, 0.5]).unwrap();
+        }
+        let before = e.plant().state();
+        let err = e.step([f32::NAN, 0.0]).unwrap_err();
+        assert!(matches!(err, Error::NonFiniteAction { .. }));
+        assert_eq!(
+            e.plant().state(),
+            before,
+            "a rejected action does not move the robot"
+        );
+        let (o, rejected) = e.step_or_zero([0.0, f32::INFINITY]).unwrap();
+        assert!(rejected.unwrap().to_string().contains("a1"));
+        // Zero action: the rate limiter lowers the command by one step from its previous value.
+        assert!(o.command.omega_c < 10.0 * 2.0 * std::f64::consts::PI / 40.0);
+        assert!(o.obs.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn goal_outside_workspace_is_an_error() {
+        let c = Config::default();
+        let mut e = env(&c, 3);
+        let err = e.reset_with_goal([4.5, 0.0]).unwrap_err().to_string();
+        assert!(err.contains("4.5") && err.contains("workspace"), "{err}");
+        assert!(e.reset_with_goal([0.0, f64::NAN]).is_err());
+    }
+
+    #[test]
+    fn continual_mode_reanchors_the_frame_to_the_robot() {
+        let c = config_with(|c| c.task.mode = EpisodeMode::Continual);
+        let mut e = env(&c, 52);
+        e.reset();
+        for _ in 0..60 {
+            if e.step([1.0, 1.0]).unwrap().truncated {
+                break;
+            }
+        }
+        let world = e.plant().state();
+        assert!(
+            world.yaw.abs() > 0.1 && world.x.abs() > 0.1,
+            "the robot moved and turned"
+        );
+        let obs = e.reset();
+        // The robot is at the origin of the new episode frame, heading 0, still moving forward.
+        assert_eq!(&obs[..2], &[0.0, 0.0]);
+        assert_eq!(obs[12], 0.0);
+        assert!(
+            obs[10] > 0.0 && obs[11].abs() < 1e-6,
+            "velocity along the new x axis: {obs:?}"
+        );
+        assert_eq!(
+            e.plant().state(),
+            world,
+            "continual mode does not reset the plant"
+        );
+        assert_eq!(e.episode().start_pose, Pose2::of(&world));
+        // The next goal is drawn in that frame: one step later the robot has moved about forward.
+        let o = e.step([1.0, 1.0]).unwrap();
+        assert!(o.obs[0] > 0.0 && o.obs[1] >= 0.0);
+    }
+
+    #[test]
+    fn reset_mode_puts_the_robot_back_at_rest() {
+        let c = Config::default();
+        let mut e = env(&c, 52);
+        e.reset();
+        for _ in 0..30 {
+            e.step([1.0, 1.0]).unwrap();
+        }
+        e.reset();
+        assert_eq!(e.plant().state(), RobotState::default());
+        let o = e.step([1.0, 0.0]).unwrap();
+        assert!(
+            (o.command.omega_c - 2.0 * std::f64::consts::PI / 40.0).abs() < 1e-12,
+            "pipeline reset too"
+        );
+    }
+
+    #[test]
+    fn fastrlap_stuck_truncates_a_robot_that_stays_put() {
+        let c = config_with(|c| c.reward.name = "fastrlap".into());
+        let mut e = env(&c, 7);
+        e.reset_with_goal([2.0, 0.0]).unwrap();
+        for k in 1..=101 {
+            let o = e.step([0.0, 0.0]).unwrap();
+            if k <= 100 {
+                assert!(!o.truncated, "step {k}");
+            } else {
+                assert!(o.truncated && o.reward <= -100.0 + 1e-6);
+            }
+        }
+    }
+
+    #[test]
+    fn same_seed_gives_the_same_episodes() {
+        let c = Config::default();
+        let run = || {
+            let mut e = env(&c, 10);
+            let mut out = Vec::new();
+            for _ in 0..3 {
+                out.push(e.reset());
+                for _ in 0..50 {
+                    let o = e.step([0.7, -0.4]).unwrap();
+                    out.push(o.obs);
+                    if o.terminated || o.truncated {
+                        break;
+                    }
+                }
+            }
+            out
+        };
+        assert_eq!(run(), run());
+    }
+}
