@@ -1,0 +1,783 @@
+//! The in-process training loop: one env, one agent, one replay buffer, stepped serially like SBX's
+//! `learn()`. It exists for tests and quick experiments on the kinematic env (`Env<KinematicPlant>`); the
+//! multi-process pipeline follows the same order of operations, so a behaviour seen here carries over.
+//!
+//! Each step, in SB3's order: act (uniform random actions while fewer than `learning_starts` steps were
+//! taken, then the agent's stochastic policy), step the env, store the transition (the next observation of a
+//! finished episode is its terminal observation, not the next episode's first), reset when the episode ended,
+//! then, once more than `learning_starts` steps were taken, `utd` gradient steps on sampled batches. With HER
+//! updates wait for the first finished episode (SB3 raises instead; HER samples only finished episodes).
+//!
+//! Episodes are logged (return, success, length, final distance) and summarised over a sliding window.
+//! [`TrainLoop::save_checkpoint`] writes, between episodes, everything the loop needs to continue bit for bit:
+//! the agent's state, the replay buffer (optional), the RNG streams, counters, the log window and the current
+//! goal; [`TrainLoop::resume`] rebuilds the env's goal sequence by replaying its resets (the env's generator is
+//! private to it, and a reset costs microseconds).
+
+use std::collections::VecDeque;
+use std::path::Path;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use shared::config::Config;
+use shared::env::Env;
+use shared::robot::Plant;
+use shared::task::{EpisodeMode, OBS_DIM, unit_interval};
+
+use crate::agent::{Agent, AgentError, BatchRef, UpdateStats};
+use crate::checkpoint::{self, Checkpoint, CheckpointError};
+use crate::her::{HerConfig, HerSampler};
+use crate::replay::{ACTION_DIM, Batch, ReplayBuffer, ReplayError, Transition};
+
+/// RNG streams of the loop, all keyed by the learner seed: distinct streams, so adding draws to one never
+/// shifts another.
+const ACTION_STREAM: u64 = 1;
+const SAMPLE_STREAM: u64 = 2;
+const GOAL_STREAM: u64 = 3;
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Agent(#[from] AgentError),
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+    #[error("env: {0}")]
+    Env(#[from] shared::error::Error),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("{0}")]
+    State(String),
+}
+
+/// Where the goal of each episode comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum GoalSource {
+    /// The env's own sampler (SPEC §2: uniform in the goal square, seeded by the env seed).
+    Env,
+    /// Uniform in the box `x in [x_min, x_max]`, `y in [y_min, y_max]` of the robot's frame at reset, drawn
+    /// from the loop's goal stream: an easier curriculum for tests.
+    Box { x: [f64; 2], y: [f64; 2] },
+}
+
+/// One finished episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeRecord {
+    /// Index of the episode, from 0.
+    pub episode: u64,
+    /// Env steps of the run when it ended.
+    pub end_step: u64,
+    pub length: u32,
+    pub episode_return: f64,
+    pub success: bool,
+    pub final_distance: f64,
+}
+
+/// Sliding-window figures over the last episodes.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct WindowSummary {
+    pub episodes: usize,
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+}
+
+/// The loop's settings, resolved from the run config.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoopSettings {
+    pub learning_starts: u64,
+    pub utd: u32,
+    pub batch_size: usize,
+    pub buffer_size: usize,
+    pub seed: u64,
+    pub her: Option<HerConfig>,
+    pub log_interval_episodes: u32,
+    pub log_window_episodes: u32,
+}
+
+impl LoopSettings {
+    pub fn from_config(config: &Config) -> Self {
+        let l = &config.learner;
+        Self {
+            learning_starts: l.learning_starts,
+            utd: l.utd,
+            batch_size: l.batch_size,
+            buffer_size: l.buffer_size,
+            seed: l.seed,
+            her: l.her.enabled.then(|| HerConfig {
+                n_sampled_goal: l.her.n_sampled_goal as usize,
+                d_th: config.task.d_th,
+            }),
+            log_interval_episodes: config.pipeline.log_interval_episodes,
+            log_window_episodes: config.pipeline.log_window_episodes,
+        }
+    }
+}
+
+/// What one env step did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepReport {
+    pub episode_finished: Option<EpisodeRecord>,
+    /// Stats of the last gradient step made during this env step.
+    pub update: Option<UpdateStats>,
+}
+
+pub struct TrainLoop<P: Plant, A: Agent> {
+    env: Env<P>,
+    agent: A,
+    replay: ReplayBuffer,
+    her: Option<HerSampler>,
+    batch: Batch,
+    settings: LoopSettings,
+    goal_source: GoalSource,
+    action_rng: ChaCha8Rng,
+    sample_rng: ChaCha8Rng,
+    goal_rng: ChaCha8Rng,
+    obs: [f32; OBS_DIM],
+    goal: [f64; 2],
+    steps: u64,
+    episodes: u64,
+    episode_return: f64,
+    episode_length: u32,
+    window: VecDeque<EpisodeRecord>,
+    /// Print a window summary to stderr every `log_interval_episodes` episodes.
+    pub verbose: bool,
+}
+
+fn stream(seed: u64, stream: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream);
+    rng
+}
+
+impl<P: Plant, A: Agent> TrainLoop<P, A> {
+    /// A loop over `env` (fresh: not yet reset) training `agent`, and starts the first episode.
+    pub fn new(
+        env: Env<P>,
+        agent: A,
+        settings: LoopSettings,
+        goal_source: GoalSource,
+    ) -> Result<Self, TrainError> {
+        if settings.batch_size == 0 {
+            return Err(ReplayError::EmptyBatch(0).into());
+        }
+        if let GoalSource::Box { x, y } = goal_source
+            && !(x[0] <= x[1] && y[0] <= y[1] && x.iter().chain(&y).all(|v| v.is_finite()))
+        {
+            return Err(TrainError::State(format!(
+                "goal box x {x:?}, y {y:?} must be finite with min <= max"
+            )));
+        }
+        let her = settings.her.map(HerSampler::new).transpose()?;
+        let mut this = Self {
+            env,
+            agent,
+            replay: ReplayBuffer::new(settings.buffer_size)?,
+            her,
+            batch: Batch::new(settings.batch_size),
+            goal_source,
+            action_rng: stream(settings.seed, ACTION_STREAM),
+            sample_rng: stream(settings.seed, SAMPLE_STREAM),
+            goal_rng: stream(settings.seed, GOAL_STREAM),
+            settings,
+            obs: [0.0; OBS_DIM],
+            goal: [0.0; 2],
+            steps: 0,
+            episodes: 0,
+            episode_return: 0.0,
+            episode_length: 0,
+            window: VecDeque::new(),
+            verbose: false,
+        };
+        this.start_episode()?;
+        Ok(this)
+    }
+
+    fn start_episode(&mut self) -> Result<(), TrainError> {
+        self.obs = match self.goal_source {
+            GoalSource::Env => self.env.reset(),
+            GoalSource::Box { x, y } => {
+                let gx =
+                    x[0] + (x[1] - x[0]) * unit_interval(rand::Rng::next_u64(&mut self.goal_rng));
+                let gy =
+                    y[0] + (y[1] - y[0]) * unit_interval(rand::Rng::next_u64(&mut self.goal_rng));
+                self.env.reset_with_goal([gx, gy])?
+            }
+        };
+        self.goal = self.env.episode().goal;
+        self.episode_return = 0.0;
+        self.episode_length = 0;
+        Ok(())
+    }
+
+    pub fn agent(&self) -> &A {
+        &self.agent
+    }
+
+    pub fn agent_mut(&mut self) -> &mut A {
+        &mut self.agent
+    }
+
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.replay
+    }
+
+    pub fn env_mut(&mut self) -> &mut Env<P> {
+        &mut self.env
+    }
+
+    /// Env steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Episodes finished.
+    pub fn episodes(&self) -> u64 {
+        self.episodes
+    }
+
+    /// True between episodes (the current one has not taken a step yet): where checkpoints can be taken.
+    pub fn at_episode_start(&self) -> bool {
+        self.episode_length == 0
+    }
+
+    /// The last `log_window_episodes` finished episodes, oldest first.
+    pub fn window(&self) -> impl Iterator<Item = &EpisodeRecord> {
+        self.window.iter()
+    }
+
+    pub fn summary(&self) -> WindowSummary {
+        summarise(self.window.iter())
+    }
+
+    /// One env step, then the updates owed.
+    pub fn step(&mut self) -> Result<StepReport, TrainError> {
+        let mut action = [0.0f32; ACTION_DIM];
+        if self.steps < self.settings.learning_starts {
+            for a in &mut action {
+                *a = (2.0 * unit_interval(rand::Rng::next_u64(&mut self.action_rng)) - 1.0) as f32;
+            }
+        } else {
+            self.agent
+                .act(&self.obs, &mut action, false, &mut self.action_rng)?;
+        }
+        let outcome = self.env.step(action)?;
+        self.replay.push(&Transition {
+            obs: self.obs,
+            action,
+            reward: outcome.reward,
+            next_obs: outcome.obs,
+            terminated: outcome.terminated,
+            truncated: outcome.truncated,
+        })?;
+        self.steps += 1;
+        self.episode_return += outcome.reward as f64;
+        self.episode_length += 1;
+
+        let mut finished = None;
+        if outcome.terminated || outcome.truncated {
+            let record = EpisodeRecord {
+                episode: self.episodes,
+                end_step: self.steps,
+                length: self.episode_length,
+                episode_return: self.episode_return,
+                success: outcome.success,
+                final_distance: outcome.distance,
+            };
+            self.record(record);
+            finished = Some(record);
+            self.start_episode()?;
+        } else {
+            self.obs = outcome.obs;
+        }
+
+        let mut update = None;
+        if self.steps > self.settings.learning_starts && self.can_sample() {
+            for _ in 0..self.settings.utd {
+                match &mut self.her {
+                    Some(her) => her.sample(&self.replay, &mut self.sample_rng, &mut self.batch)?,
+                    None => self
+                        .replay
+                        .sample_uniform(&mut self.sample_rng, &mut self.batch)?,
+                }
+                update = Some(self.agent.update(&batch_ref(&self.batch))?);
+            }
+        }
+        Ok(StepReport {
+            episode_finished: finished,
+            update,
+        })
+    }
+
+    fn can_sample(&self) -> bool {
+        if self.her.is_some() {
+            self.replay.valid_len() > 0
+        } else {
+            !self.replay.is_empty()
+        }
+    }
+
+    fn record(&mut self, record: EpisodeRecord) {
+        self.episodes += 1;
+        self.window.push_back(record);
+        while self.window.len() > self.settings.log_window_episodes as usize {
+            self.window.pop_front();
+        }
+        let interval = self.settings.log_interval_episodes.max(1) as u64;
+        if self.verbose && self.episodes % interval == 0 {
+            let s = self.summary();
+            eprintln!(
+                "step {} episode {} | last {}: success {:.2} return {:.2} length {:.1}",
+                self.steps, self.episodes, s.episodes, s.success_rate, s.mean_return, s.mean_length
+            );
+        }
+    }
+
+    /// Steps until `n` more episodes have finished (so the loop ends between episodes).
+    pub fn run_episodes(&mut self, n: u64) -> Result<(), TrainError> {
+        let target = self.episodes + n;
+        while self.episodes < target {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    /// Steps until `steps` env steps have been taken in total.
+    pub fn run_until(&mut self, steps: u64) -> Result<(), TrainError> {
+        while self.steps < steps {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    /// Runs the current policy deterministically for `episodes` episodes on a separate env (e.g. with the
+    /// evaluation seed) and returns the success rate; the training state is not touched.
+    pub fn evaluate<Q: Plant>(
+        &mut self,
+        env: &mut Env<Q>,
+        goals: &GoalSource,
+        episodes: u32,
+        goal_seed: u64,
+    ) -> Result<WindowSummary, TrainError> {
+        let mut goal_rng = stream(goal_seed, GOAL_STREAM);
+        let mut unused_rng = stream(goal_seed, ACTION_STREAM);
+        let mut records = Vec::with_capacity(episodes as usize);
+        for episode in 0..episodes as u64 {
+            let mut obs = match goals {
+                GoalSource::Env => env.reset(),
+                GoalSource::Box { x, y } => {
+                    let gx =
+                        x[0] + (x[1] - x[0]) * unit_interval(rand::Rng::next_u64(&mut goal_rng));
+                    let gy =
+                        y[0] + (y[1] - y[0]) * unit_interval(rand::Rng::next_u64(&mut goal_rng));
+                    env.reset_with_goal([gx, gy])?
+                }
+            };
+            let (mut ret, mut length) = (0.0, 0u32);
+            loop {
+                let mut action = [0.0f32; ACTION_DIM];
+                self.agent.act(&obs, &mut action, true, &mut unused_rng)?;
+                let o = env.step(action)?;
+                ret += o.reward as f64;
+                length += 1;
+                obs = o.obs;
+                if o.terminated || o.truncated {
+                    records.push(EpisodeRecord {
+                        episode,
+                        end_step: length as u64,
+                        length,
+                        episode_return: ret,
+                        success: o.success,
+                        final_distance: o.distance,
+                    });
+                    break;
+                }
+            }
+        }
+        Ok(summarise(records.iter()))
+    }
+
+    /// Writes a checkpoint between episodes. `config` is stored and compared on resume; `with_replay` adds the
+    /// replay buffer (without it a resumed run starts from an empty buffer and is no longer the same run).
+    pub fn save_checkpoint(
+        &mut self,
+        path: &Path,
+        config: &Config,
+        with_replay: bool,
+    ) -> Result<(), TrainError> {
+        if !self.at_episode_start() {
+            return Err(TrainError::State(format!(
+                "checkpoints are taken between episodes; the current one is at step {}",
+                self.episode_length
+            )));
+        }
+        if self.env.task().mode == EpisodeMode::Continual {
+            return Err(TrainError::State(
+                "task.mode = continual keeps the robot moving between episodes: the loop cannot checkpoint it".into(),
+            ));
+        }
+        let mut ck = Checkpoint::new(config)?;
+        checkpoint::save_agent(&mut ck, &mut self.agent);
+        if with_replay {
+            checkpoint::save_replay(&mut ck, &self.replay);
+        }
+        checkpoint::put_rng(&mut ck, "loop/action_rng", &self.action_rng);
+        checkpoint::put_rng(&mut ck, "loop/sample_rng", &self.sample_rng);
+        checkpoint::put_rng(&mut ck, "loop/goal_rng", &self.goal_rng);
+        ck.put_u64("loop/counters", &[self.steps, self.episodes]);
+        ck.put_u64(
+            "loop/goal",
+            &[self.goal[0].to_bits(), self.goal[1].to_bits()],
+        );
+        ck.put_f32("loop/obs", &self.obs);
+        let w = &self.window;
+        ck.put_u64(
+            "loop/window/episode",
+            &w.iter().map(|r| r.episode).collect::<Vec<_>>(),
+        );
+        ck.put_u64(
+            "loop/window/end_step",
+            &w.iter().map(|r| r.end_step).collect::<Vec<_>>(),
+        );
+        ck.put_u64(
+            "loop/window/length",
+            &w.iter().map(|r| r.length as u64).collect::<Vec<_>>(),
+        );
+        ck.put_u64(
+            "loop/window/return",
+            &w.iter()
+                .map(|r| r.episode_return.to_bits())
+                .collect::<Vec<_>>(),
+        );
+        ck.put_u8(
+            "loop/window/success",
+            &w.iter().map(|r| r.success as u8).collect::<Vec<_>>(),
+        );
+        ck.put_u64(
+            "loop/window/final_distance",
+            &w.iter()
+                .map(|r| r.final_distance.to_bits())
+                .collect::<Vec<_>>(),
+        );
+        ck.set_meta("steps", self.steps.to_string());
+        ck.set_meta("episodes", self.episodes.to_string());
+        ck.write_atomic(path)?;
+        Ok(())
+    }
+
+    /// Continues a run from a checkpoint, given a fresh env and agent built from the same `config` (the env
+    /// with the same seed). Refuses a checkpoint of another config, naming the first differing key.
+    pub fn resume(
+        env: Env<P>,
+        agent: A,
+        config: &Config,
+        goal_source: GoalSource,
+        path: &Path,
+    ) -> Result<Self, TrainError> {
+        let ck = Checkpoint::read(path)?;
+        ck.check_config(config)?;
+        let settings = LoopSettings::from_config(config);
+        let mut this = Self::new(env, agent, settings, goal_source)?;
+        checkpoint::restore_agent(&ck, &mut this.agent)?;
+        if checkpoint::has_replay(&ck) {
+            checkpoint::restore_replay(&ck, &mut this.replay)?;
+        }
+        this.action_rng = checkpoint::get_rng(&ck, "loop/action_rng")?;
+        this.sample_rng = checkpoint::get_rng(&ck, "loop/sample_rng")?;
+        let mut counters = [0u64; 2];
+        ck.get_u64_into("loop/counters", &mut counters)?;
+        [this.steps, this.episodes] = counters;
+
+        // `new` started episode 0; replay the env's resets up to the saved current episode.
+        let mut goal_bits = [0u64; 2];
+        ck.get_u64_into("loop/goal", &mut goal_bits)?;
+        let saved_goal = goal_bits.map(f64::from_bits);
+        match this.goal_source {
+            GoalSource::Env => {
+                for _ in 0..this.episodes {
+                    this.start_episode()?;
+                }
+            }
+            GoalSource::Box { .. } => {
+                this.obs = this.env.reset_with_goal(saved_goal)?;
+                this.goal = saved_goal;
+            }
+        }
+        this.goal_rng = checkpoint::get_rng(&ck, "loop/goal_rng")?;
+        let mut saved_obs = [0.0f32; OBS_DIM];
+        ck.get_f32_into("loop/obs", &mut saved_obs)?;
+        if this.goal != saved_goal || this.obs != saved_obs {
+            return Err(TrainError::State(format!(
+                "the env does not reproduce the checkpoint's episode {}: goal {:?} instead of {:?} \
+                 (env seed or goal source differs from the saved run)",
+                this.episodes, this.goal, saved_goal
+            )));
+        }
+
+        let n = ck.len_of("loop/window/episode").unwrap_or(0);
+        let mut episode = vec![0u64; n];
+        let mut end_step = vec![0u64; n];
+        let mut length = vec![0u64; n];
+        let mut ret = vec![0u64; n];
+        let mut success = vec![0u8; n];
+        let mut dist = vec![0u64; n];
+        ck.get_u64_into("loop/window/episode", &mut episode)?;
+        ck.get_u64_into("loop/window/end_step", &mut end_step)?;
+        ck.get_u64_into("loop/window/length", &mut length)?;
+        ck.get_u64_into("loop/window/return", &mut ret)?;
+        ck.get_u8_into("loop/window/success", &mut success)?;
+        ck.get_u64_into("loop/window/final_distance", &mut dist)?;
+        this.window = (0..n)
+            .map(|i| EpisodeRecord {
+                episode: episode[i],
+                end_step: end_step[i],
+                length: length[i] as u32,
+                episode_return: f64::from_bits(ret[i]),
+                success: success[i] != 0,
+                final_distance: f64::from_bits(dist[i]),
+            })
+            .collect();
+        Ok(this)
+    }
+}
+
+fn batch_ref(batch: &Batch) -> BatchRef<'_> {
+    BatchRef {
+        size: batch.size,
+        obs: &batch.obs,
+        actions: &batch.actions,
+        rewards: &batch.rewards,
+        next_obs: &batch.next_obs,
+        terminated: &batch.terminated,
+    }
+}
+
+fn summarise<'a>(records: impl Iterator<Item = &'a EpisodeRecord>) -> WindowSummary {
+    let mut s = WindowSummary::default();
+    for r in records {
+        s.episodes += 1;
+        s.success_rate += r.success as u8 as f64;
+        s.mean_return += r.episode_return;
+        s.mean_length += r.length as f64;
+    }
+    if s.episodes > 0 {
+        let n = s.episodes as f64;
+        s.success_rate /= n;
+        s.mean_return /= n;
+        s.mean_length /= n;
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agent::StateVisitor;
+    use shared::policy::{PolicyArch, PolicyLayout};
+    use shared::robot::KinematicPlant;
+
+    /// A deterministic stand-in agent: a linear policy with Gaussian-like noise and a linear critic fitted
+    /// by SGD. Enough to check the loop's plumbing (what is stored, sampled, saved and restored), not learning.
+    struct LinearAgent {
+        policy: Vec<f32>,
+        critic: Vec<f32>,
+        n_updates: u64,
+        layout: PolicyLayout,
+    }
+
+    impl LinearAgent {
+        fn new() -> Self {
+            let layout = PolicyLayout::new(PolicyArch {
+                obs_dim: OBS_DIM,
+                action_dim: ACTION_DIM,
+                hidden: vec![1],
+                batch_norm: false,
+                bn_eps: 1e-3,
+                log_std_min: -20.0,
+                log_std_max: 2.0,
+            })
+            .unwrap();
+            Self {
+                policy: vec![0.01; ACTION_DIM * OBS_DIM],
+                critic: vec![0.0; OBS_DIM + ACTION_DIM],
+                n_updates: 0,
+                layout,
+            }
+        }
+    }
+
+    impl Agent for LinearAgent {
+        fn act(
+            &mut self,
+            obs: &[f32],
+            out: &mut [f32],
+            deterministic: bool,
+            rng: &mut ChaCha8Rng,
+        ) -> Result<(), AgentError> {
+            for (k, o) in out.iter_mut().enumerate() {
+                let z: f32 = self.policy[k * OBS_DIM..(k + 1) * OBS_DIM]
+                    .iter()
+                    .zip(obs)
+                    .map(|(w, x)| w * x)
+                    .sum();
+                let noise = if deterministic {
+                    0.0
+                } else {
+                    unit_interval(rand::Rng::next_u64(rng)) as f32 - 0.5
+                };
+                *o = (z + noise).tanh();
+            }
+            Ok(())
+        }
+        fn update(&mut self, batch: &BatchRef<'_>) -> Result<UpdateStats, AgentError> {
+            batch.validate(OBS_DIM, ACTION_DIM)?;
+            let n = batch.size;
+            let mut grad = vec![0.0f32; self.critic.len()];
+            for i in 0..n {
+                let x: Vec<f32> = batch.obs[i * OBS_DIM..(i + 1) * OBS_DIM]
+                    .iter()
+                    .chain(&batch.actions[i * ACTION_DIM..(i + 1) * ACTION_DIM])
+                    .copied()
+                    .collect();
+                let q: f32 = self.critic.iter().zip(&x).map(|(w, v)| w * v).sum();
+                let err = batch.rewards[i] * (1.0 - batch.terminated[i]) - q;
+                for (g, v) in grad.iter_mut().zip(&x) {
+                    *g += err * v / n as f32;
+                }
+            }
+            for (w, g) in self.critic.iter_mut().zip(&grad) {
+                *w += 1e-3 * g;
+            }
+            for (w, g) in self.policy.iter_mut().zip(grad.iter().cycle()) {
+                *w += 1e-4 * g;
+            }
+            self.n_updates += 1;
+            Ok(UpdateStats {
+                n_updates: self.n_updates,
+                ..Default::default()
+            })
+        }
+        fn policy_layout(&self) -> &PolicyLayout {
+            &self.layout
+        }
+        fn write_actor_params(&self, out: &mut [f32]) {
+            out.fill(0.0);
+        }
+        fn visit_state(&mut self, visitor: &mut dyn StateVisitor) {
+            visitor.tensor("policy", &mut self.policy);
+            visitor.tensor("critic", &mut self.critic);
+            visitor.counter("n_updates", &mut self.n_updates);
+        }
+        fn n_updates(&self) -> u64 {
+            self.n_updates
+        }
+    }
+
+    fn config() -> Config {
+        let mut c = Config::default();
+        c.task.max_episode_steps = 40;
+        c.learner.learning_starts = 30;
+        c.learner.batch_size = 16;
+        c.learner.buffer_size = 500;
+        c.pipeline.log_window_episodes = 3;
+        c
+    }
+
+    fn train_loop(c: &Config, goals: GoalSource) -> TrainLoop<KinematicPlant, LinearAgent> {
+        let env = Env::new(KinematicPlant::new(c.robot), c, c.learner.seed).unwrap();
+        TrainLoop::new(env, LinearAgent::new(), LoopSettings::from_config(c), goals).unwrap()
+    }
+
+    fn state(agent: &LinearAgent) -> (Vec<u32>, Vec<u32>, u64) {
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect();
+        (bits(&agent.policy), bits(&agent.critic), agent.n_updates)
+    }
+
+    #[test]
+    fn updates_start_after_learning_starts_at_utd_one() {
+        let c = config();
+        let mut l = train_loop(&c, GoalSource::Env);
+        l.run_until(30).unwrap();
+        assert_eq!(l.agent().n_updates(), 0);
+        l.run_until(100).unwrap();
+        assert_eq!(l.agent().n_updates(), 70);
+        assert_eq!(l.replay().len(), 100);
+        assert_eq!(
+            l.episodes(),
+            2,
+            "40-step episodes, goals out of reach of this policy"
+        );
+    }
+
+    #[test]
+    fn episodes_are_logged_and_windowed() {
+        let c = config();
+        let mut l = train_loop(&c, GoalSource::Env);
+        l.run_episodes(5).unwrap();
+        let w: Vec<_> = l.window().copied().collect();
+        assert_eq!(w.len(), 3);
+        assert_eq!(w.iter().map(|r| r.episode).collect::<Vec<_>>(), [2, 3, 4]);
+        assert!(
+            w.iter()
+                .all(|r| r.length == 40 && r.episode_return < 0.0 && !r.success)
+        );
+        assert_eq!(l.summary().success_rate, 0.0);
+    }
+
+    #[test]
+    fn resumed_run_is_bitwise_the_uninterrupted_one() {
+        for goals in [
+            GoalSource::Env,
+            GoalSource::Box {
+                x: [0.3, 0.6],
+                y: [-0.2, 0.2],
+            },
+        ] {
+            let c = config();
+            let mut straight = train_loop(&c, goals.clone());
+            straight.run_episodes(3).unwrap();
+            let dir = std::env::temp_dir().join(format!(
+                "maneuvernet-loop-{}-{:?}",
+                std::process::id(),
+                goals == GoalSource::Env
+            ));
+            let path = dir.join("ck.safetensors");
+            straight.save_checkpoint(&path, &c, true).unwrap();
+            straight.run_episodes(4).unwrap();
+
+            let env = Env::new(KinematicPlant::new(c.robot), &c, c.learner.seed).unwrap();
+            let mut resumed =
+                TrainLoop::resume(env, LinearAgent::new(), &c, goals.clone(), &path).unwrap();
+            assert_eq!(resumed.steps(), 120);
+            resumed.run_episodes(4).unwrap();
+            assert_eq!(resumed.steps(), straight.steps());
+            assert_eq!(state(resumed.agent()), state(straight.agent()));
+            assert_eq!(
+                resumed.window().collect::<Vec<_>>(),
+                straight.window().collect::<Vec<_>>()
+            );
+            std::fs::remove_dir_all(dir).unwrap();
+        }
+    }
+
+    #[test]
+    fn resume_refuses_another_config_and_mid_episode_saves() {
+        let c = config();
+        let mut l = train_loop(&c, GoalSource::Env);
+        l.run_until(5).unwrap();
+        let dir =
+            std::env::temp_dir().join(format!("maneuvernet-loop-refuse-{}", std::process::id()));
+        let path = dir.join("ck.safetensors");
+        let err = l.save_checkpoint(&path, &c, false).unwrap_err();
+        assert!(err.to_string().contains("between episodes"), "{err}");
+        l.run_episodes(1).unwrap();
+        l.save_checkpoint(&path, &c, false).unwrap();
+        let mut other = c.clone();
+        other.learner.batch_size = 32;
+        let env = Env::new(KinematicPlant::new(other.robot), &other, other.learner.seed).unwrap();
+        let err = TrainLoop::resume(env, LinearAgent::new(), &other, GoalSource::Env, &path)
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("learner.batch_size"), "{err}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
