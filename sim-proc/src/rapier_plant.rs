@@ -1,0 +1,520 @@
+//! The RR100 as a rigid multi-body in rapier3d physics, behind `shared`'s [`Plant`] interface.
+//!
+//! Nine bodies: the chassis, four steering knuckles on revolute joints about the chassis' vertical axis and
+//! four cylinder wheels on revolute joints about the knuckles' lateral axis, on a flat ground with thin walls
+//! around the arena. World z is up; the robot faces +x at reset.
+//!
+//! Joints are *impulse* joints, not reduced-coordinate multibody joints. SPEC §7 measured an impulse-joint car
+//! at about 50 000 physics steps/s and a multibody one at about 7 000: at 6 physics steps per action only the
+//! impulse version can reach thousands of actions per second on one core. The price is a little joint
+//! compliance between the 120 kg chassis and the light wheels; the tests bound its effect on what the task
+//! sees (top speed, turning radius, drift at rest, agreement with the kinematic model).
+//!
+//! Wheel contact: by default each wheel touches the ground through a sphere of the wheel radius, not the URDF's
+//! cylinder (selectable: `wheel_shape = "cylinder"`). On flat ground a sphere touches at the same point below the
+//! axle as a thin cylinder and rolls with the same radius; parry's cylinder-box contact, in contrast, jumps
+//! between contact points: measured at zero command, the robot on cylinders wandered 2 to 9 cm in one second
+//! whatever the solver iterations (4 to 16), while on spheres it stays within a tenth of a millimetre.
+//! The per-corner mass of SPEC (knuckle 5 kg + wheel 0.1 kg) is split evenly between knuckle and wheel body
+//! by default: rapier's contact softness scales with the contact body's own mass, and a 0.1 kg wheel under
+//! a 35 kg load sank 2.4 cm into the ground (1.1 mm with 2.55 kg).
+//!
+//! Servos, as in the authors' PyBullet env:
+//! - wheels: velocity servo (rapier velocity motor) capped at the wheel torque limit;
+//! - steering: position servo with a rate limit: each physics step the commanded joint rate is the angle error
+//!   times a gain, clipped to the maximum steering rate, and tracked by a velocity motor capped at the steering
+//!   torque limit; the joint's travel is also a hard joint limit. The joint's passive damping is applied as a
+//!   torque pair between chassis and knuckle.
+//!
+//! Reset is cheap and exact: the world is built once, settled on its wheels under a zero command, and kept
+//! as a template; reset clones the template's state (bodies, contacts, islands, joints) into the live world
+//! with fresh solver workspaces, which rapier guarantees replays bit for bit (its snapshot contract).
+
+use rapier3d::prelude::*;
+use shared::robot::{CentreCommand, Plant, RobotParams, RobotState, WheelTargets};
+
+use crate::physics_params::{BadParam, RapierParams, WheelShape};
+
+/// Left/right sign of each wheel in wheel order [FL, FR, RL, RR] (+1 = left, y > 0).
+const SIDE: [f64; 4] = [1.0, -1.0, 1.0, -1.0];
+/// Whether each wheel is on the front axle, in wheel order.
+const IS_FRONT: [bool; 4] = [true, true, false, false];
+
+/// Collision group of the static environment (ground and walls).
+const ENVIRONMENT: Group = Group::GROUP_1;
+/// Collision group of the robot's parts; they never collide with each other.
+const ROBOT: Group = Group::GROUP_2;
+
+/// Handles of the robot's bodies and joints in the world.
+#[derive(Clone, Copy, Debug)]
+struct RobotHandles {
+    chassis: RigidBodyHandle,
+    knuckles: [RigidBodyHandle; 4],
+    wheels: [RigidBodyHandle; 4],
+    steer_joints: [ImpulseJointHandle; 4],
+    wheel_joints: [ImpulseJointHandle; 4],
+}
+
+/// The pose of the centre at reset, which defines the world frame of every reported state.
+#[derive(Clone, Copy, Debug)]
+struct ResetFrame {
+    x: f64,
+    y: f64,
+    yaw: f64,
+}
+
+/// rapier3d physics model of the RR100.
+pub struct RapierPlant {
+    robot: RobotParams,
+    params: RapierParams,
+    world: PhysicsWorld,
+    template: PhysicsWorld,
+    handles: RobotHandles,
+    reset_frame: ResetFrame,
+    targets: WheelTargets,
+}
+
+impl RapierPlant {
+    /// Builds and settles the world. Fails with the offending key on a parameter that cannot build it, or when
+    /// the physics steps of one action do not add up to the robot's control period.
+    pub fn new(robot: RobotParams, params: RapierParams) -> Result<Self, BadParam> {
+        params.validate()?;
+        let period = params.action_period();
+        if (period - robot.dt).abs() > 1e-9 * robot.dt.abs().max(1.0) {
+            return Err(BadParam {
+                key: "physics_dt",
+                value: format!(
+                    "{} x {} steps = {period} s, robot dt = {} s",
+                    params.physics_dt, params.steps_per_action, robot.dt
+                ),
+                reason: "physics_dt * steps_per_action must equal the control period",
+            });
+        }
+        for (key, value) in [
+            ("r", robot.r),
+            ("steering_travel", robot.steering_travel),
+            ("steering_max_rate", robot.steering_max_rate),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(BadParam {
+                    key,
+                    value: value.to_string(),
+                    reason: "must be finite and > 0",
+                });
+            }
+        }
+        let (mut world, handles) = build_world(&robot, &params);
+        let mut plant = Self {
+            robot,
+            reset_frame: ResetFrame {
+                x: 0.0,
+                y: 0.0,
+                yaw: 0.0,
+            },
+            template: PhysicsWorld::new(),
+            params,
+            handles,
+            targets: WheelTargets::default(),
+            world: PhysicsWorld::new(),
+        };
+        for _ in 0..plant.params.settle_steps {
+            physics_step(
+                &mut world,
+                &plant.robot,
+                &plant.handles,
+                &plant.targets,
+                &plant.params,
+            );
+        }
+        plant.template = clone_world(&world);
+        plant.world = world;
+        let (x, y, yaw) = plant.raw_centre_pose();
+        plant.reset_frame = ResetFrame { x, y, yaw };
+        Ok(plant)
+    }
+
+    /// The parameters the world was built with.
+    pub fn params(&self) -> &RapierParams {
+        &self.params
+    }
+
+    /// The robot parameters the world was built with.
+    pub fn robot(&self) -> &RobotParams {
+        &self.robot
+    }
+
+    /// Height of the chassis origin above the ground (m): about the wheel radius while the robot stands on
+    /// its wheels.
+    pub fn chassis_height(&self) -> f64 {
+        self.world.bodies[self.handles.chassis].translation().z as f64
+    }
+
+    /// z component of the chassis' up axis in the world: 1 upright, 0 on its side.
+    pub fn chassis_up_z(&self) -> f64 {
+        (*self.world.bodies[self.handles.chassis].rotation() * Vector::Z).z as f64
+    }
+
+    /// Centre pose in the physics world's own frame, before expressing it in the reset frame.
+    fn raw_centre_pose(&self) -> (f64, f64, f64) {
+        let chassis = &self.world.bodies[self.handles.chassis];
+        let centre = chassis.position().transform_point(self.centre_local());
+        let forward = *chassis.rotation() * Vector::X;
+        (
+            centre.x as f64,
+            centre.y as f64,
+            (forward.y as f64).atan2(forward.x as f64),
+        )
+    }
+
+    fn centre_local(&self) -> Vector {
+        Vector::new(self.params.centre_x() as f32, 0.0, 0.0)
+    }
+}
+
+impl Plant for RapierPlant {
+    fn reset(&mut self) {
+        self.world = clone_world(&self.template);
+        self.targets = WheelTargets::default();
+    }
+
+    fn step(&mut self, _cmd: &CentreCommand, targets: &WheelTargets) {
+        // A non-finite target would poison the solver state for the rest of the episode; the action pipeline
+        // rejects such actions before they get here, and this keeps the physics sound regardless.
+        let finite = targets
+            .speed
+            .iter()
+            .chain(&targets.steer)
+            .all(|v| v.is_finite());
+        self.targets = if finite {
+            *targets
+        } else {
+            WheelTargets::default()
+        };
+        set_wheel_speed_targets(&mut self.world, &self.handles, &self.targets);
+        for _ in 0..self.params.steps_per_action {
+            physics_step(
+                &mut self.world,
+                &self.robot,
+                &self.handles,
+                &self.targets,
+                &self.params,
+            );
+        }
+    }
+
+    fn state(&self) -> RobotState {
+        let bodies = &self.world.bodies;
+        let chassis = &bodies[self.handles.chassis];
+        let (raw_x, raw_y, raw_yaw) = self.raw_centre_pose();
+        let frame = self.reset_frame;
+        let (sin0, cos0) = frame.yaw.sin_cos();
+        let (dx, dy) = (raw_x - frame.x, raw_y - frame.y);
+        let centre_world = chassis.position().transform_point(self.centre_local());
+        let velocity = chassis.velocity_at_point(centre_world);
+        let (vx, vy) = (velocity.x as f64, velocity.y as f64);
+        let up = *chassis.rotation() * Vector::Z;
+        let mut state = RobotState {
+            x: cos0 * dx + sin0 * dy,
+            y: -sin0 * dx + cos0 * dy,
+            yaw: wrap_angle(raw_yaw - frame.yaw),
+            vx: cos0 * vx + sin0 * vy,
+            vy: -sin0 * vx + cos0 * vy,
+            yaw_rate: chassis.angvel().dot(up) as f64,
+            ..RobotState::default()
+        };
+        for i in 0..4 {
+            let knuckle = &bodies[self.handles.knuckles[i]];
+            let wheel = &bodies[self.handles.wheels[i]];
+            let relative = chassis.rotation().inverse() * *knuckle.rotation();
+            state.steer[i] = twist_about_z(relative);
+            state.steer_rate[i] = (knuckle.angvel() - chassis.angvel()).dot(up) as f64;
+            let axle = *knuckle.rotation() * Vector::Y;
+            state.wheel_speed[i] = (wheel.angvel() - knuckle.angvel()).dot(axle) as f64;
+        }
+        state
+    }
+}
+
+/// Builds ground, walls and robot; the robot stands at the origin facing +x with its wheels on the ground.
+fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, RobotHandles) {
+    let mut world = PhysicsWorld::new();
+    world.gravity = Vector::new(0.0, 0.0, -params.gravity as f32);
+    world.integration_parameters.dt = params.physics_dt as f32;
+    world.integration_parameters.num_solver_iterations = params.solver_iterations;
+
+    let environment = InteractionGroups::new(ENVIRONMENT, ROBOT, InteractionTestMode::And);
+    let robot_parts = InteractionGroups::new(ROBOT, ENVIRONMENT, InteractionTestMode::And);
+    let ground_half = (params.wall_distance + 2.0 * params.wall_thickness) as f32 + 1.0;
+    world.insert_collider(
+        ColliderBuilder::cuboid(ground_half, ground_half, 0.5)
+            .translation(Vector::new(0.0, 0.0, -0.5))
+            .friction(params.ground_friction as f32)
+            .friction_combine_rule(CoefficientCombineRule::Multiply)
+            .collision_groups(environment),
+        None,
+    );
+    let (d, t, h) = (
+        params.wall_distance as f32,
+        params.wall_thickness as f32,
+        params.wall_height as f32,
+    );
+    let long = d + 2.0 * t;
+    for (centre, half) in [
+        (
+            Vector::new(d + t / 2.0, 0.0, h / 2.0),
+            Vector::new(t / 2.0, long, h / 2.0),
+        ),
+        (
+            Vector::new(-d - t / 2.0, 0.0, h / 2.0),
+            Vector::new(t / 2.0, long, h / 2.0),
+        ),
+        (
+            Vector::new(0.0, d + t / 2.0, h / 2.0),
+            Vector::new(long, t / 2.0, h / 2.0),
+        ),
+        (
+            Vector::new(0.0, -d - t / 2.0, h / 2.0),
+            Vector::new(long, t / 2.0, h / 2.0),
+        ),
+    ] {
+        world.insert_collider(
+            ColliderBuilder::cuboid(half.x, half.y, half.z)
+                .translation(centre)
+                .friction(params.wall_friction as f32)
+                .friction_combine_rule(CoefficientCombineRule::Multiply)
+                .collision_groups(environment),
+            None,
+        );
+    }
+
+    let r = robot.r as f32;
+    let [length, width, height] = params.chassis_size.map(|v| v as f32);
+    let box_bottom = params.chassis_ground_clearance as f32 - r;
+    let box_half_height = 0.5 * (height - params.chassis_ground_clearance as f32);
+    let chassis = world.insert_body(
+        RigidBodyBuilder::dynamic()
+            .translation(Vector::new(0.0, 0.0, r))
+            .additional_mass_properties(MassProperties::new(
+                Vector::new(0.0, 0.0, params.chassis_com_height as f32),
+                params.chassis_mass as f32,
+                Vector::from(params.chassis_inertia.map(|v| v as f32)),
+            ))
+            .can_sleep(false),
+    );
+    world.insert_collider(
+        ColliderBuilder::cuboid(0.5 * length, 0.5 * width, box_half_height)
+            .translation(Vector::new(0.0, 0.0, box_bottom + box_half_height))
+            .density(0.0)
+            .friction(params.wall_friction as f32)
+            .friction_combine_rule(CoefficientCombineRule::Multiply)
+            .collision_groups(robot_parts),
+        Some(chassis),
+    );
+
+    let mut knuckles = [chassis; 4];
+    let mut wheels = [chassis; 4];
+    let mut steer_joints = Vec::with_capacity(4);
+    let mut wheel_joints = Vec::with_capacity(4);
+    for i in 0..4 {
+        let axle_x = if IS_FRONT[i] {
+            params.front_axle_x
+        } else {
+            params.rear_axle_x
+        } as f32;
+        let mount = Vector::new(axle_x, (SIDE[i] * 0.5 * params.physical_track) as f32, 0.0);
+        knuckles[i] = world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .translation(mount + Vector::new(0.0, 0.0, r))
+                .additional_mass_properties(MassProperties::new(
+                    Vector::ZERO,
+                    params.knuckle_mass as f32,
+                    Vector::from(params.knuckle_inertia.map(|v| v as f32)),
+                ))
+                .can_sleep(false),
+        );
+        wheels[i] = world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .translation(mount + Vector::new(0.0, 0.0, r))
+                .can_sleep(false),
+        );
+        // rapier's cylinder axis is local y: the wheel's axle (a sphere has no axis to orient).
+        world.insert_collider(
+            match params.wheel_shape {
+                WheelShape::Sphere => ColliderBuilder::ball(r),
+                WheelShape::Cylinder => {
+                    ColliderBuilder::cylinder(0.5 * params.wheel_width as f32, r)
+                }
+            }
+            .mass(params.wheel_mass as f32)
+            .friction(params.wheel_friction as f32)
+            .friction_combine_rule(CoefficientCombineRule::Multiply)
+            .collision_groups(robot_parts),
+            Some(wheels[i]),
+        );
+        let limit = robot.steering_travel as f32;
+        let steer = RevoluteJointBuilder::new(Vector::Z)
+            .local_anchor1(mount)
+            .local_anchor2(Vector::ZERO)
+            .limits([-limit, limit])
+            .motor_velocity(0.0, params.servo_velocity_gain as f32)
+            .motor_max_force(params.steer_max_torque as f32)
+            .contacts_enabled(false);
+        steer_joints.push(world.insert_impulse_joint(chassis, knuckles[i], steer));
+        let spin = RevoluteJointBuilder::new(Vector::Y)
+            .local_anchor1(Vector::ZERO)
+            .local_anchor2(Vector::ZERO)
+            .motor_velocity(0.0, params.servo_velocity_gain as f32)
+            .motor_max_force(params.wheel_max_torque as f32)
+            .contacts_enabled(false);
+        wheel_joints.push(world.insert_impulse_joint(knuckles[i], wheels[i], spin));
+    }
+    let handles = RobotHandles {
+        chassis,
+        knuckles,
+        wheels,
+        steer_joints: steer_joints.try_into().expect("four steering joints"),
+        wheel_joints: wheel_joints.try_into().expect("four wheel joints"),
+    };
+    (world, handles)
+}
+
+/// Sets the wheel velocity servos' targets; they hold for the whole action.
+fn set_wheel_speed_targets(
+    world: &mut PhysicsWorld,
+    handles: &RobotHandles,
+    targets: &WheelTargets,
+) {
+    for i in 0..4 {
+        if let Some(joint) = world.impulse_joints.get_mut(handles.wheel_joints[i], true) {
+            let gain = joint.data.motor(JointAxis::AngX).map_or(0.0, |m| m.damping);
+            joint
+                .data
+                .set_motor_velocity(JointAxis::AngX, targets.speed[i] as f32, gain);
+        }
+    }
+}
+
+/// One physics step: the steering servos' rate commands and passive damping, then rapier's step.
+fn physics_step(
+    world: &mut PhysicsWorld,
+    robot: &RobotParams,
+    handles: &RobotHandles,
+    targets: &WheelTargets,
+    params: &RapierParams,
+) {
+    let limit = robot.steering_travel;
+    let max_rate = robot.steering_max_rate;
+    let chassis_rotation = *world.bodies[handles.chassis].rotation();
+    let chassis_angvel = world.bodies[handles.chassis].angvel();
+    let up = chassis_rotation * Vector::Z;
+    let mut reaction = Vector::ZERO;
+    for i in 0..4 {
+        let knuckle = &world.bodies[handles.knuckles[i]];
+        let steer = twist_about_z(chassis_rotation.inverse() * *knuckle.rotation());
+        let steer_rate = (knuckle.angvel() - chassis_angvel).dot(up);
+        let target = targets.steer[i].clamp(-limit, limit);
+        let rate_command =
+            (params.steer_position_gain * (target - steer)).clamp(-max_rate, max_rate);
+        if let Some(joint) = world.impulse_joints.get_mut(handles.steer_joints[i], true) {
+            let gain = joint.data.motor(JointAxis::AngX).map_or(0.0, |m| m.damping);
+            joint
+                .data
+                .set_motor_velocity(JointAxis::AngX, rate_command as f32, gain);
+        }
+        let damping_torque = up * (-(params.steer_joint_damping as f32) * steer_rate);
+        let knuckle = &mut world.bodies[handles.knuckles[i]];
+        knuckle.reset_torques(false);
+        knuckle.add_torque(damping_torque, false);
+        reaction -= damping_torque;
+    }
+    let chassis = &mut world.bodies[handles.chassis];
+    chassis.reset_torques(false);
+    chassis.add_torque(reaction, false);
+    world.step();
+}
+
+/// A copy of a world's simulation state with fresh solver workspaces, as a snapshot restore makes.
+fn clone_world(world: &PhysicsWorld) -> PhysicsWorld {
+    PhysicsWorld {
+        gravity: world.gravity,
+        integration_parameters: world.integration_parameters,
+        physics_pipeline: PhysicsPipeline::new(),
+        collision_pipeline: CollisionPipeline::new(),
+        islands: world.islands.clone(),
+        broad_phase: world.broad_phase.clone(),
+        narrow_phase: world.narrow_phase.clone(),
+        bodies: world.bodies.clone(),
+        colliders: world.colliders.clone(),
+        impulse_joints: world.impulse_joints.clone(),
+        multibody_joints: world.multibody_joints.clone(),
+        soft_bodies: world.soft_bodies.clone(),
+        ccd_solver: CCDSolver::new(),
+    }
+}
+
+/// Rotation angle about z of a rotation that is (nearly) a pure z rotation: its twist component.
+fn twist_about_z(rotation: Rotation) -> f64 {
+    wrap_angle(2.0 * (rotation.z as f64).atan2(rotation.w as f64))
+}
+
+/// Wraps an angle to (-pi, pi].
+fn wrap_angle(angle: f64) -> f64 {
+    let wrapped = angle.rem_euclid(std::f64::consts::TAU);
+    if wrapped > std::f64::consts::PI {
+        wrapped - std::f64::consts::TAU
+    } else {
+        wrapped
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrap_angle_keeps_angles_in_range() {
+        assert!((wrap_angle(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
+        assert!((wrap_angle(-0.5) + 0.5).abs() < 1e-12);
+        assert!((wrap_angle(std::f64::consts::TAU + 0.25) - 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn twist_reads_a_z_rotation() {
+        let rotation = Rotation::from_rotation_z(0.4);
+        assert!((twist_about_z(rotation) - 0.4).abs() < 1e-6);
+        assert!((twist_about_z(Rotation::from_rotation_z(-0.57)) + 0.57).abs() < 1e-6);
+    }
+
+    #[test]
+    fn reset_state_is_the_origin_at_rest() {
+        let mut plant = RapierPlant::new(RobotParams::default(), RapierParams::default()).unwrap();
+        plant.reset();
+        let state = plant.state();
+        assert!(
+            state.x.abs() < 1e-9 && state.y.abs() < 1e-9 && state.yaw.abs() < 1e-9,
+            "{state:?}"
+        );
+        assert!(state.vx.abs() < 1e-3 && state.vy.abs() < 1e-3, "{state:?}");
+        assert!((plant.chassis_height() - plant.robot().r).abs() < 0.02);
+    }
+
+    #[test]
+    fn reset_replays_bit_for_bit() {
+        let mut plant = RapierPlant::new(RobotParams::default(), RapierParams::default()).unwrap();
+        let targets = WheelTargets {
+            speed: [2.0, 2.5, 2.0, 2.5],
+            steer: [0.2, 0.1, -0.2, -0.1],
+        };
+        let run = |plant: &mut RapierPlant| {
+            plant.reset();
+            for _ in 0..40 {
+                plant.step(&CentreCommand::default(), &targets);
+            }
+            plant.state()
+        };
+        let first = run(&mut plant);
+        let second = run(&mut plant);
+        assert_eq!(first, second);
+        assert!(first.x > 0.1, "the robot should have moved: {first:?}");
+    }
+}
