@@ -18,17 +18,8 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::replay::{Batch, OBS_DIM, ReplayBuffer, ReplayError, check_batch, uniform_below};
 
-// TO BE REPLACED by `shared::task`'s observation layout once it lands: where the robot's position (the
-// achieved goal) and the desired goal sit in the 14-value observation.
-const ACHIEVED: std::ops::Range<usize> = 0..2;
-const DESIRED: std::ops::Range<usize> = 2..4;
-
-// TO BE REPLACED by `shared::rewards`'s sparse reward once it lands: -[d > d_th].
-fn sparse_reward(achieved: &[f32], desired: &[f32], d_th: f64) -> f32 {
-    let dx = (desired[0] - achieved[0]) as f64;
-    let dy = (desired[1] - achieved[1]) as f64;
-    if dx.hypot(dy) > d_th { -1.0 } else { 0.0 }
-}
+use shared::rewards::sparse as sparse_reward;
+use shared::task::{ACHIEVED_GOAL as ACHIEVED, DESIRED_GOAL as DESIRED};
 
 /// HER settings (SPEC §4).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -39,16 +30,15 @@ pub struct HerConfig {
     pub d_th: f64,
 }
 
-impl Default for HerConfig {
-    fn default() -> Self {
+impl HerConfig {
+    /// The run's HER settings: `learner.her.n_sampled_goal` and the training `task.d_th`.
+    pub fn from_config(config: &shared::config::Config) -> Self {
         Self {
-            n_sampled_goal: 4,
-            d_th: 0.15,
+            n_sampled_goal: config.learner.her.n_sampled_goal as usize,
+            d_th: config.task.d_th,
         }
     }
-}
 
-impl HerConfig {
     /// Rows of a batch of `batch_size` that are relabelled (SB3: `int(her_ratio * batch_size)`, with
     /// `her_ratio = 1 - 1 / (n_sampled_goal + 1)`, computed here in integers to avoid float rounding).
     pub fn virtual_rows(&self, batch_size: usize) -> usize {
@@ -126,7 +116,8 @@ fn relabel(buffer: &ReplayBuffer, goal_slot: usize, batch: &mut Batch, row: usiz
     obs[DESIRED].copy_from_slice(&goal);
     let next_obs = &mut batch.next_obs[row * OBS_DIM..(row + 1) * OBS_DIM];
     next_obs[DESIRED].copy_from_slice(&goal);
-    batch.rewards[row] = sparse_reward(&next_obs[ACHIEVED], &goal, d_th);
+    let achieved = [next_obs[ACHIEVED.start], next_obs[ACHIEVED.start + 1]];
+    batch.rewards[row] = sparse_reward(achieved, goal, d_th);
 }
 
 #[cfg(test)]
@@ -162,7 +153,7 @@ mod tests {
 
     #[test]
     fn virtual_share_follows_sb3() {
-        let her = HerConfig::default();
+        let her = HerConfig::from_config(&shared::config::Config::default());
         assert_eq!(her.virtual_rows(256), 204);
         assert_eq!(her.virtual_rows(5), 4);
         assert_eq!(
@@ -260,8 +251,8 @@ mod tests {
 
     #[test]
     fn sparse_reward_counts_goals_within_d_th_as_reached() {
-        assert_eq!(sparse_reward(&[0.0, 0.0], &[0.1, 0.0], 0.15), 0.0);
-        assert_eq!(sparse_reward(&[0.0, 0.0], &[0.1, 0.12], 0.15), -1.0);
+        assert_eq!(sparse_reward([0.0, 0.0], [0.1, 0.0], 0.15), 0.0);
+        assert_eq!(sparse_reward([0.0, 0.0], [0.1, 0.12], 0.15), -1.0);
     }
 
     #[test]
@@ -271,7 +262,8 @@ mod tests {
         for e in 0..30 {
             push_episode(&mut buffer, 40, e as f32);
         }
-        let mut sampler = HerSampler::new(HerConfig::default()).unwrap();
+        let mut sampler =
+            HerSampler::new(HerConfig::from_config(&shared::config::Config::default())).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let mut batch = crate::replay::Batch::new(256);
         let mut relabelled = 0usize;
@@ -306,7 +298,8 @@ mod tests {
                 })
                 .unwrap();
         }
-        let mut sampler = HerSampler::new(HerConfig::default()).unwrap();
+        let mut sampler =
+            HerSampler::new(HerConfig::from_config(&shared::config::Config::default())).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(6);
         let mut batch = crate::replay::Batch::new(512);
         sampler.sample(&buffer, &mut rng, &mut batch).unwrap();
@@ -316,7 +309,8 @@ mod tests {
     #[test]
     fn sampling_before_any_finished_episode_is_a_clear_error() {
         let buffer = ReplayBuffer::new(10).unwrap();
-        let mut sampler = HerSampler::new(HerConfig::default()).unwrap();
+        let mut sampler =
+            HerSampler::new(HerConfig::from_config(&shared::config::Config::default())).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let mut batch = crate::replay::Batch::new(4);
         assert_eq!(

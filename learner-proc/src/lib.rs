@@ -10,5 +10,7 @@
 
 pub mod agent;
 pub mod checkpoint;
+pub mod export;
 pub mod her;
 pub mod replay;
+pub mod train_loop;

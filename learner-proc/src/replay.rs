@@ -19,11 +19,9 @@ use thiserror::Error;
 
 /// Observation width (SPEC §2: robot x, y; goal x, y; wheel speeds FL, FR; steering FL, FR; steering rates
 /// FL, FR; vx, vy; yaw; yaw rate).
-// TO BE REPLACED by `shared::task`'s constant once it lands.
-pub const OBS_DIM: usize = 14;
+pub const OBS_DIM: usize = shared::task::OBS_DIM;
 /// Action width (SPEC §1: a0 scales omega_c, a1 scales phi_c).
-// TO BE REPLACED by `shared::task`'s constant once it lands.
-pub const ACTION_DIM: usize = 2;
+pub const ACTION_DIM: usize = shared::robot::ACTION_NAMES.len();
 
 /// One transition as the learner receives it from the simulator.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -103,10 +103,7 @@ impl LoopSettings {
             batch_size: l.batch_size,
             buffer_size: l.buffer_size,
             seed: l.seed,
-            her: l.her.enabled.then(|| HerConfig {
-                n_sampled_goal: l.her.n_sampled_goal as usize,
-                d_th: config.task.d_th,
-            }),
+            her: l.her.enabled.then(|| HerConfig::from_config(config)),
             log_interval_episodes: config.pipeline.log_interval_episodes,
             log_window_episodes: config.pipeline.log_window_episodes,
         }
