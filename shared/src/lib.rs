@@ -9,13 +9,16 @@
 //! - [`env`]: a plant wrapped with the action pipeline, the task and a reward: what learners and sims step.
 //! - [`rewards`]: the nine reward functions of the paper and its baselines.
 //! - [`metrics`]: SR, AE, SPL and SPL with Reeds-Shepp path lengths.
+//! - [`reeds_shepp`]: shortest Reeds-Shepp paths (OMPL's 48 words), also to a point with free final heading.
 //! - [`config`]: the run's TOML configuration with every constant of the paper as a default.
 //! - [`error`]: the domain's error type; every variant names the offending value or key.
 
 pub mod config;
 pub mod env;
 pub mod error;
+pub mod metrics;
 pub mod protocol;
+pub mod reeds_shepp;
 pub mod rewards;
 pub mod robot;
 pub mod task;

@@ -1,0 +1,187 @@
+//! Evaluation metrics of the paper (SPEC section 5): per-goal records and their aggregates SR, AE (mean and
+//! standard deviation), SPL with the straight-line shortest path (what the authors logged) and SPL_RS with the
+//! Reeds-Shepp shortest path to the goal position (free final heading, turning radius R_min).
+
+use serde::{Deserialize, Serialize};
+
+use crate::env::StepOutcome;
+use crate::error::Error;
+use crate::reeds_shepp::shortest_length_to_point;
+
+/// What one goal of an evaluation produced. Positions are in the episode frame, where the robot starts at the
+/// origin with heading 0.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    pub success: bool,
+    /// Distance from the centre to the goal when the episode ended (m).
+    pub final_distance: f64,
+    /// Path length p_i driven, forward and reverse (m).
+    pub path_length: f64,
+    /// Straight-line start-goal distance l_i (m).
+    pub straight_distance: f64,
+    /// Shortest Reeds-Shepp path from the start pose to the goal position, any final heading (m).
+    pub reeds_shepp_distance: f64,
+    pub steps: u32,
+    pub goal: [f64; 2],
+}
+
+impl EpisodeRecord {
+    /// The record of a goal from the facts of its episode; `turning_radius` is R_min of the robot (m).
+    pub fn new(
+        success: bool,
+        final_distance: f64,
+        path_length: f64,
+        goal: [f64; 2],
+        steps: u32,
+        turning_radius: f64,
+    ) -> Self {
+        Self {
+            success,
+            final_distance,
+            path_length,
+            straight_distance: goal[0].hypot(goal[1]),
+            reeds_shepp_distance: shortest_length_to_point(goal[0], goal[1], turning_radius),
+            steps,
+            goal,
+        }
+    }
+
+    /// The record of the step that ended an episode.
+    pub fn from_final_step(last: &StepOutcome, turning_radius: f64) -> Self {
+        Self::new(
+            last.success,
+            last.distance,
+            last.episode.path_length,
+            last.episode.goal,
+            last.episode.steps,
+            turning_radius,
+        )
+    }
+}
+
+/// One goal's contribution to SPL: `S * l / max(p, l)`. A successful goal with l = p = 0 counts 1.
+pub fn spl_term(success: bool, shortest: f64, path_length: f64) -> f64 {
+    if !success {
+        return 0.0;
+    }
+    let longest = path_length.max(shortest);
+    if longest > 0.0 {
+        shortest / longest
+    } else {
+        1.0
+    }
+}
+
+/// Aggregates over the goals of an evaluation setting.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub goals: usize,
+    /// SR as a fraction in [0, 1] (the paper prints percent).
+    pub success_rate: f64,
+    /// AE: mean final distance to the goal over all goals (m).
+    pub ae_mean: f64,
+    /// Population standard deviation (numpy's default, ddof = 0) of the final distance (m).
+    pub ae_std: f64,
+    /// SPL with l_i the straight-line distance.
+    pub spl: f64,
+    /// SPL with l_i the Reeds-Shepp distance.
+    pub spl_rs: f64,
+}
+
+/// The aggregates of a non-empty list of records.
+pub fn summarise(records: &[EpisodeRecord]) -> Result<Summary, Error> {
+    if records.is_empty() {
+        return Err(Error::invalid(
+            "episode records",
+            "cannot summarise zero goals",
+        ));
+    }
+    let n = records.len() as f64;
+    let mean = |f: &dyn Fn(&EpisodeRecord) -> f64| records.iter().map(f).sum::<f64>() / n;
+    let ae_mean = mean(&|r| r.final_distance);
+    let ae_var = mean(&|r| (r.final_distance - ae_mean).powi(2));
+    Ok(Summary {
+        goals: records.len(),
+        success_rate: mean(&|r| if r.success { 1.0 } else { 0.0 }),
+        ae_mean,
+        ae_std: ae_var.sqrt(),
+        spl: mean(&|r| spl_term(r.success, r.straight_distance, r.path_length)),
+        spl_rs: mean(&|r| spl_term(r.success, r.reeds_shepp_distance, r.path_length)),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn r_min() -> f64 {
+        0.25 / 0.347f64.tan()
+    }
+
+    fn record(
+        success: bool,
+        final_distance: f64,
+        path_length: f64,
+        straight: f64,
+        rs: f64,
+    ) -> EpisodeRecord {
+        EpisodeRecord {
+            success,
+            final_distance,
+            path_length,
+            straight_distance: straight,
+            reeds_shepp_distance: rs,
+            steps: 1,
+            goal: [straight, 0.0],
+        }
+    }
+
+    #[test]
+    fn spl_terms() {
+        assert_eq!(spl_term(true, 1.0, 2.0), 0.5);
+        assert_eq!(
+            spl_term(true, 1.0, 0.8),
+            1.0,
+            "a path shorter than l (within d_th) counts 1"
+        );
+        assert_eq!(spl_term(false, 1.0, 1.0), 0.0);
+        assert_eq!(spl_term(true, 0.0, 0.0), 1.0);
+    }
+
+    #[test]
+    fn summary_of_hand_made_episodes() {
+        let records = [
+            record(true, 0.1, 2.0, 1.0, 1.6),  // SPL 0.5, SPL_RS 0.8
+            record(true, 0.05, 1.0, 1.0, 1.0), // 1, 1
+            record(false, 0.9, 5.0, 2.0, 3.0), // 0, 0
+            record(true, 0.15, 4.0, 1.0, 2.0), // 0.25, 0.5
+        ];
+        let s = summarise(&records).unwrap();
+        assert_eq!(s.goals, 4);
+        assert!((s.success_rate - 0.75).abs() < 1e-12);
+        assert!((s.ae_mean - 0.3).abs() < 1e-12);
+        let var: f64 = [0.1f64, 0.05, 0.9, 0.15]
+            .iter()
+            .map(|d| (d - 0.3).powi(2))
+            .sum::<f64>()
+            / 4.0;
+        assert!((s.ae_std - var.sqrt()).abs() < 1e-12);
+        assert!((s.spl - 1.75 / 4.0).abs() < 1e-12);
+        assert!((s.spl_rs - 2.3 / 4.0).abs() < 1e-12);
+        assert!(summarise(&[]).is_err());
+    }
+
+    #[test]
+    fn record_computes_both_shortest_paths() {
+        let ahead = EpisodeRecord::new(true, 0.1, 1.2, [1.0, 0.0], 40, r_min());
+        assert!((ahead.straight_distance - 1.0).abs() < 1e-12);
+        assert!((ahead.reeds_shepp_distance - 1.0).abs() < 1e-9);
+        let side = EpisodeRecord::new(true, 0.1, 3.0, [0.0, 1.0], 200, r_min());
+        assert!(side.reeds_shepp_distance > 1.05);
+        let s = summarise(&[side]).unwrap();
+        assert!(
+            s.spl_rs > s.spl,
+            "the kinematic shortest path makes a maneuver count as more efficient"
+        );
+    }
+}
