@@ -1,0 +1,178 @@
+//! The round-trip benchmark: this process plays the simulator (and, once, the learner) against a spawned
+//! `actor-proc serve`, sends one observation batch at a time and sleeps on the action event until the answer,
+//! so each figure is notify -> wake -> inference -> notify -> wake through iceoryx2, as in lockstep training.
+//!
+//! `actor-proc bench-roundtrip` prints p50 / p99 / p99.9 / max in microseconds.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use shared::protocol::{
+    ActionInlet, BatchHeader, OBSERVATION_LEN, ObservationOutlet, ProtocolConfig, Role, RunName,
+    RunNode, Stream, WeightsHeader, WeightsOutlet,
+};
+
+use crate::cli::BenchArgs;
+
+/// How long the spawned actor may take to attach, and one answer may take at most.
+const ATTACH_TIMEOUT: Duration = Duration::from_secs(20);
+const ANSWER_TIMEOUT: Duration = Duration::from_secs(5);
+/// Batches the actor may answer before it acts with the published weights.
+const WEIGHTS_PICKUP_BATCHES: u64 = 1_000;
+
+pub fn run(args: BenchArgs) -> Result<()> {
+    let run = RunName::new(&format!("bench-{}", std::process::id()))?;
+    let protocol = ProtocolConfig {
+        num_envs: args.num_envs,
+        ..ProtocolConfig::default()
+    };
+    let layout = args.net.layout()?;
+    let node = RunNode::open(&run, Role::Sim, &protocol)?;
+    let observations: ObservationOutlet = node.outlet(Stream::Observations, args.num_envs)?;
+    let actions: ActionInlet = node.inlet(Stream::Actions)?;
+    let weights: WeightsOutlet = node.outlet(Stream::Weights, layout.len)?;
+    // History 1 keeps these for the actor, which attaches later.
+    weights.send_copy(
+        WeightsHeader::new(layout.hash, 1, 0),
+        &synthetic_params(&layout),
+    )?;
+
+    let mut actor = spawn_actor(&run, &args)?;
+    let result = measure(&observations, &actions, &weights, &mut actor, &args);
+    stop_actor(&mut actor)?;
+    let mut rtt = result?;
+
+    rtt.sort_unstable();
+    let us = |q: f64| rtt[((rtt.len() as f64 * q) as usize).min(rtt.len() - 1)].as_secs_f64() * 1e6;
+    let mean = rtt.iter().map(Duration::as_secs_f64).sum::<f64>() / rtt.len() as f64 * 1e6;
+    println!(
+        "round trip obs -> action, event-driven, {} env(s), actor {:?} batch_norm={}: n={} p50={:.1} us p99={:.1} us \
+         p99.9={:.1} us max={:.1} us mean={:.1} us",
+        args.num_envs,
+        layout.arch.hidden,
+        layout.arch.batch_norm,
+        rtt.len(),
+        us(0.50),
+        us(0.99),
+        us(0.999),
+        us(1.0),
+        mean
+    );
+    drop((observations, actions, weights));
+    drop(node);
+    Ok(())
+}
+
+/// Weights of the right layout with unit normalisation statistics, so inference does real arithmetic.
+fn synthetic_params(layout: &shared::policy::PolicyLayout) -> Vec<f32> {
+    let mut params: Vec<f32> = (0..layout.len)
+        .map(|i| ((i * 7919 % 1000) as f32 / 1000.0 - 0.5) * 0.1)
+        .collect();
+    for t in &layout.tensors {
+        if t.name.ends_with(".var") || t.name.ends_with(".scale") {
+            params[t.offset..t.offset + t.len()].fill(1.0);
+        }
+    }
+    params
+}
+
+fn spawn_actor(run: &RunName, args: &BenchArgs) -> Result<Child> {
+    let exe = std::env::current_exe().context("cannot find this executable to spawn the actor")?;
+    Command::new(exe)
+        .arg("serve")
+        .args([
+            "--run",
+            run.as_str(),
+            "--num-envs",
+            &args.num_envs.to_string(),
+        ])
+        .args(args.net.to_args())
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .context("cannot spawn actor-proc serve")
+}
+
+fn measure(
+    observations: &ObservationOutlet,
+    actions: &ActionInlet,
+    weights: &WeightsOutlet,
+    actor: &mut Child,
+    args: &BenchArgs,
+) -> Result<Vec<Duration>> {
+    let start = Instant::now();
+    while observations.receivers() == 0 {
+        if let Some(status) = actor.try_wait()? {
+            bail!("the actor exited before attaching: {status}");
+        }
+        if start.elapsed() > ATTACH_TIMEOUT {
+            bail!("the actor did not attach within {ATTACH_TIMEOUT:?}");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    weights.deliver_history()?;
+    let mut rtt = Vec::with_capacity(args.iterations);
+    let mut seq = 0u64;
+    let mut measured_from = None;
+    while rtt.len() < args.iterations {
+        if measured_from.is_none() {
+            weights.deliver_history()?;
+        }
+        let t0 = Instant::now();
+        observations.send_with(args.num_envs, BatchHeader::new(seq), |records| {
+            for (i, r) in records.iter_mut().enumerate() {
+                r.env_id = i as u32;
+                r.step = seq;
+                for (k, v) in r.observation.iter_mut().enumerate() {
+                    *v = ((seq as usize + k + i) % OBSERVATION_LEN) as f32 * 0.1 - 0.5;
+                }
+            }
+        })?;
+        let weights_version = loop {
+            if let Some(sample) = actions.receive()? {
+                let header = sample.user_header();
+                if header.seq != seq || sample.payload().len() != args.num_envs {
+                    bail!(
+                        "answer {} with {} actions to batch {seq}",
+                        header.seq,
+                        sample.payload().len()
+                    );
+                }
+                break header.weights_version;
+            }
+            if t0.elapsed() > ANSWER_TIMEOUT {
+                bail!("no answer to batch {seq} within {ANSWER_TIMEOUT:?}");
+            }
+            actions.wait_events(ANSWER_TIMEOUT)?;
+        };
+        let elapsed = t0.elapsed();
+        seq += 1;
+        // Measure only once the actor infers with the published weights, after the warm-up.
+        if weights_version == 1 && measured_from.is_none() {
+            measured_from = Some(seq + args.warmup as u64);
+        }
+        if measured_from.is_some_and(|from| seq > from) {
+            rtt.push(elapsed);
+        } else if measured_from.is_none() && seq > WEIGHTS_PICKUP_BATCHES {
+            bail!("the actor still acts without the published weights after {seq} batches");
+        }
+    }
+    Ok(rtt)
+}
+
+fn stop_actor(actor: &mut Child) -> Result<()> {
+    if actor.try_wait()?.is_none() {
+        // SIGTERM, the clean stop; std only offers SIGKILL.
+        Command::new("kill")
+            .args(["-TERM", &actor.id().to_string()])
+            .status()
+            .context("cannot run kill")?;
+    }
+    let status = actor.wait()?;
+    if !status.success() {
+        bail!("the actor did not stop cleanly: {status}");
+    }
+    Ok(())
+}

@@ -1,0 +1,267 @@
+//! What chooses the actions: seeded uniform random actions until weights arrive, then the squashed-Gaussian
+//! policy of `shared::policy` on the newest weights (stochastic in training, tanh(mean) when deterministic).
+//!
+//! The weights are checked (protocol version, layout hash, length, finiteness) before they replace the current
+//! ones, so a learner with another network is refused by name and never half-used.
+
+use anyhow::{Context, Result, bail};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shared::policy::{Policy, PolicyLayout, fill_standard_normal};
+use shared::protocol::{
+    ACTION_LEN, ActionRecord, OBSERVATION_LEN, ObservationRecord, WeightsHeader,
+};
+
+/// Where the current parameters came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ParamsOrigin {
+    /// No weights yet: random actions (before learning starts).
+    None,
+    /// Published by the learner with this version.
+    Learner { version: u64, learner_step: u64 },
+    /// Loaded from a policy file.
+    File,
+}
+
+pub struct Brain {
+    policy: Policy,
+    params: Vec<f32>,
+    origin: ParamsOrigin,
+    rng: ChaCha8Rng,
+    /// Always act with tanh(mean), whatever the observations ask.
+    deterministic: bool,
+    obs: Vec<f32>,
+    noise: Vec<f32>,
+    actions: Vec<f32>,
+}
+
+impl Brain {
+    /// `max_rows`: the most envs one batch may hold.
+    pub fn new(
+        layout: PolicyLayout,
+        max_rows: usize,
+        seed: u64,
+        deterministic: bool,
+    ) -> Result<Self> {
+        if layout.arch.obs_dim != OBSERVATION_LEN || layout.arch.action_dim != ACTION_LEN {
+            bail!(
+                "policy arch has obs_dim {} and action_dim {}, the protocol carries {} and {}",
+                layout.arch.obs_dim,
+                layout.arch.action_dim,
+                OBSERVATION_LEN,
+                ACTION_LEN
+            );
+        }
+        Ok(Self {
+            policy: Policy::new(layout, max_rows),
+            params: Vec::new(),
+            origin: ParamsOrigin::None,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            deterministic,
+            obs: Vec::with_capacity(max_rows * OBSERVATION_LEN),
+            noise: Vec::with_capacity(max_rows * ACTION_LEN),
+            actions: Vec::with_capacity(max_rows * ACTION_LEN),
+        })
+    }
+
+    pub fn layout(&self) -> &PolicyLayout {
+        self.policy.layout()
+    }
+
+    pub fn origin(&self) -> ParamsOrigin {
+        self.origin
+    }
+
+    /// The weights version stamped on action batches (0: random actions).
+    pub fn weights_version(&self) -> u64 {
+        match self.origin {
+            ParamsOrigin::Learner { version, .. } => version,
+            ParamsOrigin::File | ParamsOrigin::None => 0,
+        }
+    }
+
+    /// Takes the learner's weights after checking them; on error the current weights stay.
+    pub fn load_weights(&mut self, header: &WeightsHeader, params: &[f32]) -> Result<()> {
+        let layout = self.policy.layout();
+        header.check(layout.hash, layout.len, params.len())?;
+        layout.check_params(params).context("weights refused")?;
+        self.params.clear();
+        self.params.extend_from_slice(params);
+        self.origin = ParamsOrigin::Learner {
+            version: header.version,
+            learner_step: header.learner_step,
+        };
+        Ok(())
+    }
+
+    /// Takes a policy file's parameters (already checked against the layout by the loader).
+    pub fn load_file_params(&mut self, params: Vec<f32>) -> Result<()> {
+        self.policy
+            .layout()
+            .check_params(&params)
+            .context("policy file refused")?;
+        self.params = params;
+        self.origin = ParamsOrigin::File;
+        Ok(())
+    }
+
+    /// Fills `out` (same length as `observations`) with the action for each observation, echoing env id and step.
+    pub fn act(
+        &mut self,
+        observations: &[ObservationRecord],
+        deterministic_requested: bool,
+        out: &mut [ActionRecord],
+    ) -> Result<()> {
+        if out.len() != observations.len() {
+            bail!(
+                "{} action slots for {} observations",
+                out.len(),
+                observations.len()
+            );
+        }
+        let rows = observations.len();
+        self.actions.clear();
+        self.actions.resize(rows * ACTION_LEN, 0.0);
+        if self.origin == ParamsOrigin::None {
+            for a in &mut self.actions {
+                *a = self.rng.random_range(-1.0f32..=1.0);
+            }
+        } else {
+            self.obs.clear();
+            for record in observations {
+                self.obs.extend_from_slice(&record.observation);
+            }
+            let noise = if self.deterministic || deterministic_requested {
+                None
+            } else {
+                self.noise.clear();
+                self.noise.resize(rows * ACTION_LEN, 0.0);
+                fill_standard_normal(&mut self.rng, &mut self.noise);
+                Some(self.noise.as_slice())
+            };
+            self.policy
+                .act(&self.params, &self.obs, rows, noise, &mut self.actions)
+                .with_context(|| format!("inference on a batch of {rows} observations"))?;
+        }
+        for ((slot, record), action) in out
+            .iter_mut()
+            .zip(observations)
+            .zip(self.actions.chunks_exact(ACTION_LEN))
+        {
+            slot.env_id = record.env_id;
+            slot.step = record.step;
+            slot.action.copy_from_slice(action);
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::policy::PolicyArch;
+
+    fn layout() -> PolicyLayout {
+        PolicyLayout::new(PolicyArch {
+            obs_dim: OBSERVATION_LEN,
+            action_dim: ACTION_LEN,
+            hidden: vec![8, 8],
+            batch_norm: true,
+            bn_eps: 1e-3,
+            log_std_min: -20.0,
+            log_std_max: 2.0,
+        })
+        .unwrap()
+    }
+
+    fn observations(n: usize) -> Vec<ObservationRecord> {
+        (0..n)
+            .map(|i| ObservationRecord {
+                env_id: i as u32,
+                step: 10 + i as u64,
+                observation: [0.1 * i as f32; OBSERVATION_LEN],
+                ..Default::default()
+            })
+            .collect()
+    }
+
+    fn params(layout: &PolicyLayout) -> Vec<f32> {
+        let mut p: Vec<f32> = (0..layout.len)
+            .map(|i| ((i * 37 % 101) as f32 / 101.0 - 0.5) * 0.2)
+            .collect();
+        for t in &layout.tensors {
+            if t.name.ends_with(".var") || t.name.ends_with(".scale") {
+                p[t.offset..t.offset + t.len()].fill(1.0);
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn random_actions_are_seeded_in_range_and_echo_ids() {
+        let obs = observations(3);
+        let mut a = Brain::new(layout(), 4, 7, false).unwrap();
+        let mut b = Brain::new(layout(), 4, 7, false).unwrap();
+        let mut out_a = vec![ActionRecord::default(); 3];
+        let mut out_b = vec![ActionRecord::default(); 3];
+        a.act(&obs, false, &mut out_a).unwrap();
+        b.act(&obs, false, &mut out_b).unwrap();
+        assert_eq!(out_a, out_b);
+        for (o, r) in out_a.iter().zip(&obs) {
+            assert_eq!((o.env_id, o.step), (r.env_id, r.step));
+            assert!(o.action.iter().all(|v| (-1.0..=1.0).contains(v)));
+        }
+        a.act(&obs, false, &mut out_b).unwrap();
+        assert_ne!(out_a, out_b, "the random stream advances");
+    }
+
+    #[test]
+    fn deterministic_actions_repeat_and_stochastic_ones_do_not() {
+        let layout = layout();
+        let params = params(&layout);
+        let mut brain = Brain::new(layout.clone(), 4, 1, false).unwrap();
+        brain
+            .load_weights(&WeightsHeader::new(layout.hash, 5, 99), &params)
+            .unwrap();
+        assert_eq!(brain.weights_version(), 5);
+        let obs = observations(2);
+        let mut first = vec![ActionRecord::default(); 2];
+        let mut second = vec![ActionRecord::default(); 2];
+        brain.act(&obs, true, &mut first).unwrap();
+        brain.act(&obs, true, &mut second).unwrap();
+        assert_eq!(first, second);
+        brain.act(&obs, false, &mut second).unwrap();
+        assert_ne!(first, second);
+    }
+
+    #[test]
+    fn foreign_weights_are_refused_and_the_old_ones_kept() {
+        let layout = layout();
+        let mut brain = Brain::new(layout.clone(), 4, 1, false).unwrap();
+        let err = brain
+            .load_weights(&WeightsHeader::new(layout.hash ^ 1, 1, 0), &params(&layout))
+            .unwrap_err();
+        assert!(err.to_string().contains("layout hash"), "{err}");
+        let mut bad = params(&layout);
+        bad[3] = f32::NAN;
+        let err = brain
+            .load_weights(&WeightsHeader::new(layout.hash, 1, 0), &bad)
+            .unwrap_err();
+        assert!(format!("{err:#}").contains("NaN"), "{err:#}");
+        assert_eq!(brain.origin(), ParamsOrigin::None);
+    }
+
+    #[test]
+    fn non_finite_observations_are_refused() {
+        let layout = layout();
+        let mut brain = Brain::new(layout.clone(), 4, 1, true).unwrap();
+        brain
+            .load_weights(&WeightsHeader::new(layout.hash, 1, 0), &params(&layout))
+            .unwrap();
+        let mut obs = observations(1);
+        obs[0].observation[4] = f32::INFINITY;
+        let mut out = vec![ActionRecord::default(); 1];
+        let err = brain.act(&obs, false, &mut out).unwrap_err();
+        assert!(format!("{err:#}").contains("index 4"), "{err:#}");
+    }
+}

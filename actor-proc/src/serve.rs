@@ -1,0 +1,229 @@
+//! The actor's event loop: sleep in a `WaitSet` until observations, weights, a missed deadline or a signal;
+//! answer every observation batch exactly once, in order, with the newest checked weights.
+//!
+//! A simulator that stops sending for `peer_timeout_ms` triggers a dead-node check: a killed peer is reported
+//! and its resources cleaned up, and the actor keeps its weights and RNG state and answers the next simulator
+//! that attaches to the run. SIGINT and SIGTERM end the loop; the ports, then the node, are dropped on return.
+
+use anyhow::{Context, Result};
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use shared::protocol::{
+    ActorPorts, BatchHeader, ObservationRecord, PROTOCOL_VERSION, Role, RunName, RunNode,
+    StreamEvents,
+};
+
+use crate::brain::{Brain, ParamsOrigin};
+use crate::cli::ServeArgs;
+use crate::policy_file;
+
+pub fn run(args: ServeArgs) -> Result<()> {
+    let run = RunName::new(&args.run.run)?;
+    let protocol = args.run.protocol();
+    let (layout, file_params) = match &args.policy {
+        Some(path) => {
+            let (layout, params) = policy_file::load(path)?;
+            (layout, Some(params))
+        }
+        None => (args.net.layout()?, None),
+    };
+    let mut brain = Brain::new(layout, protocol.num_envs, args.seed, args.deterministic)?;
+    let listen_to_learner = file_params.is_none();
+    if let Some(params) = file_params {
+        brain.load_file_params(params)?;
+    }
+    let log = Log {
+        run: run.as_str().to_string(),
+    };
+
+    let node = RunNode::open(&run, Role::Actor, &protocol)?;
+    let ports = ActorPorts::open(&node)?;
+    log.say(&format!(
+        "serving (protocol version {PROTOCOL_VERSION}, layout hash {:#018x}, {} parameters, {})",
+        brain.layout().hash,
+        brain.layout().len,
+        if listen_to_learner {
+            "weights from the learner"
+        } else {
+            "weights from the policy file"
+        }
+    ));
+    let stop = serve(&node, &ports, &mut brain, listen_to_learner, &log)?;
+    log.say(&format!("stopping: {stop:?}"));
+    Ok(())
+}
+
+/// Lines on stderr, prefixed with the run, for the operator and the tests.
+struct Log {
+    run: String,
+}
+
+impl Log {
+    fn say(&self, message: &str) {
+        eprintln!("actor-proc [{}]: {message}", self.run);
+    }
+}
+
+/// Whether a simulator is feeding the actor, to report changes once.
+#[derive(Default)]
+struct PeerWatch {
+    sim_attached: bool,
+}
+
+fn serve(
+    node: &RunNode,
+    ports: &ActorPorts,
+    brain: &mut Brain,
+    listen_to_learner: bool,
+    log: &Log,
+) -> Result<WaitSetRunResult> {
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .context("cannot create the WaitSet")?;
+    let obs_guard = waitset
+        .attach_deadline(&ports.observations, node.config().peer_timeout())
+        .context("cannot attach the observations to the WaitSet")?;
+    let weights_guard = if listen_to_learner {
+        Some(
+            waitset
+                .attach_notification(&ports.weights)
+                .context("cannot attach the weights to the WaitSet")?,
+        )
+    } else {
+        None
+    };
+    let mut watch = PeerWatch::default();
+    let mut answered: u64 = 0;
+    loop {
+        let (mut obs_woke, mut weights_woke, mut missed) = (false, false, false);
+        let result = waitset
+            .wait_and_process_once(|id| {
+                if id.has_event_from(&obs_guard) {
+                    obs_woke = true;
+                }
+                if id.has_missed_deadline(&obs_guard) {
+                    missed = true;
+                }
+                if weights_guard.as_ref().is_some_and(|g| id.has_event_from(g)) {
+                    weights_woke = true;
+                }
+                CallbackProgression::Continue
+            })
+            .context("waiting for observations")?;
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
+            log.say(&format!("answered {answered} observation batches"));
+            return Ok(result);
+        }
+        if weights_woke {
+            ports.weights.take_events()?;
+        }
+        if listen_to_learner {
+            take_newest_weights(ports, brain, log)?;
+        }
+        if obs_woke {
+            let events = ports.observations.take_events()?;
+            report_peer_events(&events, &mut watch, brain, log);
+        }
+        // Also after a deadline: a batch sent before our listener existed woke nobody.
+        {
+            while let Some(sample) = ports.observations.receive()? {
+                if !watch.sim_attached {
+                    watch.sim_attached = true;
+                    log.say("simulator attached");
+                }
+                if listen_to_learner {
+                    // In lockstep the learner publishes before the sim steps: act with those weights.
+                    take_newest_weights(ports, brain, log)?;
+                }
+                answer(ports, brain, sample.user_header(), sample.payload())?;
+                answered += 1;
+            }
+        }
+        if missed {
+            check_for_dead_peers(node, ports, &mut watch, brain, log);
+        }
+    }
+}
+
+fn take_newest_weights(ports: &ActorPorts, brain: &mut Brain, log: &Log) -> Result<()> {
+    if let Some(sample) = ports.weights.receive_newest()? {
+        let header = *sample.user_header();
+        if brain.weights_version() == header.version && brain.origin() != ParamsOrigin::None {
+            return Ok(());
+        }
+        brain
+            .load_weights(&header, sample.payload())
+            .with_context(|| {
+                format!(
+                    "weights version {} from {:?}",
+                    header.version,
+                    ports.weights.service_name()
+                )
+            })?;
+        log.say(&format!(
+            "acting with weights version {} (learner step {})",
+            header.version, header.learner_step
+        ));
+    }
+    Ok(())
+}
+
+fn answer(
+    ports: &ActorPorts,
+    brain: &mut Brain,
+    obs_header: &BatchHeader,
+    records: &[ObservationRecord],
+) -> Result<()> {
+    let header = BatchHeader {
+        protocol_version: PROTOCOL_VERSION,
+        flags: obs_header.flags,
+        seq: obs_header.seq,
+        weights_version: brain.weights_version(),
+    };
+    let mut sample = ports.actions.loan(records.len(), header)?;
+    brain
+        .act(records, obs_header.deterministic(), sample.payload_mut())
+        .with_context(|| format!("observation batch {}", obs_header.seq))?;
+    ports.actions.send(sample)?;
+    Ok(())
+}
+
+fn report_peer_events(events: &StreamEvents, watch: &mut PeerWatch, brain: &Brain, log: &Log) {
+    if events.peers_died > 0 {
+        log.say(&format!(
+            "a dead simulator was detected and cleaned up by another process; state kept (weights version {})",
+            brain.weights_version()
+        ));
+        watch.sim_attached = false;
+    }
+    if events.peers_detached > 0 && watch.sim_attached {
+        log.say("simulator detached");
+        watch.sim_attached = false;
+    }
+}
+
+fn check_for_dead_peers(
+    node: &RunNode,
+    ports: &ActorPorts,
+    watch: &mut PeerWatch,
+    brain: &Brain,
+    log: &Log,
+) {
+    let dead = node.dead_peers();
+    let cleaned = node.cleanup_dead_peers();
+    if cleaned > 0 {
+        log.say(&format!(
+            "dead peer detected: {} node(s) {:?} cleaned up; state kept (weights version {})",
+            cleaned,
+            dead,
+            brain.weights_version()
+        ));
+    }
+    if ports.observations.senders() == 0 && watch.sim_attached {
+        watch.sim_attached = false;
+        log.say("simulator gone; waiting for a new one");
+    }
+}
