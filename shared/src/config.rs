@@ -722,7 +722,10 @@ fn from_table(table: toml::Table) -> Result<Config, Error> {
     let config: Config =
         serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
             let key = e.path().to_string();
-            Error::config(key, e.into_inner().to_string())
+            Error::config(
+                key,
+                e.into_inner().to_string().trim_end().replace('\n', " "),
+            )
         })?;
     config.validate()?;
     Ok(config)
