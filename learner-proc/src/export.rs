@@ -205,6 +205,18 @@ pub fn export_policy(
     std::fs::rename(&tmp, path).map_err(io)
 }
 
+/// Exports an agent's current actor (its eval-mode parameters) to `path`.
+pub fn export_agent(
+    path: &Path,
+    agent: &dyn crate::agent::Agent,
+    robot: &RobotParams,
+) -> Result<(), ExportError> {
+    let layout = agent.policy_layout();
+    let mut params = vec![0.0f32; layout.len];
+    agent.write_actor_params(&mut params);
+    export_policy(path, layout, &params, robot)
+}
+
 pub fn load_policy(path: &Path) -> Result<ExportedPolicy, ExportError> {
     let bytes = std::fs::read(path).map_err(|source| ExportError::Io {
         path: path.to_path_buf(),
