@@ -3,6 +3,15 @@
 //!
 //! - [`physics_params`]: the physical description the rapier world is built from.
 //! - [`rapier_plant`]: the rapier3d model of the robot, a [`shared::robot::Plant`].
+//! - [`sim_config`]: `shared`'s config plus the simulator's own keys (`physics.backend`, `[physics.rapier]`).
+//! - [`backend`]: the plant a run selects, physics or kinematic.
+//! - [`env_pool`]: N envs stepped together.
 
+pub mod action_file;
+pub mod backend;
+pub mod env_pool;
 pub mod physics_params;
 pub mod rapier_plant;
+pub mod recorder;
+pub mod replay;
+pub mod sim_config;

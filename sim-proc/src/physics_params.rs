@@ -1,124 +1,15 @@
-//! The physical description of the RR100 and of its arena that the rapier3d backend builds its world from.
+//! The physical description of the RR100 and its arena that the rapier3d backend builds its world from.
 //!
-//! The robot's wheel radius, steering travel and steering rate are not here: they are `shared`'s
-//! [`shared::robot::RobotParams`], one source for the action pipeline, the kinematic model and this world.
+//! Two sources, one resolved view:
+//! - the robot and physics sections of `shared`'s [`Config`] (SPEC §1: masses, inertia, axles, servo forces,
+//!   friction, time step) and the task's workspace (the walls stand at its border);
+//! - [`RapierTuning`], the knobs only this backend has (solver iterations, wheel contact shape, servo gains,
+//!   wall geometry...), read from the config's `[physics.rapier]` table.
 //!
-//! Everything here is a default taken from SPEC §1 (the authors' URDF and PyBullet env) or, where SPEC is
-//! silent, a documented choice of this backend (servo gains, collision box height, settling time). The
-//! values are plain data so a run's configuration can override any of them; [`RapierParams::validate`]
-//! refuses values that would build a broken world, naming the offending key.
+//! [`RapierParams`] is the flat result the plant reads. Its default is the default config resolved.
 
 use serde::{Deserialize, Serialize};
-
-/// Parameters of the rapier3d world: robot geometry and masses, servos, ground and walls, time stepping.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct RapierParams {
-    /// Physics time step (s); the authors' PyBullet env steps at 1/240 s.
-    pub physics_dt: f64,
-    /// Physics steps per action (6 at 1/240 s gives the 40 Hz control period).
-    pub steps_per_action: usize,
-    /// Solver iterations (rapier's substeps) per physics step.
-    pub solver_iterations: usize,
-    /// Gravity (m/s^2, pointing down the world z axis).
-    pub gravity: f64,
-
-    /// Shape through which each wheel touches the world (see the `rapier_plant` module doc for why a sphere).
-    pub wheel_shape: WheelShape,
-    /// Wheel width (m) when the wheel is a cylinder.
-    pub wheel_width: f64,
-    /// Mass of one wheel body (kg). SPEC's corner is a 5 kg knuckle and a 0.1 kg wheel; the default splits
-    /// those 5.1 kg evenly between the two bodies (see the `rapier_plant` module doc).
-    pub wheel_mass: f64,
-    /// Front axle position from the chassis origin (m, forward positive), as in the URDF.
-    pub front_axle_x: f64,
-    /// Rear axle position from the chassis origin (m, forward positive), as in the URDF.
-    pub rear_axle_x: f64,
-    /// Physical track between left and right wheel centres (m), as in the URDF.
-    pub physical_track: f64,
-
-    /// Chassis mass (kg).
-    pub chassis_mass: f64,
-    /// Chassis principal inertia about its centre of mass, [xx, yy, zz] (kg m^2).
-    pub chassis_inertia: [f64; 3],
-    /// Chassis centre of mass height above the chassis origin (wheel-centre height) (m). SPEC is silent:
-    /// the URDF's inertial origin is taken at the link origin.
-    pub chassis_com_height: f64,
-    /// Chassis collision box [length, width, height] (m).
-    pub chassis_size: [f64; 3],
-    /// Height of the underside of the chassis box above the ground (m). SPEC is silent; it matters only for
-    /// wall contact and tipping, since the box never touches the ground while the wheels carry the robot.
-    pub chassis_ground_clearance: f64,
-
-    /// Mass of one steering knuckle (kg); see `wheel_mass`.
-    pub knuckle_mass: f64,
-    /// Principal inertia of one steering knuckle, [xx, yy, zz] (kg m^2). SPEC is silent: a 5 kg part the size
-    /// of a hub.
-    pub knuckle_inertia: [f64; 3],
-
-    /// Steering servo's torque limit (N m).
-    pub steer_max_torque: f64,
-    /// Passive damping of the steering joint (N m s/rad), added to the servo's own damping.
-    pub steer_joint_damping: f64,
-    /// Proportional gain of the steering servo (1/s): rate command = gain * angle error, clipped to the max rate.
-    pub steer_position_gain: f64,
-    /// Wheel velocity servo's torque limit (N m).
-    pub wheel_max_torque: f64,
-    /// Stiffness of the velocity servos' tracking (rapier acceleration-based motor damping, 1/s).
-    pub servo_velocity_gain: f64,
-
-    /// Lateral friction of the ground.
-    pub ground_friction: f64,
-    /// Lateral friction of the wheels; PyBullet multiplies it with the ground's.
-    pub wheel_friction: f64,
-    /// Lateral friction of the walls and chassis (PyBullet's default body friction).
-    pub wall_friction: f64,
-    /// Distance of each wall from the start position (m): walls at +-4 m.
-    pub wall_distance: f64,
-    /// Wall thickness (m) and height (m).
-    pub wall_thickness: f64,
-    pub wall_height: f64,
-
-    /// Physics steps with zero command run once after building the world so that reset starts from a robot
-    /// resting on its wheels rather than one dropped onto them.
-    pub settle_steps: usize,
-}
-
-impl Default for RapierParams {
-    fn default() -> Self {
-        Self {
-            physics_dt: 1.0 / 240.0,
-            steps_per_action: 6,
-            solver_iterations: 4,
-            gravity: 9.81,
-            wheel_shape: WheelShape::Sphere,
-            wheel_width: 0.1,
-            wheel_mass: 2.55,
-            front_axle_x: 0.30,
-            rear_axle_x: -0.25,
-            physical_track: 0.558,
-            chassis_mass: 120.0,
-            chassis_inertia: [2.56, 9.17, 8.18],
-            chassis_com_height: 0.0,
-            chassis_size: [0.90, 0.65, 0.80],
-            chassis_ground_clearance: 0.25,
-            knuckle_mass: 2.55,
-            knuckle_inertia: [0.02, 0.02, 0.02],
-            steer_max_torque: 10.0,
-            steer_joint_damping: 0.7,
-            steer_position_gain: 40.0,
-            wheel_max_torque: 20.0,
-            servo_velocity_gain: 2000.0,
-            ground_friction: 3.0,
-            wheel_friction: 0.5,
-            wall_friction: 0.5,
-            wall_distance: 4.0,
-            wall_thickness: 0.05,
-            wall_height: 1.0,
-            settle_steps: 480,
-        }
-    }
-}
+use shared::config::Config;
 
 /// Collision shape of a wheel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -128,6 +19,105 @@ pub enum WheelShape {
     Sphere,
     /// The URDF's cylinder of the wheel radius and `wheel_width`.
     Cylinder,
+}
+
+/// Settings of the rapier3d backend that SPEC does not fix; each default is a documented choice.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RapierTuning {
+    /// rapier's solver iterations (TGS-soft substeps) per physics step. 2 and 4 give the same top speed and
+    /// turning radius to 0.1 mm/s and 0.1 mm in the tests; 2 is twice as fast. PyBullet's `physics.substeps`
+    /// is a different solver's setting and is not used here.
+    pub solver_iterations: usize,
+    /// Shape through which each wheel touches the world (see the `rapier_plant` module doc for why a sphere).
+    pub wheel_shape: WheelShape,
+    /// Wheel width (m) when the wheel is a cylinder.
+    pub wheel_width: f64,
+    /// Share of each corner's mass (knuckle + wheel of SPEC) carried by the wheel body. SPEC's 0.1 kg wheel
+    /// under a 35 kg load sinks 2.4 cm into the ground because rapier's contact softness scales with the
+    /// contact body's own mass; an even split sinks 1.1 mm.
+    pub wheel_mass_share: f64,
+    /// Principal inertia of one steering knuckle, [xx, yy, zz] (kg m^2): a 2.5 kg part the size of a hub.
+    pub knuckle_inertia: [f64; 3],
+    /// Chassis centre of mass height above the chassis origin (wheel-centre height) (m): the URDF's
+    /// inertial origin is taken at the link origin.
+    pub chassis_com_height: f64,
+    /// Height of the chassis box's underside above the ground (m); it matters only for walls and tipping.
+    pub chassis_ground_clearance: f64,
+    /// Proportional gain of the steering servo (1/s): rate command = gain * angle error, clipped to the
+    /// maximum steering rate.
+    pub steer_position_gain: f64,
+    /// Stiffness of the velocity servos' tracking (rapier acceleration-based motor damping, 1/s).
+    pub servo_velocity_gain: f64,
+    /// Lateral friction of the walls and the chassis box (PyBullet's default body friction).
+    pub wall_friction: f64,
+    /// Wall thickness (m).
+    pub wall_thickness: f64,
+    /// Wall height (m).
+    pub wall_height: f64,
+    /// Physics steps at zero command after building the world, so that reset starts from a robot resting on
+    /// its wheels rather than one dropped onto them.
+    pub settle_steps: usize,
+}
+
+impl Default for RapierTuning {
+    fn default() -> Self {
+        Self {
+            solver_iterations: 2,
+            wheel_shape: WheelShape::Sphere,
+            wheel_width: 0.1,
+            wheel_mass_share: 0.5,
+            knuckle_inertia: [0.01, 0.01, 0.01],
+            chassis_com_height: 0.0,
+            chassis_ground_clearance: 0.25,
+            steer_position_gain: 40.0,
+            servo_velocity_gain: 2000.0,
+            wall_friction: 0.5,
+            wall_thickness: 0.05,
+            wall_height: 1.0,
+            settle_steps: 480,
+        }
+    }
+}
+
+/// Everything the rapier world is built from, resolved from the config and the tuning.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RapierParams {
+    /// Physics time step (s).
+    pub physics_dt: f64,
+    /// Physics steps per action.
+    pub steps_per_action: usize,
+    /// Gravity (m/s^2, pointing down the world z axis).
+    pub gravity: f64,
+    /// Front and rear axle positions from the chassis origin (m, forward positive), as in the URDF.
+    pub front_axle_x: f64,
+    pub rear_axle_x: f64,
+    /// Physical track between left and right wheel centres (m), as in the URDF.
+    pub physical_track: f64,
+    pub chassis_mass: f64,
+    /// Chassis principal inertia about its centre of mass, [xx, yy, zz] (kg m^2).
+    pub chassis_inertia: [f64; 3],
+    /// Chassis collision box [length, width, height] (m).
+    pub chassis_size: [f64; 3],
+    /// Masses of one knuckle body and one wheel body (kg), after the split of [`RapierTuning::wheel_mass_share`].
+    pub knuckle_mass: f64,
+    pub wheel_mass: f64,
+    /// Torque limits of the steering and wheel servos (N m).
+    pub steer_max_torque: f64,
+    pub wheel_max_torque: f64,
+    /// Passive damping of the steering joint (N m s/rad).
+    pub steer_joint_damping: f64,
+    pub ground_friction: f64,
+    pub wheel_friction: f64,
+    /// Distance of each wall from the start position (m): the workspace border.
+    pub wall_distance: f64,
+    pub tuning: RapierTuning,
+}
+
+impl Default for RapierParams {
+    fn default() -> Self {
+        Self::from_config(&Config::default(), &RapierTuning::default())
+    }
 }
 
 /// A parameter that cannot build a sound world.
@@ -140,6 +130,32 @@ pub struct BadParam {
 }
 
 impl RapierParams {
+    /// Resolves the world's parameters from a run's config and the rapier tuning.
+    pub fn from_config(config: &Config, tuning: &RapierTuning) -> Self {
+        let p = &config.physics;
+        let corner_mass = p.knuckle_mass + p.wheel_mass;
+        Self {
+            physics_dt: p.timestep,
+            steps_per_action: p.steps_per_action as usize,
+            gravity: p.gravity,
+            front_axle_x: p.front_axle_x,
+            rear_axle_x: p.rear_axle_x,
+            physical_track: p.track,
+            chassis_mass: p.chassis_mass,
+            chassis_inertia: p.chassis_inertia,
+            chassis_size: p.chassis_size,
+            knuckle_mass: corner_mass * (1.0 - tuning.wheel_mass_share),
+            wheel_mass: corner_mass * tuning.wheel_mass_share,
+            steer_max_torque: p.steer_servo_force,
+            wheel_max_torque: p.wheel_servo_force,
+            steer_joint_damping: p.steer_damping,
+            ground_friction: p.ground_friction,
+            wheel_friction: p.wheel_friction,
+            wall_distance: config.task.workspace_half_size,
+            tuning: tuning.clone(),
+        }
+    }
+
     /// Point midway between the axles on the chassis' long axis: the centre whose pose the plant reports.
     /// With the URDF's asymmetric axles (+0.30, -0.25) it sits 2.5 cm ahead of the chassis origin.
     pub fn centre_x(&self) -> f64 {
@@ -151,28 +167,38 @@ impl RapierParams {
         self.physics_dt * self.steps_per_action as f64
     }
 
-    /// Checks every value that must be finite and positive, or in a given range.
+    /// Checks what the config's own validation does not: the rapier tuning, and the resolved values a
+    /// hand-built `RapierParams` may carry. Keys are config paths.
     pub fn validate(&self) -> Result<(), BadParam> {
-        let positive: [(&'static str, f64); 19] = [
-            ("physics_dt", self.physics_dt),
-            ("gravity", self.gravity),
-            ("wheel_width", self.wheel_width),
-            ("wheel_mass", self.wheel_mass),
-            ("physical_track", self.physical_track),
-            ("chassis_mass", self.chassis_mass),
-            ("chassis_size[0]", self.chassis_size[0]),
-            ("chassis_size[1]", self.chassis_size[1]),
-            ("chassis_size[2]", self.chassis_size[2]),
-            ("knuckle_mass", self.knuckle_mass),
-            ("steer_max_torque", self.steer_max_torque),
-            ("steer_position_gain", self.steer_position_gain),
-            ("wheel_max_torque", self.wheel_max_torque),
-            ("servo_velocity_gain", self.servo_velocity_gain),
-            ("ground_friction", self.ground_friction),
-            ("wheel_friction", self.wheel_friction),
-            ("wall_distance", self.wall_distance),
-            ("wall_thickness", self.wall_thickness),
-            ("wall_height", self.wall_height),
+        let t = &self.tuning;
+        // First: a share outside (0, 1) shows up as a negative knuckle or wheel mass, which would name the
+        // wrong key.
+        if !(t.wheel_mass_share > 0.0 && t.wheel_mass_share < 1.0) {
+            return Err(BadParam {
+                key: "physics.rapier.wheel_mass_share",
+                value: t.wheel_mass_share.to_string(),
+                reason: "must be in (0, 1)",
+            });
+        }
+        let positive: [(&'static str, f64); 18] = [
+            ("physics.timestep", self.physics_dt),
+            ("physics.gravity", self.gravity),
+            ("physics.track", self.physical_track),
+            ("physics.chassis_mass", self.chassis_mass),
+            ("physics.chassis_size[0]", self.chassis_size[0]),
+            ("physics.chassis_size[1]", self.chassis_size[1]),
+            ("physics.chassis_size[2]", self.chassis_size[2]),
+            ("physics.knuckle_mass", self.knuckle_mass),
+            ("physics.wheel_mass", self.wheel_mass),
+            ("physics.steer_servo_force", self.steer_max_torque),
+            ("physics.wheel_servo_force", self.wheel_max_torque),
+            ("physics.ground_friction", self.ground_friction),
+            ("physics.wheel_friction", self.wheel_friction),
+            ("task.workspace_half_size", self.wall_distance),
+            ("physics.rapier.wheel_width", t.wheel_width),
+            ("physics.rapier.steer_position_gain", t.steer_position_gain),
+            ("physics.rapier.servo_velocity_gain", t.servo_velocity_gain),
+            ("physics.rapier.wall_thickness", t.wall_thickness),
         ];
         for (key, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -183,13 +209,20 @@ impl RapierParams {
                 });
             }
         }
-        let non_negative: [(&'static str, f64); 6] = [
-            ("chassis_inertia[0]", self.chassis_inertia[0]),
-            ("chassis_inertia[1]", self.chassis_inertia[1]),
-            ("chassis_inertia[2]", self.chassis_inertia[2]),
-            ("steer_joint_damping", self.steer_joint_damping),
-            ("wall_friction", self.wall_friction),
-            ("chassis_ground_clearance", self.chassis_ground_clearance),
+        let non_negative: [(&'static str, f64); 10] = [
+            ("physics.chassis_inertia[0]", self.chassis_inertia[0]),
+            ("physics.chassis_inertia[1]", self.chassis_inertia[1]),
+            ("physics.chassis_inertia[2]", self.chassis_inertia[2]),
+            ("physics.steer_damping", self.steer_joint_damping),
+            ("physics.rapier.wall_friction", t.wall_friction),
+            ("physics.rapier.wall_height", t.wall_height),
+            (
+                "physics.rapier.chassis_ground_clearance",
+                t.chassis_ground_clearance,
+            ),
+            ("physics.rapier.knuckle_inertia[0]", t.knuckle_inertia[0]),
+            ("physics.rapier.knuckle_inertia[1]", t.knuckle_inertia[1]),
+            ("physics.rapier.knuckle_inertia[2]", t.knuckle_inertia[2]),
         ];
         for (key, value) in non_negative {
             if !(value.is_finite() && value >= 0.0) {
@@ -200,24 +233,10 @@ impl RapierParams {
                 });
             }
         }
-        for (i, value) in self.knuckle_inertia.iter().enumerate() {
-            if !(value.is_finite() && *value > 0.0) {
-                let key = [
-                    "knuckle_inertia[0]",
-                    "knuckle_inertia[1]",
-                    "knuckle_inertia[2]",
-                ][i];
-                return Err(BadParam {
-                    key,
-                    value: value.to_string(),
-                    reason: "must be finite and > 0",
-                });
-            }
-        }
         for (key, value) in [
-            ("front_axle_x", self.front_axle_x),
-            ("rear_axle_x", self.rear_axle_x),
-            ("chassis_com_height", self.chassis_com_height),
+            ("physics.front_axle_x", self.front_axle_x),
+            ("physics.rear_axle_x", self.rear_axle_x),
+            ("physics.rapier.chassis_com_height", t.chassis_com_height),
         ] {
             if !value.is_finite() {
                 return Err(BadParam {
@@ -229,21 +248,28 @@ impl RapierParams {
         }
         if self.front_axle_x <= self.rear_axle_x {
             return Err(BadParam {
-                key: "front_axle_x",
+                key: "physics.front_axle_x",
                 value: self.front_axle_x.to_string(),
-                reason: "must be ahead of rear_axle_x",
+                reason: "must be ahead of physics.rear_axle_x",
+            });
+        }
+        if t.chassis_ground_clearance >= self.chassis_size[2] {
+            return Err(BadParam {
+                key: "physics.rapier.chassis_ground_clearance",
+                value: t.chassis_ground_clearance.to_string(),
+                reason: "must be below the chassis height physics.chassis_size[2]",
             });
         }
         if self.steps_per_action == 0 {
             return Err(BadParam {
-                key: "steps_per_action",
+                key: "physics.steps_per_action",
                 value: "0".into(),
                 reason: "must be >= 1",
             });
         }
-        if self.solver_iterations == 0 {
+        if t.solver_iterations == 0 {
             return Err(BadParam {
-                key: "solver_iterations",
+                key: "physics.rapier.solver_iterations",
                 value: "0".into(),
                 reason: "must be >= 1",
             });
@@ -262,21 +288,24 @@ mod tests {
         params.validate().unwrap();
         assert!((params.action_period() - 0.025).abs() < 1e-12);
         assert!((params.centre_x() - 0.025).abs() < 1e-12);
+        assert!(
+            (params.knuckle_mass + params.wheel_mass - 5.1).abs() < 1e-12,
+            "corner mass of SPEC kept"
+        );
+        assert_eq!(params.wall_distance, 4.0);
     }
 
     #[test]
     fn a_bad_value_is_named() {
-        let params = RapierParams {
-            wheel_mass: f64::NAN,
-            ..RapierParams::default()
-        };
+        let mut params = RapierParams::default();
+        params.tuning.wheel_mass_share = 1.0;
         let err = params.validate().unwrap_err();
-        assert_eq!(err.key, "wheel_mass");
-        assert!(err.to_string().contains("wheel_mass"));
+        assert_eq!(err.key, "physics.rapier.wheel_mass_share");
+        assert!(err.to_string().contains("wheel_mass_share"));
         let params = RapierParams {
-            steps_per_action: 0,
+            wheel_friction: f64::NAN,
             ..RapierParams::default()
         };
-        assert_eq!(params.validate().unwrap_err().key, "steps_per_action");
+        assert_eq!(params.validate().unwrap_err().key, "physics.wheel_friction");
     }
 }

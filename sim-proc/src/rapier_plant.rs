@@ -11,13 +11,13 @@
 //! sees (top speed, turning radius, drift at rest, agreement with the kinematic model).
 //!
 //! Wheel contact: by default each wheel touches the ground through a sphere of the wheel radius, not the URDF's
-//! cylinder (selectable: `wheel_shape = "cylinder"`). On flat ground a sphere touches at the same point below the
+//! cylinder (selectable: `physics.rapier.wheel_shape = "cylinder"`). On flat ground a sphere touches at the same point below the
 //! axle as a thin cylinder and rolls with the same radius; parry's cylinder-box contact, in contrast, jumps
-//! between contact points: measured at zero command, the robot on cylinders wandered 2 to 9 cm in one second
-//! whatever the solver iterations (4 to 16), while on spheres it stays within a tenth of a millimetre.
+//! between contact points: measured at zero command, the robot on cylinders wandered 1 to 9 cm within 1.5 s
+//! (wheels of 0.1 to 5 kg, 4 to 16 solver iterations), while on spheres it stays within a tenth of a millimetre.
 //! The per-corner mass of SPEC (knuckle 5 kg + wheel 0.1 kg) is split evenly between knuckle and wheel body
-//! by default: rapier's contact softness scales with the contact body's own mass, and a 0.1 kg wheel under
-//! a 35 kg load sank 2.4 cm into the ground (1.1 mm with 2.55 kg).
+//! by default (`physics.rapier.wheel_mass_share`): rapier's contact softness scales with the contact body's
+//! own mass, and a 0.1 kg wheel under a 35 kg load sank 2.4 cm into the ground (1.1 mm with 2.55 kg).
 //!
 //! Servos, as in the authors' PyBullet env:
 //! - wheels: velocity servo (rapier velocity motor) capped at the wheel torque limit;
@@ -82,7 +82,7 @@ impl RapierPlant {
         let period = params.action_period();
         if (period - robot.dt).abs() > 1e-9 * robot.dt.abs().max(1.0) {
             return Err(BadParam {
-                key: "physics_dt",
+                key: "physics.steps_per_action",
                 value: format!(
                     "{} x {} steps = {period} s, robot dt = {} s",
                     params.physics_dt, params.steps_per_action, robot.dt
@@ -91,9 +91,9 @@ impl RapierPlant {
             });
         }
         for (key, value) in [
-            ("r", robot.r),
-            ("steering_travel", robot.steering_travel),
-            ("steering_max_rate", robot.steering_max_rate),
+            ("robot.r", robot.r),
+            ("robot.steering_travel", robot.steering_travel),
+            ("robot.steering_max_rate", robot.steering_max_rate),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(BadParam {
@@ -117,7 +117,7 @@ impl RapierPlant {
             targets: WheelTargets::default(),
             world: PhysicsWorld::new(),
         };
-        for _ in 0..plant.params.settle_steps {
+        for _ in 0..plant.params.tuning.settle_steps {
             physics_step(
                 &mut world,
                 &plant.robot,
@@ -240,11 +240,11 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
     let mut world = PhysicsWorld::new();
     world.gravity = Vector::new(0.0, 0.0, -params.gravity as f32);
     world.integration_parameters.dt = params.physics_dt as f32;
-    world.integration_parameters.num_solver_iterations = params.solver_iterations;
+    world.integration_parameters.num_solver_iterations = params.tuning.solver_iterations;
 
     let environment = InteractionGroups::new(ENVIRONMENT, ROBOT, InteractionTestMode::And);
     let robot_parts = InteractionGroups::new(ROBOT, ENVIRONMENT, InteractionTestMode::And);
-    let ground_half = (params.wall_distance + 2.0 * params.wall_thickness) as f32 + 1.0;
+    let ground_half = (params.wall_distance + 2.0 * params.tuning.wall_thickness) as f32 + 1.0;
     world.insert_collider(
         ColliderBuilder::cuboid(ground_half, ground_half, 0.5)
             .translation(Vector::new(0.0, 0.0, -0.5))
@@ -255,8 +255,8 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
     );
     let (d, t, h) = (
         params.wall_distance as f32,
-        params.wall_thickness as f32,
-        params.wall_height as f32,
+        params.tuning.wall_thickness as f32,
+        params.tuning.wall_height as f32,
     );
     let long = d + 2.0 * t;
     for (centre, half) in [
@@ -280,7 +280,7 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
         world.insert_collider(
             ColliderBuilder::cuboid(half.x, half.y, half.z)
                 .translation(centre)
-                .friction(params.wall_friction as f32)
+                .friction(params.tuning.wall_friction as f32)
                 .friction_combine_rule(CoefficientCombineRule::Multiply)
                 .collision_groups(environment),
             None,
@@ -289,13 +289,13 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
 
     let r = robot.r as f32;
     let [length, width, height] = params.chassis_size.map(|v| v as f32);
-    let box_bottom = params.chassis_ground_clearance as f32 - r;
-    let box_half_height = 0.5 * (height - params.chassis_ground_clearance as f32);
+    let box_bottom = params.tuning.chassis_ground_clearance as f32 - r;
+    let box_half_height = 0.5 * (height - params.tuning.chassis_ground_clearance as f32);
     let chassis = world.insert_body(
         RigidBodyBuilder::dynamic()
             .translation(Vector::new(0.0, 0.0, r))
             .additional_mass_properties(MassProperties::new(
-                Vector::new(0.0, 0.0, params.chassis_com_height as f32),
+                Vector::new(0.0, 0.0, params.tuning.chassis_com_height as f32),
                 params.chassis_mass as f32,
                 Vector::from(params.chassis_inertia.map(|v| v as f32)),
             ))
@@ -305,7 +305,7 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
         ColliderBuilder::cuboid(0.5 * length, 0.5 * width, box_half_height)
             .translation(Vector::new(0.0, 0.0, box_bottom + box_half_height))
             .density(0.0)
-            .friction(params.wall_friction as f32)
+            .friction(params.tuning.wall_friction as f32)
             .friction_combine_rule(CoefficientCombineRule::Multiply)
             .collision_groups(robot_parts),
         Some(chassis),
@@ -328,7 +328,7 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
                 .additional_mass_properties(MassProperties::new(
                     Vector::ZERO,
                     params.knuckle_mass as f32,
-                    Vector::from(params.knuckle_inertia.map(|v| v as f32)),
+                    Vector::from(params.tuning.knuckle_inertia.map(|v| v as f32)),
                 ))
                 .can_sleep(false),
         );
@@ -339,10 +339,10 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
         );
         // rapier's cylinder axis is local y: the wheel's axle (a sphere has no axis to orient).
         world.insert_collider(
-            match params.wheel_shape {
+            match params.tuning.wheel_shape {
                 WheelShape::Sphere => ColliderBuilder::ball(r),
                 WheelShape::Cylinder => {
-                    ColliderBuilder::cylinder(0.5 * params.wheel_width as f32, r)
+                    ColliderBuilder::cylinder(0.5 * params.tuning.wheel_width as f32, r)
                 }
             }
             .mass(params.wheel_mass as f32)
@@ -356,14 +356,14 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
             .local_anchor1(mount)
             .local_anchor2(Vector::ZERO)
             .limits([-limit, limit])
-            .motor_velocity(0.0, params.servo_velocity_gain as f32)
+            .motor_velocity(0.0, params.tuning.servo_velocity_gain as f32)
             .motor_max_force(params.steer_max_torque as f32)
             .contacts_enabled(false);
         steer_joints.push(world.insert_impulse_joint(chassis, knuckles[i], steer));
         let spin = RevoluteJointBuilder::new(Vector::Y)
             .local_anchor1(Vector::ZERO)
             .local_anchor2(Vector::ZERO)
-            .motor_velocity(0.0, params.servo_velocity_gain as f32)
+            .motor_velocity(0.0, params.tuning.servo_velocity_gain as f32)
             .motor_max_force(params.wheel_max_torque as f32)
             .contacts_enabled(false);
         wheel_joints.push(world.insert_impulse_joint(knuckles[i], wheels[i], spin));
@@ -414,7 +414,7 @@ fn physics_step(
         let steer_rate = (knuckle.angvel() - chassis_angvel).dot(up);
         let target = targets.steer[i].clamp(-limit, limit);
         let rate_command =
-            (params.steer_position_gain * (target - steer)).clamp(-max_rate, max_rate);
+            (params.tuning.steer_position_gain * (target - steer)).clamp(-max_rate, max_rate);
         if let Some(joint) = world.impulse_joints.get_mut(handles.steer_joints[i], true) {
             let gain = joint.data.motor(JointAxis::AngX).map_or(0.0, |m| m.damping);
             joint

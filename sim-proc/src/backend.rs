@@ -1,0 +1,66 @@
+//! The plant a run selects with `physics.backend`: rapier3d physics or `shared`'s kinematic model, behind one
+//! concrete type so that envs, replay and the benchmark are written once for both.
+
+use shared::robot::{CentreCommand, KinematicPlant, Plant, RobotState, WheelTargets};
+
+use crate::physics_params::BadParam;
+use crate::rapier_plant::RapierPlant;
+use crate::sim_config::{Backend, SimConfig};
+
+/// Either backend. An enum rather than a trait object: the step is dispatched by a match the compiler can
+/// see through, and the large physics world sits behind a box so a pool of envs stays compact.
+pub enum AnyPlant {
+    Rapier(Box<RapierPlant>),
+    Kinematic(KinematicPlant),
+}
+
+impl AnyPlant {
+    /// Builds the plant of `backend` from the configuration.
+    pub fn new(backend: Backend, sim: &SimConfig) -> Result<Self, BadParam> {
+        Ok(match backend {
+            Backend::Rapier => AnyPlant::Rapier(Box::new(RapierPlant::new(
+                sim.config.robot,
+                sim.physics_params(),
+            )?)),
+            Backend::Kinematic => AnyPlant::Kinematic(KinematicPlant::new(sim.config.robot)),
+        })
+    }
+
+    pub fn backend(&self) -> Backend {
+        match self {
+            AnyPlant::Rapier(_) => Backend::Rapier,
+            AnyPlant::Kinematic(_) => Backend::Kinematic,
+        }
+    }
+
+    /// The physics plant, when this is one (for diagnostics such as the chassis' tilt).
+    pub fn as_rapier(&self) -> Option<&RapierPlant> {
+        match self {
+            AnyPlant::Rapier(plant) => Some(plant),
+            AnyPlant::Kinematic(_) => None,
+        }
+    }
+}
+
+impl Plant for AnyPlant {
+    fn reset(&mut self) {
+        match self {
+            AnyPlant::Rapier(plant) => plant.reset(),
+            AnyPlant::Kinematic(plant) => plant.reset(),
+        }
+    }
+
+    fn step(&mut self, cmd: &CentreCommand, targets: &WheelTargets) {
+        match self {
+            AnyPlant::Rapier(plant) => plant.step(cmd, targets),
+            AnyPlant::Kinematic(plant) => plant.step(cmd, targets),
+        }
+    }
+
+    fn state(&self) -> RobotState {
+        match self {
+            AnyPlant::Rapier(plant) => plant.state(),
+            AnyPlant::Kinematic(plant) => plant.state(),
+        }
+    }
+}
