@@ -48,6 +48,8 @@ pub struct RobotParams {
 }
 
 impl Default for RobotParams {
+    // The URDF's steering rate limit is the decimal 3.14, not pi.
+    #[allow(clippy::approx_constant)]
     fn default() -> Self {
         Self {
             l: 0.25,
