@@ -9,6 +9,7 @@
 
 pub mod action_file;
 pub mod backend;
+pub mod bench;
 pub mod env_pool;
 pub mod physics_params;
 pub mod rapier_plant;

@@ -8,6 +8,11 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use shared::config::Config;
+use sim_proc::backend::AnyPlant;
+use sim_proc::bench::{self, BenchPlan};
+use sim_proc::recorder::Recorder;
+use sim_proc::sim_config::{Backend, SimConfig};
+use sim_proc::{action_file, replay};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -35,6 +40,63 @@ impl ConfigArgs {
     fn load(&self) -> Result<Config> {
         Ok(Config::load(self.config.as_deref(), &self.set)?)
     }
+
+    /// The configuration with the simulator's own keys (`physics.backend`, `[physics.rapier]`).
+    fn load_sim(&self) -> Result<SimConfig> {
+        Ok(SimConfig::load(self.config.as_deref(), &self.set)?)
+    }
+}
+
+#[derive(Debug, clap::Args)]
+struct ReplayArgs {
+    /// Plant to replay on; default: `physics.backend` of the config.
+    #[arg(long, value_enum)]
+    backend: Option<Backend>,
+    /// CSV of actions, one `a0,a1` per line in [-1, 1], no header.
+    #[arg(long, value_name = "FILE")]
+    actions: PathBuf,
+    /// Write the episode as JSON Lines, one object per step from the state after reset.
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
+    /// Goal `x,y` (m, frame of the start pose) for the recorded distance and reward; default: the first goal
+    /// of `task.seed`.
+    #[arg(long, value_name = "X,Y", value_parser = parse_point, allow_hyphen_values = true)]
+    goal: Option<[f64; 2]>,
+    #[command(flatten)]
+    config: ConfigArgs,
+}
+
+#[derive(Debug, clap::Args)]
+struct BenchArgs {
+    /// Only this backend; default: both.
+    #[arg(long, value_enum)]
+    backend: Option<Backend>,
+    /// The N of the many-env cases (the single-env case always runs).
+    #[arg(long, default_value_t = 4)]
+    envs: usize,
+    /// Pool steps per run.
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    /// Runs per case; the median is printed.
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
+    /// Seed of the random actions.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[command(flatten)]
+    config: ConfigArgs,
+}
+
+fn parse_point(text: &str) -> std::result::Result<[f64; 2], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let parse = |s: &str| s.parse::<f64>().ok().filter(|v| v.is_finite());
+    match parts.as_slice() {
+        [x, y] => match (parse(x), parse(y)) {
+            (Some(x), Some(y)) => Ok([x, y]),
+            _ => Err(format!("{text:?} is not two finite numbers x,y")),
+        },
+        _ => Err(format!("{text:?} is not of the form x,y")),
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -46,6 +108,10 @@ enum Command {
         #[command(flatten)]
         config: ConfigArgs,
     },
+    /// Replay an action file open loop from reset (no goal termination) and optionally record the episode.
+    Replay(ReplayArgs),
+    /// Actions per second of each backend with 1 and N envs, medians of a few runs, one line per case.
+    Bench(BenchArgs),
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -53,7 +119,60 @@ fn run(cli: Cli) -> Result<()> {
         Command::RewardGrid { grid, config } => {
             reward_grid::write_grid(&config.load()?, &grid, &mut std::io::stdout().lock())
         }
+        Command::Replay(args) => run_replay(&args),
+        Command::Bench(args) => run_bench(&args),
     }
+}
+
+fn run_replay(args: &ReplayArgs) -> Result<()> {
+    let sim = args.config.load_sim()?;
+    let backend = args.backend.unwrap_or(sim.backend);
+    let actions = action_file::read_actions(&args.actions)?;
+    let goal = match args.goal {
+        Some(goal) => goal,
+        None => replay::default_goal(&sim.config)?,
+    };
+    let mut plant = AnyPlant::new(backend, &sim)?;
+    let records = replay::replay(&mut plant, &sim.config, &actions, goal)?;
+    if let Some(path) = &args.record {
+        let mut recorder = Recorder::create(path)?;
+        for record in &records {
+            recorder.write(record)?;
+        }
+        recorder.finish()?;
+    }
+    let last = records
+        .last()
+        .expect("a replay records at least the reset state");
+    eprintln!(
+        "replayed {} actions on {}: x={:.4} y={:.4} yaw={:.4} distance={:.4}",
+        actions.len(),
+        backend.name(),
+        last.x,
+        last.y,
+        last.yaw,
+        last.distance
+    );
+    Ok(())
+}
+
+fn run_bench(args: &BenchArgs) -> Result<()> {
+    let sim = args.config.load_sim()?;
+    let mut env_counts = vec![1];
+    if args.envs > 1 {
+        env_counts.push(args.envs);
+    }
+    let plan = BenchPlan {
+        backends: args
+            .backend
+            .map_or_else(|| vec![Backend::Rapier, Backend::Kinematic], |b| vec![b]),
+        env_counts,
+        steps: args.steps,
+        repeats: args.repeats,
+        seed: args.seed,
+    };
+    bench::run(&sim, &plan, |result| println!("{}", result.line()))?;
+    Ok(())
 }
 
 fn main() -> ExitCode {
@@ -63,5 +182,17 @@ fn main() -> ExitCode {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_point;
+
+    #[test]
+    fn goals_parse_as_two_finite_numbers() {
+        assert_eq!(parse_point("1.5,-2").unwrap(), [1.5, -2.0]);
+        assert!(parse_point("1").unwrap_err().contains("x,y"));
+        assert!(parse_point("1,nan").unwrap_err().contains("finite"));
     }
 }
