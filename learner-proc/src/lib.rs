@@ -9,8 +9,12 @@
 //! - [`replay`], [`her`]: the replay buffer and hindsight relabelling.
 
 pub mod agent;
+pub mod bench;
+pub mod crossq;
 pub mod checkpoint;
 pub mod export;
 pub mod her;
+pub mod nn;
 pub mod replay;
+pub mod sac;
 pub mod train_loop;

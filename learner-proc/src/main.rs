@@ -1,1 +1,26 @@
-fn main() {}
+//! The learner process's command line; each subcommand lives in its own module.
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "learner-proc", about = "maneuvernet learner: CrossQ / SAC training, checkpoints, benchmarks")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Gradient steps per second of CrossQ on synthetic batches, with the time split.
+    Bench(learner_proc::bench::BenchArgs),
+}
+
+fn main() -> anyhow::Result<()> {
+    match Cli::parse().command {
+        Command::Bench(args) => {
+            let report = learner_proc::bench::run(&args)?;
+            learner_proc::bench::print(&report);
+        }
+    }
+    Ok(())
+}

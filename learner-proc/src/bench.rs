@@ -1,0 +1,145 @@
+//! `learner-proc bench`: CrossQ gradient steps per second on synthetic batches of the real shapes, with the
+//! time split into critic GEMMs, actor GEMMs, normalisation (BatchRenorm, ReLU, bias) and the optimiser, and
+//! the GFLOP/s the matrix products reached. The last line is machine-readable.
+
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::agent::{Agent, BatchRef};
+use crate::crossq::{CrossQ, CrossQParams};
+use crate::nn::profile::{self, PHASES, Phase};
+
+#[derive(Clone, Debug, clap::Args)]
+pub struct BenchArgs {
+    /// Width of both hidden layers of each critic.
+    #[arg(long, default_value_t = 1024)]
+    pub critic_width: usize,
+    /// Minibatch size B (the critic's joint pass has 2B rows).
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Timed gradient steps (after a few untimed ones).
+    #[arg(long, default_value_t = 60)]
+    pub updates: usize,
+    /// Threads of the wide matrix products (0: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+}
+
+/// What one benchmark run measured.
+#[derive(Clone, Debug)]
+pub struct BenchReport {
+    pub critic_width: usize,
+    pub batch: usize,
+    pub updates: usize,
+    pub seconds: f64,
+    /// (phase, seconds, flops) over the timed steps.
+    pub phases: Vec<(Phase, f64, u64)>,
+}
+
+impl BenchReport {
+    pub fn updates_per_s(&self) -> f64 {
+        self.updates as f64 / self.seconds
+    }
+}
+
+struct SyntheticBatch {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    next_obs: Vec<f32>,
+    terminated: Vec<f32>,
+}
+
+impl SyntheticBatch {
+    fn new(b: usize, obs_dim: usize, action_dim: usize, rng: &mut ChaCha8Rng) -> Self {
+        let mut normal = |n: usize| {
+            let mut v = vec![0.0; n];
+            shared::policy::fill_standard_normal(rng, &mut v);
+            v
+        };
+        let actions = normal(b * action_dim).into_iter().map(f32::tanh).collect();
+        Self {
+            obs: normal(b * obs_dim),
+            actions,
+            rewards: normal(b),
+            next_obs: normal(b * obs_dim),
+            terminated: (0..b).map(|i| if i % 50 == 0 { 1.0 } else { 0.0 }).collect(),
+        }
+    }
+
+    fn view(&self) -> BatchRef<'_> {
+        BatchRef {
+            size: self.rewards.len(),
+            obs: &self.obs,
+            actions: &self.actions,
+            rewards: &self.rewards,
+            next_obs: &self.next_obs,
+            terminated: &self.terminated,
+        }
+    }
+}
+
+pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
+    let mut params = CrossQParams {
+        batch_size: args.batch,
+        critic_hidden: vec![args.critic_width; 2],
+        ..CrossQParams::default()
+    };
+    params.matmul.threads = args.threads;
+    let (obs_dim, action_dim) = (params.obs_dim, params.action_dim);
+    let mut agent = CrossQ::new(params)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let batches: Vec<SyntheticBatch> =
+        (0..4).map(|_| SyntheticBatch::new(args.batch, obs_dim, action_dim, &mut rng)).collect();
+    // Untimed steps: page in every buffer and start rayon's threads. A multiple of the policy delay, so the
+    // timed steps contain the usual share of actor updates.
+    for i in 0..6 {
+        agent.update(&batches[i % batches.len()].view())?;
+    }
+    profile::reset();
+    let start = Instant::now();
+    for i in 0..args.updates {
+        agent.update(&batches[i % batches.len()].view())?;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let phases = PHASES
+        .iter()
+        .map(|&p| {
+            let (s, f) = profile::totals(p);
+            (p, s, f)
+        })
+        .collect();
+    Ok(BenchReport { critic_width: args.critic_width, batch: args.batch, updates: args.updates, seconds, phases })
+}
+
+/// Prints the report; the last line is `crossq critic_width=<W> batch=<B> updates_per_s=<float>`.
+pub fn print(r: &BenchReport) {
+    let per_update_ms = |s: f64| 1e3 * s / r.updates as f64;
+    println!(
+        "CrossQ gradient steps: critics 2 x {w} (x2), actor 2 x 256, batch {b} (joint critic pass {jb} rows), {n} timed steps",
+        w = r.critic_width,
+        b = r.batch,
+        jb = 2 * r.batch,
+        n = r.updates
+    );
+    println!("{:<30} {:>10} {:>7} {:>10}", "phase", "ms/step", "share", "GFLOP/s");
+    let mut accounted = 0.0;
+    let mut total_flops = 0u64;
+    for &(p, s, f) in &r.phases {
+        accounted += s;
+        total_flops += f;
+        let gflops = if f > 0 && s > 0.0 { format!("{:.1}", f as f64 / s * 1e-9) } else { "-".into() };
+        println!("{:<30} {:>10.3} {:>6.1}% {:>10}", p.name(), per_update_ms(s), 100.0 * s / r.seconds, gflops);
+    }
+    let other = (r.seconds - accounted).max(0.0);
+    println!("{:<30} {:>10.3} {:>6.1}% {:>10}", "other (sampling, loss, copies)", per_update_ms(other), 100.0 * other / r.seconds, "-");
+    println!(
+        "total: {:.3} ms/step, {:.2} GFLOP of matrix products per step, {:.1} GFLOP/s over the whole step",
+        per_update_ms(r.seconds),
+        total_flops as f64 / r.updates as f64 * 1e-9,
+        total_flops as f64 / r.seconds * 1e-9
+    );
+    println!("crossq critic_width={} batch={} updates_per_s={:.3}", r.critic_width, r.batch, r.updates_per_s());
+}

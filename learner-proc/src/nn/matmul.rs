@@ -1,0 +1,147 @@
+//! Matrix products of row-major `f32` matrices on the `gemm` crate (AVX-512 kernels via its `x86-v4`
+//! feature), with the thread count chosen per product.
+//!
+//! Splitting a product over threads only pays once it is wide: products under
+//! [`MatMulConfig::parallel_min_flops`] (the critic's 16-wide input layer, the 1-wide output) run on the calling
+//! thread, where two threads were measured slower.
+
+/// A read-only strided view of a matrix: element (i, j) is at `i * row_stride + j * col_stride`.
+#[derive(Clone, Copy)]
+pub struct MatRef<'a> {
+    pub data: &'a [f32],
+    pub rows: usize,
+    pub cols: usize,
+    pub row_stride: isize,
+    pub col_stride: isize,
+}
+
+impl<'a> MatRef<'a> {
+    /// A row-major `[rows, cols]` matrix.
+    pub fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        assert!(data.len() >= rows * cols, "matrix {rows}x{cols} needs {} values, got {}", rows * cols, data.len());
+        Self { data, rows, cols, row_stride: cols as isize, col_stride: 1 }
+    }
+
+    /// The transpose of this view (no copy).
+    pub fn t(self) -> Self {
+        Self {
+            data: self.data,
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MatMulConfig {
+    /// Threads for wide products (0: all of rayon's pool).
+    pub threads: usize,
+    /// Products with fewer floating-point operations than this run single-threaded.
+    pub parallel_min_flops: f64,
+}
+
+impl Default for MatMulConfig {
+    fn default() -> Self {
+        Self { threads: 0, parallel_min_flops: 4.0e6 }
+    }
+}
+
+/// Floating-point operations of an `m x k` by `k x n` product.
+pub fn flops(m: usize, n: usize, k: usize) -> u64 {
+    2 * (m * n * k) as u64
+}
+
+/// `dst = a * b` (or `dst += a * b` when `accumulate`), `dst` row-major `[a.rows, b.cols]`.
+pub fn matmul(cfg: &MatMulConfig, dst: &mut [f32], a: MatRef<'_>, b: MatRef<'_>, accumulate: bool) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(k, b.rows, "inner dimensions differ: {m}x{k} times {}x{n}", b.rows);
+    assert!(dst.len() >= m * n, "destination holds {} values, product needs {}", dst.len(), m * n);
+    check_extent(&a);
+    check_extent(&b);
+    let parallelism = if (flops(m, n, k) as f64) < cfg.parallel_min_flops || cfg.threads == 1 {
+        gemm::Parallelism::None
+    } else {
+        gemm::Parallelism::Rayon(cfg.threads)
+    };
+    // SAFETY: the extents of `a`, `b` and `dst` were checked against their strides above, and `dst` is a
+    // unique borrow that overlaps neither input.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.col_stride,
+            a.row_stride,
+            b.data.as_ptr(),
+            b.col_stride,
+            b.row_stride,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+fn check_extent(m: &MatRef<'_>) {
+    if m.rows == 0 || m.cols == 0 {
+        return;
+    }
+    let last = (m.rows - 1) as isize * m.row_stride + (m.cols - 1) as isize * m.col_stride;
+    assert!(m.row_stride >= 0 && m.col_stride >= 0 && (last as usize) < m.data.len(), "matrix view out of bounds");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(a: MatRef<'_>, b: MatRef<'_>) -> Vec<f32> {
+        let mut out = vec![0.0; a.rows * b.cols];
+        for i in 0..a.rows {
+            for j in 0..b.cols {
+                for p in 0..a.cols {
+                    let av = a.data[(i as isize * a.row_stride + p as isize * a.col_stride) as usize];
+                    let bv = b.data[(p as isize * b.row_stride + j as isize * b.col_stride) as usize];
+                    out[i * b.cols + j] += av * bv;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn products_with_transposed_views_match_the_naive_triple_loop() {
+        let a: Vec<f32> = (0..35).map(|i| (i as f32 * 0.37).sin()).collect(); // 5 x 7
+        let b: Vec<f32> = (0..21).map(|i| (i as f32 * 0.11).cos()).collect(); // 7 x 3
+        let c: Vec<f32> = (0..15).map(|i| i as f32 * 0.1 - 0.5).collect(); // 5 x 3
+        let cfg = MatMulConfig::default();
+        let (am, bm, cm) = (MatRef::row_major(&a, 5, 7), MatRef::row_major(&b, 7, 3), MatRef::row_major(&c, 5, 3));
+        for (x, y) in [(am, bm), (am.t().t(), bm)] {
+            let mut out = vec![9.0; 15];
+            matmul(&cfg, &mut out, x, y, false);
+            for (o, e) in out.iter().zip(naive(x, y)) {
+                assert!((o - e).abs() < 1e-5);
+            }
+        }
+        // a^T c: [7, 3]; c b^T: [5, 7]; accumulate adds to what is there.
+        let mut out = vec![1.0; 21];
+        matmul(&cfg, &mut out, am.t(), cm, true);
+        for (o, e) in out.iter().zip(naive(am.t(), cm)) {
+            assert!((o - (e + 1.0)).abs() < 1e-5);
+        }
+        let mut out = vec![0.0; 35];
+        matmul(&cfg, &mut out, cm, bm.t(), false);
+        for (o, e) in out.iter().zip(naive(cm, bm.t())) {
+            assert!((o - e).abs() < 1e-5);
+        }
+    }
+}

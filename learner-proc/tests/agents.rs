@@ -1,0 +1,248 @@
+//! Behaviour of the CrossQ and SAC agents as the training loop sees them: the policy-delay schedule, the
+//! actor's equivalence with `shared::policy`, complete state for checkpoints, refusal of bad batches, and
+//! a small learning problem both must solve.
+
+use learner_proc::agent::{Agent, AgentError, BatchRef, StateVisitor};
+use learner_proc::crossq::{CrossQ, CrossQParams};
+use learner_proc::sac::{Sac, SacParams};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use shared::policy::Policy;
+
+const OBS: usize = 14;
+const ACT: usize = 2;
+
+fn small_crossq(batch: usize, seed: u64) -> CrossQ {
+    CrossQ::new(CrossQParams {
+        batch_size: batch,
+        actor_hidden: vec![16, 16],
+        critic_hidden: vec![32, 32],
+        seed,
+        ..CrossQParams::default()
+    })
+    .unwrap()
+}
+
+fn small_sac(batch: usize, seed: u64) -> Sac {
+    Sac::new(SacParams { batch_size: batch, actor_hidden: vec![16, 16], critic_hidden: vec![32, 32], seed, ..SacParams::default() })
+        .unwrap()
+}
+
+struct OwnedBatch {
+    size: usize,
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    next_obs: Vec<f32>,
+    terminated: Vec<f32>,
+}
+
+impl OwnedBatch {
+    fn random(size: usize, rng: &mut ChaCha8Rng) -> Self {
+        let mut v = |n: usize| {
+            let mut x = vec![0.0; n];
+            shared::policy::fill_standard_normal(rng, &mut x);
+            x
+        };
+        let obs = v(size * OBS);
+        let actions: Vec<f32> = v(size * ACT).iter().map(|a| a.tanh()).collect();
+        let rewards = v(size);
+        let next_obs = v(size * OBS);
+        let terminated = (0..size).map(|i| (i % 5 == 0) as u8 as f32).collect();
+        Self { size, obs, actions, rewards, next_obs, terminated }
+    }
+
+    fn view(&self) -> BatchRef<'_> {
+        BatchRef {
+            size: self.size,
+            obs: &self.obs,
+            actions: &self.actions,
+            rewards: &self.rewards,
+            next_obs: &self.next_obs,
+            terminated: &self.terminated,
+        }
+    }
+}
+
+#[test]
+fn actor_and_temperature_update_on_every_third_update_as_sbx() {
+    let mut agent = small_crossq(8, 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let mut updated = Vec::new();
+    let mut alphas = Vec::new();
+    for _ in 0..9 {
+        let b = OwnedBatch::random(8, &mut rng);
+        let s = agent.update(&b.view()).unwrap();
+        updated.push(s.actor_updated);
+        alphas.push(agent.temperature.alpha());
+    }
+    let expected: Vec<bool> = (1..=9).map(|n| n % 3 == 0).collect();
+    assert_eq!(updated, expected);
+    // The temperature moves only on those updates.
+    assert_eq!(alphas[0], 1.0);
+    assert_eq!(alphas[1], 1.0);
+    assert_ne!(alphas[2], 1.0);
+    assert_eq!(alphas[3], alphas[2]);
+    assert_eq!(agent.n_updates(), 9);
+}
+
+#[test]
+fn learner_actor_and_shared_policy_agree() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for agent in [&mut small_crossq(8, 3) as &mut dyn Agent, &mut small_sac(8, 3)] {
+        for _ in 0..6 {
+            let b = OwnedBatch::random(8, &mut rng);
+            agent.update(&b.view()).unwrap();
+        }
+        let layout = agent.policy_layout().clone();
+        let mut params = vec![0.0; layout.len];
+        agent.write_actor_params(&mut params);
+        layout.check_params(&params).unwrap();
+        let mut policy = Policy::new(layout, 4);
+        for trial in 0..4 {
+            let mut obs = vec![0.0; OBS];
+            shared::policy::fill_standard_normal(&mut rng, &mut obs);
+            let (mut learner_a, mut shared_a) = ([0.0; ACT], [0.0; ACT]);
+            agent.act(&obs, &mut learner_a, true, &mut rng).unwrap();
+            policy.act(&params, &obs, 1, None, &mut shared_a).unwrap();
+            for j in 0..ACT {
+                assert!((learner_a[j] - shared_a[j]).abs() < 1e-5, "trial {trial}: {learner_a:?} vs {shared_a:?}");
+            }
+            // Stochastic actions from the same RNG state agree too.
+            let mut r1 = ChaCha8Rng::seed_from_u64(trial);
+            let mut r2 = r1.clone();
+            agent.act(&obs, &mut learner_a, false, &mut r1).unwrap();
+            let mut noise = [0.0; ACT];
+            shared::policy::fill_standard_normal(&mut r2, &mut noise);
+            policy.act(&params, &obs, 1, Some(&noise), &mut shared_a).unwrap();
+            for j in 0..ACT {
+                assert!((learner_a[j] - shared_a[j]).abs() < 1e-5, "stochastic {learner_a:?} vs {shared_a:?}");
+            }
+        }
+    }
+}
+
+/// Saves every tensor and counter by name.
+#[derive(Default)]
+struct Saved {
+    tensors: Vec<(String, Vec<f32>)>,
+    counters: Vec<(String, u64)>,
+}
+
+impl StateVisitor for Saved {
+    fn tensor(&mut self, name: &str, data: &mut [f32]) {
+        self.tensors.push((name.to_string(), data.to_vec()));
+    }
+    fn counter(&mut self, name: &str, value: &mut u64) {
+        self.counters.push((name.to_string(), *value));
+    }
+}
+
+struct Load<'a>(&'a Saved);
+
+impl StateVisitor for Load<'_> {
+    fn tensor(&mut self, name: &str, data: &mut [f32]) {
+        let (_, v) = self.0.tensors.iter().find(|(n, _)| n == name).unwrap_or_else(|| panic!("missing {name}"));
+        data.copy_from_slice(v);
+    }
+    fn counter(&mut self, name: &str, value: &mut u64) {
+        *value = self.0.counters.iter().find(|(n, _)| n == name).unwrap_or_else(|| panic!("missing {name}")).1;
+    }
+}
+
+#[test]
+fn restored_state_continues_bit_for_bit() {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let batches: Vec<OwnedBatch> = (0..8).map(|_| OwnedBatch::random(8, &mut rng)).collect();
+    let mut a = small_crossq(8, 1);
+    for b in &batches[..4] {
+        a.update(&b.view()).unwrap();
+    }
+    let mut saved = Saved::default();
+    a.visit_state(&mut saved);
+    let names: Vec<&str> = saved.tensors.iter().map(|(n, _)| n.as_str()).collect();
+    for needed in ["actor.bn0.mean", "actor.head.weight.adam_v", "critic1.fc2.weight", "critic0.bn2.var", "log_alpha"] {
+        assert!(names.contains(&needed), "{needed} missing from {names:?}");
+    }
+    let counters: Vec<&str> = saved.counters.iter().map(|(n, _)| n.as_str()).collect();
+    for needed in ["critic0.bn1.steps", "adam.critic.t", "adam.alpha.t", "n_updates", "rng.word_pos_lo"] {
+        assert!(counters.contains(&needed), "{needed} missing from {counters:?}");
+    }
+    let mut b = small_crossq(8, 77);
+    b.visit_state(&mut Load(&saved));
+    for batch in &batches[4..] {
+        let (sa, sb) = (a.update(&batch.view()).unwrap(), b.update(&batch.view()).unwrap());
+        // Actor figures of steps without an actor update repeat the last one, which is not state.
+        if sa.actor_updated {
+            assert_eq!(sa, sb);
+        } else {
+            assert_eq!((sa.critic_loss, sa.mean_q, sa.alpha, sa.n_updates), (sb.critic_loss, sb.mean_q, sb.alpha, sb.n_updates));
+        }
+    }
+    let (mut pa, mut pb) = (vec![0.0; a.policy_layout().len], vec![0.0; b.policy_layout().len]);
+    a.write_actor_params(&mut pa);
+    b.write_actor_params(&mut pb);
+    assert_eq!(pa, pb);
+}
+
+#[test]
+fn bad_batches_are_refused_by_field() {
+    let mut agent = small_crossq(8, 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut b = OwnedBatch::random(8, &mut rng);
+    b.rewards[3] = f32::NAN;
+    match agent.update(&b.view()) {
+        Err(AgentError::NonFinite { field: "rewards", index: 3, .. }) => {}
+        other => panic!("expected a NonFinite rewards error, got {other:?}"),
+    }
+    b.rewards[3] = 0.0;
+    b.obs.pop();
+    assert!(matches!(agent.update(&b.view()), Err(AgentError::BatchShape { field: "obs", .. })));
+    let small = OwnedBatch::random(4, &mut rng);
+    assert!(matches!(agent.update(&small.view()), Err(AgentError::BatchSize { got: 4, expected: 8 })));
+    assert_eq!(agent.n_updates(), 0);
+    let err = CrossQ::new(CrossQParams { policy_delay: 0, ..CrossQParams::default() }).err().unwrap();
+    assert!(err.to_string().contains("policy_delay"), "{err}");
+}
+
+/// A one-step problem: reward -(a0 - 0.5)^2 - (a1 + 0.3)^2 whatever the (random) observation, every
+/// transition terminal, so Q(s, a) = r and the best deterministic action is (0.5, -0.3) everywhere.
+/// Observations vary, as they do in the task: with a constant one, train-mode normalisation sees zero variance.
+fn learn_bandit(agent: &mut dyn Agent, updates: usize, batch: usize) -> [f32; ACT] {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    for _ in 0..updates {
+        let mut b = OwnedBatch::random(batch, &mut rng);
+        for r in 0..batch {
+            let a = &mut b.actions[r * ACT..(r + 1) * ACT];
+            for v in a.iter_mut() {
+                *v = v.clamp(-0.99, 0.99);
+            }
+            b.rewards[r] = -(a[0] - 0.5).powi(2) - (a[1] + 0.3).powi(2);
+            b.terminated[r] = 1.0;
+        }
+        agent.update(&b.view()).unwrap();
+    }
+    let mut mean = [0.0; ACT];
+    let trials = 20;
+    for _ in 0..trials {
+        let mut obs = vec![0.0f32; OBS];
+        shared::policy::fill_standard_normal(&mut rng, &mut obs);
+        let mut out = [0.0; ACT];
+        agent.act(&obs, &mut out, true, &mut rng).unwrap();
+        for j in 0..ACT {
+            mean[j] += out[j] / trials as f32;
+        }
+    }
+    mean
+}
+
+#[test]
+fn both_agents_solve_a_one_step_bandit() {
+    // A small temperature: the entropy bonus would otherwise pull the squashed mean towards 0.
+    let mut crossq = CrossQ::new(CrossQParams { alpha_init: 0.05, ..small_crossq(64, 2).params }).unwrap();
+    let a = learn_bandit(&mut crossq, 900, 64);
+    assert!((a[0] - 0.5).abs() < 0.15 && (a[1] + 0.3).abs() < 0.15, "CrossQ action {a:?}");
+    let mut sac = Sac::new(SacParams { alpha_init: 0.05, ..small_sac(64, 2).params }).unwrap();
+    let a = learn_bandit(&mut sac, 900, 64);
+    assert!((a[0] - 0.5).abs() < 0.15 && (a[1] + 0.3).abs() < 0.15, "SAC action {a:?}");
+}
