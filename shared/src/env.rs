@@ -19,8 +19,8 @@ use crate::robot::{
     ActionPipeline, CentreCommand, Plant, RobotParams, RobotState, double_ackermann,
 };
 use crate::task::{
-    EpisodeMode, GoalSampler, OBS_DIM, Pose2, TaskConfig, goal_in_robot_frame, is_success,
-    observation, outside_workspace,
+    EpisodeMode, GoalSampler, OBS_DIM, Pose2, TaskConfig, achieved_goal, desired_goal,
+    goal_in_robot_frame, is_success, observation, outside_workspace,
 };
 
 /// The action applied in place of a rejected one: zero speed and zero steering targets, still rate limited,
@@ -199,6 +199,8 @@ impl<P: Plant> Env<P> {
             dx,
             dy,
             d_th: self.task.d_th,
+            achieved: achieved_goal(&obs),
+            desired: desired_goal(&obs),
             position,
             velocity: [state.vx, state.vy],
             goal: self.episode.goal,
@@ -445,6 +447,27 @@ mod tests {
                 assert!(o.truncated && o.reward <= -100.0 + 1e-6);
             }
         }
+    }
+
+    #[test]
+    fn sparse_reward_is_what_her_recomputes_from_the_observation() {
+        let c = config_with(|c| c.reward.name = "sparse".into());
+        let mut e = env(&c, 11);
+        e.reset_with_goal([0.6, 0.0]).unwrap();
+        let mut rewards = Vec::new();
+        loop {
+            let o = e.step([0.5, 0.0]).unwrap();
+            let her =
+                crate::rewards::sparse(achieved_goal(&o.obs), desired_goal(&o.obs), c.task.d_th);
+            assert_eq!(o.reward, her);
+            rewards.push(o.reward);
+            if o.terminated || o.truncated {
+                assert!(o.terminated);
+                break;
+            }
+        }
+        assert_eq!(rewards.last(), Some(&0.0));
+        assert!(rewards[..rewards.len() - 1].iter().all(|r| *r == -1.0));
     }
 
     #[test]

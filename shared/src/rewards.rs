@@ -249,6 +249,10 @@ pub struct RewardInput {
     pub dx: f64,
     pub dy: f64,
     pub d_th: f64,
+    /// The robot position and the goal exactly as the observation holds them (f32), so that the sparse reward
+    /// of a step is bit-identical to the one HER recomputes from the stored observation.
+    pub achieved: [f32; 2],
+    pub desired: [f32; 2],
     pub position: [f64; 2],
     pub velocity: [f64; 2],
     pub goal: [f64; 2],
@@ -304,6 +308,12 @@ impl Reward {
                 }
                 - if stuck { c.fastrlap_stuck_penalty } else { 0.0 };
             return RewardOutcome { reward, stuck };
+        }
+        if self.kind == RewardKind::Sparse {
+            return RewardOutcome {
+                reward: sparse(input.achieved, input.desired, input.d_th) as f64,
+                stuck: false,
+            };
         }
         RewardOutcome {
             reward: self.position_part(input.dx, input.dy, input.d_th),

@@ -508,6 +508,20 @@ mod tests {
     }
 
     #[test]
+    fn reversing_with_left_steering_backs_up_around_the_left_icr() {
+        let p = params();
+        let s = kinematic_step(&RobotState::default(), &cmd(-2.0, 0.2), &p, 0.5);
+        assert!(s.x < 0.0, "moves backward: {s:?}");
+        assert!(
+            s.yaw < 0.0 && s.yaw_rate < 0.0,
+            "a reversing left-steered robot yaws clockwise"
+        );
+        assert!(s.y > 0.0, "still circling the ICR on the left, backward");
+        let mirrored = kinematic_step(&RobotState::default(), &cmd(-2.0, -0.2), &p, 0.5);
+        assert!((mirrored.y + s.y).abs() < 1e-12 && (mirrored.yaw + s.yaw).abs() < 1e-12);
+    }
+
+    #[test]
     fn straight_motion_at_top_speed() {
         let p = params();
         let mut plant = KinematicPlant::new(p);
