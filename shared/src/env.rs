@@ -19,8 +19,8 @@ use crate::robot::{
     ActionPipeline, CentreCommand, Plant, RobotParams, RobotState, double_ackermann,
 };
 use crate::task::{
-    EpisodeMode, GoalSampler, OBS_DIM, Pose2, TaskConfig, achieved_goal, desired_goal,
-    goal_in_robot_frame, is_success, observation, outside_workspace,
+    EpisodeMode, GoalSampler, OBS_DIM, Pose2, TaskConfig, goal_in_robot_frame, is_success,
+    observation, outside_workspace,
 };
 
 /// The action applied in place of a rejected one: zero speed and zero steering targets, still rate limited,
@@ -199,8 +199,6 @@ impl<P: Plant> Env<P> {
             dx,
             dy,
             d_th: self.task.d_th,
-            achieved: achieved_goal(&obs),
-            desired: desired_goal(&obs),
             position,
             velocity: [state.vx, state.vy],
             goal: self.episode.goal,
@@ -269,6 +267,7 @@ fn pose_is_finite(s: &RobotState) -> bool {
 mod tests {
     use super::*;
     use crate::robot::KinematicPlant;
+    use crate::task::{achieved_goal, desired_goal};
 
     fn config_with(f: impl FnOnce(&mut Config)) -> Config {
         let mut c = Config::default();

@@ -243,16 +243,13 @@ impl FastRlapState {
     }
 }
 
-/// Everything a reward may look at after a step. Vectors are in the episode frame; dx, dy in the robot frame.
+/// Everything a reward may look at after a step. `position`, `velocity` and `goal` share one frame (the
+/// episode frame in [`crate::env::Env`]); dx, dy are in the robot frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct RewardInput {
     pub dx: f64,
     pub dy: f64,
     pub d_th: f64,
-    /// The robot position and the goal exactly as the observation holds them (f32), so that the sparse reward
-    /// of a step is bit-identical to the one HER recomputes from the stored observation.
-    pub achieved: [f32; 2],
-    pub desired: [f32; 2],
     pub position: [f64; 2],
     pub velocity: [f64; 2],
     pub goal: [f64; 2],
@@ -310,8 +307,12 @@ impl Reward {
             return RewardOutcome { reward, stuck };
         }
         if self.kind == RewardKind::Sparse {
+            // From the f32 position and goal, as an observation holds them, so that HER's recomputation from
+            // the stored observation is bit-identical.
+            let achieved = input.position.map(|v| v as f32);
+            let desired = input.goal.map(|v| v as f32);
             return RewardOutcome {
-                reward: sparse(input.achieved, input.desired, input.d_th) as f64,
+                reward: sparse(achieved, desired, input.d_th) as f64,
                 stuck: false,
             };
         }
