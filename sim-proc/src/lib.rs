@@ -6,6 +6,10 @@
 //! - [`sim_config`]: `shared`'s config plus the simulator's own keys (`physics.backend`, `[physics.rapier]`).
 //! - [`backend`]: the plant a run selects, physics or kinematic.
 //! - [`env_pool`]: N envs stepped together.
+//! - [`action_file`]: open-loop action sequences from CSV.
+//! - [`recorder`]: episodes as JSON Lines, for every run mode's `--record`.
+//! - [`replay`]: an action sequence applied from reset, recorded.
+//! - [`bench`]: actions per second of each backend.
 
 pub mod action_file;
 pub mod backend;
