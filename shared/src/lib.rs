@@ -6,7 +6,7 @@
 //! - [`robot`]: the RR100's parameters, the action pipeline (clip, scale, rate limit, double-Ackermann mapping)
 //!   and the kinematic model of the robot.
 //! - [`task`]: goals, the 14-value observation, frames, success, termination and truncation.
-//! - [`env`]: a plant wrapped with the action pipeline, the task and a reward: what learners and sims step.
+//! - [`env`](mod@env): a plant wrapped with the action pipeline, the task and a reward: what learners and sims step.
 //! - [`rewards`]: the nine reward functions of the paper and its baselines.
 //! - [`metrics`]: SR, AE, SPL and SPL with Reeds-Shepp path lengths.
 //! - [`reeds_shepp`]: shortest Reeds-Shepp paths (OMPL's 48 words), also to a point with free final heading.

@@ -1,13 +1,14 @@
 //! Shortest Reeds-Shepp paths: the kinematically honest "shortest path" of SPL_RS.
 //!
 //! A port of OMPL's `ReedsSheppStateSpace` (Reeds & Shepp 1990, formulas 8.1-8.11 with OMPL's corrections of the
-//! paper's typos): 18 path types, each tried with time-flip and reflection, 48 words in all. Lengths are in units
-//! of the turning radius inside this module and in metres outside it.
+//! paper's typos): 18 path types, each formula tried as is, time-flipped, reflected and both, which covers the
+//! 48 words of Reeds and Shepp. Lengths are in units of the turning radius inside this module and in metres
+//! outside it.
 //!
-//! The robot must reach a goal *position* with any heading, so [`shortest_to_point`] minimises the length over
-//! the final heading: a grid of [`HEADING_GRID`] headings, then golden-section refinement around the best few
-//! grid points. The length as a function of the final heading is continuous but not smooth, so this is a
-//! numerical minimum; its tolerance against a 20x finer grid is tested (1 mm on a 0.691 m radius).
+//! The robot must reach a goal *position* with any heading, so [`shortest_length_to_point`] minimises the
+//! length over the final heading: a grid of [`HEADING_GRID`] headings, then golden-section refinement around
+//! the best few grid points. The length as a function of the final heading is continuous but not smooth, so
+//! this is a numerical minimum; its tolerance against a 20x finer grid is tested (1 mm on a 0.691 m radius).
 
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 

@@ -23,7 +23,8 @@ use crate::robot::{FL, FR, RobotState};
 /// Number of values in an observation.
 pub const OBS_DIM: usize = 14;
 
-/// Observation layout, SPEC section 2. Every value is in the episode frame, not normalised.
+/// Observation layout, SPEC section 2. Every value is in the episode frame, not normalised; yaw is wrapped to
+/// (-pi, pi].
 pub const OBS_NAMES: [&str; OBS_DIM] = [
     "robot x",
     "robot y",
