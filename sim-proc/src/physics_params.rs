@@ -25,9 +25,10 @@ pub enum WheelShape {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RapierTuning {
-    /// rapier's solver iterations (TGS-soft substeps) per physics step. 2 and 4 give the same top speed and
-    /// turning radius to 0.1 mm/s and 0.1 mm in the tests; 2 is twice as fast. PyBullet's `physics.substeps`
-    /// is a different solver's setting and is not used here.
+    /// rapier's solver iterations (TGS-soft substeps) per physics step. Measured, 2 against 4: top speed
+    /// 0.65832 / 0.65829 m/s, full-lock radius 0.7095 / 0.7095 m, gap to the kinematic model on the gentle
+    /// maneuver test 0.047 / 0.042 m, and 7 800 / 4 700 actions/s on one core: 2 is the default. PyBullet's
+    /// `physics.substeps` is a different solver's setting and is not used here.
     pub solver_iterations: usize,
     /// Shape through which each wheel touches the world (see the `rapier_plant` module doc for why a sphere).
     pub wheel_shape: WheelShape,
@@ -47,7 +48,9 @@ pub struct RapierTuning {
     /// Proportional gain of the steering servo (1/s): rate command = gain * angle error, clipped to the
     /// maximum steering rate.
     pub steer_position_gain: f64,
-    /// Stiffness of the velocity servos' tracking (rapier acceleration-based motor damping, 1/s).
+    /// Stiffness of the velocity servos' tracking (rapier acceleration-based motor damping, 1/s). At 2 000 the
+    /// wheels lagged their targets by 1.5 % at half speed (gentle-maneuver gap 0.064 m); 10 000 gives 0.047 m,
+    /// and more gains nothing (100 000: 0.052 m).
     pub servo_velocity_gain: f64,
     /// Lateral friction of the walls and the chassis box (PyBullet's default body friction).
     pub wall_friction: f64,
@@ -71,7 +74,7 @@ impl Default for RapierTuning {
             chassis_com_height: 0.0,
             chassis_ground_clearance: 0.25,
             steer_position_gain: 40.0,
-            servo_velocity_gain: 2000.0,
+            servo_velocity_gain: 10000.0,
             wall_friction: 0.5,
             wall_thickness: 0.05,
             wall_height: 1.0,

@@ -512,9 +512,18 @@ mod tests {
             }
             plant.state()
         };
+        let fresh = RapierPlant::new(RobotParams::default(), RapierParams::default())
+            .unwrap()
+            .state();
         let first = run(&mut plant);
         let second = run(&mut plant);
         assert_eq!(first, second);
         assert!(first.x > 0.1, "the robot should have moved: {first:?}");
+        plant.reset();
+        assert_eq!(
+            plant.state(),
+            fresh,
+            "reset returns to exactly the rest state of a new world"
+        );
     }
 }

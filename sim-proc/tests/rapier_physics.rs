@@ -4,7 +4,8 @@
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shared::robot::{
-    ActionPipeline, KinematicPlant, Plant, RobotParams, RobotState, double_ackermann,
+    ActionPipeline, CentreCommand, KinematicPlant, Plant, RobotParams, RobotState, WheelTargets,
+    double_ackermann,
 };
 use sim_proc::physics_params::RapierParams;
 use sim_proc::rapier_plant::RapierPlant;
@@ -195,6 +196,51 @@ fn a_wall_stops_the_robot() {
     assert!(plant.chassis_up_z() > 0.95);
 }
 
+#[test]
+fn steering_servos_hold_the_rate_limit_and_reach_their_target() {
+    // A step of the steering targets straight to near full travel, bypassing the action pipeline's own (much
+    // slower) rate limit: only the servo's limit stands between the command and the joint.
+    let mut plant = plant();
+    let robot = RobotParams::default();
+    let target = 0.5;
+    let targets = WheelTargets {
+        speed: [1.0; 4],
+        steer: [target, target, -target, -target],
+    };
+    plant.reset();
+    let (mut max_rate, mut reached_after) = (0.0f64, None);
+    for k in 1..=40 {
+        plant.step(&CentreCommand::default(), &targets);
+        let s = plant.state();
+        max_rate = s.steer_rate.iter().fold(max_rate, |m, r| m.max(r.abs()));
+        if reached_after.is_none()
+            && s.steer
+                .iter()
+                .zip(&targets.steer)
+                .all(|(a, t)| (a - t).abs() < 0.01)
+        {
+            reached_after = Some(k);
+        }
+    }
+    eprintln!("max steering rate {max_rate}, reached after {reached_after:?} actions");
+    assert!(
+        max_rate <= robot.steering_max_rate * 1.02,
+        "steering rate {max_rate}"
+    );
+    // 0.5 rad at 3.14 rad/s takes 0.16 s = 6.4 actions; the servo's final approach adds a little.
+    let reached = reached_after.expect("the servos reach their targets");
+    assert!(
+        (7..=12).contains(&reached),
+        "reached after {reached} actions"
+    );
+}
+
+/// Tolerance: 0.1 m of position and 0.1 rad of yaw over this 5 s, 1.5 m maneuver (measured: 0.047 m, 0.03 rad).
+/// The two models differ on purpose: the physics has the URDF's axles (+0.30 / -0.25 m, track 0.558 m) while the
+/// steering mapping assumes +-0.25 m and 0.60 m, so the wheels' axes miss a common centre of rotation and the
+/// tyres slip (the full-lock circle is 0.709 m instead of 0.691 m, 2.6 % wider), and its servos lag the commands
+/// the kinematic model applies at once. 0.1 m stays below the 0.15 m success radius, so the models do not
+/// disagree about reaching a goal on such a path by more than the slip explains.
 #[test]
 fn physics_and_kinematic_models_agree_on_a_gentle_maneuver() {
     let maneuver: Vec<[f32; 2]> = hold([0.5, 0.0], 40)
