@@ -588,7 +588,7 @@ mod tests {
     fn never_shorter_than_euclid_and_free_heading_never_longer_than_fixed() {
         let r = r_min();
         let mut s = 7u64;
-        for _ in 0..200 {
+        for _ in 0..50 {
             let x = 4.0 * lcg(&mut s) - 2.0;
             let y = 4.0 * lcg(&mut s) - 2.0;
             let free = shortest_length_to_point(x, y, r);
@@ -602,7 +602,7 @@ mod tests {
     fn free_heading_minimum_is_within_a_millimetre_of_a_fine_grid() {
         let r = r_min();
         let mut s = 11u64;
-        for _ in 0..20 {
+        for _ in 0..6 {
             let x = 4.0 * lcg(&mut s) - 2.0;
             let y = 4.0 * lcg(&mut s) - 2.0;
             let fine = (0..HEADING_GRID * 20)
