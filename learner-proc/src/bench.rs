@@ -25,6 +25,44 @@ pub struct BenchArgs {
     /// Threads of the wide matrix products (0: all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Instead of the gradient step, time the three products of one wide critic layer in every storage
+    /// layout (forward `X W`, weight gradient `X^T dZ`, input gradient `dZ W^T`).
+    #[arg(long)]
+    pub gemm_layouts: bool,
+    /// Run the critics one after the other with threaded products, instead of one critic per core.
+    #[arg(long)]
+    pub serial_critics: bool,
+}
+
+/// Times `dst = a * b` for the layouts a wide critic layer can use and prints GFLOP/s of each.
+pub fn gemm_layouts(args: &BenchArgs) {
+    use crate::nn::matmul::{MatMulConfig, MatRef, flops, matmul};
+    let (n, w) = (2 * args.batch, args.critic_width);
+    let cfg = MatMulConfig { threads: args.threads, ..MatMulConfig::default() };
+    let x = vec![0.5f32; n * w];
+    let wt = vec![0.25f32; w * w];
+    let mut dst = vec![0.0f32; n.max(w) * w];
+    let rm = |d: &'static [f32], r, c| MatRef::row_major(d, r, c);
+    let (x, wt): (&'static [f32], &'static [f32]) = (x.leak(), wt.leak());
+    let cases: [(&str, MatRef<'_>, MatRef<'_>); 6] = [
+        ("forward  X W      (W [in,out])", rm(x, n, w), rm(wt, w, w)),
+        ("forward  X Wt^T   (W [out,in])", rm(x, n, w), rm(wt, w, w).t()),
+        ("weight   X^T dZ   (dW [in,out])", rm(x, n, w).t(), rm(x, n, w)),
+        ("weight   dZ^T X   (dW [out,in])", rm(x, n, w).t(), rm(x, n, w)),
+        ("input    dZ W^T   (W [in,out])", rm(x, n, w), rm(wt, w, w).t()),
+        ("input    dZ Wt    (W [out,in])", rm(x, n, w), rm(wt, w, w)),
+    ];
+    for (name, a, b) in cases {
+        let reps = 20;
+        matmul(&cfg, &mut dst, a, b, false);
+        let start = Instant::now();
+        for _ in 0..reps {
+            matmul(&cfg, &mut dst, a, b, false);
+        }
+        let s = start.elapsed().as_secs_f64();
+        let gf = flops(a.rows, b.cols, a.cols) as f64 * reps as f64 / s * 1e-9;
+        println!("{name:<34} {}x{}x{}: {gf:.1} GFLOP/s", a.rows, b.cols, a.cols);
+    }
 }
 
 /// What one benchmark run measured.
@@ -88,6 +126,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         ..CrossQParams::default()
     };
     params.matmul.threads = args.threads;
+    params.parallel_critics = !args.serial_critics;
     let (obs_dim, action_dim) = (params.obs_dim, params.action_dim);
     let mut agent = CrossQ::new(params)?;
     let mut rng = ChaCha8Rng::seed_from_u64(0);

@@ -44,6 +44,8 @@ pub struct CrossQParams {
     pub log_std_max: f32,
     pub seed: u64,
     pub matmul: MatMulConfig,
+    /// Each critic on its own core (see `nn::critic`), rather than threaded matrix products.
+    pub parallel_critics: bool,
 }
 
 impl Default for CrossQParams {
@@ -82,6 +84,7 @@ impl CrossQParams {
             log_std_max: l.log_std_max as f32,
             seed: l.seed,
             matmul: MatMulConfig::default(),
+            parallel_critics: c.n_critics > 1,
         }
     }
 }
@@ -96,7 +99,8 @@ pub struct CrossQ {
     rng: ChaCha8Rng,
     n_updates: u64,
     y: Vec<f32>,
-    d_q: Vec<f32>,
+    /// Per critic: dL/dQ_k over the joint batch, and its loss.
+    d_q: Vec<(Vec<f32>, f32)>,
     next_actions: Vec<f32>,
     next_log_prob: Vec<f32>,
     actor_buf: ActorStepBuffers,
@@ -147,6 +151,7 @@ impl CrossQ {
                 n_critics: params.n_critics,
                 batch_norm: Some(brn),
                 max_rows: 2 * b,
+                parallel: params.parallel_critics,
             },
             params.matmul,
             &mut rng,
@@ -160,10 +165,10 @@ impl CrossQ {
             rng,
             n_updates: 0,
             y: vec![0.0; b],
-            d_q: vec![0.0; 2 * b],
+            d_q: vec![(vec![0.0; 2 * b], 0.0); params.n_critics],
             next_actions: vec![0.0; b * params.action_dim],
             next_log_prob: vec![0.0; b],
-            actor_buf: ActorStepBuffers::new(b, params.action_dim),
+            actor_buf: ActorStepBuffers::new(b, params.action_dim, params.n_critics),
             last: UpdateStats::default(),
             params,
         })
@@ -182,17 +187,21 @@ impl CrossQ {
             let next_v = min_over_critics(&self.critics, b + r) - alpha * self.next_log_prob[r];
             self.y[r] = batch.rewards[r] + (1.0 - batch.terminated[r]) * p.gamma * next_v;
         }
-        let mut critic_loss = 0.0;
-        // The s' half gets no direct gradient; it still shapes every row's gradient through the batch statistics.
-        self.d_q[b..].fill(0.0);
-        for k in 0..self.critics.nets.len() {
-            critic_loss += half_mse(&self.critics.q(k)[..b], &self.y, &mut self.d_q[..b]);
-            self.critics.nets[k].backward(&self.d_q, true, false);
-        }
+        let mean_q = self.critics.q(0)[..b].iter().sum::<f32>() / b as f32;
+        let y = &self.y;
+        self.critics.for_each_member_with(&mut self.d_q, |_, net, (d_q, loss)| {
+            // The s' half gets no direct gradient; it still shapes every row's gradient through the batch
+            // statistics.
+            d_q[b..].fill(0.0);
+            *loss = half_mse(&net.output()[..b], y, &mut d_q[..b]);
+            if loss.is_finite() {
+                net.backward(d_q, true, false);
+            }
+        });
+        let critic_loss: f32 = self.d_q.iter().map(|(_, l)| l).sum();
         if !critic_loss.is_finite() {
             return Err(AgentError::Diverged { what: "critic loss" });
         }
-        let mean_q = self.critics.q(0)[..b].iter().sum::<f32>() / b as f32;
         critic_adam_step(&mut self.critics, &mut self.critic_opt);
         Ok((critic_loss, mean_q))
     }

@@ -17,6 +17,7 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
+        Command::Bench(args) if args.gemm_layouts => learner_proc::bench::gemm_layouts(&args),
         Command::Bench(args) => {
             let report = learner_proc::bench::run(&args)?;
             learner_proc::bench::print(&report);

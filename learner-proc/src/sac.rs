@@ -55,7 +55,8 @@ impl Temperature {
 
 /// Scratch space of [`actor_step`], allocated once.
 pub struct ActorStepBuffers {
-    d_q: Vec<f32>,
+    /// Per critic: dL/dQ_k.
+    d_q: Vec<Vec<f32>>,
     d_a: Vec<f32>,
     d_log_prob: Vec<f32>,
     min_q: Vec<f32>,
@@ -63,9 +64,9 @@ pub struct ActorStepBuffers {
 }
 
 impl ActorStepBuffers {
-    pub fn new(rows: usize, action_dim: usize) -> Self {
+    pub fn new(rows: usize, action_dim: usize, n_critics: usize) -> Self {
         Self {
-            d_q: vec![0.0; rows],
+            d_q: vec![vec![0.0; rows]; n_critics],
             d_a: vec![0.0; rows * action_dim],
             d_log_prob: vec![0.0; rows],
             min_q: vec![0.0; rows],
@@ -131,11 +132,14 @@ pub fn actor_loss_grad(
     }
     // dL/da = -(1/n) dQ_argmin/da: the gradient of the minimum flows to the critic that attains it.
     buf.d_a[..rows * k_dim].fill(0.0);
-    for k in 0..critics.nets.len() {
+    let argmin = &buf.argmin;
+    critics.for_each_member_with(&mut buf.d_q, |k, net, d_q| {
         for r in 0..rows {
-            buf.d_q[r] = if buf.argmin[r] == k { -1.0 / n } else { 0.0 };
+            d_q[r] = if argmin[r] == k { -1.0 / n } else { 0.0 };
         }
-        critics.nets[k].backward(&buf.d_q[..rows], false, true);
+        net.backward(&d_q[..rows], false, true);
+    });
+    for k in 0..critics.nets.len() {
         for r in 0..rows {
             if buf.argmin[r] == k {
                 for (d, &g) in buf.d_a[r * k_dim..(r + 1) * k_dim].iter_mut().zip(critics.action_grad(k, r)) {
@@ -149,14 +153,10 @@ pub fn actor_loss_grad(
     Ok((loss, entropy))
 }
 
-/// Applies one Adam step to every parameter of the critics.
+/// Applies one Adam step to every parameter of the critics (one member per core when they run in parallel).
 pub fn critic_adam_step(critics: &mut Critics, opt: &mut Adam) {
     let step = opt.next_step();
-    timed(Phase::Optimiser, 0, || {
-        for net in &mut critics.nets {
-            net.for_each_param(&mut |p| step.apply(p));
-        }
-    });
+    critics.for_each_member(|_, net| timed(Phase::Optimiser, 0, || net.for_each_param(&mut |p| step.apply(p))));
 }
 
 /// The minimum over the critics of `Q_k` at `row` of the last forward pass.
@@ -185,6 +185,8 @@ pub struct SacParams {
     pub log_std_max: f32,
     pub seed: u64,
     pub matmul: MatMulConfig,
+    /// Each critic on its own core (see `nn::critic`), rather than threaded matrix products.
+    pub parallel_critics: bool,
 }
 
 impl Default for SacParams {
@@ -216,6 +218,7 @@ impl SacParams {
             log_std_max: l.log_std_max as f32,
             seed: l.seed,
             matmul: MatMulConfig::default(),
+            parallel_critics: s.n_critics > 1,
         }
     }
 }
@@ -264,7 +267,8 @@ pub struct Sac {
     rng: ChaCha8Rng,
     n_updates: u64,
     y: Vec<f32>,
-    d_q: Vec<f32>,
+    /// Per critic: dL/dQ_k and its loss.
+    d_q: Vec<(Vec<f32>, f32)>,
     actor_buf: ActorStepBuffers,
     last: UpdateStats,
 }
@@ -304,6 +308,7 @@ impl Sac {
             n_critics: params.n_critics,
             batch_norm: None,
             max_rows: b,
+            parallel: params.parallel_critics,
         };
         let critics = Critics::new(critic_cfg.clone(), params.matmul, &mut rng);
         let mut targets = Critics::new(critic_cfg, params.matmul, &mut rng);
@@ -318,8 +323,8 @@ impl Sac {
             rng,
             n_updates: 0,
             y: vec![0.0; b],
-            d_q: vec![0.0; b],
-            actor_buf: ActorStepBuffers::new(b, params.action_dim),
+            d_q: vec![(vec![0.0; b], 0.0); params.n_critics],
+            actor_buf: ActorStepBuffers::new(b, params.action_dim, params.n_critics),
             last: UpdateStats::default(),
             params,
         })
@@ -346,11 +351,14 @@ impl Agent for Sac {
             self.y[r] = batch.rewards[r] + (1.0 - batch.terminated[r]) * p.gamma * next_v;
         }
         self.critics.forward(&[(batch.obs, batch.actions)], Mode::Train);
-        let mut critic_loss = 0.0;
-        for k in 0..self.critics.nets.len() {
-            critic_loss += half_mse(self.critics.q(k), &self.y, &mut self.d_q);
-            self.critics.nets[k].backward(&self.d_q, true, false);
-        }
+        let y = &self.y;
+        self.critics.for_each_member_with(&mut self.d_q, |_, net, (d_q, loss)| {
+            *loss = half_mse(net.output(), y, d_q);
+            if loss.is_finite() {
+                net.backward(d_q, true, false);
+            }
+        });
+        let critic_loss: f32 = self.d_q.iter().map(|(_, l)| l).sum();
         if !critic_loss.is_finite() {
             return Err(AgentError::Diverged { what: "critic loss" });
         }

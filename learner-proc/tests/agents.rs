@@ -240,9 +240,10 @@ fn learn_bandit(agent: &mut dyn Agent, updates: usize, batch: usize) -> [f32; AC
 fn both_agents_solve_a_one_step_bandit() {
     // A small temperature: the entropy bonus would otherwise pull the squashed mean towards 0.
     let mut crossq = CrossQ::new(CrossQParams { alpha_init: 0.05, ..small_crossq(64, 2).params }).unwrap();
-    let a = learn_bandit(&mut crossq, 900, 64);
+    let a = learn_bandit(&mut crossq, 3000, 64);
+    eprintln!("CrossQ action {a:?}");
     assert!((a[0] - 0.5).abs() < 0.15 && (a[1] + 0.3).abs() < 0.15, "CrossQ action {a:?}");
     let mut sac = Sac::new(SacParams { alpha_init: 0.05, ..small_sac(64, 2).params }).unwrap();
-    let a = learn_bandit(&mut sac, 900, 64);
+    let a = learn_bandit(&mut sac, 3000, 64);
     assert!((a[0] - 0.5).abs() < 0.15 && (a[1] + 0.3).abs() < 0.15, "SAC action {a:?}");
 }

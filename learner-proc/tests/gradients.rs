@@ -75,6 +75,7 @@ fn critics(seed: u64, rows: usize) -> Critics {
             n_critics: 2,
             batch_norm: Some(brn()),
             max_rows: rows,
+            parallel: true,
         },
         MatMulConfig::default(),
         &mut rng,
@@ -193,7 +194,7 @@ fn actor_gradient_through_eval_mode_critics() {
     }
     let alpha = 0.7;
     let noise_seed = ChaCha8Rng::seed_from_u64(99);
-    let mut buf = ActorStepBuffers::new(B, ACT);
+    let mut buf = ActorStepBuffers::new(B, ACT, 2);
     let mut snap = Snapshot::default();
     actor.visit("a.", &mut snap);
     actor_loss_grad(&mut actor, &mut c, &obs, B, alpha, &mut noise_seed.clone(), &mut buf).unwrap();

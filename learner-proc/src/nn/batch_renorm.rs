@@ -130,8 +130,8 @@ impl BatchRenorm {
             #[inline(always)]
             || {
                 for (xr, yr) in x.chunks_exact(w).zip(y.chunks_exact_mut(w)) {
-                    for j in 0..w {
-                        yr[j] = xr[j] * mul[j] + add[j];
+                    for ((yv, &xv), (&m, &a)) in yr.iter_mut().zip(xr).zip(mul.iter().zip(add)) {
+                        *yv = xv * m + a;
                     }
                 }
             },
@@ -156,9 +156,11 @@ impl BatchRenorm {
             #[inline(always)]
             || {
                 for (xr, gr) in x.chunks_exact(w).zip(g.chunks_exact(w)) {
-                    for j in 0..w {
-                        sum_g[j] += gr[j];
-                        sum_gx[j] += gr[j] * (xr[j] - centre[j]);
+                    for (((sg, sgx), (&gv, &xv)), &c) in
+                        sum_g.iter_mut().zip(sum_gx.iter_mut()).zip(gr.iter().zip(xr)).zip(centre.iter())
+                    {
+                        *sg += gv;
+                        *sgx += gv * (xv - c);
                     }
                 }
             },
@@ -199,9 +201,15 @@ impl BatchRenorm {
             #[inline(always)]
             || {
                 for (xr, gr) in x.chunks_exact(w).zip(g.chunks_exact_mut(w)) {
-                    for j in 0..w {
-                        let v = a[j] * gr[j] + b[j] + c[j] * xr[j];
-                        gr[j] = if relu_mask && xr[j] <= 0.0 { 0.0 } else { v };
+                    if relu_mask {
+                        for ((gv, &xv), ((&av, &bv), &cv)) in gr.iter_mut().zip(xr).zip(a.iter().zip(b).zip(c)) {
+                            let v = av * *gv + bv + cv * xv;
+                            *gv = if xv > 0.0 { v } else { 0.0 };
+                        }
+                    } else {
+                        for ((gv, &xv), ((&av, &bv), &cv)) in gr.iter_mut().zip(xr).zip(a.iter().zip(b).zip(c)) {
+                            *gv = av * *gv + bv + cv * xv;
+                        }
                     }
                 }
             },
@@ -229,18 +237,18 @@ fn column_mean_var(x: &[f32], w: usize, mean: &mut [f32], var: &mut [f32], scrat
         || {
             scratch.fill(0.0);
             for xr in x.chunks_exact(w) {
-                for j in 0..w {
-                    scratch[j] += xr[j];
+                for (s, &xv) in scratch.iter_mut().zip(xr) {
+                    *s += xv;
                 }
             }
-            for j in 0..w {
-                mean[j] = scratch[j] / n;
+            for (m, &s) in mean.iter_mut().zip(scratch.iter()) {
+                *m = s / n;
             }
             scratch.fill(0.0);
             for xr in x.chunks_exact(w) {
-                for j in 0..w {
-                    let dev = xr[j] - mean[j];
-                    scratch[j] += dev * dev;
+                for ((s, &xv), &m) in scratch.iter_mut().zip(xr).zip(mean.iter()) {
+                    let dev = xv - m;
+                    *s += dev * dev;
                 }
             }
             for j in 0..w {

@@ -1,5 +1,10 @@
 //! An ensemble of Q networks `Q_k(s, a)` fed with the concatenation `[s, a]`, as SBX's `VectorCritic`:
 //! independent parameters and normalisation statistics per member, the same input rows for all.
+//!
+//! Members share nothing during a pass, so with `parallel` each runs on its own core with single-threaded
+//! matrix products: every kernel of the step (products, normalisation, optimiser) is then split over the
+//! cores with no synchronisation inside a pass, where threading each product leaves the element-wise work
+//! serial and pays a fork-join per product.
 
 use rand::Rng;
 
@@ -18,6 +23,8 @@ pub struct CriticConfig {
     pub n_critics: usize,
     pub batch_norm: Option<BatchRenormConfig>,
     pub max_rows: usize,
+    /// One member per core (see the module doc) instead of threaded products.
+    pub parallel: bool,
 }
 
 pub struct Critics {
@@ -27,6 +34,7 @@ pub struct Critics {
 
 impl Critics {
     pub fn new<R: Rng + ?Sized>(cfg: CriticConfig, mm: MatMulConfig, rng: &mut R) -> Self {
+        let mm = if cfg.parallel { MatMulConfig { threads: 1, ..mm } } else { mm };
         let nets = (0..cfg.n_critics)
             .map(|_| {
                 Mlp::new(
@@ -67,10 +75,31 @@ impl Critics {
         for net in rest.iter_mut() {
             net.input_mut(rows).copy_from_slice(input);
         }
-        for net in &mut self.nets {
+        self.for_each_member(|_, net| {
             net.forward(rows, mode);
-        }
+        });
         rows
+    }
+
+    /// Runs `f(k, member_k)` for every member, one per core when `parallel`.
+    pub fn for_each_member(&mut self, f: impl Fn(usize, &mut Mlp) + Sync) {
+        if self.cfg.parallel {
+            use rayon::prelude::*;
+            self.nets.par_iter_mut().enumerate().for_each(|(k, net)| f(k, net));
+        } else {
+            self.nets.iter_mut().enumerate().for_each(|(k, net)| f(k, net));
+        }
+    }
+
+    /// Runs `f(k, member_k, item_k)` for every member with its own item (a gradient buffer, a loss slot).
+    pub fn for_each_member_with<T: Send>(&mut self, items: &mut [T], f: impl Fn(usize, &mut Mlp, &mut T) + Sync) {
+        assert_eq!(items.len(), self.nets.len(), "one item per critic");
+        if self.cfg.parallel {
+            use rayon::prelude::*;
+            self.nets.par_iter_mut().zip(items.par_iter_mut()).enumerate().for_each(|(k, (net, it))| f(k, net, it));
+        } else {
+            self.nets.iter_mut().zip(items.iter_mut()).enumerate().for_each(|(k, (net, it))| f(k, net, it));
+        }
     }
 
     /// Q values of member `k` from the last forward pass, one per row.

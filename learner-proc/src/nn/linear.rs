@@ -1,7 +1,10 @@
 //! The dense layer `z = x W + b` (optionally followed by ReLU) and its backward pass.
 //!
 //! `W` is stored row-major `[fan_in, fan_out]`, the layout of `shared::policy`, so that the forward product
-//! is row-major times row-major and the actor's weights are published without a transpose.
+//! is row-major times row-major and the actor's weights are published without a transpose. The input
+//! gradient `dZ W^T` through a transposed view ran at about 60 % of the speed of the same product against a
+//! row-major `W^T` (`learner-proc bench --gemm-layouts`), so wide layers transpose `W` into a scratch copy
+//! at each backward pass (a copy of the current weights, so it can never be stale) and multiply by that.
 
 use super::matmul::{MatMulConfig, MatRef, flops, matmul};
 use super::param::Param;
@@ -14,13 +17,19 @@ pub struct Linear {
     pub fan_out: usize,
     pub weight: Param,
     pub bias: Param,
+    /// `W^T` `[fan_out, fan_in]`, filled at each backward pass of a wide layer.
+    weight_t: Vec<f32>,
 }
+
+/// Layers with at least this many weights use the transposed copy for the input gradient.
+const TRANSPOSE_MIN_WEIGHTS: usize = 1 << 16;
 
 impl Linear {
     pub fn new<R: rand::Rng + ?Sized>(fan_in: usize, fan_out: usize, rng: &mut R) -> Self {
         let mut w = vec![0.0; fan_in * fan_out];
         super::init::lecun_truncated_normal(rng, fan_in, &mut w);
-        Self { fan_in, fan_out, weight: Param::new(w), bias: Param::zeros(fan_out) }
+        let weight_t = if fan_in * fan_out >= TRANSPOSE_MIN_WEIGHTS { vec![0.0; fan_in * fan_out] } else { Vec::new() };
+        Self { fan_in, fan_out, weight: Param::new(w), bias: Param::zeros(fan_out), weight_t }
     }
 
     /// `z = x W + b`, then ReLU when `relu`; `x` is `[rows, fan_in]`, `z` `[rows, fan_out]`.
@@ -58,14 +67,16 @@ impl Linear {
             timed(Phase::Normalisation, 0, || column_sums(&dz[..rows * self.fan_out], &mut self.bias.grad));
         }
         if let Some(dx) = dx {
+            let w_t = if self.weight_t.is_empty() {
+                MatRef::row_major(&self.weight.value, self.fan_in, self.fan_out).t()
+            } else {
+                timed(Phase::Normalisation, 0, || {
+                    transpose(&self.weight.value, self.fan_in, self.fan_out, &mut self.weight_t)
+                });
+                MatRef::row_major(&self.weight_t, self.fan_out, self.fan_in)
+            };
             timed(phase, flops(rows, self.fan_in, self.fan_out), || {
-                matmul(
-                    mm,
-                    &mut dx[..rows * self.fan_in],
-                    dz_m,
-                    MatRef::row_major(&self.weight.value, self.fan_in, self.fan_out).t(),
-                    false,
-                )
+                matmul(mm, &mut dx[..rows * self.fan_in], dz_m, w_t, false)
             });
         }
     }
@@ -77,5 +88,48 @@ impl Linear {
     pub fn visit(&mut self, prefix: &str, v: &mut dyn StateVisitor) {
         self.weight.visit(&format!("{prefix}.weight"), v);
         self.bias.visit(&format!("{prefix}.bias"), v);
+    }
+}
+
+/// `dst = src^T` for row-major `src` `[rows, cols]`, in tiles that stay in L1.
+pub fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    const TILE: usize = 32;
+    for r0 in (0..rows).step_by(TILE) {
+        for c0 in (0..cols).step_by(TILE) {
+            for r in r0..(r0 + TILE).min(rows) {
+                let src_row = &src[r * cols..(r + 1) * cols];
+                for c in c0..(c0 + TILE).min(cols) {
+                    dst[c * rows + r] = src_row[c];
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn wide_and_narrow_layers_give_the_same_input_gradient() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let (fan_in, fan_out, rows) = (300, 256, 3); // 76 800 weights: the transposed path
+        let mut wide = Linear::new(fan_in, fan_out, &mut rng);
+        assert!(!wide.weight_t.is_empty());
+        let x: Vec<f32> = (0..rows * fan_in).map(|i| (i as f32 * 0.01).sin()).collect();
+        let dz: Vec<f32> = (0..rows * fan_out).map(|i| (i as f32 * 0.03).cos()).collect();
+        let mm = MatMulConfig::default();
+        let mut dx = vec![0.0; rows * fan_in];
+        wide.backward(&mm, Phase::CriticGemm, &x, &dz, rows, true, Some(&mut dx));
+        for r in 0..rows {
+            for i in (0..fan_in).step_by(37) {
+                let want: f32 = (0..fan_out).map(|o| dz[r * fan_out + o] * wide.weight.value[i * fan_out + o]).sum();
+                assert!((dx[r * fan_in + i] - want).abs() < 1e-4, "{r} {i}");
+            }
+        }
+        let i = 7;
+        let want: f32 = (0..rows).map(|r| x[r * fan_in + i] * dz[r * fan_out + 5]).sum();
+        assert!((wide.weight.grad[i * fan_out + 5] - want).abs() < 1e-4);
     }
 }
