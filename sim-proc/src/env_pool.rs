@@ -7,6 +7,7 @@
 
 use shared::Error;
 use shared::env::{Env, StepOutcome};
+use shared::robot::{Plant, RobotState};
 use shared::task::OBS_DIM;
 
 use crate::backend::AnyPlant;
@@ -16,6 +17,8 @@ use crate::sim_config::{Backend, SimConfig};
 #[derive(Clone, Debug, PartialEq)]
 pub struct PoolStep {
     pub outcome: StepOutcome,
+    /// The full robot state after the step, in the episode's frame (before any automatic reset), for records.
+    pub state: RobotState,
     /// The first observation of the next episode, when this step ended one.
     pub next_obs: Option<[f32; OBS_DIM]>,
     /// Why the given action was replaced by a zero action, when it was.
@@ -85,10 +88,15 @@ impl EnvPool {
         for (i, (env, action)) in self.envs.iter_mut().zip(actions).enumerate() {
             match env.step_or_zero(*action) {
                 Ok((outcome, rejected)) => {
+                    let state = env
+                        .episode()
+                        .start_pose
+                        .state_to_local(&env.plant().state());
                     let over = outcome.terminated || outcome.truncated;
                     let next_obs = over.then(|| env.reset());
                     out.push(PoolStep {
                         outcome,
+                        state,
                         next_obs,
                         rejected,
                     });

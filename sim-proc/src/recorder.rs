@@ -11,6 +11,7 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use serde::Serialize;
+use shared::env::StepOutcome;
 use shared::robot::{CentreCommand, RobotState};
 
 /// One line of a record.
@@ -68,6 +69,20 @@ impl StepRecord {
             distance,
             reward,
         }
+    }
+
+    /// The record of one env step: `state` in the episode's frame after the step, the `action` given and what
+    /// the env made of it.
+    pub fn of_step(state: &RobotState, action: [f32; 2], outcome: &StepOutcome) -> Self {
+        Self::new(
+            outcome.episode.steps,
+            state,
+            Some(action),
+            outcome.command,
+            outcome.episode.goal,
+            outcome.distance,
+            Some(outcome.reward),
+        )
     }
 
     /// Tags the record with the env and episode it belongs to.
