@@ -757,6 +757,31 @@ mod tests {
     }
 
     #[test]
+    fn her_runs_on_the_sparse_reward_and_waits_for_a_finished_episode() {
+        let mut c = config();
+        c.reward.name = "sparse".into();
+        c.learner.her.enabled = true;
+        c.learner.learning_starts = 10;
+        let mut l = train_loop(&c, GoalSource::Env);
+        l.run_until(39).unwrap();
+        assert_eq!(
+            l.agent().n_updates(),
+            0,
+            "no finished episode yet: nothing to relabel"
+        );
+        // The 40-step episode ends at step 40; its updates follow in the same step.
+        l.run_until(40).unwrap();
+        assert_eq!(l.agent().n_updates(), 1);
+        l.run_until(120).unwrap();
+        assert_eq!(l.agent().n_updates(), 81);
+        // Relabelled rows carry reached goals: some rewards are 0 although no stored transition succeeded.
+        let b = &l.batch;
+        assert!(b.rewards.iter().all(|&r| r == 0.0 || r == -1.0));
+        assert!(b.rewards.iter().any(|&r| r == 0.0));
+        assert!(l.window().all(|r| !r.success));
+    }
+
+    #[test]
     fn resume_refuses_another_config_and_mid_episode_saves() {
         let c = config();
         let mut l = train_loop(&c, GoalSource::Env);
