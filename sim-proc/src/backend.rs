@@ -8,7 +8,9 @@ use crate::rapier_plant::RapierPlant;
 use crate::sim_config::{Backend, SimConfig};
 
 /// Either backend. An enum rather than a trait object: the step is dispatched by a match the compiler can
-/// see through, and the large physics world sits behind a box so a pool of envs stays compact.
+/// see through. The physics plant (two whole rapier worlds: live and reset template) sits behind a box; the
+/// kinematic one is a few hundred bytes and stays inline.
+#[allow(clippy::large_enum_variant)]
 pub enum AnyPlant {
     Rapier(Box<RapierPlant>),
     Kinematic(KinematicPlant),

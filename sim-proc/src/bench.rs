@@ -110,7 +110,7 @@ fn run_case(
     }
     let actions_per_s = median(&runs);
     let physics_steps_per_s = (backend == Backend::Rapier)
-        .then(|| actions_per_s * sim.config.physics.steps_per_action as f64);
+        .then_some(actions_per_s * sim.config.physics.steps_per_action as f64);
     Ok(BenchResult {
         backend,
         envs,
