@@ -320,7 +320,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
             self.window.pop_front();
         }
         let interval = self.settings.log_interval_episodes.max(1) as u64;
-        if self.verbose && self.episodes % interval == 0 {
+        if self.verbose && self.episodes.is_multiple_of(interval) {
             let s = self.summary();
             eprintln!(
                 "step {} episode {} | last {}: success {:.2} return {:.2} length {:.1}",
@@ -777,7 +777,7 @@ mod tests {
         // Relabelled rows carry reached goals: some rewards are 0 although no stored transition succeeded.
         let b = &l.batch;
         assert!(b.rewards.iter().all(|&r| r == 0.0 || r == -1.0));
-        assert!(b.rewards.iter().any(|&r| r == 0.0));
+        assert!(b.rewards.contains(&0.0));
         assert!(l.window().all(|r| !r.success));
     }
 
