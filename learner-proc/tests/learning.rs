@@ -4,7 +4,8 @@
 //! The easy task (chosen for a test that takes well under a minute in release mode): goals uniform in the box
 //! x in [0.6, 1.2] m, y in [-0.25, 0.25] m ahead of the robot, success radius d_th = 0.2 m, 150-step episodes
 //! (3.75 s), the dense Euclid reward -d. Small networks (actor 2 x 64, critics 2 x 256), batch 128, the SPEC's
-//! CrossQ settings otherwise (lr 1e-3, beta1 0.5, policy delay 3, BatchRenorm).
+//! CrossQ settings otherwise (lr 1e-3, beta1 0.5, policy delay 3, BatchRenorm). The second test trains on the
+//! sparse reward -[d > d_th] with HER (SB3 "future", 4 sampled goals) on the same goals.
 
 use learner_proc::crossq::{CrossQ, CrossQParams};
 use learner_proc::replay::ACTION_DIM;
@@ -102,6 +103,35 @@ fn crossq_learns_to_reach_goals_ahead() {
     assert!(
         trained.success_rate >= 0.7,
         "CrossQ success {} after training",
+        trained.success_rate
+    );
+    assert!(trained.success_rate >= random + 0.4);
+}
+
+#[test]
+fn crossq_with_her_learns_from_the_sparse_reward() {
+    let mut c = config();
+    c.reward.name = "sparse".into();
+    c.learner.her.enabled = true;
+    let random = random_policy_success(&c);
+    let env = Env::new(KinematicPlant::new(c.robot), &c, c.learner.seed).unwrap();
+    let agent = CrossQ::new(CrossQParams::from_config(&c.learner, OBS_DIM, ACTION_DIM)).unwrap();
+    let mut run = TrainLoop::new(env, agent, LoopSettings::from_config(&c), goals()).unwrap();
+    run.verbose = std::env::var_os("MANEUVERNET_VERBOSE").is_some();
+    let start = std::time::Instant::now();
+    run.run_until(TRAIN_STEPS).unwrap();
+    let train_s = start.elapsed().as_secs_f64();
+    let mut eval_env = Env::new(KinematicPlant::new(c.robot), &c, EVAL_SEED).unwrap();
+    let trained = run
+        .evaluate(&mut eval_env, &goals(), EVAL_EPISODES, EVAL_SEED)
+        .unwrap();
+    eprintln!(
+        "HER: random policy success {random:.2}; CrossQ + HER after {TRAIN_STEPS} steps ({train_s:.1} s): success {:.2}",
+        trained.success_rate
+    );
+    assert!(
+        trained.success_rate >= 0.7,
+        "CrossQ + HER success {}",
         trained.success_rate
     );
     assert!(trained.success_rate >= random + 0.4);
