@@ -44,25 +44,43 @@ pub trait StateVisitor {
 #[derive(Debug, thiserror::Error)]
 pub enum AgentError {
     #[error("batch field `{field}` has {got} values, expected {expected} (batch size {size})")]
-    BatchShape { field: &'static str, got: usize, expected: usize, size: usize },
+    BatchShape {
+        field: &'static str,
+        got: usize,
+        expected: usize,
+        size: usize,
+    },
     #[error("batch size {got} does not match the agent's preallocated batch size {expected}")]
     BatchSize { got: usize, expected: usize },
     #[error("batch field `{field}` holds a non-finite value {value} at index {index}")]
-    NonFinite { field: &'static str, index: usize, value: f32 },
+    NonFinite {
+        field: &'static str,
+        index: usize,
+        value: f32,
+    },
     #[error("observation has {got} values, expected {expected}")]
     ObsShape { got: usize, expected: usize },
     #[error("update produced a non-finite {what}; state left as before the step where possible")]
     Diverged { what: &'static str },
     #[error("invalid parameter `{key}` = {value}: {why}")]
-    Config { key: &'static str, value: String, why: &'static str },
+    Config {
+        key: &'static str,
+        value: String,
+        why: &'static str,
+    },
 }
 
 /// A learning algorithm as the training loop sees it.
 pub trait Agent {
     /// Action for one observation (`obs_dim` values) into `out` (`action_dim` values, in [-1, 1]):
     /// tanh(mean) when `deterministic`, otherwise a sample of the squashed Gaussian. The actor runs in eval mode.
-    fn act(&mut self, obs: &[f32], out: &mut [f32], deterministic: bool, rng: &mut ChaCha8Rng)
-    -> Result<(), AgentError>;
+    fn act(
+        &mut self,
+        obs: &[f32],
+        out: &mut [f32],
+        deterministic: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(), AgentError>;
     /// One gradient step (critics, then actor and temperature when the policy delay says so).
     fn update(&mut self, batch: &BatchRef<'_>) -> Result<UpdateStats, AgentError>;
     /// The layout of the flat actor parameter vector, as `shared::policy` reads it.
@@ -89,10 +107,19 @@ impl BatchRef<'_> {
         ];
         for (field, data, expected) in fields {
             if data.len() != expected {
-                return Err(AgentError::BatchShape { field, got: data.len(), expected, size: n });
+                return Err(AgentError::BatchShape {
+                    field,
+                    got: data.len(),
+                    expected,
+                    size: n,
+                });
             }
             if let Some((index, &value)) = data.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                return Err(AgentError::NonFinite { field, index, value });
+                return Err(AgentError::NonFinite {
+                    field,
+                    index,
+                    value,
+                });
             }
         }
         Ok(())
@@ -117,7 +144,8 @@ impl<'a> From<&'a crate::replay::Batch> for BatchRef<'a> {
 pub fn visit_chacha(name: &str, rng: &mut ChaCha8Rng, v: &mut dyn StateVisitor) {
     use rand::SeedableRng;
     let seed = rng.get_seed();
-    let mut words: [u64; 4] = std::array::from_fn(|i| u64::from_le_bytes(seed[8 * i..8 * i + 8].try_into().unwrap()));
+    let mut words: [u64; 4] =
+        std::array::from_fn(|i| u64::from_le_bytes(seed[8 * i..8 * i + 8].try_into().unwrap()));
     for (i, w) in words.iter_mut().enumerate() {
         v.counter(&format!("{name}.seed{i}"), w);
     }

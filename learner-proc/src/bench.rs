@@ -38,7 +38,10 @@ pub struct BenchArgs {
 pub fn gemm_layouts(args: &BenchArgs) {
     use crate::nn::matmul::{MatMulConfig, MatRef, flops, matmul};
     let (n, w) = (2 * args.batch, args.critic_width);
-    let cfg = MatMulConfig { threads: args.threads, ..MatMulConfig::default() };
+    let cfg = MatMulConfig {
+        threads: args.threads,
+        ..MatMulConfig::default()
+    };
     let x = vec![0.5f32; n * w];
     let wt = vec![0.25f32; w * w];
     let mut dst = vec![0.0f32; n.max(w) * w];
@@ -46,10 +49,26 @@ pub fn gemm_layouts(args: &BenchArgs) {
     let (x, wt): (&'static [f32], &'static [f32]) = (x.leak(), wt.leak());
     let cases: [(&str, MatRef<'_>, MatRef<'_>); 6] = [
         ("forward  X W      (W [in,out])", rm(x, n, w), rm(wt, w, w)),
-        ("forward  X Wt^T   (W [out,in])", rm(x, n, w), rm(wt, w, w).t()),
-        ("weight   X^T dZ   (dW [in,out])", rm(x, n, w).t(), rm(x, n, w)),
-        ("weight   dZ^T X   (dW [out,in])", rm(x, n, w).t(), rm(x, n, w)),
-        ("input    dZ W^T   (W [in,out])", rm(x, n, w), rm(wt, w, w).t()),
+        (
+            "forward  X Wt^T   (W [out,in])",
+            rm(x, n, w),
+            rm(wt, w, w).t(),
+        ),
+        (
+            "weight   X^T dZ   (dW [in,out])",
+            rm(x, n, w).t(),
+            rm(x, n, w),
+        ),
+        (
+            "weight   dZ^T X   (dW [out,in])",
+            rm(x, n, w).t(),
+            rm(x, n, w),
+        ),
+        (
+            "input    dZ W^T   (W [in,out])",
+            rm(x, n, w),
+            rm(wt, w, w).t(),
+        ),
         ("input    dZ Wt    (W [out,in])", rm(x, n, w), rm(wt, w, w)),
     ];
     for (name, a, b) in cases {
@@ -61,7 +80,10 @@ pub fn gemm_layouts(args: &BenchArgs) {
         }
         let s = start.elapsed().as_secs_f64();
         let gf = flops(a.rows, b.cols, a.cols) as f64 * reps as f64 / s * 1e-9;
-        println!("{name:<34} {}x{}x{}: {gf:.1} GFLOP/s", a.rows, b.cols, a.cols);
+        println!(
+            "{name:<34} {}x{}x{}: {gf:.1} GFLOP/s",
+            a.rows, b.cols, a.cols
+        );
     }
 }
 
@@ -72,8 +94,31 @@ pub struct BenchReport {
     pub batch: usize,
     pub updates: usize,
     pub seconds: f64,
-    /// (phase, seconds, flops) over the timed steps.
+    /// (phase, seconds, flops) over the timed steps; with parallel critics the seconds of both cores add up.
     pub phases: Vec<(Phase, f64, u64)>,
+    /// CPU seconds the process used over the timed steps (Linux), to judge a run on a shared machine.
+    pub cpu_seconds: Option<f64>,
+    /// The 1-minute load average before the run (Linux).
+    pub load_before: Option<f64>,
+}
+
+/// User + system CPU seconds of this process, from `/proc/self/stat` (clock ticks of 1/100 s).
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15 of the line.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
 }
 
 impl BenchReport {
@@ -103,7 +148,9 @@ impl SyntheticBatch {
             actions,
             rewards: normal(b),
             next_obs: normal(b * obs_dim),
-            terminated: (0..b).map(|i| if i % 50 == 0 { 1.0 } else { 0.0 }).collect(),
+            terminated: (0..b)
+                .map(|i| if i % 50 == 0 { 1.0 } else { 0.0 })
+                .collect(),
         }
     }
 
@@ -130,19 +177,26 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     let (obs_dim, action_dim) = (params.obs_dim, params.action_dim);
     let mut agent = CrossQ::new(params)?;
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let batches: Vec<SyntheticBatch> =
-        (0..4).map(|_| SyntheticBatch::new(args.batch, obs_dim, action_dim, &mut rng)).collect();
+    let batches: Vec<SyntheticBatch> = (0..4)
+        .map(|_| SyntheticBatch::new(args.batch, obs_dim, action_dim, &mut rng))
+        .collect();
     // Untimed steps: page in every buffer and start rayon's threads. A multiple of the policy delay, so the
     // timed steps contain the usual share of actor updates.
     for i in 0..6 {
         agent.update(&batches[i % batches.len()].view())?;
     }
     profile::reset();
+    let load_before = load_average();
+    let cpu_start = process_cpu_seconds();
     let start = Instant::now();
     for i in 0..args.updates {
         agent.update(&batches[i % batches.len()].view())?;
     }
     let seconds = start.elapsed().as_secs_f64();
+    let cpu_seconds = match (cpu_start, process_cpu_seconds()) {
+        (Some(a), Some(b)) => Some(b - a),
+        _ => None,
+    };
     let phases = PHASES
         .iter()
         .map(|&p| {
@@ -150,7 +204,15 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
             (p, s, f)
         })
         .collect();
-    Ok(BenchReport { critic_width: args.critic_width, batch: args.batch, updates: args.updates, seconds, phases })
+    Ok(BenchReport {
+        critic_width: args.critic_width,
+        batch: args.batch,
+        updates: args.updates,
+        seconds,
+        phases,
+        cpu_seconds,
+        load_before,
+    })
 }
 
 /// Prints the report; the last line is `crossq critic_width=<W> batch=<B> updates_per_s=<float>`.
@@ -163,22 +225,53 @@ pub fn print(r: &BenchReport) {
         jb = 2 * r.batch,
         n = r.updates
     );
-    println!("{:<30} {:>10} {:>7} {:>10}", "phase", "ms/step", "share", "GFLOP/s");
+    println!(
+        "{:<30} {:>10} {:>7} {:>10}",
+        "phase (thread time)", "ms/step", "share", "GFLOP/s"
+    );
     let mut accounted = 0.0;
     let mut total_flops = 0u64;
     for &(p, s, f) in &r.phases {
         accounted += s;
         total_flops += f;
-        let gflops = if f > 0 && s > 0.0 { format!("{:.1}", f as f64 / s * 1e-9) } else { "-".into() };
-        println!("{:<30} {:>10.3} {:>6.1}% {:>10}", p.name(), per_update_ms(s), 100.0 * s / r.seconds, gflops);
+        let gflops = if f > 0 && s > 0.0 {
+            format!("{:.1}", f as f64 / s * 1e-9)
+        } else {
+            "-".into()
+        };
+        println!(
+            "{:<30} {:>10.3} {:>6.1}% {:>10}",
+            p.name(),
+            per_update_ms(s),
+            100.0 * s / r.seconds,
+            gflops
+        );
     }
     let other = (r.seconds - accounted).max(0.0);
-    println!("{:<30} {:>10.3} {:>6.1}% {:>10}", "other (sampling, loss, copies)", per_update_ms(other), 100.0 * other / r.seconds, "-");
+    println!(
+        "{:<30} {:>10.3} {:>6.1}% {:>10}",
+        "other (sampling, loss, copies)",
+        per_update_ms(other),
+        100.0 * other / r.seconds,
+        "-"
+    );
     println!(
         "total: {:.3} ms/step, {:.2} GFLOP of matrix products per step, {:.1} GFLOP/s over the whole step",
         per_update_ms(r.seconds),
         total_flops as f64 / r.updates as f64 * 1e-9,
         total_flops as f64 / r.seconds * 1e-9
     );
-    println!("crossq critic_width={} batch={} updates_per_s={:.3}", r.critic_width, r.batch, r.updates_per_s());
+    if let (Some(cpu), Some(load)) = (r.cpu_seconds, r.load_before) {
+        println!(
+            "process CPU: {:.1} ms/step ({:.2} cores busy on average); load average before the run {load:.2}",
+            per_update_ms(cpu),
+            cpu / r.seconds
+        );
+    }
+    println!(
+        "crossq critic_width={} batch={} updates_per_s={:.3}",
+        r.critic_width,
+        r.batch,
+        r.updates_per_s()
+    );
 }

@@ -21,7 +21,10 @@ use crate::nn::batch_renorm::BatchRenormConfig;
 use crate::nn::critic::{CriticConfig, Critics};
 use crate::nn::matmul::MatMulConfig;
 use crate::nn::mse::half_mse;
-use crate::sac::{ActorStepBuffers, Temperature, act_with, actor_step, critic_adam_step, min_over_critics, validate_common};
+use crate::sac::{
+    ActorStepBuffers, Temperature, act_with, actor_step, critic_adam_step, min_over_critics,
+    validate_common,
+};
 
 /// CrossQ's hyperparameters (SPEC §4).
 #[derive(Clone, Debug, PartialEq)]
@@ -50,7 +53,11 @@ pub struct CrossQParams {
 
 impl Default for CrossQParams {
     fn default() -> Self {
-        Self::from_config(&LearnerConfig::default(), shared::task::OBS_DIM, crate::replay::ACTION_DIM)
+        Self::from_config(
+            &LearnerConfig::default(),
+            shared::task::OBS_DIM,
+            crate::replay::ACTION_DIM,
+        )
     }
 }
 
@@ -58,7 +65,12 @@ impl CrossQParams {
     /// The parameters of a run's `learner` section.
     pub fn from_config(l: &LearnerConfig, obs_dim: usize, action_dim: usize) -> Self {
         let c = &l.crossq;
-        let adam = AdamConfig::new(c.lr as f32, c.beta1 as f32, c.beta2 as f32, c.adam_eps as f32);
+        let adam = AdamConfig::new(
+            c.lr as f32,
+            c.beta1 as f32,
+            c.beta2 as f32,
+            c.adam_eps as f32,
+        );
         Self {
             obs_dim,
             action_dim,
@@ -69,7 +81,10 @@ impl CrossQParams {
             gamma: l.gamma as f32,
             critic_adam: adam,
             actor_adam: adam,
-            alpha_adam: AdamConfig { beta1: c.alpha_beta1 as f32, ..adam },
+            alpha_adam: AdamConfig {
+                beta1: c.alpha_beta1 as f32,
+                ..adam
+            },
             policy_delay: u64::from(c.policy_delay),
             alpha_init: l.initial_alpha as f32,
             target_entropy: l.target_entropy as f32,
@@ -118,10 +133,19 @@ impl CrossQ {
             [&params.actor_hidden, &params.critic_hidden],
         )?;
         let brn = params.brn;
-        if !(brn.momentum >= 0.0 && brn.momentum < 1.0) {
-            return Err(AgentError::Config { key: "brn_momentum", value: brn.momentum.to_string(), why: "must be in [0, 1)" });
+        // Range checks written so that NaN fails them.
+        if !(0.0..1.0).contains(&brn.momentum) {
+            return Err(AgentError::Config {
+                key: "brn_momentum",
+                value: brn.momentum.to_string(),
+                why: "must be in [0, 1)",
+            });
         }
-        if !(brn.eps > 0.0) || !(brn.r_max >= 1.0) || !(brn.d_max >= 0.0) {
+        let eps_ok = brn.eps.is_finite() && brn.eps > 0.0;
+        if !eps_ok
+            || !(1.0..=f32::MAX).contains(&brn.r_max)
+            || !(0.0..=f32::MAX).contains(&brn.d_max)
+        {
             return Err(AgentError::Config {
                 key: "brn_eps / brn_r_max / brn_d_max",
                 value: format!("{} / {} / {}", brn.eps, brn.r_max, brn.d_max),
@@ -159,7 +183,11 @@ impl CrossQ {
         Ok(Self {
             actor,
             critics,
-            temperature: Temperature::new(params.alpha_init, params.target_entropy, params.alpha_adam),
+            temperature: Temperature::new(
+                params.alpha_init,
+                params.target_entropy,
+                params.alpha_adam,
+            ),
             critic_opt: Adam::new(params.critic_adam),
             actor_opt: Adam::new(params.actor_adam),
             rng,
@@ -179,28 +207,38 @@ impl CrossQ {
         let p = &self.params;
         let b = p.batch_size;
         let alpha = self.temperature.alpha();
-        self.actor.sample(batch.next_obs, b, Mode::Eval, &mut self.rng);
+        self.actor
+            .sample(batch.next_obs, b, Mode::Eval, &mut self.rng);
         self.next_actions.copy_from_slice(self.actor.actions());
         self.next_log_prob.copy_from_slice(self.actor.log_probs());
-        self.critics.forward(&[(batch.obs, batch.actions), (batch.next_obs, &self.next_actions)], Mode::Train);
+        self.critics.forward(
+            &[
+                (batch.obs, batch.actions),
+                (batch.next_obs, &self.next_actions),
+            ],
+            Mode::Train,
+        );
         for r in 0..b {
             let next_v = min_over_critics(&self.critics, b + r) - alpha * self.next_log_prob[r];
             self.y[r] = batch.rewards[r] + (1.0 - batch.terminated[r]) * p.gamma * next_v;
         }
         let mean_q = self.critics.q(0)[..b].iter().sum::<f32>() / b as f32;
         let y = &self.y;
-        self.critics.for_each_member_with(&mut self.d_q, |_, net, (d_q, loss)| {
-            // The s' half gets no direct gradient; it still shapes every row's gradient through the batch
-            // statistics.
-            d_q[b..].fill(0.0);
-            *loss = half_mse(&net.output()[..b], y, &mut d_q[..b]);
-            if loss.is_finite() {
-                net.backward(d_q, true, false);
-            }
-        });
+        self.critics
+            .for_each_member_with(&mut self.d_q, |_, net, (d_q, loss)| {
+                // The s' half gets no direct gradient; it still shapes every row's gradient through the batch
+                // statistics.
+                d_q[b..].fill(0.0);
+                *loss = half_mse(&net.output()[..b], y, &mut d_q[..b]);
+                if loss.is_finite() {
+                    net.backward(d_q, true, false);
+                }
+            });
         let critic_loss: f32 = self.d_q.iter().map(|(_, l)| l).sum();
         if !critic_loss.is_finite() {
-            return Err(AgentError::Diverged { what: "critic loss" });
+            return Err(AgentError::Diverged {
+                what: "critic loss",
+            });
         }
         critic_adam_step(&mut self.critics, &mut self.critic_opt);
         Ok((critic_loss, mean_q))
@@ -208,22 +246,37 @@ impl CrossQ {
 }
 
 impl Agent for CrossQ {
-    fn act(&mut self, obs: &[f32], out: &mut [f32], deterministic: bool, rng: &mut ChaCha8Rng) -> Result<(), AgentError> {
+    fn act(
+        &mut self,
+        obs: &[f32],
+        out: &mut [f32],
+        deterministic: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(), AgentError> {
         act_with(&mut self.actor, obs, out, deterministic, rng)
     }
 
     fn update(&mut self, batch: &BatchRef<'_>) -> Result<UpdateStats, AgentError> {
         let b = self.params.batch_size;
         if batch.size != b {
-            return Err(AgentError::BatchSize { got: batch.size, expected: b });
+            return Err(AgentError::BatchSize {
+                got: batch.size,
+                expected: b,
+            });
         }
         batch.validate(self.params.obs_dim, self.params.action_dim)?;
         let alpha = self.temperature.alpha();
         let (critic_loss, mean_q) = self.critic_step(batch)?;
         self.n_updates += 1;
-        let mut stats = UpdateStats { critic_loss, mean_q, alpha, n_updates: self.n_updates, ..self.last };
+        let mut stats = UpdateStats {
+            critic_loss,
+            mean_q,
+            alpha,
+            n_updates: self.n_updates,
+            ..self.last
+        };
         stats.actor_updated = false;
-        if self.n_updates % self.params.policy_delay == 0 {
+        if self.n_updates.is_multiple_of(self.params.policy_delay) {
             let (actor_loss, entropy) = actor_step(
                 &mut self.actor,
                 &mut self.actor_opt,

@@ -3,7 +3,10 @@
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "learner-proc", about = "maneuvernet learner: CrossQ / SAC training, checkpoints, benchmarks")]
+#[command(
+    name = "learner-proc",
+    about = "maneuvernet learner: CrossQ / SAC training, checkpoints, benchmarks"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -31,7 +31,11 @@ pub struct Temperature {
 
 impl Temperature {
     pub fn new(alpha_init: f32, target_entropy: f32, adam: AdamConfig) -> Self {
-        Self { log_alpha: Param::new(vec![alpha_init.ln()]), opt: Adam::new(adam), target_entropy }
+        Self {
+            log_alpha: Param::new(vec![alpha_init.ln()]),
+            opt: Adam::new(adam),
+            target_entropy,
+        }
     }
 
     pub fn alpha(&self) -> f32 {
@@ -90,7 +94,9 @@ pub fn actor_step(
 ) -> Result<(f32, f32), AgentError> {
     let out = actor_loss_grad(actor, critics, obs, rows, alpha, rng, buf)?;
     let step = actor_opt.next_step();
-    timed(Phase::Optimiser, 0, || actor.net.for_each_param(&mut |p| step.apply(p)));
+    timed(Phase::Optimiser, 0, || {
+        actor.net.for_each_param(&mut |p| step.apply(p))
+    });
     Ok(out)
 }
 
@@ -142,7 +148,10 @@ pub fn actor_loss_grad(
     for k in 0..critics.nets.len() {
         for r in 0..rows {
             if buf.argmin[r] == k {
-                for (d, &g) in buf.d_a[r * k_dim..(r + 1) * k_dim].iter_mut().zip(critics.action_grad(k, r)) {
+                for (d, &g) in buf.d_a[r * k_dim..(r + 1) * k_dim]
+                    .iter_mut()
+                    .zip(critics.action_grad(k, r))
+                {
                     *d += g;
                 }
             }
@@ -156,12 +165,18 @@ pub fn actor_loss_grad(
 /// Applies one Adam step to every parameter of the critics (one member per core when they run in parallel).
 pub fn critic_adam_step(critics: &mut Critics, opt: &mut Adam) {
     let step = opt.next_step();
-    critics.for_each_member(|_, net| timed(Phase::Optimiser, 0, || net.for_each_param(&mut |p| step.apply(p))));
+    critics.for_each_member(|_, net| {
+        timed(Phase::Optimiser, 0, || {
+            net.for_each_param(&mut |p| step.apply(p))
+        })
+    });
 }
 
 /// The minimum over the critics of `Q_k` at `row` of the last forward pass.
 pub fn min_over_critics(critics: &Critics, row: usize) -> f32 {
-    (0..critics.nets.len()).map(|k| critics.q(k)[row]).fold(f32::INFINITY, f32::min)
+    (0..critics.nets.len())
+        .map(|k| critics.q(k)[row])
+        .fold(f32::INFINITY, f32::min)
 }
 
 /// SAC's hyperparameters (SPEC §4, SBX defaults).
@@ -191,7 +206,11 @@ pub struct SacParams {
 
 impl Default for SacParams {
     fn default() -> Self {
-        Self::from_config(&LearnerConfig::default(), shared::task::OBS_DIM, crate::replay::ACTION_DIM)
+        Self::from_config(
+            &LearnerConfig::default(),
+            shared::task::OBS_DIM,
+            crate::replay::ACTION_DIM,
+        )
     }
 }
 
@@ -199,7 +218,12 @@ impl SacParams {
     /// The parameters of a run's `learner` section.
     pub fn from_config(l: &LearnerConfig, obs_dim: usize, action_dim: usize) -> Self {
         let s = &l.sac;
-        let adam = AdamConfig::new(s.lr as f32, s.beta1 as f32, s.beta2 as f32, s.adam_eps as f32);
+        let adam = AdamConfig::new(
+            s.lr as f32,
+            s.beta1 as f32,
+            s.beta2 as f32,
+            s.adam_eps as f32,
+        );
         Self {
             obs_dim,
             action_dim,
@@ -232,7 +256,9 @@ pub fn validate_common(
     alpha_init: f32,
     hidden: [&[usize]; 2],
 ) -> Result<(), AgentError> {
-    let bad = |key: &'static str, value: String, why: &'static str| Err(AgentError::Config { key, value, why });
+    let bad = |key: &'static str, value: String, why: &'static str| {
+        Err(AgentError::Config { key, value, why })
+    };
     if batch_size == 0 {
         return bad("batch_size", batch_size.to_string(), "must be at least 1");
     }
@@ -240,17 +266,29 @@ pub fn validate_common(
         return bad("n_critics", n_critics.to_string(), "must be at least 1");
     }
     if policy_delay == 0 {
-        return bad("policy_delay", policy_delay.to_string(), "must be at least 1");
+        return bad(
+            "policy_delay",
+            policy_delay.to_string(),
+            "must be at least 1",
+        );
     }
     if !(0.0..1.0).contains(&gamma) {
         return bad("gamma", gamma.to_string(), "must be in [0, 1)");
     }
     if !(alpha_init > 0.0 && alpha_init.is_finite()) {
-        return bad("initial_alpha", alpha_init.to_string(), "must be positive and finite");
+        return bad(
+            "initial_alpha",
+            alpha_init.to_string(),
+            "must be positive and finite",
+        );
     }
     for h in hidden {
         if h.is_empty() || h.contains(&0) {
-            return bad("hidden", format!("{h:?}"), "needs at least one layer, all widths > 0");
+            return bad(
+                "hidden",
+                format!("{h:?}"),
+                "needs at least one layer, all widths > 0",
+            );
         }
     }
     Ok(())
@@ -284,7 +322,11 @@ impl Sac {
             [&params.actor_hidden, &params.critic_hidden],
         )?;
         if !(params.tau > 0.0 && params.tau <= 1.0) {
-            return Err(AgentError::Config { key: "tau", value: params.tau.to_string(), why: "must be in (0, 1]" });
+            return Err(AgentError::Config {
+                key: "tau",
+                value: params.tau.to_string(),
+                why: "must be in (0, 1]",
+            });
         }
         let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
         let b = params.batch_size;
@@ -317,7 +359,11 @@ impl Sac {
             actor,
             critics,
             targets,
-            temperature: Temperature::new(params.alpha_init, params.target_entropy, params.alpha_adam),
+            temperature: Temperature::new(
+                params.alpha_init,
+                params.target_entropy,
+                params.alpha_adam,
+            ),
             critic_opt: Adam::new(params.adam),
             actor_opt: Adam::new(params.adam),
             rng,
@@ -332,7 +378,13 @@ impl Sac {
 }
 
 impl Agent for Sac {
-    fn act(&mut self, obs: &[f32], out: &mut [f32], deterministic: bool, rng: &mut ChaCha8Rng) -> Result<(), AgentError> {
+    fn act(
+        &mut self,
+        obs: &[f32],
+        out: &mut [f32],
+        deterministic: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(), AgentError> {
         act_with(&mut self.actor, obs, out, deterministic, rng)
     }
 
@@ -340,35 +392,50 @@ impl Agent for Sac {
         let p = &self.params;
         let b = p.batch_size;
         if batch.size != b {
-            return Err(AgentError::BatchSize { got: batch.size, expected: b });
+            return Err(AgentError::BatchSize {
+                got: batch.size,
+                expected: b,
+            });
         }
         batch.validate(p.obs_dim, p.action_dim)?;
         let alpha = self.temperature.alpha();
-        self.actor.sample(batch.next_obs, b, Mode::Eval, &mut self.rng);
-        self.targets.forward(&[(batch.next_obs, self.actor.actions())], Mode::Eval);
+        self.actor
+            .sample(batch.next_obs, b, Mode::Eval, &mut self.rng);
+        self.targets
+            .forward(&[(batch.next_obs, self.actor.actions())], Mode::Eval);
         for r in 0..b {
             let next_v = min_over_critics(&self.targets, r) - alpha * self.actor.log_probs()[r];
             self.y[r] = batch.rewards[r] + (1.0 - batch.terminated[r]) * p.gamma * next_v;
         }
-        self.critics.forward(&[(batch.obs, batch.actions)], Mode::Train);
+        self.critics
+            .forward(&[(batch.obs, batch.actions)], Mode::Train);
         let y = &self.y;
-        self.critics.for_each_member_with(&mut self.d_q, |_, net, (d_q, loss)| {
-            *loss = half_mse(net.output(), y, d_q);
-            if loss.is_finite() {
-                net.backward(d_q, true, false);
-            }
-        });
+        self.critics
+            .for_each_member_with(&mut self.d_q, |_, net, (d_q, loss)| {
+                *loss = half_mse(net.output(), y, d_q);
+                if loss.is_finite() {
+                    net.backward(d_q, true, false);
+                }
+            });
         let critic_loss: f32 = self.d_q.iter().map(|(_, l)| l).sum();
         if !critic_loss.is_finite() {
-            return Err(AgentError::Diverged { what: "critic loss" });
+            return Err(AgentError::Diverged {
+                what: "critic loss",
+            });
         }
         let mean_q = self.critics.q(0).iter().sum::<f32>() / b as f32;
         critic_adam_step(&mut self.critics, &mut self.critic_opt);
         self.targets.polyak_from(&self.critics, p.tau);
         self.n_updates += 1;
-        let mut stats = UpdateStats { critic_loss, mean_q, alpha, n_updates: self.n_updates, ..self.last };
+        let mut stats = UpdateStats {
+            critic_loss,
+            mean_q,
+            alpha,
+            n_updates: self.n_updates,
+            ..self.last
+        };
         stats.actor_updated = false;
-        if self.n_updates % p.policy_delay == 0 {
+        if self.n_updates.is_multiple_of(p.policy_delay) {
             let (actor_loss, entropy) = actor_step(
                 &mut self.actor,
                 &mut self.actor_opt,
@@ -422,13 +489,23 @@ pub fn act_with(
 ) -> Result<(), AgentError> {
     let (od, ad) = (actor.cfg.obs_dim, actor.cfg.action_dim);
     if obs.len() != od {
-        return Err(AgentError::ObsShape { got: obs.len(), expected: od });
+        return Err(AgentError::ObsShape {
+            got: obs.len(),
+            expected: od,
+        });
     }
     if let Some((index, &value)) = obs.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-        return Err(AgentError::NonFinite { field: "obs", index, value });
+        return Err(AgentError::NonFinite {
+            field: "obs",
+            index,
+            value,
+        });
     }
     if out.len() != ad {
-        return Err(AgentError::ObsShape { got: out.len(), expected: ad });
+        return Err(AgentError::ObsShape {
+            got: out.len(),
+            expected: ad,
+        });
     }
     if deterministic {
         out.copy_from_slice(actor.deterministic(obs, 1));

@@ -24,8 +24,14 @@ fn small_crossq(batch: usize, seed: u64) -> CrossQ {
 }
 
 fn small_sac(batch: usize, seed: u64) -> Sac {
-    Sac::new(SacParams { batch_size: batch, actor_hidden: vec![16, 16], critic_hidden: vec![32, 32], seed, ..SacParams::default() })
-        .unwrap()
+    Sac::new(SacParams {
+        batch_size: batch,
+        actor_hidden: vec![16, 16],
+        critic_hidden: vec![32, 32],
+        seed,
+        ..SacParams::default()
+    })
+    .unwrap()
 }
 
 struct OwnedBatch {
@@ -49,7 +55,14 @@ impl OwnedBatch {
         let rewards = v(size);
         let next_obs = v(size * OBS);
         let terminated = (0..size).map(|i| (i % 5 == 0) as u8 as f32).collect();
-        Self { size, obs, actions, rewards, next_obs, terminated }
+        Self {
+            size,
+            obs,
+            actions,
+            rewards,
+            next_obs,
+            terminated,
+        }
     }
 
     fn view(&self) -> BatchRef<'_> {
@@ -89,7 +102,10 @@ fn actor_and_temperature_update_on_every_third_update_as_sbx() {
 #[test]
 fn learner_actor_and_shared_policy_agree() {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
-    for agent in [&mut small_crossq(8, 3) as &mut dyn Agent, &mut small_sac(8, 3)] {
+    for agent in [
+        &mut small_crossq(8, 3) as &mut dyn Agent,
+        &mut small_sac(8, 3),
+    ] {
         for _ in 0..6 {
             let b = OwnedBatch::random(8, &mut rng);
             agent.update(&b.view()).unwrap();
@@ -106,7 +122,10 @@ fn learner_actor_and_shared_policy_agree() {
             agent.act(&obs, &mut learner_a, true, &mut rng).unwrap();
             policy.act(&params, &obs, 1, None, &mut shared_a).unwrap();
             for j in 0..ACT {
-                assert!((learner_a[j] - shared_a[j]).abs() < 1e-5, "trial {trial}: {learner_a:?} vs {shared_a:?}");
+                assert!(
+                    (learner_a[j] - shared_a[j]).abs() < 1e-5,
+                    "trial {trial}: {learner_a:?} vs {shared_a:?}"
+                );
             }
             // Stochastic actions from the same RNG state agree too.
             let mut r1 = ChaCha8Rng::seed_from_u64(trial);
@@ -114,9 +133,14 @@ fn learner_actor_and_shared_policy_agree() {
             agent.act(&obs, &mut learner_a, false, &mut r1).unwrap();
             let mut noise = [0.0; ACT];
             shared::policy::fill_standard_normal(&mut r2, &mut noise);
-            policy.act(&params, &obs, 1, Some(&noise), &mut shared_a).unwrap();
+            policy
+                .act(&params, &obs, 1, Some(&noise), &mut shared_a)
+                .unwrap();
             for j in 0..ACT {
-                assert!((learner_a[j] - shared_a[j]).abs() < 1e-5, "stochastic {learner_a:?} vs {shared_a:?}");
+                assert!(
+                    (learner_a[j] - shared_a[j]).abs() < 1e-5,
+                    "stochastic {learner_a:?} vs {shared_a:?}"
+                );
             }
         }
     }
@@ -142,11 +166,22 @@ struct Load<'a>(&'a Saved);
 
 impl StateVisitor for Load<'_> {
     fn tensor(&mut self, name: &str, data: &mut [f32]) {
-        let (_, v) = self.0.tensors.iter().find(|(n, _)| n == name).unwrap_or_else(|| panic!("missing {name}"));
+        let (_, v) = self
+            .0
+            .tensors
+            .iter()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("missing {name}"));
         data.copy_from_slice(v);
     }
     fn counter(&mut self, name: &str, value: &mut u64) {
-        *value = self.0.counters.iter().find(|(n, _)| n == name).unwrap_or_else(|| panic!("missing {name}")).1;
+        *value = self
+            .0
+            .counters
+            .iter()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("missing {name}"))
+            .1;
     }
 }
 
@@ -161,25 +196,49 @@ fn restored_state_continues_bit_for_bit() {
     let mut saved = Saved::default();
     a.visit_state(&mut saved);
     let names: Vec<&str> = saved.tensors.iter().map(|(n, _)| n.as_str()).collect();
-    for needed in ["actor.bn0.mean", "actor.head.weight.adam_v", "critic1.fc2.weight", "critic0.bn2.var", "log_alpha"] {
+    for needed in [
+        "actor.bn0.mean",
+        "actor.head.weight.adam_v",
+        "critic1.fc2.weight",
+        "critic0.bn2.var",
+        "log_alpha",
+    ] {
         assert!(names.contains(&needed), "{needed} missing from {names:?}");
     }
     let counters: Vec<&str> = saved.counters.iter().map(|(n, _)| n.as_str()).collect();
-    for needed in ["critic0.bn1.steps", "adam.critic.t", "adam.alpha.t", "n_updates", "rng.word_pos_lo"] {
-        assert!(counters.contains(&needed), "{needed} missing from {counters:?}");
+    for needed in [
+        "critic0.bn1.steps",
+        "adam.critic.t",
+        "adam.alpha.t",
+        "n_updates",
+        "rng.word_pos_lo",
+    ] {
+        assert!(
+            counters.contains(&needed),
+            "{needed} missing from {counters:?}"
+        );
     }
     let mut b = small_crossq(8, 77);
     b.visit_state(&mut Load(&saved));
     for batch in &batches[4..] {
-        let (sa, sb) = (a.update(&batch.view()).unwrap(), b.update(&batch.view()).unwrap());
+        let (sa, sb) = (
+            a.update(&batch.view()).unwrap(),
+            b.update(&batch.view()).unwrap(),
+        );
         // Actor figures of steps without an actor update repeat the last one, which is not state.
         if sa.actor_updated {
             assert_eq!(sa, sb);
         } else {
-            assert_eq!((sa.critic_loss, sa.mean_q, sa.alpha, sa.n_updates), (sb.critic_loss, sb.mean_q, sb.alpha, sb.n_updates));
+            assert_eq!(
+                (sa.critic_loss, sa.mean_q, sa.alpha, sa.n_updates),
+                (sb.critic_loss, sb.mean_q, sb.alpha, sb.n_updates)
+            );
         }
     }
-    let (mut pa, mut pb) = (vec![0.0; a.policy_layout().len], vec![0.0; b.policy_layout().len]);
+    let (mut pa, mut pb) = (
+        vec![0.0; a.policy_layout().len],
+        vec![0.0; b.policy_layout().len],
+    );
     a.write_actor_params(&mut pa);
     b.write_actor_params(&mut pb);
     assert_eq!(pa, pb);
@@ -192,16 +251,34 @@ fn bad_batches_are_refused_by_field() {
     let mut b = OwnedBatch::random(8, &mut rng);
     b.rewards[3] = f32::NAN;
     match agent.update(&b.view()) {
-        Err(AgentError::NonFinite { field: "rewards", index: 3, .. }) => {}
+        Err(AgentError::NonFinite {
+            field: "rewards",
+            index: 3,
+            ..
+        }) => {}
         other => panic!("expected a NonFinite rewards error, got {other:?}"),
     }
     b.rewards[3] = 0.0;
     b.obs.pop();
-    assert!(matches!(agent.update(&b.view()), Err(AgentError::BatchShape { field: "obs", .. })));
+    assert!(matches!(
+        agent.update(&b.view()),
+        Err(AgentError::BatchShape { field: "obs", .. })
+    ));
     let small = OwnedBatch::random(4, &mut rng);
-    assert!(matches!(agent.update(&small.view()), Err(AgentError::BatchSize { got: 4, expected: 8 })));
+    assert!(matches!(
+        agent.update(&small.view()),
+        Err(AgentError::BatchSize {
+            got: 4,
+            expected: 8
+        })
+    ));
     assert_eq!(agent.n_updates(), 0);
-    let err = CrossQ::new(CrossQParams { policy_delay: 0, ..CrossQParams::default() }).err().unwrap();
+    let err = CrossQ::new(CrossQParams {
+        policy_delay: 0,
+        ..CrossQParams::default()
+    })
+    .err()
+    .unwrap();
     assert!(err.to_string().contains("policy_delay"), "{err}");
 }
 
@@ -239,11 +316,25 @@ fn learn_bandit(agent: &mut dyn Agent, updates: usize, batch: usize) -> [f32; AC
 #[test]
 fn both_agents_solve_a_one_step_bandit() {
     // A small temperature: the entropy bonus would otherwise pull the squashed mean towards 0.
-    let mut crossq = CrossQ::new(CrossQParams { alpha_init: 0.05, ..small_crossq(64, 2).params }).unwrap();
+    let mut crossq = CrossQ::new(CrossQParams {
+        alpha_init: 0.05,
+        ..small_crossq(64, 2).params
+    })
+    .unwrap();
     let a = learn_bandit(&mut crossq, 3000, 64);
     eprintln!("CrossQ action {a:?}");
-    assert!((a[0] - 0.5).abs() < 0.15 && (a[1] + 0.3).abs() < 0.15, "CrossQ action {a:?}");
-    let mut sac = Sac::new(SacParams { alpha_init: 0.05, ..small_sac(64, 2).params }).unwrap();
+    assert!(
+        (a[0] - 0.5).abs() < 0.15 && (a[1] + 0.3).abs() < 0.15,
+        "CrossQ action {a:?}"
+    );
+    let mut sac = Sac::new(SacParams {
+        alpha_init: 0.05,
+        ..small_sac(64, 2).params
+    })
+    .unwrap();
     let a = learn_bandit(&mut sac, 3000, 64);
-    assert!((a[0] - 0.5).abs() < 0.15 && (a[1] + 0.3).abs() < 0.15, "SAC action {a:?}");
+    assert!(
+        (a[0] - 0.5).abs() < 0.15 && (a[1] + 0.3).abs() < 0.15,
+        "SAC action {a:?}"
+    );
 }

@@ -1,6 +1,7 @@
 //! Finite-difference checks of the hand-written backward passes on whole networks: a batch-normalised
 //! critic ensemble over the joint `[s; s']` batch (through the batch statistics and the concatenation), and
 //! the actor's loss through the critics in eval mode.
+#![allow(clippy::needless_range_loop)]
 
 use learner_proc::agent::StateVisitor;
 use learner_proc::nn::Mode;
@@ -62,7 +63,10 @@ fn data(n: usize, seed: u64) -> Vec<f32> {
 }
 
 fn brn() -> BatchRenormConfig {
-    BatchRenormConfig { warmup_steps: 1_000_000, ..BatchRenormConfig::default() }
+    BatchRenormConfig {
+        warmup_steps: 1_000_000,
+        ..BatchRenormConfig::default()
+    }
 }
 
 fn critics(seed: u64, rows: usize) -> Critics {
@@ -85,17 +89,33 @@ fn critics(seed: u64, rows: usize) -> Critics {
 /// Loss of the critic step's shape: only the first half of the joint batch carries weight.
 fn joint_loss(c: &mut Critics, parts: &[(&[f32], &[f32])], w: &[f32]) -> f64 {
     c.forward(parts, Mode::Train);
-    (0..2).map(|k| c.q(k).iter().zip(w).map(|(&q, &w)| f64::from(q) * f64::from(w)).sum::<f64>()).sum()
+    (0..2)
+        .map(|k| {
+            c.q(k)
+                .iter()
+                .zip(w)
+                .map(|(&q, &w)| f64::from(q) * f64::from(w))
+                .sum::<f64>()
+        })
+        .sum()
 }
 
 fn check(name: &str, analytic: f32, fd: f64) {
     let tol = 2e-3 * (1.0 + fd.abs());
-    assert!((f64::from(analytic) - fd).abs() < tol, "{name}: analytic {analytic} vs finite difference {fd}");
+    assert!(
+        (f64::from(analytic) - fd).abs() < tol,
+        "{name}: analytic {analytic} vs finite difference {fd}"
+    );
 }
 
 #[test]
 fn critic_gradient_through_the_joint_batch_statistics() {
-    let (obs, act, next_obs, next_act) = (data(B * OBS, 1), data(B * ACT, 2), data(B * OBS, 3), data(B * ACT, 4));
+    let (obs, act, next_obs, next_act) = (
+        data(B * OBS, 1),
+        data(B * ACT, 2),
+        data(B * OBS, 3),
+        data(B * ACT, 4),
+    );
     let mut w: Vec<f32> = data(2 * B, 5);
     w[B..].fill(0.0); // the s' half gets no direct gradient, as in CrossQ
     let mut c = critics(7, 2 * B);
@@ -126,7 +146,9 @@ fn critic_gradient_through_the_joint_batch_statistics() {
             g
         })
         .collect();
-    let input_grad: Vec<f32> = (0..2 * B).flat_map(|r| c.action_grad(0, r).to_vec()).collect();
+    let input_grad: Vec<f32> = (0..2 * B)
+        .flat_map(|r| c.action_grad(0, r).to_vec())
+        .collect();
 
     let h = 2e-3f32;
     let mut checked = 0;
@@ -146,8 +168,13 @@ fn critic_gradient_through_the_joint_batch_statistics() {
                     });
                     joint_loss(c, &parts, &w)
                 };
-                let fd = (eval(&mut c, &mut snap, h) - eval(&mut c, &mut snap, -h)) / (2.0 * f64::from(h));
-                check(&format!("critic {k} param {pi} [{e}]"), analytic[k][pi][e], fd);
+                let fd = (eval(&mut c, &mut snap, h) - eval(&mut c, &mut snap, -h))
+                    / (2.0 * f64::from(h));
+                check(
+                    &format!("critic {k} param {pi} [{e}]"),
+                    analytic[k][pi][e],
+                    fd,
+                );
                 checked += 1;
             }
         }
@@ -158,12 +185,25 @@ fn critic_gradient_through_the_joint_batch_statistics() {
             let eval = |c: &mut Critics, snap: &mut Snapshot, delta: f32| {
                 snap.restore(|s| c.visit("c", s));
                 let (mut a, mut na) = (act.clone(), next_act.clone());
-                if r < B { a[r * ACT + j] += delta } else { na[(r - B) * ACT + j] += delta }
+                if r < B {
+                    a[r * ACT + j] += delta
+                } else {
+                    na[(r - B) * ACT + j] += delta
+                }
                 c.forward(&[(&obs, &a), (&next_obs, &na)], Mode::Train);
-                c.q(0).iter().zip(&w).map(|(&q, &w)| f64::from(q) * f64::from(w)).sum::<f64>()
+                c.q(0)
+                    .iter()
+                    .zip(&w)
+                    .map(|(&q, &w)| f64::from(q) * f64::from(w))
+                    .sum::<f64>()
             };
-            let fd = (eval(&mut c, &mut snap, h) - eval(&mut c, &mut snap, -h)) / (2.0 * f64::from(h));
-            check(&format!("dQ0/da row {r} dim {j}"), input_grad[r * ACT + j], fd);
+            let fd =
+                (eval(&mut c, &mut snap, h) - eval(&mut c, &mut snap, -h)) / (2.0 * f64::from(h));
+            check(
+                &format!("dQ0/da row {r} dim {j}"),
+                input_grad[r * ACT + j],
+                fd,
+            );
         }
     }
     assert!(checked > 30);
@@ -197,9 +237,20 @@ fn actor_gradient_through_eval_mode_critics() {
     let mut buf = ActorStepBuffers::new(B, ACT, 2);
     let mut snap = Snapshot::default();
     actor.visit("a.", &mut snap);
-    actor_loss_grad(&mut actor, &mut c, &obs, B, alpha, &mut noise_seed.clone(), &mut buf).unwrap();
+    actor_loss_grad(
+        &mut actor,
+        &mut c,
+        &obs,
+        B,
+        alpha,
+        &mut noise_seed.clone(),
+        &mut buf,
+    )
+    .unwrap();
     let mut analytic = Vec::new();
-    actor.net.for_each_param(&mut |p| analytic.push(p.grad.clone()));
+    actor
+        .net
+        .for_each_param(&mut |p| analytic.push(p.grad.clone()));
 
     let h = 2e-3f32;
     for pi in 0..analytic.len() {
@@ -214,8 +265,16 @@ fn actor_gradient_through_eval_mode_critics() {
                     }
                     idx += 1;
                 });
-                let (loss, _) =
-                    actor_loss_grad(&mut actor, &mut c, &obs, B, alpha, &mut noise_seed.clone(), &mut buf).unwrap();
+                let (loss, _) = actor_loss_grad(
+                    &mut actor,
+                    &mut c,
+                    &obs,
+                    B,
+                    alpha,
+                    &mut noise_seed.clone(),
+                    &mut buf,
+                )
+                .unwrap();
                 f64::from(loss)
             };
             let fd = (eval(h) - eval(-h)) / (2.0 * f64::from(h));

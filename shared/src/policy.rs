@@ -95,7 +95,9 @@ impl PolicyLayout {
                 arch.obs_dim, arch.action_dim, arch.hidden
             )));
         }
-        if !(arch.bn_eps > 0.0) || !(arch.log_std_min < arch.log_std_max) {
+        // Written so that NaN fails every check.
+        let ordered = |a: f32, b: f32| a.partial_cmp(&b) == Some(std::cmp::Ordering::Less);
+        if !ordered(0.0, arch.bn_eps) || !ordered(arch.log_std_min, arch.log_std_max) {
             return Err(PolicyError::Arch(format!(
                 "bn_eps {} must be > 0 and log_std_min {} < log_std_max {}",
                 arch.bn_eps, arch.log_std_min, arch.log_std_max

@@ -7,12 +7,12 @@
 use rand::Rng;
 use shared::policy::{PolicyArch, PolicyLayout, fill_standard_normal};
 
+use super::Mode;
 use super::batch_renorm::BatchRenormConfig;
 use super::matmul::MatMulConfig;
 use super::mlp::{Mlp, MlpConfig};
 use super::profile::Phase;
 use super::squashed_gaussian::{sample_row, sample_row_backward};
-use super::Mode;
 use crate::agent::StateVisitor;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -96,7 +96,9 @@ impl Actor {
     fn sample_with_current_noise(&mut self, obs: &[f32], rows: usize, mode: Mode) {
         let k = self.cfg.action_dim;
         self.rows = rows;
-        self.net.input_mut(rows).copy_from_slice(&obs[..rows * self.cfg.obs_dim]);
+        self.net
+            .input_mut(rows)
+            .copy_from_slice(&obs[..rows * self.cfg.obs_dim]);
         let head = self.net.forward(rows, mode);
         for r in 0..rows {
             self.log_prob[r] = sample_row(
@@ -114,7 +116,9 @@ impl Actor {
     pub fn deterministic(&mut self, obs: &[f32], rows: usize) -> &[f32] {
         let k = self.cfg.action_dim;
         self.rows = rows;
-        self.net.input_mut(rows).copy_from_slice(&obs[..rows * self.cfg.obs_dim]);
+        self.net
+            .input_mut(rows)
+            .copy_from_slice(&obs[..rows * self.cfg.obs_dim]);
         let head = self.net.forward(rows, Mode::Eval);
         for r in 0..rows {
             for j in 0..k {
@@ -151,7 +155,8 @@ impl Actor {
                 &mut self.d_head[r * 2 * k..(r + 1) * 2 * k],
             );
         }
-        self.net.backward(&self.d_head[..self.rows * 2 * k], true, false);
+        self.net
+            .backward(&self.d_head[..self.rows * 2 * k], true, false);
     }
 
     /// Writes the parameters and eval-mode statistics into `out` in [`Actor::layout`]'s order.
@@ -164,7 +169,12 @@ impl Actor {
         };
         let net = &self.net;
         if let Some(bn) = &net.input_bn {
-            for s in [&bn.scale.value[..], &bn.bias.value, &bn.running_mean, &bn.running_var] {
+            for s in [
+                &bn.scale.value[..],
+                &bn.bias.value,
+                &bn.running_mean,
+                &bn.running_var,
+            ] {
                 put(s);
             }
         }
@@ -172,7 +182,12 @@ impl Actor {
             put(&b.linear.weight.value);
             put(&b.linear.bias.value);
             if let Some(bn) = &b.bn {
-                for s in [&bn.scale.value[..], &bn.bias.value, &bn.running_mean, &bn.running_var] {
+                for s in [
+                    &bn.scale.value[..],
+                    &bn.bias.value,
+                    &bn.running_mean,
+                    &bn.running_var,
+                ] {
                     put(s);
                 }
             }

@@ -17,7 +17,12 @@ pub struct AdamConfig {
 
 impl AdamConfig {
     pub fn new(lr: f32, beta1: f32, beta2: f32, eps: f32) -> Self {
-        Self { lr, beta1, beta2, eps }
+        Self {
+            lr,
+            beta1,
+            beta2,
+            eps,
+        }
     }
 }
 
@@ -56,12 +61,22 @@ pub struct AdamStep {
 impl AdamStep {
     /// Moves `p` by its `grad`, updating its moments.
     pub fn apply(&self, p: &mut Param) {
-        let Param { value, grad, adam_m, adam_v } = p;
+        let Param {
+            value,
+            grad,
+            adam_m,
+            adam_v,
+        } = p;
         let (c, bias1, bias2) = (self.cfg, self.bias1, self.bias2);
         vectorized(
             #[inline(always)]
             || {
-                for (((w, &g), m), v) in value.iter_mut().zip(grad.iter()).zip(adam_m.iter_mut()).zip(adam_v.iter_mut()) {
+                for (((w, &g), m), v) in value
+                    .iter_mut()
+                    .zip(grad.iter())
+                    .zip(adam_m.iter_mut())
+                    .zip(adam_v.iter_mut())
+                {
                     *m = c.beta1 * *m + (1.0 - c.beta1) * g;
                     *v = c.beta2 * *v + (1.0 - c.beta2) * g * g;
                     *w -= c.lr * (*m / bias1) / ((*v / bias2).sqrt() + c.eps);
@@ -82,7 +97,11 @@ mod tests {
         p.grad.copy_from_slice(&[0.2, -4.0]);
         adam.next_step().apply(&mut p);
         // Step 1: m_hat = g, v_hat = g^2, so each weight moves by lr * sign(g) (up to eps).
-        assert!((p.value[0] - 0.9).abs() < 1e-6 && (p.value[1] + 1.9).abs() < 1e-6, "{:?}", p.value);
+        assert!(
+            (p.value[0] - 0.9).abs() < 1e-6 && (p.value[1] + 1.9).abs() < 1e-6,
+            "{:?}",
+            p.value
+        );
         p.grad.copy_from_slice(&[0.4, 0.0]);
         adam.next_step().apply(&mut p);
         // Step 2, weight 0: m = 0.5*0.1 + 0.5*0.4 = 0.25, m_hat = 0.25 / 0.75; v = 0.999*4e-5 + 0.001*0.16,
@@ -90,7 +109,11 @@ mod tests {
         let m_hat = 0.25f64 / 0.75;
         let v_hat = (0.999 * 0.00004 + 0.001 * 0.16) / (1.0 - 0.999f64 * 0.999);
         let want = 0.9 - 0.1 * m_hat / (v_hat.sqrt() + 1e-8);
-        assert!((f64::from(p.value[0]) - want).abs() < 1e-6, "{} vs {want}", p.value[0]);
+        assert!(
+            (f64::from(p.value[0]) - want).abs() < 1e-6,
+            "{} vs {want}",
+            p.value[0]
+        );
         assert_eq!(adam.t, 2);
     }
 }

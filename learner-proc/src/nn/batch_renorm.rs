@@ -9,9 +9,9 @@
 //! flows through the batch mean and variance, so rows influence each other's gradients. Eval mode uses the
 //! running statistics alone. The running statistics start at mean 0, variance 1.
 
+use super::Mode;
 use super::param::Param;
 use super::simd::vectorized;
-use super::Mode;
 use crate::agent::StateVisitor;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -26,7 +26,13 @@ pub struct BatchRenormConfig {
 
 impl Default for BatchRenormConfig {
     fn default() -> Self {
-        Self { momentum: 0.99, eps: 1e-3, r_max: 3.0, d_max: 5.0, warmup_steps: 100_000 }
+        Self {
+            momentum: 0.99,
+            eps: 1e-3,
+            r_max: 3.0,
+            d_max: 5.0,
+            warmup_steps: 100_000,
+        }
     }
 }
 
@@ -97,7 +103,13 @@ impl BatchRenorm {
                 }
             }
             Mode::Train => {
-                column_mean_var(x, w, &mut self.batch_mean, &mut self.batch_var, &mut self.sum_g);
+                column_mean_var(
+                    x,
+                    w,
+                    &mut self.batch_mean,
+                    &mut self.batch_var,
+                    &mut self.sum_g,
+                );
                 let warmed_up = self.is_warmed_up();
                 let c = self.cfg;
                 for j in 0..w {
@@ -114,8 +126,10 @@ impl BatchRenorm {
                     self.d[j] = d;
                     self.used_mean[j] = mean - d * var.sqrt() / r;
                     self.inv_std[j] = 1.0 / (var / (r * r) + c.eps).sqrt();
-                    self.running_mean[j] = c.momentum * self.running_mean[j] + (1.0 - c.momentum) * mean;
-                    self.running_var[j] = c.momentum * self.running_var[j] + (1.0 - c.momentum) * var;
+                    self.running_mean[j] =
+                        c.momentum * self.running_mean[j] + (1.0 - c.momentum) * mean;
+                    self.running_var[j] =
+                        c.momentum * self.running_var[j] + (1.0 - c.momentum) * var;
                 }
                 self.steps += 1;
             }
@@ -141,7 +155,14 @@ impl BatchRenorm {
     /// Turns `g = dL/dy` into `dL/dx` in place for the `x` of the last forward pass, writing the gradients of
     /// scale and bias when `param_grads`. With `relu_mask`, `x` is a ReLU's output and the result is already
     /// multiplied by the ReLU's derivative (`x > 0`).
-    pub fn backward(&mut self, x: &[f32], g: &mut [f32], rows: usize, param_grads: bool, relu_mask: bool) {
+    pub fn backward(
+        &mut self,
+        x: &[f32],
+        g: &mut [f32],
+        rows: usize,
+        param_grads: bool,
+        relu_mask: bool,
+    ) {
         let w = self.width;
         let (x, g) = (&x[..rows * w], &mut g[..rows * w]);
         // Sums of g and g * (x - centre) per feature; centre = batch mean in train mode, running mean in eval.
@@ -156,8 +177,11 @@ impl BatchRenorm {
             #[inline(always)]
             || {
                 for (xr, gr) in x.chunks_exact(w).zip(g.chunks_exact(w)) {
-                    for (((sg, sgx), (&gv, &xv)), &c) in
-                        sum_g.iter_mut().zip(sum_gx.iter_mut()).zip(gr.iter().zip(xr)).zip(centre.iter())
+                    for (((sg, sgx), (&gv, &xv)), &c) in sum_g
+                        .iter_mut()
+                        .zip(sum_gx.iter_mut())
+                        .zip(gr.iter().zip(xr))
+                        .zip(centre.iter())
                     {
                         *sg += gv;
                         *sgx += gv * (xv - c);
@@ -181,7 +205,8 @@ impl BatchRenorm {
                     self.coef_c[j] = 0.0;
                 }
                 Mode::Train => {
-                    let (r, d, var, mean) = (self.r[j], self.d[j], self.batch_var[j], self.batch_mean[j]);
+                    let (r, d, var, mean) =
+                        (self.r[j], self.d[j], self.batch_var[j], self.batch_mean[j]);
                     let d_used_mean = -scale * inv * sum_g[j];
                     let d_used_var = -0.5 * scale * inv * inv * inv * sum_gxc;
                     let mut d_var = d_used_var / (r * r);
@@ -202,12 +227,16 @@ impl BatchRenorm {
             || {
                 for (xr, gr) in x.chunks_exact(w).zip(g.chunks_exact_mut(w)) {
                     if relu_mask {
-                        for ((gv, &xv), ((&av, &bv), &cv)) in gr.iter_mut().zip(xr).zip(a.iter().zip(b).zip(c)) {
+                        for ((gv, &xv), ((&av, &bv), &cv)) in
+                            gr.iter_mut().zip(xr).zip(a.iter().zip(b).zip(c))
+                        {
                             let v = av * *gv + bv + cv * xv;
                             *gv = if xv > 0.0 { v } else { 0.0 };
                         }
                     } else {
-                        for ((gv, &xv), ((&av, &bv), &cv)) in gr.iter_mut().zip(xr).zip(a.iter().zip(b).zip(c)) {
+                        for ((gv, &xv), ((&av, &bv), &cv)) in
+                            gr.iter_mut().zip(xr).zip(a.iter().zip(b).zip(c))
+                        {
                             *gv = av * *gv + bv + cv * xv;
                         }
                     }
@@ -263,7 +292,9 @@ mod tests {
     //! Golden vectors of SPEC §4, produced by SBX's flax module itself.
     use super::*;
 
-    const X: [f32; 12] = [0.5, -1.0, 2.0, 1.5, 0.0, -2.0, -0.5, 3.0, 1.0, 2.5, 1.0, 0.0];
+    const X: [f32; 12] = [
+        0.5, -1.0, 2.0, 1.5, 0.0, -2.0, -0.5, 3.0, 1.0, 2.5, 1.0, 0.0,
+    ];
     const G: [f32; 12] = [1.0, 2.0, 3.0, -1.0, 0.5, 0.0, 0.0, 0.0, 1.0, 2.0, -1.0, 0.5];
 
     fn layer(steps: u64) -> BatchRenorm {
@@ -278,7 +309,10 @@ mod tests {
 
     fn close(got: &[f32], want: &[f32], tol: f32) {
         for (g, w) in got.iter().zip(want) {
-            assert!((g - w).abs() <= tol * (1.0 + w.abs()), "got {got:?}, want {want:?}");
+            assert!(
+                (g - w).abs() <= tol * (1.0 + w.abs()),
+                "got {got:?}, want {want:?}"
+            );
         }
     }
 

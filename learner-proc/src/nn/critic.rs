@@ -8,11 +8,11 @@
 
 use rand::Rng;
 
+use super::Mode;
 use super::batch_renorm::BatchRenormConfig;
 use super::matmul::MatMulConfig;
 use super::mlp::{Mlp, MlpConfig};
 use super::profile::Phase;
-use super::Mode;
 use crate::agent::StateVisitor;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -34,7 +34,11 @@ pub struct Critics {
 
 impl Critics {
     pub fn new<R: Rng + ?Sized>(cfg: CriticConfig, mm: MatMulConfig, rng: &mut R) -> Self {
-        let mm = if cfg.parallel { MatMulConfig { threads: 1, ..mm } } else { mm };
+        let mm = if cfg.parallel {
+            MatMulConfig { threads: 1, ..mm }
+        } else {
+            mm
+        };
         let nets = (0..cfg.n_critics)
             .map(|_| {
                 Mlp::new(
@@ -64,7 +68,12 @@ impl Critics {
         let mut r0 = 0;
         for (obs, act) in parts {
             let n = obs.len() / od;
-            assert_eq!(act.len(), n * ad, "critic input: {} actions for {n} observations", act.len());
+            assert_eq!(
+                act.len(),
+                n * ad,
+                "critic input: {} actions for {n} observations",
+                act.len()
+            );
             for r in 0..n {
                 let row = &mut input[(r0 + r) * (od + ad)..(r0 + r + 1) * (od + ad)];
                 row[..od].copy_from_slice(&obs[r * od..(r + 1) * od]);
@@ -85,20 +94,38 @@ impl Critics {
     pub fn for_each_member(&mut self, f: impl Fn(usize, &mut Mlp) + Sync) {
         if self.cfg.parallel {
             use rayon::prelude::*;
-            self.nets.par_iter_mut().enumerate().for_each(|(k, net)| f(k, net));
+            self.nets
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(k, net)| f(k, net));
         } else {
-            self.nets.iter_mut().enumerate().for_each(|(k, net)| f(k, net));
+            self.nets
+                .iter_mut()
+                .enumerate()
+                .for_each(|(k, net)| f(k, net));
         }
     }
 
     /// Runs `f(k, member_k, item_k)` for every member with its own item (a gradient buffer, a loss slot).
-    pub fn for_each_member_with<T: Send>(&mut self, items: &mut [T], f: impl Fn(usize, &mut Mlp, &mut T) + Sync) {
+    pub fn for_each_member_with<T: Send>(
+        &mut self,
+        items: &mut [T],
+        f: impl Fn(usize, &mut Mlp, &mut T) + Sync,
+    ) {
         assert_eq!(items.len(), self.nets.len(), "one item per critic");
         if self.cfg.parallel {
             use rayon::prelude::*;
-            self.nets.par_iter_mut().zip(items.par_iter_mut()).enumerate().for_each(|(k, (net, it))| f(k, net, it));
+            self.nets
+                .par_iter_mut()
+                .zip(items.par_iter_mut())
+                .enumerate()
+                .for_each(|(k, (net, it))| f(k, net, it));
         } else {
-            self.nets.iter_mut().zip(items.iter_mut()).enumerate().for_each(|(k, (net, it))| f(k, net, it));
+            self.nets
+                .iter_mut()
+                .zip(items.iter_mut())
+                .enumerate()
+                .for_each(|(k, (net, it))| f(k, net, it));
         }
     }
 

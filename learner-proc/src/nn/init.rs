@@ -37,6 +37,10 @@ mod tests {
         let bound = 2.0 * target / TRUNCATED_UNIT_STD;
         assert!(w.iter().all(|&x| (x as f64).abs() <= bound + 1e-6));
         let var = w.iter().map(|&x| (x as f64).powi(2)).sum::<f64>() / w.len() as f64;
-        assert!((var.sqrt() / target - 1.0).abs() < 0.02, "std {} vs {target}", var.sqrt());
+        assert!(
+            (var.sqrt() / target - 1.0).abs() < 0.02,
+            "std {} vs {target}",
+            var.sqrt()
+        );
     }
 }

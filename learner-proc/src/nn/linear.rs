@@ -28,12 +28,30 @@ impl Linear {
     pub fn new<R: rand::Rng + ?Sized>(fan_in: usize, fan_out: usize, rng: &mut R) -> Self {
         let mut w = vec![0.0; fan_in * fan_out];
         super::init::lecun_truncated_normal(rng, fan_in, &mut w);
-        let weight_t = if fan_in * fan_out >= TRANSPOSE_MIN_WEIGHTS { vec![0.0; fan_in * fan_out] } else { Vec::new() };
-        Self { fan_in, fan_out, weight: Param::new(w), bias: Param::zeros(fan_out), weight_t }
+        let weight_t = if fan_in * fan_out >= TRANSPOSE_MIN_WEIGHTS {
+            vec![0.0; fan_in * fan_out]
+        } else {
+            Vec::new()
+        };
+        Self {
+            fan_in,
+            fan_out,
+            weight: Param::new(w),
+            bias: Param::zeros(fan_out),
+            weight_t,
+        }
     }
 
     /// `z = x W + b`, then ReLU when `relu`; `x` is `[rows, fan_in]`, `z` `[rows, fan_out]`.
-    pub fn forward(&self, mm: &MatMulConfig, phase: Phase, x: &[f32], rows: usize, z: &mut [f32], relu: bool) {
+    pub fn forward(
+        &self,
+        mm: &MatMulConfig,
+        phase: Phase,
+        x: &[f32],
+        rows: usize,
+        z: &mut [f32],
+        relu: bool,
+    ) {
         let z = &mut z[..rows * self.fan_out];
         timed(phase, flops(rows, self.fan_out, self.fan_in), || {
             matmul(
@@ -44,11 +62,14 @@ impl Linear {
                 false,
             )
         });
-        timed(Phase::Normalisation, 0, || bias_act_inplace(z, &self.bias.value, relu));
+        timed(Phase::Normalisation, 0, || {
+            bias_act_inplace(z, &self.bias.value, relu)
+        });
     }
 
     /// Given `dz = dL/dz` for the input `x` of the last forward: writes the parameter gradients (when
     /// `param_grads`) and `dx = dz W^T` (when given).
+    #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &mut self,
         mm: &MatMulConfig,
@@ -62,16 +83,29 @@ impl Linear {
         let dz_m = MatRef::row_major(dz, rows, self.fan_out);
         if param_grads {
             timed(phase, flops(self.fan_in, self.fan_out, rows), || {
-                matmul(mm, &mut self.weight.grad, MatRef::row_major(x, rows, self.fan_in).t(), dz_m, false)
+                matmul(
+                    mm,
+                    &mut self.weight.grad,
+                    MatRef::row_major(x, rows, self.fan_in).t(),
+                    dz_m,
+                    false,
+                )
             });
-            timed(Phase::Normalisation, 0, || column_sums(&dz[..rows * self.fan_out], &mut self.bias.grad));
+            timed(Phase::Normalisation, 0, || {
+                column_sums(&dz[..rows * self.fan_out], &mut self.bias.grad)
+            });
         }
         if let Some(dx) = dx {
             let w_t = if self.weight_t.is_empty() {
                 MatRef::row_major(&self.weight.value, self.fan_in, self.fan_out).t()
             } else {
                 timed(Phase::Normalisation, 0, || {
-                    transpose(&self.weight.value, self.fan_in, self.fan_out, &mut self.weight_t)
+                    transpose(
+                        &self.weight.value,
+                        self.fan_in,
+                        self.fan_out,
+                        &mut self.weight_t,
+                    )
                 });
                 MatRef::row_major(&self.weight_t, self.fan_out, self.fan_in)
             };
@@ -117,19 +151,27 @@ mod tests {
         let (fan_in, fan_out, rows) = (300, 256, 3); // 76 800 weights: the transposed path
         let mut wide = Linear::new(fan_in, fan_out, &mut rng);
         assert!(!wide.weight_t.is_empty());
-        let x: Vec<f32> = (0..rows * fan_in).map(|i| (i as f32 * 0.01).sin()).collect();
-        let dz: Vec<f32> = (0..rows * fan_out).map(|i| (i as f32 * 0.03).cos()).collect();
+        let x: Vec<f32> = (0..rows * fan_in)
+            .map(|i| (i as f32 * 0.01).sin())
+            .collect();
+        let dz: Vec<f32> = (0..rows * fan_out)
+            .map(|i| (i as f32 * 0.03).cos())
+            .collect();
         let mm = MatMulConfig::default();
         let mut dx = vec![0.0; rows * fan_in];
         wide.backward(&mm, Phase::CriticGemm, &x, &dz, rows, true, Some(&mut dx));
         for r in 0..rows {
             for i in (0..fan_in).step_by(37) {
-                let want: f32 = (0..fan_out).map(|o| dz[r * fan_out + o] * wide.weight.value[i * fan_out + o]).sum();
+                let want: f32 = (0..fan_out)
+                    .map(|o| dz[r * fan_out + o] * wide.weight.value[i * fan_out + o])
+                    .sum();
                 assert!((dx[r * fan_in + i] - want).abs() < 1e-4, "{r} {i}");
             }
         }
         let i = 7;
-        let want: f32 = (0..rows).map(|r| x[r * fan_in + i] * dz[r * fan_out + 5]).sum();
+        let want: f32 = (0..rows)
+            .map(|r| x[r * fan_in + i] * dz[r * fan_out + 5])
+            .sum();
         assert!((wide.weight.grad[i * fan_out + 5] - want).abs() < 1e-4);
     }
 }

@@ -18,8 +18,19 @@ pub struct MatRef<'a> {
 impl<'a> MatRef<'a> {
     /// A row-major `[rows, cols]` matrix.
     pub fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        assert!(data.len() >= rows * cols, "matrix {rows}x{cols} needs {} values, got {}", rows * cols, data.len());
-        Self { data, rows, cols, row_stride: cols as isize, col_stride: 1 }
+        assert!(
+            data.len() >= rows * cols,
+            "matrix {rows}x{cols} needs {} values, got {}",
+            rows * cols,
+            data.len()
+        );
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride: cols as isize,
+            col_stride: 1,
+        }
     }
 
     /// The transpose of this view (no copy).
@@ -44,7 +55,10 @@ pub struct MatMulConfig {
 
 impl Default for MatMulConfig {
     fn default() -> Self {
-        Self { threads: 0, parallel_min_flops: 4.0e6 }
+        Self {
+            threads: 0,
+            parallel_min_flops: 4.0e6,
+        }
     }
 }
 
@@ -56,8 +70,17 @@ pub fn flops(m: usize, n: usize, k: usize) -> u64 {
 /// `dst = a * b` (or `dst += a * b` when `accumulate`), `dst` row-major `[a.rows, b.cols]`.
 pub fn matmul(cfg: &MatMulConfig, dst: &mut [f32], a: MatRef<'_>, b: MatRef<'_>, accumulate: bool) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
-    assert_eq!(k, b.rows, "inner dimensions differ: {m}x{k} times {}x{n}", b.rows);
-    assert!(dst.len() >= m * n, "destination holds {} values, product needs {}", dst.len(), m * n);
+    assert_eq!(
+        k, b.rows,
+        "inner dimensions differ: {m}x{k} times {}x{n}",
+        b.rows
+    );
+    assert!(
+        dst.len() >= m * n,
+        "destination holds {} values, product needs {}",
+        dst.len(),
+        m * n
+    );
     check_extent(&a);
     check_extent(&b);
     let parallelism = if (flops(m, n, k) as f64) < cfg.parallel_min_flops || cfg.threads == 1 {
@@ -97,7 +120,10 @@ fn check_extent(m: &MatRef<'_>) {
         return;
     }
     let last = (m.rows - 1) as isize * m.row_stride + (m.cols - 1) as isize * m.col_stride;
-    assert!(m.row_stride >= 0 && m.col_stride >= 0 && (last as usize) < m.data.len(), "matrix view out of bounds");
+    assert!(
+        m.row_stride >= 0 && m.col_stride >= 0 && (last as usize) < m.data.len(),
+        "matrix view out of bounds"
+    );
 }
 
 #[cfg(test)]
@@ -109,8 +135,10 @@ mod tests {
         for i in 0..a.rows {
             for j in 0..b.cols {
                 for p in 0..a.cols {
-                    let av = a.data[(i as isize * a.row_stride + p as isize * a.col_stride) as usize];
-                    let bv = b.data[(p as isize * b.row_stride + j as isize * b.col_stride) as usize];
+                    let av =
+                        a.data[(i as isize * a.row_stride + p as isize * a.col_stride) as usize];
+                    let bv =
+                        b.data[(p as isize * b.row_stride + j as isize * b.col_stride) as usize];
                     out[i * b.cols + j] += av * bv;
                 }
             }
@@ -124,7 +152,11 @@ mod tests {
         let b: Vec<f32> = (0..21).map(|i| (i as f32 * 0.11).cos()).collect(); // 7 x 3
         let c: Vec<f32> = (0..15).map(|i| i as f32 * 0.1 - 0.5).collect(); // 5 x 3
         let cfg = MatMulConfig::default();
-        let (am, bm, cm) = (MatRef::row_major(&a, 5, 7), MatRef::row_major(&b, 7, 3), MatRef::row_major(&c, 5, 3));
+        let (am, bm, cm) = (
+            MatRef::row_major(&a, 5, 7),
+            MatRef::row_major(&b, 7, 3),
+            MatRef::row_major(&c, 5, 3),
+        );
         for (x, y) in [(am, bm), (am.t().t(), bm)] {
             let mut out = vec![9.0; 15];
             matmul(&cfg, &mut out, x, y, false);

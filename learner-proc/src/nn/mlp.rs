@@ -2,12 +2,12 @@
 //! `Dense -> ReLU -> (BatchRenorm)` blocks, then a linear output layer, with every activation buffer allocated
 //! for the largest batch at construction.
 
+use super::Mode;
 use super::batch_renorm::{BatchRenorm, BatchRenormConfig};
 use super::linear::Linear;
 use super::matmul::MatMulConfig;
 use super::param::Param;
 use super::profile::{Phase, timed};
-use super::Mode;
 use crate::agent::StateVisitor;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -47,9 +47,20 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    pub fn new<R: rand::Rng + ?Sized>(cfg: MlpConfig, mm: MatMulConfig, gemm_phase: Phase, rng: &mut R) -> Self {
+    pub fn new<R: rand::Rng + ?Sized>(
+        cfg: MlpConfig,
+        mm: MatMulConfig,
+        gemm_phase: Phase,
+        rng: &mut R,
+    ) -> Self {
         let n = cfg.max_rows;
-        let widest = cfg.hidden.iter().copied().chain([cfg.input, cfg.output]).max().unwrap_or(0);
+        let widest = cfg
+            .hidden
+            .iter()
+            .copied()
+            .chain([cfg.input, cfg.output])
+            .max()
+            .unwrap_or(0);
         let mut fan_in = cfg.input;
         let blocks = cfg
             .hidden
@@ -59,7 +70,11 @@ impl Mlp {
                     linear: Linear::new(fan_in, w, rng),
                     bn: cfg.batch_norm.map(|c| BatchRenorm::new(w, c)),
                     h: vec![0.0; n * w],
-                    y: if cfg.batch_norm.is_some() { vec![0.0; n * w] } else { Vec::new() },
+                    y: if cfg.batch_norm.is_some() {
+                        vec![0.0; n * w]
+                    } else {
+                        Vec::new()
+                    },
                 };
                 fan_in = w;
                 b
@@ -72,7 +87,11 @@ impl Mlp {
             gemm_phase,
             mm,
             x: vec![0.0; n * cfg.input],
-            x_norm: if cfg.batch_norm.is_some() { vec![0.0; n * cfg.input] } else { Vec::new() },
+            x_norm: if cfg.batch_norm.is_some() {
+                vec![0.0; n * cfg.input]
+            } else {
+                Vec::new()
+            },
             output: vec![0.0; n * cfg.output],
             grad_a: vec![0.0; n * widest],
             grad_b: vec![0.0; n * widest],
@@ -84,29 +103,49 @@ impl Mlp {
 
     /// The input buffer for the next forward pass of `rows` rows, to be filled by the caller.
     pub fn input_mut(&mut self, rows: usize) -> &mut [f32] {
-        assert!(rows <= self.cfg.max_rows, "{rows} rows exceed the preallocated {}", self.cfg.max_rows);
+        assert!(
+            rows <= self.cfg.max_rows,
+            "{rows} rows exceed the preallocated {}",
+            self.cfg.max_rows
+        );
         &mut self.x[..rows * self.cfg.input]
     }
 
     /// Forward pass over the `rows` rows of the input buffer; returns the output `[rows, output]`.
     pub fn forward(&mut self, rows: usize, mode: Mode) -> &[f32] {
-        assert!(rows <= self.cfg.max_rows, "{rows} rows exceed the preallocated {}", self.cfg.max_rows);
+        assert!(
+            rows <= self.cfg.max_rows,
+            "{rows} rows exceed the preallocated {}",
+            self.cfg.max_rows
+        );
         self.rows = rows;
         let mut input: &[f32] = &self.x;
         if let Some(bn) = &mut self.input_bn {
-            timed(Phase::Normalisation, 0, || bn.forward(&self.x, rows, &mut self.x_norm, mode));
+            timed(Phase::Normalisation, 0, || {
+                bn.forward(&self.x, rows, &mut self.x_norm, mode)
+            });
             input = &self.x_norm;
         }
         for b in &mut self.blocks {
-            b.linear.forward(&self.mm, self.gemm_phase, input, rows, &mut b.h, true);
+            b.linear
+                .forward(&self.mm, self.gemm_phase, input, rows, &mut b.h, true);
             if let Some(bn) = &mut b.bn {
-                timed(Phase::Normalisation, 0, || bn.forward(&b.h, rows, &mut b.y, mode));
+                timed(Phase::Normalisation, 0, || {
+                    bn.forward(&b.h, rows, &mut b.y, mode)
+                });
                 input = &b.y;
             } else {
                 input = &b.h;
             }
         }
-        self.out.forward(&self.mm, self.gemm_phase, input, rows, &mut self.output, false);
+        self.out.forward(
+            &self.mm,
+            self.gemm_phase,
+            input,
+            rows,
+            &mut self.output,
+            false,
+        );
         &self.output[..rows * self.cfg.output]
     }
 
@@ -123,31 +162,62 @@ impl Mlp {
         };
         // g holds dL/d(output of block i) in grad_a, ping-ponging with grad_b.
         let (mut g, mut spare) = (&mut self.grad_a, &mut self.grad_b);
-        self.out.backward(&mm, phase, last_out, d_out, rows, param_grads, Some(&mut g[..]));
+        self.out.backward(
+            &mm,
+            phase,
+            last_out,
+            d_out,
+            rows,
+            param_grads,
+            Some(&mut g[..]),
+        );
         for i in (0..nb).rev() {
             let (before, rest) = self.blocks.split_at_mut(i);
             let b = &mut rest[0];
             // Through BatchRenorm (and the ReLU mask), or the ReLU mask alone.
             timed(Phase::Normalisation, 0, || match &mut b.bn {
                 Some(bn) => bn.backward(&b.h, g, rows, param_grads, true),
-                None => super::relu::relu_backward_inplace(&mut g[..rows * b.linear.fan_out], &b.h[..rows * b.linear.fan_out]),
+                None => super::relu::relu_backward_inplace(
+                    &mut g[..rows * b.linear.fan_out],
+                    &b.h[..rows * b.linear.fan_out],
+                ),
             });
             let block_input: &[f32] = if i == 0 {
-                if self.input_bn.is_some() { &self.x_norm } else { &self.x }
+                if self.input_bn.is_some() {
+                    &self.x_norm
+                } else {
+                    &self.x
+                }
             } else {
                 let p = &before[i - 1];
                 if p.bn.is_some() { &p.y } else { &p.h }
             };
             // The first layer's dx feeds the input normalisation's parameter gradients too.
             let need_dx = i > 0 || input_grad || (param_grads && self.input_bn.is_some());
-            let dx = if i == 0 { &mut self.grad_input[..] } else { &mut spare[..] };
-            b.linear.backward(&mm, phase, block_input, g, rows, param_grads, need_dx.then_some(dx));
+            let dx = if i == 0 {
+                &mut self.grad_input[..]
+            } else {
+                &mut spare[..]
+            };
+            b.linear.backward(
+                &mm,
+                phase,
+                block_input,
+                g,
+                rows,
+                param_grads,
+                need_dx.then_some(dx),
+            );
             if i > 0 {
                 std::mem::swap(&mut g, &mut spare);
             }
         }
-        if (input_grad || param_grads) && let Some(bn) = &mut self.input_bn {
-            timed(Phase::Normalisation, 0, || bn.backward(&self.x, &mut self.grad_input, rows, param_grads, false));
+        if (input_grad || param_grads)
+            && let Some(bn) = &mut self.input_bn
+        {
+            timed(Phase::Normalisation, 0, || {
+                bn.backward(&self.x, &mut self.grad_input, rows, param_grads, false)
+            });
         }
     }
 
@@ -191,7 +261,10 @@ impl Mlp {
     /// `self = tau * source + (1 - tau) * self` for every parameter and running statistic (target networks);
     /// `source` must have the same configuration.
     pub fn polyak_from(&mut self, source: &Mlp, tau: f32) {
-        assert_eq!(self.cfg, source.cfg, "Polyak averaging between networks of different shapes");
+        assert_eq!(
+            self.cfg, source.cfg,
+            "Polyak averaging between networks of different shapes"
+        );
         let mix = |dst: &mut [f32], src: &[f32]| {
             for (d, &s) in dst.iter_mut().zip(src) {
                 *d = tau * s + (1.0 - tau) * *d;

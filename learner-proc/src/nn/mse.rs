@@ -2,7 +2,13 @@
 
 /// Returns `0.5 * mean((y - q)^2)` and writes `dL/dq = (q - y) / n` into `dq`.
 pub fn half_mse(q: &[f32], y: &[f32], dq: &mut [f32]) -> f32 {
-    assert!(q.len() == y.len() && dq.len() == q.len(), "half_mse: lengths {} {} {}", q.len(), y.len(), dq.len());
+    assert!(
+        q.len() == y.len() && dq.len() == q.len(),
+        "half_mse: lengths {} {} {}",
+        q.len(),
+        y.len(),
+        dq.len()
+    );
     let n = q.len() as f32;
     let mut sum = 0.0f64;
     for ((d, &qv), &yv) in dq.iter_mut().zip(q).zip(y) {

@@ -14,7 +14,12 @@ pub struct Param {
 impl Param {
     pub fn new(value: Vec<f32>) -> Self {
         let n = value.len();
-        Self { value, grad: vec![0.0; n], adam_m: vec![0.0; n], adam_v: vec![0.0; n] }
+        Self {
+            value,
+            grad: vec![0.0; n],
+            adam_m: vec![0.0; n],
+            adam_v: vec![0.0; n],
+        }
     }
 
     pub fn zeros(len: usize) -> Self {

@@ -14,10 +14,25 @@ pub enum Phase {
     Optimiser,
 }
 
-pub const PHASES: [Phase; 4] = [Phase::CriticGemm, Phase::ActorGemm, Phase::Normalisation, Phase::Optimiser];
+pub const PHASES: [Phase; 4] = [
+    Phase::CriticGemm,
+    Phase::ActorGemm,
+    Phase::Normalisation,
+    Phase::Optimiser,
+];
 
-static NANOS: [AtomicU64; 4] = [AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0)];
-static FLOPS: [AtomicU64; 4] = [AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0), AtomicU64::new(0)];
+static NANOS: [AtomicU64; 4] = [
+    AtomicU64::new(0),
+    AtomicU64::new(0),
+    AtomicU64::new(0),
+    AtomicU64::new(0),
+];
+static FLOPS: [AtomicU64; 4] = [
+    AtomicU64::new(0),
+    AtomicU64::new(0),
+    AtomicU64::new(0),
+    AtomicU64::new(0),
+];
 
 impl Phase {
     pub fn name(self) -> &'static str {
@@ -47,7 +62,10 @@ pub fn timed<R>(phase: Phase, flops: u64, f: impl FnOnce() -> R) -> R {
 /// (seconds, flops) accumulated in `phase` since the last reset.
 pub fn totals(phase: Phase) -> (f64, u64) {
     let i = phase.index();
-    (NANOS[i].load(Ordering::Relaxed) as f64 * 1e-9, FLOPS[i].load(Ordering::Relaxed))
+    (
+        NANOS[i].load(Ordering::Relaxed) as f64 * 1e-9,
+        FLOPS[i].load(Ordering::Relaxed),
+    )
 }
 
 pub fn reset() {

@@ -33,7 +33,14 @@ pub fn log_prob(mean: &[f32], log_std: &[f32], u: &[f32]) -> f32 {
 /// One row's sample: from the head's raw output `head = [mean..., raw_log_std...]` and standard normal `eps`,
 /// writes `u`, `a = tanh(u)` and returns the log-probability. Log-density of the Gaussian at its own sample is
 /// `-eps^2 / 2 - log_std - ln(2 pi) / 2`.
-pub fn sample_row(head: &[f32], eps: &[f32], log_std_min: f32, log_std_max: f32, u: &mut [f32], a: &mut [f32]) -> f32 {
+pub fn sample_row(
+    head: &[f32],
+    eps: &[f32],
+    log_std_min: f32,
+    log_std_max: f32,
+    u: &mut [f32],
+    a: &mut [f32],
+) -> f32 {
     let k = eps.len();
     let mut lp = 0.0;
     for j in 0..k {
@@ -86,7 +93,11 @@ mod tests {
         let eps = [(0.9 - 0.3) / (-0.5f32).exp(), (-2.5 + 1.0) / 0.2f32.exp()];
         let (mut u, mut a) = ([0.0; 2], [0.0; 2]);
         let lp2 = sample_row(&[0.3, -1.0, -0.5, 0.2], &eps, -20.0, 2.0, &mut u, &mut a);
-        assert!((lp2 - lp).abs() < 1e-5 && (u[1] + 2.5).abs() < 1e-5 && (a[0] - 0.9f32.tanh()).abs() < 1e-6);
+        assert!(
+            (lp2 - lp).abs() < 1e-5
+                && (u[1] + 2.5).abs() < 1e-5
+                && (a[0] - 0.9f32.tanh()).abs() < 1e-6
+        );
     }
 
     #[test]
@@ -121,7 +132,11 @@ mod tests {
             p[i] += h;
             m[i] -= h;
             let fd = (loss(&p) - loss(&m)) / (2.0 * f64::from(h));
-            assert!((fd - f64::from(d_head[i])).abs() < 2e-3, "{i}: fd {fd} vs {}", d_head[i]);
+            assert!(
+                (fd - f64::from(d_head[i])).abs() < 2e-3,
+                "{i}: fd {fd} vs {}",
+                d_head[i]
+            );
         }
     }
 }
