@@ -4,6 +4,7 @@
 //! Each case runs a few times and the median is printed, one machine-readable line per case:
 //! `backend=<name> envs=<n> actions_per_s=<float> physics_steps_per_s=<float>` (physics steps only for rapier).
 //! Actions are uniform in [-1, 1]^2 from a fixed seed, episodes reset as they end, so the figure includes resets.
+//! A last line per backend gives the cost of a reset alone: `backend=<name> resets_per_s=<float>`.
 
 use std::time::Instant;
 
@@ -12,6 +13,9 @@ use rand_chacha::ChaCha8Rng;
 use shared::Error;
 use shared::task::OBS_DIM;
 
+use shared::robot::{CentreCommand, Plant, WheelTargets};
+
+use crate::backend::AnyPlant;
 use crate::env_pool::EnvPool;
 use crate::sim_config::{Backend, SimConfig};
 
@@ -63,11 +67,11 @@ impl BenchResult {
     }
 }
 
-/// Runs every case of the plan, calling `report` as each finishes.
+/// Runs every case of the plan, calling `report` with each case's line as it finishes.
 pub fn run(
     sim: &SimConfig,
     plan: &BenchPlan,
-    mut report: impl FnMut(&BenchResult),
+    mut report: impl FnMut(&str),
 ) -> Result<Vec<BenchResult>, Error> {
     if plan.steps == 0 || plan.repeats == 0 {
         return Err(Error::Invalid {
@@ -79,11 +83,45 @@ pub fn run(
     for &backend in &plan.backends {
         for &envs in &plan.env_counts {
             let result = run_case(sim, backend, envs, plan)?;
-            report(&result);
+            report(&result.line());
             results.push(result);
         }
+        let (_, resets_per_s) = measure_resets(sim, backend, plan)?;
+        report(&format!(
+            "backend={} resets_per_s={resets_per_s:.1}",
+            backend.name()
+        ));
     }
     Ok(results)
+}
+
+/// Resets per second of one plant (median of the plan's repeats), after a step so there is motion to undo.
+pub fn measure_resets(
+    sim: &SimConfig,
+    backend: Backend,
+    plan: &BenchPlan,
+) -> Result<(Backend, f64), Error> {
+    const RESETS: usize = 200;
+    let mut plant = AnyPlant::new(backend, sim).map_err(|e| Error::Config {
+        key: e.key.into(),
+        message: format!("{} {}", e.value, e.reason),
+    })?;
+    let targets = WheelTargets {
+        speed: [1.0; 4],
+        steer: [0.1, 0.1, -0.1, -0.1],
+    };
+    let mut runs = Vec::with_capacity(plan.repeats);
+    for _ in 0..plan.repeats {
+        let mut elapsed = 0.0;
+        for _ in 0..RESETS {
+            plant.step(&CentreCommand::default(), &targets);
+            let start = Instant::now();
+            plant.reset();
+            elapsed += start.elapsed().as_secs_f64();
+        }
+        runs.push(RESETS as f64 / elapsed);
+    }
+    Ok((backend, median(&runs)))
 }
 
 fn run_case(
@@ -152,10 +190,20 @@ mod tests {
             seed: 1,
         };
         let mut lines = Vec::new();
-        let results = run(&SimConfig::default(), &plan, |r| lines.push(r.line())).unwrap();
+        let results = run(&SimConfig::default(), &plan, |line| {
+            lines.push(line.to_string())
+        })
+        .unwrap();
         assert_eq!(results.len(), 4);
-        assert_eq!(lines.len(), 4);
-        for (result, line) in results.iter().zip(&lines) {
+        assert_eq!(lines.len(), 6, "{lines:?}");
+        let (case_lines, reset_lines): (Vec<&String>, Vec<&String>) =
+            lines.iter().partition(|l| l.contains(" envs="));
+        assert_eq!(reset_lines.len(), 2);
+        for line in reset_lines {
+            let value: f64 = line.split_once("resets_per_s=").unwrap().1.parse().unwrap();
+            assert!(value > 0.0, "{line}");
+        }
+        for (result, line) in results.iter().zip(case_lines) {
             assert!(result.actions_per_s > 0.0 && result.runs.len() == 3);
             let fields: Vec<&str> = line.split(' ').collect();
             assert_eq!(fields[0], format!("backend={}", result.backend.name()));

@@ -171,7 +171,7 @@ fn run_bench(args: &BenchArgs) -> Result<()> {
         repeats: args.repeats,
         seed: args.seed,
     };
-    bench::run(&sim, &plan, |result| println!("{}", result.line()))?;
+    bench::run(&sim, &plan, |line| println!("{line}"))?;
     Ok(())
 }
 
