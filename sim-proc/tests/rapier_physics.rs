@@ -266,3 +266,19 @@ fn physics_and_kinematic_models_agree_on_a_gentle_maneuver() {
     assert!((a.yaw - b.yaw).abs() < 0.1, "yaw gap {}", a.yaw - b.yaw);
     let _ = speed(&a);
 }
+
+#[test]
+fn the_cylinder_wheel_option_drives_too() {
+    // The URDF's cylinders stay selectable; their contact is jittery (see the rapier_plant module doc) but the
+    // robot must still stand and drive on them.
+    let mut params = RapierParams::default();
+    params.tuning.wheel_shape = sim_proc::physics_params::WheelShape::Cylinder;
+    let mut plant = RapierPlant::new(RobotParams::default(), params).unwrap();
+    let mut min_up = 1.0f64;
+    drive(&mut plant, hold([1.0, 0.0], 120), |p| {
+        min_up = min_up.min(p.chassis_up_z())
+    });
+    let s = plant.state();
+    assert!(min_up > 0.95, "tilted: {min_up}");
+    assert!(s.x > 1.0 && (s.vx - 0.66).abs() < 0.1, "{s:?}");
+}
