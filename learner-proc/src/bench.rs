@@ -72,17 +72,25 @@ pub fn gemm_layouts(args: &BenchArgs) {
         ("input    dZ Wt    (W [out,in])", rm(x, n, w), rm(wt, w, w)),
     ];
     for (name, a, b) in cases {
-        let reps = 20;
+        let reps = 40;
         matmul(&cfg, &mut dst, a, b, false);
+        let cpu0 = process_cpu_seconds();
         let start = Instant::now();
         for _ in 0..reps {
             matmul(&cfg, &mut dst, a, b, false);
         }
         let s = start.elapsed().as_secs_f64();
-        let gf = flops(a.rows, b.cols, a.cols) as f64 * reps as f64 / s * 1e-9;
+        let work = flops(a.rows, b.cols, a.cols) as f64 * reps as f64 * 1e-9;
+        let per_cpu = match (cpu0, process_cpu_seconds()) {
+            (Some(c0), Some(c1)) if c1 > c0 => format!(", {:.1} per CPU-second", work / (c1 - c0)),
+            _ => String::new(),
+        };
         println!(
-            "{name:<34} {}x{}x{}: {gf:.1} GFLOP/s",
-            a.rows, b.cols, a.cols
+            "{name:<34} {}x{}x{}: {:.1} GFLOP/s{per_cpu}",
+            a.rows,
+            b.cols,
+            a.cols,
+            work / s
         );
     }
 }

@@ -154,7 +154,8 @@ impl BatchRenorm {
 
     /// Turns `g = dL/dy` into `dL/dx` in place for the `x` of the last forward pass, writing the gradients of
     /// scale and bias when `param_grads`. With `relu_mask`, `x` is a ReLU's output and the result is already
-    /// multiplied by the ReLU's derivative (`x > 0`).
+    /// multiplied by the ReLU's derivative (`x > 0`). With `result_column_sums`, the column sums of the
+    /// result are written there too (the preceding layer's bias gradient, without another pass).
     pub fn backward(
         &mut self,
         x: &[f32],
@@ -162,6 +163,7 @@ impl BatchRenorm {
         rows: usize,
         param_grads: bool,
         relu_mask: bool,
+        result_column_sums: Option<&mut [f32]>,
     ) {
         let w = self.width;
         let (x, g) = (&x[..rows * w], &mut g[..rows * w]);
@@ -222,22 +224,28 @@ impl BatchRenorm {
             }
         }
         let (a, b, c) = (&self.coef_a, &self.coef_b, &self.coef_c);
+        // The column sums go to the caller's buffer, or to scratch no longer needed.
+        let col = result_column_sums.unwrap_or(&mut self.sum_g[..]);
+        col.fill(0.0);
         vectorized(
             #[inline(always)]
             || {
                 for (xr, gr) in x.chunks_exact(w).zip(g.chunks_exact_mut(w)) {
+                    let lanes = gr
+                        .iter_mut()
+                        .zip(xr)
+                        .zip(col.iter_mut())
+                        .zip(a.iter().zip(b).zip(c));
                     if relu_mask {
-                        for ((gv, &xv), ((&av, &bv), &cv)) in
-                            gr.iter_mut().zip(xr).zip(a.iter().zip(b).zip(c))
-                        {
+                        for (((gv, &xv), cs), ((&av, &bv), &cv)) in lanes {
                             let v = av * *gv + bv + cv * xv;
                             *gv = if xv > 0.0 { v } else { 0.0 };
+                            *cs += *gv;
                         }
                     } else {
-                        for ((gv, &xv), ((&av, &bv), &cv)) in
-                            gr.iter_mut().zip(xr).zip(a.iter().zip(b).zip(c))
-                        {
+                        for (((gv, &xv), cs), ((&av, &bv), &cv)) in lanes {
                             *gv = av * *gv + bv + cv * xv;
+                            *cs += *gv;
                         }
                     }
                 }
@@ -260,28 +268,35 @@ impl BatchRenorm {
 
 /// Mean and biased variance of every column (two passes, for accuracy); `scratch` is `width` long.
 fn column_mean_var(x: &[f32], w: usize, mean: &mut [f32], var: &mut [f32], scratch: &mut [f32]) {
+    // One pass over x: sums of (x - shift) and its square, with the first row as the shift so that large
+    // offsets do not cancel the variance away.
     let n = (x.len() / w) as f32;
+    let shift = &x[..w];
     vectorized(
         #[inline(always)]
         || {
             scratch.fill(0.0);
+            var.fill(0.0);
             for xr in x.chunks_exact(w) {
-                for (s, &xv) in scratch.iter_mut().zip(xr) {
-                    *s += xv;
+                for ((s, sq), (&xv, &c)) in scratch
+                    .iter_mut()
+                    .zip(var.iter_mut())
+                    .zip(xr.iter().zip(shift))
+                {
+                    let dev = xv - c;
+                    *s += dev;
+                    *sq += dev * dev;
                 }
             }
-            for (m, &s) in mean.iter_mut().zip(scratch.iter()) {
-                *m = s / n;
-            }
-            scratch.fill(0.0);
-            for xr in x.chunks_exact(w) {
-                for ((s, &xv), &m) in scratch.iter_mut().zip(xr).zip(mean.iter()) {
-                    let dev = xv - m;
-                    *s += dev * dev;
-                }
-            }
-            for j in 0..w {
-                var[j] = scratch[j] / n;
+            for (((m, v), &s), &c) in mean
+                .iter_mut()
+                .zip(var.iter_mut())
+                .zip(scratch.iter())
+                .zip(shift)
+            {
+                let centred_mean = s / n;
+                *m = c + centred_mean;
+                *v = (*v / n - centred_mean * centred_mean).max(0.0);
             }
         },
     );
@@ -326,7 +341,7 @@ mod tests {
         close(&l.running_var, &[0.5075, 3.981875, 1.011875], 1e-6);
         assert_eq!(l.steps, 1);
         let mut g = G;
-        l.backward(&X, &mut g, 4, true, false);
+        l.backward(&X, &mut g, 4, true, false, None);
         close(&g[..3], &[0.625706, 0.270515, 0.947083], 1e-5);
         close(&l.scale.grad, &[1.788139, -2.788372, 3.971317], 1e-5);
         close(&l.bias.grad, &[2.0, 1.5, 4.5], 1e-6);
@@ -339,7 +354,7 @@ mod tests {
         l.forward(&X, 4, &mut y, Mode::Train);
         close(&y[..3], &[0.423136, -0.225019, 3.996604], 1e-5);
         let mut g = G;
-        l.backward(&X, &mut g, 4, true, false);
+        l.backward(&X, &mut g, 4, true, false, None);
         close(&g[..3], &[0.987357, 0.200039, 1.401895], 1e-5);
         close(&l.scale.grad, &[5.082142, -1.72504, 7.443901], 1e-5);
     }

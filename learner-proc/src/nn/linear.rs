@@ -68,7 +68,8 @@ impl Linear {
     }
 
     /// Given `dz = dL/dz` for the input `x` of the last forward: writes the parameter gradients (when
-    /// `param_grads`) and `dx = dz W^T` (when given).
+    /// `param_grads`; the bias gradient only unless `bias_grad_ready`, i.e. already written by a fused
+    /// kernel) and `dx = dz W^T` (when given).
     #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &mut self,
@@ -78,6 +79,7 @@ impl Linear {
         dz: &[f32],
         rows: usize,
         param_grads: bool,
+        bias_grad_ready: bool,
         dx: Option<&mut [f32]>,
     ) {
         let dz_m = MatRef::row_major(dz, rows, self.fan_out);
@@ -91,9 +93,11 @@ impl Linear {
                     false,
                 )
             });
-            timed(Phase::Normalisation, 0, || {
-                column_sums(&dz[..rows * self.fan_out], &mut self.bias.grad)
-            });
+            if !bias_grad_ready {
+                timed(Phase::Normalisation, 0, || {
+                    column_sums(&dz[..rows * self.fan_out], &mut self.bias.grad)
+                });
+            }
         }
         if let Some(dx) = dx {
             let w_t = if self.weight_t.is_empty() {
@@ -159,7 +163,16 @@ mod tests {
             .collect();
         let mm = MatMulConfig::default();
         let mut dx = vec![0.0; rows * fan_in];
-        wide.backward(&mm, Phase::CriticGemm, &x, &dz, rows, true, Some(&mut dx));
+        wide.backward(
+            &mm,
+            Phase::CriticGemm,
+            &x,
+            &dz,
+            rows,
+            true,
+            false,
+            Some(&mut dx),
+        );
         for r in 0..rows {
             for i in (0..fan_in).step_by(37) {
                 let want: f32 = (0..fan_out)

@@ -169,14 +169,20 @@ impl Mlp {
             d_out,
             rows,
             param_grads,
+            false,
             Some(&mut g[..]),
         );
         for i in (0..nb).rev() {
             let (before, rest) = self.blocks.split_at_mut(i);
             let b = &mut rest[0];
-            // Through BatchRenorm (and the ReLU mask), or the ReLU mask alone.
+            // Through BatchRenorm (and the ReLU mask, and the bias gradient in the same pass), or the ReLU
+            // mask alone.
+            let bias_grad_ready = param_grads && b.bn.is_some();
             timed(Phase::Normalisation, 0, || match &mut b.bn {
-                Some(bn) => bn.backward(&b.h, g, rows, param_grads, true),
+                Some(bn) => {
+                    let bias_grad = param_grads.then_some(&mut b.linear.bias.grad[..]);
+                    bn.backward(&b.h, g, rows, param_grads, true, bias_grad)
+                }
                 None => super::relu::relu_backward_inplace(
                     &mut g[..rows * b.linear.fan_out],
                     &b.h[..rows * b.linear.fan_out],
@@ -206,6 +212,7 @@ impl Mlp {
                 g,
                 rows,
                 param_grads,
+                bias_grad_ready,
                 need_dx.then_some(dx),
             );
             if i > 0 {
@@ -216,7 +223,14 @@ impl Mlp {
             && let Some(bn) = &mut self.input_bn
         {
             timed(Phase::Normalisation, 0, || {
-                bn.backward(&self.x, &mut self.grad_input, rows, param_grads, false)
+                bn.backward(
+                    &self.x,
+                    &mut self.grad_input,
+                    rows,
+                    param_grads,
+                    false,
+                    None,
+                )
             });
         }
     }
