@@ -1,18 +1,20 @@
 //! The RR100 as a rigid multi-body in rapier3d physics, behind `shared`'s [`Plant`] interface.
 //!
 //! Nine bodies: the chassis, four steering knuckles on revolute joints about the chassis' vertical axis and
-//! four cylinder wheels on revolute joints about the knuckles' lateral axis, on a flat ground with thin walls
+//! four wheels on revolute joints about the knuckles' lateral axis, on a flat ground with thin walls
 //! around the arena. World z is up; the robot faces +x at reset.
 //!
 //! Joints are *impulse* joints, not reduced-coordinate multibody joints. SPEC §7 measured an impulse-joint car
 //! at about 50 000 physics steps/s and a multibody one at about 7 000: at 6 physics steps per action only the
 //! impulse version can reach thousands of actions per second on one core. The price is a little joint
 //! compliance between the 120 kg chassis and the light wheels; the tests bound its effect on what the task
-//! sees (top speed, turning radius, drift at rest, agreement with the kinematic model).
+//! sees (top speed, turning radius, drift at rest, agreement with the kinematic model). Measured with
+//! `sim-proc bench` on this project's 2-core machine: 7 000 to 12 000 actions/s (40 000 to 70 000 physics
+//! steps/s) for one env on one core, depending on the load of the other core.
 //!
 //! Wheel contact: by default each wheel touches the ground through a sphere of the wheel radius, not the URDF's
-//! cylinder (selectable: `physics.rapier.wheel_shape = "cylinder"`). On flat ground a sphere touches at the same point below the
-//! axle as a thin cylinder and rolls with the same radius; parry's cylinder-box contact, in contrast, jumps
+//! cylinder (selectable: `physics.rapier.wheel_shape = "cylinder"`). On flat ground a sphere touches at the same
+//! point below the axle as a thin cylinder and rolls with the same radius; parry's cylinder-box contact, in contrast, jumps
 //! between contact points: measured at zero command, the robot on cylinders wandered 1 to 9 cm within 1.5 s
 //! (wheels of 0.1 to 5 kg, 4 to 16 solver iterations), while on spheres it stays within a tenth of a millimetre.
 //! The per-corner mass of SPEC (knuckle 5 kg + wheel 0.1 kg) is split evenly between knuckle and wheel body
