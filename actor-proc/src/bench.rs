@@ -2,17 +2,20 @@
 //! `actor-proc serve`, sends one observation batch at a time and sleeps on the action event until the answer,
 //! so each figure is notify -> wake -> inference -> notify -> wake through iceoryx2, as in lockstep training.
 //!
-//! `actor-proc bench-roundtrip` prints p50 / p99 / p99.9 / max in microseconds.
+//! `actor-proc bench-roundtrip` prints p50 / p99 / p99.9 / max in microseconds, for the forward pass alone and
+//! for the whole round trip.
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use shared::policy::PolicyLayout;
 use shared::protocol::{
-    ActionInlet, BatchHeader, OBSERVATION_LEN, ObservationOutlet, ProtocolConfig, Role, RunName,
-    RunNode, Stream, WeightsHeader, WeightsOutlet,
+    ActionInlet, ActionRecord, BatchHeader, OBSERVATION_LEN, ObservationOutlet, ObservationRecord,
+    ProtocolConfig, Role, RunName, RunNode, Stream, WeightsHeader, WeightsOutlet,
 };
 
+use crate::brain::Brain;
 use crate::cli::BenchArgs;
 
 /// How long the spawned actor may take to attach, and one answer may take at most.
@@ -38,34 +41,75 @@ pub fn run(args: BenchArgs) -> Result<()> {
         &synthetic_params(&layout),
     )?;
 
+    let inference = measure_inference(&layout, &args)?;
     let mut actor = spawn_actor(&run, &args)?;
     let result = measure(&observations, &actions, &weights, &mut actor, &args);
     stop_actor(&mut actor)?;
-    let mut rtt = result?;
+    let rtt = result?;
 
-    rtt.sort_unstable();
-    let us = |q: f64| rtt[((rtt.len() as f64 * q) as usize).min(rtt.len() - 1)].as_secs_f64() * 1e6;
-    let mean = rtt.iter().map(Duration::as_secs_f64).sum::<f64>() / rtt.len() as f64 * 1e6;
+    let what = format!(
+        "{} env(s), actor {:?} batch_norm={}",
+        args.num_envs, layout.arch.hidden, layout.arch.batch_norm
+    );
     println!(
-        "round trip obs -> action, event-driven, {} env(s), actor {:?} batch_norm={}: n={} p50={:.1} us p99={:.1} us \
-         p99.9={:.1} us max={:.1} us mean={:.1} us",
-        args.num_envs,
-        layout.arch.hidden,
-        layout.arch.batch_norm,
-        rtt.len(),
-        us(0.50),
-        us(0.99),
-        us(0.999),
-        us(1.0),
-        mean
+        "inference alone (in process), {what}: {}",
+        summary(inference)
+    );
+    println!(
+        "round trip obs -> action through iceoryx2, event-driven, {what}: {}",
+        summary(rtt)
     );
     drop((observations, actions, weights));
     drop(node);
     Ok(())
 }
 
+/// `n=.. p50=.. p99=.. p99.9=.. max=.. mean=..` in microseconds.
+fn summary(mut samples: Vec<Duration>) -> String {
+    samples.sort_unstable();
+    let us = |q: f64| {
+        samples[((samples.len() as f64 * q) as usize).min(samples.len() - 1)].as_secs_f64() * 1e6
+    };
+    let mean = samples.iter().map(Duration::as_secs_f64).sum::<f64>() / samples.len() as f64 * 1e6;
+    format!(
+        "n={} p50={:.1} us p99={:.1} us p99.9={:.1} us max={:.1} us mean={:.1} us",
+        samples.len(),
+        us(0.50),
+        us(0.99),
+        us(0.999),
+        us(1.0),
+        mean
+    )
+}
+
+/// The policy's forward pass alone, with the same weights and batch, to separate inference from transport.
+fn measure_inference(layout: &PolicyLayout, args: &BenchArgs) -> Result<Vec<Duration>> {
+    let mut brain = Brain::new(layout.clone(), args.num_envs, 0, false)?;
+    brain.load_weights(
+        &WeightsHeader::new(layout.hash, 1, 0),
+        &synthetic_params(layout),
+    )?;
+    let observations: Vec<ObservationRecord> = (0..args.num_envs)
+        .map(|i| ObservationRecord {
+            env_id: i as u32,
+            observation: [0.1; OBSERVATION_LEN],
+            ..Default::default()
+        })
+        .collect();
+    let mut actions = vec![ActionRecord::default(); args.num_envs];
+    let mut samples = Vec::with_capacity(args.iterations);
+    for i in 0..args.warmup + args.iterations {
+        let t0 = Instant::now();
+        brain.act(&observations, false, &mut actions)?;
+        if i >= args.warmup {
+            samples.push(t0.elapsed());
+        }
+    }
+    Ok(samples)
+}
+
 /// Weights of the right layout with unit normalisation statistics, so inference does real arithmetic.
-fn synthetic_params(layout: &shared::policy::PolicyLayout) -> Vec<f32> {
+fn synthetic_params(layout: &PolicyLayout) -> Vec<f32> {
     let mut params: Vec<f32> = (0..layout.len)
         .map(|i| ((i * 7919 % 1000) as f32 / 1000.0 - 0.5) * 0.1)
         .collect();
@@ -102,15 +146,11 @@ fn measure(
     actor: &mut Child,
     args: &BenchArgs,
 ) -> Result<Vec<Duration>> {
-    let start = Instant::now();
-    while observations.receivers() == 0 {
-        if let Some(status) = actor.try_wait()? {
-            bail!("the actor exited before attaching: {status}");
+    if !observations.wait_for_receivers(1, ATTACH_TIMEOUT) {
+        match actor.try_wait()? {
+            Some(status) => bail!("the actor exited before attaching: {status}"),
+            None => bail!("the actor did not attach within {ATTACH_TIMEOUT:?}"),
         }
-        if start.elapsed() > ATTACH_TIMEOUT {
-            bail!("the actor did not attach within {ATTACH_TIMEOUT:?}");
-        }
-        std::thread::sleep(Duration::from_millis(5));
     }
     weights.deliver_history()?;
     let mut rtt = Vec::with_capacity(args.iterations);
@@ -130,24 +170,19 @@ fn measure(
                 }
             }
         })?;
-        let weights_version = loop {
-            if let Some(sample) = actions.receive()? {
-                let header = sample.user_header();
-                if header.seq != seq || sample.payload().len() != args.num_envs {
-                    bail!(
-                        "answer {} with {} actions to batch {seq}",
-                        header.seq,
-                        sample.payload().len()
-                    );
-                }
-                break header.weights_version;
-            }
-            if t0.elapsed() > ANSWER_TIMEOUT {
-                bail!("no answer to batch {seq} within {ANSWER_TIMEOUT:?}");
-            }
-            actions.wait_events(ANSWER_TIMEOUT)?;
+        let Some(sample) = actions.receive_within(ANSWER_TIMEOUT)? else {
+            bail!("no answer to batch {seq} within {ANSWER_TIMEOUT:?}");
         };
         let elapsed = t0.elapsed();
+        let header = *sample.user_header();
+        if header.seq != seq || sample.payload().len() != args.num_envs {
+            bail!(
+                "answer {} with {} actions to batch {seq}",
+                header.seq,
+                sample.payload().len()
+            );
+        }
+        let weights_version = header.weights_version;
         seq += 1;
         // Measure only once the actor infers with the published weights, after the warm-up.
         if weights_version == 1 && measured_from.is_none() {

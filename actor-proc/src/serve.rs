@@ -49,7 +49,14 @@ pub fn run(args: ServeArgs) -> Result<()> {
         }
     ));
     let stop = serve(&node, &ports, &mut brain, listen_to_learner, &log)?;
-    log.say(&format!("stopping: {stop:?}"));
+    log.say(&format!(
+        "stopping on {}",
+        match stop {
+            WaitSetRunResult::TerminationRequest => "SIGTERM",
+            WaitSetRunResult::Interrupt => "a signal",
+            _ => "request",
+        }
+    ));
     Ok(())
 }
 
@@ -192,7 +199,8 @@ fn answer(
 }
 
 fn report_peer_events(events: &StreamEvents, watch: &mut PeerWatch, brain: &Brain, log: &Log) {
-    if events.peers_died > 0 {
+    // Our own cleanup also raises PEER_DIED; report only deaths we had not noticed.
+    if events.peers_died > 0 && watch.sim_attached {
         log.say(&format!(
             "a dead simulator was detected and cleaned up by another process; state kept (weights version {})",
             brain.weights_version()

@@ -21,7 +21,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::port::{BackpressureAction, BackpressureInfo, SendError};
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut::SampleMut;
@@ -111,6 +111,15 @@ pub enum ProtocolError {
         what: &'static str,
         got: String,
         expected: String,
+    },
+    #[error(
+        "{service:?}: a receiver kept its queue full for {waited_ms} ms (send_timeout_ms) and lost a sample \
+         ({attached} receiver(s) attached); it stopped consuming"
+    )]
+    ReceiverStalled {
+        service: String,
+        attached: usize,
+        waited_ms: u64,
     },
     #[error("{context}: {detail}")]
     Ipc { context: String, detail: String },
@@ -858,6 +867,8 @@ impl RunNode {
             notifier,
             data,
             events,
+            lossless: !stream.qos(&self.config).safe_overflow,
+            send_timeout,
         })
     }
 
@@ -920,6 +931,9 @@ pub struct Outlet<T: Record, H: VersionedHeader> {
     notifier: Notifier<ipc::Service>,
     data: pubsub_service::PortFactory<ipc::Service, [T], H>,
     events: event_service::PortFactory<ipc::Service>,
+    /// The stream must not lose samples: a receiver whose queue stayed full is an error.
+    lossless: bool,
+    send_timeout: Duration,
 }
 
 impl<T: Record, H: VersionedHeader> Outlet<T, H> {
@@ -981,19 +995,37 @@ impl<T: Record, H: VersionedHeader> Outlet<T, H> {
 
     /// Sends a filled sample and wakes the receivers.
     pub fn send(&self, sample: SampleMut<ipc::Service, [T], H>) -> Result<usize, ProtocolError> {
-        let receivers = sample.send().map_err(|e| {
-            ipc_error(
-                format!(
-                    "cannot send on {:?} (a receiver stopped consuming?)",
-                    self.name
-                ),
-                e,
-            )
-        })?;
+        let attached = self.data.dynamic_config().number_of_subscribers();
+        let stalled = || ProtocolError::ReceiverStalled {
+            service: self.name.clone(),
+            attached,
+            waited_ms: self.send_timeout.as_millis() as u64,
+        };
+        let delivered = match sample.send() {
+            Ok(delivered) => delivered,
+            Err(SendError::UnableToDeliver) => return Err(stalled()),
+            Err(e) => return Err(ipc_error(format!("cannot send on {:?}", self.name), e)),
+        };
+        // A receiver that never looked at its queue is skipped without the wait: only the count shows it.
+        if self.lossless && delivered < attached {
+            return Err(stalled());
+        }
         self.notifier
             .notify()
             .map_err(|e| ipc_error(format!("cannot notify on {:?}", self.name), e))?;
-        Ok(receivers)
+        Ok(delivered)
+    }
+
+    /// Waits (setup only: it polls) until at least `count` receivers can be woken; false after `timeout`.
+    pub fn wait_for_receivers(&self, count: usize, timeout: Duration) -> bool {
+        let deadline = std::time::Instant::now() + timeout;
+        while self.receivers() < count {
+            if std::time::Instant::now() >= deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        true
     }
 
     /// Hands the history (weights, control) to receivers that attached since the last send. iceoryx2 delivers
@@ -1112,6 +1144,24 @@ impl<T: Record, H: VersionedHeader> Inlet<T, H> {
             }
         }
         Ok(sample)
+    }
+
+    /// The next sample, sleeping on the stream's event for at most `timeout` (None: nothing came in time).
+    pub fn receive_within(
+        &self,
+        timeout: Duration,
+    ) -> Result<Option<Sample<ipc::Service, [T], H>>, ProtocolError> {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(sample) = self.receive()? {
+                return Ok(Some(sample));
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            self.wait_events(left)?;
+        }
     }
 
     /// Drops every queued sample but the newest (weights, control).
@@ -1372,6 +1422,88 @@ mod tests {
         assert!(
             err.contains(&format!("protocol version {PROTOCOL_VERSION}")),
             "{err}"
+        );
+    }
+
+    #[test]
+    fn a_late_receiver_gets_only_the_newest_weights() {
+        let run = unique_run("hist");
+        {
+            let config = ProtocolConfig::default();
+            let learner = RunNode::open(&run, Role::Learner, &config).unwrap();
+            let weights: WeightsOutlet = learner.outlet(Stream::Weights, 4).unwrap();
+            for version in 1..=3u64 {
+                let params = [version as f32; 4];
+                weights
+                    .send_copy(WeightsHeader::new(9, version, 10 * version), &params)
+                    .unwrap();
+            }
+            let actor = RunNode::open(&run, Role::Actor, &config).unwrap();
+            let inlet: WeightsInlet = actor.inlet(Stream::Weights).unwrap();
+            assert!(
+                inlet.receive_newest().unwrap().is_none(),
+                "history waits for the publisher"
+            );
+            weights.deliver_history().unwrap();
+            let sample = inlet.receive_newest().unwrap().expect("the history sample");
+            assert_eq!(sample.user_header().version, 3);
+            assert_eq!(sample.payload(), &[3.0; 4]);
+            drop(sample);
+            // Newer weights overwrite older ones the actor has not read yet: safe overflow on this stream.
+            weights
+                .send_copy(WeightsHeader::new(9, 4, 40), &[4.0; 4])
+                .unwrap();
+            weights
+                .send_copy(WeightsHeader::new(9, 5, 50), &[5.0; 4])
+                .unwrap();
+            let sample = inlet.receive().unwrap().expect("newest");
+            assert_eq!(sample.user_header().version, 5);
+            assert!(inlet.receive().unwrap().is_none());
+        }
+        assert!(
+            leftover_shm_files(&run).is_empty(),
+            "{:?}",
+            leftover_shm_files(&run)
+        );
+    }
+
+    #[test]
+    fn a_full_lossless_queue_fails_the_sender_instead_of_dropping() {
+        let run = unique_run("full");
+        {
+            let config = ProtocolConfig {
+                step_buffer: 2,
+                send_timeout_ms: 50,
+                ..ProtocolConfig::default()
+            };
+            let sim = RunNode::open(&run, Role::Sim, &config).unwrap();
+            let actor = RunNode::open(&run, Role::Actor, &config).unwrap();
+            let inlet: ObservationInlet = actor.inlet(Stream::Observations).unwrap();
+            let outlet: ObservationOutlet = sim.outlet(Stream::Observations, 1).unwrap();
+            // A receiver that has looked once is connected; only then does the sender wait for it.
+            assert!(inlet.receive().unwrap().is_none());
+            for seq in 0..2 {
+                outlet
+                    .send_copy(BatchHeader::new(seq), &[ObservationRecord::default()])
+                    .unwrap();
+            }
+            let err = outlet
+                .send_copy(BatchHeader::new(2), &[ObservationRecord::default()])
+                .unwrap_err();
+            let text = err.to_string();
+            assert!(
+                text.contains("maneuver/") && text.contains("50 ms"),
+                "{text}"
+            );
+            // Nothing was overwritten: the first two batches are still there, in order.
+            assert_eq!(inlet.receive().unwrap().unwrap().user_header().seq, 0);
+            assert_eq!(inlet.receive().unwrap().unwrap().user_header().seq, 1);
+            assert!(inlet.receive().unwrap().is_none());
+        }
+        assert!(
+            leftover_shm_files(&run).is_empty(),
+            "{:?}",
+            leftover_shm_files(&run)
         );
     }
 }

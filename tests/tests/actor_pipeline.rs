@@ -1,0 +1,333 @@
+//! The actor process over real iceoryx2 services: order and uniqueness of answers, the weights and protocol
+//! version checks, and surviving a SIGKILLed simulator. Each test has its own run namespace.
+
+use std::time::Duration;
+
+use pipeline_tests::{Proc, unique_run, workspace_binary};
+use shared::policy::{PolicyArch, PolicyLayout};
+use shared::protocol::{
+    ACTION_LEN, ActionInlet, ActionRecord, BatchHeader, OBSERVATION_LEN, ObservationOutlet,
+    PROTOCOL_VERSION, ProtocolConfig, Role, RunName, RunNode, Stream, WeightsHeader, WeightsOutlet,
+    leftover_shm_files,
+};
+
+const ENVS: usize = 3;
+const HIDDEN: &str = "32,32";
+const STARTUP: Duration = Duration::from_secs(20);
+const ANSWER: Duration = Duration::from_secs(5);
+const EXIT: Duration = Duration::from_secs(10);
+
+fn spawn_actor(run: &RunName, extra: &[&str]) -> Proc {
+    let envs = ENVS.to_string();
+    let mut args = vec![
+        "serve",
+        "--run",
+        run.as_str(),
+        "--num-envs",
+        &envs,
+        "--hidden",
+        HIDDEN,
+        "--seed",
+        "1",
+    ];
+    args.extend_from_slice(extra);
+    Proc::spawn(workspace_binary("actor-proc"), &args)
+}
+
+fn layout() -> PolicyLayout {
+    PolicyLayout::new(PolicyArch {
+        obs_dim: OBSERVATION_LEN,
+        action_dim: ACTION_LEN,
+        hidden: vec![32, 32],
+        batch_norm: true,
+        bn_eps: 1e-3,
+        log_std_min: -20.0,
+        log_std_max: 2.0,
+    })
+    .unwrap()
+}
+
+fn params(layout: &PolicyLayout) -> Vec<f32> {
+    let mut p: Vec<f32> = (0..layout.len)
+        .map(|i| ((i * 31 % 97) as f32 / 97.0 - 0.5) * 0.3)
+        .collect();
+    for t in &layout.tensors {
+        if t.name.ends_with(".var") || t.name.ends_with(".scale") {
+            p[t.offset..t.offset + t.len()].fill(1.0);
+        }
+    }
+    p
+}
+
+/// The test process in the simulator's place.
+struct SimSide {
+    observations: ObservationOutlet,
+    actions: ActionInlet,
+    node: RunNode,
+}
+
+impl SimSide {
+    fn open(run: &RunName) -> Self {
+        let protocol = ProtocolConfig {
+            num_envs: ENVS,
+            ..ProtocolConfig::default()
+        };
+        let node = RunNode::open(run, Role::Sim, &protocol).unwrap();
+        Self {
+            observations: node.outlet(Stream::Observations, ENVS).unwrap(),
+            actions: node.inlet(Stream::Actions).unwrap(),
+            node,
+        }
+    }
+
+    fn wait_for_actor(&self, actor: &mut Proc) {
+        let attached = self.observations.wait_for_receivers(1, STARTUP);
+        assert!(
+            attached,
+            "no actor attached; it printed:\n{}",
+            actor.output()
+        );
+    }
+
+    fn send(&self, seq: u64, flags: u32) {
+        let header = BatchHeader {
+            flags,
+            ..BatchHeader::new(seq)
+        };
+        self.observations
+            .send_with(ENVS, header, |records| {
+                for (i, r) in records.iter_mut().enumerate() {
+                    r.env_id = i as u32;
+                    r.step = 1000 + seq;
+                    r.observation = [0.05 * i as f32; OBSERVATION_LEN];
+                }
+            })
+            .unwrap();
+    }
+
+    fn answer(&self) -> (BatchHeader, Vec<ActionRecord>) {
+        let sample = self
+            .actions
+            .receive_within(ANSWER)
+            .unwrap()
+            .expect("an answer in time");
+        (*sample.user_header(), sample.payload().to_vec())
+    }
+
+    fn expect_answer(&self, seq: u64) -> (BatchHeader, Vec<ActionRecord>) {
+        let (header, actions) = self.answer();
+        assert_eq!(header.seq, seq, "answers come in order");
+        assert_eq!(actions.len(), ENVS);
+        for (i, a) in actions.iter().enumerate() {
+            assert_eq!(
+                (a.env_id, a.step),
+                (i as u32, 1000 + seq),
+                "batch {seq} slot {i}"
+            );
+            assert!(
+                a.action.iter().all(|v| (-1.0..=1.0).contains(v)),
+                "{:?}",
+                a.action
+            );
+        }
+        (header, actions)
+    }
+}
+
+/// SIGTERM, or SIGINT with `ctrl_c`: either must end the actor with status 0.
+fn assert_clean_stop(actor: &mut Proc, ctrl_c: bool) {
+    if ctrl_c {
+        actor.interrupt();
+    } else {
+        actor.terminate();
+    }
+    let status = actor.wait_exit(EXIT);
+    assert!(
+        status.success(),
+        "actor exit {status}; it printed:\n{}",
+        actor.output()
+    );
+}
+
+#[test]
+fn the_actor_answers_every_observation_exactly_once_in_order() {
+    let run = unique_run("order");
+    let mut actor = spawn_actor(&run, &[]);
+    {
+        let sim = SimSide::open(&run);
+        sim.wait_for_actor(&mut actor);
+        for seq in 0..100 {
+            sim.send(seq, 0);
+            sim.expect_answer(seq);
+        }
+        // Pipelined: as many batches as a receiver may queue, before any answer is read.
+        let burst = ProtocolConfig::default().step_buffer as u64;
+        for seq in 100..100 + burst {
+            sim.send(seq, 0);
+        }
+        for seq in 100..100 + burst {
+            sim.expect_answer(seq);
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        assert!(
+            sim.actions.receive().unwrap().is_none(),
+            "one answer per batch, no more"
+        );
+        assert_clean_stop(&mut actor, true);
+        let answered = format!("answered {} observation batches", 100 + burst);
+        assert!(actor.output().contains(&answered), "{}", actor.output());
+    }
+    assert_eq!(
+        leftover_shm_files(&run),
+        Vec::<String>::new(),
+        "shared memory left behind"
+    );
+}
+
+#[test]
+fn the_newest_weights_are_used_and_foreign_ones_refused() {
+    let run = unique_run("weights");
+    let layout = layout();
+    let mut actor = spawn_actor(&run, &[]);
+    {
+        let sim = SimSide::open(&run);
+        let weights: WeightsOutlet = sim.node.outlet(Stream::Weights, layout.len).unwrap();
+        sim.wait_for_actor(&mut actor);
+        sim.send(0, 0);
+        let (header, _) = sim.expect_answer(0);
+        assert_eq!(
+            header.weights_version, 0,
+            "random actions before any weights"
+        );
+
+        weights
+            .send_copy(WeightsHeader::new(layout.hash, 7, 700), &params(&layout))
+            .unwrap();
+        sim.send(1, BatchHeader::DETERMINISTIC);
+        let (header, first) = sim.expect_answer(1);
+        assert_eq!(header.weights_version, 7);
+        sim.send(2, BatchHeader::DETERMINISTIC);
+        let (_, second) = sim.expect_answer(2);
+        let actions = |v: &[ActionRecord]| v.iter().map(|a| a.action).collect::<Vec<_>>();
+        assert_eq!(
+            actions(&first),
+            actions(&second),
+            "deterministic: tanh(mean) of the same observations"
+        );
+        sim.send(3, 0);
+        let (_, stochastic) = sim.expect_answer(3);
+        assert_ne!(
+            actions(&first),
+            actions(&stochastic),
+            "stochastic actions add noise"
+        );
+
+        let foreign = layout.hash ^ 0xdead;
+        weights
+            .send_copy(WeightsHeader::new(foreign, 8, 800), &params(&layout))
+            .unwrap();
+        let status = actor.wait_exit(EXIT);
+        let output = actor.output();
+        assert!(
+            !status.success(),
+            "foreign weights must stop the actor; it printed:\n{output}"
+        );
+        assert!(
+            output.contains("layout hash")
+                && output.contains(&format!("{foreign:#018x}"))
+                && output.contains(&format!("{:#018x}", layout.hash)),
+            "the refusal names both hashes:\n{output}"
+        );
+    }
+    assert_eq!(
+        leftover_shm_files(&run),
+        Vec::<String>::new(),
+        "shared memory left behind"
+    );
+}
+
+#[test]
+fn a_peer_of_another_protocol_version_is_refused_naming_both_versions() {
+    let run = unique_run("version");
+    let other = PROTOCOL_VERSION + 1;
+    {
+        let protocol = ProtocolConfig {
+            num_envs: ENVS,
+            ..ProtocolConfig::default()
+        };
+        let old_sim = RunNode::open_speaking(&run, Role::Sim, &protocol, other).unwrap();
+        let _observations: ObservationOutlet = old_sim.outlet(Stream::Observations, ENVS).unwrap();
+        let mut actor = spawn_actor(&run, &[]);
+        let status = actor.wait_exit(EXIT);
+        let output = actor.output();
+        assert!(
+            !status.success(),
+            "the actor must refuse; it printed:\n{output}"
+        );
+        assert!(
+            output.contains(&format!("protocol version {other}"))
+                && output.contains(&format!("protocol version {PROTOCOL_VERSION}")),
+            "the refusal names both versions:\n{output}"
+        );
+    }
+    assert_eq!(
+        leftover_shm_files(&run),
+        Vec::<String>::new(),
+        "shared memory left behind"
+    );
+}
+
+#[test]
+fn a_killed_simulator_is_detected_cleaned_up_and_replaced() {
+    let run = unique_run("kill");
+    let envs = ENVS.to_string();
+    let sim_args = |batches: &'static str| -> Vec<String> {
+        [
+            "--run",
+            run.as_str(),
+            "--num-envs",
+            &envs,
+            "--batches",
+            batches,
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let mut actor = spawn_actor(&run, &["--peer-timeout-ms", "200"]);
+    let sim_double = || std::path::PathBuf::from(env!("CARGO_BIN_EXE_sim-double"));
+
+    let args = sim_args("0");
+    let mut first = Proc::spawn(
+        sim_double(),
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+    );
+    first.wait_for_line("answered 20", STARTUP);
+    first.kill();
+    actor.wait_for_line("dead peer detected", Duration::from_secs(5));
+    actor.wait_for_line("simulator gone", Duration::from_secs(5));
+
+    let args = sim_args("30");
+    let mut second = Proc::spawn(
+        sim_double(),
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+    );
+    let status = second.wait_exit(STARTUP);
+    assert!(
+        status.success(),
+        "the second simulator got wrong answers:\n{}",
+        second.output()
+    );
+    assert!(
+        second.output().contains("done: answered 30"),
+        "{}",
+        second.output()
+    );
+
+    assert_clean_stop(&mut actor, false);
+    assert_eq!(
+        leftover_shm_files(&run),
+        Vec::<String>::new(),
+        "shared memory left behind"
+    );
+}
