@@ -25,6 +25,7 @@ pub struct Config {
     pub learner: LearnerConfig,
     pub pipeline: PipelineConfig,
     pub eval: EvalConfig,
+    pub classical: ClassicalConfig,
 }
 
 /// The physics backend's model of the RR100 (SPEC section 1, the authors' URDF and PyBullet settings).
@@ -323,7 +324,8 @@ pub struct EvalConfig {
     /// The training seed, evaluated as "seen".
     pub seen_seeds: Vec<u64>,
     pub unseen_seeds: Vec<u64>,
-    /// Success radii of the test settings (m).
+    /// Success radii of the test settings (m): the first is the one of settings i, ii, iv and the benchmark,
+    /// every further one is a precision setting iii over all seen, unseen, table and benchmark seeds.
     pub d_th_values: Vec<f64>,
     /// Time limit of settings i-iii (steps).
     pub max_episode_steps: u32,
@@ -331,6 +333,13 @@ pub struct EvalConfig {
     pub continual_max_episode_steps: u32,
     /// Env steps per setting.
     pub steps_per_setting: u64,
+    /// The unseen seeds of table III's columns "Unseen 1", "Unseen 2", ... (setting ii), none of them a seen
+    /// seed. The paper does not say which of its test seeds these are; 10 is its table II seed.
+    pub table_unseen_seeds: Vec<u64>,
+    /// The unseen seed of the table II benchmark (continual goals at the first of `d_th_values`), not a seen seed.
+    pub benchmark_seed: u64,
+    /// Trajectories kept per evaluated seed and setting, for the figures (the first goals of each).
+    pub trajectories_per_run: usize,
 }
 
 impl Default for EvalConfig {
@@ -342,6 +351,55 @@ impl Default for EvalConfig {
             max_episode_steps: 300,
             continual_max_episode_steps: 500,
             steps_per_setting: 100_000,
+            table_unseen_seeds: vec![52, 1234],
+            benchmark_seed: 10,
+            trajectories_per_run: 6,
+        }
+    }
+}
+
+/// The classical reference controller: Reeds-Shepp shortest path to the goal position, tracked by pure pursuit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ClassicalConfig {
+    /// Planning turning radius as a multiple of R_min, so the tracker has curvature left to correct errors.
+    pub turning_radius_factor: f64,
+    /// Free final headings tried by the planner before golden-section refinement.
+    pub heading_grid: usize,
+    /// Extra cost of each cusp when choosing among paths (m): stopping and restarting takes time.
+    pub cusp_penalty: f64,
+    /// Spacing of the tracked path's points (m).
+    pub path_resolution: f64,
+    /// Pure-pursuit lookahead distance (m).
+    pub lookahead: f64,
+    /// A leg counts as done this close to its end (m); the planner replans there.
+    pub cusp_tolerance: f64,
+    /// Distance from the path that triggers a replan (m).
+    pub replan_error: f64,
+    /// Fewest steps between two replans caused by tracking error.
+    pub replan_interval: u32,
+    /// Fraction of the rate-limited deceleration r * robot.max_omega_c_accel the speed plan uses.
+    pub deceleration_fraction: f64,
+    /// Slowest commanded speed while a leg is not done, as a fraction of the top speed.
+    pub min_speed_fraction: f64,
+    /// Speed aimed at when reaching the goal (m/s).
+    pub goal_speed: f64,
+}
+
+impl Default for ClassicalConfig {
+    fn default() -> Self {
+        Self {
+            turning_radius_factor: 1.1,
+            heading_grid: 72,
+            cusp_penalty: 0.3,
+            path_resolution: 0.01,
+            lookahead: 0.3,
+            cusp_tolerance: 0.02,
+            replan_error: 0.1,
+            replan_interval: 10,
+            deceleration_fraction: 0.6,
+            min_speed_fraction: 0.08,
+            goal_speed: 0.3,
         }
     }
 }
@@ -395,7 +453,8 @@ impl Config {
         self.validate_physics()?;
         self.validate_learner()?;
         self.validate_pipeline()?;
-        self.validate_eval()
+        self.validate_eval()?;
+        self.validate_classical()
     }
 
     fn validate_robot(&self) -> Result<(), Error> {
@@ -650,7 +709,75 @@ impl Config {
             e.continual_max_episode_steps as f64,
             1.0,
         )?;
-        at_least("eval.steps_per_setting", e.steps_per_setting as f64, 1.0)
+        at_least("eval.steps_per_setting", e.steps_per_setting as f64, 1.0)?;
+        if e.d_th_values.is_empty() {
+            return Err(Error::config(
+                "eval.d_th_values",
+                "needs at least one success radius",
+            ));
+        }
+        // Unseen means not trained on: a table or benchmark seed that is also a seen seed is a mistake.
+        for (i, seed) in e.table_unseen_seeds.iter().enumerate() {
+            if e.seen_seeds.contains(seed) {
+                return Err(Error::config(
+                    format!("eval.table_unseen_seeds[{i}]"),
+                    format!("{seed} is one of eval.seen_seeds {:?}", e.seen_seeds),
+                ));
+            }
+        }
+        if e.seen_seeds.contains(&e.benchmark_seed) {
+            return Err(Error::config(
+                "eval.benchmark_seed",
+                format!(
+                    "{} is one of eval.seen_seeds {:?}",
+                    e.benchmark_seed, e.seen_seeds
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn validate_classical(&self) -> Result<(), Error> {
+        let c = &self.classical;
+        at_least(
+            "classical.turning_radius_factor",
+            c.turning_radius_factor,
+            1.0,
+        )?;
+        at_least("classical.heading_grid", c.heading_grid as f64, 4.0)?;
+        at_least("classical.cusp_penalty", c.cusp_penalty, 0.0)?;
+        for (key, v) in [
+            ("classical.path_resolution", c.path_resolution),
+            ("classical.lookahead", c.lookahead),
+            ("classical.cusp_tolerance", c.cusp_tolerance),
+            ("classical.replan_error", c.replan_error),
+            ("classical.goal_speed", c.goal_speed),
+        ] {
+            positive(key, v)?;
+        }
+        if c.path_resolution >= c.lookahead {
+            return Err(Error::config(
+                "classical.path_resolution",
+                format!(
+                    "{} must be below classical.lookahead = {}",
+                    c.path_resolution, c.lookahead
+                ),
+            ));
+        }
+        at_least("classical.replan_interval", c.replan_interval as f64, 1.0)?;
+        if !(c.deceleration_fraction > 0.0 && c.deceleration_fraction <= 1.0) {
+            return Err(out_of_range(
+                "classical.deceleration_fraction",
+                c.deceleration_fraction,
+                "in (0, 1]",
+            ));
+        }
+        in_open(
+            "classical.min_speed_fraction",
+            c.min_speed_fraction,
+            0.0,
+            1.0,
+        )
     }
 }
 

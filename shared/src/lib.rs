@@ -10,12 +10,16 @@
 //! - [`rewards`]: the nine reward functions of the paper and its baselines.
 //! - [`metrics`]: SR, AE, SPL and SPL with Reeds-Shepp path lengths.
 //! - [`reeds_shepp`]: shortest Reeds-Shepp paths (OMPL's 48 words), also to a point with free final heading.
+//! - [`evaluation`]: the paper's evaluation protocol, its runner over any controller and env, its reports.
+//! - [`classical`]: the classical reference controller (Reeds-Shepp path, pure-pursuit tracking).
 //! - [`config`]: the run's TOML configuration with every constant of the paper as a default.
 //! - [`error`]: the domain's error type; every variant names the offending value or key.
 
+pub mod classical;
 pub mod config;
 pub mod env;
 pub mod error;
+pub mod evaluation;
 pub mod metrics;
 pub mod protocol;
 pub mod reeds_shepp;

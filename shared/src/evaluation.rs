@@ -1,0 +1,529 @@
+//! The paper's evaluation protocol (SPEC section 5) as data and code: which seeds, success radii, time limits
+//! and episode modes make up each setting, a runner that drives any [`Controller`] over any [`Env`], and the
+//! writers of its results (a Markdown table shaped like the paper's table III and a JSON file with every goal).
+//!
+//! The protocol, from the paper's section V and table IV:
+//!
+//! - (i) "seen": the training seed (9527) at the training success radius d_th = 0.15 m, 300-step limit;
+//! - (ii) "unseen": two test seeds never used in training at d_th = 0.15 m, 300-step limit. The paper lists the
+//!   test seeds 10, 52, 1234 and 9527 (table IV) and names table III's columns "Seen", "Unseen 1", "Unseen 2"
+//!   without saying which seed is which column; seed 10 is the one of table II, so the columns are taken as
+//!   Unseen 1 = 52 and Unseen 2 = 1234 (`eval.table_unseen_seeds`);
+//! - (iii) "precision": all four seeds at d_th = 0.10 m, 300-step limit;
+//! - (iv) "continual": goals follow each other without a reset, each drawn in the robot's current frame,
+//!   500-step limit, on the seen and table III unseen seeds at d_th = 0.15 m;
+//! - the table II benchmark: unseen seed 10, continual, d_th = 0.15 m, 500-step limit.
+//!
+//! Each (setting, seed) pair is one [`EvalRun`] of `eval.steps_per_setting` env steps (100 000 in the paper).
+//! A new goal is drawn after a success or a truncation. The goal in progress when the step budget runs out is
+//! not counted: only finished goals have a success, a final distance and a path length.
+
+use std::fmt::Write as _;
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::env::Env;
+use crate::error::Error;
+use crate::metrics::{EpisodeRecord, Summary, summarise};
+use crate::policy::Policy;
+use crate::robot::Plant;
+use crate::task::{EpisodeMode, OBS_DIM};
+
+/// Anything that drives the robot from observations: a learned policy or the classical controller.
+pub trait Controller {
+    /// Called before the first step of every goal, with the episode's first observation. In continual mode the
+    /// robot may still be moving.
+    fn reset(&mut self, obs: &[f32; OBS_DIM]);
+    /// The normalised action (a0, a1) in [-1, 1]^2 for an observation.
+    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error>;
+}
+
+/// The test-time policy: tanh(mean) of the actor in eval mode, from a flat parameter vector.
+pub struct DeterministicPolicy {
+    policy: Policy,
+    params: Vec<f32>,
+}
+
+impl DeterministicPolicy {
+    /// A deterministic controller from an actor and its parameters; a parameter vector that does not fit the
+    /// layout is refused here rather than at the first step.
+    pub fn new(policy: Policy, params: Vec<f32>) -> Result<Self, Error> {
+        policy
+            .layout()
+            .check_params(&params)
+            .map_err(|e| Error::invalid("policy parameters", e.to_string()))?;
+        Ok(Self { policy, params })
+    }
+}
+
+impl Controller for DeterministicPolicy {
+    fn reset(&mut self, _obs: &[f32; OBS_DIM]) {}
+
+    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error> {
+        let mut action = [0f32; 2];
+        self.policy
+            .act(&self.params, obs, 1, None, &mut action)
+            .map_err(|e| Error::invalid("policy inference", e.to_string()))?;
+        Ok(action)
+    }
+}
+
+/// The settings of the protocol.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Setting {
+    /// (i) the training seed at the training success radius.
+    Seen,
+    /// (ii) unseen seeds at the training success radius.
+    Unseen,
+    /// (iii) every seed at a smaller success radius.
+    Precision,
+    /// (iv) continual goals without reset.
+    Continual,
+    /// Table II: one unseen seed, continual goals.
+    Benchmark,
+}
+
+impl Setting {
+    /// The paper's label of the setting.
+    pub fn label(&self) -> &'static str {
+        match self {
+            Setting::Seen => "(i) seen",
+            Setting::Unseen => "(ii) unseen",
+            Setting::Precision => "(iii) precision",
+            Setting::Continual => "(iv) continual",
+            Setting::Benchmark => "table II benchmark",
+        }
+    }
+}
+
+/// One seed of one setting: everything needed to run it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalRun {
+    pub setting: Setting,
+    /// Table III's column: "Seen", "Unseen 1", "Unseen 2", or the seed for seeds outside the table.
+    pub column: String,
+    pub seed: u64,
+    /// Success radius (m).
+    pub d_th: f64,
+    pub mode: EpisodeMode,
+    pub max_episode_steps: u32,
+    /// Env steps of the run.
+    pub steps: u64,
+    /// Stop after this many finished goals, even with steps left (reduced runs in tests).
+    #[serde(default)]
+    pub max_goals: Option<usize>,
+}
+
+/// The column of a seed in table III.
+fn column_of(seed: u64, config: &Config) -> String {
+    let e = &config.eval;
+    if e.seen_seeds.contains(&seed) {
+        return "Seen".to_string();
+    }
+    match e.table_unseen_seeds.iter().position(|s| *s == seed) {
+        Some(i) => format!("Unseen {}", i + 1),
+        None => format!("seed {seed}"),
+    }
+}
+
+/// Every run of the protocol, from `config.eval`, in the order of the paper.
+pub fn protocol(config: &Config) -> Vec<EvalRun> {
+    let e = &config.eval;
+    let steps = e.steps_per_setting;
+    let standard_d_th = e.d_th_values[0];
+    let run = |setting, seed, d_th, mode, max_episode_steps| EvalRun {
+        setting,
+        column: column_of(seed, config),
+        seed,
+        d_th,
+        mode,
+        max_episode_steps,
+        steps,
+        max_goals: None,
+    };
+    let table_seeds: Vec<u64> = e
+        .seen_seeds
+        .iter()
+        .chain(e.table_unseen_seeds.iter())
+        .copied()
+        .collect();
+    let mut runs = Vec::new();
+    for &seed in &e.seen_seeds {
+        runs.push(run(
+            Setting::Seen,
+            seed,
+            standard_d_th,
+            EpisodeMode::Reset,
+            e.max_episode_steps,
+        ));
+    }
+    for &seed in &e.table_unseen_seeds {
+        runs.push(run(
+            Setting::Unseen,
+            seed,
+            standard_d_th,
+            EpisodeMode::Reset,
+            e.max_episode_steps,
+        ));
+    }
+    let mut all_seeds: Vec<u64> = Vec::new();
+    for &seed in e
+        .seen_seeds
+        .iter()
+        .chain(&e.unseen_seeds)
+        .chain(&e.table_unseen_seeds)
+        .chain([&e.benchmark_seed])
+    {
+        if !all_seeds.contains(&seed) {
+            all_seeds.push(seed);
+        }
+    }
+    for &d_th in &e.d_th_values[1..] {
+        for &seed in &all_seeds {
+            runs.push(run(
+                Setting::Precision,
+                seed,
+                d_th,
+                EpisodeMode::Reset,
+                e.max_episode_steps,
+            ));
+        }
+    }
+    for &seed in &table_seeds {
+        runs.push(run(
+            Setting::Continual,
+            seed,
+            standard_d_th,
+            EpisodeMode::Continual,
+            e.continual_max_episode_steps,
+        ));
+    }
+    runs.push(run(
+        Setting::Benchmark,
+        e.benchmark_seed,
+        standard_d_th,
+        EpisodeMode::Continual,
+        e.continual_max_episode_steps,
+    ));
+    runs
+}
+
+/// One goal of a run.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GoalRecord {
+    pub seed: u64,
+    pub setting: Setting,
+    /// Index of the goal within its run.
+    pub index: usize,
+    /// The robot's pose when the goal was drawn, in the plant's world frame (x, y in m, yaw in rad). The goal,
+    /// path and distances are in the episode frame anchored at this pose.
+    pub start_pose: [f64; 3],
+    /// Success, final distance, path length, straight and Reeds-Shepp lengths, steps and goal.
+    #[serde(flatten)]
+    pub metrics: EpisodeRecord,
+}
+
+/// The centre's poses (x, y, yaw in the episode frame) of one goal, from its start to its last step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Trajectory {
+    /// Index of the goal within its run.
+    pub index: usize,
+    pub goal: [f64; 2],
+    pub success: bool,
+    pub poses: Vec<[f64; 3]>,
+}
+
+/// What one run produced.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunResult {
+    pub run: EvalRun,
+    pub summary: Summary,
+    pub records: Vec<GoalRecord>,
+    /// The first goals' trajectories (`eval.trajectories_per_run`).
+    pub trajectories: Vec<Trajectory>,
+}
+
+/// A whole evaluation: one controller over a list of runs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvaluationReport {
+    /// What was evaluated, e.g. "classical" or a policy file's name.
+    pub controller: String,
+    pub runs: Vec<RunResult>,
+}
+
+/// The config of the env of one run: the base config with the run's seed-independent task keys.
+fn run_config(config: &Config, run: &EvalRun) -> Config {
+    let mut c = config.clone();
+    c.task.d_th = run.d_th;
+    c.task.mode = run.mode;
+    c.task.max_episode_steps = run.max_episode_steps;
+    c.task.seed = run.seed;
+    c
+}
+
+/// Drives `controller` over one run on `plant` and returns its goals, aggregates and first trajectories.
+///
+/// A run that finishes no goal within its steps is an error naming the run, since it has no aggregates.
+pub fn run_one<P: Plant, C: Controller + ?Sized>(
+    plant: P,
+    config: &Config,
+    run: &EvalRun,
+    controller: &mut C,
+) -> Result<RunResult, Error> {
+    let env_config = run_config(config, run);
+    let turning_radius = config.robot.min_turning_radius();
+    let keep = config.eval.trajectories_per_run;
+    let mut env = Env::new(plant, &env_config, run.seed)?;
+    let mut records = Vec::new();
+    let mut trajectories = Vec::new();
+    let mut steps_done = 0u64;
+    while steps_done < run.steps && run.max_goals.is_none_or(|n| records.len() < n) {
+        let index = records.len();
+        let mut obs = env.reset();
+        let start = env.episode().start_pose;
+        controller.reset(&obs);
+        let mut poses = (index < keep).then(|| vec![[0.0, 0.0, 0.0]]);
+        let mut finished = None;
+        while steps_done < run.steps {
+            let action = controller.act(&obs)?;
+            let outcome = env.step(action).map_err(|e| {
+                Error::invalid(
+                    format!("{} seed {} goal {index}", run.setting.label(), run.seed),
+                    e.to_string(),
+                )
+            })?;
+            steps_done += 1;
+            obs = outcome.obs;
+            if let Some(p) = poses.as_mut() {
+                p.push([obs[0] as f64, obs[1] as f64, obs[12] as f64]);
+            }
+            if outcome.terminated || outcome.truncated {
+                finished = Some(outcome);
+                break;
+            }
+        }
+        let Some(last) = finished else { break };
+        let metrics = EpisodeRecord::from_final_step(&last, turning_radius);
+        if let Some(poses) = poses {
+            trajectories.push(Trajectory {
+                index,
+                goal: metrics.goal,
+                success: metrics.success,
+                poses,
+            });
+        }
+        records.push(GoalRecord {
+            seed: run.seed,
+            setting: run.setting,
+            index,
+            start_pose: [start.x, start.y, start.yaw],
+            metrics,
+        });
+    }
+    let metrics: Vec<EpisodeRecord> = records.iter().map(|r| r.metrics).collect();
+    let summary = summarise(&metrics).map_err(|_| {
+        Error::invalid(
+            format!("{} seed {}", run.setting.label(), run.seed),
+            format!(
+                "no goal finished within {} steps (eval.steps_per_setting)",
+                run.steps
+            ),
+        )
+    })?;
+    Ok(RunResult {
+        run: run.clone(),
+        summary,
+        records,
+        trajectories,
+    })
+}
+
+/// Drives `controller` over every run, with a fresh plant from `make_plant` for each.
+pub fn evaluate<P: Plant, C: Controller + ?Sized>(
+    name: &str,
+    config: &Config,
+    runs: &[EvalRun],
+    mut make_plant: impl FnMut() -> Result<P, Error>,
+    controller: &mut C,
+) -> Result<EvaluationReport, Error> {
+    let mut results = Vec::with_capacity(runs.len());
+    for run in runs {
+        results.push(run_one(make_plant()?, config, run, controller)?);
+    }
+    Ok(EvaluationReport {
+        controller: name.to_string(),
+        runs: results,
+    })
+}
+
+/// One table cell group as the paper prints it: SR in percent, AE (std) in m, SPL, and SPL_RS beside it.
+pub fn format_cells(s: &Summary) -> [String; 4] {
+    [
+        format!("{:.0}", 100.0 * s.success_rate),
+        format!("{:.2} ({:.2})", s.ae_mean, s.ae_std),
+        format!("{:.2}", s.spl),
+        format!("{:.2}", s.spl_rs),
+    ]
+}
+
+const CELL_HEADERS: [&str; 4] = ["SR %", "AE (std) m", "SPL", "SPL_RS"];
+
+/// The Markdown report: table III (settings i-iii, rows per d_th, columns Seen / Unseen 1 / Unseen 2), then
+/// every run, including those outside table III (other seeds, continual, benchmark), one line each.
+pub fn markdown(report: &EvaluationReport) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# Evaluation of {}\n", report.controller);
+    let table: Vec<&RunResult> = report
+        .runs
+        .iter()
+        .filter(|r| r.run.mode == EpisodeMode::Reset && !r.run.column.starts_with("seed"))
+        .collect();
+    let mut columns: Vec<String> = Vec::new();
+    let mut radii: Vec<f64> = Vec::new();
+    for r in &table {
+        if !columns.contains(&r.run.column) {
+            columns.push(r.run.column.clone());
+        }
+        if !radii.contains(&r.run.d_th) {
+            radii.push(r.run.d_th);
+        }
+    }
+    columns.sort_by_key(|c| (c != "Seen", c.clone()));
+    if !table.is_empty() {
+        let _ = writeln!(out, "## Table III layout (settings i-iii)\n");
+        let mut header = "| d_th (cm) |".to_string();
+        let mut rule = "|---|".to_string();
+        for c in &columns {
+            for h in CELL_HEADERS {
+                let _ = write!(header, " {c} {h} |");
+                rule.push_str("---|");
+            }
+        }
+        let _ = writeln!(out, "{header}\n{rule}");
+        for d_th in &radii {
+            let mut line = format!("| {:.0} |", 100.0 * d_th);
+            for c in &columns {
+                match table
+                    .iter()
+                    .find(|r| &r.run.column == c && r.run.d_th == *d_th)
+                {
+                    Some(r) => {
+                        for cell in format_cells(&r.summary) {
+                            let _ = write!(line, " {cell} |");
+                        }
+                    }
+                    None => line.push_str(" - | - | - | - |"),
+                }
+            }
+            let _ = writeln!(out, "{line}");
+        }
+        out.push('\n');
+    }
+    let _ = writeln!(out, "## Every run\n");
+    let _ = writeln!(
+        out,
+        "| setting | seed | column | d_th (cm) | mode | limit | steps | goals | SR % | AE (std) m | SPL | SPL_RS |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in &report.runs {
+        let [sr, ae, spl, spl_rs] = format_cells(&r.summary);
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {:.0} | {:?} | {} | {} | {} | {sr} | {ae} | {spl} | {spl_rs} |",
+            r.run.setting.label(),
+            r.run.seed,
+            r.run.column,
+            100.0 * r.run.d_th,
+            r.run.mode,
+            r.run.max_episode_steps,
+            r.run.steps,
+            r.summary.goals,
+        );
+    }
+    out
+}
+
+/// The JSON report: every run's description, aggregates, goal records and kept trajectories.
+pub fn to_json(report: &EvaluationReport) -> String {
+    serde_json::to_string_pretty(report).expect("the report holds only finite numbers and strings")
+}
+
+/// Reads a JSON report back.
+pub fn from_json(text: &str) -> Result<EvaluationReport, Error> {
+    serde_json::from_str(text).map_err(|e| Error::invalid("evaluation JSON", e.to_string()))
+}
+
+/// Writes `<stem>.md` and `<stem>.json` into `dir` and returns their paths.
+pub fn write_report(
+    report: &EvaluationReport,
+    dir: &std::path::Path,
+    stem: &str,
+) -> Result<(std::path::PathBuf, std::path::PathBuf), Error> {
+    let io = |p: &std::path::Path, e: std::io::Error| {
+        Error::invalid("evaluation output", format!("{}: {e}", p.display()))
+    };
+    std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+    let md = dir.join(format!("{stem}.md"));
+    let json = dir.join(format!("{stem}.json"));
+    std::fs::write(&md, markdown(report)).map_err(|e| io(&md, e))?;
+    std::fs::write(&json, to_json(report)).map_err(|e| io(&json, e))?;
+    Ok((md, json))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn protocol_of_the_default_config_matches_the_paper() {
+        let runs = protocol(&Config::default());
+        let pick = |s: Setting| runs.iter().filter(move |r| r.setting == s);
+        let seen: Vec<_> = pick(Setting::Seen).collect();
+        assert_eq!(seen.len(), 1);
+        assert_eq!(
+            (seen[0].seed, seen[0].d_th, seen[0].max_episode_steps),
+            (9527, 0.15, 300)
+        );
+        let unseen: Vec<(u64, &str)> = pick(Setting::Unseen)
+            .map(|r| (r.seed, r.column.as_str()))
+            .collect();
+        assert_eq!(unseen, vec![(52, "Unseen 1"), (1234, "Unseen 2")]);
+        let precision: Vec<u64> = pick(Setting::Precision).map(|r| r.seed).collect();
+        assert_eq!(precision, vec![9527, 10, 52, 1234]);
+        assert!(pick(Setting::Precision).all(|r| r.d_th == 0.10 && r.mode == EpisodeMode::Reset));
+        assert!(
+            pick(Setting::Continual)
+                .all(|r| r.mode == EpisodeMode::Continual && r.max_episode_steps == 500)
+        );
+        let bench: Vec<_> = pick(Setting::Benchmark).collect();
+        assert_eq!(bench.len(), 1);
+        assert_eq!((bench[0].seed, bench[0].d_th), (10, 0.15));
+        assert_eq!(bench[0].mode, EpisodeMode::Continual);
+        assert!(runs.iter().all(|r| r.steps == 100_000));
+    }
+
+    #[test]
+    fn bad_protocol_keys_are_errors_naming_the_key() {
+        let mut c = Config::default();
+        c.eval.table_unseen_seeds = vec![52, 9527];
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("eval.table_unseen_seeds[1]") && e.contains("9527"),
+            "{e}"
+        );
+        let mut c = Config::default();
+        c.eval.benchmark_seed = 9527;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("eval.benchmark_seed"), "{e}");
+        let mut c = Config::default();
+        c.eval.d_th_values.clear();
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("eval.d_th_values")
+        );
+    }
+}
