@@ -63,6 +63,11 @@ impl EnvPool {
         Ok(Self { envs })
     }
 
+    /// The pool a run's configuration asks for: `pipeline.num_envs` envs of `physics.backend`.
+    pub fn from_config(sim: &SimConfig) -> Result<Self, Error> {
+        Self::new(sim, sim.backend, sim.config.pipeline.num_envs)
+    }
+
     pub fn len(&self) -> usize {
         self.envs.len()
     }
@@ -191,6 +196,22 @@ mod tests {
         // A zero action: the rate limiter takes the speed command one step down from where it was.
         assert!(out[1].outcome.command.omega_c < before.omega_c);
         assert!(out[1].outcome.obs.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn the_config_chooses_backend_and_size() {
+        let sim = SimConfig::from_toml_str(
+            "[physics]\nbackend = \"kinematic\"\n[pipeline]\nnum_envs = 3\n",
+            &[],
+        )
+        .unwrap();
+        let pool = EnvPool::from_config(&sim).unwrap();
+        assert_eq!(pool.len(), 3);
+        assert!(
+            pool.envs()
+                .iter()
+                .all(|e| e.plant().backend() == Backend::Kinematic)
+        );
     }
 
     #[test]

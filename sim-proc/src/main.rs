@@ -71,9 +71,10 @@ struct BenchArgs {
     /// Only this backend; default: both.
     #[arg(long, value_enum)]
     backend: Option<Backend>,
-    /// The N of the many-env cases (the single-env case always runs).
-    #[arg(long, default_value_t = 4)]
-    envs: usize,
+    /// The N of the many-env cases (the single-env case always runs); default: `pipeline.num_envs` when it is
+    /// above 1, else 4.
+    #[arg(long)]
+    envs: Option<usize>,
     /// Pool steps per run.
     #[arg(long, default_value_t = 2000)]
     steps: usize,
@@ -158,9 +159,13 @@ fn run_replay(args: &ReplayArgs) -> Result<()> {
 
 fn run_bench(args: &BenchArgs) -> Result<()> {
     let sim = args.config.load_sim()?;
+    let many = args.envs.unwrap_or(match sim.config.pipeline.num_envs {
+        n if n > 1 => n,
+        _ => 4,
+    });
     let mut env_counts = vec![1];
-    if args.envs > 1 {
-        env_counts.push(args.envs);
+    if many > 1 {
+        env_counts.push(many);
     }
     let plan = BenchPlan {
         backends: args
