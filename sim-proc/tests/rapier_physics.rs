@@ -163,7 +163,7 @@ fn random_legal_actions_never_tip_sink_or_overrun_the_steering_travel() {
     eprintln!("up {min_up} height [{min_h}, {max_h}] steer {max_steer}");
     assert!(min_up > 0.95, "chassis tilted: up.z = {min_up}");
     assert!(
-        min_h > robot.r - 0.02 && max_h < robot.r + 0.05,
+        min_h > robot.r - 0.005 && max_h < robot.r + 0.02,
         "chassis height in [{min_h}, {max_h}]"
     );
     assert!(
