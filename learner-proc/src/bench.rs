@@ -93,6 +93,46 @@ pub fn gemm_layouts(args: &BenchArgs) {
             work / s
         );
     }
+    // The same shapes through faer's own x86 kernels, for comparison.
+    use faer::linalg::matmul::matmul as faer_matmul;
+    use faer::{Accum, MatMut, MatRef as FaerRef, Par};
+    let par = if cfg.threads == 1 {
+        Par::Seq
+    } else {
+        Par::rayon(cfg.threads)
+    };
+    let faer_cases: [(&str, bool, bool); 3] = [
+        ("faer forward  X W (row-major)", false, false),
+        ("faer weight   X^T dZ", true, false),
+        ("faer input    dZ W^T (view)", false, true),
+    ];
+    for (name, t_lhs, t_rhs) in faer_cases {
+        let reps = 40;
+        let a = FaerRef::from_row_major_slice(x, n, w);
+        let a = if t_lhs { a.transpose() } else { a };
+        let bm =
+            FaerRef::from_row_major_slice(if t_lhs { x } else { wt }, if t_lhs { n } else { w }, w);
+        let bm = if t_rhs { bm.transpose() } else { bm };
+        let (m, k) = (a.nrows(), a.ncols());
+        let ncol = bm.ncols();
+        let mut d = MatMut::from_row_major_slice_mut(&mut dst[..m * ncol], m, ncol);
+        faer_matmul(d.as_mut(), Accum::Replace, a, bm, 1.0f32, par);
+        let cpu0 = process_cpu_seconds();
+        let start = Instant::now();
+        for _ in 0..reps {
+            faer_matmul(d.as_mut(), Accum::Replace, a, bm, 1.0f32, par);
+        }
+        let s = start.elapsed().as_secs_f64();
+        let work = flops(m, ncol, k) as f64 * reps as f64 * 1e-9;
+        let per_cpu = match (cpu0, process_cpu_seconds()) {
+            (Some(c0), Some(c1)) if c1 > c0 => format!(", {:.1} per CPU-second", work / (c1 - c0)),
+            _ => String::new(),
+        };
+        println!(
+            "{name:<34} {m}x{ncol}x{k}: {:.1} GFLOP/s{per_cpu}",
+            work / s
+        );
+    }
 }
 
 /// What one benchmark run measured.
