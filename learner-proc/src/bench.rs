@@ -215,6 +215,8 @@ impl SyntheticBatch {
 }
 
 pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
+    anyhow::ensure!(args.updates >= 1, "--updates {} must be at least 1", args.updates);
+    anyhow::ensure!(args.critic_width >= 1, "--critic-width {} must be at least 1", args.critic_width);
     let mut params = CrossQParams {
         batch_size: args.batch,
         critic_hidden: vec![args.critic_width; 2],
