@@ -71,6 +71,34 @@ impl Batch {
     }
 }
 
+impl Batch {
+    /// The borrowed view the agents' `update` takes.
+    pub fn view(&self) -> crate::agent::BatchRef<'_> {
+        crate::agent::BatchRef {
+            size: self.size,
+            obs: &self.obs,
+            actions: &self.actions,
+            rewards: &self.rewards,
+            next_obs: &self.next_obs,
+            terminated: &self.terminated,
+        }
+    }
+}
+
+impl From<&shared::protocol::Transition> for Transition {
+    /// A transition as the simulator publishes it. Any non-zero flag byte counts as set.
+    fn from(t: &shared::protocol::Transition) -> Self {
+        Self {
+            obs: t.observation,
+            action: t.action,
+            reward: t.reward,
+            next_obs: t.next_observation,
+            terminated: t.is_terminated(),
+            truncated: t.is_truncated(),
+        }
+    }
+}
+
 #[derive(Debug, Error, PartialEq)]
 pub enum ReplayError {
     #[error("replay capacity must be at least 1 and below 2^32, got {0}")]
@@ -494,6 +522,25 @@ mod tests {
             "{err}"
         );
         assert!(buffer.is_empty());
+    }
+
+    #[test]
+    fn a_published_transition_converts_field_by_field() {
+        let mut t = shared::protocol::Transition {
+            terminated: 1,
+            truncated: 0,
+            reward: -0.5,
+            action: [0.25, -1.0],
+            ..Default::default()
+        };
+        t.observation[3] = 2.0;
+        t.next_observation[13] = -3.0;
+        let r = Transition::from(&t);
+        assert!(r.terminated && !r.truncated);
+        assert_eq!(
+            (r.reward, r.action, r.obs[3], r.next_obs[13]),
+            (-0.5, [0.25, -1.0], 2.0, -3.0)
+        );
     }
 
     #[test]

@@ -24,7 +24,7 @@ use shared::env::Env;
 use shared::robot::Plant;
 use shared::task::{EpisodeMode, OBS_DIM, unit_interval};
 
-use crate::agent::{Agent, AgentError, BatchRef, UpdateStats};
+use crate::agent::{Agent, AgentError, UpdateStats};
 use crate::checkpoint::{self, Checkpoint, CheckpointError};
 use crate::her::{HerConfig, HerSampler};
 use crate::replay::{ACTION_DIM, Batch, ReplayBuffer, ReplayError, Transition};
@@ -296,7 +296,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
                         .replay
                         .sample_uniform(&mut self.sample_rng, &mut self.batch)?,
                 }
-                update = Some(self.agent.update(&batch_ref(&self.batch))?);
+                update = Some(self.agent.update(&self.batch.view())?);
             }
         }
         Ok(StepReport {
@@ -537,17 +537,6 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
     }
 }
 
-fn batch_ref(batch: &Batch) -> BatchRef<'_> {
-    BatchRef {
-        size: batch.size,
-        obs: &batch.obs,
-        actions: &batch.actions,
-        rewards: &batch.rewards,
-        next_obs: &batch.next_obs,
-        terminated: &batch.terminated,
-    }
-}
-
 fn summarise<'a>(records: impl Iterator<Item = &'a EpisodeRecord>) -> WindowSummary {
     let mut s = WindowSummary::default();
     for r in records {
@@ -568,7 +557,7 @@ fn summarise<'a>(records: impl Iterator<Item = &'a EpisodeRecord>) -> WindowSumm
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::agent::StateVisitor;
+    use crate::agent::{BatchRef, StateVisitor};
     use shared::policy::{PolicyArch, PolicyLayout};
     use shared::robot::KinematicPlant;
 
