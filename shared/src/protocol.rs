@@ -121,6 +121,12 @@ pub enum ProtocolError {
         attached: usize,
         waited_ms: u64,
     },
+    #[error("{stream}: sequence number {got} where {expected} was due (lost or repeated samples)")]
+    SequenceGap {
+        stream: String,
+        expected: u64,
+        got: u64,
+    },
     #[error("{context}: {detail}")]
     Ipc { context: String, detail: String },
 }
@@ -1247,6 +1253,37 @@ impl LearnerPorts {
     }
 }
 
+/// Checks that sequence numbers (of transitions, of batches) arrive each exactly once, in order.
+#[derive(Clone, Debug)]
+pub struct SequenceCheck {
+    stream: String,
+    next: Option<u64>,
+}
+
+impl SequenceCheck {
+    /// `stream` names the stream in errors. The first number seen starts the sequence (a receiver may attach late).
+    pub fn new(stream: &str) -> Self {
+        Self {
+            stream: stream.to_string(),
+            next: None,
+        }
+    }
+
+    pub fn observe(&mut self, seq: u64) -> Result<(), ProtocolError> {
+        if let Some(expected) = self.next
+            && seq != expected
+        {
+            return Err(ProtocolError::SequenceGap {
+                stream: self.stream.clone(),
+                expected,
+                got: seq,
+            });
+        }
+        self.next = Some(seq + 1);
+        Ok(())
+    }
+}
+
 /// The files this run has in `/dev/shm` (empty once every process of the run is gone and cleaned up).
 pub fn leftover_shm_files(run: &RunName) -> Vec<String> {
     let prefix = run.shm_prefix();
@@ -1505,5 +1542,21 @@ mod tests {
             "{:?}",
             leftover_shm_files(&run)
         );
+    }
+
+    #[test]
+    fn sequence_gaps_and_repeats_are_named() {
+        let mut check = SequenceCheck::new("transitions");
+        for seq in 5..9 {
+            check.observe(seq).unwrap();
+        }
+        let err = check.observe(10).unwrap_err().to_string();
+        assert!(
+            err.contains("transitions") && err.contains("10") && err.contains('9'),
+            "{err}"
+        );
+        let mut check = SequenceCheck::new("obs");
+        check.observe(0).unwrap();
+        assert!(check.observe(0).is_err(), "a repeat is refused");
     }
 }

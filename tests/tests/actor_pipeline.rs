@@ -331,3 +331,91 @@ fn a_killed_simulator_is_detected_cleaned_up_and_replaced() {
         "shared memory left behind"
     );
 }
+
+/// Writes `params` as the learner exports a policy (tensors by layout name, arch and layout hash in metadata),
+/// encoding the safetensors format by hand: u64 header length, JSON header, little-endian data.
+fn write_policy_file(path: &std::path::Path, layout: &PolicyLayout, params: &[f32]) {
+    let a = &layout.arch;
+    let arch = serde_json::json!({
+        "obs_dim": a.obs_dim, "action_dim": a.action_dim, "hidden": a.hidden, "batch_norm": a.batch_norm,
+        "bn_eps": a.bn_eps, "log_std_min": a.log_std_min, "log_std_max": a.log_std_max,
+    });
+    let mut header = serde_json::Map::new();
+    header.insert(
+        "__metadata__".into(),
+        serde_json::json!({
+            "format": "maneuvernet-policy",
+            "format_version": "1",
+            "layout_hash": format!("{:#018x}", layout.hash),
+            "arch": arch.to_string(),
+        }),
+    );
+    let mut data = Vec::new();
+    for t in &layout.tensors {
+        let start = data.len();
+        data.extend(
+            params[t.offset..t.offset + t.len()]
+                .iter()
+                .flat_map(|v| v.to_le_bytes()),
+        );
+        header.insert(
+            t.name.clone(),
+            serde_json::json!({"dtype": "F32", "shape": t.shape, "data_offsets": [start, data.len()]}),
+        );
+    }
+    let mut json = serde_json::Value::Object(header).to_string().into_bytes();
+    while json.len() % 8 != 0 {
+        json.push(b' ');
+    }
+    let mut bytes = (json.len() as u64).to_le_bytes().to_vec();
+    bytes.extend(json);
+    bytes.extend(data);
+    std::fs::write(path, bytes).unwrap();
+}
+
+#[test]
+fn a_policy_file_drives_the_actor_deterministically() {
+    let run = unique_run("file");
+    let layout = layout();
+    let params = params(&layout);
+    let path = std::env::temp_dir().join(format!("{}.safetensors", run.as_str()));
+    write_policy_file(&path, &layout, &params);
+    // The file's arch wins over the command line's default network.
+    let mut actor = Proc::spawn(
+        workspace_binary("actor-proc"),
+        &[
+            "serve",
+            "--run",
+            run.as_str(),
+            "--num-envs",
+            "3",
+            "--policy",
+            path.to_str().unwrap(),
+            "--deterministic",
+        ],
+    );
+    {
+        let sim = SimSide::open(&run);
+        sim.wait_for_actor(&mut actor);
+        sim.send(0, 0);
+        let (header, actions) = sim.expect_answer(0);
+        assert_eq!(header.weights_version, 0, "no learner weights in file mode");
+        let mut policy = shared::policy::Policy::new(layout.clone(), ENVS);
+        let obs: Vec<f32> = (0..ENVS)
+            .flat_map(|i| [0.05 * i as f32; OBSERVATION_LEN])
+            .collect();
+        let mut expected = vec![0.0; ENVS * ACTION_LEN];
+        policy
+            .act(&params, &obs, ENVS, None, &mut expected)
+            .unwrap();
+        let got: Vec<f32> = actions.iter().flat_map(|a| a.action).collect();
+        assert_eq!(got, expected, "tanh(mean) of the file's policy");
+        assert_clean_stop(&mut actor, false);
+    }
+    std::fs::remove_file(&path).ok();
+    assert_eq!(
+        leftover_shm_files(&run),
+        Vec::<String>::new(),
+        "shared memory left behind"
+    );
+}
