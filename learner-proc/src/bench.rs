@@ -93,6 +93,15 @@ pub fn gemm_layouts(args: &BenchArgs) {
             work / s
         );
     }
+    {
+        let reps = 40;
+        let start = Instant::now();
+        for _ in 0..reps {
+            transpose(wt, w, w, &mut dst[..w * w]);
+        }
+        let ms = start.elapsed().as_secs_f64() * 1e3 / reps as f64;
+        println!("transpose of W {w}x{w} (the rejected copy for the input gradient): {ms:.3} ms");
+    }
     // The same shapes through faer's own x86 kernels, for comparison.
     use faer::linalg::matmul::matmul as faer_matmul;
     use faer::{Accum, MatMut, MatRef as FaerRef, Par};
@@ -215,8 +224,16 @@ impl SyntheticBatch {
 }
 
 pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
-    anyhow::ensure!(args.updates >= 1, "--updates {} must be at least 1", args.updates);
-    anyhow::ensure!(args.critic_width >= 1, "--critic-width {} must be at least 1", args.critic_width);
+    anyhow::ensure!(
+        args.updates >= 1,
+        "--updates {} must be at least 1",
+        args.updates
+    );
+    anyhow::ensure!(
+        args.critic_width >= 1,
+        "--critic-width {} must be at least 1",
+        args.critic_width
+    );
     let mut params = CrossQParams {
         batch_size: args.batch,
         critic_hidden: vec![args.critic_width; 2],
@@ -324,4 +341,20 @@ pub fn print(r: &BenchReport) {
         r.batch,
         r.updates_per_s()
     );
+}
+
+/// `dst = src^T` for row-major `src` `[rows, cols]`, in 32 x 32 tiles: the copy a transposed-weight layout
+/// would need before each input gradient, timed by `--gemm-layouts`.
+fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    const TILE: usize = 32;
+    for r0 in (0..rows).step_by(TILE) {
+        for c0 in (0..cols).step_by(TILE) {
+            for r in r0..(r0 + TILE).min(rows) {
+                let src_row = &src[r * cols..(r + 1) * cols];
+                for c in c0..(c0 + TILE).min(cols) {
+                    dst[c * rows + r] = src_row[c];
+                }
+            }
+        }
+    }
 }

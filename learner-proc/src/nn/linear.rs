@@ -2,11 +2,12 @@
 //!
 //! `W` is stored row-major `[fan_in, fan_out]`, the layout of `shared::policy`, so that the forward product
 //! is row-major times row-major and the actor's weights are published without a transpose. The input
-//! gradient `dZ W^T` through a transposed view ran at about 60 % of the speed of the same product against a
-//! row-major `W^T` (`learner-proc bench --gemm-layouts`), so wide layers transpose `W` into a scratch copy
-//! at each backward pass (a copy of the current weights, so it can never be stale) and multiply by that.
+//! gradient `dZ W^T` then multiplies by a transposed view: the `gemm` crate ran that at about 80 % of its
+//! row-major speed and a transposed copy of `W` cost more than it saved (the strided writes of a 1024-wide
+//! transpose alias in the cache), while faer's kernels run the view at full speed
+//! (`learner-proc bench --gemm-layouts`), so wide layers compute the input gradient with faer.
 
-use super::matmul::{MatMulConfig, MatRef, flops, matmul};
+use super::matmul::{MatMulConfig, MatRef, flops, matmul, matmul_faer};
 use super::param::Param;
 use super::profile::{Phase, timed};
 use super::relu::{bias_act_inplace, column_sums};
@@ -17,28 +18,20 @@ pub struct Linear {
     pub fan_out: usize,
     pub weight: Param,
     pub bias: Param,
-    /// `W^T` `[fan_out, fan_in]`, filled at each backward pass of a wide layer.
-    weight_t: Vec<f32>,
 }
 
-/// Layers with at least this many weights use the transposed copy for the input gradient.
-const TRANSPOSE_MIN_WEIGHTS: usize = 1 << 16;
+/// Layers with at least this many weights compute the input gradient with faer.
+const FAER_INPUT_GRAD_MIN_WEIGHTS: usize = 1 << 16;
 
 impl Linear {
     pub fn new<R: rand::Rng + ?Sized>(fan_in: usize, fan_out: usize, rng: &mut R) -> Self {
         let mut w = vec![0.0; fan_in * fan_out];
         super::init::lecun_truncated_normal(rng, fan_in, &mut w);
-        let weight_t = if fan_in * fan_out >= TRANSPOSE_MIN_WEIGHTS {
-            vec![0.0; fan_in * fan_out]
-        } else {
-            Vec::new()
-        };
         Self {
             fan_in,
             fan_out,
             weight: Param::new(w),
             bias: Param::zeros(fan_out),
-            weight_t,
         }
     }
 
@@ -100,21 +93,14 @@ impl Linear {
             }
         }
         if let Some(dx) = dx {
-            let w_t = if self.weight_t.is_empty() {
-                MatRef::row_major(&self.weight.value, self.fan_in, self.fan_out).t()
-            } else {
-                timed(Phase::Normalisation, 0, || {
-                    transpose(
-                        &self.weight.value,
-                        self.fan_in,
-                        self.fan_out,
-                        &mut self.weight_t,
-                    )
-                });
-                MatRef::row_major(&self.weight_t, self.fan_out, self.fan_in)
-            };
+            let w_t = MatRef::row_major(&self.weight.value, self.fan_in, self.fan_out).t();
+            let dx = &mut dx[..rows * self.fan_in];
             timed(phase, flops(rows, self.fan_in, self.fan_out), || {
-                matmul(mm, &mut dx[..rows * self.fan_in], dz_m, w_t, false)
+                if self.fan_in * self.fan_out >= FAER_INPUT_GRAD_MIN_WEIGHTS {
+                    matmul_faer(mm, dx, dz_m, w_t)
+                } else {
+                    matmul(mm, dx, dz_m, w_t, false)
+                }
             });
         }
     }
@@ -129,21 +115,6 @@ impl Linear {
     }
 }
 
-/// `dst = src^T` for row-major `src` `[rows, cols]`, in tiles that stay in L1.
-pub fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
-    const TILE: usize = 32;
-    for r0 in (0..rows).step_by(TILE) {
-        for c0 in (0..cols).step_by(TILE) {
-            for r in r0..(r0 + TILE).min(rows) {
-                let src_row = &src[r * cols..(r + 1) * cols];
-                for c in c0..(c0 + TILE).min(cols) {
-                    dst[c * rows + r] = src_row[c];
-                }
-            }
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -152,9 +123,9 @@ mod tests {
     #[test]
     fn wide_and_narrow_layers_give_the_same_input_gradient() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let (fan_in, fan_out, rows) = (300, 256, 3); // 76 800 weights: the transposed path
+        let (fan_in, fan_out, rows) = (300, 256, 3); // 76 800 weights: the faer path
         let mut wide = Linear::new(fan_in, fan_out, &mut rng);
-        assert!(!wide.weight_t.is_empty());
+        assert!(fan_in * fan_out >= FAER_INPUT_GRAD_MIN_WEIGHTS);
         let x: Vec<f32> = (0..rows * fan_in)
             .map(|i| (i as f32 * 0.01).sin())
             .collect();

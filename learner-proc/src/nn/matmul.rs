@@ -115,6 +115,42 @@ pub fn matmul(cfg: &MatMulConfig, dst: &mut [f32], a: MatRef<'_>, b: MatRef<'_>,
     }
 }
 
+/// `dst = a * b` through faer's own x86 kernels, which keep full speed on a transposed right-hand side
+/// (`dZ W^T` with row-major `W`), where the `gemm` crate's kernels lose about a fifth.
+pub fn matmul_faer(cfg: &MatMulConfig, dst: &mut [f32], a: MatRef<'_>, b: MatRef<'_>) {
+    use faer::{Accum, MatMut, Par};
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(
+        k, b.rows,
+        "inner dimensions differ: {m}x{k} times {}x{n}",
+        b.rows
+    );
+    assert!(
+        dst.len() >= m * n,
+        "destination holds {} values, product needs {}",
+        dst.len(),
+        m * n
+    );
+    check_extent(&a);
+    check_extent(&b);
+    let par = if (flops(m, n, k) as f64) < cfg.parallel_min_flops || cfg.threads == 1 {
+        Par::Seq
+    } else if cfg.threads == 0 {
+        Par::rayon(0)
+    } else {
+        Par::rayon(cfg.threads)
+    };
+    // SAFETY: the extents of both views were checked against their strides and slices above.
+    let (fa, fb) = unsafe {
+        (
+            faer::MatRef::from_raw_parts(a.data.as_ptr(), m, k, a.row_stride, a.col_stride),
+            faer::MatRef::from_raw_parts(b.data.as_ptr(), k, n, b.row_stride, b.col_stride),
+        )
+    };
+    let d = MatMut::from_row_major_slice_mut(&mut dst[..m * n], m, n);
+    faer::linalg::matmul::matmul(d, Accum::Replace, fa, fb, 1.0f32, par);
+}
+
 fn check_extent(m: &MatRef<'_>) {
     if m.rows == 0 || m.cols == 0 {
         return;
@@ -172,6 +208,11 @@ mod tests {
         }
         let mut out = vec![0.0; 35];
         matmul(&cfg, &mut out, cm, bm.t(), false);
+        for (o, e) in out.iter().zip(naive(cm, bm.t())) {
+            assert!((o - e).abs() < 1e-5);
+        }
+        let mut out = vec![7.0; 35];
+        matmul_faer(&cfg, &mut out, cm, bm.t());
         for (o, e) in out.iter().zip(naive(cm, bm.t())) {
             assert!((o - e).abs() < 1e-5);
         }
