@@ -9,12 +9,14 @@
 //! - [`action_file`]: open-loop action sequences from CSV.
 //! - [`recorder`]: episodes as JSON Lines, for every run mode's `--record`.
 //! - [`replay`]: an action sequence applied from reset, recorded.
+//! - [`figures`]: SVG figures: training curves, evaluation trajectories, reward heat maps.
 //! - [`bench`]: actions per second of each backend.
 
 pub mod action_file;
 pub mod backend;
 pub mod bench;
 pub mod env_pool;
+pub mod figures;
 pub mod physics_params;
 pub mod rapier_plant;
 pub mod recorder;
