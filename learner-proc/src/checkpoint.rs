@@ -21,7 +21,7 @@ use rand_chacha::ChaCha8Rng;
 use safetensors::{Dtype, SafeTensors, View};
 
 use crate::agent::{Agent, StateVisitor};
-use crate::replay::{ACTION_DIM, OBS_DIM, ReplayBuffer};
+use crate::replay::{EnvRing, ReplayBuffer};
 
 /// Written into every checkpoint; a reader refuses other formats.
 pub const FORMAT_NAME: &str = "maneuvernet-checkpoint";
@@ -77,8 +77,16 @@ pub enum CheckpointError {
         value: String,
         why: &'static str,
     },
-    #[error("checkpoint replay buffer has capacity {saved}, the configured buffer {current}")]
-    ReplayCapacity { saved: u64, current: usize },
+    #[error(
+        "checkpoint replay buffer has capacity {saved} in {saved_envs} env rings, the configured buffer \
+         {current} in {current_envs}"
+    )]
+    ReplayCapacity {
+        saved: u64,
+        saved_envs: u64,
+        current: usize,
+        current_envs: usize,
+    },
     #[error("could not encode checkpoint: {0}")]
     Encode(String),
 }
@@ -470,18 +478,21 @@ const REPLAY: &str = "replay/";
 
 /// Stores the whole replay buffer under `replay/` (about 142 B per slot of capacity).
 pub fn save_replay(checkpoint: &mut Checkpoint, buffer: &ReplayBuffer) {
-    let (pos, len, next_seq, current_ep_start, valid) = buffer.cursor();
+    let (rings, next_seq, valid) = buffer.cursor();
     checkpoint.put_u64(
         &format!("{REPLAY}cursor"),
         &[
             buffer.capacity() as u64,
-            pos as u64,
-            len as u64,
+            buffer.n_envs() as u64,
             next_seq,
-            current_ep_start as u64,
             valid as u64,
         ],
     );
+    let rings: Vec<u64> = rings
+        .iter()
+        .flat_map(|r| [r.pos as u64, r.len as u64, r.current_ep_start as u64])
+        .collect();
+    checkpoint.put_u64(&format!("{REPLAY}rings"), &rings);
     checkpoint.put_f32(&format!("{REPLAY}obs"), &buffer.obs);
     checkpoint.put_f32(&format!("{REPLAY}actions"), &buffer.actions);
     checkpoint.put_f32(&format!("{REPLAY}rewards"), &buffer.rewards);
@@ -498,34 +509,50 @@ pub fn has_replay(checkpoint: &Checkpoint) -> bool {
     checkpoint.len_of(&format!("{REPLAY}cursor")).is_some()
 }
 
-/// Restores a replay buffer of the same capacity as `buffer` from `replay/`.
+/// Restores a replay buffer of the same capacity and env count as `buffer` from `replay/`.
 pub fn restore_replay(
     checkpoint: &Checkpoint,
     buffer: &mut ReplayBuffer,
 ) -> Result<(), CheckpointError> {
-    let mut cursor = [0u64; 6];
+    let mut cursor = [0u64; 4];
     checkpoint.get_u64_into(&format!("{REPLAY}cursor"), &mut cursor)?;
-    let [capacity, pos, len, next_seq, current_ep_start, valid] = cursor;
-    if capacity != buffer.capacity() as u64 {
+    let [capacity, n_envs, next_seq, valid] = cursor;
+    if capacity != buffer.capacity() as u64 || n_envs != buffer.n_envs() as u64 {
         return Err(CheckpointError::ReplayCapacity {
             saved: capacity,
+            saved_envs: n_envs,
             current: buffer.capacity(),
+            current_envs: buffer.n_envs(),
         });
     }
-    let bad = |name: &str, value: u64| CheckpointError::BadValue {
-        name: format!("{REPLAY}{name}"),
+    let mut words = vec![0u64; 3 * buffer.n_envs()];
+    checkpoint.get_u64_into(&format!("{REPLAY}rings"), &mut words)?;
+    let part = buffer.partition() as u64;
+    let bad = |name: String, value: u64| CheckpointError::BadValue {
+        name,
         value: value.to_string(),
-        why: "outside the buffer's capacity",
+        why: "outside the env's ring",
     };
-    for (name, value) in [
-        ("pos", pos),
-        ("len", len),
-        ("current_ep_start", current_ep_start),
-        ("valid", valid),
-    ] {
-        if value > capacity || (name != "len" && name != "valid" && value == capacity) {
-            return Err(bad(name, value));
+    let mut rings = Vec::with_capacity(buffer.n_envs());
+    for (env, w) in words.chunks_exact(3).enumerate() {
+        let [pos, len, current_ep_start] = [w[0], w[1], w[2]];
+        for (field, value, limit) in [
+            ("pos", pos, part - 1),
+            ("len", len, part),
+            ("current_ep_start", current_ep_start, part - 1),
+        ] {
+            if value > limit {
+                return Err(bad(format!("{REPLAY}rings[{env}].{field}"), value));
+            }
         }
+        rings.push(EnvRing {
+            pos: pos as usize,
+            len: len as usize,
+            current_ep_start: current_ep_start as usize,
+        });
+    }
+    if valid > capacity {
+        return Err(bad(format!("{REPLAY}valid"), valid));
     }
     checkpoint.get_f32_into(&format!("{REPLAY}obs"), &mut buffer.obs)?;
     checkpoint.get_f32_into(&format!("{REPLAY}actions"), &mut buffer.actions)?;
@@ -536,15 +563,7 @@ pub fn restore_replay(
     checkpoint.get_u32_into(&format!("{REPLAY}ep_start"), &mut buffer.ep_start)?;
     checkpoint.get_u32_into(&format!("{REPLAY}ep_length"), &mut buffer.ep_length)?;
     checkpoint.get_u64_into(&format!("{REPLAY}seq"), &mut buffer.seq)?;
-    buffer.set_cursor(
-        pos as usize,
-        len as usize,
-        next_seq,
-        current_ep_start as usize,
-        valid as usize,
-    );
-    debug_assert_eq!(buffer.obs.len(), buffer.capacity() * OBS_DIM);
-    debug_assert_eq!(buffer.actions.len(), buffer.capacity() * ACTION_DIM);
+    buffer.set_cursor(&rings, next_seq, valid as usize);
     Ok(())
 }
 
@@ -581,7 +600,7 @@ pub fn get_rng(checkpoint: &Checkpoint, name: &str) -> Result<ChaCha8Rng, Checkp
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::replay::Transition;
+    use crate::replay::{OBS_DIM, Transition};
     use rand::{Rng, SeedableRng};
 
     #[derive(serde::Serialize)]
@@ -677,6 +696,35 @@ mod tests {
     }
 
     #[test]
+    fn multi_env_replay_round_trips_and_refuses_another_split() {
+        let mut buffer = ReplayBuffer::with_envs(12, 3).unwrap();
+        for step in 0..10 {
+            let mut obs = [0.0; OBS_DIM];
+            obs[0] = step as f32;
+            let t = Transition {
+                obs,
+                action: [0.0, 0.0],
+                reward: 0.0,
+                next_obs: obs,
+                terminated: false,
+                truncated: step % 3 == 2,
+            };
+            buffer.push_env(step % 3, &t).unwrap();
+        }
+        let mut ck = Checkpoint::new(&()).unwrap();
+        save_replay(&mut ck, &buffer);
+        let mut back = ReplayBuffer::with_envs(12, 3).unwrap();
+        restore_replay(&ck, &mut back).unwrap();
+        assert_eq!(back.cursor(), buffer.cursor());
+        assert_eq!(
+            (back.len(), back.valid_len()),
+            (buffer.len(), buffer.valid_len())
+        );
+        let err = restore_replay(&ck, &mut ReplayBuffer::with_envs(12, 2).unwrap()).unwrap_err();
+        assert!(err.to_string().contains("12 in 3 env rings"), "{err}");
+    }
+
+    #[test]
     fn rng_resumes_mid_stream() {
         let mut rng = ChaCha8Rng::seed_from_u64(9527);
         for _ in 0..13 {
@@ -718,7 +766,7 @@ mod tests {
         let err = restore_replay(&ck, &mut smaller).unwrap_err();
         assert_eq!(
             err.to_string(),
-            "checkpoint replay buffer has capacity 8, the configured buffer 4"
+            "checkpoint replay buffer has capacity 8 in 1 env rings, the configured buffer 4 in 1"
         );
     }
 }

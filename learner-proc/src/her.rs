@@ -95,14 +95,16 @@ impl HerSampler {
     }
 }
 
-/// SB3 `_sample_goals`, strategy "future": a slot of the same episode at or after `slot`.
+/// SB3 `_sample_goals`, strategy "future": a slot of the same episode at or after `slot`. Index arithmetic is
+/// modulo the env's ring (its partition of the buffer), in which the episode is contiguous.
 pub fn future_goal_slot(buffer: &ReplayBuffer, slot: usize, rng: &mut ChaCha8Rng) -> usize {
-    let capacity = buffer.capacity();
+    let part = buffer.partition();
+    let base = slot / part * part;
     let (ep_start, ep_length) = buffer.episode_at(slot);
     debug_assert!(ep_length > 0, "HER relabels only finished episodes");
-    let current = (slot + capacity - ep_start) % capacity;
+    let current = (slot + part - ep_start) % part;
     let future = current + uniform_below(rng, (ep_length - current) as u64) as usize;
-    (ep_start + future) % capacity
+    base + (ep_start - base + future) % part
 }
 
 /// Replaces the desired goal of row `row` by the achieved position after `goal_slot`, and its reward.
@@ -204,6 +206,35 @@ mod tests {
             assert!([9, 0, 1].contains(&goal), "goal slot {goal}");
             let goal = future_goal_slot(&buffer, 0, &mut rng);
             assert!([0, 1].contains(&goal), "goal slot {goal}");
+        }
+    }
+
+    #[test]
+    fn future_goals_stay_in_the_env_and_episode_of_the_transition() {
+        let mut buffer = ReplayBuffer::with_envs(40, 2).unwrap();
+        for step in 0..12 {
+            let t = |env: f32, len: usize| {
+                let mut obs = [0.0; OBS_DIM];
+                obs[1] = env;
+                Transition {
+                    obs,
+                    action: [0.0; ACTION_DIM],
+                    reward: -1.0,
+                    next_obs: obs,
+                    terminated: false,
+                    truncated: (step + 1) % len == 0,
+                }
+            };
+            buffer.push_env(0, &t(0.0, 4)).unwrap();
+            buffer.push_env(1, &t(1.0, 6)).unwrap();
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        for _ in 0..500 {
+            // Env 1 (slots 20..40): episodes at slots 20..26 and 26..32.
+            let goal = future_goal_slot(&buffer, 23, &mut rng);
+            assert!((23..26).contains(&goal), "goal slot {goal}");
+            let goal = future_goal_slot(&buffer, 4, &mut rng);
+            assert!((4..8).contains(&goal), "goal slot {goal}");
         }
     }
 

@@ -2,13 +2,17 @@
 //! the CrossQ / SAC updates consume.
 //!
 //! Storage is struct-of-arrays (one flat `Vec` per field) so that a minibatch is gathered with row copies and
-//! the buffer's memory is exactly what it stores: per transition 31 f32 (obs 14, action 2, reward 1,
+//! the buffer's memory is exactly what it stores (next_obs is stored as-is rather than derived from the next
+//! slot: simpler, and it stays correct across episode ends and interleaved envs): per transition 31 f32 (obs 14, action 2, reward 1,
 //! next_obs 14), two flag bytes (terminated, truncated), the episode bookkeeping HER needs (episode start
 //! slot and episode length, u32 each) and a sequence number (u64): 142 B, so 142 MB for 1e6 transitions.
 //!
 //! The episode bookkeeping follows SB3's `HerReplayBuffer` (`ep_start`, `ep_length`): a slot's episode length
 //! is 0 until its episode has finished, and when the ring starts to overwrite an old episode the whole old
 //! episode is invalidated, so only finished, intact episodes are ever relabelled (see [`crate::her`]).
+//!
+//! With several envs (a sim process stepping N envs) each env owns a partition of the slots and its own ring,
+//! so every episode stays contiguous, as HER's index arithmetic needs.
 //!
 //! Sampling is uniform with replacement from a ChaCha8 stream seeded by the caller; indices are drawn with an
 //! explicit integer method ([`uniform_below`]) so the same seed gives the same indices on every machine.
@@ -103,6 +107,12 @@ impl From<&shared::protocol::Transition> for Transition {
 pub enum ReplayError {
     #[error("replay capacity must be at least 1 and below 2^32, got {0}")]
     BadCapacity(usize),
+    #[error(
+        "replay capacity {capacity} cannot be split among {n_envs} envs (need 1 <= n_envs <= capacity)"
+    )]
+    BadEnvCount { n_envs: usize, capacity: usize },
+    #[error("transition from env {env}, but the replay buffer has {n_envs} env rings")]
+    UnknownEnv { env: usize, n_envs: usize },
     #[error("batch size must be at least 1, got {0}")]
     EmptyBatch(usize),
     #[error("cannot sample from an empty replay buffer")]
@@ -122,18 +132,29 @@ pub enum ReplayError {
     },
 }
 
-/// Fixed-capacity ring of transitions (struct-of-arrays).
+/// One env's ring: its partition of the slots and where it stands in it (indices local to the partition).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct EnvRing {
+    /// Next local slot to write.
+    pub(crate) pos: usize,
+    /// Local slots holding a transition (saturates at the partition size).
+    pub(crate) len: usize,
+    /// Local slot where the episode under way started.
+    pub(crate) current_ep_start: usize,
+}
+
+/// Fixed-capacity rings of transitions (struct-of-arrays), one ring per env so that every episode is
+/// contiguous in its ring, as HER's index arithmetic needs (SB3 lays its buffer out as `[pos, env]` for the
+/// same reason). With one env the buffer is a single ring over all slots.
 #[derive(Clone, Debug)]
 pub struct ReplayBuffer {
-    capacity: usize,
-    /// Next slot to write.
-    pos: usize,
-    /// Number of slots holding a transition (saturates at capacity).
+    /// Slots per env partition; env `e` owns slots `e * part .. (e + 1) * part`.
+    part: usize,
+    rings: Vec<EnvRing>,
+    /// Slots holding a transition, over all envs.
     len: usize,
     /// Sequence number the next transition gets; counts every transition ever added.
     next_seq: u64,
-    /// Slot where the episode under way started.
-    current_ep_start: usize,
     /// Number of slots whose episode is finished and intact (ep_length > 0).
     valid: usize,
     pub(crate) obs: Vec<f32>,
@@ -142,24 +163,34 @@ pub struct ReplayBuffer {
     pub(crate) next_obs: Vec<f32>,
     pub(crate) terminated: Vec<u8>,
     pub(crate) truncated: Vec<u8>,
-    /// Slot of the first transition of this slot's episode.
+    /// Slot (global) of the first transition of this slot's episode.
     pub(crate) ep_start: Vec<u32>,
-    /// Length of this slot's episode once it has finished; 0 while under way or after invalidation.
+    /// Length of this slot's episode once it has finished; 0 while under way, unwritten or invalidated.
     pub(crate) ep_length: Vec<u32>,
     pub(crate) seq: Vec<u64>,
 }
 
 impl ReplayBuffer {
+    /// A buffer for one env.
     pub fn new(capacity: usize) -> Result<Self, ReplayError> {
+        Self::with_envs(capacity, 1)
+    }
+
+    /// A buffer for `n_envs` envs, each with `capacity / n_envs` slots.
+    pub fn with_envs(capacity: usize, n_envs: usize) -> Result<Self, ReplayError> {
         if capacity == 0 || capacity >= u32::MAX as usize {
             return Err(ReplayError::BadCapacity(capacity));
         }
+        if n_envs == 0 || capacity / n_envs == 0 {
+            return Err(ReplayError::BadEnvCount { n_envs, capacity });
+        }
+        let part = capacity / n_envs;
+        let capacity = part * n_envs;
         Ok(Self {
-            capacity,
-            pos: 0,
+            part,
+            rings: vec![EnvRing::default(); n_envs],
             len: 0,
             next_seq: 0,
-            current_ep_start: 0,
             valid: 0,
             obs: vec![0.0; capacity * OBS_DIM],
             actions: vec![0.0; capacity * ACTION_DIM],
@@ -173,8 +204,18 @@ impl ReplayBuffer {
         })
     }
 
+    /// Total slots (a multiple of the env count).
     pub fn capacity(&self) -> usize {
-        self.capacity
+        self.part * self.rings.len()
+    }
+
+    pub fn n_envs(&self) -> usize {
+        self.rings.len()
+    }
+
+    /// Slots per env.
+    pub fn partition(&self) -> usize {
+        self.part
     }
 
     /// Number of stored transitions.
@@ -207,17 +248,31 @@ impl ReplayBuffer {
             + self.ep_start.capacity() * size_of::<u32>()
             + self.ep_length.capacity() * size_of::<u32>()
             + self.seq.capacity() * size_of::<u64>()
+            + self.rings.capacity() * size_of::<EnvRing>()
     }
 
-    /// Appends a transition, overwriting the oldest one when full. A non-finite value is refused (it would
-    /// poison every batch that samples it).
+    /// Appends a transition of env 0 (see [`ReplayBuffer::push_env`]).
     pub fn push(&mut self, t: &Transition) -> Result<(), ReplayError> {
+        self.push_env(0, t)
+    }
+
+    /// Appends a transition of env `env`, overwriting that env's oldest one when its ring is full. A
+    /// non-finite value is refused (it would poison every batch that samples it), as is an unknown env.
+    pub fn push_env(&mut self, env: usize, t: &Transition) -> Result<(), ReplayError> {
+        if env >= self.rings.len() {
+            return Err(ReplayError::UnknownEnv {
+                env,
+                n_envs: self.rings.len(),
+            });
+        }
         check_finite("obs", &t.obs)?;
         check_finite("action", &t.action)?;
         check_finite("reward", &[t.reward])?;
         check_finite("next_obs", &t.next_obs)?;
 
-        let slot = self.pos;
+        let base = env * self.part;
+        let ring = self.rings[env];
+        let slot = base + ring.pos;
         self.invalidate_episode_at(slot);
 
         self.obs[slot * OBS_DIM..(slot + 1) * OBS_DIM].copy_from_slice(&t.obs);
@@ -226,37 +281,43 @@ impl ReplayBuffer {
         self.next_obs[slot * OBS_DIM..(slot + 1) * OBS_DIM].copy_from_slice(&t.next_obs);
         self.terminated[slot] = t.terminated as u8;
         self.truncated[slot] = t.truncated as u8;
-        self.ep_start[slot] = self.current_ep_start as u32;
+        self.ep_start[slot] = (base + ring.current_ep_start) as u32;
         self.ep_length[slot] = 0;
         self.seq[slot] = self.next_seq;
 
         self.next_seq += 1;
-        self.pos = (self.pos + 1) % self.capacity;
-        self.len = (self.len + 1).min(self.capacity);
+        let ring = &mut self.rings[env];
+        ring.pos = (ring.pos + 1) % self.part;
+        if ring.len < self.part {
+            ring.len += 1;
+            self.len += 1;
+        }
 
         if t.ends_episode() {
-            self.close_episode();
+            self.close_episode(env);
         }
         Ok(())
     }
 
-    /// SB3 `add`: when the ring is about to overwrite a slot of a finished episode, that whole episode (from
+    /// SB3 `add`: when a ring is about to overwrite a slot of a finished episode, that whole episode (from
     /// this slot to its end) stops being sampleable.
     fn invalidate_episode_at(&mut self, slot: usize) {
         let length = self.ep_length[slot] as usize;
         if length == 0 {
             return;
         }
-        let start = self.ep_start[slot] as usize;
+        let base = slot / self.part * self.part;
+        let local = slot - base;
+        let start = self.ep_start[slot] as usize - base;
         let end = start + length;
-        // Slots from `slot` to the episode's end (unwrapped), as SB3's `np.arange(self.pos, episode_end)`.
-        let mut unwrapped = if slot >= start {
-            slot
+        // Local slots from `local` to the episode's end (unwrapped), as SB3's `np.arange(self.pos, episode_end)`.
+        let mut unwrapped = if local >= start {
+            local
         } else {
-            slot + self.capacity
+            local + self.part
         };
         while unwrapped < end {
-            let i = unwrapped % self.capacity;
+            let i = base + unwrapped % self.part;
             if self.ep_length[i] > 0 {
                 self.ep_length[i] = 0;
                 self.valid -= 1;
@@ -266,23 +327,25 @@ impl ReplayBuffer {
     }
 
     /// SB3 `_compute_episode_length`: stamps the episode's length on all its slots.
-    fn close_episode(&mut self) {
-        let start = self.current_ep_start;
-        let mut end = self.pos;
+    fn close_episode(&mut self, env: usize) {
+        let base = env * self.part;
+        let ring = &mut self.rings[env];
+        let start = ring.current_ep_start;
+        let mut end = ring.pos;
         // SB3 tests `end < start`, which gives an episode exactly as long as the ring a length of 0; `<=`
         // keeps it sampleable.
         if end <= start {
-            end += self.capacity;
+            end += self.part;
         }
+        ring.current_ep_start = ring.pos;
         let length = end - start;
         for unwrapped in start..end {
-            let i = unwrapped % self.capacity;
+            let i = base + unwrapped % self.part;
             if self.ep_length[i] == 0 {
                 self.valid += 1;
             }
             self.ep_length[i] = length as u32;
         }
-        self.current_ep_start = self.pos;
     }
 
     /// Copies slot `slot` into row `row` of `batch` as stored.
@@ -297,22 +360,41 @@ impl ReplayBuffer {
         batch.terminated[row] = self.terminated[slot] as f32;
     }
 
+    /// The range slots are drawn from: with one env the filled prefix, else all slots (unfilled ones rejected).
+    fn draw_range(&self) -> u64 {
+        if self.rings.len() == 1 {
+            self.len as u64
+        } else {
+            self.capacity() as u64
+        }
+    }
+
+    fn is_filled(&self, slot: usize) -> bool {
+        let env = slot / self.part;
+        slot - env * self.part < self.rings[env].len
+    }
+
     /// A slot drawn uniformly among the stored transitions.
     pub fn sample_slot(&self, rng: &mut ChaCha8Rng) -> Result<usize, ReplayError> {
         if self.len == 0 {
             return Err(ReplayError::Empty);
         }
-        Ok(uniform_below(rng, self.len as u64) as usize)
+        loop {
+            let slot = uniform_below(rng, self.draw_range()) as usize;
+            if self.is_filled(slot) {
+                return Ok(slot);
+            }
+        }
     }
 
-    /// A slot drawn uniformly among the transitions of finished, intact episodes (rejection from the stored
-    /// range: the rejected share is at most the episode under way plus a partly overwritten one).
+    /// A slot drawn uniformly among the transitions of finished, intact episodes (rejection: the rejected
+    /// share is the episodes under way, partly overwritten ones and, with several envs, unfilled slots).
     pub fn sample_valid_slot(&self, rng: &mut ChaCha8Rng) -> Result<usize, ReplayError> {
         if self.valid == 0 {
             return Err(ReplayError::NoFinishedEpisode);
         }
         loop {
-            let slot = uniform_below(rng, self.len as u64) as usize;
+            let slot = uniform_below(rng, self.draw_range()) as usize;
             if self.ep_length[slot] > 0 {
                 return Ok(slot);
             }
@@ -333,29 +415,16 @@ impl ReplayBuffer {
         Ok(())
     }
 
-    /// The ring's cursor (pos, len, next_seq, current_ep_start, valid), for checkpoints.
-    pub(crate) fn cursor(&self) -> (usize, usize, u64, usize, usize) {
-        (
-            self.pos,
-            self.len,
-            self.next_seq,
-            self.current_ep_start,
-            self.valid,
-        )
+    /// Per-env cursors, the sequence counter and the valid count, for checkpoints.
+    pub(crate) fn cursor(&self) -> (&[EnvRing], u64, usize) {
+        (&self.rings, self.next_seq, self.valid)
     }
 
-    pub(crate) fn set_cursor(
-        &mut self,
-        pos: usize,
-        len: usize,
-        next_seq: u64,
-        current_ep_start: usize,
-        valid: usize,
-    ) {
-        self.pos = pos;
-        self.len = len;
+    /// Restores what [`ReplayBuffer::cursor`] gave; the caller has checked every ring against the partition.
+    pub(crate) fn set_cursor(&mut self, rings: &[EnvRing], next_seq: u64, valid: usize) {
+        self.rings.copy_from_slice(rings);
+        self.len = rings.iter().map(|r| r.len).sum();
         self.next_seq = next_seq;
-        self.current_ep_start = current_ep_start;
         self.valid = valid;
     }
 
@@ -500,7 +569,7 @@ mod tests {
     fn memory_for_a_million_transitions_stays_under_200_mb() {
         let buffer = ReplayBuffer::new(1_000_000).unwrap();
         let bytes = buffer.memory_bytes();
-        assert_eq!(bytes, 1_000_000 * 142);
+        assert_eq!(bytes, 1_000_000 * 142 + size_of::<EnvRing>());
         assert!(bytes < 200_000_000);
     }
 
@@ -541,6 +610,55 @@ mod tests {
             (r.reward, r.action, r.obs[3], r.next_obs[13]),
             (-0.5, [0.25, -1.0], 2.0, -3.0)
         );
+    }
+
+    #[test]
+    fn interleaved_envs_keep_their_episodes_apart() {
+        let mut buffer = ReplayBuffer::with_envs(20, 2).unwrap();
+        assert_eq!((buffer.capacity(), buffer.partition()), (20, 10));
+        // Env 0 runs 3-step episodes, env 1 a 4-step one, pushed alternately.
+        for step in 0..4 {
+            if step < 3 {
+                buffer.push_env(0, &transition(step, step == 2)).unwrap();
+            }
+            buffer
+                .push_env(1, &transition(100 + step, step == 3))
+                .unwrap();
+        }
+        assert_eq!(buffer.len(), 7);
+        assert_eq!(buffer.episode_at(2), (0, 3));
+        assert_eq!(buffer.episode_at(10), (10, 4));
+        assert_eq!(buffer.episode_at(13), (10, 4));
+        assert_eq!(buffer.valid_len(), 7);
+        // Only written slots are sampled.
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        for _ in 0..500 {
+            let slot = buffer.sample_slot(&mut rng).unwrap();
+            assert!(slot < 3 || (10..14).contains(&slot), "slot {slot}");
+        }
+        // Env 0's ring wraps inside its partition; env 1's slots are untouched.
+        for step in 0..9 {
+            buffer.push_env(0, &transition(200 + step, false)).unwrap();
+        }
+        assert_eq!(
+            buffer.obs[OBS_DIM],
+            209.0 - 1.0,
+            "slot 1 rewritten by the 9th push"
+        );
+        assert_eq!(
+            buffer.episode_at(2).1,
+            0,
+            "env 0's first episode invalidated"
+        );
+        assert_eq!(buffer.episode_at(13), (10, 4));
+        assert_eq!(
+            buffer.push_env(2, &transition(0, false)).unwrap_err(),
+            ReplayError::UnknownEnv { env: 2, n_envs: 2 }
+        );
+        assert!(matches!(
+            ReplayBuffer::with_envs(3, 4),
+            Err(ReplayError::BadEnvCount { .. })
+        ));
     }
 
     #[test]
