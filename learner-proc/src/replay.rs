@@ -2,10 +2,11 @@
 //! the CrossQ / SAC updates consume.
 //!
 //! Storage is struct-of-arrays (one flat `Vec` per field) so that a minibatch is gathered with row copies and
-//! the buffer's memory is exactly what it stores (next_obs is stored as-is rather than derived from the next
-//! slot: simpler, and it stays correct across episode ends and interleaved envs): per transition 31 f32 (obs 14, action 2, reward 1,
+//! the buffer's memory is exactly what it stores: per transition 31 f32 (obs 14, action 2, reward 1,
 //! next_obs 14), two flag bytes (terminated, truncated), the episode bookkeeping HER needs (episode start
 //! slot and episode length, u32 each) and a sequence number (u64): 142 B, so 142 MB for 1e6 transitions.
+//! next_obs is stored as-is rather than read from the next slot: simpler, and correct across episode ends
+//! and interleaved envs, at 56 MB per 1e6 transitions.
 //!
 //! The episode bookkeeping follows SB3's `HerReplayBuffer` (`ep_start`, `ep_length`): a slot's episode length
 //! is 0 until its episode has finished, and when the ring starts to overwrite an old episode the whole old
