@@ -25,6 +25,7 @@ pub enum ParamsOrigin {
 
 pub struct Brain {
     policy: Policy,
+    max_rows: usize,
     params: Vec<f32>,
     origin: ParamsOrigin,
     rng: ChaCha8Rng,
@@ -54,6 +55,7 @@ impl Brain {
         }
         Ok(Self {
             policy: Policy::new(layout, max_rows),
+            max_rows,
             params: Vec::new(),
             origin: ParamsOrigin::None,
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -120,6 +122,12 @@ impl Brain {
             );
         }
         let rows = observations.len();
+        if rows > self.max_rows {
+            bail!(
+                "a batch of {rows} observations, more than the {} envs of the run (--num-envs)",
+                self.max_rows
+            );
+        }
         self.actions.clear();
         self.actions.resize(rows * ACTION_LEN, 0.0);
         if self.origin == ParamsOrigin::None {
@@ -263,5 +271,19 @@ mod tests {
         let mut out = vec![ActionRecord::default(); 1];
         let err = brain.act(&obs, false, &mut out).unwrap_err();
         assert!(format!("{err:#}").contains("index 4"), "{err:#}");
+    }
+
+    #[test]
+    fn a_batch_larger_than_the_run_is_refused() {
+        let mut brain = Brain::new(layout(), 2, 1, false).unwrap();
+        let mut out = vec![ActionRecord::default(); 3];
+        let err = brain
+            .act(&observations(3), false, &mut out)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("3 observations") && err.contains("2 envs"),
+            "{err}"
+        );
     }
 }

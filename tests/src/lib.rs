@@ -113,6 +113,14 @@ impl Proc {
         }
     }
 
+    /// After the exit: every line up to the end of both pipes (the reader threads may lag on a busy machine).
+    fn drain_until_closed(&mut self) {
+        const CLOSE_TIMEOUT: Duration = Duration::from_secs(5);
+        while let Ok(line) = self.lines.recv_timeout(CLOSE_TIMEOUT) {
+            self.seen.push(line);
+        }
+    }
+
     /// Everything printed so far.
     pub fn output(&mut self) -> String {
         while let Ok(line) = self.lines.try_recv() {
@@ -135,6 +143,7 @@ impl Proc {
     pub fn kill(&mut self) {
         self.child.kill().expect("SIGKILL");
         self.child.wait().expect("reap");
+        self.drain_until_closed();
     }
 
     /// Waits for the exit; panics after `timeout` (and kills the process).
@@ -142,9 +151,7 @@ impl Proc {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(status) = self.child.try_wait().expect("try_wait") {
-                // Let the reader threads deliver the last lines.
-                std::thread::sleep(Duration::from_millis(20));
-                self.output();
+                self.drain_until_closed();
                 return status;
             }
             if Instant::now() > deadline {

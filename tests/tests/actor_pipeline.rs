@@ -419,3 +419,70 @@ fn a_policy_file_drives_the_actor_deterministically() {
         "shared memory left behind"
     );
 }
+
+#[test]
+fn a_running_actor_refuses_a_newer_simulator_and_keeps_serving() {
+    let run = unique_run("newer");
+    let mut actor = spawn_actor(&run, &[]);
+    actor.wait_for_line("serving", STARTUP);
+    let sim_double = std::path::PathBuf::from(env!("CARGO_BIN_EXE_sim-double"));
+    let newer = (PROTOCOL_VERSION + 1).to_string();
+    let envs = ENVS.to_string();
+    let common = [
+        "--run",
+        run.as_str(),
+        "--num-envs",
+        envs.as_str(),
+        "--batches",
+        "5",
+    ];
+    let mut args = common.to_vec();
+    args.extend(["--speak-protocol-version", newer.as_str()]);
+    let mut refused = Proc::spawn(sim_double.clone(), &args);
+    let status = refused.wait_exit(EXIT);
+    let output = refused.output();
+    assert!(
+        !status.success(),
+        "the newer simulator must be refused:\n{output}"
+    );
+    assert!(
+        output.contains(&format!("protocol version {newer}"))
+            && output.contains(&format!("protocol version {PROTOCOL_VERSION}")),
+        "the refusal names both versions:\n{output}"
+    );
+    let mut good = Proc::spawn(sim_double, &common);
+    assert!(good.wait_exit(STARTUP).success(), "{}", good.output());
+    assert_clean_stop(&mut actor, false);
+    assert_eq!(
+        leftover_shm_files(&run),
+        Vec::<String>::new(),
+        "shared memory left behind"
+    );
+}
+
+/// CPU time (user + system) of a process, in clock ticks, from /proc.
+fn cpu_ticks(pid: u32) -> u64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')').unwrap() + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    fields[11].parse::<u64>().unwrap() + fields[12].parse::<u64>().unwrap()
+}
+
+#[test]
+fn an_idle_actor_sleeps_instead_of_spinning() {
+    let run = unique_run("idle");
+    let mut actor = spawn_actor(&run, &["--peer-timeout-ms", "100"]);
+    actor.wait_for_line("serving", STARTUP);
+    let before = cpu_ticks(actor.pid());
+    std::thread::sleep(Duration::from_secs(1));
+    let used = cpu_ticks(actor.pid()) - before;
+    // A spinning loop would use about 100 ticks (one core for 1 s); waking on 10 deadlines costs almost nothing.
+    assert!(used <= 10, "the idle actor used {used} ticks of CPU in 1 s");
+    assert_clean_stop(&mut actor, false);
+    assert_eq!(
+        leftover_shm_files(&run),
+        Vec::<String>::new(),
+        "shared memory left behind"
+    );
+}

@@ -1,14 +1,15 @@
 //! A stand-in simulator for the pipeline tests: sends observation batches one at a time on a run and checks that
 //! each answer is the actor's action batch for it (same sequence number, env ids and steps).
 //!
-//! `sim-double --run R [--num-envs N] [--batches K]` (K = 0: until killed). Prints `answered <k>` every 10
+//! `sim-double --run R [--num-envs N] [--batches K] [--speak-protocol-version V]` (K = 0: until killed). Prints `answered <k>` every 10
 //! batches and `done: answered <K>` at the end; exits non-zero on a wrong or missing answer.
 
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use shared::protocol::{
-    ActionInlet, BatchHeader, ObservationOutlet, ProtocolConfig, Role, RunName, RunNode, Stream,
+    ActionInlet, BatchHeader, ObservationOutlet, PROTOCOL_VERSION, ProtocolConfig, Role, RunName,
+    RunNode, Stream,
 };
 
 const ATTACH_TIMEOUT: Duration = Duration::from_secs(20);
@@ -19,6 +20,8 @@ struct Args {
     run: String,
     num_envs: usize,
     batches: u64,
+    /// Claim another protocol version (to test that peers refuse it).
+    protocol_version: u32,
 }
 
 fn parse() -> Result<Args> {
@@ -26,6 +29,7 @@ fn parse() -> Result<Args> {
         run: String::new(),
         num_envs: 1,
         batches: 0,
+        protocol_version: PROTOCOL_VERSION,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -41,6 +45,11 @@ fn parse() -> Result<Args> {
                 args.batches = value
                     .parse()
                     .with_context(|| format!("--batches {value:?}"))?
+            }
+            "--speak-protocol-version" => {
+                args.protocol_version = value
+                    .parse()
+                    .with_context(|| format!("--speak-protocol-version {value:?}"))?
             }
             other => bail!("unknown flag {other:?}"),
         }
@@ -58,7 +67,7 @@ fn main() -> Result<()> {
         num_envs: args.num_envs,
         ..ProtocolConfig::default()
     };
-    let node = RunNode::open(&run, Role::Sim, &protocol)?;
+    let node = RunNode::open_speaking(&run, Role::Sim, &protocol, args.protocol_version)?;
     let observations: ObservationOutlet = node.outlet(Stream::Observations, args.num_envs)?;
     let actions: ActionInlet = node.inlet(Stream::Actions)?;
     if !observations.wait_for_receivers(1, ATTACH_TIMEOUT) {
