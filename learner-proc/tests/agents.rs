@@ -338,3 +338,44 @@ fn both_agents_solve_a_one_step_bandit() {
         "SAC action {a:?}"
     );
 }
+
+#[test]
+fn critics_per_core_and_threaded_products_give_the_same_updates() {
+    // Width 512 puts the hidden products above the threading threshold in the threaded configuration.
+    let make = |parallel_critics: bool| {
+        CrossQ::new(CrossQParams {
+            batch_size: 8,
+            actor_hidden: vec![16, 16],
+            critic_hidden: vec![512, 512],
+            seed: 5,
+            parallel_critics,
+            ..CrossQParams::default()
+        })
+        .unwrap()
+    };
+    let (mut a, mut b) = (make(true), make(false));
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    for _ in 0..4 {
+        let batch = OwnedBatch::random(8, &mut rng);
+        let (sa, sb) = (
+            a.update(&batch.view()).unwrap(),
+            b.update(&batch.view()).unwrap(),
+        );
+        assert!(
+            (sa.critic_loss - sb.critic_loss).abs() <= 1e-5 * sa.critic_loss.abs().max(1.0),
+            "{sa:?} {sb:?}"
+        );
+    }
+    let (mut pa, mut pb) = (
+        vec![0.0; a.policy_layout().len],
+        vec![0.0; b.policy_layout().len],
+    );
+    a.write_actor_params(&mut pa);
+    b.write_actor_params(&mut pb);
+    let worst = pa
+        .iter()
+        .zip(&pb)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-5, "actor parameters differ by {worst}");
+}
