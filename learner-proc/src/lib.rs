@@ -18,3 +18,4 @@ pub mod nn;
 pub mod replay;
 pub mod sac;
 pub mod train_loop;
+pub mod serve;

@@ -16,6 +16,8 @@ struct Cli {
 enum Command {
     /// Gradient steps per second of CrossQ on synthetic batches, with the time split.
     Bench(learner_proc::bench::BenchArgs),
+    /// Train with sim-proc and actor-proc over iceoryx2 (or the serial loop with --in-process).
+    Train(learner_proc::serve::TrainArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -25,6 +27,7 @@ fn main() -> anyhow::Result<()> {
             let report = learner_proc::bench::run(&args)?;
             learner_proc::bench::print(&report);
         }
+        Command::Train(args) => learner_proc::serve::run(args)?,
     }
     Ok(())
 }

@@ -1,0 +1,837 @@
+//! `learner-proc train`: the learner of the three-process pipeline. It receives the simulator's transitions
+//! into the replay buffer, runs the updates owed, publishes the actor's weights and paces the simulator with
+//! step budgets; it writes the run directory (resolved config, training CSV, checkpoints, final policy).
+//!
+//! # Counting
+//! A *pool step* `k` is one batch of `pipeline.num_envs` observations, actions and transitions; transition
+//! `k * num_envs + i` is env `i`'s at pool step `k`, and its sequence number says so. Weights carry version
+//! `n_updates + 1` (0 means "no weights yet": the actor acts uniformly at random), so a version names the
+//! exact parameters. A control record `StepBudget { step_budget: B, learner_step: R }` lets the simulator
+//! take pool steps `k < B`; `R` is the number of pool steps the learner has received, where a simulator that
+//! attaches (restart, resume) continues. `Stop` ends the run.
+//!
+//! # Lockstep (the default: SB3's serial loop spread over three processes)
+//! With `P = ceil(learning_starts / num_envs)` random pool steps:
+//! - learner: at start (having received `R` pool steps, 0 or the checkpoint's), if `R < P` it grants `B = P`
+//!   and publishes nothing (the actor acts at random); otherwise it publishes the current weights and grants
+//!   `R + 1`. On receiving pool step `k` (`c = k + 1` received) it stores the transitions; if
+//!   `c * num_envs > learning_starts` and the buffer can be sampled (HER: a finished episode exists) it runs
+//!   `utd * num_envs` updates; if `c >= P` it publishes the weights (version `n_updates + 1`) and only then
+//!   grants `c + 1`.
+//! - simulator: before pool step `k` it waits until `B > k`, reads the newest weights header on the weights
+//!   stream (version `V`, 0 if none), publishes the observations, waits for the actions, and refuses actions
+//!   whose `weights_version` is not `V`; then it steps, publishes the transitions and finished episodes.
+//! - actor: on each observation batch it takes the newest weights, then answers. The learner published `V`
+//!   before the budget that let the simulator send these observations, so the newest weights are `V`.
+//!
+//! The action at step `t` therefore comes from the weights after every update owed at `t`, the learner samples
+//! its batches from the same ChaCha8 stream as `train_loop` (seed `learner.seed`, stream 2), and the same
+//! seeds give the same run as the serial loop (`tests/pipeline_lockstep.rs` compares the weights).
+//!
+//! # Free-running
+//! The learner stores transitions as they come and owes `utd * num_envs` updates per pool step past
+//! `learning_starts`; between two updates it drains new transitions without waiting. It publishes weights
+//! after every `policy_delay` updates, and grants `B = trained + max_lead_steps / num_envs`, with `trained`
+//! the pool steps whose updates are all done (Reverb-style rate limiter): the simulator runs ahead with
+//! slightly stale weights by at most `pipeline.max_lead_steps` env steps.
+//!
+//! # Peers
+//! Without transitions for `peer_timeout_ms` the learner looks for dead nodes, cleans them up and reports;
+//! it keeps its state, republishes the newest budget and weights, and a restarted simulator continues at
+//! pool step `R`. Pool steps a dead simulator's successor sends again are skipped and counted; any other
+//! repeat or gap of sequence numbers is an error naming the numbers. SIGINT / SIGTERM stop the learner with a
+//! checkpoint and the exported policy, like the end of the run.
+
+pub mod actor_mirror;
+pub mod training_log;
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use shared::config::{Algo, Config, TimingMode};
+use shared::env::Env;
+use shared::protocol::{
+    BatchHeader, ControlKind, ControlRecord, LearnerPorts, ProtocolConfig, Role, RunName, RunNode,
+    WeightsHeader,
+};
+use shared::robot::KinematicPlant;
+
+use crate::agent::{Agent, AgentError, BatchRef, StateVisitor, UpdateStats};
+use crate::checkpoint::{self, Checkpoint};
+use crate::crossq::{CrossQ, CrossQParams};
+use crate::her::{HerConfig, HerSampler};
+use crate::replay::{ACTION_DIM, Batch, OBS_DIM, ReplayBuffer, Transition};
+use crate::sac::{Sac, SacParams};
+use crate::train_loop::{GoalSource, LoopSettings, TrainLoop};
+use training_log::{EpisodeSummary, TrainingLog};
+
+/// The batch-sampling stream of `train_loop` (seed `learner.seed`): the same stream, so the same batches.
+pub const SAMPLE_STREAM: u64 = 2;
+/// File names in the run directory.
+pub const CHECKPOINT_NAME: &str = "checkpoint.safetensors";
+pub const POLICY_NAME: &str = "policy.safetensors";
+pub const CONFIG_NAME: &str = "config.toml";
+/// Subscribers of the weights stream in a running pipeline: the simulator (which checks versions) and the actor.
+const RUN_PEERS: usize = 2;
+/// How often a waiting learner hands the newest budget and weights to receivers that attached meanwhile.
+const HISTORY_TICK: Duration = Duration::from_millis(50);
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainArgs {
+    /// TOML configuration file; missing keys take their defaults.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override one key, e.g. `--set learner.total_steps=1000` (repeatable; applied after the file).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub set: Vec<String>,
+    /// The run's namespace (services `maneuver/<run>/...`), shared with sim-proc and actor-proc.
+    #[arg(long)]
+    pub run: Option<String>,
+    /// Run directory (config, training CSV, checkpoint, policy). Default: the --resume directory.
+    #[arg(long, value_name = "DIR")]
+    pub run_dir: Option<PathBuf>,
+    /// Continue the run whose checkpoint is in DIR.
+    #[arg(long, value_name = "DIR")]
+    pub resume: Option<PathBuf>,
+    /// Run the serial in-process loop (`train_loop`) on the kinematic env instead of serving the pipeline.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Seconds between progress lines.
+    #[arg(long, default_value_t = 3.0)]
+    pub progress_interval_s: f64,
+}
+
+/// CrossQ or SAC, as `learner.algo` says.
+pub enum AnyAgent {
+    CrossQ(Box<CrossQ>),
+    Sac(Box<Sac>),
+}
+
+impl AnyAgent {
+    pub fn from_config(config: &Config) -> Result<Self, AgentError> {
+        Ok(match config.learner.algo {
+            Algo::CrossQ => AnyAgent::CrossQ(Box::new(CrossQ::new(CrossQParams::from_config(
+                &config.learner,
+                OBS_DIM,
+                ACTION_DIM,
+            ))?)),
+            Algo::Sac => AnyAgent::Sac(Box::new(Sac::new(SacParams::from_config(
+                &config.learner,
+                OBS_DIM,
+                ACTION_DIM,
+            ))?)),
+        })
+    }
+
+    fn get(&self) -> &dyn Agent {
+        match self {
+            AnyAgent::CrossQ(a) => a.as_ref(),
+            AnyAgent::Sac(a) => a.as_ref(),
+        }
+    }
+
+    fn get_mut(&mut self) -> &mut dyn Agent {
+        match self {
+            AnyAgent::CrossQ(a) => a.as_mut(),
+            AnyAgent::Sac(a) => a.as_mut(),
+        }
+    }
+}
+
+impl Agent for AnyAgent {
+    fn act(
+        &mut self,
+        obs: &[f32],
+        out: &mut [f32],
+        deterministic: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(), AgentError> {
+        self.get_mut().act(obs, out, deterministic, rng)
+    }
+    fn update(&mut self, batch: &BatchRef<'_>) -> Result<UpdateStats, AgentError> {
+        self.get_mut().update(batch)
+    }
+    fn policy_layout(&self) -> &shared::policy::PolicyLayout {
+        self.get().policy_layout()
+    }
+    fn write_actor_params(&self, out: &mut [f32]) {
+        self.get().write_actor_params(out)
+    }
+    fn visit_state(&mut self, visitor: &mut dyn StateVisitor) {
+        self.get_mut().visit_state(visitor)
+    }
+    fn n_updates(&self) -> u64 {
+        self.get().n_updates()
+    }
+}
+
+/// The protocol sizes of a run: the config's env count, the protocol's defaults otherwise (the actor's command
+/// line sets the same).
+pub fn protocol_config(config: &Config) -> ProtocolConfig {
+    ProtocolConfig {
+        num_envs: config.pipeline.num_envs,
+        ..ProtocolConfig::default()
+    }
+}
+
+pub fn run(args: TrainArgs) -> Result<()> {
+    let config = Config::load(args.config.as_deref(), &args.set)?;
+    let run_dir = match (&args.run_dir, &args.resume) {
+        (Some(dir), _) => dir.clone(),
+        (None, Some(dir)) => dir.clone(),
+        (None, None) => bail!("--run-dir DIR is required (or --resume DIR)"),
+    };
+    std::fs::create_dir_all(&run_dir)
+        .with_context(|| format!("cannot create the run directory {}", run_dir.display()))?;
+    std::fs::write(run_dir.join(CONFIG_NAME), config.to_toml())
+        .with_context(|| format!("cannot write the config into {}", run_dir.display()))?;
+    if args.in_process {
+        return run_in_process(&config, &run_dir);
+    }
+    if config.pipeline.timing == TimingMode::RealTime {
+        bail!(
+            "pipeline.timing = real-time is paced by the robot bridge; training runs lockstep or free-running"
+        );
+    }
+    let run = RunName::new(
+        args.run
+            .as_deref()
+            .context("--run NAME is required (the namespace sim-proc and actor-proc use)")?,
+    )?;
+    let mut learner = Learner::new(&config, &run_dir, args.progress_interval_s)?;
+    if let Some(dir) = &args.resume {
+        learner.resume(&dir.join(CHECKPOINT_NAME))?;
+    }
+    let node = RunNode::open(&run, Role::Learner, &protocol_config(&config))?;
+    let ports = LearnerPorts::open(&node, learner.agent.policy_layout().len)?;
+    learner.say(&format!(
+        "{:?} training, {} envs, {} of {} env steps done, {} updates; run {:?}, run dir {}",
+        config.pipeline.timing,
+        config.pipeline.num_envs,
+        learner.env_steps(),
+        config.learner.total_steps,
+        learner.agent.n_updates(),
+        run.as_str(),
+        run_dir.display()
+    ));
+    let outcome = learner.serve(&node, &ports);
+    let finish = learner.finish();
+    let stopped = outcome?;
+    finish?;
+    learner.say(&format!(
+        "{}: received {} transitions exactly once (seq {}..{}), {} skipped from a restarted simulator, \
+         {} updates, last weights version {}, {} episodes",
+        stopped,
+        learner.received_transitions,
+        learner.first_seq,
+        learner.expected_seq,
+        learner.skipped_transitions,
+        learner.agent.n_updates(),
+        learner.published_version,
+        learner.log.episodes
+    ));
+    Ok(())
+}
+
+/// The learner's whole state.
+pub struct Learner {
+    config: Config,
+    run_dir: PathBuf,
+    pub agent: AnyAgent,
+    replay: ReplayBuffer,
+    her: Option<HerSampler>,
+    batch: Batch,
+    sample_rng: ChaCha8Rng,
+    num_envs: u64,
+    random_pool_steps: u64,
+    total_pool_steps: u64,
+    /// Pool steps received.
+    received: u64,
+    /// Sequence number of the next transition due.
+    expected_seq: u64,
+    first_seq: u64,
+    received_transitions: u64,
+    skipped_transitions: u64,
+    /// A simulator was found dead: its successor may resend pool steps already received.
+    rejoin_expected: bool,
+    /// Updates owed and not yet done (free-running).
+    owed: u64,
+    published_version: u64,
+    /// Version of the last publication in free-running, to publish every policy_delay updates.
+    last_budget: u64,
+    control_seq: u64,
+    log: TrainingLog,
+    wall_offset_s: f64,
+    started: Instant,
+    last_checkpoint_steps: u64,
+    progress_interval: Duration,
+    last_progress: Instant,
+    progress_mark: (Instant, u64, u64),
+    sim_attached: bool,
+}
+
+impl Learner {
+    pub fn new(config: &Config, run_dir: &Path, progress_interval_s: f64) -> Result<Self> {
+        let l = &config.learner;
+        let num_envs = config.pipeline.num_envs as u64;
+        let agent = AnyAgent::from_config(config)?;
+        let replay = ReplayBuffer::with_envs(l.buffer_size, config.pipeline.num_envs)?;
+        let her = l
+            .her
+            .enabled
+            .then(|| HerSampler::new(HerConfig::from_config(config)))
+            .transpose()?;
+        let mut sample_rng = ChaCha8Rng::seed_from_u64(l.seed);
+        sample_rng.set_stream(SAMPLE_STREAM);
+        let log = TrainingLog::open(
+            run_dir,
+            config.pipeline.log_window_episodes,
+            config.pipeline.log_interval_episodes,
+        )?;
+        if !(progress_interval_s.is_finite() && progress_interval_s > 0.0) {
+            bail!("--progress-interval-s {progress_interval_s} must be a positive number of seconds");
+        }
+        let now = Instant::now();
+        Ok(Self {
+            config: config.clone(),
+            run_dir: run_dir.to_path_buf(),
+            agent,
+            replay,
+            her,
+            batch: Batch::new(l.batch_size),
+            sample_rng,
+            num_envs,
+            random_pool_steps: l.learning_starts.div_ceil(num_envs),
+            total_pool_steps: l.total_steps.div_ceil(num_envs),
+            received: 0,
+            expected_seq: 0,
+            first_seq: 0,
+            received_transitions: 0,
+            skipped_transitions: 0,
+            rejoin_expected: false,
+            owed: 0,
+            published_version: 0,
+            last_budget: 0,
+            control_seq: 0,
+            log,
+            wall_offset_s: 0.0,
+            started: now,
+            last_checkpoint_steps: 0,
+            progress_interval: Duration::from_secs_f64(progress_interval_s),
+            last_progress: now,
+            progress_mark: (now, 0, 0),
+            sim_attached: false,
+        })
+    }
+
+    fn say(&self, message: &str) {
+        eprintln!("learner-proc: {message}");
+    }
+
+    fn env_steps(&self) -> u64 {
+        self.received * self.num_envs
+    }
+
+    fn wall_s(&self) -> f64 {
+        self.wall_offset_s + self.started.elapsed().as_secs_f64()
+    }
+
+    fn lockstep(&self) -> bool {
+        self.config.pipeline.timing == TimingMode::Lockstep
+    }
+
+    fn can_sample(&self) -> bool {
+        if self.her.is_some() {
+            self.replay.valid_len() > 0
+        } else {
+            !self.replay.is_empty()
+        }
+    }
+
+    /// Updates owed once `received` pool steps are in (the loop's rule, per pool step).
+    fn updates_owed_now(&self) -> u64 {
+        if self.received * self.num_envs > self.config.learner.learning_starts && self.can_sample() {
+            u64::from(self.config.learner.utd) * self.num_envs
+        } else {
+            0
+        }
+    }
+
+    fn update_once(&mut self) -> Result<()> {
+        match &mut self.her {
+            Some(her) => her.sample(&self.replay, &mut self.sample_rng, &mut self.batch)?,
+            None => self
+                .replay
+                .sample_uniform(&mut self.sample_rng, &mut self.batch)?,
+        }
+        self.agent.update(&self.batch.view())?;
+        Ok(())
+    }
+
+    fn serve(&mut self, node: &RunNode, ports: &LearnerPorts) -> Result<&'static str> {
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .context("cannot create the WaitSet")?;
+        let transitions_guard = waitset
+            .attach_notification(&ports.transitions)
+            .context("cannot attach the transitions to the WaitSet")?;
+        let episodes_guard = waitset
+            .attach_notification(&ports.episodes)
+            .context("cannot attach the episodes to the WaitSet")?;
+        let peer_timeout = node.config().peer_timeout();
+        let mut last_data = Instant::now();
+        let mut started = false;
+        loop {
+            let mut got_data = false;
+            if !started {
+                // The simulator and the actor both read the weights stream: once both are there, nothing
+                // published from now on can miss either of them.
+                if ports.weights.receivers() >= RUN_PEERS {
+                    started = true;
+                    self.say("simulator and actor attached: starting");
+                    self.grant(ports)?;
+                }
+            } else {
+                got_data = self.drain(ports)?;
+            }
+            // Free-running: work off the updates owed, looking for new transitions between two updates.
+            while !self.lockstep() && self.owed > 0 {
+                self.update_once()?;
+                self.owed -= 1;
+                let since = self.agent.n_updates() + 1 - self.published_version;
+                if self.published_version == 0
+                    || since >= u64::from(self.policy_delay())
+                    || self.owed == 0
+                {
+                    self.publish_weights(ports)?;
+                }
+                self.grant(ports)?;
+                got_data |= self.drain(ports)?;
+                self.maybe_progress_and_checkpoint()?;
+                if self.signalled(&waitset)? {
+                    return Ok("stopped by a signal");
+                }
+            }
+            self.maybe_progress_and_checkpoint()?;
+            if started && self.received >= self.total_pool_steps && self.owed == 0 {
+                self.drain(ports)?;
+                self.send_control(ports, ControlKind::Stop, self.total_pool_steps)?;
+                return Ok("run complete");
+            }
+            if got_data {
+                last_data = Instant::now();
+            }
+            let result = waitset
+                .wait_and_process_once_with_timeout(
+                    |id| {
+                        let _ = id.has_event_from(&transitions_guard)
+                            || id.has_event_from(&episodes_guard);
+                        CallbackProgression::Continue
+                    },
+                    HISTORY_TICK.min(peer_timeout),
+                )
+                .context("waiting for transitions")?;
+            if matches!(
+                result,
+                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+            ) {
+                return Ok("stopped by a signal");
+            }
+            let events = ports.transitions.take_events()?;
+            ports.episodes.take_events()?;
+            // A receiver that attached since the last send (a restarted simulator or actor) gets the newest
+            // budget and weights only when the publishers update their connections.
+            ports.control.deliver_history()?;
+            ports.weights.deliver_history()?;
+            if events.peers_died > 0 && self.sim_attached {
+                self.sim_attached = false;
+                self.rejoin_expected = true;
+                self.say(&format!(
+                    "a dead simulator was cleaned up by another process; state kept ({} env steps, {} updates); \
+                     waiting for a simulator to continue at pool step {}",
+                    self.env_steps(),
+                    self.agent.n_updates(),
+                    self.received
+                ));
+            }
+            if last_data.elapsed() >= peer_timeout {
+                last_data = Instant::now();
+                self.check_for_dead_peers(node, ports)?;
+            }
+        }
+    }
+
+    fn policy_delay(&self) -> u32 {
+        match self.config.learner.algo {
+            Algo::CrossQ => self.config.learner.crossq.policy_delay,
+            Algo::Sac => self.config.learner.sac.policy_delay,
+        }
+        .max(1)
+    }
+
+    fn signalled(&self, waitset: &WaitSet<ipc::Service>) -> Result<bool> {
+        let result = waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::ZERO)
+            .context("checking for signals")?;
+        Ok(matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ))
+    }
+
+    /// Takes every pool step and episode that has arrived; in lockstep each pool step is answered (updates,
+    /// weights, budget) before the next is read. True when anything came.
+    fn drain(&mut self, ports: &LearnerPorts) -> Result<bool> {
+        let mut got = false;
+        while let Some(sample) = ports.transitions.receive()? {
+            got = true;
+            if !self.sim_attached {
+                self.sim_attached = true;
+                self.say(&format!(
+                    "simulator attached (pool step {})",
+                    sample.user_header().seq
+                ));
+            }
+            let pool_step = sample.user_header().seq;
+            if pool_step < self.received && self.rejoin_expected {
+                self.skipped_transitions += sample.payload().len() as u64;
+                continue;
+            }
+            if pool_step != self.received {
+                bail!(
+                    "transitions: pool step {pool_step} arrived where {} was due (lost or repeated samples)",
+                    self.received
+                );
+            }
+            self.rejoin_expected = false;
+            for t in sample.payload() {
+                if t.seq != self.expected_seq {
+                    bail!(
+                        "transitions: sequence number {} where {} was due (lost or repeated samples)",
+                        t.seq,
+                        self.expected_seq
+                    );
+                }
+                if self.received_transitions == 0 {
+                    self.first_seq = t.seq;
+                }
+                self.expected_seq += 1;
+                self.received_transitions += 1;
+                self.replay
+                    .push_env(t.env_id as usize, &Transition::from(t))
+                    .with_context(|| format!("transition {}", t.seq))?;
+            }
+            drop(sample);
+            self.received += 1;
+            self.drain_episodes(ports)?;
+            let owed = self.updates_owed_now();
+            if self.lockstep() {
+                for _ in 0..owed {
+                    self.update_once()?;
+                }
+                if self.received >= self.random_pool_steps {
+                    self.publish_weights(ports)?;
+                }
+                self.grant(ports)?;
+                self.maybe_progress_and_checkpoint()?;
+            } else {
+                self.owed += owed;
+                self.grant(ports)?;
+            }
+        }
+        got |= self.drain_episodes(ports)?;
+        Ok(got)
+    }
+
+    fn drain_episodes(&mut self, ports: &LearnerPorts) -> Result<bool> {
+        let mut got = false;
+        while let Some(sample) = ports.episodes.receive()? {
+            got = true;
+            for record in sample.payload() {
+                let (steps, updates, wall) =
+                    (self.env_steps(), self.agent.n_updates(), self.wall_s());
+                self.log
+                    .record(EpisodeSummary::from(record), steps, updates, wall)?;
+            }
+        }
+        Ok(got)
+    }
+
+    /// Publishes the current actor parameters when they are newer than the last publication.
+    fn publish_weights(&mut self, ports: &LearnerPorts) -> Result<()> {
+        let version = self.agent.n_updates() + 1;
+        if version == self.published_version {
+            return Ok(());
+        }
+        let layout = self.agent.policy_layout();
+        let header = WeightsHeader::new(layout.hash, version, self.agent.n_updates());
+        let mut sample = ports.weights.loan(layout.len, header)?;
+        self.agent.write_actor_params(sample.payload_mut());
+        ports.weights.send(sample)?;
+        self.published_version = version;
+        Ok(())
+    }
+
+    /// The budget the timing mode allows now; sent when it grew.
+    fn grant(&mut self, ports: &LearnerPorts) -> Result<()> {
+        let budget = if self.lockstep() {
+            if self.received < self.random_pool_steps {
+                self.random_pool_steps
+            } else {
+                if self.published_version == 0 {
+                    self.publish_weights(ports)?;
+                }
+                self.received + 1
+            }
+        } else {
+            let per_step = u64::from(self.config.learner.utd) * self.num_envs;
+            let untrained = self.owed.div_ceil(per_step.max(1));
+            let trained = self.received - untrained;
+            let lead = (self.config.pipeline.max_lead_steps / self.num_envs).max(1);
+            let budget = (trained + lead).max(self.random_pool_steps);
+            // Small increments are batched: the simulator is far from the limit when it moves by little.
+            if self.last_budget > 0
+                && budget < self.last_budget + (lead / 8).max(1)
+                && budget < self.total_pool_steps
+            {
+                return Ok(());
+            }
+            budget
+        }
+        .min(self.total_pool_steps);
+        if budget > self.last_budget || self.control_seq == 0 {
+            self.send_control(ports, ControlKind::StepBudget, budget)?;
+            self.last_budget = budget;
+        }
+        Ok(())
+    }
+
+    fn send_control(&mut self, ports: &LearnerPorts, kind: ControlKind, budget: u64) -> Result<()> {
+        let record = ControlRecord::new(kind, budget, self.received);
+        ports
+            .control
+            .send_copy(BatchHeader::new(self.control_seq), &[record])?;
+        self.control_seq += 1;
+        Ok(())
+    }
+
+    fn check_for_dead_peers(&mut self, node: &RunNode, ports: &LearnerPorts) -> Result<()> {
+        let dead = node.dead_peers();
+        let cleaned = node.cleanup_dead_peers();
+        if cleaned > 0 {
+            self.say(&format!(
+                "dead peer detected: {cleaned} node(s) {dead:?} cleaned up; state kept ({} env steps, {} updates, \
+                 weights version {})",
+                self.env_steps(),
+                self.agent.n_updates(),
+                self.published_version
+            ));
+        }
+        if self.sim_attached && ports.transitions.senders() == 0 {
+            self.sim_attached = false;
+            self.rejoin_expected = true;
+            self.say(&format!(
+                "simulator gone; waiting for a simulator to continue at pool step {}",
+                self.received
+            ));
+        }
+        if cleaned > 0 && self.control_seq > 0 {
+            // The newest budget again, so a successor reads where to continue.
+            let kind = ControlKind::StepBudget;
+            let budget = self.last_budget;
+            self.send_control(ports, kind, budget)?;
+        }
+        Ok(())
+    }
+
+    fn maybe_progress_and_checkpoint(&mut self) -> Result<()> {
+        let steps = self.env_steps();
+        if steps >= self.last_checkpoint_steps + self.config.pipeline.checkpoint_interval {
+            self.save_checkpoint()?;
+        }
+        if self.last_progress.elapsed() >= self.progress_interval {
+            self.last_progress = Instant::now();
+            self.progress();
+        }
+        Ok(())
+    }
+
+    fn progress(&mut self) {
+        let (t0, steps0, updates0) = self.progress_mark;
+        let dt = t0.elapsed().as_secs_f64().max(1e-9);
+        let (steps, updates) = (self.env_steps(), self.agent.n_updates());
+        let steps_per_s = (steps - steps0) as f64 / dt;
+        let updates_per_s = (updates - updates0) as f64 / dt;
+        self.progress_mark = (Instant::now(), steps, updates);
+        let total = self.config.learner.total_steps;
+        let eta = if steps_per_s > 0.0 {
+            format_duration(total.saturating_sub(steps) as f64 / steps_per_s)
+        } else {
+            "?".into()
+        };
+        let f = self.log.figures();
+        eprintln!(
+            "progress: env_steps {steps}/{total} ({:.1}%) episodes {} success_{w} {:.2} mean_return_{w} {:.1} \
+             | {steps_per_s:.1} env steps/s {updates_per_s:.1} updates/s | elapsed {} ETA {eta}",
+            100.0 * steps as f64 / total.max(1) as f64,
+            self.log.episodes,
+            f.success_rate,
+            f.mean_return,
+            format_duration(self.wall_s()),
+            w = self.config.pipeline.log_window_episodes,
+        );
+    }
+
+    /// Writes `<run_dir>/checkpoint.safetensors`: agent, replay buffer, sampling stream, counters, log window.
+    pub fn save_checkpoint(&mut self) -> Result<()> {
+        let mut ck = Checkpoint::new(&self.config)?;
+        checkpoint::save_agent(&mut ck, &mut self.agent);
+        checkpoint::save_replay(&mut ck, &self.replay);
+        checkpoint::put_rng(&mut ck, "learner/sample_rng", &self.sample_rng);
+        ck.put_u64(
+            "learner/counters",
+            &[
+                self.received,
+                self.expected_seq,
+                self.log.episodes,
+                self.owed,
+                self.wall_s().to_bits(),
+            ],
+        );
+        let window: Vec<&EpisodeSummary> = self.log.window().collect();
+        ck.put_u64(
+            "learner/window/return",
+            &window
+                .iter()
+                .map(|e| e.episode_return.to_bits())
+                .collect::<Vec<_>>(),
+        );
+        ck.put_u8(
+            "learner/window/success",
+            &window.iter().map(|e| e.success as u8).collect::<Vec<_>>(),
+        );
+        ck.put_u64(
+            "learner/window/steps",
+            &window.iter().map(|e| e.steps).collect::<Vec<_>>(),
+        );
+        ck.put_u64(
+            "learner/window/final_distance",
+            &window
+                .iter()
+                .map(|e| e.final_distance.to_bits())
+                .collect::<Vec<_>>(),
+        );
+        ck.set_meta("env_steps", self.env_steps().to_string());
+        ck.set_meta("updates", self.agent.n_updates().to_string());
+        ck.write_atomic(&self.run_dir.join(CHECKPOINT_NAME))?;
+        self.last_checkpoint_steps = self.env_steps();
+        Ok(())
+    }
+
+    /// Continues from a checkpoint of a run with the same config (refused by the first differing key).
+    pub fn resume(&mut self, path: &Path) -> Result<()> {
+        let ck = Checkpoint::read(path)?;
+        ck.check_config(&self.config)?;
+        checkpoint::restore_agent(&ck, &mut self.agent)?;
+        checkpoint::restore_replay(&ck, &mut self.replay)?;
+        self.sample_rng = checkpoint::get_rng(&ck, "learner/sample_rng")?;
+        let mut counters = [0u64; 5];
+        ck.get_u64_into("learner/counters", &mut counters)?;
+        let [received, expected_seq, episodes, owed, wall] = counters;
+        self.received = received;
+        self.expected_seq = expected_seq;
+        self.first_seq = expected_seq;
+        self.owed = owed;
+        self.wall_offset_s = f64::from_bits(wall);
+        self.last_checkpoint_steps = self.env_steps();
+        let n = ck.len_of("learner/window/return").unwrap_or(0);
+        let (mut ret, mut success, mut steps, mut dist) =
+            (vec![0u64; n], vec![0u8; n], vec![0u64; n], vec![0u64; n]);
+        ck.get_u64_into("learner/window/return", &mut ret)?;
+        ck.get_u8_into("learner/window/success", &mut success)?;
+        ck.get_u64_into("learner/window/steps", &mut steps)?;
+        ck.get_u64_into("learner/window/final_distance", &mut dist)?;
+        let window = (0..n)
+            .map(|i| EpisodeSummary {
+                episode_return: f64::from_bits(ret[i]),
+                success: success[i] != 0,
+                steps: steps[i],
+                final_distance: f64::from_bits(dist[i]),
+            })
+            .collect();
+        self.log.restore(episodes, window);
+        self.say(&format!(
+            "resumed from {}: {} env steps, {} updates, {} episodes",
+            path.display(),
+            self.env_steps(),
+            self.agent.n_updates(),
+            episodes
+        ));
+        Ok(())
+    }
+
+    /// The end of a run (complete or stopped): checkpoint and exported policy.
+    fn finish(&mut self) -> Result<()> {
+        self.progress();
+        self.save_checkpoint()?;
+        let path = self.run_dir.join(POLICY_NAME);
+        crate::export::export_agent(&path, &self.agent, &self.config.robot)?;
+        self.say(&format!(
+            "checkpoint and policy written to {} ({} env steps, {} updates)",
+            self.run_dir.display(),
+            self.env_steps(),
+            self.agent.n_updates()
+        ));
+        Ok(())
+    }
+}
+
+/// `1h02m`, `3m05s`, `12s`.
+fn format_duration(seconds: f64) -> String {
+    let s = seconds.max(0.0).round() as u64;
+    match (s / 3600, (s % 3600) / 60, s % 60) {
+        (0, 0, sec) => format!("{sec}s"),
+        (0, min, sec) => format!("{min}m{sec:02}s"),
+        (h, min, _) => format!("{h}h{min:02}m"),
+    }
+}
+
+/// The serial loop of `train_loop` on the kinematic env (env seed `task.seed`, the env's own goals), for the
+/// same configuration: the reference the pipeline is measured against. Prints updates per second.
+fn run_in_process(config: &Config, run_dir: &Path) -> Result<()> {
+    let env = Env::new(KinematicPlant::new(config.robot), config, config.task.seed)?;
+    let agent = AnyAgent::from_config(config)?;
+    let mut run = TrainLoop::new(
+        env,
+        agent,
+        LoopSettings::from_config(config),
+        GoalSource::Env,
+    )?;
+    let total = config.learner.total_steps;
+    let started = Instant::now();
+    let mut timed_from: Option<(Instant, u64)> = None;
+    while run.steps() < total {
+        run.step()?;
+        if timed_from.is_none() && run.agent().n_updates() > 0 {
+            timed_from = Some((Instant::now(), run.agent().n_updates()));
+        }
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let updates = run.agent().n_updates();
+    let updates_per_s = timed_from.map_or(0.0, |(t, u0)| {
+        (updates - u0) as f64 / t.elapsed().as_secs_f64().max(1e-9)
+    });
+    crate::export::export_agent(&run_dir.join(POLICY_NAME), run.agent(), &config.robot)?;
+    println!(
+        "in-process loop: {} env steps, {updates} updates in {wall:.2} s; updates_per_s={updates_per_s:.2} \
+         (from the first update on); window success {:.2}",
+        run.steps(),
+        run.summary().success_rate
+    );
+    Ok(())
+}
