@@ -49,6 +49,10 @@ pub const PROTOCOL_VERSION_KEY: &str = "maneuvernet.protocol_version";
 pub const NAMESPACE_ROOT: &str = "maneuver";
 /// Prefix of every shared-memory file of a run (`mnv_<run>_...`).
 pub const SHM_PREFIX: &str = "mnv_";
+/// Opening a service that is being removed or created by another process is retried this often...
+const OPEN_ATTEMPTS: u32 = 50;
+/// ...this far apart.
+const OPEN_RETRY_DELAY: Duration = Duration::from_millis(10);
 /// The longest run name accepted: the shared-memory prefix must stay a short file name.
 pub const MAX_RUN_NAME_LEN: usize = 48;
 
@@ -778,28 +782,54 @@ impl RunNode {
         let ports = self.config.max_ports_per_service;
         let service_name =
             ServiceName::new(&name).map_err(|e| ipc_error(format!("service name {name:?}"), e))?;
-        let result = self
-            .node()
-            .service_builder(&service_name)
-            .publish_subscribe::<[T]>()
-            .user_header::<H>()
-            .enable_safe_overflow(qos.safe_overflow)
-            .history_size(qos.history)
-            .subscriber_max_buffer_size(qos.buffer)
-            .max_publishers(ports)
-            .max_subscribers(ports)
-            .max_nodes(4 * ports)
-            .open_or_create_with_attributes(&self.version_attribute()?);
-        result.map_err(|e| match e {
-            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
-                PublishSubscribeOpenError::IncompatibleAttributes
-                | PublishSubscribeOpenError::IncompatibleTypes,
-            ) => self.refuse(&name, e),
-            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(_) => {
-                self.refuse(&name, e)
+        let verifier = self.version_attribute()?;
+        let mut attempts = 0;
+        loop {
+            let result = self
+                .node()
+                .service_builder(&service_name)
+                .publish_subscribe::<[T]>()
+                .user_header::<H>()
+                .enable_safe_overflow(qos.safe_overflow)
+                .history_size(qos.history)
+                .subscriber_max_buffer_size(qos.buffer)
+                .max_publishers(ports)
+                .max_subscribers(ports)
+                .max_nodes(4 * ports)
+                .open_or_create_with_attributes(&verifier);
+            use PublishSubscribeOpenError as Open;
+            use PublishSubscribeOpenOrCreateError as E;
+            match result {
+                Ok(service) => return Ok(service),
+                // The last user of the service is leaving, or another process is creating it: try again.
+                Err(
+                    E::SystemInFlux | E::PublishSubscribeOpenError(Open::IsMarkedForDestruction),
+                ) if attempts < OPEN_ATTEMPTS => {
+                    attempts += 1;
+                    std::thread::sleep(OPEN_RETRY_DELAY);
+                }
+                Err(
+                    e @ E::PublishSubscribeOpenError(
+                        Open::IncompatibleAttributes
+                        | Open::IncompatibleTypes
+                        | Open::IncompatibleMessagingPattern
+                        | Open::IncompatibleOverflowBehavior
+                        | Open::DoesNotSupportRequestedMinBufferSize
+                        | Open::DoesNotSupportRequestedMinHistorySize
+                        | Open::DoesNotSupportRequestedMinSubscriberBorrowedSamples
+                        | Open::DoesNotSupportRequestedAmountOfPublishers
+                        | Open::DoesNotSupportRequestedAmountOfSubscribers
+                        | Open::DoesNotSupportRequestedAmountOfNodes,
+                    ),
+                ) => return Err(self.refuse(&name, e)),
+                Err(e) => {
+                    return Err(ipc_error(
+                        format!("cannot open or create service {name:?}"),
+                        e,
+                    ));
+                }
             }
-            other => ipc_error(format!("cannot open or create service {name:?}"), other),
-        })
+        }
     }
 
     fn open_event_service(
@@ -810,27 +840,53 @@ impl RunNode {
         let ports = self.config.max_ports_per_service;
         let service_name =
             ServiceName::new(&name).map_err(|e| ipc_error(format!("service name {name:?}"), e))?;
-        self.node()
-            .service_builder(&service_name)
-            .event()
-            .event_id_max_value(event_ids::MAX)
-            .max_notifiers(ports)
-            .max_listeners(ports)
-            .max_nodes(4 * ports)
-            .notifier_created_event(EventId::new(event_ids::PEER_ATTACHED))
-            .notifier_dropped_event(EventId::new(event_ids::PEER_DETACHED))
-            .notifier_dead_event(EventId::new(event_ids::PEER_DIED))
-            .open_or_create_with_attributes(&self.version_attribute()?)
-            .map_err(|e| match e {
-                EventOpenOrCreateError::EventOpenError(EventOpenError::IncompatibleAttributes) => {
-                    self.refuse(&name, e)
+        let verifier = self.version_attribute()?;
+        let mut attempts = 0;
+        loop {
+            let result = self
+                .node()
+                .service_builder(&service_name)
+                .event()
+                .event_id_max_value(event_ids::MAX)
+                .max_notifiers(ports)
+                .max_listeners(ports)
+                .max_nodes(4 * ports)
+                .notifier_created_event(EventId::new(event_ids::PEER_ATTACHED))
+                .notifier_dropped_event(EventId::new(event_ids::PEER_DETACHED))
+                .notifier_dead_event(EventId::new(event_ids::PEER_DIED))
+                .open_or_create_with_attributes(&verifier);
+            use EventOpenError as Open;
+            use EventOpenOrCreateError as E;
+            match result {
+                Ok(service) => return Ok(service),
+                Err(E::SystemInFlux | E::EventOpenError(Open::IsMarkedForDestruction))
+                    if attempts < OPEN_ATTEMPTS =>
+                {
+                    attempts += 1;
+                    std::thread::sleep(OPEN_RETRY_DELAY);
                 }
-                EventOpenOrCreateError::EventOpenError(_) => self.refuse(&name, e),
-                other => ipc_error(
-                    format!("cannot open or create event service {name:?}"),
-                    other,
-                ),
-            })
+                Err(
+                    e @ E::EventOpenError(
+                        Open::IncompatibleAttributes
+                        | Open::IncompatibleMessagingPattern
+                        | Open::IncompatibleDeadline
+                        | Open::IncompatibleNotifierCreatedEvent
+                        | Open::IncompatibleNotifierDroppedEvent
+                        | Open::IncompatibleNotifierDeadEvent
+                        | Open::DoesNotSupportRequestedAmountOfNotifiers
+                        | Open::DoesNotSupportRequestedAmountOfListeners
+                        | Open::DoesNotSupportRequestedMaxEventId
+                        | Open::DoesNotSupportRequestedAmountOfNodes,
+                    ),
+                ) => return Err(self.refuse(&name, e)),
+                Err(e) => {
+                    return Err(ipc_error(
+                        format!("cannot open or create event service {name:?}"),
+                        e,
+                    ));
+                }
+            }
+        }
     }
 
     /// The sending end of `stream` for records of type `P` (`[T]` for batches). `initial_len` is the slice length
