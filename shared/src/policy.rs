@@ -230,13 +230,19 @@ fn box_muller<R: Rng + ?Sized>(rng: &mut R) -> (f64, f64) {
     (radius * angle.cos(), radius * angle.sin())
 }
 
-/// Runs the policy's forward pass for a batch of observations; owns its scratch buffers.
+/// Runs the policy's forward pass for a batch of observations; owns its scratch buffers and the tensor
+/// offsets resolved once, so inference allocates nothing.
 pub struct Policy {
     layout: PolicyLayout,
     rows_capacity: usize,
     buf_a: Vec<f32>,
     buf_b: Vec<f32>,
     head: Vec<f32>,
+    bn_mul: Vec<f32>,
+    /// Per normalisation layer k (index k): the ranges of scale, bias, mean, var.
+    bn: Vec<[std::ops::Range<usize>; 4]>,
+    /// Per dense layer (the head last): the ranges of weight and bias.
+    dense: Vec<[std::ops::Range<usize>; 2]>,
 }
 
 impl Policy {
@@ -250,11 +256,37 @@ impl Policy {
             .max()
             .unwrap_or(0);
         let head = 2 * layout.arch.action_dim;
+        let range = |name: &str| {
+            let t = layout
+                .tensor(name)
+                .unwrap_or_else(|| panic!("policy layout has no tensor `{name}`"));
+            t.offset..t.offset + t.len()
+        };
+        let n_hidden = layout.arch.hidden.len();
+        let bn = if layout.arch.batch_norm {
+            (0..=n_hidden)
+                .map(|k| ["scale", "bias", "mean", "var"].map(|p| range(&format!("bn{k}.{p}"))))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let mut dense: Vec<[std::ops::Range<usize>; 2]> = (1..=n_hidden)
+            .map(|k| {
+                [
+                    range(&format!("fc{k}.weight")),
+                    range(&format!("fc{k}.bias")),
+                ]
+            })
+            .collect();
+        dense.push([range("head.weight"), range("head.bias")]);
         Self {
             rows_capacity,
             buf_a: vec![0.0; rows_capacity * widest],
             buf_b: vec![0.0; rows_capacity * widest],
             head: vec![0.0; rows_capacity * head],
+            bn_mul: vec![0.0; widest],
+            bn,
+            dense,
             layout,
         }
     }
@@ -289,26 +321,25 @@ impl Policy {
         if let Some((index, &value)) = obs.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(PolicyError::NonFiniteObs { index, value });
         }
-        let layout = &self.layout;
         let (a, b) = (&mut self.buf_a, &mut self.buf_b);
         let mut width = arch.obs_dim;
         a[..rows * width].copy_from_slice(obs);
         if arch.batch_norm {
+            let mul = &mut self.bn_mul[..width];
             eval_batch_renorm(
-                layout,
+                &self.bn[0],
                 params,
-                0,
                 &mut a[..rows * width],
-                width,
+                mul,
                 arch.bn_eps,
             );
         }
         for (i, &out_w) in arch.hidden.iter().enumerate() {
-            let k = i + 1;
+            let [w_range, b_range] = &self.dense[i];
             dense(
                 &a[..rows * width],
-                layout.slice(params, &format!("fc{k}.weight")),
-                layout.slice(params, &format!("fc{k}.bias")),
+                &params[w_range.clone()],
+                &params[b_range.clone()],
                 &mut b[..rows * out_w],
                 width,
                 out_w,
@@ -316,12 +347,12 @@ impl Policy {
             );
             width = out_w;
             if arch.batch_norm {
+                let mul = &mut self.bn_mul[..width];
                 eval_batch_renorm(
-                    layout,
+                    &self.bn[i + 1],
                     params,
-                    k,
                     &mut b[..rows * width],
-                    width,
+                    mul,
                     arch.bn_eps,
                 );
             }
@@ -329,10 +360,11 @@ impl Policy {
         }
         let head_w = 2 * arch.action_dim;
         let head = &mut self.head[..rows * head_w];
+        let [w_range, b_range] = &self.dense[arch.hidden.len()];
         dense(
             &a[..rows * width],
-            layout.slice(params, "head.weight"),
-            layout.slice(params, "head.bias"),
+            &params[w_range.clone()],
+            &params[b_range.clone()],
             head,
             width,
             head_w,
@@ -390,22 +422,19 @@ impl Policy {
     }
 }
 
-/// y = (x - running_mean) / sqrt(running_var + eps) * scale + bias, in place.
+/// y = (x - running_mean) / sqrt(running_var + eps) * scale + bias, in place; `mul` is scratch of the width.
 fn eval_batch_renorm(
-    layout: &PolicyLayout,
+    ranges: &[std::ops::Range<usize>; 4],
     params: &[f32],
-    k: usize,
     x: &mut [f32],
-    width: usize,
+    mul: &mut [f32],
     eps: f32,
 ) {
-    let scale = layout.slice(params, &format!("bn{k}.scale"));
-    let bias = layout.slice(params, &format!("bn{k}.bias"));
-    let mean = layout.slice(params, &format!("bn{k}.mean"));
-    let var = layout.slice(params, &format!("bn{k}.var"));
-    let mul: Vec<f32> = (0..width)
-        .map(|j| scale[j] / (var[j] + eps).sqrt())
-        .collect();
+    let [scale, bias, mean, var] = ranges.clone().map(|r| &params[r]);
+    let width = mul.len();
+    for j in 0..width {
+        mul[j] = scale[j] / (var[j] + eps).sqrt();
+    }
     for row in x.chunks_exact_mut(width) {
         for j in 0..width {
             row[j] = (row[j] - mean[j]) * mul[j] + bias[j];
