@@ -116,6 +116,16 @@ fn padded_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - 0.05 * span, hi + 0.05 * span)
 }
 
+/// One panel of the training figure.
+struct CurvePanel {
+    label: &'static str,
+    y_desc: &'static str,
+    value: fn(&TrainingPoint) -> f64,
+    colour: RGBColor,
+    /// A percentage: the axis spans 0-100 whatever the data.
+    percent: bool,
+}
+
 /// The training curves as SVG: success rate (%) and mean return against env steps, one panel each.
 pub fn training_curves_svg(points: &[TrainingPoint], title: &str) -> Result<String> {
     if points.is_empty() {
@@ -128,25 +138,34 @@ pub fn training_curves_svg(points: &[TrainingPoint], title: &str) -> Result<Stri
         let root = root.titled(title, ("sans-serif", 22)).map_err(draw_error)?;
         let panels = root.split_evenly((2, 1));
         let x_max = points.iter().map(|p| p.env_steps).fold(1.0, f64::max);
-        let series: [(&str, &str, Box<dyn Fn(&TrainingPoint) -> f64>, RGBColor); 2] = [
-            (
-                "success rate over the last 100 episodes",
-                "success rate (%)",
-                Box::new(|p| 100.0 * p.success_rate),
-                PALETTE[0],
-            ),
-            (
-                "mean return over the last 100 episodes",
-                "mean episode return",
-                Box::new(|p| p.mean_return),
-                PALETTE[1],
-            ),
+        let series = [
+            CurvePanel {
+                label: "success rate over the last 100 episodes",
+                y_desc: "success rate (%)",
+                value: |p| 100.0 * p.success_rate,
+                colour: PALETTE[0],
+                percent: true,
+            },
+            CurvePanel {
+                label: "mean return over the last 100 episodes",
+                y_desc: "mean episode return",
+                value: |p| p.mean_return,
+                colour: PALETTE[1],
+                percent: false,
+            },
         ];
-        for (panel, (label, y_desc, value, colour)) in panels.iter().zip(series) {
-            let y_range = if y_desc.starts_with("success") {
+        for (panel, curve) in panels.iter().zip(series) {
+            let CurvePanel {
+                label,
+                y_desc,
+                value,
+                colour,
+                percent,
+            } = curve;
+            let y_range = if percent {
                 (0.0, 100.0)
             } else {
-                padded_range(points.iter().map(&value))
+                padded_range(points.iter().map(value))
             };
             let mut chart = ChartBuilder::on(panel)
                 .margin(12)
@@ -206,6 +225,15 @@ fn circle(centre: [f64; 2], radius: f64) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// One goal of a trajectory figure, in the world frame.
+struct DrawnGoal {
+    start: Pose2,
+    path: Vec<(f64, f64)>,
+    goal: [f64; 2],
+    success: bool,
+    index: usize,
+}
+
 /// The kept trajectories of one run as SVG, in the world frame of the plant: each goal with its success circle
 /// (radius d_th), the start pose with an arrow along its heading, and the path driven. Equal aspect.
 pub fn trajectories_svg(run: &RunResult) -> Result<String> {
@@ -218,7 +246,7 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
     }
     let d_th = run.run.d_th;
     // Every drawn point in the world frame, to fit a square view around all of them.
-    let mut drawn: Vec<(Pose2, Vec<(f64, f64)>, [f64; 2], bool, usize)> = Vec::new();
+    let mut drawn: Vec<DrawnGoal> = Vec::new();
     for t in &run.trajectories {
         let record = run
             .records
@@ -235,21 +263,28 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
                 (q[0], q[1])
             })
             .collect();
-        drawn.push((
+        drawn.push(DrawnGoal {
             start,
             path,
-            start.point_to_outer(t.goal),
-            t.success,
-            t.index,
-        ));
+            goal: start.point_to_outer(t.goal),
+            success: t.success,
+            index: t.index,
+        });
     }
-    let all = drawn.iter().flat_map(|(s, path, goal, _, _)| {
-        path.iter().copied().chain([
-            (s.x, s.y),
-            (goal[0] + d_th, goal[1] + d_th),
-            (goal[0] - d_th, goal[1] - d_th),
-        ])
-    });
+    let all = drawn.iter().flat_map(
+        |DrawnGoal {
+             start: s,
+             path,
+             goal,
+             ..
+         }| {
+            path.iter().copied().chain([
+                (s.x, s.y),
+                (goal[0] + d_th, goal[1] + d_th),
+                (goal[0] - d_th, goal[1] - d_th),
+            ])
+        },
+    );
     let (x0, x1) = padded_range(all.clone().map(|p| p.0));
     let (y0, y1) = padded_range(all.map(|p| p.1));
     let half = 0.5 * (x1 - x0).max(y1 - y0).max(1.0);
@@ -288,7 +323,17 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
             .axis_desc_style(("sans-serif", 16))
             .draw()
             .map_err(draw_error)?;
-        for (k, (start, path, goal, success, index)) in drawn.iter().enumerate() {
+        for (
+            k,
+            DrawnGoal {
+                start,
+                path,
+                goal,
+                success,
+                index,
+            },
+        ) in drawn.iter().enumerate()
+        {
             let colour = PALETTE[k % PALETTE.len()];
             let outcome = if *success { "reached" } else { "missed" };
             chart
