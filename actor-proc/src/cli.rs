@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
+use shared::config::{Algo, Config};
 use shared::policy::{PolicyArch, PolicyLayout};
 use shared::protocol::{ACTION_LEN, OBSERVATION_LEN, ProtocolConfig};
 
@@ -122,6 +123,16 @@ pub struct ServeArgs {
     pub run: RunArgs,
     #[command(flatten)]
     pub net: NetArgs,
+    /// The run's TOML config: the actor network (learner.algo and its actor_width / actor_layers / brn_eps,
+    /// learner.log_std_*), pipeline.num_envs, pipeline.service_root and learner.seed come from it, so they match
+    /// the learner's and the simulator's. The flags that set the same values are then refused.
+    #[arg(long, value_name = "FILE", conflicts_with_all = [
+        "hidden", "no_batch_norm", "bn_eps", "log_std_min", "log_std_max", "num_envs", "seed"
+    ])]
+    pub config: Option<PathBuf>,
+    /// Overrides of the config, `section.key=value` (with --config or alone).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
     /// Always act with tanh(mean) (evaluation); otherwise only batches flagged deterministic are.
     #[arg(long)]
     pub deterministic: bool,
@@ -131,6 +142,55 @@ pub struct ServeArgs {
     /// Seed of the random actions and the exploration noise.
     #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
+}
+
+/// What the actor runs with, from the flags or from the run's config.
+pub struct Resolved {
+    pub protocol: ProtocolConfig,
+    pub arch: PolicyArch,
+    pub seed: u64,
+}
+
+impl ServeArgs {
+    pub fn resolve(&self) -> Result<Resolved> {
+        if self.config.is_none() && self.set.is_empty() {
+            return Ok(Resolved {
+                protocol: self.run.protocol(),
+                arch: self.net.layout()?.arch,
+                seed: self.seed,
+            });
+        }
+        let config = Config::load(self.config.as_deref(), &self.set)?;
+        let learner = &config.learner;
+        let (hidden, batch_norm, bn_eps) = match learner.algo {
+            Algo::CrossQ => {
+                let c = &learner.crossq;
+                (vec![c.actor_width; c.actor_layers], true, c.brn_eps as f32)
+            }
+            // Unused without normalisation, but part of the layout hash: the learner uses the same default.
+            Algo::Sac => {
+                let s = &learner.sac;
+                (vec![s.actor_width; s.actor_layers], false, DEFAULT_BN_EPS)
+            }
+        };
+        Ok(Resolved {
+            protocol: ProtocolConfig {
+                num_envs: config.pipeline.num_envs,
+                service_root: config.pipeline.service_root.clone(),
+                ..self.run.protocol()
+            },
+            arch: PolicyArch {
+                obs_dim: OBSERVATION_LEN,
+                action_dim: ACTION_LEN,
+                hidden,
+                batch_norm,
+                bn_eps,
+                log_std_min: learner.log_std_min as f32,
+                log_std_max: learner.log_std_max as f32,
+            },
+            seed: learner.seed,
+        })
+    }
 }
 
 #[derive(Args, Debug)]
@@ -146,4 +206,50 @@ pub struct BenchArgs {
     pub num_envs: usize,
     #[command(flatten)]
     pub net: NetArgs,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn serve(args: &[&str]) -> Result<ServeArgs, clap::Error> {
+        let mut argv = vec!["actor-proc", "serve", "--run", "r"];
+        argv.extend_from_slice(args);
+        Cli::try_parse_from(argv).map(|cli| match cli.command {
+            Command::Serve(args) => args,
+            Command::BenchRoundtrip(_) => unreachable!(),
+        })
+    }
+
+    #[test]
+    fn defaults_are_the_papers_actor() {
+        let resolved = serve(&[]).unwrap().resolve().unwrap();
+        assert_eq!(resolved.arch.hidden, vec![256, 256]);
+        assert!(resolved.arch.batch_norm);
+        assert_eq!((resolved.arch.log_std_min, resolved.arch.log_std_max), (-20.0, 2.0));
+        assert_eq!(resolved.seed, 9527);
+    }
+
+    #[test]
+    fn the_run_config_sets_the_network_and_the_run_sizes() {
+        let args = serve(&[
+            "--set",
+            "learner.algo=\"sac\"",
+            "--set",
+            "learner.sac.actor_width=64",
+            "--set",
+            "pipeline.num_envs=4",
+        ])
+        .unwrap();
+        let resolved = args.resolve().unwrap();
+        assert_eq!(resolved.arch.hidden, vec![64, 64]);
+        assert!(!resolved.arch.batch_norm);
+        assert_eq!(resolved.protocol.num_envs, 4);
+    }
+
+    #[test]
+    fn flags_that_the_config_sets_are_refused_with_it() {
+        let err = serve(&["--config", "run.toml", "--hidden", "8,8"]).unwrap_err().to_string();
+        assert!(err.contains("--hidden"), "{err}");
+    }
 }

@@ -13,21 +13,24 @@ use shared::protocol::{
     StreamEvents,
 };
 
+use shared::policy::PolicyLayout;
+
 use crate::brain::{Brain, ParamsOrigin};
 use crate::cli::ServeArgs;
 use crate::policy_file;
 
 pub fn run(args: ServeArgs) -> Result<()> {
     let run = RunName::new(&args.run.run)?;
-    let protocol = args.run.protocol();
+    let resolved = args.resolve()?;
+    let protocol = resolved.protocol;
     let (layout, file_params) = match &args.policy {
         Some(path) => {
             let (layout, params) = policy_file::load(path)?;
             (layout, Some(params))
         }
-        None => (args.net.layout()?, None),
+        None => (PolicyLayout::new(resolved.arch)?, None),
     };
-    let mut brain = Brain::new(layout, protocol.num_envs, args.seed, args.deterministic)?;
+    let mut brain = Brain::new(layout, protocol.num_envs, resolved.seed, args.deterministic)?;
     let listen_to_learner = file_params.is_none();
     if let Some(params) = file_params {
         brain.load_file_params(params)?;

@@ -37,16 +37,15 @@ use serde::{Deserialize, Serialize};
 /// The version of the wire format. Bump it whenever a payload, a header, a service name or a QoS changes.
 pub const PROTOCOL_VERSION: u32 = 1;
 
-/// Float32 values per observation (SPEC §2: robot x, y; goal x, y; wheel speeds FL, FR; steering angles FL, FR;
-/// steering rates FL, FR; vx, vy; yaw; yaw rate).
-pub const OBSERVATION_LEN: usize = 14;
+/// Float32 values per observation: the task's observation, in its order (SPEC §2).
+pub const OBSERVATION_LEN: usize = crate::task::OBS_DIM;
 /// Values per action: (a0, a1) in [-1, 1]^2, scaled to (omega_c, phi_c) by the robot's action pipeline.
-pub const ACTION_LEN: usize = 2;
+pub const ACTION_LEN: usize = crate::robot::ACTION_NAMES.len();
 
 /// The service-attribute key holding the protocol version.
 pub const PROTOCOL_VERSION_KEY: &str = "maneuvernet.protocol_version";
-/// Root of every service name.
-pub const NAMESPACE_ROOT: &str = "maneuver";
+/// Default root of every service name (`[protocol] service_root`).
+pub const DEFAULT_SERVICE_ROOT: &str = "maneuver";
 /// Prefix of every shared-memory file of a run (`mnv_<run>_...`).
 pub const SHM_PREFIX: &str = "mnv_";
 /// Opening a service that is being removed or created by another process is retried this often...
@@ -163,6 +162,8 @@ pub struct ProtocolConfig {
     pub peer_timeout_ms: u64,
     /// A sender whose receiver's queue stays full for this long fails instead of waiting forever.
     pub send_timeout_ms: u64,
+    /// Services are named `<service_root>/<run>/<stream>`.
+    pub service_root: String,
 }
 
 impl Default for ProtocolConfig {
@@ -176,6 +177,7 @@ impl Default for ProtocolConfig {
             max_ports_per_service: 4,
             peer_timeout_ms: 1000,
             send_timeout_ms: 10_000,
+            service_root: DEFAULT_SERVICE_ROOT.to_string(),
         }
     }
 }
@@ -207,6 +209,20 @@ impl ProtocolConfig {
                 key: "num_envs",
                 value: self.num_envs.to_string(),
                 reason: "env ids are u32",
+            });
+        }
+        let root_ok = !self.service_root.is_empty()
+            && !self.service_root.starts_with('/')
+            && !self.service_root.ends_with('/')
+            && self
+                .service_root
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_/".contains(c));
+        if !root_ok {
+            return Err(ProtocolError::InvalidConfig {
+                key: "service_root",
+                value: format!("{:?}", self.service_root),
+                reason: "ASCII letters, digits, '-', '_' and inner '/' only",
             });
         }
         Ok(())
@@ -723,7 +739,12 @@ impl RunNode {
 
     /// `maneuver/<run>/<leaf>`.
     pub fn service_name(&self, stream: Stream) -> String {
-        format!("{NAMESPACE_ROOT}/{}/{}", self.run.as_str(), stream.leaf())
+        format!(
+            "{}/{}/{}",
+            self.config.service_root,
+            self.run.as_str(),
+            stream.leaf()
+        )
     }
 
     fn version_attribute(&self) -> Result<AttributeVerifier, ProtocolError> {
@@ -1395,6 +1416,15 @@ mod tests {
         let err = config.validate().unwrap_err().to_string();
         assert!(err.contains("step_buffer") && err.contains("0"), "{err}");
         assert!(ProtocolConfig::default().validate().is_ok());
+        let config = ProtocolConfig {
+            service_root: "/abs".into(),
+            ..ProtocolConfig::default()
+        };
+        let err = config.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("service_root") && err.contains("/abs"),
+            "{err}"
+        );
         let parsed: ProtocolConfig = toml::from_str("num_envs = 8").unwrap();
         assert_eq!(parsed.num_envs, 8);
         assert_eq!(parsed.step_buffer, ProtocolConfig::default().step_buffer);
