@@ -180,3 +180,44 @@ fn reward_heat_maps_from_the_rewards_and_from_a_csv() {
             .contains("nope")
     );
 }
+
+/// The classical controller on the rapier3d robot, a reduced setting (i) at the tight radius: 40 goals of the
+/// seen seed at d_th = 0.10 m (the full protocol is the `classical_rapier` example). It also checks the physics
+/// plant through the evaluation runner, and leaves a trajectory figure to look at.
+#[test]
+fn classical_controller_on_rapier_reaches_the_seen_goals_at_10_cm() {
+    let sim = sim_proc::sim_config::SimConfig::default();
+    let config = &sim.config;
+    let run = EvalRun {
+        setting: Setting::Precision,
+        column: "Seen".into(),
+        seed: 9527,
+        d_th: 0.10,
+        mode: EpisodeMode::Reset,
+        max_episode_steps: config.eval.max_episode_steps,
+        steps: u64::MAX,
+        max_goals: Some(40),
+    };
+    let mut controller = ClassicalController::from_config(config).unwrap();
+    let report = evaluate(
+        "classical (rapier)",
+        config,
+        &[run],
+        || {
+            sim_proc::backend::AnyPlant::new(sim_proc::sim_config::Backend::Rapier, &sim).map_err(
+                |e| shared::Error::Invalid {
+                    what: "physics".into(),
+                    message: e.to_string(),
+                },
+            )
+        },
+        &mut controller,
+    )
+    .unwrap();
+    let s = report.runs[0].summary;
+    assert_eq!(s.goals, 40);
+    assert!(s.success_rate >= 0.95, "{s:?}");
+    assert!(s.spl_rs > 0.8, "{s:?}");
+    let written = write_trajectory_figures(&report, &out_dir().join("rapier")).unwrap();
+    assert_eq!(written.len(), 1);
+}
