@@ -489,4 +489,25 @@ mod tests {
         let a = c.act(&obs).unwrap();
         assert!(a[0] < 0.0 && a[1].abs() < 1e-3, "{a:?}");
     }
+
+    #[test]
+    fn non_finite_observation_and_bad_settings_are_errors_naming_them() {
+        let mut c = ClassicalController::new(RobotParams::default(), ClassicalConfig::default());
+        let mut obs = [0f32; OBS_DIM];
+        obs[2] = 1.0;
+        c.reset(&obs);
+        obs[12] = f32::NAN;
+        let e = c.act(&obs).unwrap_err().to_string();
+        assert!(e.contains("value 12") && e.contains("NaN"), "{e}");
+        let mut config = crate::config::Config::default();
+        config.classical.turning_radius_factor = 0.9;
+        let e = ClassicalController::from_config(&config)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("classical.turning_radius_factor"), "{e}");
+        let mut config = crate::config::Config::default();
+        config.classical.path_resolution = 0.5;
+        let e = config.validate().unwrap_err().to_string();
+        assert!(e.contains("classical.path_resolution"), "{e}");
+    }
 }
