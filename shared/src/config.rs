@@ -503,6 +503,16 @@ impl Config {
         positive("task.d_th", t.d_th)?;
         positive("task.goal_half_size", t.goal_half_size)?;
         positive("task.workspace_half_size", t.workspace_half_size)?;
+        if !(t.continual_wall_margin >= 0.0 && t.continual_wall_margin < t.workspace_half_size - t.d_th) {
+            return Err(Error::invalid(
+                "task.continual_wall_margin",
+                format!(
+                    "{} must be in [0, task.workspace_half_size - task.d_th) = [0, {})",
+                    t.continual_wall_margin,
+                    t.workspace_half_size - t.d_th
+                ),
+            ));
+        }
         if t.d_th >= t.goal_half_size {
             return Err(Error::config(
                 "task.d_th",

@@ -5,11 +5,14 @@
 //!
 //! - [`Env::reset`] starts the next episode and returns its first observation. In reset mode the plant and the
 //!   action pipeline are reset; in continual mode the robot keeps moving and only the episode frame is re-anchored
-//!   to the robot's current pose (see [`crate::task`]) before the new goal is drawn.
+//!   to the robot's current pose (see [`crate::task`]) before the new goal is drawn; a continual goal is redrawn
+//!   until it lies `task.continual_wall_margin` inside the workspace square, which stays fixed in the world; a
+//!   robot that left the square starts the next goal from rest at the origin.
 //! - [`Env::step`] applies one action. A non-finite action is an error and changes nothing; the caller may then
 //!   apply a zero action, which [`Env::step_or_zero`] does for it. A non-finite plant state is an error too: the
 //!   episode is then poisoned and the caller must reset.
-//! - Success (d < d_th) terminates. The time limit, leaving the workspace and FastRLap's stuck rule truncate.
+//! - Success (d < d_th) terminates. The time limit, leaving the workspace (a square fixed in the plant's world
+//!   frame, where the simulator's walls stand) and FastRLap's stuck rule truncate.
 //!   After either, `step` refuses until `reset` is called.
 
 use crate::config::Config;
@@ -59,6 +62,9 @@ pub struct StepOutcome {
     pub command: CentreCommand,
     pub episode: EpisodeInfo,
 }
+
+/// Draws of a continual goal before the env gives up on the robot's spot and restarts from rest.
+const MAX_CONTINUAL_GOAL_DRAWS: u32 = 10_000;
 
 /// A goal-reaching env on any plant.
 pub struct Env<P: Plant> {
@@ -115,15 +121,35 @@ impl<P: Plant> Env<P> {
     /// Starts the next episode with a freshly drawn goal and returns its first observation.
     pub fn reset(&mut self) -> [f32; OBS_DIM] {
         self.begin_episode();
-        let goal = self.goals.next_goal();
+        let mut goal = self.goals.next_goal();
+        if self.task.mode == EpisodeMode::Continual {
+            let mut draws = 1;
+            while !self.reachable_in_world(goal) {
+                if draws == MAX_CONTINUAL_GOAL_DRAWS {
+                    // The robot stands where hardly any goal of its frame is inside the walls: start over.
+                    self.restart_from_rest();
+                    draws = 0;
+                }
+                goal = self.goals.next_goal();
+                draws += 1;
+            }
+        }
         self.set_goal_unchecked(goal)
+    }
+
+    /// Whether a goal of the episode frame lies inside the world's workspace square by the continual margin.
+    fn reachable_in_world(&self, goal: [f64; 2]) -> bool {
+        let world = self.anchor.point_to_outer(goal);
+        let inner = self.task.workspace_half_size - self.task.continual_wall_margin;
+        world[0].abs() <= inner && world[1].abs() <= inner
     }
 
     /// Starts the next episode with a given goal (episode frame, i.e. relative to the robot's pose now), e.g. a
     /// goal sent by an operator. A goal outside the workspace or not finite is an error, and nothing changes.
     pub fn reset_with_goal(&mut self, goal: [f64; 2]) -> Result<[f32; OBS_DIM], Error> {
+        let world_goal = self.anchor_of_next_episode().point_to_outer(goal);
         if !(goal[0].is_finite() && goal[1].is_finite())
-            || outside_workspace(goal, self.task.workspace_half_size)
+            || outside_workspace(world_goal, self.task.workspace_half_size)
         {
             return Err(Error::invalid(
                 "goal",
@@ -139,18 +165,41 @@ impl<P: Plant> Env<P> {
         Ok(self.set_goal_unchecked(goal))
     }
 
+    /// The frame the next episode will use: the robot's pose in continual mode, the rest pose otherwise.
+    fn anchor_of_next_episode(&self) -> Pose2 {
+        let state = self.plant.state();
+        if self.task.mode == EpisodeMode::Continual
+            && self.plant_was_reset
+            && pose_is_finite(&state)
+            && !outside_workspace([state.x, state.y], self.task.workspace_half_size)
+        {
+            Pose2::of(&state)
+        } else {
+            Pose2::default()
+        }
+    }
+
     fn begin_episode(&mut self) {
         let continual = self.task.mode == EpisodeMode::Continual && self.plant_was_reset;
-        // A continual run whose plant diverged starts over from rest rather than anchoring at NaN.
-        if !continual || !pose_is_finite(&self.plant.state()) {
-            self.plant.reset();
-            self.pipeline.reset();
-            self.plant_was_reset = true;
+        // A continual run whose plant diverged, or whose robot left the workspace, starts over from rest rather
+        // than anchoring at NaN or beyond the walls.
+        if !continual
+            || !pose_is_finite(&self.plant.state())
+            || outside_workspace(self.world_position(), self.task.workspace_half_size)
+        {
+            self.restart_from_rest();
         }
         self.anchor = Pose2::of(&self.plant.state());
         self.position = [0.0; 2];
         self.reward.reset();
         self.episode_over = false;
+    }
+
+    fn restart_from_rest(&mut self) {
+        self.plant.reset();
+        self.pipeline.reset();
+        self.plant_was_reset = true;
+        self.anchor = Pose2::of(&self.plant.state());
     }
 
     fn set_goal_unchecked(&mut self, goal: [f64; 2]) -> [f32; OBS_DIM] {
@@ -165,6 +214,12 @@ impl<P: Plant> Env<P> {
         self.position = [local.x, local.y];
         // After a reset the state is the plant's rest state re-expressed in its own frame: finite.
         observation(&local, goal).expect("a freshly anchored state is finite")
+    }
+
+    /// The centre in the plant's world frame, where the workspace square (and the simulator's walls) stand.
+    fn world_position(&self) -> [f64; 2] {
+        let state = self.plant.state();
+        [state.x, state.y]
     }
 
     fn local_state(&self) -> RobotState {
@@ -207,7 +262,7 @@ impl<P: Plant> Env<P> {
         let terminated = success;
         let truncated = !terminated
             && (self.episode.steps >= self.task.max_episode_steps
-                || outside_workspace(position, self.task.workspace_half_size)
+                || outside_workspace(self.world_position(), self.task.workspace_half_size)
                 || judged.stuck);
         self.episode_over = terminated || truncated;
         Ok(StepOutcome {
@@ -380,6 +435,38 @@ mod tests {
         let err = e.reset_with_goal([4.5, 0.0]).unwrap_err().to_string();
         assert!(err.contains("4.5") && err.contains("workspace"), "{err}");
         assert!(e.reset_with_goal([0.0, f64::NAN]).is_err());
+    }
+
+    #[test]
+    fn continual_goals_stay_inside_the_world_workspace() {
+        let c = config_with(|c| c.task.mode = EpisodeMode::Continual);
+        let inner = c.task.workspace_half_size - c.task.continual_wall_margin;
+        let mut e = env(&c, 10);
+        e.reset();
+        let mut far_from_origin = false;
+        for _ in 0..200 {
+            // Drive forward without steering until the episode ends, then take the next continual goal.
+            loop {
+                let o = e.step([1.0, 0.0]).unwrap();
+                if o.terminated || o.truncated {
+                    break;
+                }
+            }
+            let state = e.plant().state();
+            assert!(
+                state.x.abs() <= c.task.workspace_half_size + 0.02
+                    && state.y.abs() <= c.task.workspace_half_size + 0.02,
+                "truncation is judged in the world frame: {state:?}"
+            );
+            far_from_origin |= state.x.hypot(state.y) > 2.5;
+            e.reset();
+            let world_goal = e.episode().start_pose.point_to_outer(e.episode().goal);
+            assert!(
+                world_goal[0].abs() <= inner && world_goal[1].abs() <= inner,
+                "goal {world_goal:?} lies outside the walls' margin"
+            );
+        }
+        assert!(far_from_origin, "the test drove the robot near the walls");
     }
 
     #[test]

@@ -75,8 +75,12 @@ pub struct TaskConfig {
     pub d_th: f64,
     /// Goals are uniform in [-goal_half_size, goal_half_size]^2 (m).
     pub goal_half_size: f64,
-    /// Leaving [-workspace_half_size, workspace_half_size]^2 truncates the episode (m).
+    /// Leaving [-workspace_half_size, workspace_half_size]^2 truncates the episode (m). The square is fixed in
+    /// the world (the pose at the run's first reset), where the simulator's walls stand, in every mode.
     pub workspace_half_size: f64,
+    /// Continual mode: a goal drawn in the robot's current frame is redrawn until it lies at least this far (m)
+    /// inside the workspace square, so no goal sits behind a wall and the robot has room to turn there.
+    pub continual_wall_margin: f64,
     /// Time limit in control steps; reaching it truncates.
     pub max_episode_steps: u32,
     pub mode: EpisodeMode,
@@ -90,6 +94,7 @@ impl Default for TaskConfig {
             d_th: 0.15,
             goal_half_size: 2.0,
             workspace_half_size: 4.0,
+            continual_wall_margin: 0.7,
             max_episode_steps: 800,
             mode: EpisodeMode::Reset,
             seed: 9527,
