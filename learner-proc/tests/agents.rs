@@ -83,12 +83,29 @@ fn actor_and_temperature_update_on_every_third_update_as_sbx() {
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let mut updated = Vec::new();
     let mut alphas = Vec::new();
+    let mut first_entropy = None;
     for _ in 0..9 {
         let b = OwnedBatch::random(8, &mut rng);
         let s = agent.update(&b.view()).unwrap();
         updated.push(s.actor_updated);
         alphas.push(agent.temperature.alpha());
+        if s.actor_updated && first_entropy.is_none() {
+            first_entropy = Some(s.entropy);
+            // First Adam step on log_alpha * (H - H_target): log_alpha moves by lr against the sign of the gap.
+            let gap = s.entropy - agent.params.target_entropy;
+            let want = -agent.params.alpha_adam.lr * gap.signum();
+            let got = agent.temperature.log_alpha.value[0];
+            assert!(
+                (got - want).abs() < 1e-6,
+                "log_alpha {got}, expected {want}"
+            );
+            assert_eq!(
+                s.alpha_loss, 0.0,
+                "the loss uses log_alpha before the step, 0"
+            );
+        }
     }
+    assert!(first_entropy.is_some());
     let expected: Vec<bool> = (1..=9).map(|n| n % 3 == 0).collect();
     assert_eq!(updated, expected);
     // The temperature moves only on those updates.
