@@ -1,0 +1,334 @@
+//! The bridge's configuration: one TOML file of its own, whose defaults are the RR100's ROS interface (as the
+//! authors' `rr100_rl` controller uses it) and the constants of SPEC.
+//!
+//! Sections: `[ros]` (master, topics, frames, joint names), `[safety]` (watchdog limits), `[robot]` and `[task]`
+//! (the same tables as a run's config, checked by `shared::config`), `[protocol]` (iceoryx2 service sizes; they
+//! must match the actor's). An unknown key, a wrong type or a value out of range is an error naming the key.
+
+use std::path::Path;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+use shared::protocol::ProtocolConfig;
+use shared::robot::RobotParams;
+use shared::task::TaskConfig;
+
+/// A configuration error; always names the key.
+#[derive(Debug, thiserror::Error)]
+#[error("bridge config key `{key}`: {message}")]
+pub struct ConfigError {
+    pub key: String,
+    pub message: String,
+}
+
+impl ConfigError {
+    fn new(key: impl Into<String>, message: impl Into<String>) -> Self {
+        Self {
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// How the bridge commands the robot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CommandKind {
+    /// geometry_msgs/Twist of the centre (linear.x = v, angular.z = yaw rate) for the robot's own
+    /// four-wheel-steering controller, which does the double-Ackermann mapping (the RR100's `/cmd_vel`).
+    Twist,
+    /// sensor_msgs/JointState with the eight servo targets of the bridge's double-Ackermann mapping: steering
+    /// angles as positions, wheel speeds as velocities (for per-joint controllers).
+    JointTargets,
+}
+
+/// The robot's ROS 1 interface. Defaults: the RR100 as the authors drive it (`rr100_rl/config/controller_real.yaml`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RosConfig {
+    /// The ROS master; empty: `ROS_MASTER_URI` of the environment, else `http://127.0.0.1:11311`.
+    pub master_uri: String,
+    /// The bridge's node name.
+    pub node_name: String,
+    /// nav_msgs/Odometry of the robot centre (pose in `odom_frame`, twist in the body frame, as ROS defines it).
+    pub odom_topic: String,
+    /// sensor_msgs/JointState with the wheel speeds and steering angles and rates.
+    pub joint_states_topic: String,
+    /// Where commands go (message type set by `command`).
+    pub cmd_topic: String,
+    pub command: CommandKind,
+    /// geometry_msgs/PoseStamped goals (rviz's "2D Nav Goal"); empty: not subscribed.
+    pub goal_pose_topic: String,
+    /// geometry_msgs/PointStamped goals (rviz's "Publish Point"); empty: not subscribed.
+    pub goal_point_topic: String,
+    /// The odometry's world frame: goals stamped in it are fixed points of the world.
+    pub odom_frame: String,
+    /// The robot's body frame: goals stamped in it (or with an empty frame) are relative to the robot.
+    pub base_frame: String,
+    /// Joint names of the front-left and front-right wheels (their velocities are the wheel speeds).
+    pub wheel_joints: [String; 2],
+    /// Joint names of the front-left and front-right steering joints.
+    pub steering_joints: [String; 2],
+    /// With `command = "joint_targets"`: the eight joints commanded, steering FL, FR, RL, RR then wheels
+    /// FL, FR, RL, RR.
+    pub command_joints: [String; 8],
+}
+
+impl Default for RosConfig {
+    fn default() -> Self {
+        let s = |v: &str| v.to_string();
+        Self {
+            master_uri: String::new(),
+            node_name: s("maneuvernet_bridge"),
+            odom_topic: s("/odometry/filtered"),
+            joint_states_topic: s("/joint_states"),
+            cmd_topic: s("/cmd_vel"),
+            command: CommandKind::Twist,
+            goal_pose_topic: s("/move_base_simple/goal"),
+            goal_point_topic: s("/clicked_point"),
+            odom_frame: s("odom"),
+            base_frame: s("base_link"),
+            wheel_joints: [s("front_left_wheel"), s("front_right_wheel")],
+            steering_joints: [
+                s("front_left_steering_joint"),
+                s("front_right_steering_joint"),
+            ],
+            command_joints: [
+                s("front_left_steering_joint"),
+                s("front_right_steering_joint"),
+                s("rear_left_steering_joint"),
+                s("rear_right_steering_joint"),
+                s("front_left_wheel"),
+                s("front_right_wheel"),
+                s("rear_left_wheel"),
+                s("rear_right_wheel"),
+            ],
+        }
+    }
+}
+
+impl RosConfig {
+    /// The master URI to use: the configured one, else `ROS_MASTER_URI`, else the local default.
+    pub fn resolved_master_uri(&self) -> String {
+        if !self.master_uri.is_empty() {
+            return self.master_uri.clone();
+        }
+        std::env::var("ROS_MASTER_URI")
+            .ok()
+            .filter(|v| !v.is_empty())
+            .unwrap_or_else(|| DEFAULT_MASTER_URI.to_string())
+    }
+}
+
+/// Where a ROS 1 master listens when nothing says otherwise.
+pub const DEFAULT_MASTER_URI: &str = "http://127.0.0.1:11311";
+
+/// The watchdog's limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// No action for this many control periods (robot.dt) while driving: stop.
+    pub action_timeout_periods: f64,
+    /// Odometry or joint states older than this (by the bridge's monotonic clock): stop.
+    pub state_timeout_ms: u64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            action_timeout_periods: 2.0,
+            state_timeout_ms: 100,
+        }
+    }
+}
+
+/// The whole configuration of the bridge.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BridgeConfig {
+    pub ros: RosConfig,
+    pub safety: SafetyConfig,
+    pub robot: RobotParams,
+    pub task: TaskConfig,
+    pub protocol: ProtocolConfig,
+}
+
+impl BridgeConfig {
+    /// The configuration of an optional TOML file (defaults for everything it leaves out), validated.
+    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        match path {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .map_err(|e| ConfigError::new("(file)", format!("{}: {e}", p.display())))?;
+                Self::from_toml_str(&text)
+            }
+            None => {
+                let config = Self::default();
+                config.validate()?;
+                Ok(config)
+            }
+        }
+    }
+
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let table: toml::Table =
+            toml::from_str(text).map_err(|e| ConfigError::new("(toml syntax)", e.to_string()))?;
+        let config: Self =
+            serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
+                let key = e.path().to_string();
+                ConfigError::new(
+                    key,
+                    e.into_inner().to_string().trim_end().replace('\n', " "),
+                )
+            })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("every bridge config field is representable in TOML")
+    }
+
+    /// Checks every value, naming the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let run_config = shared::config::Config {
+            robot: self.robot,
+            task: self.task.clone(),
+            ..Default::default()
+        };
+        run_config.validate().map_err(|e| match e {
+            shared::Error::Config { key, message } => ConfigError::new(key, message),
+            other => ConfigError::new("(robot/task)", other.to_string()),
+        })?;
+        self.protocol
+            .validate()
+            .map_err(|e| ConfigError::new("protocol", e.to_string()))?;
+        let s = &self.safety;
+        if !(s.action_timeout_periods.is_finite() && s.action_timeout_periods >= 1.0) {
+            return Err(ConfigError::new(
+                "safety.action_timeout_periods",
+                format!(
+                    "must be a finite number >= 1, got {}",
+                    s.action_timeout_periods
+                ),
+            ));
+        }
+        if s.state_timeout_ms == 0 {
+            return Err(ConfigError::new(
+                "safety.state_timeout_ms",
+                "must be > 0, got 0",
+            ));
+        }
+        let r = &self.ros;
+        for (key, value) in [
+            ("ros.node_name", &r.node_name),
+            ("ros.odom_topic", &r.odom_topic),
+            ("ros.joint_states_topic", &r.joint_states_topic),
+            ("ros.cmd_topic", &r.cmd_topic),
+            ("ros.odom_frame", &r.odom_frame),
+            ("ros.base_frame", &r.base_frame),
+        ] {
+            if value.trim().is_empty() {
+                return Err(ConfigError::new(key, "must not be empty"));
+            }
+        }
+        if !r.master_uri.is_empty() && !r.master_uri.starts_with("http://") {
+            return Err(ConfigError::new(
+                "ros.master_uri",
+                format!("must be an http:// URI, got {:?}", r.master_uri),
+            ));
+        }
+        for (key, names) in [
+            ("ros.wheel_joints", &r.wheel_joints[..]),
+            ("ros.steering_joints", &r.steering_joints[..]),
+            ("ros.command_joints", &r.command_joints[..]),
+        ] {
+            if let Some(i) = names.iter().position(|n| n.trim().is_empty()) {
+                return Err(ConfigError::new(format!("{key}[{i}]"), "must not be empty"));
+            }
+        }
+        if r.wheel_joints.iter().any(|w| r.steering_joints.contains(w)) {
+            return Err(ConfigError::new(
+                "ros.wheel_joints",
+                "a joint cannot be both a wheel and a steering joint",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The longest wait for an action while driving.
+    pub fn action_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.safety.action_timeout_periods * self.robot.dt)
+    }
+
+    /// The oldest robot state the bridge drives on.
+    pub fn state_timeout(&self) -> Duration {
+        Duration::from_millis(self.safety.state_timeout_ms)
+    }
+
+    /// The control period, robot.dt.
+    pub fn period(&self) -> Duration {
+        Duration::from_secs_f64(self.robot.dt)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_rr100_interface_and_the_spec() {
+        let c = BridgeConfig::load(None).unwrap();
+        assert_eq!(c.ros.cmd_topic, "/cmd_vel");
+        assert_eq!(c.ros.odom_topic, "/odometry/filtered");
+        assert_eq!(c.ros.wheel_joints[0], "front_left_wheel");
+        assert_eq!(c.ros.steering_joints[1], "front_right_steering_joint");
+        assert_eq!(c.task.d_th, 0.15);
+        assert_eq!(c.robot.dt, 1.0 / 40.0);
+        assert_eq!(c.action_timeout(), Duration::from_millis(50));
+    }
+
+    #[test]
+    fn a_file_overrides_and_round_trips() {
+        let c = BridgeConfig::from_toml_str(
+            "[ros]\ncmd_topic = \"/robot/cmd\"\ncommand = \"joint_targets\"\n[task]\nd_th = 0.2\n",
+        )
+        .unwrap();
+        assert_eq!(c.ros.cmd_topic, "/robot/cmd");
+        assert_eq!(c.ros.command, CommandKind::JointTargets);
+        assert_eq!(c.task.d_th, 0.2);
+        assert_eq!(BridgeConfig::from_toml_str(&c.to_toml()).unwrap(), c);
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        let cases = [
+            ("[ros]\nodom_topik = \"/odom\"\n", "odom_topik"),
+            ("[ros]\ncmd_topic = 3\n", "ros.cmd_topic"),
+            ("[ros]\ncommand = \"wheels\"\n", "ros.command"),
+            ("[ros]\nodom_topic = \"\"\n", "ros.odom_topic"),
+            (
+                "[ros]\nmaster_uri = \"127.0.0.1:11311\"\n",
+                "ros.master_uri",
+            ),
+            (
+                "[ros]\nwheel_joints = [\"a\", \"\"]\n",
+                "ros.wheel_joints[1]",
+            ),
+            (
+                "[safety]\naction_timeout_periods = 0.5\n",
+                "safety.action_timeout_periods",
+            ),
+            (
+                "[safety]\nstate_timeout_ms = 0\n",
+                "safety.state_timeout_ms",
+            ),
+            ("[task]\nd_th = -1.0\n", "task.d_th"),
+            ("[robot]\ndt = 0.0\n", "robot.dt"),
+        ];
+        for (text, key) in cases {
+            let err = BridgeConfig::from_toml_str(text).unwrap_err();
+            assert!(err.to_string().contains(key), "{text:?}: {err}");
+        }
+    }
+}

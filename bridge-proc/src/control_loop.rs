@@ -1,0 +1,454 @@
+//! The bridge's control loop: robot state in, observation to the actor, action back, command to the robot, with
+//! the safety rules applied to every step and enforced between steps by a watchdog.
+//!
+//! The bridge takes sim-proc's place on the run's observation and action services: it publishes one observation
+//! per control step (flagged deterministic: a real robot runs the test-time policy tanh(mean)) and waits for the
+//! answer with the same sequence number. Steps are paced by the robot's odometry stamps ([`ControlClock`]). The
+//! action goes through `shared::robot::ActionPipeline` (clip, scale, rate limit) exactly as in the simulator.
+//! Between inputs the loop sleeps on the input channel until the next safety deadline, so a stale state or a
+//! missing action stops the robot on time even when nothing arrives. When the actor misses its deadline the
+//! bridge runs iceoryx2's dead-node detection: a dead actor is reported, cleaned up, and the next actor that
+//! answers resumes the driving.
+
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use shared::protocol::{
+    ActionInlet, BatchHeader, ObservationOutlet, ObservationRecord, Role, RunName, RunNode, Stream,
+};
+use shared::robot::{ActionPipeline, RobotState};
+use shared::task::{is_success, outside_workspace};
+
+use crate::command::RobotCommand;
+use crate::config::BridgeConfig;
+use crate::pacing::ControlClock;
+use crate::robot_state::{Episode, FrontJoints, Odometry, robot_state};
+use crate::ros_link::{GoalInput, RobotInput, RosLink};
+use crate::safety::{Fault, Limits, Safety, Transition, Verdict};
+
+/// The longest the loop sleeps without looking at signals.
+const IDLE_WAKE: Duration = Duration::from_millis(100);
+
+/// Lines on stderr, prefixed with the run: for the operator and the tests.
+pub struct Log {
+    run: String,
+}
+
+impl Log {
+    pub fn new(run: &RunName) -> Self {
+        Self {
+            run: run.as_str().to_string(),
+        }
+    }
+
+    pub fn say(&self, message: &str) {
+        eprintln!("bridge-proc [{}]: {message}", self.run);
+    }
+}
+
+/// The iceoryx2 side: the run's node and the two streams the simulator would use.
+struct ActorSide {
+    node: RunNode,
+    observations: ObservationOutlet,
+    actions: ActionInlet,
+}
+
+/// The loop's state.
+struct Bridge {
+    config: BridgeConfig,
+    log: Log,
+    origin: Instant,
+    pipeline: ActionPipeline,
+    safety: Safety,
+    clock: ControlClock,
+    odometry: Option<Odometry>,
+    joints: Option<FrontJoints>,
+    episode: Option<Episode>,
+    /// A goal from the command line, relative to the robot, started once the robot's state is known.
+    pending_goal: Option<[f64; 2]>,
+    seq: u64,
+    steps: u64,
+    /// Steering angles last commanded, held by a per-joint stop.
+    last_steer: [f64; 4],
+    /// A send failure is logged once until sends work again.
+    send_failing: bool,
+}
+
+/// Runs the bridge until SIGINT / SIGTERM. `goal`: a goal relative to the robot from the command line.
+pub fn run(config: BridgeConfig, run: RunName, goal: Option<[f64; 2]>) -> Result<()> {
+    let log = Log::new(&run);
+    // A stalled actor must never block the loop: a send that cannot be delivered within one period fails.
+    let mut protocol = config.protocol.clone();
+    protocol.send_timeout_ms = (config.robot.dt * 1e3).ceil().max(1.0) as u64;
+    let node = RunNode::open(&run, Role::Bridge, &protocol)?;
+    let observations = node.outlet(Stream::Observations, protocol.num_envs)?;
+    let actions = node.inlet(Stream::Actions)?;
+    let actor = ActorSide {
+        node,
+        observations,
+        actions,
+    };
+    if protocol.num_envs != 1 {
+        bail!(
+            "protocol.num_envs = {}: the bridge drives one robot, set it to 1",
+            protocol.num_envs
+        );
+    }
+    let (ros, inputs) = RosLink::start(&config.ros)?;
+    log.say(&format!(
+        "connected to the ROS master at {}; odometry {}, joint states {}, commands {} ({:?}); goals on {:?} / {:?}",
+        config.ros.resolved_master_uri(),
+        config.ros.odom_topic,
+        config.ros.joint_states_topic,
+        config.ros.cmd_topic,
+        config.ros.command,
+        config.ros.goal_pose_topic,
+        config.ros.goal_point_topic,
+    ));
+    let mut bridge = Bridge {
+        pipeline: ActionPipeline::new(config.robot),
+        safety: Safety::new(Limits {
+            action_timeout: config.action_timeout(),
+            state_timeout: config.state_timeout(),
+        }),
+        clock: ControlClock::new(config.robot.dt),
+        config,
+        log,
+        origin: Instant::now(),
+        odometry: None,
+        joints: None,
+        episode: None,
+        pending_goal: goal,
+        seq: 0,
+        steps: 0,
+        last_steer: [0.0; 4],
+        send_failing: false,
+    };
+    let result = bridge.serve(&actor, &ros, &inputs);
+    // Whatever ended the loop, the robot is left standing.
+    let _ = ros.send(bridge.stop_command());
+    std::thread::sleep(Duration::from_millis(50));
+    drop(ros);
+    result
+}
+
+impl Bridge {
+    fn now(&self) -> Duration {
+        self.origin.elapsed()
+    }
+
+    fn since_origin(&self, at: Instant) -> Duration {
+        at.saturating_duration_since(self.origin)
+    }
+
+    fn stop_command(&self) -> RobotCommand {
+        RobotCommand::stop(self.config.ros.command, self.last_steer)
+    }
+
+    fn serve(
+        &mut self,
+        actor: &ActorSide,
+        ros: &RosLink,
+        inputs: &Receiver<RobotInput>,
+    ) -> Result<()> {
+        loop {
+            if actor.node.node().wait(Duration::ZERO).is_err() {
+                self.log
+                    .say("stopping on a signal; robot commanded to zero speed");
+                return Ok(());
+            }
+            let now = self.now();
+            let timeout = self
+                .safety
+                .next_deadline()
+                .map(|d| d.saturating_sub(now))
+                .unwrap_or(IDLE_WAKE)
+                .min(IDLE_WAKE);
+            match inputs.recv_timeout(timeout) {
+                Ok(input) => self.handle(input, actor, ros)?,
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => bail!("the ROS node stopped"),
+            }
+            self.enforce(ros)?;
+        }
+    }
+
+    fn handle(&mut self, input: RobotInput, actor: &ActorSide, ros: &RosLink) -> Result<()> {
+        match input {
+            RobotInput::Odometry {
+                at,
+                stamp,
+                odometry,
+            } => {
+                self.safety.on_odometry(self.since_origin(at));
+                self.odometry = Some(odometry);
+                self.start_pending_goal();
+                if self.episode.is_some() && self.clock.is_step(stamp) {
+                    self.step(actor, ros)?;
+                }
+            }
+            RobotInput::Joints { at, joints } => match joints {
+                Ok(j) => {
+                    self.safety.on_joint_states(self.since_origin(at));
+                    self.joints = Some(j);
+                    self.start_pending_goal();
+                }
+                // Not fresh state: the staleness rule stops the robot if this persists.
+                Err(e) => self.log.say(&format!("joint states ignored: {e}")),
+            },
+            RobotInput::Goal(goal) => self.set_goal(&goal),
+            RobotInput::Error(e) => self.log.say(&format!("ROS: {e}")),
+        }
+        Ok(())
+    }
+
+    fn robot(&self) -> Option<RobotState> {
+        Some(robot_state(self.odometry.as_ref()?, self.joints.as_ref()?))
+    }
+
+    fn start_pending_goal(&mut self) {
+        if let (Some(goal), Some(robot)) = (self.pending_goal, self.robot()) {
+            self.pending_goal = None;
+            self.begin(Episode::relative(&robot, goal), "the command line");
+        }
+    }
+
+    fn set_goal(&mut self, goal: &GoalInput) {
+        let Some(robot) = self.robot() else {
+            self.log.say(&format!(
+                "goal ({}, {}) on {} ignored: no robot state yet (odometry and joint states needed)",
+                goal.x, goal.y, goal.topic
+            ));
+            return;
+        };
+        if !(goal.x.is_finite() && goal.y.is_finite()) {
+            self.log.say(&format!(
+                "goal ({}, {}) on {} ignored: not finite",
+                goal.x, goal.y, goal.topic
+            ));
+            return;
+        }
+        let ros = &self.config.ros;
+        let episode = if goal.frame_id.is_empty() || goal.frame_id == ros.base_frame {
+            Episode::relative(&robot, [goal.x, goal.y])
+        } else if goal.frame_id == ros.odom_frame {
+            Episode::world(&robot, [goal.x, goal.y])
+        } else {
+            self.log.say(&format!(
+                "goal on {} ignored: frame {:?} is neither ros.base_frame {:?} nor ros.odom_frame {:?}",
+                goal.topic, goal.frame_id, ros.base_frame, ros.odom_frame
+            ));
+            return;
+        };
+        self.begin(episode, &goal.topic.clone());
+    }
+
+    fn begin(&mut self, episode: Episode, source: &str) {
+        let half = self.config.task.goal_half_size;
+        if episode.goal[0].abs() > half || episode.goal[1].abs() > half {
+            self.log.say(&format!(
+                "goal ({:.3}, {:.3}) m from {source} refused: outside the trained goal square of half size \
+                 task.goal_half_size = {half} m",
+                episode.goal[0], episode.goal[1]
+            ));
+            return;
+        }
+        self.log.say(&format!(
+            "new goal from {source}: ({:.3}, {:.3}) m in the robot's frame",
+            episode.goal[0], episode.goal[1]
+        ));
+        self.episode = Some(episode);
+        self.clock.restart();
+        self.safety.arm(self.now());
+    }
+
+    /// Ends the current goal and stands the robot still.
+    fn finish(&mut self, ros: &RosLink, message: String) -> Result<()> {
+        self.log.say(&message);
+        self.episode = None;
+        self.safety.disarm();
+        self.pipeline.reset();
+        ros.send(self.stop_command())
+    }
+
+    fn step(&mut self, actor: &ActorSide, ros: &RosLink) -> Result<()> {
+        let (Some(robot), Some(episode)) = (self.robot(), self.episode) else {
+            return Ok(());
+        };
+        let task = &self.config.task;
+        let distance = episode.distance(&robot);
+        let local = episode.local_state(&robot);
+        let steps = episode.steps;
+        if distance.is_finite() && is_success(distance, task.d_th) {
+            return self.finish(
+                ros,
+                format!(
+                    "goal reached: d = {distance:.3} m < d_th = {} m after {steps} steps; robot stopped",
+                    task.d_th
+                ),
+            );
+        }
+        if steps >= task.max_episode_steps {
+            return self.finish(
+                ros,
+                format!(
+                    "goal not reached within task.max_episode_steps = {} steps (d = {distance:.3} m); robot stopped",
+                    task.max_episode_steps
+                ),
+            );
+        }
+        if outside_workspace([local.x, local.y], task.workspace_half_size) {
+            return self.finish(
+                ros,
+                format!(
+                    "robot left the workspace (half size task.workspace_half_size = {} m) at ({:.2}, {:.2}); \
+                     goal abandoned, robot stopped",
+                    task.workspace_half_size, local.x, local.y
+                ),
+            );
+        }
+        if let Some(active) = self.episode.as_mut() {
+            active.steps += 1;
+        }
+        let observation = match episode.observation(&robot) {
+            Ok(o) => {
+                self.safety.on_good_observation();
+                o
+            }
+            Err(e) => {
+                self.safety.on_bad_observation(e.to_string());
+                return self.command_for_verdict(ros);
+            }
+        };
+        self.seq += 1;
+        self.steps += 1;
+        let mut header = BatchHeader::new(self.seq);
+        header.flags |= BatchHeader::DETERMINISTIC;
+        let record = ObservationRecord {
+            env_id: 0,
+            reserved: 0,
+            step: self.steps,
+            observation,
+        };
+        match actor.observations.send_copy(header, &[record]) {
+            Ok(_) => self.send_failing = false,
+            Err(e) => {
+                if !self.send_failing {
+                    self.log.say(&format!("observation not delivered: {e}"));
+                }
+                self.send_failing = true;
+            }
+        }
+        let action = self.await_action(actor)?;
+        match action {
+            Some(a) => {
+                if let Err(fault) = self.safety.on_action(self.now(), a) {
+                    self.log.say(&format!("action refused: {fault}"));
+                } else if matches!(self.safety.verdict(self.now()), Verdict::Drive) {
+                    // A stop that just ended is reported before the first command after it.
+                    self.enforce(ros)?;
+                    let cmd = self.pipeline.apply(a)?;
+                    let command =
+                        RobotCommand::of(self.config.ros.command, &cmd, &self.config.robot);
+                    if let RobotCommand::Joints(t) = &command {
+                        self.last_steer = t.steer;
+                    }
+                    return ros.send(command);
+                }
+            }
+            None => self.check_actor(actor),
+        }
+        self.command_for_verdict(ros)
+    }
+
+    /// While stopped, every step repeats the zero command, so the robot's controller never falls back on an
+    /// older one.
+    fn command_for_verdict(&mut self, ros: &RosLink) -> Result<()> {
+        self.enforce(ros)?;
+        if self.safety.armed() && matches!(self.safety.verdict(self.now()), Verdict::Stop(_)) {
+            ros.send(self.stop_command())?;
+        }
+        Ok(())
+    }
+
+    /// The answer to observation `self.seq`, waiting at most until the action deadline (while driving) or half a
+    /// period (while stopped: a returning actor is noticed without holding up the loop).
+    fn await_action(&mut self, actor: &ActorSide) -> Result<Option<[f32; 2]>> {
+        let now = self.now();
+        let wait = match self.safety.verdict(now) {
+            Verdict::Drive => self
+                .safety
+                .next_deadline()
+                .map(|d| d.saturating_sub(now))
+                .unwrap_or_default(),
+            Verdict::Stop(_) => self.config.period() / 2,
+        };
+        let deadline = Instant::now() + wait;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let Some(sample) = actor
+                .actions
+                .receive_within(left)
+                .context("receiving actions")?
+            else {
+                return Ok(None);
+            };
+            let header = *sample.user_header();
+            // Answers to earlier observations (a slow actor catching up) are dropped.
+            if header.seq == self.seq
+                && let Some(record) = sample.payload().first()
+            {
+                return Ok(Some(record.action));
+            }
+        }
+    }
+
+    /// The actor missed its deadline: is it dead? iceoryx2 keeps a killed process's node until someone cleans it
+    /// up; the bridge does, which also frees the observation queue the dead actor held.
+    fn check_actor(&mut self, actor: &ActorSide) {
+        let events = actor.actions.take_events().unwrap_or_default();
+        let dead: Vec<String> = actor
+            .node
+            .dead_peers()
+            .into_iter()
+            .filter(|n| n.starts_with(Role::Actor.as_str()))
+            .collect();
+        if !dead.is_empty() {
+            actor.node.cleanup_dead_peers();
+            self.safety.on_actor_dead(format!(
+                "node(s) {dead:?} dead (iceoryx2 dead-node detection), cleaned up"
+            ));
+        } else if events.peers_died > 0 {
+            self.safety
+                .on_actor_dead("another process cleaned up a dead actor node".to_string());
+        }
+    }
+
+    /// Applies the verdict: a new stop commands zero speed at once and says why; a resume says so.
+    fn enforce(&mut self, ros: &RosLink) -> Result<()> {
+        let now = self.now();
+        let (_, transition) = self.safety.update(now);
+        match transition {
+            Some(Transition::Stopped(fault)) => {
+                self.pipeline.reset();
+                ros.send(self.stop_command())?;
+                self.log.say(&format!(
+                    "STOP: {fault}; zero speed commanded{}",
+                    hint(&fault)
+                ));
+            }
+            Some(Transition::Resumed) => self.log.say("resuming: actions are on time again"),
+            None => {}
+        }
+        Ok(())
+    }
+}
+
+fn hint(fault: &Fault) -> &'static str {
+    match fault {
+        Fault::NoAction { .. } | Fault::ActorDead { .. } => "; waiting for an actor to answer",
+        Fault::StaleState { .. } => "; waiting for fresh odometry and joint states",
+        _ => "",
+    }
+}

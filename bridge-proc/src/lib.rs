@@ -1,0 +1,17 @@
+//! The robot bridge: it takes the simulator's place for the actor and drives a real robot over ROS 1.
+//!
+//! - [`config`]: the bridge's TOML configuration (the RR100's ROS interface as defaults, errors naming the key).
+//! - [`robot_state`]: the observation rebuilt from odometry and joint states, in the frame where the goal was set.
+//! - [`pacing`]: the 40 Hz control steps taken from the robot's odometry stamps.
+//! - [`safety`]: the stop rules (late or non-finite action, non-finite observation, stale state, dead actor).
+//! - [`command`]: the robot command of an applied centre command (twist or servo targets) and the stop command.
+//! - [`ros_link`]: the ROS 1 node (roslibrust) that feeds the loop and publishes its commands.
+//! - [`control_loop`]: the loop that ties them to the actor's iceoryx2 services.
+
+pub mod command;
+pub mod config;
+pub mod control_loop;
+pub mod pacing;
+pub mod robot_state;
+pub mod ros_link;
+pub mod safety;

@@ -1,0 +1,54 @@
+//! `bridge-proc`: the command line of the robot bridge; the work is in the library.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use bridge_proc::config::BridgeConfig;
+use clap::Parser;
+use shared::protocol::RunName;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "bridge-proc",
+    about = "Drives a ROS 1 robot with the run's actor: robot state in, actions out, with safety stops"
+)]
+struct Cli {
+    /// The run's namespace (services `maneuver/<run>/...`), shared with the actor.
+    #[arg(long)]
+    run: String,
+    /// The bridge's TOML configuration (see docs/bridge.md); defaults: the RR100's ROS interface.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// A goal relative to the robot, "x,y" in metres, driven to once the robot's state is known.
+    #[arg(long, allow_hyphen_values = true)]
+    goal: Option<String>,
+    /// Print the resolved configuration as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+fn parse_goal(text: &str) -> Result<[f64; 2]> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [x, y] = parts[..] else {
+        bail!("--goal {text:?}: expected \"x,y\" in metres");
+    };
+    let parse = |v: &str, name: &str| -> Result<f64> {
+        match v.parse::<f64>() {
+            Ok(f) if f.is_finite() => Ok(f),
+            _ => bail!("--goal {text:?}: {name} = {v:?} is not a finite number"),
+        }
+    };
+    Ok([parse(x, "x")?, parse(y, "y")?])
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    let config = BridgeConfig::load(cli.config.as_deref())?;
+    if cli.print_config {
+        print!("{}", config.to_toml());
+        return Ok(());
+    }
+    let goal = cli.goal.as_deref().map(parse_goal).transpose()?;
+    let run = RunName::new(&cli.run)?;
+    bridge_proc::control_loop::run(config, run, goal)
+}

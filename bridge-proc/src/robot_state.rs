@@ -1,0 +1,343 @@
+//! The robot's state as the policy saw it in simulation, rebuilt from what a ROS robot publishes.
+//!
+//! Odometry gives the centre's pose in the odometry frame and, as ROS defines it, its twist in the body frame;
+//! joint states give the front wheels' speeds and the front steering angles and rates. [`RobotState`] wants the
+//! velocity in the world (odometry) frame, so the twist is rotated by the yaw. The episode frame of
+//! `shared::task` (the robot's pose when the goal was set) is then applied by [`Episode`].
+
+use shared::robot::{FL, FR, RobotState};
+use shared::task::{OBS_DIM, Pose2, observation};
+
+/// The fields of a nav_msgs/Odometry the bridge uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Odometry {
+    pub x: f64,
+    pub y: f64,
+    /// Orientation quaternion (x, y, z, w).
+    pub orientation: [f64; 4],
+    /// Linear velocity in the body frame (child_frame_id).
+    pub body_vx: f64,
+    pub body_vy: f64,
+    pub yaw_rate: f64,
+}
+
+/// The front wheels' joint values, [FL, FR].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrontJoints {
+    pub wheel_speed: [f64; 2],
+    pub steer: [f64; 2],
+    pub steer_rate: [f64; 2],
+}
+
+/// A joint state message that lacks what the observation needs; names the joint and the field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum JointStateError {
+    #[error(
+        "joint states have no joint named {joint:?} (config key {key}); names present: {present:?}"
+    )]
+    MissingJoint {
+        joint: String,
+        key: &'static str,
+        present: Vec<String>,
+    },
+    #[error(
+        "joint states carry no {field} for joint {joint:?} ({len} {field} values for {names} names)"
+    )]
+    MissingField {
+        joint: String,
+        field: &'static str,
+        len: usize,
+        names: usize,
+    },
+}
+
+/// Yaw (rotation about z) of a unit quaternion (x, y, z, w); a non-unit one is normalised by atan2.
+pub fn yaw_of_quaternion(q: [f64; 4]) -> f64 {
+    let [x, y, z, w] = q;
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
+/// The quaternion of a pure yaw rotation (x, y, z, w).
+pub fn quaternion_of_yaw(yaw: f64) -> [f64; 4] {
+    let (s, c) = (0.5 * yaw).sin_cos();
+    [0.0, 0.0, s, c]
+}
+
+/// Picks the front wheel speeds (velocities of `wheel_joints`) and steering angles and rates (positions and
+/// velocities of `steering_joints`) out of a sensor_msgs/JointState.
+pub fn front_joints(
+    names: &[String],
+    position: &[f64],
+    velocity: &[f64],
+    wheel_joints: &[String; 2],
+    steering_joints: &[String; 2],
+) -> Result<FrontJoints, JointStateError> {
+    let index = |joint: &String, key: &'static str| {
+        names
+            .iter()
+            .position(|n| n == joint)
+            .ok_or_else(|| JointStateError::MissingJoint {
+                joint: joint.clone(),
+                key,
+                present: names.to_vec(),
+            })
+    };
+    let field = |values: &[f64], i: usize, joint: &String, field: &'static str| {
+        values
+            .get(i)
+            .copied()
+            .ok_or_else(|| JointStateError::MissingField {
+                joint: joint.clone(),
+                field,
+                len: values.len(),
+                names: names.len(),
+            })
+    };
+    let mut joints = FrontJoints::default();
+    for side in 0..2 {
+        let wheel = &wheel_joints[side];
+        let i = index(wheel, "ros.wheel_joints")?;
+        joints.wheel_speed[side] = field(velocity, i, wheel, "velocity")?;
+        let steering = &steering_joints[side];
+        let i = index(steering, "ros.steering_joints")?;
+        joints.steer[side] = field(position, i, steering, "position")?;
+        joints.steer_rate[side] = field(velocity, i, steering, "velocity")?;
+    }
+    Ok(joints)
+}
+
+/// The robot's state in the odometry frame. Rear joints are not observed and stay zero.
+pub fn robot_state(odometry: &Odometry, joints: &FrontJoints) -> RobotState {
+    let yaw = yaw_of_quaternion(odometry.orientation);
+    let (s, c) = yaw.sin_cos();
+    let mut state = RobotState {
+        x: odometry.x,
+        y: odometry.y,
+        yaw,
+        vx: c * odometry.body_vx - s * odometry.body_vy,
+        vy: s * odometry.body_vx + c * odometry.body_vy,
+        yaw_rate: odometry.yaw_rate,
+        ..RobotState::default()
+    };
+    for (side, wheel) in [FL, FR].into_iter().enumerate() {
+        state.wheel_speed[wheel] = joints.wheel_speed[side];
+        state.steer[wheel] = joints.steer[side];
+        state.steer_rate[wheel] = joints.steer_rate[side];
+    }
+    state
+}
+
+/// One goal being driven to: the episode frame (the robot's pose when the goal was set, in the odometry frame)
+/// and the goal in that frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Episode {
+    pub anchor: Pose2,
+    pub goal: [f64; 2],
+    /// Control steps taken toward this goal.
+    pub steps: u32,
+}
+
+impl Episode {
+    /// A goal given relative to the robot (body frame) at `robot`'s pose.
+    pub fn relative(robot: &RobotState, goal: [f64; 2]) -> Self {
+        Self {
+            anchor: Pose2::of(robot),
+            goal,
+            steps: 0,
+        }
+    }
+
+    /// A goal given as a point of the odometry frame, anchored at `robot`'s pose.
+    pub fn world(robot: &RobotState, goal: [f64; 2]) -> Self {
+        let anchor = Pose2::of(robot);
+        Self {
+            anchor,
+            goal: anchor.point_to_local(goal),
+            steps: 0,
+        }
+    }
+
+    /// The robot's state in the episode frame.
+    pub fn local_state(&self, robot: &RobotState) -> RobotState {
+        self.anchor.state_to_local(robot)
+    }
+
+    /// Distance from the robot centre to the goal.
+    pub fn distance(&self, robot: &RobotState) -> f64 {
+        let local = self.local_state(robot);
+        (self.goal[0] - local.x).hypot(self.goal[1] - local.y)
+    }
+
+    /// The 14 observation values of SPEC §2 in the episode frame; a non-finite value is an error naming it.
+    pub fn observation(&self, robot: &RobotState) -> Result<[f32; OBS_DIM], shared::Error> {
+        observation(&self.local_state(robot), self.goal)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::robot::{CentreCommand, RobotParams, kinematic_step};
+
+    fn names(v: &[&str]) -> Vec<String> {
+        v.iter().map(|s| s.to_string()).collect()
+    }
+
+    fn rr100_joints() -> ([String; 2], [String; 2]) {
+        (
+            ["front_left_wheel".into(), "front_right_wheel".into()],
+            [
+                "front_left_steering_joint".into(),
+                "front_right_steering_joint".into(),
+            ],
+        )
+    }
+
+    #[test]
+    fn yaw_survives_the_quaternion_round_trip() {
+        for yaw in [0.0, 0.3, -1.2, 3.0, -3.1] {
+            assert!((yaw_of_quaternion(quaternion_of_yaw(yaw)) - yaw).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn joints_are_found_by_name_in_any_order() {
+        let (wheels, steering) = rr100_joints();
+        let n = names(&[
+            "rear_left_wheel",
+            "front_right_steering_joint",
+            "front_left_wheel",
+            "front_left_steering_joint",
+            "front_right_wheel",
+        ]);
+        let position = [9.0, 0.2, 5.0, 0.3, 6.0];
+        let velocity = [9.0, -0.5, 1.5, 0.7, 2.5];
+        let j = front_joints(&n, &position, &velocity, &wheels, &steering).unwrap();
+        assert_eq!(j.wheel_speed, [1.5, 2.5]);
+        assert_eq!(j.steer, [0.3, 0.2]);
+        assert_eq!(j.steer_rate, [0.7, -0.5]);
+    }
+
+    #[test]
+    fn a_missing_joint_or_field_is_named() {
+        let (wheels, steering) = rr100_joints();
+        let n = names(&[
+            "front_left_wheel",
+            "front_right_wheel",
+            "front_left_steering_joint",
+        ]);
+        let err = front_joints(&n, &[0.0; 3], &[0.0; 3], &wheels, &steering).unwrap_err();
+        assert!(
+            err.to_string().contains("front_right_steering_joint"),
+            "{err}"
+        );
+        assert!(err.to_string().contains("ros.steering_joints"), "{err}");
+        let n = names(&[
+            "front_left_wheel",
+            "front_right_wheel",
+            "front_left_steering_joint",
+            "front_right_steering_joint",
+        ]);
+        let err = front_joints(&n, &[0.0; 4], &[0.0; 2], &wheels, &steering).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("velocity for joint \"front_left_steering_joint\""),
+            "{err}"
+        );
+    }
+
+    /// What the simulator's kinematic plant reports, published as ROS would (twist in the body frame) and read
+    /// back, gives the same state.
+    #[test]
+    fn a_kinematic_state_published_as_ros_messages_is_read_back_exactly() {
+        let p = RobotParams::default();
+        let mut truth = RobotState {
+            x: 1.0,
+            y: -2.0,
+            yaw: 2.5,
+            ..Default::default()
+        };
+        for _ in 0..30 {
+            truth = kinematic_step(
+                &truth,
+                &CentreCommand {
+                    omega_c: 2.0,
+                    phi_c: 0.25,
+                },
+                &p,
+                p.dt,
+            );
+        }
+        let (s, c) = truth.yaw.sin_cos();
+        let odometry = Odometry {
+            x: truth.x,
+            y: truth.y,
+            orientation: quaternion_of_yaw(truth.yaw),
+            body_vx: c * truth.vx + s * truth.vy,
+            body_vy: -s * truth.vx + c * truth.vy,
+            yaw_rate: truth.yaw_rate,
+        };
+        let joints = FrontJoints {
+            wheel_speed: [truth.wheel_speed[FL], truth.wheel_speed[FR]],
+            steer: [truth.steer[FL], truth.steer[FR]],
+            steer_rate: [truth.steer_rate[FL], truth.steer_rate[FR]],
+        };
+        let back = robot_state(&odometry, &joints);
+        for (a, b) in [
+            (back.x, truth.x),
+            (back.y, truth.y),
+            (shared::task::wrap_angle(back.yaw - truth.yaw), 0.0),
+            (back.vx, truth.vx),
+            (back.vy, truth.vy),
+            (back.yaw_rate, truth.yaw_rate),
+            (back.steer[FR], truth.steer[FR]),
+            (back.wheel_speed[FL], truth.wheel_speed[FL]),
+        ] {
+            assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn the_episode_frame_is_the_pose_where_the_goal_was_set() {
+        let at_goal_time = RobotState {
+            x: 2.0,
+            y: 1.0,
+            yaw: std::f64::consts::FRAC_PI_2,
+            ..Default::default()
+        };
+        // One metre ahead of a robot facing +y in the odometry frame.
+        let relative = Episode::relative(&at_goal_time, [1.0, 0.0]);
+        let world = Episode::world(&at_goal_time, [2.0, 2.0]);
+        assert!((world.goal[0] - 1.0).abs() < 1e-12 && world.goal[1].abs() < 1e-12);
+        assert!((relative.distance(&at_goal_time) - 1.0).abs() < 1e-12);
+        // The robot then moved half a metre along +y of the world, at 0.4 m/s.
+        let later = RobotState {
+            y: 1.5,
+            vy: 0.4,
+            ..at_goal_time
+        };
+        let obs = relative.observation(&later).unwrap();
+        assert!(
+            (obs[0] - 0.5).abs() < 1e-6 && obs[1].abs() < 1e-6,
+            "{obs:?}"
+        );
+        assert_eq!([obs[2], obs[3]], [1.0, 0.0]);
+        assert!(
+            (obs[10] - 0.4).abs() < 1e-6 && obs[11].abs() < 1e-6,
+            "vx, vy in the episode frame"
+        );
+        assert!(obs[12].abs() < 1e-6, "yaw relative to the anchor");
+        assert!((relative.distance(&later) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_non_finite_state_gives_an_error_naming_the_value() {
+        let e = Episode::relative(&RobotState::default(), [1.0, 0.0]);
+        let bad = RobotState {
+            yaw_rate: f64::NAN,
+            ..Default::default()
+        };
+        let err = e.observation(&bad).unwrap_err();
+        assert!(err.to_string().contains("yaw rate"), "{err}");
+    }
+}

@@ -1,0 +1,370 @@
+//! The robot side of the bridge: a ROS 1 node (roslibrust's native client, no ROS installation needed) that
+//! turns the robot's odometry, joint states and goals into [`RobotInput`]s for the control loop, and publishes
+//! its [`RobotCommand`]s.
+//!
+//! roslibrust is async; the control loop is not (iceoryx2 ports stay on one thread). So the node runs on a small
+//! tokio runtime of its own thread, inputs reach the loop over a std channel (stamped on arrival, so the loop
+//! measures their age), and commands go the other way over an unbounded tokio channel that the publishing task
+//! drains at once.
+
+use std::sync::mpsc;
+use std::time::Instant;
+
+use anyhow::{Context, Result, anyhow};
+use roslibrust::ros1::NodeHandle;
+
+use crate::command::RobotCommand;
+use crate::config::{CommandKind, RosConfig};
+use crate::robot_state::{FrontJoints, JointStateError, Odometry, front_joints};
+
+/// The generated ROS message types (from the definitions in `ros_msgs/`).
+#[allow(
+    clippy::all,
+    dead_code,
+    unused_imports,
+    non_snake_case,
+    non_camel_case_types
+)]
+pub mod msgs {
+    include!(concat!(env!("OUT_DIR"), "/ros_msgs.rs"));
+}
+
+/// Where a goal is expressed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GoalInput {
+    pub frame_id: String,
+    pub x: f64,
+    pub y: f64,
+    /// The topic it came on, for the log.
+    pub topic: String,
+}
+
+/// What the robot side reports, with the bridge's monotonic time of arrival.
+#[derive(Clone, Debug)]
+pub enum RobotInput {
+    /// Odometry and its stamp on the robot's clock (s).
+    Odometry {
+        at: Instant,
+        stamp: f64,
+        odometry: Odometry,
+    },
+    /// Front joint values, or why the message did not have them.
+    Joints {
+        at: Instant,
+        joints: Result<FrontJoints, JointStateError>,
+    },
+    Goal(GoalInput),
+    /// The ROS side failed (lost master, deserialisation errors...): reported, the loop decides.
+    Error(String),
+}
+
+/// The running node. Dropping it ends the node.
+pub struct RosLink {
+    commands: tokio::sync::mpsc::UnboundedSender<RobotCommand>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl RosLink {
+    /// Connects to the master, subscribes and advertises; fails with the master's URI in the message.
+    pub fn start(config: &RosConfig) -> Result<(Self, mpsc::Receiver<RobotInput>)> {
+        let (input_tx, input_rx) = mpsc::channel();
+        let (command_tx, command_rx) = tokio::sync::mpsc::unbounded_channel();
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<()>>();
+        let config = config.clone();
+        let thread = std::thread::Builder::new()
+            .name("ros".into())
+            .spawn(move || {
+                let runtime = match tokio::runtime::Builder::new_multi_thread()
+                    .worker_threads(1)
+                    .enable_all()
+                    .build()
+                {
+                    Ok(rt) => rt,
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(anyhow!("cannot start the ROS runtime: {e}")));
+                        return;
+                    }
+                };
+                runtime.block_on(run_node(config, input_tx, command_rx, ready_tx));
+            })
+            .context("cannot spawn the ROS thread")?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok((
+                Self {
+                    commands: command_tx,
+                    thread: Some(thread),
+                },
+                input_rx,
+            )),
+            Ok(Err(e)) => Err(e),
+            Err(_) => Err(anyhow!("the ROS thread ended during start-up")),
+        }
+    }
+
+    /// Queues a command for publication (never blocks).
+    pub fn send(&self, command: RobotCommand) -> Result<()> {
+        self.commands
+            .send(command)
+            .map_err(|_| anyhow!("the ROS node has stopped; command not sent"))
+    }
+}
+
+impl Drop for RosLink {
+    fn drop(&mut self) {
+        // Closing the command channel ends the node's task; the thread then drops the runtime.
+        let (closed, _) = tokio::sync::mpsc::unbounded_channel();
+        drop(std::mem::replace(&mut self.commands, closed));
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+fn stamp_seconds(stamp: &roslibrust::codegen::integral_types::Time) -> f64 {
+    stamp.secs as f64 + stamp.nsecs as f64 * 1e-9
+}
+
+fn now_stamp() -> roslibrust::codegen::integral_types::Time {
+    roslibrust::codegen::integral_types::Time::try_from(std::time::SystemTime::now())
+        .unwrap_or_default()
+}
+
+async fn run_node(
+    config: RosConfig,
+    inputs: mpsc::Sender<RobotInput>,
+    mut commands: tokio::sync::mpsc::UnboundedReceiver<RobotCommand>,
+    ready: mpsc::Sender<Result<()>>,
+) {
+    let master = config.resolved_master_uri();
+    let setup = async {
+        let nh = NodeHandle::new(&master, &config.node_name)
+            .await
+            .with_context(|| {
+                format!(
+                    "cannot register node {:?} with the ROS master at {master}",
+                    config.node_name
+                )
+            })?;
+        let odom = nh
+            .subscribe::<msgs::nav_msgs::Odometry>(&config.odom_topic, 10)
+            .await
+            .with_context(|| {
+                format!("cannot subscribe to {} (ros.odom_topic)", config.odom_topic)
+            })?;
+        let joints = nh
+            .subscribe::<msgs::sensor_msgs::JointState>(&config.joint_states_topic, 10)
+            .await
+            .with_context(|| {
+                format!(
+                    "cannot subscribe to {} (ros.joint_states_topic)",
+                    config.joint_states_topic
+                )
+            })?;
+        let goal_poses = if config.goal_pose_topic.is_empty() {
+            None
+        } else {
+            Some(
+                nh.subscribe::<msgs::geometry_msgs::PoseStamped>(&config.goal_pose_topic, 4)
+                    .await
+                    .with_context(|| {
+                        format!(
+                            "cannot subscribe to {} (ros.goal_pose_topic)",
+                            config.goal_pose_topic
+                        )
+                    })?,
+            )
+        };
+        let goal_points = if config.goal_point_topic.is_empty() {
+            None
+        } else {
+            Some(
+                nh.subscribe::<msgs::geometry_msgs::PointStamped>(&config.goal_point_topic, 4)
+                    .await
+                    .with_context(|| {
+                        format!(
+                            "cannot subscribe to {} (ros.goal_point_topic)",
+                            config.goal_point_topic
+                        )
+                    })?,
+            )
+        };
+        let publisher = match config.command {
+            CommandKind::Twist => CommandPublisher::Twist(
+                nh.advertise::<msgs::geometry_msgs::Twist>(&config.cmd_topic, 10, false)
+                    .await
+                    .with_context(|| {
+                        format!("cannot advertise {} (ros.cmd_topic)", config.cmd_topic)
+                    })?,
+            ),
+            CommandKind::JointTargets => CommandPublisher::Joints(
+                nh.advertise::<msgs::sensor_msgs::JointState>(&config.cmd_topic, 10, false)
+                    .await
+                    .with_context(|| {
+                        format!("cannot advertise {} (ros.cmd_topic)", config.cmd_topic)
+                    })?,
+            ),
+        };
+        anyhow::Ok((nh, odom, joints, goal_poses, goal_points, publisher))
+    };
+    let (nh, mut odom, mut joints, goal_poses, goal_points, publisher) = match setup.await {
+        Ok(parts) => {
+            let _ = ready.send(Ok(()));
+            parts
+        }
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            return;
+        }
+    };
+
+    let odom_inputs = inputs.clone();
+    let odom_topic = config.odom_topic.clone();
+    let odom_task = tokio::spawn(async move {
+        while let Some(message) = odom.next().await {
+            let input = match message {
+                Ok(m) => RobotInput::Odometry {
+                    at: Instant::now(),
+                    stamp: stamp_seconds(&m.header.stamp),
+                    odometry: Odometry {
+                        x: m.pose.pose.position.x,
+                        y: m.pose.pose.position.y,
+                        orientation: [
+                            m.pose.pose.orientation.x,
+                            m.pose.pose.orientation.y,
+                            m.pose.pose.orientation.z,
+                            m.pose.pose.orientation.w,
+                        ],
+                        body_vx: m.twist.twist.linear.x,
+                        body_vy: m.twist.twist.linear.y,
+                        yaw_rate: m.twist.twist.angular.z,
+                    },
+                },
+                Err(e) => RobotInput::Error(format!("{odom_topic}: {e}")),
+            };
+            if odom_inputs.send(input).is_err() {
+                break;
+            }
+        }
+    });
+    let joint_inputs = inputs.clone();
+    let joints_topic = config.joint_states_topic.clone();
+    let (wheel_joints, steering_joints) =
+        (config.wheel_joints.clone(), config.steering_joints.clone());
+    let joints_task = tokio::spawn(async move {
+        while let Some(message) = joints.next().await {
+            let input = match message {
+                Ok(m) => RobotInput::Joints {
+                    at: Instant::now(),
+                    joints: front_joints(
+                        &m.name,
+                        &m.position,
+                        &m.velocity,
+                        &wheel_joints,
+                        &steering_joints,
+                    ),
+                },
+                Err(e) => RobotInput::Error(format!("{joints_topic}: {e}")),
+            };
+            if joint_inputs.send(input).is_err() {
+                break;
+            }
+        }
+    });
+    let mut goal_tasks = Vec::new();
+    if let Some(mut sub) = goal_poses {
+        let goal_inputs = inputs.clone();
+        let topic = config.goal_pose_topic.clone();
+        goal_tasks.push(tokio::spawn(async move {
+            while let Some(message) = sub.next().await {
+                let input = match message {
+                    Ok(m) => RobotInput::Goal(GoalInput {
+                        frame_id: m.header.frame_id,
+                        x: m.pose.position.x,
+                        y: m.pose.position.y,
+                        topic: topic.clone(),
+                    }),
+                    Err(e) => RobotInput::Error(format!("{topic}: {e}")),
+                };
+                if goal_inputs.send(input).is_err() {
+                    break;
+                }
+            }
+        }));
+    }
+    if let Some(mut sub) = goal_points {
+        let goal_inputs = inputs.clone();
+        let topic = config.goal_point_topic.clone();
+        goal_tasks.push(tokio::spawn(async move {
+            while let Some(message) = sub.next().await {
+                let input = match message {
+                    Ok(m) => RobotInput::Goal(GoalInput {
+                        frame_id: m.header.frame_id,
+                        x: m.point.x,
+                        y: m.point.y,
+                        topic: topic.clone(),
+                    }),
+                    Err(e) => RobotInput::Error(format!("{topic}: {e}")),
+                };
+                if goal_inputs.send(input).is_err() {
+                    break;
+                }
+            }
+        }));
+    }
+
+    let mut seq = 0u32;
+    while let Some(command) = commands.recv().await {
+        seq = seq.wrapping_add(1);
+        if let Err(e) = publisher.publish(&command, &config, seq).await {
+            let _ = inputs.send(RobotInput::Error(format!(
+                "{}: cannot publish: {e}",
+                config.cmd_topic
+            )));
+        }
+    }
+    odom_task.abort();
+    joints_task.abort();
+    for t in goal_tasks {
+        t.abort();
+    }
+    drop(publisher);
+    drop(nh);
+}
+
+enum CommandPublisher {
+    Twist(roslibrust::ros1::Publisher<msgs::geometry_msgs::Twist>),
+    Joints(roslibrust::ros1::Publisher<msgs::sensor_msgs::JointState>),
+}
+
+impl CommandPublisher {
+    async fn publish(&self, command: &RobotCommand, config: &RosConfig, seq: u32) -> Result<()> {
+        match (self, command) {
+            (CommandPublisher::Twist(p), RobotCommand::Twist { v, yaw_rate }) => {
+                let mut m = msgs::geometry_msgs::Twist::default();
+                m.linear.x = *v;
+                m.angular.z = *yaw_rate;
+                p.publish(&m).await?;
+            }
+            (CommandPublisher::Joints(p), RobotCommand::Joints(targets)) => {
+                let mut m = msgs::sensor_msgs::JointState::default();
+                m.header.seq = seq;
+                m.header.stamp = now_stamp();
+                m.name = config.command_joints.to_vec();
+                // Steering joints take positions, wheels velocities; NaN marks "not commanded" per field.
+                m.position = targets.steer.iter().copied().chain([f64::NAN; 4]).collect();
+                m.velocity = [f64::NAN; 4]
+                    .into_iter()
+                    .chain(targets.speed.iter().copied())
+                    .collect();
+                p.publish(&m).await?;
+            }
+            _ => {
+                return Err(anyhow!(
+                    "a command of another kind than ros.command = {:?}",
+                    config.command
+                ));
+            }
+        }
+        Ok(())
+    }
+}
