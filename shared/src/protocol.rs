@@ -1099,6 +1099,17 @@ impl<T: Record, H: VersionedHeader> Outlet<T, H> {
         Ok(delivered)
     }
 
+    /// Ids of the receivers attached now (dead ones count until cleaned up).
+    pub fn receiver_ids(&self) -> Vec<u128> {
+        let mut ids = Vec::new();
+        self.data.dynamic_config().list_subscribers(|details| {
+            ids.push(details.subscriber_id.value());
+            CallbackProgression::Continue
+        });
+        ids.sort_unstable();
+        ids
+    }
+
     /// Waits (setup only: it polls) until at least `count` receivers can be woken; false after `timeout`.
     pub fn wait_for_receivers(&self, count: usize, timeout: Duration) -> bool {
         let deadline = std::time::Instant::now() + timeout;
@@ -1327,6 +1338,32 @@ impl LearnerPorts {
             weights: node.outlet(Stream::Weights, weights_len)?,
             control: node.outlet(Stream::Control, 1)?,
         })
+    }
+}
+
+/// Notices receivers a sender has not served yet, by identity: a receiver that replaced a dead one between two
+/// looks leaves the count unchanged but is still a newcomer (e.g. a restarted actor that needs the pending
+/// observations again).
+#[derive(Clone, Debug, Default)]
+pub struct ReceiverWatch {
+    known: Vec<u128>,
+}
+
+impl ReceiverWatch {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// True when a receiver appeared since the last call and every receiver can be woken (a receiver still
+    /// creating its listener is reported at a later call).
+    pub fn newcomers<T: Record, H: VersionedHeader>(&mut self, outlet: &Outlet<T, H>) -> bool {
+        let ids = outlet.receiver_ids();
+        if outlet.receivers() < ids.len() {
+            return false;
+        }
+        let new = ids.iter().any(|id| self.known.binary_search(id).is_err());
+        self.known = ids;
+        new
     }
 }
 
@@ -1644,5 +1681,31 @@ mod tests {
         let mut check = SequenceCheck::new("obs");
         check.observe(0).unwrap();
         assert!(check.observe(0).is_err(), "a repeat is refused");
+    }
+
+    #[test]
+    fn a_receiver_replacing_another_is_a_newcomer() {
+        let run = unique_run("watch");
+        {
+            let config = ProtocolConfig::default();
+            let sim = RunNode::open(&run, Role::Sim, &config).unwrap();
+            let outlet: ObservationOutlet = sim.outlet(Stream::Observations, 1).unwrap();
+            let mut watch = ReceiverWatch::new();
+            assert!(!watch.newcomers(&outlet));
+            let actor = RunNode::open(&run, Role::Actor, &config).unwrap();
+            let first: ObservationInlet = actor.inlet(Stream::Observations).unwrap();
+            assert!(watch.newcomers(&outlet));
+            assert!(!watch.newcomers(&outlet), "reported once");
+            drop(first);
+            let second: ObservationInlet = actor.inlet(Stream::Observations).unwrap();
+            assert_eq!(outlet.receivers(), 1, "the count alone cannot tell");
+            assert!(watch.newcomers(&outlet));
+            drop(second);
+        }
+        assert!(
+            leftover_shm_files(&run).is_empty(),
+            "{:?}",
+            leftover_shm_files(&run)
+        );
     }
 }
