@@ -101,6 +101,9 @@ pub struct TrainArgs {
     /// Run the serial in-process loop (`train_loop`) on the kinematic env instead of serving the pipeline.
     #[arg(long)]
     pub in_process: bool,
+    /// Print the `actor-proc serve` flags of this config's policy network (and the env count) and exit.
+    #[arg(long)]
+    pub print_actor_args: bool,
     /// Seconds between progress lines.
     #[arg(long, default_value_t = 3.0)]
     pub progress_interval_s: f64,
@@ -170,6 +173,33 @@ impl Agent for AnyAgent {
     }
 }
 
+/// The `actor-proc serve` flags that give the actor the learner's policy layout, env count and seed.
+pub fn actor_args(config: &Config) -> Vec<String> {
+    let l = &config.learner;
+    let (width, layers, batch_norm) = match l.algo {
+        Algo::CrossQ => (l.crossq.actor_width, l.crossq.actor_layers, true),
+        Algo::Sac => (l.sac.actor_width, l.sac.actor_layers, false),
+    };
+    let mut args = vec![
+        "--num-envs".to_string(),
+        config.pipeline.num_envs.to_string(),
+        "--seed".into(),
+        l.seed.to_string(),
+        "--hidden".into(),
+        vec![width.to_string(); layers].join(","),
+        "--bn-eps".into(),
+        (l.crossq.brn_eps as f32).to_string(),
+        "--log-std-min".into(),
+        (l.log_std_min as f32).to_string(),
+        "--log-std-max".into(),
+        (l.log_std_max as f32).to_string(),
+    ];
+    if !batch_norm {
+        args.push("--no-batch-norm".into());
+    }
+    args
+}
+
 /// The protocol sizes of a run: the config's env count, the protocol's defaults otherwise (the actor's command
 /// line sets the same).
 pub fn protocol_config(config: &Config) -> ProtocolConfig {
@@ -181,6 +211,10 @@ pub fn protocol_config(config: &Config) -> ProtocolConfig {
 
 pub fn run(args: TrainArgs) -> Result<()> {
     let config = Config::load(args.config.as_deref(), &args.set)?;
+    if args.print_actor_args {
+        println!("{}", actor_args(&config).join(" "));
+        return Ok(());
+    }
     let run_dir = match (&args.run_dir, &args.resume) {
         (Some(dir), _) => dir.clone(),
         (None, Some(dir)) => dir.clone(),

@@ -68,6 +68,10 @@ pub struct PhysicsConfig {
     pub wheel_friction: f64,
     /// Gravity (m/s^2).
     pub gravity: f64,
+    /// Which plant moves the robot in the simulator.
+    pub backend: Backend,
+    /// Settings of the rapier3d backend that SPEC does not fix.
+    pub rapier: RapierTuning,
 }
 
 impl Default for PhysicsConfig {
@@ -91,6 +95,115 @@ impl Default for PhysicsConfig {
             ground_friction: 3.0,
             wheel_friction: 0.5,
             gravity: 9.81,
+            backend: Backend::Rapier,
+            rapier: RapierTuning::default(),
+        }
+    }
+}
+
+/// Which plant moves the robot (`physics.backend`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// rapier3d rigid-body physics.
+    Rapier,
+    /// `shared`'s ideal kinematic model.
+    Kinematic,
+}
+
+impl Backend {
+    pub const ALL: [Backend; 2] = [Backend::Rapier, Backend::Kinematic];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Rapier => "rapier",
+            Backend::Kinematic => "kinematic",
+        }
+    }
+
+    /// The backend of a name, or an error naming the value and the valid names.
+    pub fn from_name(name: &str) -> Result<Self, Error> {
+        Self::ALL
+            .into_iter()
+            .find(|b| b.name() == name)
+            .ok_or_else(|| {
+                Error::config(
+                    "physics.backend",
+                    format!("{name:?} is not one of \"rapier\", \"kinematic\""),
+                )
+            })
+    }
+}
+
+/// Collision shape of a wheel in the rapier3d backend.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WheelShape {
+    /// A sphere of the wheel radius: the same contact point and rolling radius on flat ground, stable contact.
+    Sphere,
+    /// The URDF's cylinder of the wheel radius and `wheel_width`.
+    Cylinder,
+}
+
+/// Settings of the rapier3d backend that SPEC does not fix (`[physics.rapier]`); each default is a documented
+/// choice.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RapierTuning {
+    /// rapier's solver iterations (TGS-soft substeps) per physics step. Measured, 2 against 4: top speed
+    /// 0.65832 / 0.65829 m/s, full-lock radius 0.7095 / 0.7095 m, gap to the kinematic model on the gentle
+    /// maneuver test 0.047 / 0.042 m, and 7 800 / 4 700 actions/s on one core: 2 is the default. PyBullet's
+    /// `physics.substeps` is a different solver's setting and is not used here.
+    pub solver_iterations: usize,
+    /// Shape through which each wheel touches the world (see the `rapier_plant` module doc for why a sphere).
+    pub wheel_shape: WheelShape,
+    /// Wheel width (m) when the wheel is a cylinder.
+    pub wheel_width: f64,
+    /// Share of each corner's mass (knuckle + wheel of SPEC) carried by the wheel body. SPEC's 0.1 kg wheel
+    /// under a 35 kg load sinks 2.4 cm into the ground because rapier's contact softness scales with the
+    /// contact body's own mass; an even split sinks 1.1 mm.
+    pub wheel_mass_share: f64,
+    /// Principal inertia of one steering knuckle, [xx, yy, zz] (kg m^2): a 2.5 kg part the size of a hub.
+    pub knuckle_inertia: [f64; 3],
+    /// Chassis centre of mass height above the chassis origin (wheel-centre height) (m): the URDF's
+    /// inertial origin is taken at the link origin.
+    pub chassis_com_height: f64,
+    /// Height of the chassis box's underside above the ground (m); it matters only for walls and tipping.
+    pub chassis_ground_clearance: f64,
+    /// Proportional gain of the steering servo (1/s): rate command = gain * angle error, clipped to the
+    /// maximum steering rate.
+    pub steer_position_gain: f64,
+    /// Stiffness of the velocity servos' tracking (rapier acceleration-based motor damping, 1/s). At 2 000 the
+    /// wheels lagged their targets by 1.5 % at half speed (gentle-maneuver gap 0.064 m); 10 000 gives 0.047 m,
+    /// and more gains nothing (100 000: 0.052 m).
+    pub servo_velocity_gain: f64,
+    /// Lateral friction of the walls and the chassis box (PyBullet's default body friction).
+    pub wall_friction: f64,
+    /// Wall thickness (m).
+    pub wall_thickness: f64,
+    /// Wall height (m).
+    pub wall_height: f64,
+    /// Physics steps at zero command after building the world, so that reset starts from a robot resting on
+    /// its wheels rather than one dropped onto them.
+    pub settle_steps: usize,
+}
+
+impl Default for RapierTuning {
+    fn default() -> Self {
+        Self {
+            solver_iterations: 2,
+            wheel_shape: WheelShape::Sphere,
+            wheel_width: 0.1,
+            wheel_mass_share: 0.5,
+            knuckle_inertia: [0.01, 0.01, 0.01],
+            chassis_com_height: 0.0,
+            chassis_ground_clearance: 0.25,
+            steer_position_gain: 40.0,
+            servo_velocity_gain: 10000.0,
+            wall_friction: 0.5,
+            wall_thickness: 0.05,
+            wall_height: 1.0,
+            settle_steps: 480,
         }
     }
 }
@@ -601,7 +714,54 @@ impl Config {
             positive(&format!("physics.chassis_inertia[{i}]"), *v)?;
         }
         at_least("physics.steer_damping", p.steer_damping, 0.0)?;
-        at_least("physics.gravity", p.gravity, 0.0)
+        at_least("physics.gravity", p.gravity, 0.0)?;
+        self.validate_rapier()
+    }
+
+    fn validate_rapier(&self) -> Result<(), Error> {
+        let t = &self.physics.rapier;
+        in_open(
+            "physics.rapier.wheel_mass_share",
+            t.wheel_mass_share,
+            0.0,
+            1.0,
+        )?;
+        for (key, v) in [
+            ("physics.rapier.wheel_width", t.wheel_width),
+            ("physics.rapier.steer_position_gain", t.steer_position_gain),
+            ("physics.rapier.servo_velocity_gain", t.servo_velocity_gain),
+            ("physics.rapier.wall_thickness", t.wall_thickness),
+        ] {
+            positive(key, v)?;
+        }
+        for (key, v) in [
+            ("physics.rapier.wall_friction", t.wall_friction),
+            ("physics.rapier.wall_height", t.wall_height),
+            (
+                "physics.rapier.chassis_ground_clearance",
+                t.chassis_ground_clearance,
+            ),
+        ] {
+            at_least(key, v, 0.0)?;
+        }
+        for (i, v) in t.knuckle_inertia.iter().enumerate() {
+            at_least(&format!("physics.rapier.knuckle_inertia[{i}]"), *v, 0.0)?;
+        }
+        finite("physics.rapier.chassis_com_height", t.chassis_com_height)?;
+        if t.chassis_ground_clearance >= self.physics.chassis_size[2] {
+            return Err(Error::config(
+                "physics.rapier.chassis_ground_clearance",
+                format!(
+                    "{} must be below the chassis height physics.chassis_size[2] = {}",
+                    t.chassis_ground_clearance, self.physics.chassis_size[2]
+                ),
+            ));
+        }
+        at_least(
+            "physics.rapier.solver_iterations",
+            t.solver_iterations as f64,
+            1.0,
+        )
     }
 
     fn validate_learner(&self) -> Result<(), Error> {
@@ -1011,6 +1171,32 @@ mod tests {
             e.contains("robot.max_phi_c") && e.contains("steering_travel"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_backend_and_rapier_tuning_are_config_keys() {
+        let c = Config::default();
+        assert_eq!(c.physics.backend, Backend::Rapier);
+        assert_eq!(c.physics.rapier.solver_iterations, 2);
+        let c = Config::from_toml_str(
+            "[physics]\nbackend = \"kinematic\"\n[physics.rapier]\nwheel_shape = \"cylinder\"\n",
+        )
+        .unwrap();
+        assert_eq!(c.physics.backend, Backend::Kinematic);
+        assert_eq!(c.physics.rapier.wheel_shape, WheelShape::Cylinder);
+        assert_eq!(Config::from_toml_str(&c.to_toml()).unwrap(), c);
+        let e = err("[physics]\nbackend = \"bullet\"\n");
+        assert!(e.contains("physics.backend") && e.contains("bullet"), "{e}");
+        let e = err("[physics.rapier]\nsolver_iteration = 3\n");
+        assert!(e.contains("physics.rapier") && e.contains("solver_iteration"), "{e}");
+        let e = err_set(&["physics.rapier.wheel_mass_share=2"]);
+        assert!(e.contains("physics.rapier.wheel_mass_share"), "{e}");
+        let e = err_set(&["physics.rapier.chassis_ground_clearance=0.9"]);
+        assert!(e.contains("physics.rapier.chassis_ground_clearance"), "{e}");
+        let e = err_set(&["physics.rapier.solver_iterations=0"]);
+        assert!(e.contains("physics.rapier.solver_iterations"), "{e}");
+        assert_eq!(Backend::from_name("kinematic").unwrap(), Backend::Kinematic);
+        assert!(Backend::from_name("ode").unwrap_err().to_string().contains("ode"));
     }
 
     #[test]

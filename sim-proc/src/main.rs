@@ -1,6 +1,7 @@
 //! The simulator process: wires the command line to the subcommands.
 
 mod reward_grid;
+mod train;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -50,7 +51,7 @@ impl ConfigArgs {
 #[derive(Debug, clap::Args)]
 struct ReplayArgs {
     /// Plant to replay on; default: `physics.backend` of the config.
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = parse_backend)]
     backend: Option<Backend>,
     /// CSV of actions, one `a0,a1` per line in [-1, 1], no header.
     #[arg(long, value_name = "FILE")]
@@ -69,7 +70,7 @@ struct ReplayArgs {
 #[derive(Debug, clap::Args)]
 struct BenchArgs {
     /// Only this backend; default: both.
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = parse_backend)]
     backend: Option<Backend>,
     /// The N of the many-env cases (the single-env case always runs); default: `pipeline.num_envs` when it is
     /// above 1, else 4.
@@ -86,6 +87,10 @@ struct BenchArgs {
     seed: u64,
     #[command(flatten)]
     config: ConfigArgs,
+}
+
+fn parse_backend(text: &str) -> std::result::Result<Backend, String> {
+    Backend::from_name(text).map_err(|e| e.to_string())
 }
 
 fn parse_point(text: &str) -> std::result::Result<[f64; 2], String> {
@@ -113,6 +118,13 @@ enum Command {
     Replay(ReplayArgs),
     /// Actions per second of each backend with 1 and N envs, medians of a few runs, one line per case.
     Bench(BenchArgs),
+    /// Step N envs for training: observations to actor-proc, transitions and episodes to learner-proc.
+    Train {
+        #[command(flatten)]
+        train: train::TrainArgs,
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -122,6 +134,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Replay(args) => run_replay(&args),
         Command::Bench(args) => run_bench(&args),
+        Command::Train { train, config } => train::run(&config.load_sim()?, &train),
     }
 }
 

@@ -8,80 +8,10 @@
 //!
 //! [`RapierParams`] is the flat result the plant reads. Its default is the default config resolved.
 
-use serde::{Deserialize, Serialize};
 use shared::config::Config;
 
-/// Collision shape of a wheel.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum WheelShape {
-    /// A sphere of the wheel radius: the same contact point and rolling radius on flat ground, stable contact.
-    Sphere,
-    /// The URDF's cylinder of the wheel radius and `wheel_width`.
-    Cylinder,
-}
-
-/// Settings of the rapier3d backend that SPEC does not fix; each default is a documented choice.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct RapierTuning {
-    /// rapier's solver iterations (TGS-soft substeps) per physics step. Measured, 2 against 4: top speed
-    /// 0.65832 / 0.65829 m/s, full-lock radius 0.7095 / 0.7095 m, gap to the kinematic model on the gentle
-    /// maneuver test 0.047 / 0.042 m, and 7 800 / 4 700 actions/s on one core: 2 is the default. PyBullet's
-    /// `physics.substeps` is a different solver's setting and is not used here.
-    pub solver_iterations: usize,
-    /// Shape through which each wheel touches the world (see the `rapier_plant` module doc for why a sphere).
-    pub wheel_shape: WheelShape,
-    /// Wheel width (m) when the wheel is a cylinder.
-    pub wheel_width: f64,
-    /// Share of each corner's mass (knuckle + wheel of SPEC) carried by the wheel body. SPEC's 0.1 kg wheel
-    /// under a 35 kg load sinks 2.4 cm into the ground because rapier's contact softness scales with the
-    /// contact body's own mass; an even split sinks 1.1 mm.
-    pub wheel_mass_share: f64,
-    /// Principal inertia of one steering knuckle, [xx, yy, zz] (kg m^2): a 2.5 kg part the size of a hub.
-    pub knuckle_inertia: [f64; 3],
-    /// Chassis centre of mass height above the chassis origin (wheel-centre height) (m): the URDF's
-    /// inertial origin is taken at the link origin.
-    pub chassis_com_height: f64,
-    /// Height of the chassis box's underside above the ground (m); it matters only for walls and tipping.
-    pub chassis_ground_clearance: f64,
-    /// Proportional gain of the steering servo (1/s): rate command = gain * angle error, clipped to the
-    /// maximum steering rate.
-    pub steer_position_gain: f64,
-    /// Stiffness of the velocity servos' tracking (rapier acceleration-based motor damping, 1/s). At 2 000 the
-    /// wheels lagged their targets by 1.5 % at half speed (gentle-maneuver gap 0.064 m); 10 000 gives 0.047 m,
-    /// and more gains nothing (100 000: 0.052 m).
-    pub servo_velocity_gain: f64,
-    /// Lateral friction of the walls and the chassis box (PyBullet's default body friction).
-    pub wall_friction: f64,
-    /// Wall thickness (m).
-    pub wall_thickness: f64,
-    /// Wall height (m).
-    pub wall_height: f64,
-    /// Physics steps at zero command after building the world, so that reset starts from a robot resting on
-    /// its wheels rather than one dropped onto them.
-    pub settle_steps: usize,
-}
-
-impl Default for RapierTuning {
-    fn default() -> Self {
-        Self {
-            solver_iterations: 2,
-            wheel_shape: WheelShape::Sphere,
-            wheel_width: 0.1,
-            wheel_mass_share: 0.5,
-            knuckle_inertia: [0.01, 0.01, 0.01],
-            chassis_com_height: 0.0,
-            chassis_ground_clearance: 0.25,
-            steer_position_gain: 40.0,
-            servo_velocity_gain: 10000.0,
-            wall_friction: 0.5,
-            wall_thickness: 0.05,
-            wall_height: 1.0,
-            settle_steps: 480,
-        }
-    }
-}
+/// The tuning lives in `shared`'s config (`[physics.rapier]`), so every process parses the same file.
+pub use shared::config::{RapierTuning, WheelShape};
 
 /// Everything the rapier world is built from, resolved from the config and the tuning.
 #[derive(Clone, Debug, PartialEq)]
