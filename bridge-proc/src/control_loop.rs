@@ -73,6 +73,8 @@ struct Bridge {
     last_steer: [f64; 4],
     /// A send failure is logged once until sends work again.
     send_failing: bool,
+    /// Whether the first complete robot state was reported.
+    state_seen: bool,
 }
 
 /// Runs the bridge until SIGINT / SIGTERM. `goal`: a goal relative to the robot from the command line.
@@ -124,6 +126,7 @@ pub fn run(config: BridgeConfig, run: RunName, goal: Option<[f64; 2]>) -> Result
         steps: 0,
         last_steer: [0.0; 4],
         send_failing: false,
+        state_seen: false,
     };
     let result = bridge.serve(&actor, &ros, &inputs);
     // Whatever ended the loop, the robot is left standing.
@@ -208,6 +211,11 @@ impl Bridge {
     }
 
     fn start_pending_goal(&mut self) {
+        if !self.state_seen && self.robot().is_some() {
+            self.state_seen = true;
+            self.log
+                .say("robot state received (odometry and joint states)");
+        }
         if let (Some(goal), Some(robot)) = (self.pending_goal, self.robot()) {
             self.pending_goal = None;
             self.begin(Episode::relative(&robot, goal), "the command line");

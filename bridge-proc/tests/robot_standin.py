@@ -1,0 +1,162 @@
+#!/usr/bin/python3
+"""A stand-in for the RR100 on the ROS 1 side: the project's kinematic model behind the robot's topics.
+
+It is a real rospy node, so the bridge's test talks to real ROS 1 (rosmaster, TCPROS, rospy's serialisation).
+Each 1/40 s of wall time it integrates the last /cmd_vel command with the exact arc of
+`shared::robot::kinematic_step` and publishes /joint_states (front wheels and steering joints, as the double-
+Ackermann mapping `shared::robot::double_ackermann` sets them) then /odometry/filtered (pose in `odom`, twist in
+`base_link`). The twist command is turned back into the centre command (omega_c, phi_c) it came from.
+
+Test protocol: lines on stdin, `goal X Y` (publish a goal X, Y metres ahead/left of the robot, frame base_link)
+and `quit`; lines on stdout, `ready`, `cmd T V W` for every command (T: wall time of arrival, s),
+`state T X Y YAW` after every step, `goal T GX GY` with the goal in the odom frame.
+
+Robot constants (SPEC section 1) come from the command line: --l --w --r --dt.
+"""
+
+import argparse
+import math
+import sys
+import threading
+import time
+
+import rospy
+from geometry_msgs.msg import PoseStamped, Twist
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import JointState
+
+
+def out(line):
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()
+
+
+def double_ackermann(l, w, omega_c, phi_c):
+    """Port of shared::robot::double_ackermann: front (steer, speed) of the left and right wheels."""
+    s, c = math.sin(abs(phi_c)), math.cos(abs(phi_c))
+    phi_i = math.atan2(2.0 * l * s, 2.0 * l * c - w * s)
+    phi_o = math.atan2(2.0 * l * s, 2.0 * l * c + w * s)
+    ratio_i = math.sqrt((l * c - 0.5 * w * s) ** 2 + (l * s) ** 2) / l
+    ratio_o = math.sqrt((l * c + 0.5 * w * s) ** 2 + (l * s) ** 2) / l
+    if phi_c == 0.0:
+        omega_i, omega_o = omega_c, omega_c
+    else:
+        omega_i, omega_o = omega_c * ratio_i, omega_c * ratio_o
+    if phi_c >= 0.0:
+        return (phi_i, phi_o), (omega_i, omega_o)
+    return (-phi_o, -phi_i), (omega_o, omega_i)
+
+
+class Robot:
+    def __init__(self, l, w, r, dt):
+        self.l, self.w, self.r, self.dt = l, w, r, dt
+        self.x = self.y = self.yaw = 0.0
+        self.v = self.yaw_rate = 0.0
+        self.omega_c = self.phi_c = 0.0
+        self.steer = (0.0, 0.0)
+        self.steer_rate = (0.0, 0.0)
+        self.wheel_speed = (0.0, 0.0)
+        self.lock = threading.Lock()
+
+    def command(self, v, yaw_rate):
+        """The centre command behind a twist: v = r*omega_c*cos(phi_c), yaw rate = r*omega_c*sin(phi_c)/l."""
+        with self.lock:
+            if v == 0.0:
+                # No forward speed: the wheels stop (|phi_c| < pi/2 on this robot, so no turn on the spot).
+                self.omega_c, self.phi_c = 0.0, 0.0
+            else:
+                self.phi_c = math.atan(yaw_rate * self.l / v)
+                self.omega_c = v / (self.r * math.cos(self.phi_c))
+
+    def step(self):
+        """Port of shared::robot::kinematic_step over one period."""
+        with self.lock:
+            omega_c, phi_c = self.omega_c, self.phi_c
+        dt = self.dt
+        v = self.r * omega_c * math.cos(phi_c)
+        yaw_rate = self.r * omega_c * math.sin(phi_c) / self.l
+        half_turn = 0.5 * yaw_rate * dt
+        sinc = 1.0 if abs(half_turn) < 1e-9 else math.sin(half_turn) / half_turn
+        heading = self.yaw + half_turn
+        self.x += v * dt * sinc * math.cos(heading)
+        self.y += v * dt * sinc * math.sin(heading)
+        self.yaw += yaw_rate * dt
+        self.v, self.yaw_rate = v, yaw_rate
+        steer, speed = double_ackermann(self.l, self.w, omega_c, phi_c)
+        self.steer_rate = tuple((n - o) / dt for n, o in zip(steer, self.steer))
+        self.steer, self.wheel_speed = steer, speed
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--l", type=float, required=True)
+    parser.add_argument("--w", type=float, required=True)
+    parser.add_argument("--r", type=float, required=True)
+    parser.add_argument("--dt", type=float, required=True)
+    args = parser.parse_args()
+
+    robot = Robot(args.l, args.w, args.r, args.dt)
+    rospy.init_node("rr100_standin", disable_signals=True)
+    odom_pub = rospy.Publisher("/odometry/filtered", Odometry, queue_size=10)
+    joints_pub = rospy.Publisher("/joint_states", JointState, queue_size=10)
+    goal_pub = rospy.Publisher("/move_base_simple/goal", PoseStamped, queue_size=4)
+
+    def on_cmd(msg):
+        out("cmd %.6f %.9f %.9f" % (time.time(), msg.linear.x, msg.angular.z))
+        robot.command(msg.linear.x, msg.angular.z)
+
+    rospy.Subscriber("/cmd_vel", Twist, on_cmd, queue_size=100)
+
+    def publish_goal(gx, gy):
+        deadline = time.time() + 10.0
+        while goal_pub.get_num_connections() == 0 and time.time() < deadline:
+            time.sleep(0.01)
+        c, s = math.cos(robot.yaw), math.sin(robot.yaw)
+        out("goal %.6f %.9f %.9f" % (time.time(), robot.x + c * gx - s * gy, robot.y + s * gx + c * gy))
+        m = PoseStamped()
+        m.header.stamp = rospy.Time.now()
+        m.header.frame_id = "base_link"
+        m.pose.position.x, m.pose.position.y = gx, gy
+        m.pose.orientation.w = 1.0
+        goal_pub.publish(m)
+
+    def read_stdin():
+        for line in sys.stdin:
+            parts = line.split()
+            if parts[:1] == ["goal"]:
+                publish_goal(float(parts[1]), float(parts[2]))
+            elif parts[:1] == ["quit"]:
+                break
+        rospy.signal_shutdown("stdin closed")
+
+    threading.Thread(target=read_stdin, daemon=True).start()
+    out("ready")
+    rate = rospy.Rate(1.0 / args.dt)
+    while not rospy.is_shutdown():
+        robot.step()
+        now = rospy.Time.now()
+        js = JointState()
+        js.header.stamp = now
+        js.name = ["front_left_wheel", "front_right_wheel", "front_left_steering_joint", "front_right_steering_joint"]
+        js.position = [0.0, 0.0, robot.steer[0], robot.steer[1]]
+        js.velocity = [robot.wheel_speed[0], robot.wheel_speed[1], robot.steer_rate[0], robot.steer_rate[1]]
+        joints_pub.publish(js)
+        od = Odometry()
+        od.header.stamp = now
+        od.header.frame_id = "odom"
+        od.child_frame_id = "base_link"
+        od.pose.pose.position.x, od.pose.pose.position.y = robot.x, robot.y
+        od.pose.pose.orientation.z = math.sin(0.5 * robot.yaw)
+        od.pose.pose.orientation.w = math.cos(0.5 * robot.yaw)
+        od.twist.twist.linear.x = robot.v
+        od.twist.twist.angular.z = robot.yaw_rate
+        odom_pub.publish(od)
+        out("state %.6f %.9f %.9f %.9f" % (time.time(), robot.x, robot.y, robot.yaw))
+        try:
+            rate.sleep()
+        except rospy.ROSInterruptException:
+            break
+
+
+if __name__ == "__main__":
+    main()
