@@ -486,3 +486,45 @@ fn an_idle_actor_sleeps_instead_of_spinning() {
         "shared memory left behind"
     );
 }
+
+#[test]
+fn a_restarted_actor_gets_the_pending_batch_and_the_simulator_goes_on() {
+    let run = unique_run("restart");
+    let envs = ENVS.to_string();
+    let sim_double = std::path::PathBuf::from(env!("CARGO_BIN_EXE_sim-double"));
+    let mut first = spawn_actor(&run, &[]);
+    let args = [
+        "--run",
+        run.as_str(),
+        "--num-envs",
+        envs.as_str(),
+        "--batches",
+        "60",
+        "--interval-ms",
+        "5",
+    ];
+    let mut sim = Proc::spawn(sim_double, &args);
+    sim.wait_for_line("answered 20", STARTUP);
+    first.kill();
+    let mut second = spawn_actor(&run, &[]);
+    let status = sim.wait_exit(STARTUP);
+    let output = sim.output();
+    assert!(
+        status.success(),
+        "the simulator got wrong or no answers:\n{output}\nactor:\n{}",
+        second.output()
+    );
+    assert!(output.contains("done: answered 60"), "{output}");
+    // The first actor died between batches or holding one; either way the next batch reached only the dead one.
+    assert!(
+        output.contains("resent batch"),
+        "the pending batch went to the new actor:\n{output}"
+    );
+    second.wait_for_line("simulator attached", EXIT);
+    assert_clean_stop(&mut second, false);
+    assert_eq!(
+        leftover_shm_files(&run),
+        Vec::<String>::new(),
+        "shared memory left behind"
+    );
+}

@@ -2,19 +2,22 @@
 //! each answer is the actor's action batch for it (same sequence number, env ids and steps).
 //!
 //! `sim-double --run R [--num-envs N] [--batches K] [--speak-protocol-version V]` (K = 0: until killed). Prints `answered <k>` every 10
-//! batches and `done: answered <K>` at the end; exits non-zero on a wrong or missing answer.
+//! batches and `done: answered <K>` at the end; exits non-zero on a wrong or missing answer. `--interval-ms`
+//! paces it. When the actor dies holding a batch, the batch goes again to the actor that replaces it.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use shared::protocol::{
-    ActionInlet, BatchHeader, ObservationOutlet, PROTOCOL_VERSION, ProtocolConfig, Role, RunName,
-    RunNode, Stream,
+    ActionInlet, BatchHeader, ObservationOutlet, PROTOCOL_VERSION, ProtocolConfig, ReceiverWatch,
+    Role, RunName, RunNode, Stream,
 };
 
 const ATTACH_TIMEOUT: Duration = Duration::from_secs(20);
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(5);
 const REPORT_EVERY: u64 = 10;
+/// How often a waiting simulator looks for a dead or a new actor.
+const POLL: Duration = Duration::from_millis(20);
 
 struct Args {
     run: String,
@@ -22,6 +25,8 @@ struct Args {
     batches: u64,
     /// Claim another protocol version (to test that peers refuse it).
     protocol_version: u32,
+    /// Pause between batches.
+    interval_ms: u64,
 }
 
 fn parse() -> Result<Args> {
@@ -30,6 +35,7 @@ fn parse() -> Result<Args> {
         num_envs: 1,
         batches: 0,
         protocol_version: PROTOCOL_VERSION,
+        interval_ms: 0,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -51,6 +57,11 @@ fn parse() -> Result<Args> {
                     .parse()
                     .with_context(|| format!("--speak-protocol-version {value:?}"))?
             }
+            "--interval-ms" => {
+                args.interval_ms = value
+                    .parse()
+                    .with_context(|| format!("--interval-ms {value:?}"))?
+            }
             other => bail!("unknown flag {other:?}"),
         }
     }
@@ -68,54 +79,89 @@ fn main() -> Result<()> {
         ..ProtocolConfig::default()
     };
     let node = RunNode::open_speaking(&run, Role::Sim, &protocol, args.protocol_version)?;
-    let observations: ObservationOutlet = node.outlet(Stream::Observations, args.num_envs)?;
-    let actions: ActionInlet = node.inlet(Stream::Actions)?;
-    if !observations.wait_for_receivers(1, ATTACH_TIMEOUT) {
+    let mut sim = SimDouble {
+        observations: node.outlet(Stream::Observations, args.num_envs)?,
+        actions: node.inlet(Stream::Actions)?,
+        watch: ReceiverWatch::new(),
+        num_envs: args.num_envs,
+        node,
+    };
+    if !sim.observations.wait_for_receivers(1, ATTACH_TIMEOUT) {
         bail!("no actor attached within {ATTACH_TIMEOUT:?}");
     }
+    sim.watch.newcomers(&sim.observations);
     let mut seq = 0u64;
     while args.batches == 0 || seq < args.batches {
-        step(&observations, &actions, seq, args.num_envs)?;
+        sim.step(seq)?;
         seq += 1;
         if seq % REPORT_EVERY == 0 {
             println!("answered {seq}");
         }
+        std::thread::sleep(Duration::from_millis(args.interval_ms));
     }
     println!("done: answered {seq}");
     Ok(())
 }
 
-fn step(
-    observations: &ObservationOutlet,
-    actions: &ActionInlet,
-    seq: u64,
+struct SimDouble {
+    observations: ObservationOutlet,
+    actions: ActionInlet,
+    watch: ReceiverWatch,
     num_envs: usize,
-) -> Result<()> {
-    observations.send_with(num_envs, BatchHeader::new(seq), |records| {
-        for (i, r) in records.iter_mut().enumerate() {
-            r.env_id = i as u32;
-            r.step = seq;
-            r.observation[0] = seq as f32 * 1e-3;
-        }
-    })?;
-    let Some(sample) = actions.receive_within(ANSWER_TIMEOUT)? else {
-        bail!("no answer to batch {seq} within {ANSWER_TIMEOUT:?}");
-    };
-    let header = sample.user_header();
-    if header.seq != seq {
-        bail!(
-            "answer to batch {} while waiting for batch {seq}",
-            header.seq
-        );
+    node: RunNode,
+}
+
+impl SimDouble {
+    fn send(&self, seq: u64) -> Result<()> {
+        self.observations
+            .send_with(self.num_envs, BatchHeader::new(seq), |records| {
+                for (i, r) in records.iter_mut().enumerate() {
+                    r.env_id = i as u32;
+                    r.step = seq;
+                    r.observation[0] = seq as f32 * 1e-3;
+                }
+            })?;
+        Ok(())
     }
-    for (i, a) in sample.payload().iter().enumerate() {
-        if a.env_id != i as u32 || a.step != seq {
-            bail!(
-                "batch {seq} slot {i}: answer for env {} step {}",
-                a.env_id,
-                a.step
-            );
+
+    /// Sends batch `seq` and checks its answer. An actor that died holding the batch is cleaned up and the batch
+    /// goes again to its replacement.
+    fn step(&mut self, seq: u64) -> Result<()> {
+        self.send(seq)?;
+        let deadline = Instant::now() + ANSWER_TIMEOUT;
+        let mut resent = false;
+        loop {
+            if let Some(sample) = self.actions.receive_within(POLL)? {
+                let header = sample.user_header();
+                if resent && header.seq < seq {
+                    continue; // the dead actor's answer, sent just before it died
+                }
+                if header.seq != seq {
+                    bail!(
+                        "answer to batch {} while waiting for batch {seq}",
+                        header.seq
+                    );
+                }
+                for (i, a) in sample.payload().iter().enumerate() {
+                    if a.env_id != i as u32 || a.step != seq {
+                        bail!(
+                            "batch {seq} slot {i}: answer for env {} step {}",
+                            a.env_id,
+                            a.step
+                        );
+                    }
+                }
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                bail!("no answer to batch {seq} within {ANSWER_TIMEOUT:?}");
+            }
+            self.node.cleanup_dead_peers();
+            if self.watch.newcomers(&self.observations) {
+                println!("resent batch {seq} to a new actor");
+                self.send(seq)?;
+                resent = true;
+            }
         }
     }
-    Ok(())
 }
