@@ -328,7 +328,9 @@ impl Learner {
             config.pipeline.log_interval_episodes,
         )?;
         if !(progress_interval_s.is_finite() && progress_interval_s > 0.0) {
-            bail!("--progress-interval-s {progress_interval_s} must be a positive number of seconds");
+            bail!(
+                "--progress-interval-s {progress_interval_s} must be a positive number of seconds"
+            );
         }
         let now = Instant::now();
         Ok(Self {
@@ -389,7 +391,8 @@ impl Learner {
 
     /// Updates owed once `received` pool steps are in (the loop's rule, per pool step).
     fn updates_owed_now(&self) -> u64 {
-        if self.received * self.num_envs > self.config.learner.learning_starts && self.can_sample() {
+        if self.received * self.num_envs > self.config.learner.learning_starts && self.can_sample()
+        {
             u64::from(self.config.learner.utd) * self.num_envs
         } else {
             0

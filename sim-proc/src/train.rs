@@ -105,7 +105,9 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
     let run = RunName::new(&args.run)?;
     let config = &sim.config;
     if config.pipeline.timing == TimingMode::RealTime {
-        bail!("pipeline.timing = real-time is the robot bridge's; sim-proc train runs lockstep or free-running");
+        bail!(
+            "pipeline.timing = real-time is the robot bridge's; sim-proc train runs lockstep or free-running"
+        );
     }
     let num_envs = config.pipeline.num_envs;
     let protocol = ProtocolConfig {
@@ -156,7 +158,9 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
                 ports.weights.take_events()?,
             ] {
                 if events.peers_died > 0 {
-                    say(&format!("a dead peer was cleaned up while waiting for {what}; state kept"));
+                    say(&format!(
+                        "a dead peer was cleaned up while waiting for {what}; state kept"
+                    ));
                 }
             }
             if since.elapsed() >= peer_timeout {
@@ -173,7 +177,9 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
     };
 
     say("waiting for the learner's first step budget");
-    if let Wake::Signal = wait_until(&mut pacing, "the learner", &mut |p| Ok(p.join_at.is_some() || p.stop))? {
+    if let Wake::Signal = wait_until(&mut pacing, "the learner", &mut |p| {
+        Ok(p.join_at.is_some() || p.stop)
+    })? {
         say("stopping on a signal before the run started");
         return Ok(());
     }
@@ -210,7 +216,9 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
     ));
     let mut k = start;
     let reason = loop {
-        let wake = wait_until(&mut pacing, "a step budget", &mut |p| Ok(p.stop || p.budget > k))?;
+        let wake = wait_until(&mut pacing, "a step budget", &mut |p| {
+            Ok(p.stop || p.budget > k)
+        })?;
         if let Wake::Signal = wake {
             break "a signal";
         }
@@ -219,7 +227,11 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
         }
         // Weights exist once learning started; in lockstep the version must be the one published last.
         if lockstep && k >= random_pool_steps {
-            let wake = wait_until(&mut pacing, "the weights", &mut |p| Ok(p.newest_version > 0))?;
+            let wake = wait_until(
+                &mut pacing,
+                "the weights",
+                &mut |p| Ok(p.newest_version > 0),
+            )?;
             if let Wake::Signal = wake {
                 break "a signal";
             }
@@ -311,7 +323,10 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
             let r = &mut running[i];
             r.episode_return += f64::from(step.outcome.reward);
             if let Some(recorder) = recorder.as_mut() {
-                recorder.write(&StepRecord::of_step(&step.state, actions[i], &step.outcome).in_pool(i, r.episode))?;
+                recorder.write(
+                    &StepRecord::of_step(&step.state, actions[i], &step.outcome)
+                        .in_pool(i, r.episode),
+                )?;
             }
             match step.next_obs {
                 Some(next) => {

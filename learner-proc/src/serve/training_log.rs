@@ -173,7 +173,11 @@ mod tests {
         );
         assert_eq!(lines.len(), 3, "{text}");
         // After 4 episodes the window holds episodes 1..=3: returns -1, -2, -3; successes 0, 1, 0.
-        assert!(lines[2].starts_with("4,400,0.3333,-2.0000,"), "{}", lines[2]);
+        assert!(
+            lines[2].starts_with("4,400,0.3333,-2.0000,"),
+            "{}",
+            lines[2]
+        );
         let f = log.figures();
         assert_eq!(f.episodes, 3);
         assert!((f.mean_return + 3.0).abs() < 1e-12);

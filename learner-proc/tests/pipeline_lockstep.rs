@@ -1,0 +1,471 @@
+//! The training pipeline through the three real processes (sim-proc train, actor-proc serve, learner-proc train)
+//! in an isolated run namespace, with tiny networks on the kinematic backend:
+//! - a lockstep run delivers every transition exactly once, the weight versions rise, the actor acts with the
+//!   version lockstep requires, all three exit 0 and nothing of the run stays in /dev/shm;
+//! - lockstep through the processes ends with the same agent, bit for bit, as the serial in-process loop
+//!   (`train_loop`) with the same seeds;
+//! - a SIGKILLed simulator is reported by the learner and the actor, which keep their state, and a restarted
+//!   simulator finishes the run.
+//!
+//! The binaries are taken from the test executable's profile directory (`scripts/test.sh` builds them first).
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
+use std::time::{Duration, Instant};
+
+use learner_proc::checkpoint::{self, Checkpoint};
+use learner_proc::serve::actor_mirror::ActorMirror;
+use learner_proc::serve::{self, AnyAgent, CHECKPOINT_NAME};
+use learner_proc::train_loop::{GoalSource, LoopSettings, TrainLoop};
+use shared::config::Config;
+use shared::env::Env;
+use shared::protocol::{RunName, leftover_shm_files};
+use shared::robot::KinematicPlant;
+
+const RUN_TIMEOUT: Duration = Duration::from_secs(150);
+
+fn binary(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().and_then(|d| d.parent()).unwrap();
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} not found: build the binaries first (`cargo build --release --workspace --bins`, as scripts/test.sh does)",
+        path.display()
+    );
+    path
+}
+
+struct Proc {
+    name: String,
+    child: Child,
+    lines: Receiver<String>,
+    seen: Vec<String>,
+}
+
+impl Proc {
+    fn spawn(name: &str, args: &[String]) -> Self {
+        let mut child = Command::new(binary(name))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot spawn {name}: {e}"));
+        let (tx, lines) = channel();
+        let out: Box<dyn std::io::Read + Send> = Box::new(child.stdout.take().unwrap());
+        let err: Box<dyn std::io::Read + Send> = Box::new(child.stderr.take().unwrap());
+        for stream in [out, err] {
+            let tx = tx.clone();
+            std::thread::spawn(move || {
+                for line in BufReader::new(stream).lines().map_while(Result::ok) {
+                    if tx.send(line).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        Self {
+            name: name.into(),
+            child,
+            lines,
+            seen: Vec::new(),
+        }
+    }
+
+    /// The first line (already seen or coming) for which `accept` holds.
+    fn wait_for(&mut self, what: &str, timeout: Duration, accept: impl Fn(&str) -> bool) -> String {
+        if let Some(line) = self.seen.iter().find(|l| accept(l)) {
+            return line.clone();
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            match self
+                .lines
+                .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            {
+                Ok(line) => {
+                    self.seen.push(line.clone());
+                    if accept(&line) {
+                        return line;
+                    }
+                }
+                Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => {
+                    let output = self.output();
+                    panic!(
+                        "{} printed no line with {what} within {timeout:?}; it printed:\n{output}",
+                        self.name
+                    )
+                }
+            }
+        }
+    }
+
+    fn output(&mut self) -> String {
+        while let Ok(line) = self.lines.try_recv() {
+            self.seen.push(line);
+        }
+        self.seen.join("\n")
+    }
+
+    fn signal(&self, which: &str) {
+        let ok = Command::new("kill")
+            .args([which, &self.child.id().to_string()])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill {which} failed");
+    }
+
+    fn wait_exit(&mut self, timeout: Duration) -> ExitStatus {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                std::thread::sleep(Duration::from_millis(50));
+                self.output();
+                return status;
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                let output = self.output();
+                panic!(
+                    "{} did not exit within {timeout:?}; it printed:\n{output}",
+                    self.name
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn assert_success(&mut self, timeout: Duration) {
+        let status = self.wait_exit(timeout);
+        let output = self.output();
+        assert!(
+            status.success(),
+            "{} exited with {status}; it printed:\n{output}",
+            self.name
+        );
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+struct Run {
+    name: RunName,
+    dir: PathBuf,
+    config_path: PathBuf,
+    config: Config,
+}
+
+impl Run {
+    fn new(tag: &str, toml: &str) -> Self {
+        let name = RunName::new(&format!("tp-{tag}-{}", std::process::id())).unwrap();
+        let dir = std::env::temp_dir().join(format!("mnv-pipeline-{}", name.as_str()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let config_path = dir.join("test.toml");
+        std::fs::write(&config_path, toml).unwrap();
+        let config = Config::load(Some(&config_path), &[]).unwrap();
+        Self {
+            name,
+            dir: dir.join("run"),
+            config_path,
+            config,
+        }
+    }
+
+    fn common(&self) -> Vec<String> {
+        vec![
+            "--config".into(),
+            self.config_path.display().to_string(),
+            "--run".into(),
+            self.name.as_str().into(),
+        ]
+    }
+
+    fn learner(&self) -> Proc {
+        let mut args = vec!["train".to_string()];
+        args.extend(self.common());
+        args.extend([
+            "--run-dir".into(),
+            self.dir.display().to_string(),
+            "--progress-interval-s".into(),
+            "0.2".into(),
+        ]);
+        Proc::spawn("learner-proc", &args)
+    }
+
+    fn sim(&self) -> Proc {
+        let mut args = vec!["train".to_string()];
+        args.extend(self.common());
+        Proc::spawn("sim-proc", &args)
+    }
+
+    fn actor(&self) -> Proc {
+        let mut args = vec![
+            "serve".to_string(),
+            "--run".into(),
+            self.name.as_str().into(),
+        ];
+        args.extend(serve::actor_args(&self.config));
+        Proc::spawn("actor-proc", &args)
+    }
+
+    fn assert_no_shm_left(&self) {
+        let left = leftover_shm_files(&self.name);
+        assert!(
+            left.is_empty(),
+            "files of the run left in /dev/shm: {left:?}"
+        );
+    }
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        if let Some(parent) = self.dir.parent() {
+            let _ = std::fs::remove_dir_all(parent);
+        }
+    }
+}
+
+/// The number after `key` in `line` (`key` followed by a space or `=`).
+fn number_after(line: &str, key: &str) -> u64 {
+    let at = line
+        .find(key)
+        .unwrap_or_else(|| panic!("no {key:?} in {line:?}"));
+    line[at + key.len()..]
+        .trim_start_matches([' ', '='])
+        .chars()
+        .take_while(|c| c.is_ascii_digit())
+        .collect::<String>()
+        .parse()
+        .unwrap_or_else(|_| panic!("no number after {key:?} in {line:?}"))
+}
+
+fn tiny_config(total_steps: u64, learning_starts: u64) -> String {
+    format!(
+        "[physics]\nbackend = \"kinematic\"\n\
+         [task]\nmax_episode_steps = 100\n\
+         [learner]\ntotal_steps = {total_steps}\nlearning_starts = {learning_starts}\nbatch_size = 32\nbuffer_size = 10000\n\
+         [learner.crossq]\nactor_width = 16\ncritic_width = 256\n\
+         [pipeline]\ncheckpoint_interval = 1000\n"
+    )
+}
+
+#[test]
+fn a_lockstep_run_delivers_every_transition_once_with_the_required_weights() {
+    let (total, starts) = (3000u64, 200u64);
+    let run = Run::new("once", &tiny_config(total, starts));
+    let mut learner = run.learner();
+    let mut actor = run.actor();
+    let mut sim = run.sim();
+    learner.assert_success(RUN_TIMEOUT);
+    sim.assert_success(Duration::from_secs(10));
+    actor.signal("-TERM");
+    actor.assert_success(Duration::from_secs(10));
+
+    let updates = total - starts;
+    let done = learner.wait_for("the run summary", Duration::ZERO, |l| {
+        l.contains("run complete")
+    });
+    assert!(
+        done.contains(&format!(
+            "received {total} transitions exactly once (seq 0..{total}), 0 skipped"
+        )),
+        "{done}"
+    );
+    assert_eq!(
+        number_after(&done, "skipped from a restarted simulator,"),
+        updates
+    );
+    assert_eq!(number_after(&done, "last weights version"), updates + 1);
+    let sent = sim.wait_for("the sim summary", Duration::ZERO, |l| {
+        l.contains("stopped on")
+    });
+    assert!(
+        sent.contains(&format!(
+            "sent {total} transitions (seq 0..{total}) in {total} pool steps"
+        )),
+        "{sent}"
+    );
+    // Step t acts with the weights after the updates owed at t: version t - learning_starts + 1 from step
+    // learning_starts on, so the last step uses the version after updates - 1 updates.
+    assert!(
+        sent.contains(&format!("weights versions 0..{updates}")),
+        "{sent}"
+    );
+    assert_eq!(number_after(&sent, "lockstep version checks passed"), total);
+
+    let versions: Vec<u64> = actor
+        .output()
+        .lines()
+        .filter(|l| l.contains("acting with weights version"))
+        .map(|l| number_after(l, "acting with weights version"))
+        .collect();
+    assert_eq!(versions.first(), Some(&1));
+    assert!(
+        versions.windows(2).all(|w| w[1] > w[0]),
+        "weight versions must rise: {versions:?}"
+    );
+    // The actor also loads the publication after the last update when it wakes for it.
+    let last = *versions.last().unwrap();
+    assert!(last == updates || last == updates + 1, "{versions:?}");
+
+    for file in [
+        "config.toml",
+        "training.csv",
+        CHECKPOINT_NAME,
+        "policy.safetensors",
+    ] {
+        assert!(run.dir.join(file).exists(), "{file} missing in the run dir");
+    }
+    let csv = std::fs::read_to_string(run.dir.join("training.csv")).unwrap();
+    assert!(csv.starts_with(
+        "episode,env_steps,success_rate_100,mean_return_100,mean_length_100,mean_final_distance_100,updates,wall_s"
+    ));
+    assert!(csv.lines().count() >= 3, "{csv}");
+    run.assert_no_shm_left();
+}
+
+/// The agent's whole state (weights, statistics, Adam moments, counters, RNG) by tensor name, as bits.
+fn agent_state(
+    config: &Config,
+    agent: &mut dyn learner_proc::agent::Agent,
+) -> Vec<(String, Vec<u64>)> {
+    let mut ck = Checkpoint::new(config).unwrap();
+    checkpoint::save_agent(&mut ck, agent);
+    let names: Vec<String> = ck.tensor_names().map(String::from).collect();
+    names
+        .into_iter()
+        .map(|name| {
+            let n = ck.len_of(&name).unwrap();
+            let mut f = vec![0.0f32; n];
+            let bits = if ck.get_f32_into(&name, &mut f).is_ok() {
+                f.iter().map(|v| u64::from(v.to_bits())).collect()
+            } else {
+                let mut u = vec![0u64; n];
+                ck.get_u64_into(&name, &mut u).unwrap();
+                u
+            };
+            (name, bits)
+        })
+        .collect()
+}
+
+#[test]
+fn lockstep_through_the_processes_is_the_in_process_loop() {
+    // No random phase: actor-proc draws its random actions from its own stream, the loop from another.
+    let total = 400u64;
+    let run = Run::new("same", &tiny_config(total, 0));
+    let mut learner = run.learner();
+    let mut actor = run.actor();
+    let mut sim = run.sim();
+    learner.assert_success(RUN_TIMEOUT);
+    sim.assert_success(Duration::from_secs(10));
+    actor.signal("-TERM");
+    actor.assert_success(Duration::from_secs(10));
+
+    let c = &run.config;
+    let pipeline = Checkpoint::read(&run.dir.join(CHECKPOINT_NAME)).unwrap();
+    let mut restored = AnyAgent::from_config(c).unwrap();
+    checkpoint::restore_agent(&pipeline, &mut restored).unwrap();
+    let from_pipeline = agent_state(c, &mut restored);
+
+    let fresh = agent_state(c, &mut AnyAgent::from_config(c).unwrap());
+    let env = Env::new(KinematicPlant::new(c.robot), c, c.task.seed).unwrap();
+    let agent = ActorMirror::new(AnyAgent::from_config(c).unwrap(), c.learner.seed);
+    let mut serial =
+        TrainLoop::new(env, agent, LoopSettings::from_config(c), GoalSource::Env).unwrap();
+    serial.run_until(total).unwrap();
+    assert_eq!(learner_proc::agent::Agent::n_updates(serial.agent()), total);
+    let from_loop = agent_state(c, serial.agent_mut());
+    assert_ne!(from_loop, fresh, "training moved the weights");
+    let mut serial_ck = Checkpoint::new(c).unwrap();
+    checkpoint::save_replay(&mut serial_ck, serial.replay());
+    for field in ["obs", "actions", "rewards", "next_obs"] {
+        let name = format!("replay/{field}");
+        let n = pipeline.len_of(&name).unwrap();
+        let (mut a, mut b) = (vec![0.0f32; n], vec![0.0f32; n]);
+        pipeline.get_f32_into(&name, &mut a).unwrap();
+        serial_ck.get_f32_into(&name, &mut b).unwrap();
+        let first = a
+            .iter()
+            .zip(&b)
+            .position(|(x, y)| x.to_bits() != y.to_bits());
+        assert!(
+            first.is_none(),
+            "the replay buffers differ first in {field} at value {first:?}: pipeline {:?}, loop {:?}",
+            first.map(|i| a[i]),
+            first.map(|i| b[i])
+        );
+    }
+    let differing: Vec<&str> = from_pipeline
+        .iter()
+        .zip(&from_loop)
+        .filter(|(a, b)| a != b)
+        .map(|(a, _)| a.0.as_str())
+        .collect();
+    assert_eq!(from_pipeline.len(), from_loop.len());
+    assert!(differing.is_empty(), "tensors that differ: {differing:?}");
+    assert!(
+        from_pipeline == from_loop,
+        "the pipeline's agent after {total} updates differs from the serial loop's"
+    );
+    run.assert_no_shm_left();
+}
+
+#[test]
+fn a_killed_simulator_is_reported_and_a_restarted_one_finishes_the_run() {
+    let total = 3000u64;
+    let run = Run::new("kill", &tiny_config(total, 100));
+    let mut learner = run.learner();
+    let mut actor = run.actor();
+    let mut sim = run.sim();
+    learner.wait_for("progress past 600 steps", RUN_TIMEOUT, |l| {
+        l.starts_with("progress:") && number_after(l, "env_steps") >= 600
+    });
+    sim.child.kill().unwrap();
+    sim.child.wait().unwrap();
+
+    let report = learner.wait_for("a dead-simulator report", Duration::from_secs(20), |l| {
+        l.contains("simulator gone")
+            || l.contains("dead simulator")
+            || l.contains("dead peer detected")
+    });
+    assert!(
+        report.contains("state kept") || report.contains("continue at pool step"),
+        "{report}"
+    );
+    actor.wait_for("a dead-simulator report", Duration::from_secs(20), |l| {
+        l.contains("dead") || l.contains("simulator gone") || l.contains("detached")
+    });
+
+    let mut successor = run.sim();
+    let joined = successor.wait_for("the join", Duration::from_secs(20), |l| {
+        l.contains("joining at pool step")
+    });
+    let at = number_after(&joined, "joining at pool step");
+    assert!(at >= 600 && at < total, "{joined}");
+    learner.assert_success(RUN_TIMEOUT);
+    successor.assert_success(Duration::from_secs(10));
+    actor.signal("-TERM");
+    actor.assert_success(Duration::from_secs(10));
+    let done = learner.wait_for("the run summary", Duration::ZERO, |l| {
+        l.contains("run complete")
+    });
+    assert!(done.contains(&format!("(seq 0..{total})")), "{done}");
+    assert_eq!(
+        number_after(&done, "skipped from a restarted simulator,"),
+        total - 100
+    );
+    run.assert_no_shm_left();
+}
