@@ -767,7 +767,7 @@ impl RunNode {
         let _ = ipc::Service::list(self.node().config(), |service| {
             if service.static_details.name().as_str() == name {
                 for attribute in service.static_details.attributes().iter() {
-                    if attribute.key().to_string() == PROTOCOL_VERSION_KEY {
+                    if attribute.key() == PROTOCOL_VERSION_KEY {
                         found = attribute.value().to_string();
                     }
                 }

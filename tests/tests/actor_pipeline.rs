@@ -364,7 +364,7 @@ fn write_policy_file(path: &std::path::Path, layout: &PolicyLayout, params: &[f3
         );
     }
     let mut json = serde_json::Value::Object(header).to_string().into_bytes();
-    while json.len() % 8 != 0 {
+    while !json.len().is_multiple_of(8) {
         json.push(b' ');
     }
     let mut bytes = (json.len() as u64).to_le_bytes().to_vec();

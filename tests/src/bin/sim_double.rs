@@ -94,7 +94,7 @@ fn main() -> Result<()> {
     while args.batches == 0 || seq < args.batches {
         sim.step(seq)?;
         seq += 1;
-        if seq % REPORT_EVERY == 0 {
+        if seq.is_multiple_of(REPORT_EVERY) {
             println!("answered {seq}");
         }
         std::thread::sleep(Duration::from_millis(args.interval_ms));
