@@ -87,7 +87,9 @@ trap 'echo "train.sh: stopping all three" >&2; stop_all' INT TERM
 
 # Until all three have ended: the learner ends the run (it tells the sim to stop); the actor is then told.
 while [[ ${#status[@]} -lt 3 ]]; do
-    wait -n -p done_pid "$learner" "$actor" "$sim"
+    running=()
+    for pid in "$learner" "$actor" "$sim"; do [[ -z "${status[$pid]+x}" ]] && running+=("$pid"); done
+    wait -n -p done_pid "${running[@]}"
     rc=$?
     [[ -z "${done_pid:-}" ]] && continue
     status[$done_pid]=$rc

@@ -254,12 +254,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
         run_dir.display()
     ));
     let outcome = learner.serve(&node, &ports);
+    let updates_per_s = learner.updates_per_s();
     let finish = learner.finish();
     let stopped = outcome?;
     finish?;
     learner.say(&format!(
         "{}: received {} transitions exactly once (seq {}..{}), {} skipped from a restarted simulator, \
-         {} updates, last weights version {}, {} episodes",
+         {} updates, last weights version {}, {} episodes; updates_per_s={:.2} (from the first update on)",
         stopped,
         learner.received_transitions,
         learner.first_seq,
@@ -267,7 +268,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
         learner.skipped_transitions,
         learner.agent.n_updates(),
         learner.published_version,
-        learner.log.episodes
+        learner.log.episodes,
+        updates_per_s
     ));
     Ok(())
 }
@@ -307,6 +309,8 @@ pub struct Learner {
     last_progress: Instant,
     progress_mark: (Instant, u64, u64),
     sim_attached: bool,
+    /// When the first update of this process was made, and the update count then: the rate's origin.
+    first_update: Option<(Instant, u64)>,
 }
 
 impl Learner {
@@ -362,6 +366,14 @@ impl Learner {
             last_progress: now,
             progress_mark: (now, 0, 0),
             sim_attached: false,
+            first_update: None,
+        })
+    }
+
+    /// Updates per second since this process's first update.
+    pub fn updates_per_s(&self) -> f64 {
+        self.first_update.map_or(0.0, |(t, u0)| {
+            (self.agent.n_updates() - u0) as f64 / t.elapsed().as_secs_f64().max(1e-9)
         })
     }
 
@@ -407,6 +419,9 @@ impl Learner {
                 .sample_uniform(&mut self.sample_rng, &mut self.batch)?,
         }
         self.agent.update(&self.batch.view())?;
+        if self.first_update.is_none() {
+            self.first_update = Some((Instant::now(), self.agent.n_updates()));
+        }
         Ok(())
     }
 

@@ -51,7 +51,7 @@ impl ConfigArgs {
 #[derive(Debug, clap::Args)]
 struct ReplayArgs {
     /// Plant to replay on; default: `physics.backend` of the config.
-    #[arg(long, value_parser = parse_backend)]
+    #[arg(long, value_enum)]
     backend: Option<Backend>,
     /// CSV of actions, one `a0,a1` per line in [-1, 1], no header.
     #[arg(long, value_name = "FILE")]
@@ -70,7 +70,7 @@ struct ReplayArgs {
 #[derive(Debug, clap::Args)]
 struct BenchArgs {
     /// Only this backend; default: both.
-    #[arg(long, value_parser = parse_backend)]
+    #[arg(long, value_enum)]
     backend: Option<Backend>,
     /// The N of the many-env cases (the single-env case always runs); default: `pipeline.num_envs` when it is
     /// above 1, else 4.
@@ -87,10 +87,6 @@ struct BenchArgs {
     seed: u64,
     #[command(flatten)]
     config: ConfigArgs,
-}
-
-fn parse_backend(text: &str) -> std::result::Result<Backend, String> {
-    Backend::from_name(text).map_err(|e| e.to_string())
 }
 
 fn parse_point(text: &str) -> std::result::Result<[f64; 2], String> {

@@ -7,9 +7,40 @@ use std::path::Path;
 use shared::Error;
 use shared::config::Config;
 
-pub use shared::config::Backend;
-
 use crate::physics_params::{RapierParams, RapierTuning};
+
+/// Which plant moves the robot: `physics.backend` of the config, as a command-line value too.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Backend {
+    /// rapier3d rigid-body physics.
+    Rapier,
+    /// `shared`'s ideal kinematic model.
+    Kinematic,
+}
+
+impl Backend {
+    pub fn name(self) -> &'static str {
+        shared::config::Backend::from(self).name()
+    }
+}
+
+impl From<shared::config::Backend> for Backend {
+    fn from(b: shared::config::Backend) -> Self {
+        match b {
+            shared::config::Backend::Rapier => Backend::Rapier,
+            shared::config::Backend::Kinematic => Backend::Kinematic,
+        }
+    }
+}
+
+impl From<Backend> for shared::config::Backend {
+    fn from(b: Backend) -> Self {
+        match b {
+            Backend::Rapier => shared::config::Backend::Rapier,
+            Backend::Kinematic => shared::config::Backend::Kinematic,
+        }
+    }
+}
 
 /// The simulator's resolved configuration. `backend` and `rapier` are `config.physics.backend` and
 /// `config.physics.rapier`, copied out because every simulator module reads them.
@@ -44,7 +75,7 @@ impl SimConfig {
     /// Takes a validated config and checks the rapier world it resolves to.
     pub fn from_config(config: Config) -> Result<Self, Error> {
         let sim = Self {
-            backend: config.physics.backend,
+            backend: config.physics.backend.into(),
             rapier: config.physics.rapier.clone(),
             config,
         };
