@@ -5,7 +5,9 @@
 //! - lockstep through the processes ends with the same agent, bit for bit, as the serial in-process loop
 //!   (`train_loop`) with the same seeds;
 //! - a SIGKILLed simulator is reported by the learner and the actor, which keep their state, and a restarted
-//!   simulator finishes the run.
+//!   simulator finishes the run;
+//! - free-running, every update owed is made and the simulator's weights are never staler than the
+//!   replay-ratio limit allows.
 //!
 //! The binaries are taken from the test executable's profile directory (`scripts/test.sh` builds them first).
 
@@ -208,6 +210,18 @@ impl Run {
         let mut args = vec!["train".to_string()];
         args.extend(self.common());
         Proc::spawn("sim-proc", &args)
+    }
+
+    /// The three processes of a run that must end on its own: learner, then sim, then the actor on SIGTERM.
+    fn run_to_the_end(&self) -> (Proc, Proc, Proc) {
+        let mut learner = self.learner();
+        let mut actor = self.actor();
+        let mut sim = self.sim();
+        learner.assert_success(RUN_TIMEOUT);
+        sim.assert_success(Duration::from_secs(10));
+        actor.signal("-TERM");
+        actor.assert_success(Duration::from_secs(10));
+        (learner, actor, sim)
     }
 
     fn actor(&self) -> Proc {
@@ -466,6 +480,43 @@ fn a_killed_simulator_is_reported_and_a_restarted_one_finishes_the_run() {
     assert_eq!(
         number_after(&done, "skipped from a restarted simulator,"),
         total - 100
+    );
+    run.assert_no_shm_left();
+}
+
+#[test]
+fn free_running_makes_every_update_owed_with_bounded_staleness() {
+    let (total, starts, lead) = (3000u64, 100u64, 200u64);
+    let toml = tiny_config(total, starts)
+        + &format!("timing = \"free-running\"\nmax_lead_steps = {lead}\n");
+    let run = Run::new("free", &toml);
+    let (mut learner, _actor, mut sim) = run.run_to_the_end();
+    let updates = total - starts;
+    let done = learner.wait_for("the run summary", Duration::ZERO, |l| {
+        l.contains("run complete")
+    });
+    assert!(
+        done.contains(&format!(
+            "received {total} transitions exactly once (seq 0..{total}), 0 skipped"
+        )),
+        "{done}"
+    );
+    assert_eq!(
+        number_after(&done, "skipped from a restarted simulator,"),
+        updates
+    );
+    let sent = sim.wait_for("the sim summary", Duration::ZERO, |l| {
+        l.contains("stopped on")
+    });
+    let versions = &sent[sent
+        .find("weights versions")
+        .expect("versions in the summary")..];
+    let newest_used = number_after(versions, "..");
+    // The sim is at most `lead` steps ahead of the trained ones, and weights go out every policy_delay updates.
+    let policy_delay = u64::from(run.config.learner.crossq.policy_delay);
+    assert!(
+        newest_used > 1 && newest_used + lead + policy_delay >= updates,
+        "last step used weights version {newest_used}, {updates} updates in the run: {sent}"
     );
     run.assert_no_shm_left();
 }
