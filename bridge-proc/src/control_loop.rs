@@ -365,7 +365,11 @@ impl Bridge {
                     return ros.send(command);
                 }
             }
-            None => self.check_actor(actor),
+            None => {
+                // The stop goes out first; dead-node detection and cleanup take milliseconds.
+                self.enforce(ros)?;
+                self.check_actor(actor);
+            }
         }
         self.command_for_verdict(ros)
     }

@@ -209,6 +209,19 @@ impl Proc {
             .args([signal, &self.child.id().to_string()])
             .status();
     }
+
+    /// Waits for the process to exit; panics after `timeout`.
+    fn wait_exit(&mut self, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        while self.child.try_wait().unwrap().is_none() {
+            assert!(
+                Instant::now() < deadline,
+                "{} did not exit within {timeout:?}",
+                self.name
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
 }
 
 impl Drop for Proc {
@@ -382,7 +395,7 @@ fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
     }
 
     // A new actor answers: the bridge resumes and the goal is reached.
-    let _actor = spawn_actor();
+    let mut actor = spawn_actor();
     bridge.wait_for("resuming", Duration::from_secs(5));
     let reached = bridge.wait_for("goal ", GOAL_WAIT);
     assert!(
@@ -390,8 +403,18 @@ fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
         "after the restart: {reached}"
     );
 
+    // Ctrl-C ends both cleanly, and the run leaves nothing in shared memory (the killed actor was cleaned up).
     bridge.signal("-INT");
     bridge.wait_for("stopping on a signal", Duration::from_secs(5));
+    bridge.wait_exit(Duration::from_secs(5));
+    actor.signal("-INT");
+    actor.wait_exit(Duration::from_secs(5));
+    let run_name = shared::protocol::RunName::new(&run).unwrap();
+    let leftovers = shared::protocol::leftover_shm_files(&run_name);
+    assert!(
+        leftovers.is_empty(),
+        "shared memory left by the run: {leftovers:?}"
+    );
     standin.say("quit");
     let _ = std::fs::remove_dir_all(&dir);
 }

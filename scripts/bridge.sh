@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# Drives a ROS 1 robot with an exported policy: starts actor-proc on the policy file (deterministic, tanh(mean))
+# and bridge-proc on the same run namespace, and stops both (robot commanded to zero speed) on Ctrl-C.
+#
+#   scripts/bridge.sh --policy FILE [--run NAME] [--config BRIDGE.toml] [--goal X,Y]
+#
+# The ROS master comes from ROS_MASTER_URI (or [ros] master_uri in the config); goals come from the goal topics
+# of the config (rviz's "2D Nav Goal" and "Publish Point" by default) or from --goal. See docs/bridge.md.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+policy="" run="robot-$$" config="" goal=""
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --policy) policy="$2"; shift 2 ;;
+        --run) run="$2"; shift 2 ;;
+        --config) config="$2"; shift 2 ;;
+        --goal) goal="$2"; shift 2 ;;
+        -h|--help) sed -n '2,8p' "$0"; exit 0 ;;
+        *) echo "bridge.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
+    esac
+done
+if [ -z "$policy" ]; then
+    echo "bridge.sh: --policy FILE is required (a policy exported by learner-proc)" >&2
+    exit 2
+fi
+if [ ! -f "$policy" ]; then
+    echo "bridge.sh: policy file $policy not found" >&2
+    exit 2
+fi
+
+cargo build --release --locked -p actor-proc -p bridge-proc
+bin=target/release
+
+bridge_args=(--run "$run")
+[ -n "$config" ] && bridge_args+=(--config "$config")
+[ -n "$goal" ] && bridge_args+=(--goal "$goal")
+
+"$bin/actor-proc" serve --run "$run" --deterministic --policy "$policy" &
+actor_pid=$!
+"$bin/bridge-proc" "${bridge_args[@]}" &
+bridge_pid=$!
+
+stop() {
+    # The bridge first, so its last command to the robot is a stop while the actor still exists.
+    kill -INT "$bridge_pid" 2>/dev/null || true
+    wait "$bridge_pid" 2>/dev/null || true
+    kill -INT "$actor_pid" 2>/dev/null || true
+    wait "$actor_pid" 2>/dev/null || true
+}
+trap stop INT TERM
+# Whichever ends first ends the session.
+wait -n "$actor_pid" "$bridge_pid" || true
+stop
