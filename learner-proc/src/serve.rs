@@ -466,7 +466,7 @@ impl Learner {
                 got_data |= self.drain(ports)?;
                 self.maybe_progress_and_checkpoint()?;
                 if self.signalled(&waitset)? {
-                    return Ok("stopped by a signal");
+                    return self.stop_on_signal(ports);
                 }
             }
             self.maybe_progress_and_checkpoint()?;
@@ -492,7 +492,7 @@ impl Learner {
                 result,
                 WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
             ) {
-                return Ok("stopped by a signal");
+                return self.stop_on_signal(ports);
             }
             let events = ports.transitions.take_events()?;
             ports.episodes.take_events()?;
@@ -516,6 +516,12 @@ impl Learner {
                 self.check_for_dead_peers(node, ports)?;
             }
         }
+    }
+
+    /// A signal ends the run here: the simulator is told to stop too (the state is saved by `finish`).
+    fn stop_on_signal(&mut self, ports: &LearnerPorts) -> Result<&'static str> {
+        self.send_control(ports, ControlKind::Stop, self.last_budget)?;
+        Ok("stopped by a signal")
     }
 
     fn policy_delay(&self) -> u32 {
