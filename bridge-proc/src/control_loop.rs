@@ -47,11 +47,12 @@ impl Log {
     }
 }
 
-/// The iceoryx2 side: the run's node and the two streams the simulator would use.
+/// The iceoryx2 side: the two streams the simulator would use, and the run's node. Fields drop in order: the
+/// ports before the node, as `RunNode` requires.
 struct ActorSide {
-    node: RunNode,
     observations: ObservationOutlet,
     actions: ActionInlet,
+    node: RunNode,
 }
 
 /// The loop's state.
@@ -87,9 +88,9 @@ pub fn run(config: BridgeConfig, run: RunName, goal: Option<[f64; 2]>) -> Result
     let observations = node.outlet(Stream::Observations, protocol.num_envs)?;
     let actions = node.inlet(Stream::Actions)?;
     let actor = ActorSide {
-        node,
         observations,
         actions,
+        node,
     };
     if protocol.num_envs != 1 {
         bail!(
