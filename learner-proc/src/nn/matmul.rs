@@ -4,6 +4,10 @@
 //! Splitting a product over threads only pays once it is wide: products under
 //! [`MatMulConfig::parallel_min_flops`] (the critic's 16-wide input layer, the 1-wide output) run on the calling
 //! thread, where two threads were measured slower.
+//!
+//! [`MatMulConfig::backend`] selects, at run time, bf16 products with f32 accumulation ([`super::bf16`]) for
+//! the wide products (at least [`MatMulConfig::bf16_min_flops`]) on CPUs with AVX512-BF16; everything else,
+//! and every product on other CPUs, stays on the f32 kernels.
 
 /// A read-only strided view of a matrix: element (i, j) is at `i * row_stride + j * col_stride`.
 #[derive(Clone, Copy)]
@@ -45,12 +49,102 @@ impl<'a> MatRef<'a> {
     }
 }
 
+/// Which kernels compute the wide products.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum MatMulBackend {
+    /// bf16 where the CPU has AVX512-BF16 (measured faster there, `learner-proc bench --matmul`), else f32.
+    #[default]
+    Auto,
+    /// f32 products everywhere.
+    F32,
+    /// bf16 products with f32 accumulation; on a CPU without AVX512-BF16 this falls back to f32.
+    Bf16,
+}
+
+/// Environment variable overriding the backend of the benchmark (`auto`, `f32` or `bf16`).
+pub const BACKEND_ENV: &str = "MANEUVERNET_MATMUL";
+
+impl MatMulBackend {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::F32 => "f32",
+            Self::Bf16 => "bf16",
+        }
+    }
+
+    /// The backend named by [`BACKEND_ENV`], if set.
+    pub fn from_env() -> Result<Option<Self>, String> {
+        match std::env::var(BACKEND_ENV) {
+            Ok(v) => v.parse().map(Some),
+            Err(std::env::VarError::NotPresent) => Ok(None),
+            Err(e) => Err(format!("{BACKEND_ENV}: {e}")),
+        }
+    }
+
+    /// Whether wide products run in bf16 on a CPU that has (`Some`) or lacks (`None`) AVX512-BF16.
+    pub fn uses_bf16(self, cpu: Option<Bf16Cpu>) -> Option<Bf16Cpu> {
+        match self {
+            Self::F32 => None,
+            Self::Auto | Self::Bf16 => cpu,
+        }
+    }
+
+    /// What wide products actually use on this CPU, for reports: `"f32"` or `"bf16"`.
+    pub fn effective_name(self) -> &'static str {
+        if self.uses_bf16(bf16_cpu()).is_some() {
+            "bf16"
+        } else {
+            "f32"
+        }
+    }
+}
+
+impl std::str::FromStr for MatMulBackend {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "f32" => Ok(Self::F32),
+            "bf16" => Ok(Self::Bf16),
+            other => Err(format!(
+                "matmul backend {other:?} is not one of \"auto\", \"f32\", \"bf16\""
+            )),
+        }
+    }
+}
+
+/// This CPU's AVX512-BF16 support (detected once; the check is a cached load).
+#[cfg(target_arch = "x86_64")]
+pub fn bf16_cpu() -> Option<Bf16Cpu> {
+    Bf16Cpu::detect()
+}
+
+#[cfg(target_arch = "x86_64")]
+pub use super::bf16::kernel::Bf16Cpu;
+
+/// Stand-in on CPUs without the instructions: never constructed.
+#[cfg(not(target_arch = "x86_64"))]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Bf16Cpu {}
+
+#[cfg(not(target_arch = "x86_64"))]
+pub fn bf16_cpu() -> Option<Bf16Cpu> {
+    None
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MatMulConfig {
     /// Threads for wide products (0: all of rayon's pool).
     pub threads: usize,
     /// Products with fewer floating-point operations than this run single-threaded.
     pub parallel_min_flops: f64,
+    /// Kernels of the wide products.
+    pub backend: MatMulBackend,
+    /// Products with fewer floating-point operations than this stay f32 whatever the backend: packing to bf16
+    /// does not pay on them, and it keeps the actor's small products (2 x 256) exact.
+    pub bf16_min_flops: f64,
 }
 
 impl Default for MatMulConfig {
@@ -58,6 +152,29 @@ impl Default for MatMulConfig {
         Self {
             threads: 0,
             parallel_min_flops: 4.0e6,
+            backend: MatMulBackend::default(),
+            bf16_min_flops: 1.0e8,
+        }
+    }
+}
+
+impl MatMulConfig {
+    /// The bf16 kernels when they compute an `m x k` by `k x n` product.
+    fn bf16_for(&self, m: usize, n: usize, k: usize) -> Option<Bf16Cpu> {
+        if (flops(m, n, k) as f64) < self.bf16_min_flops {
+            return None;
+        }
+        self.backend.uses_bf16(bf16_cpu())
+    }
+
+    /// Threads a product of `flops` operations runs on.
+    fn threads_for(&self, flops: u64) -> usize {
+        if (flops as f64) < self.parallel_min_flops || self.threads == 1 {
+            1
+        } else if self.threads == 0 {
+            rayon::current_num_threads()
+        } else {
+            self.threads
         }
     }
 }
@@ -83,6 +200,10 @@ pub fn matmul(cfg: &MatMulConfig, dst: &mut [f32], a: MatRef<'_>, b: MatRef<'_>,
     );
     check_extent(&a);
     check_extent(&b);
+    if let Some(cpu) = cfg.bf16_for(m, n, k) {
+        bf16_product(cfg, cpu, dst, a, b, accumulate);
+        return;
+    }
     let parallelism = if (flops(m, n, k) as f64) < cfg.parallel_min_flops || cfg.threads == 1 {
         gemm::Parallelism::None
     } else {
@@ -133,6 +254,10 @@ pub fn matmul_faer(cfg: &MatMulConfig, dst: &mut [f32], a: MatRef<'_>, b: MatRef
     );
     check_extent(&a);
     check_extent(&b);
+    if let Some(cpu) = cfg.bf16_for(m, n, k) {
+        bf16_product(cfg, cpu, dst, a, b, false);
+        return;
+    }
     let par = if (flops(m, n, k) as f64) < cfg.parallel_min_flops || cfg.threads == 1 {
         Par::Seq
     } else if cfg.threads == 0 {
@@ -149,6 +274,31 @@ pub fn matmul_faer(cfg: &MatMulConfig, dst: &mut [f32], a: MatRef<'_>, b: MatRef
     };
     let d = MatMut::from_row_major_slice_mut(&mut dst[..m * n], m, n);
     faer::linalg::matmul::matmul(d, Accum::Replace, fa, fb, 1.0f32, par);
+}
+
+#[cfg(target_arch = "x86_64")]
+fn bf16_product(
+    cfg: &MatMulConfig,
+    cpu: Bf16Cpu,
+    dst: &mut [f32],
+    a: MatRef<'_>,
+    b: MatRef<'_>,
+    accumulate: bool,
+) {
+    let threads = cfg.threads_for(flops(a.rows, b.cols, a.cols));
+    super::bf16::matmul(cpu, threads, dst, a, b, accumulate);
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn bf16_product(
+    _: &MatMulConfig,
+    cpu: Bf16Cpu,
+    _: &mut [f32],
+    _: MatRef<'_>,
+    _: MatRef<'_>,
+    _: bool,
+) {
+    match cpu {}
 }
 
 fn check_extent(m: &MatRef<'_>) {

@@ -2,11 +2,14 @@
 //!
 //! Everything works on row-major `f32` matrices `[rows, features]` in buffers allocated once for the largest
 //! batch, so a gradient step allocates nothing. Matrix products go through [`matmul`] (the `gemm` crate's
-//! AVX-512 kernels); element-wise kernels are compiled for the best instruction set at run time ([`simd`]).
+//! AVX-512 kernels, or bf16 products with f32 accumulation on CPUs with AVX512-BF16, [`bf16`]); element-wise
+//! kernels are compiled for the best instruction set at run time ([`simd`]).
 
 pub mod actor;
 pub mod adam;
 pub mod batch_renorm;
+#[cfg(target_arch = "x86_64")]
+pub mod bf16;
 pub mod critic;
 pub mod init;
 pub mod linear;
