@@ -298,8 +298,9 @@ pub struct Learner {
     /// Updates owed and not yet done (free-running).
     owed: u64,
     published_version: u64,
-    /// Version of the last publication in free-running, to publish every policy_delay updates.
+    /// The step budget last granted.
     last_budget: u64,
+    /// Header sequence number of the next control record.
     control_seq: u64,
     log: TrainingLog,
     wall_offset_s: f64,
