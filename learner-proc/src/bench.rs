@@ -1,6 +1,7 @@
 //! `learner-proc bench`: CrossQ gradient steps per second on synthetic batches of the real shapes, with the
 //! time split into critic GEMMs, actor GEMMs, normalisation (BatchRenorm, ReLU, bias) and the optimiser, and
-//! the GFLOP/s the matrix products reached. The last line is machine-readable.
+//! the GFLOP/s the matrix products reached. The last line is machine-readable. `--matmul` (or the
+//! environment variable [`crate::nn::matmul::BACKEND_ENV`]) picks the matrix backend; the report names the one that ran.
 
 use std::time::Instant;
 
@@ -9,6 +10,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::agent::{Agent, BatchRef};
 use crate::crossq::{CrossQ, CrossQParams};
+use crate::nn::matmul::MatMulBackend;
 use crate::nn::profile::{self, PHASES, Phase};
 
 #[derive(Clone, Debug, clap::Args)]
@@ -32,6 +34,46 @@ pub struct BenchArgs {
     /// Run the critics one after the other with threaded products, instead of one critic per core.
     #[arg(long)]
     pub serial_critics: bool,
+    /// Matrix backend of the gradient steps: auto, f32 or bf16 (default: the environment variable
+    /// MANEUVERNET_MATMUL, else auto). `--gemm-layouts` times f32 and bf16 side by side whatever this says.
+    #[arg(long)]
+    pub matmul: Option<MatMulBackend>,
+}
+
+impl BenchArgs {
+    /// `--matmul`, else the environment's choice, else `auto`.
+    pub fn backend(&self) -> anyhow::Result<MatMulBackend> {
+        match self.matmul {
+            Some(b) => Ok(b),
+            None => Ok(MatMulBackend::from_env()
+                .map_err(anyhow::Error::msg)?
+                .unwrap_or_default()),
+        }
+    }
+}
+
+/// GFLOP/s of `reps` products `f`, and per CPU-second when the process's CPU time is readable.
+fn time_product(work_gflop: f64, reps: usize, mut f: impl FnMut()) -> (f64, Option<f64>) {
+    f();
+    let cpu0 = process_cpu_seconds();
+    let start = Instant::now();
+    for _ in 0..reps {
+        f();
+    }
+    let s = start.elapsed().as_secs_f64();
+    let work = work_gflop * reps as f64;
+    let per_cpu = match (cpu0, process_cpu_seconds()) {
+        (Some(c0), Some(c1)) if c1 > c0 => Some(work / (c1 - c0)),
+        _ => None,
+    };
+    (work / s, per_cpu)
+}
+
+fn gflops_text((wall, per_cpu): (f64, Option<f64>)) -> String {
+    match per_cpu {
+        Some(c) => format!("{wall:>6.1} GFLOP/s ({c:>6.1}/CPU-s)"),
+        None => format!("{wall:>6.1} GFLOP/s"),
+    }
 }
 
 /// Times `dst = a * b` for the layouts a wide critic layer can use and prints GFLOP/s of each.
@@ -71,26 +113,33 @@ pub fn gemm_layouts(args: &BenchArgs) {
         ),
         ("input    dZ Wt    (W [out,in])", rm(x, n, w), rm(wt, w, w)),
     ];
+    let bf16_cfg = MatMulConfig {
+        backend: MatMulBackend::Bf16,
+        bf16_min_flops: 0.0,
+        ..cfg
+    };
+    let f32_cfg = MatMulConfig {
+        backend: MatMulBackend::F32,
+        ..cfg
+    };
+    println!(
+        "{:<34} {:>14}  {:<30} {:<30} (bf16: {})",
+        "product",
+        "m x n x k",
+        "f32 (gemm crate)",
+        "bf16 products, f32 sums",
+        MatMulBackend::Bf16.effective_name()
+    );
     for (name, a, b) in cases {
         let reps = 40;
-        matmul(&cfg, &mut dst, a, b, false);
-        let cpu0 = process_cpu_seconds();
-        let start = Instant::now();
-        for _ in 0..reps {
-            matmul(&cfg, &mut dst, a, b, false);
-        }
-        let s = start.elapsed().as_secs_f64();
-        let work = flops(a.rows, b.cols, a.cols) as f64 * reps as f64 * 1e-9;
-        let per_cpu = match (cpu0, process_cpu_seconds()) {
-            (Some(c0), Some(c1)) if c1 > c0 => format!(", {:.1} per CPU-second", work / (c1 - c0)),
-            _ => String::new(),
-        };
+        let work = flops(a.rows, b.cols, a.cols) as f64 * 1e-9;
+        let f32_speed = time_product(work, reps, || matmul(&f32_cfg, &mut dst, a, b, false));
+        let bf16_speed = time_product(work, reps, || matmul(&bf16_cfg, &mut dst, a, b, false));
         println!(
-            "{name:<34} {}x{}x{}: {:.1} GFLOP/s{per_cpu}",
-            a.rows,
-            b.cols,
-            a.cols,
-            work / s
+            "{name:<34} {:>14}  {:<30} {:<30}",
+            format!("{}x{}x{}", a.rows, b.cols, a.cols),
+            gflops_text(f32_speed),
+            gflops_text(bf16_speed),
         );
     }
     {
@@ -157,6 +206,9 @@ pub struct BenchReport {
     pub cpu_seconds: Option<f64>,
     /// The 1-minute load average before the run (Linux).
     pub load_before: Option<f64>,
+    /// The matrix backend asked for, and what the wide products ran on (`"f32"` or `"bf16"`).
+    pub backend: MatMulBackend,
+    pub backend_used: &'static str,
 }
 
 /// User + system CPU seconds of this process, from `/proc/self/stat` (clock ticks of 1/100 s).
@@ -240,8 +292,10 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         ..CrossQParams::default()
     };
     params.matmul.threads = args.threads;
+    params.matmul.backend = args.backend()?;
     params.parallel_critics = !args.serial_critics;
     let (obs_dim, action_dim) = (params.obs_dim, params.action_dim);
+    let params_backend = params.matmul.backend;
     let mut agent = CrossQ::new(params)?;
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let batches: Vec<SyntheticBatch> = (0..4)
@@ -279,10 +333,13 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         phases,
         cpu_seconds,
         load_before,
+        backend: params_backend,
+        backend_used: params_backend.effective_name(),
     })
 }
 
-/// Prints the report; the last line is `crossq critic_width=<W> batch=<B> updates_per_s=<float>`.
+/// Prints the report; the last line is
+/// `crossq critic_width=<W> batch=<B> updates_per_s=<float> matmul=<f32|bf16>`.
 pub fn print(r: &BenchReport) {
     let per_update_ms = |s: f64| 1e3 * s / r.updates as f64;
     println!(
@@ -291,6 +348,12 @@ pub fn print(r: &BenchReport) {
         b = r.batch,
         jb = 2 * r.batch,
         n = r.updates
+    );
+    println!(
+        "matrix backend: {} (asked: {}; products under {:.0e} FLOP stay f32)",
+        r.backend_used,
+        r.backend.name(),
+        crate::nn::matmul::MatMulConfig::default().bf16_min_flops
     );
     println!(
         "{:<30} {:>10} {:>7} {:>10}",
@@ -336,10 +399,11 @@ pub fn print(r: &BenchReport) {
         );
     }
     println!(
-        "crossq critic_width={} batch={} updates_per_s={:.3}",
+        "crossq critic_width={} batch={} updates_per_s={:.3} matmul={}",
         r.critic_width,
         r.batch,
-        r.updates_per_s()
+        r.updates_per_s(),
+        r.backend_used
     );
 }
 
