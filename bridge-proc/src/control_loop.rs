@@ -340,6 +340,7 @@ impl Bridge {
             step: self.steps,
             observation,
         };
+        self.safety.on_observation_sent(self.now());
         match actor.observations.send_copy(header, &[record]) {
             Ok(_) => self.send_failing = false,
             Err(e) => {
@@ -461,7 +462,9 @@ impl Bridge {
 fn hint(fault: &Fault) -> &'static str {
     match fault {
         Fault::NoAction { .. } | Fault::ActorDead { .. } => "; waiting for an actor to answer",
-        Fault::StaleState { .. } => "; waiting for fresh odometry and joint states",
+        Fault::StaleState { .. } | Fault::NoControlStep { .. } => {
+            "; waiting for fresh odometry and joint states"
+        }
         _ => "",
     }
 }

@@ -12,8 +12,10 @@ use std::time::Duration;
 /// Why the robot must stand still.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Fault {
-    /// No action for longer than the timeout.
+    /// No action for longer than the timeout although observations were sent.
     NoAction { waited: Duration },
+    /// No action for longer than the timeout because no control step happened: no odometry to step on.
+    NoControlStep { waited: Duration },
     /// The last action had a NaN or infinite component.
     NonFiniteAction { detail: String },
     /// The last observation could not be built finite.
@@ -38,6 +40,11 @@ impl std::fmt::Display for Fault {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Fault::NoAction { waited } => write!(f, "no action for {:.1} ms", ms(*waited)),
+            Fault::NoControlStep { waited } => write!(
+                f,
+                "no control step for {:.1} ms: no odometry to step on",
+                ms(*waited)
+            ),
             Fault::NonFiniteAction { detail } => write!(f, "non-finite action: {detail}"),
             Fault::NonFiniteObservation { detail } => write!(f, "non-finite observation: {detail}"),
             Fault::StaleState {
@@ -88,6 +95,7 @@ pub struct Safety {
     /// When the active goal started, or None without a goal.
     armed_at: Option<Duration>,
     last_action_at: Option<Duration>,
+    last_observation_at: Option<Duration>,
     action_fault: Option<String>,
     observation_fault: Option<String>,
     actor_dead: Option<String>,
@@ -103,6 +111,7 @@ impl Safety {
             joint_states_at: None,
             armed_at: None,
             last_action_at: None,
+            last_observation_at: None,
             action_fault: None,
             observation_fault: None,
             actor_dead: None,
@@ -151,6 +160,11 @@ impl Safety {
         self.actor_dead = None;
         self.last_action_at = Some(now);
         Ok(())
+    }
+
+    /// An observation went to the actor: an answer is due.
+    pub fn on_observation_sent(&mut self, now: Duration) {
+        self.last_observation_at = Some(now);
     }
 
     /// The observation could not be built finite (latched until [`Safety::on_good_observation`]).
@@ -202,7 +216,12 @@ impl Safety {
         if let Some(since) = self.action_due_since() {
             let waited = now.saturating_sub(since);
             if waited > self.limits.action_timeout {
-                return Verdict::Stop(Fault::NoAction { waited });
+                let asked = self.last_observation_at.is_some_and(|at| at >= since);
+                return Verdict::Stop(if asked {
+                    Fault::NoAction { waited }
+                } else {
+                    Fault::NoControlStep { waited }
+                });
             }
         }
         Verdict::Drive
@@ -301,6 +320,7 @@ mod tests {
     fn no_action_for_two_periods_stops_and_an_action_resumes() {
         let mut s = driving(ms(0));
         s.on_action(ms(10), [1.0, 0.0]).unwrap();
+        s.on_observation_sent(ms(35));
         // Exactly two periods after the last action still drives; a moment later it stops.
         s.on_odometry(ms(50));
         s.on_joint_states(ms(50));
@@ -328,6 +348,7 @@ mod tests {
     #[test]
     fn the_first_action_is_due_within_the_timeout_of_the_goal() {
         let mut s = driving(ms(1000));
+        s.on_observation_sent(ms(1000));
         assert_eq!(s.next_deadline(), Some(ms(1050)));
         assert_eq!(s.update(ms(1050)).1, None);
         assert!(matches!(
@@ -432,6 +453,7 @@ mod tests {
     fn a_change_of_cause_while_stopped_is_reported() {
         let mut s = driving(ms(0));
         s.on_action(ms(0), [0.5, 0.0]).unwrap();
+        s.on_observation_sent(ms(25));
         assert!(matches!(
             stopped_for(s.update(ms(60)).1),
             Fault::NoAction { .. }
@@ -441,6 +463,19 @@ mod tests {
             stopped_for(s.update(ms(61)).1),
             Fault::ActorDead { .. }
         ));
+    }
+
+    #[test]
+    fn without_observations_the_timeout_blames_the_missing_control_steps() {
+        let mut s = driving(ms(0));
+        s.on_observation_sent(ms(0));
+        s.on_action(ms(1), [0.5, 0.0]).unwrap();
+        // The odometry stops: no step, no observation, no action. The robot stops as fast as for a dead actor,
+        // and the log says why.
+        s.on_joint_states(ms(40));
+        let fault = stopped_for(s.update(ms(52)).1);
+        assert_eq!(fault, Fault::NoControlStep { waited: ms(51) });
+        assert!(fault.to_string().contains("no odometry"), "{fault}");
     }
 
     #[test]

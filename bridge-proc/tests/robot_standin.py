@@ -8,8 +8,9 @@ Ackermann mapping `shared::robot::double_ackermann` sets them) then /odometry/fi
 `base_link`). The twist command is turned back into the centre command (omega_c, phi_c) it came from.
 
 Test protocol: lines on stdin, `goal X Y` (publish a goal X, Y metres ahead/left of the robot, frame base_link)
-and `quit`; lines on stdout, `ready`, `cmd T V W` for every command (T: wall time of arrival, s),
-`state T X Y YAW` after every step, `goal T GX GY` with the goal in the odom frame.
+`pause S` (publish no joint states for S seconds, as a robot whose joint driver hangs) and `quit`; lines on stdout, `ready`,
+`cmd T V W` for every command (T: wall time of arrival, s), `state T X Y YAW` after every step (T: wall time of
+publication), `goal T GX GY` with the goal in the odom frame, `paused T` and `unpaused T`.
 
 Robot constants (SPEC section 1) come from the command line: --l --w --r --dt.
 """
@@ -120,10 +121,14 @@ def main():
         m.pose.orientation.w = 1.0
         goal_pub.publish(m)
 
+    paused_until = [0.0]
+
     def read_stdin():
         for line in sys.stdin:
             parts = line.split()
-            if parts[:1] == ["goal"]:
+            if parts[:1] == ["pause"]:
+                paused_until[0] = time.time() + float(parts[1])
+            elif parts[:1] == ["goal"]:
                 publish_goal(float(parts[1]), float(parts[2]))
             elif parts[:1] == ["quit"]:
                 break
@@ -132,15 +137,22 @@ def main():
     threading.Thread(target=read_stdin, daemon=True).start()
     out("ready")
     rate = rospy.Rate(1.0 / args.dt)
+    was_paused = False
     while not rospy.is_shutdown():
         robot.step()
+        paused = time.time() < paused_until[0]
+        if paused != was_paused:
+            out("%s %.6f" % ("paused" if paused else "unpaused", time.time()))
+            was_paused = paused
         now = rospy.Time.now()
         js = JointState()
         js.header.stamp = now
         js.name = ["front_left_wheel", "front_right_wheel", "front_left_steering_joint", "front_right_steering_joint"]
         js.position = [0.0, 0.0, robot.steer[0], robot.steer[1]]
         js.velocity = [robot.wheel_speed[0], robot.wheel_speed[1], robot.steer_rate[0], robot.steer_rate[1]]
-        joints_pub.publish(js)
+        if not paused:
+            joints_pub.publish(js)
+            out("joints %.6f" % time.time())
         od = Odometry()
         od.header.stamp = now
         od.header.frame_id = "odom"

@@ -33,6 +33,8 @@ const GOALS: [[f64; 2]; 3] = [[0.9, 0.1], [0.7, -0.2], [1.1, 0.0]];
 const GOAL_WAIT: Duration = Duration::from_secs(15);
 /// What the ROS transport and the stand-in's Python may add to the bridge's stop on a busy 2-core machine.
 const TRANSPORT_ALLOWANCE: Duration = Duration::from_millis(15);
+/// safety.state_timeout_ms of the bridge (its default).
+const STATE_TIMEOUT_MS: u64 = 100;
 
 fn train_policy(path: &Path) {
     let mut c = Config::default();
@@ -297,7 +299,9 @@ fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
     let config = dir.join("bridge.toml");
     std::fs::write(
         &config,
-        format!("[task]\nd_th = {D_TH}\nmax_episode_steps = 300\n"),
+        format!(
+            "[task]\nd_th = {D_TH}\nmax_episode_steps = 300\n[safety]\nstate_timeout_ms = {STATE_TIMEOUT_MS}\n"
+        ),
     )
     .unwrap();
     let mut bridge_cmd = Command::new(env!("CARGO_BIN_EXE_bridge-proc"));
@@ -401,6 +405,47 @@ fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
     assert!(
         reached.contains("goal reached"),
         "after the restart: {reached}"
+    );
+
+    // A robot whose joint states stop coming (driver hung) while odometry goes on: zero command once they are older
+    // than safety.state_timeout_ms, measured from the last ones the stand-in published; driving resumes with them.
+    standin.say("goal 1.0 0.1");
+    bridge.wait_for("new goal", Duration::from_secs(15));
+    std::thread::sleep(Duration::from_millis(500));
+    standin.say("pause 0.5");
+    let paused = standin.wait_for("paused", Duration::from_secs(2));
+    let paused_at = parse(&paused, "paused").unwrap()[0];
+    let stale = bridge.wait_for("STOP", Duration::from_secs(2));
+    assert!(stale.contains("stale robot state"), "{stale}");
+    bridge.wait_for("resuming", Duration::from_secs(5));
+    standin.drain();
+    let last_state_at = standin
+        .seen
+        .iter()
+        .filter_map(|l| parse(l, "joints"))
+        .map(|s| s[0])
+        .filter(|&t| t < paused_at)
+        .fold(f64::MIN, f64::max);
+    let first_zero = standin
+        .seen
+        .iter()
+        .filter_map(|l| parse(l, "cmd"))
+        .find(|c| c[0] >= last_state_at && c[1] == 0.0 && c[2] == 0.0)
+        .expect("a zero command after the joint states stopped");
+    let age = Duration::from_secs_f64(first_zero[0] - last_state_at);
+    let state_timeout = Duration::from_millis(STATE_TIMEOUT_MS);
+    eprintln!(
+        "last joint states -> zero command on the stand-in: {:.1} ms (state timeout {STATE_TIMEOUT_MS} ms)",
+        age.as_secs_f64() * 1e3
+    );
+    assert!(
+        age >= state_timeout && age <= state_timeout + TRANSPORT_ALLOWANCE,
+        "zero command {age:?} after the last state"
+    );
+    let reached = bridge.wait_for("goal ", GOAL_WAIT);
+    assert!(
+        reached.contains("goal reached"),
+        "after the pause: {reached}"
     );
 
     // Ctrl-C ends both cleanly, and the run leaves nothing in shared memory (the killed actor was cleaned up).
