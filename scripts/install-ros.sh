@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
-# Installs the Debian packages of ROS 1 that the robot bridge and its test use: the master (rosmaster), rospy,
-# rostopic and the standard message packages (definitions and Python interfaces). Idempotent and quiet: it does
+# Installs the Debian packages that the robot bridge and its test use: ROS 1's master (rosmaster), rospy,
+# rostopic and the standard message packages (definitions and Python interfaces), and the two build
+# dependencies of its ROS client (openssl-sys wants libssl-dev and pkg-config). Idempotent and quiet: it does
 # nothing when everything is present. Needs root (or sudo) and Debian 12's archive.
 set -euo pipefail
 
 packages=(
+    libssl-dev pkg-config
     ros-core
     python3-rospy
     python3-rostopic
