@@ -180,8 +180,8 @@ unsafe fn pack_lanes_contiguous(
     }
 }
 
-/// K steps adjacent in memory (A row-major, B transposed): 32 steps of one lane convert into 16 words in K
-/// order, which are then spread over the panel's groups.
+/// K steps adjacent in memory (A row-major, B transposed): 32 steps of each of 16 lanes convert into 16 words
+/// per lane in K order, and a 16 x 16 transpose in registers turns them into 16 groups of 16 lanes.
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
 unsafe fn pack_k_contiguous(
     src: &[f32],
@@ -194,33 +194,76 @@ unsafe fn pack_k_contiguous(
     let groups = kc.div_ceil(2);
     let s = src.as_ptr();
     let o = out.as_mut_ptr();
-    let mut words = [0u32; 16];
-    for l in 0..lanes_used {
-        let run = unsafe { s.add(l * lane_stride) };
+    let mut l0 = 0;
+    while l0 < lanes_used {
+        let rows = (lanes_used - l0).min(16);
+        let store_mask = mask16(lanes - l0);
         let mut p = 0;
         while p < kc {
-            unsafe {
-                let lo = _mm512_maskz_loadu_ps(mask16(kc - p), run.add(p));
-                let hi = if p + 16 < kc {
-                    _mm512_maskz_loadu_ps(mask16(kc - p - 16), run.add(p + 16))
-                } else {
-                    _mm512_setzero_ps()
-                };
-                let bf: __m512i = core::mem::transmute(_mm512_cvtne2ps_pbh(hi, lo));
-                _mm512_storeu_epi32(words.as_mut_ptr() as *mut i32, bf);
+            let mut words = [_mm512_setzero_si512(); 16];
+            for (r, w) in words.iter_mut().enumerate().take(rows) {
+                unsafe {
+                    let run = s.add((l0 + r) * lane_stride + p);
+                    let lo = _mm512_maskz_loadu_ps(mask16(kc - p), run);
+                    let hi = if p + 16 < kc {
+                        _mm512_maskz_loadu_ps(mask16(kc - p - 16), run.add(16))
+                    } else {
+                        _mm512_setzero_ps()
+                    };
+                    *w = core::mem::transmute::<__m512bh, __m512i>(_mm512_cvtne2ps_pbh(hi, lo));
+                }
             }
+            let columns = transpose16(words);
             let q0 = p / 2;
-            for (i, &w) in words.iter().enumerate().take((groups - q0).min(16)) {
-                unsafe { *o.add((q0 + i) * lanes + l) = w };
+            for (q, c) in columns.iter().enumerate().take((groups - q0).min(16)) {
+                unsafe {
+                    _mm512_mask_storeu_epi32(
+                        o.add((q0 + q) * lanes + l0) as *mut i32,
+                        store_mask,
+                        *c,
+                    )
+                };
             }
             p += 32;
         }
+        l0 += 16;
     }
     for q in 0..groups {
-        for l in lanes_used..lanes {
+        for l in l0.min(lanes)..lanes {
             unsafe { *o.add(q * lanes + l) = 0 };
         }
     }
+}
+
+/// The transpose of a 16 x 16 matrix of u32, one row per register: 32-bit, 64-bit and two 128-bit
+/// interleaving stages.
+#[target_feature(enable = "avx512f")]
+fn transpose16(r: [__m512i; 16]) -> [__m512i; 16] {
+    let mut t = [_mm512_setzero_si512(); 16];
+    for i in 0..8 {
+        t[2 * i] = _mm512_unpacklo_epi32(r[2 * i], r[2 * i + 1]);
+        t[2 * i + 1] = _mm512_unpackhi_epi32(r[2 * i], r[2 * i + 1]);
+    }
+    // u[4i + j], 128-bit lane k: rows 4i..4i+4 of column 4k + j.
+    let mut u = [_mm512_setzero_si512(); 16];
+    for i in 0..4 {
+        u[4 * i] = _mm512_unpacklo_epi64(t[4 * i], t[4 * i + 2]);
+        u[4 * i + 1] = _mm512_unpackhi_epi64(t[4 * i], t[4 * i + 2]);
+        u[4 * i + 2] = _mm512_unpacklo_epi64(t[4 * i + 1], t[4 * i + 3]);
+        u[4 * i + 3] = _mm512_unpackhi_epi64(t[4 * i + 1], t[4 * i + 3]);
+    }
+    let mut c = [_mm512_setzero_si512(); 16];
+    for j in 0..4 {
+        let x0 = _mm512_shuffle_i32x4::<0x88>(u[j], u[4 + j]);
+        let x1 = _mm512_shuffle_i32x4::<0xdd>(u[j], u[4 + j]);
+        let x2 = _mm512_shuffle_i32x4::<0x88>(u[8 + j], u[12 + j]);
+        let x3 = _mm512_shuffle_i32x4::<0xdd>(u[8 + j], u[12 + j]);
+        c[j] = _mm512_shuffle_i32x4::<0x88>(x0, x2);
+        c[8 + j] = _mm512_shuffle_i32x4::<0xdd>(x0, x2);
+        c[4 + j] = _mm512_shuffle_i32x4::<0x88>(x1, x3);
+        c[12 + j] = _mm512_shuffle_i32x4::<0xdd>(x1, x3);
+    }
+    c
 }
 
 #[target_feature(enable = "avx512f,avx512bf16")]
