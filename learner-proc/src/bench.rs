@@ -123,7 +123,7 @@ pub fn gemm_layouts(args: &BenchArgs) {
         ..cfg
     };
     println!(
-        "{:<34} {:>14}  {:<30} {:<30} (bf16: {})",
+        "{:<34} {:>14}  {:<30} {:<30} (second column computed in {} on this CPU)",
         "product",
         "m x n x k",
         "f32 (gemm crate)",

@@ -222,11 +222,12 @@ fn learner_products_stay_within_bf16_rounding_of_f32() {
         for (name, a, b, abs_a, abs_b) in cases {
             let len = a.rows * b.cols;
             let (mut want, mut got, mut scale) = (vec![0.0; len], vec![0.0; len], vec![0.0; len]);
-            matmul(&f32_cfg, &mut want, a, b, false);
             matmul(&f32_cfg, &mut scale, abs_a, abs_b, false);
             if name.starts_with("input") {
+                matmul_faer(&f32_cfg, &mut want, a, b);
                 matmul_faer(&bf16_cfg, &mut got, a, b);
             } else {
+                matmul(&f32_cfg, &mut want, a, b, false);
                 matmul(&bf16_cfg, &mut got, a, b, false);
             }
             let (worst, normwise) = errors(&got, &want, &scale);
