@@ -9,7 +9,7 @@
 //!
 //! Blocking follows the usual GEMM scheme: a K block of B ([`KC`] steps, all columns) is packed once into
 //! [`kernel::NR`]-column panels, then for each block of [`MC`] rows of A, packed into [`kernel::MR`]-row panels,
-//! every micro-tile runs over the whole K block with B's micro-panel in L1 and A's block in L2. Wide products
+//! every micro-tile runs over the whole K block with A's block and B's micro-panel in L2. Wide products
 //! split their rows over threads (each thread packs B itself, which costs less than synchronising).
 
 pub mod kernel;
@@ -21,9 +21,12 @@ use rayon::prelude::*;
 use super::matmul::MatRef;
 use kernel::{Bf16Cpu, MR, NR};
 
-/// K steps per block: B's micro-panel (`KC / 2 x NR` words, 16 KiB) stays in the 32 KiB L1.
-pub const KC: usize = 128;
-/// Rows of A per block: its packed block (`MC x KC` bf16, 24 KiB) stays in L2 next to B's K block.
+/// K steps per block: the whole K of a 1024-wide layer, so each tile of C is loaded and stored once. Measured
+/// (`bench --gemm-layouts --threads 1`, 512 x 1024 x 1024) about 10 % faster than 128 or 256 steps: B's
+/// micro-panel (`KC / 2 x NR` words, 128 KiB) then streams from L2, which keeps up with the kernel.
+pub const KC: usize = 1024;
+/// Rows of A per block: its packed block (`MC x KC` bf16, 192 KiB) stays in the 1 MiB L2 next to B's
+/// micro-panel.
 pub const MC: usize = 96;
 
 thread_local! {
