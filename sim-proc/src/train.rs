@@ -23,7 +23,7 @@ use shared::config::TimingMode;
 use shared::metrics::EpisodeRecord as EpisodeFacts;
 use shared::protocol::{
     ActionInlet, BatchHeader, ControlInlet, ControlKind, EpisodeOutlet, EpisodeRecord,
-    ObservationOutlet, ProtocolConfig, Role, RunName, RunNode, Stream, Transition,
+    ObservationOutlet, ProtocolConfig, ReceiverWatch, Role, RunName, RunNode, Stream, Transition,
     TransitionOutlet, WeightsInlet,
 };
 use shared::task::OBS_DIM;
@@ -128,6 +128,7 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
     let _weights_guard = waitset.attach_notification(&ports.weights)?;
     let peer_timeout = node.config().peer_timeout();
     let mut pacing = Pacing::default();
+    let mut watch = ReceiverWatch::new();
 
     // Waits until `ready` holds, reading control and weights on every wake-up; reports silent peers.
     let wait_until = |pacing: &mut Pacing,
@@ -246,7 +247,9 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
             }
         }
         send_observations(&ports.observations, k, &obs)?;
-        let mut receivers = ports.observations.receivers();
+        // The receivers that saw this step's observations; a count alone misses a dead actor replaced between
+        // two looks, so the watch compares receiver ids.
+        watch.newcomers(&ports.observations);
         let mut version = 0;
         let wake = wait_until(&mut pacing, "the actions", &mut |_| {
             if let Some(sample) = ports.actions.receive()? {
@@ -267,11 +270,9 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
                 return Ok(true);
             }
             // A new actor took the place of a dead one: it never saw this step's observations.
-            let now = ports.observations.receivers();
-            if now > receivers {
+            if watch.newcomers(&ports.observations) {
                 send_observations(&ports.observations, k, &obs)?;
             }
-            receivers = now;
             Ok(false)
         })?;
         if let Wake::Signal = wake {
