@@ -35,8 +35,8 @@ thread_local! {
 }
 
 /// `dst = a * b` (or `dst += a * b` when `accumulate`) with bf16 products, `dst` row-major `[a.rows, b.cols]`;
-/// the rows are split over `threads` rayon tasks (1: the calling thread only). The caller checks shapes and
-/// view extents (as [`super::matmul::matmul`] does).
+/// the rows are split over `threads` rayon tasks (1: the calling thread only). Views must have non-negative
+/// strides (as [`super::matmul::matmul`] checks); each panel checks its own extent.
 pub fn matmul(
     cpu: Bf16Cpu,
     threads: usize,
@@ -46,6 +46,21 @@ pub fn matmul(
     accumulate: bool,
 ) {
     let (m, n) = (a.rows, b.cols);
+    assert_eq!(
+        a.cols, b.rows,
+        "inner dimensions differ: {m}x{} times {}x{n}",
+        a.cols, b.rows
+    );
+    assert!(
+        a.row_stride >= 0 && a.col_stride >= 0 && b.row_stride >= 0 && b.col_stride >= 0,
+        "bf16 products need non-negative strides"
+    );
+    assert!(
+        dst.len() >= m * n,
+        "destination holds {} values, product needs {}",
+        dst.len(),
+        m * n
+    );
     let dst = &mut dst[..m * n];
     if m == 0 || n == 0 {
         return;
