@@ -98,7 +98,10 @@ impl CrossQParams {
             log_std_min: l.log_std_min as f32,
             log_std_max: l.log_std_max as f32,
             seed: l.seed,
-            matmul: MatMulConfig::default(),
+            matmul: MatMulConfig {
+                backend: l.matmul.into(),
+                ..MatMulConfig::default()
+            },
             parallel_critics: c.n_critics > 1,
         }
     }

@@ -244,12 +244,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let node = RunNode::open(&run, Role::Learner, &protocol_config(&config))?;
     let ports = LearnerPorts::open(&node, learner.agent.policy_layout().len)?;
     learner.say(&format!(
-        "{:?} training, {} envs, {} of {} env steps done, {} updates; run {:?}, run dir {}",
+        "{:?} training, {} envs, {} of {} env steps done, {} updates, matrix products in {}; run {:?}, run dir {}",
         config.pipeline.timing,
         config.pipeline.num_envs,
         learner.env_steps(),
         config.learner.total_steps,
         learner.agent.n_updates(),
+        crate::nn::matmul::MatMulBackend::from(config.learner.matmul).effective_name(),
         run.as_str(),
         run_dir.display()
     ));

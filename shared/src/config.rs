@@ -208,6 +208,22 @@ impl Default for RapierTuning {
     }
 }
 
+/// The precision of the learner's wide matrix products. Master weights, optimiser state, BatchRenorm statistics
+/// and all reductions stay f32 whichever is chosen.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum MatMul {
+    /// bf16 operands with f32 accumulation where the CPU has AVX512-BF16, else f32.
+    #[default]
+    #[serde(rename = "auto")]
+    Auto,
+    /// f32 everywhere: the portable reference.
+    #[serde(rename = "f32")]
+    F32,
+    /// bf16 operands with f32 accumulation (falls back to f32 on a CPU without AVX512-BF16).
+    #[serde(rename = "bf16")]
+    Bf16,
+}
+
 /// Which learning algorithm.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Algo {
@@ -250,6 +266,8 @@ pub struct LearnerConfig {
     pub log_std_max: f64,
     /// Seed of network initialisation, exploration and batch sampling.
     pub seed: u64,
+    /// Precision of the wide matrix products: "auto", "f32" or "bf16".
+    pub matmul: MatMul,
     pub crossq: CrossQConfig,
     pub sac: SacConfig,
     pub her: HerConfig,
@@ -270,6 +288,7 @@ impl Default for LearnerConfig {
             log_std_min: -20.0,
             log_std_max: 2.0,
             seed: 9527,
+            matmul: MatMul::Auto,
             crossq: CrossQConfig::default(),
             sac: SacConfig::default(),
             her: HerConfig::default(),
@@ -1132,6 +1151,15 @@ mod tests {
         assert!(e.contains("tsak"), "{e}");
         let e = err("[learner.crossq]\nwidth = 3\n");
         assert!(e.contains("learner.crossq") && e.contains("width"), "{e}");
+    }
+
+    #[test]
+    fn matmul_precision_is_a_named_choice() {
+        assert_eq!(Config::default().learner.matmul, MatMul::Auto);
+        let c = Config::from_toml_str("[learner]\nmatmul = \"f32\"\n").unwrap();
+        assert_eq!(c.learner.matmul, MatMul::F32);
+        let e = err("[learner]\nmatmul = \"bf17\"\n");
+        assert!(e.contains("learner.matmul") && e.contains("bf16"), "{e}");
     }
 
     #[test]

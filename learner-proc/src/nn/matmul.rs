@@ -61,6 +61,16 @@ pub enum MatMulBackend {
     Bf16,
 }
 
+impl From<shared::config::MatMul> for MatMulBackend {
+    fn from(choice: shared::config::MatMul) -> Self {
+        match choice {
+            shared::config::MatMul::Auto => MatMulBackend::Auto,
+            shared::config::MatMul::F32 => MatMulBackend::F32,
+            shared::config::MatMul::Bf16 => MatMulBackend::Bf16,
+        }
+    }
+}
+
 /// Environment variable overriding the backend of the benchmark (`auto`, `f32` or `bf16`).
 pub const BACKEND_ENV: &str = "MANEUVERNET_MATMUL";
 
