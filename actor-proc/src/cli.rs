@@ -226,7 +226,10 @@ mod tests {
         let resolved = serve(&[]).unwrap().resolve().unwrap();
         assert_eq!(resolved.arch.hidden, vec![256, 256]);
         assert!(resolved.arch.batch_norm);
-        assert_eq!((resolved.arch.log_std_min, resolved.arch.log_std_max), (-20.0, 2.0));
+        assert_eq!(
+            (resolved.arch.log_std_min, resolved.arch.log_std_max),
+            (-20.0, 2.0)
+        );
         assert_eq!(resolved.seed, 9527);
     }
 
@@ -249,7 +252,9 @@ mod tests {
 
     #[test]
     fn flags_that_the_config_sets_are_refused_with_it() {
-        let err = serve(&["--config", "run.toml", "--hidden", "8,8"]).unwrap_err().to_string();
+        let err = serve(&["--config", "run.toml", "--hidden", "8,8"])
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("--hidden"), "{err}");
     }
 }

@@ -10,12 +10,12 @@
 
 pub mod agent;
 pub mod bench;
-pub mod crossq;
 pub mod checkpoint;
+pub mod crossq;
 pub mod export;
 pub mod her;
 pub mod nn;
 pub mod replay;
 pub mod sac;
-pub mod train_loop;
 pub mod serve;
+pub mod train_loop;

@@ -635,7 +635,9 @@ impl Config {
         positive("task.d_th", t.d_th)?;
         positive("task.goal_half_size", t.goal_half_size)?;
         positive("task.workspace_half_size", t.workspace_half_size)?;
-        if !(t.continual_wall_margin >= 0.0 && t.continual_wall_margin < t.workspace_half_size - t.d_th) {
+        if !(t.continual_wall_margin >= 0.0
+            && t.continual_wall_margin < t.workspace_half_size - t.d_th)
+        {
             return Err(Error::invalid(
                 "task.continual_wall_margin",
                 format!(
@@ -1216,7 +1218,10 @@ mod tests {
         let e = err("[physics]\nbackend = \"bullet\"\n");
         assert!(e.contains("physics.backend") && e.contains("bullet"), "{e}");
         let e = err("[physics.rapier]\nsolver_iteration = 3\n");
-        assert!(e.contains("physics.rapier") && e.contains("solver_iteration"), "{e}");
+        assert!(
+            e.contains("physics.rapier") && e.contains("solver_iteration"),
+            "{e}"
+        );
         let e = err_set(&["physics.rapier.wheel_mass_share=2"]);
         assert!(e.contains("physics.rapier.wheel_mass_share"), "{e}");
         let e = err_set(&["physics.rapier.chassis_ground_clearance=0.9"]);
@@ -1224,7 +1229,12 @@ mod tests {
         let e = err_set(&["physics.rapier.solver_iterations=0"]);
         assert!(e.contains("physics.rapier.solver_iterations"), "{e}");
         assert_eq!(Backend::from_name("kinematic").unwrap(), Backend::Kinematic);
-        assert!(Backend::from_name("ode").unwrap_err().to_string().contains("ode"));
+        assert!(
+            Backend::from_name("ode")
+                .unwrap_err()
+                .to_string()
+                .contains("ode")
+        );
     }
 
     #[test]

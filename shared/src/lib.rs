@@ -29,3 +29,4 @@ pub mod task;
 
 pub use error::Error;
 pub mod policy;
+pub mod policy_file;

@@ -334,43 +334,15 @@ fn a_killed_simulator_is_detected_cleaned_up_and_replaced() {
 
 /// Writes `params` as the learner exports a policy (tensors by layout name, arch and layout hash in metadata),
 /// encoding the safetensors format by hand: u64 header length, JSON header, little-endian data.
+/// Writes the policy file the learner would export (the format of `shared::policy_file`).
 fn write_policy_file(path: &std::path::Path, layout: &PolicyLayout, params: &[f32]) {
-    let a = &layout.arch;
-    let arch = serde_json::json!({
-        "obs_dim": a.obs_dim, "action_dim": a.action_dim, "hidden": a.hidden, "batch_norm": a.batch_norm,
-        "bn_eps": a.bn_eps, "log_std_min": a.log_std_min, "log_std_max": a.log_std_max,
-    });
-    let mut header = serde_json::Map::new();
-    header.insert(
-        "__metadata__".into(),
-        serde_json::json!({
-            "format": "maneuvernet-policy",
-            "format_version": "1",
-            "layout_hash": format!("{:#018x}", layout.hash),
-            "arch": arch.to_string(),
-        }),
-    );
-    let mut data = Vec::new();
-    for t in &layout.tensors {
-        let start = data.len();
-        data.extend(
-            params[t.offset..t.offset + t.len()]
-                .iter()
-                .flat_map(|v| v.to_le_bytes()),
-        );
-        header.insert(
-            t.name.clone(),
-            serde_json::json!({"dtype": "F32", "shape": t.shape, "data_offsets": [start, data.len()]}),
-        );
-    }
-    let mut json = serde_json::Value::Object(header).to_string().into_bytes();
-    while !json.len().is_multiple_of(8) {
-        json.push(b' ');
-    }
-    let mut bytes = (json.len() as u64).to_le_bytes().to_vec();
-    bytes.extend(json);
-    bytes.extend(data);
-    std::fs::write(path, bytes).unwrap();
+    shared::policy_file::export_policy(
+        path,
+        layout,
+        params,
+        &shared::robot::RobotParams::default(),
+    )
+    .unwrap();
 }
 
 #[test]
