@@ -225,7 +225,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     std::fs::write(run_dir.join(CONFIG_NAME), config.to_toml())
         .with_context(|| format!("cannot write the config into {}", run_dir.display()))?;
     if args.in_process {
-        return run_in_process(&config, &run_dir);
+        return run_in_process(&config, &run_dir, args.progress_interval_s);
     }
     if config.pipeline.timing == TimingMode::RealTime {
         bail!(
@@ -863,7 +863,7 @@ fn format_duration(seconds: f64) -> String {
 
 /// The serial loop of `train_loop` on the kinematic env (env seed `task.seed`, the env's own goals), for the
 /// same configuration: the reference the pipeline is measured against. Prints updates per second.
-fn run_in_process(config: &Config, run_dir: &Path) -> Result<()> {
+fn run_in_process(config: &Config, run_dir: &Path, progress_interval_s: f64) -> Result<()> {
     let env = Env::new(KinematicPlant::new(config.robot), config, config.task.seed)?;
     let agent = AnyAgent::from_config(config)?;
     let mut run = TrainLoop::new(
@@ -872,13 +872,49 @@ fn run_in_process(config: &Config, run_dir: &Path) -> Result<()> {
         LoopSettings::from_config(config),
         GoalSource::Env,
     )?;
+    let mut log = TrainingLog::open(
+        run_dir,
+        config.pipeline.log_window_episodes,
+        config.pipeline.log_interval_episodes,
+    )?;
     let total = config.learner.total_steps;
     let started = Instant::now();
+    let progress_interval = Duration::from_secs_f64(progress_interval_s.max(0.1));
+    let mut last_progress = (Instant::now(), 0u64);
     let mut timed_from: Option<(Instant, u64)> = None;
     while run.steps() < total {
-        run.step()?;
+        let report = run.step()?;
+        if let Some(e) = report.episode_finished {
+            let summary = EpisodeSummary {
+                episode_return: e.episode_return,
+                success: e.success,
+                steps: e.length as u64,
+                final_distance: e.final_distance,
+            };
+            let wall_s = started.elapsed().as_secs_f64();
+            log.record(summary, run.steps(), run.agent().n_updates(), wall_s)?;
+        }
         if timed_from.is_none() && run.agent().n_updates() > 0 {
             timed_from = Some((Instant::now(), run.agent().n_updates()));
+        }
+        if last_progress.0.elapsed() >= progress_interval {
+            let steps_per_s =
+                (run.steps() - last_progress.1) as f64 / last_progress.0.elapsed().as_secs_f64();
+            let f = log.figures();
+            let eta =
+                format_duration(total.saturating_sub(run.steps()) as f64 / steps_per_s.max(1e-9));
+            eprintln!(
+                "progress: env_steps {}/{total} ({:.1}%) episodes {} success_{w} {:.2} mean_return_{w} {:.1} \
+                 | {steps_per_s:.1} env steps/s | elapsed {} ETA {eta}",
+                run.steps(),
+                100.0 * run.steps() as f64 / total.max(1) as f64,
+                log.episodes,
+                f.success_rate,
+                f.mean_return,
+                format_duration(started.elapsed().as_secs_f64()),
+                w = config.pipeline.log_window_episodes,
+            );
+            last_progress = (Instant::now(), run.steps());
         }
     }
     let wall = started.elapsed().as_secs_f64();
