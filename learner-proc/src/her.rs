@@ -13,21 +13,38 @@
 //!   `next_obs` at the desired-goal place `[2..4]`;
 //! - the reward is recomputed with the sparse reward from `next_obs`'s achieved position and the new goal;
 //! - the termination flag is kept as stored (SB3 keeps `dones`), even when the new goal was reached.
+//!
+//! `learner.her.relabel = "task"` is this project's variant for the dense rewards: the relabelled row gets the
+//! run's own reward for the new goal, computed from the robot pose after the step exactly as the env computes
+//! it, and is terminated when the new goal was reached, because the env would have ended the episode there.
+//! Every relabelled success then teaches the critics what the end of an episode is worth, which a dense
+//! reward alone rarely shows early in training.
 
 use rand_chacha::ChaCha8Rng;
 
 use crate::replay::{Batch, OBS_DIM, ReplayBuffer, ReplayError, check_batch, uniform_below};
 
-use shared::rewards::sparse as sparse_reward;
-use shared::task::{ACHIEVED_GOAL as ACHIEVED, DESIRED_GOAL as DESIRED};
+use shared::config::HerRelabel;
+use shared::rewards::{Reward, RewardConfig, sparse as sparse_reward};
+use shared::task::{ACHIEVED_GOAL as ACHIEVED, DESIRED_GOAL as DESIRED, Pose2, YAW, is_success};
+
+/// How a relabelled row's reward and termination are recomputed.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum Relabel {
+    /// SB3: the sparse reward, the stored done flag.
+    Sparse,
+    /// The run's reward (its constants here), terminated at a reached goal.
+    Task(RewardConfig),
+}
 
 /// HER settings (SPEC §4).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct HerConfig {
     /// Virtual transitions per real one: 4 relabels 80 % of a batch.
     pub n_sampled_goal: usize,
     /// Success distance of the sparse reward (m): training d_th.
     pub d_th: f64,
+    pub relabel: Relabel,
 }
 
 impl HerConfig {
@@ -36,6 +53,10 @@ impl HerConfig {
         Self {
             n_sampled_goal: config.learner.her.n_sampled_goal as usize,
             d_th: config.task.d_th,
+            relabel: match config.learner.her.relabel {
+                HerRelabel::Sparse => Relabel::Sparse,
+                HerRelabel::Task => Relabel::Task(config.reward.clone()),
+            },
         }
     }
 
@@ -50,6 +71,8 @@ impl HerConfig {
 #[derive(Clone, Debug)]
 pub struct HerSampler {
     config: HerConfig,
+    /// The run's reward when relabelling with it.
+    task_reward: Option<Reward>,
     slots: Vec<usize>,
 }
 
@@ -61,8 +84,16 @@ impl HerSampler {
                 config.d_th
             )));
         }
+        let task_reward = match &config.relabel {
+            Relabel::Sparse => None,
+            Relabel::Task(reward) => Some(
+                Reward::new(reward)
+                    .map_err(|e| ReplayError::BadHerConfig(format!("relabel reward: {e}")))?,
+            ),
+        };
         Ok(Self {
             config,
+            task_reward,
             slots: Vec::new(),
         })
     }
@@ -88,7 +119,14 @@ impl HerSampler {
             buffer.copy_into(slot, batch, row);
             if row < n_virtual {
                 let goal_slot = future_goal_slot(buffer, slot, rng);
-                relabel(buffer, goal_slot, batch, row, self.config.d_th);
+                relabel(
+                    buffer,
+                    goal_slot,
+                    batch,
+                    row,
+                    self.config.d_th,
+                    self.task_reward.as_ref(),
+                );
             }
         }
         Ok(())
@@ -107,8 +145,16 @@ pub fn future_goal_slot(buffer: &ReplayBuffer, slot: usize, rng: &mut ChaCha8Rng
     base + (ep_start - base + future) % part
 }
 
-/// Replaces the desired goal of row `row` by the achieved position after `goal_slot`, and its reward.
-fn relabel(buffer: &ReplayBuffer, goal_slot: usize, batch: &mut Batch, row: usize, d_th: f64) {
+/// Replaces the desired goal of row `row` by the achieved position after `goal_slot`, and its reward (and, with
+/// the task reward, its termination).
+fn relabel(
+    buffer: &ReplayBuffer,
+    goal_slot: usize,
+    batch: &mut Batch,
+    row: usize,
+    d_th: f64,
+    task_reward: Option<&Reward>,
+) {
     let base = goal_slot * OBS_DIM;
     let goal = [
         buffer.next_obs[base + ACHIEVED.start],
@@ -119,7 +165,21 @@ fn relabel(buffer: &ReplayBuffer, goal_slot: usize, batch: &mut Batch, row: usiz
     let next_obs = &mut batch.next_obs[row * OBS_DIM..(row + 1) * OBS_DIM];
     next_obs[DESIRED].copy_from_slice(&goal);
     let achieved = [next_obs[ACHIEVED.start], next_obs[ACHIEVED.start + 1]];
-    batch.rewards[row] = sparse_reward(achieved, goal, d_th);
+    match task_reward {
+        None => batch.rewards[row] = sparse_reward(achieved, goal, d_th),
+        Some(reward) => {
+            let pose = Pose2 {
+                x: achieved[0] as f64,
+                y: achieved[1] as f64,
+                yaw: next_obs[YAW] as f64,
+            };
+            let [dx, dy] = pose.point_to_local([goal[0] as f64, goal[1] as f64]);
+            batch.rewards[row] = reward.position_part(dx, dy, d_th) as f32;
+            if is_success(dx.hypot(dy), d_th) {
+                batch.terminated[row] = 1.0;
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -161,7 +221,8 @@ mod tests {
         assert_eq!(
             HerConfig {
                 n_sampled_goal: 0,
-                d_th: 0.15
+                d_th: 0.15,
+                relabel: Relabel::Sparse,
             }
             .virtual_rows(256),
             0
@@ -239,6 +300,69 @@ mod tests {
     }
 
     #[test]
+    fn task_relabel_recomputes_the_reward_in_the_robot_frame_and_terminates_at_the_goal() {
+        // The robot drives along world x while facing +y (yaw pi/2): a goal ahead in the world is to its right,
+        // dy = -(j - i) * 0.1 in its own frame, where the hourglass (c = 2) gives -4 |dy|.
+        let mut buffer = ReplayBuffer::new(1000).unwrap();
+        for step in 0..20 {
+            let mut obs = [0.0; OBS_DIM];
+            obs[0] = step as f32 * 0.1;
+            obs[2] = 10.0;
+            obs[3] = 10.0;
+            obs[4] = step as f32;
+            obs[YAW] = std::f32::consts::FRAC_PI_2;
+            let mut next_obs = obs;
+            next_obs[0] = (step + 1) as f32 * 0.1;
+            let transition = Transition {
+                obs,
+                action: [0.0; ACTION_DIM],
+                reward: -1.0,
+                next_obs,
+                terminated: false,
+                truncated: step == 19,
+            };
+            buffer.push(&transition).unwrap();
+        }
+        let reward = RewardConfig {
+            name: "hs".into(),
+            ..RewardConfig::default()
+        };
+        assert_eq!(reward.hs_c, 2.0);
+        let mut sampler = HerSampler::new(HerConfig {
+            n_sampled_goal: 4,
+            d_th: 0.05,
+            relabel: Relabel::Task(reward),
+        })
+        .unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut batch = crate::replay::Batch::new(250);
+        sampler.sample(&buffer, &mut rng, &mut batch).unwrap();
+        let (mut reached, mut not_reached) = (0, 0);
+        for row in 0..200 {
+            let obs = &batch.obs[row * OBS_DIM..(row + 1) * OBS_DIM];
+            let ahead = (obs[2] / 0.1).round() - 1.0 - obs[4];
+            let expected = -4.0 * 0.1 * ahead;
+            assert!(
+                (batch.rewards[row] - expected).abs() < 1e-5,
+                "row {row}: reward {} for a goal {ahead} steps ahead",
+                batch.rewards[row]
+            );
+            if ahead == 0.0 {
+                assert_eq!(batch.terminated[row], 1.0, "row {row} reached its goal");
+                reached += 1;
+            } else {
+                assert_eq!(batch.terminated[row], 0.0, "row {row}");
+                not_reached += 1;
+            }
+        }
+        assert!(reached > 0 && not_reached > 0);
+        for row in 200..250 {
+            assert_eq!(batch.rewards[row], -1.0);
+            assert_eq!(batch.terminated[row], 0.0);
+        }
+    }
+
+    #[test]
     fn relabelled_rows_get_a_reached_goal_and_the_sparse_reward() {
         let mut buffer = ReplayBuffer::new(1000).unwrap();
         push_episode(&mut buffer, 20, 0.0);
@@ -247,6 +371,7 @@ mod tests {
         let mut sampler = HerSampler::new(HerConfig {
             n_sampled_goal: 4,
             d_th: 0.05,
+            relabel: Relabel::Sparse,
         })
         .unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(11);
@@ -351,7 +476,8 @@ mod tests {
         assert!(
             HerSampler::new(HerConfig {
                 n_sampled_goal: 4,
-                d_th: f64::NAN
+                d_th: f64::NAN,
+                relabel: Relabel::Sparse,
             })
             .is_err()
         );

@@ -164,7 +164,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
                 "goal box x {x:?}, y {y:?} must be finite with min <= max"
             )));
         }
-        let her = settings.her.map(HerSampler::new).transpose()?;
+        let her = settings.her.clone().map(HerSampler::new).transpose()?;
         let mut this = Self {
             env,
             agent,

@@ -235,6 +235,18 @@ pub enum Algo {
     Sac,
 }
 
+/// What a relabelled HER transition's reward and termination become.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HerRelabel {
+    /// SB3 (the paper's HER): the sparse reward recomputed for the new goal, the stored done flag kept.
+    Sparse,
+    /// The run's own reward (any but FastRLap, which needs the motion history) recomputed for the new goal from
+    /// the robot pose after the step, and the row terminated when the new goal was reached, as the env would
+    /// have ended the episode there.
+    Task,
+}
+
 /// HER goal selection strategy. Only SB3's "future" is used by the paper.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -387,8 +399,10 @@ impl Default for SacConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HerConfig {
-    /// Relabel with HER; requires reward.name = "sparse" (only that reward is a function of the goals alone).
+    /// Relabel with HER; with `relabel = "sparse"` it requires reward.name = "sparse".
     pub enabled: bool,
+    /// `sparse` (SB3, the paper) or `task` (the run's reward, termination at a reached goal).
+    pub relabel: HerRelabel,
     /// Virtual goals per real one: a fraction n/(n+1) of each batch is relabelled.
     pub n_sampled_goal: u32,
     pub strategy: HerStrategy,
@@ -398,6 +412,7 @@ impl Default for HerConfig {
     fn default() -> Self {
         Self {
             enabled: false,
+            relabel: HerRelabel::Sparse,
             n_sampled_goal: 4,
             strategy: HerStrategy::Future,
         }
@@ -835,13 +850,21 @@ impl Config {
         at_least("learner.sac.policy_delay", s.policy_delay as f64, 1.0)?;
         let h = &l.her;
         at_least("learner.her.n_sampled_goal", h.n_sampled_goal as f64, 1.0)?;
-        if h.enabled && self.reward.name != "sparse" {
+        if h.enabled && h.relabel == HerRelabel::Sparse && self.reward.name != "sparse" {
             return Err(Error::config(
                 "learner.her.enabled",
                 format!(
-                    "HER needs reward.name = \"sparse\" (the only reward recomputable from the goals), got \"{}\"",
+                    "HER with relabel = \"sparse\" needs reward.name = \"sparse\", got \"{}\"; set \
+                     learner.her.relabel = \"task\" to relabel with the run's own reward",
                     self.reward.name
                 ),
+            ));
+        }
+        if h.enabled && h.relabel == HerRelabel::Task && self.reward.name == "fastrlap" {
+            return Err(Error::config(
+                "learner.her.relabel",
+                "\"task\" cannot recompute the fastrlap reward: it depends on the motion history, not on the \
+                 goal alone",
             ));
         }
         Ok(())
@@ -1251,6 +1274,14 @@ mod tests {
     fn her_needs_the_sparse_reward() {
         let e = err("[learner.her]\nenabled = true\n");
         assert!(e.contains("learner.her.enabled"), "{e}");
+        let e = err(
+            "[reward]\nname = \"fastrlap\"\n[learner.her]\nenabled = true\nrelabel = \"task\"\n",
+        );
+        assert!(e.contains("learner.her.relabel"), "{e}");
+        Config::from_toml_str(
+            "[reward]\nname = \"hs\"\n[learner.her]\nenabled = true\nrelabel = \"task\"\n",
+        )
+        .unwrap();
         Config::from_toml_str("[reward]\nname = \"sparse\"\n[learner.her]\nenabled = true\n")
             .unwrap();
     }

@@ -46,6 +46,8 @@ pub const OBS_NAMES: [&str; OBS_DIM] = [
 pub const ACHIEVED_GOAL: std::ops::Range<usize> = 0..2;
 /// Where the desired goal sits in an observation.
 pub const DESIRED_GOAL: std::ops::Range<usize> = 2..4;
+/// Where the robot's yaw sits in an observation.
+pub const YAW: usize = 12;
 
 /// The achieved goal of HER: the robot's position, obs[0..2].
 pub fn achieved_goal(obs: &[f32; OBS_DIM]) -> [f32; 2] {
