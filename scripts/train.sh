@@ -5,7 +5,7 @@
 #   scripts/train.sh [--preset quick|paper] [--config FILE] [--set SECTION.KEY=VALUE ...]
 #                    [--run-dir DIR] [--resume DIR]
 #
-# --preset takes configs/<preset>.toml; --config a file of your own (the later one wins). --resume DIR continues
+# --preset takes configs/<preset>.toml (default: quick); --config a file of your own (the later one wins). --resume DIR continues
 # the run in DIR from its checkpoint, with DIR's resolved config.toml unless a config is given. The run
 # directory (default runs/<run>) receives the resolved config, training.csv, checkpoint.safetensors,
 # policy.safetensors and one log per process; nothing in it is ever removed.
@@ -50,7 +50,9 @@ if [[ -n "$resume" ]]; then
     run_dir="${run_dir:-$resume}"
     config="${config:-$resume/config.toml}"
 fi
-[[ -z "$config" || -f "$config" ]] || { echo "train.sh: config file '$config' does not exist" >&2; exit 2; }
+# A new run without a config takes the quick preset, the default the README promises.
+[[ -z "$config" && -z "$resume" ]] && config="configs/quick.toml"
+[[ -f "$config" ]] || { echo "train.sh: config file '$config' does not exist" >&2; exit 2; }
 
 run="train-$(date -u +%Y%m%d-%H%M%S)-$$"
 run_dir="${run_dir:-runs/$run}"
