@@ -395,7 +395,7 @@ impl Default for SacConfig {
     }
 }
 
-/// Hindsight Experience Replay (SB3 semantics), for the sparse reward.
+/// Hindsight Experience Replay: SB3 semantics with the sparse reward, or relabelling with the run's own reward.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HerConfig {
