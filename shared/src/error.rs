@@ -23,6 +23,10 @@ pub enum Error {
     /// Any other argument out of its domain, e.g. a goal outside the workspace.
     #[error("invalid {what}: {message}")]
     Invalid { what: String, message: String },
+    /// Another process of the run (e.g. the controller an evaluation drives) is absent, gone or answered
+    /// wrongly; `what` names it.
+    #[error("{what}: {message}")]
+    Peer { what: String, message: String },
 }
 
 impl Error {

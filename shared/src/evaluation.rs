@@ -17,6 +17,10 @@
 //! Each (setting, seed) pair is one [`EvalRun`] of `eval.steps_per_setting` env steps (100 000 in the paper).
 //! A new goal is drawn after a success or a truncation. The goal in progress when the step budget runs out is
 //! not counted: only finished goals have a success, a final distance and a path length.
+//!
+//! The runner calls [`Controller::reset`] at every new goal. A controller in another process (the actor or the
+//! classical controller behind iceoryx2, or on the robot behind the bridge) sees only the observations, so
+//! [`ResetOnNewGoal`] gives it the same resets from the goal in the observation.
 
 use std::fmt::Write as _;
 
@@ -37,6 +41,52 @@ pub trait Controller {
     fn reset(&mut self, obs: &[f32; OBS_DIM]);
     /// The normalised action (a0, a1) in [-1, 1]^2 for an observation.
     fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error>;
+}
+
+/// A controller that learns of a new goal only from the observations: it resets the inner controller whenever
+/// the goal (observation values 2 and 3, fixed in the episode frame for the whole episode) changes. In reset
+/// and continual mode alike every goal is a new draw, so its coordinates differ from the previous goal's.
+pub struct ResetOnNewGoal<C> {
+    inner: C,
+    goal: Option<[f32; 2]>,
+    goals: u64,
+}
+
+/// Goals closer than this (m) count as the same goal: a bridge that recomputes the goal in the episode frame
+/// every step may jitter it in the last bits.
+const SAME_GOAL: f32 = 1e-4;
+
+impl<C: Controller> ResetOnNewGoal<C> {
+    pub fn new(inner: C) -> Self {
+        Self {
+            inner,
+            goal: None,
+            goals: 0,
+        }
+    }
+
+    /// Goals seen so far.
+    pub fn goals(&self) -> u64 {
+        self.goals
+    }
+
+    pub fn inner(&self) -> &C {
+        &self.inner
+    }
+
+    /// The action for `obs`, after a reset of the inner controller when `obs` carries a new goal.
+    pub fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error> {
+        let goal = [obs[2], obs[3]];
+        let new_goal = self.goal.is_none_or(|g| {
+            (g[0] - goal[0]).abs() > SAME_GOAL || (g[1] - goal[1]).abs() > SAME_GOAL
+        });
+        if new_goal {
+            self.goal = Some(goal);
+            self.goals += 1;
+            self.inner.reset(obs);
+        }
+        self.inner.act(obs)
+    }
 }
 
 /// The test-time policy: tanh(mean) of the actor in eval mode, from a flat parameter vector.
@@ -86,6 +136,33 @@ pub enum Setting {
 }
 
 impl Setting {
+    pub const ALL: [Setting; 5] = [
+        Setting::Seen,
+        Setting::Unseen,
+        Setting::Precision,
+        Setting::Continual,
+        Setting::Benchmark,
+    ];
+
+    /// The setting a command line names: the paper's numeral (`i`, `ii`, `iii`, `iv`), `benchmark`, or the
+    /// setting's name (`seen`, `unseen`, `precision`, `continual`).
+    pub fn parse(text: &str) -> Result<Setting, Error> {
+        let t = text.trim().to_ascii_lowercase();
+        match t.as_str() {
+            "i" | "seen" => Ok(Setting::Seen),
+            "ii" | "unseen" => Ok(Setting::Unseen),
+            "iii" | "precision" => Ok(Setting::Precision),
+            "iv" | "continual" => Ok(Setting::Continual),
+            "benchmark" | "table2" | "table-ii" => Ok(Setting::Benchmark),
+            _ => Err(Error::invalid(
+                "setting",
+                format!(
+                    "{text:?}: use i, ii, iii, iv or benchmark (or seen, unseen, precision, continual)"
+                ),
+            )),
+        }
+    }
+
     /// The paper's label of the setting.
     pub fn label(&self) -> &'static str {
         match self {
@@ -263,6 +340,27 @@ fn run_config(config: &Config, run: &EvalRun) -> Config {
     c
 }
 
+/// Where an evaluation stands, handed to a progress callback after every finished goal.
+#[derive(Clone, Copy, Debug)]
+pub struct Progress<'a> {
+    pub run: &'a EvalRun,
+    /// Index of the run in the evaluation, and the number of runs.
+    pub run_index: usize,
+    pub runs: usize,
+    /// Env steps taken in this run so far.
+    pub steps_done: u64,
+    /// The goals this run finished so far.
+    pub records: &'a [GoalRecord],
+}
+
+impl Progress<'_> {
+    /// Success rate of the goals finished so far (fraction; 0 before the first goal).
+    pub fn success_rate(&self) -> f64 {
+        let reached = self.records.iter().filter(|r| r.metrics.success).count();
+        reached as f64 / self.records.len().max(1) as f64
+    }
+}
+
 /// Drives `controller` over one run on `plant` and returns its goals, aggregates and first trajectories.
 ///
 /// A run that finishes no goal within its steps is an error naming the run, since it has no aggregates.
@@ -271,6 +369,19 @@ pub fn run_one<P: Plant, C: Controller + ?Sized>(
     config: &Config,
     run: &EvalRun,
     controller: &mut C,
+) -> Result<RunResult, Error> {
+    run_one_with_progress(plant, config, run, controller, &mut |_| {}, (0, 1))
+}
+
+/// [`run_one`] with `progress` called after every finished goal; `(index, runs)` places the run in its
+/// evaluation for the callback.
+pub fn run_one_with_progress<P: Plant, C: Controller + ?Sized>(
+    plant: P,
+    config: &Config,
+    run: &EvalRun,
+    controller: &mut C,
+    progress: &mut dyn FnMut(&Progress),
+    (run_index, runs): (usize, usize),
 ) -> Result<RunResult, Error> {
     let env_config = run_config(config, run);
     let turning_radius = config.robot.min_turning_radius();
@@ -321,6 +432,13 @@ pub fn run_one<P: Plant, C: Controller + ?Sized>(
             start_pose: [start.x, start.y, start.yaw],
             metrics,
         });
+        progress(&Progress {
+            run,
+            run_index,
+            runs,
+            steps_done,
+            records: &records,
+        });
     }
     let metrics: Vec<EpisodeRecord> = records.iter().map(|r| r.metrics).collect();
     let summary = summarise(&metrics).map_err(|_| {
@@ -345,17 +463,59 @@ pub fn evaluate<P: Plant, C: Controller + ?Sized>(
     name: &str,
     config: &Config,
     runs: &[EvalRun],
-    mut make_plant: impl FnMut() -> Result<P, Error>,
+    make_plant: impl FnMut() -> Result<P, Error>,
     controller: &mut C,
 ) -> Result<EvaluationReport, Error> {
+    evaluate_with_progress(name, config, runs, make_plant, controller, &mut |_| {})
+}
+
+/// [`evaluate`] with `progress` called after every finished goal of every run.
+pub fn evaluate_with_progress<P: Plant, C: Controller + ?Sized>(
+    name: &str,
+    config: &Config,
+    runs: &[EvalRun],
+    mut make_plant: impl FnMut() -> Result<P, Error>,
+    controller: &mut C,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<EvaluationReport, Error> {
     let mut results = Vec::with_capacity(runs.len());
-    for run in runs {
-        results.push(run_one(make_plant()?, config, run, controller)?);
+    for (i, run) in runs.iter().enumerate() {
+        results.push(run_one_with_progress(
+            make_plant()?,
+            config,
+            run,
+            controller,
+            progress,
+            (i, runs.len()),
+        )?);
     }
     Ok(EvaluationReport {
         controller: name.to_string(),
         runs: results,
     })
+}
+
+/// The runs of `runs` whose setting is one of `settings`, in the protocol's order.
+pub fn select(runs: Vec<EvalRun>, settings: &[Setting]) -> Vec<EvalRun> {
+    runs.into_iter()
+        .filter(|r| settings.contains(&r.setting))
+        .collect()
+}
+
+/// The report with every run's aggregates recomputed from its goal records: what a reader of the JSON gets
+/// from the records alone. Markdown written from it equals the written table when the report is honest.
+pub fn recomputed(report: &EvaluationReport) -> Result<EvaluationReport, Error> {
+    let mut out = report.clone();
+    for run in &mut out.runs {
+        let records: Vec<EpisodeRecord> = run.records.iter().map(|r| r.metrics).collect();
+        run.summary = summarise(&records).map_err(|e| {
+            Error::invalid(
+                format!("{} seed {}", run.run.setting.label(), run.run.seed),
+                format!("its records do not recompute: {e}"),
+            )
+        })?;
+    }
+    Ok(out)
 }
 
 /// One table cell group as the paper prints it: SR in percent, AE (std) in m, SPL, and SPL_RS beside it.
@@ -502,6 +662,57 @@ mod tests {
         assert_eq!((bench[0].seed, bench[0].d_th), (10, 0.15));
         assert_eq!(bench[0].mode, EpisodeMode::Continual);
         assert!(runs.iter().all(|r| r.steps == 100_000));
+    }
+
+    #[test]
+    fn settings_parse_from_numerals_and_names() {
+        let names = ["i", "ii", "iii", "iv", "benchmark"];
+        let parsed: Vec<Setting> = names.iter().map(|n| Setting::parse(n).unwrap()).collect();
+        assert_eq!(parsed, Setting::ALL);
+        assert_eq!(Setting::parse(" Continual ").unwrap(), Setting::Continual);
+        let e = Setting::parse("v").unwrap_err().to_string();
+        assert!(e.contains("\"v\"") && e.contains("benchmark"), "{e}");
+        let runs = select(
+            protocol(&Config::default()),
+            &[Setting::Seen, Setting::Benchmark],
+        );
+        let seeds: Vec<u64> = runs.iter().map(|r| r.seed).collect();
+        assert_eq!(seeds, vec![9527, 10]);
+    }
+
+    /// Counts its resets and answers with the goal it was reset to.
+    struct Echo {
+        resets: usize,
+        goal: [f32; 2],
+    }
+
+    impl Controller for Echo {
+        fn reset(&mut self, obs: &[f32; OBS_DIM]) {
+            self.resets += 1;
+            self.goal = [obs[2], obs[3]];
+        }
+        fn act(&mut self, _obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error> {
+            Ok(self.goal)
+        }
+    }
+
+    #[test]
+    fn a_new_goal_in_the_observation_resets_the_controller_once() {
+        let mut c = ResetOnNewGoal::new(Echo {
+            resets: 0,
+            goal: [0.0; 2],
+        });
+        let mut obs = [0f32; OBS_DIM];
+        obs[2] = 0.5;
+        obs[3] = -1.0;
+        for step in 0..3 {
+            obs[0] = 0.1 * step as f32;
+            assert_eq!(c.act(&obs).unwrap(), [0.5, -1.0]);
+        }
+        assert_eq!(c.inner().resets, 1);
+        obs[3] = 1.2;
+        assert_eq!(c.act(&obs).unwrap(), [0.5, 1.2]);
+        assert_eq!((c.inner().resets, c.goals()), (2, 2));
     }
 
     #[test]
