@@ -9,6 +9,8 @@
 //! - [`action_file`]: open-loop action sequences from CSV.
 //! - [`recorder`]: episodes as JSON Lines, for every run mode's `--record`.
 //! - [`replay`]: an action sequence applied from reset, recorded.
+//! - [`remote_controller`]: a controller in another process, behind the observation / action services, for
+//!   the evaluation runner.
 //! - [`figures`]: SVG figures: training curves, evaluation trajectories, reward heat maps.
 //! - [`bench`]: actions per second of each backend.
 
@@ -20,5 +22,6 @@ pub mod figures;
 pub mod physics_params;
 pub mod rapier_plant;
 pub mod recorder;
+pub mod remote_controller;
 pub mod replay;
 pub mod sim_config;

@@ -1,5 +1,6 @@
 //! The simulator process: wires the command line to the subcommands.
 
+mod eval;
 mod reward_grid;
 mod train;
 
@@ -121,6 +122,14 @@ enum Command {
         #[command(flatten)]
         config: ConfigArgs,
     },
+    /// Run the paper's evaluation protocol against a controller process on the run's observation / action
+    /// services; write eval.md, eval.json and figures.
+    Eval {
+        #[command(flatten)]
+        eval: eval::EvalArgs,
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -131,6 +140,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Replay(args) => run_replay(&args),
         Command::Bench(args) => run_bench(&args),
         Command::Train { train, config } => train::run(&config.load_sim()?, &train),
+        Command::Eval { eval, config } => eval::run(&config.load_sim()?, &eval),
     }
 }
 

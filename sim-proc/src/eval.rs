@@ -1,0 +1,201 @@
+//! `sim-proc eval`: the paper's evaluation protocol (SPEC section 5, [`shared::evaluation::protocol`]) against a
+//! controller in another process. The simulator steps one env per run of the protocol, publishes each
+//! observation on the run's observation service and steps with the action that comes back
+//! ([`RemoteController`]); the runner, the records and the reports are those of [`shared::evaluation`], so an
+//! evaluation through the processes and one in process cannot disagree on what is counted.
+//!
+//! Writes into `--out`: `eval.md` (table III's layout and one line per run), `eval.json` (aggregates, one record
+//! per goal, the first trajectories), `eval_config.toml` (the resolved config), and under `figures/` one
+//! trajectory figure per run plus the training curves when `--training-csv` is given. Progress lines go to
+//! stderr: the run under way, goals finished, SR so far, steps and speed.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use iceoryx2::prelude::*;
+use shared::evaluation::{
+    EvalRun, Progress, Setting, evaluate_with_progress, protocol, select, write_report,
+};
+use shared::protocol::{ProtocolConfig, Role, RunName, RunNode};
+use sim_proc::backend::AnyPlant;
+use sim_proc::figures::{write_training_curves, write_trajectory_figures};
+use sim_proc::remote_controller::{Deadlines, EvalPorts, RemoteController};
+use sim_proc::sim_config::{Backend, SimConfig};
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// The run's namespace (services `maneuver/<run>/...`), shared with the controller process.
+    #[arg(long)]
+    pub run: String,
+    /// Plant to evaluate on; default: `physics.backend` of the config.
+    #[arg(long, value_enum)]
+    pub backend: Option<Backend>,
+    /// Settings to run, comma separated: i, ii, iii, iv, benchmark (default: all, in the paper's order).
+    #[arg(long, value_delimiter = ',')]
+    pub settings: Vec<String>,
+    /// Directory of eval.md, eval.json, eval_config.toml and figures/.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// What is evaluated, as the report names it (e.g. "classical" or the policy file).
+    #[arg(long, default_value = "controller")]
+    pub controller: String,
+    /// A run's training log; its curves are drawn into figures/training_curves.svg.
+    #[arg(long, value_name = "FILE")]
+    pub training_csv: Option<PathBuf>,
+    /// Seconds to wait for a controller to attach before the first step.
+    #[arg(long, default_value_t = 30.0)]
+    pub connect_timeout: f64,
+    /// Seconds to wait for one answer of an attached controller.
+    #[arg(long, default_value_t = 10.0)]
+    pub answer_timeout: f64,
+}
+
+/// Seconds between two progress lines within a run.
+const PROGRESS_EVERY: Duration = Duration::from_secs(5);
+
+fn seconds(flag: &str, value: f64) -> Result<Duration> {
+    if !(value.is_finite() && value > 0.0) {
+        bail!("{flag} {value}: must be a positive number of seconds");
+    }
+    Ok(Duration::from_secs_f64(value))
+}
+
+/// The protocol's runs for the settings asked for.
+fn runs_of(sim: &SimConfig, settings: &[String]) -> Result<Vec<EvalRun>> {
+    let all = protocol(&sim.config);
+    if settings.is_empty() {
+        return Ok(all);
+    }
+    let chosen = settings
+        .iter()
+        .map(|s| Setting::parse(s).context("--settings"))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(select(all, &chosen))
+}
+
+pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
+    let run = RunName::new(&args.run)?;
+    let backend = args.backend.unwrap_or(sim.backend);
+    let runs = runs_of(sim, &args.settings)?;
+    let deadlines = Deadlines {
+        connect: seconds("--connect-timeout", args.connect_timeout)?,
+        answer: seconds("--answer-timeout", args.answer_timeout)?,
+    };
+    let say = |m: &str| eprintln!("sim-proc [{}]: {m}", run.as_str());
+    // One env: the protocol's runs are sequential and each goal's record is the runner's.
+    let protocol_config = ProtocolConfig {
+        num_envs: 1,
+        service_root: sim.config.pipeline.service_root.clone(),
+        ..ProtocolConfig::default()
+    };
+    let node = RunNode::open(&run, Role::Sim, &protocol_config)?;
+    let ports = EvalPorts::open(&node)?;
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .context("cannot create the WaitSet")?;
+    let _actions_guard = waitset.attach_notification(&ports.actions)?;
+
+    say(&format!(
+        "evaluating {:?} on {}: {} runs of {} steps; waiting up to {:.0} s for a controller",
+        args.controller,
+        backend.name(),
+        runs.len(),
+        sim.config.eval.steps_per_setting,
+        deadlines.connect.as_secs_f64()
+    ));
+    let mut controller = RemoteController::connect(&node, &ports, &waitset, deadlines)?;
+    say("controller attached");
+
+    let started = Instant::now();
+    let mut last_line = Instant::now();
+    let mut run_started = Instant::now();
+    let mut current_run = usize::MAX;
+    // The newest line of the run under way, printed when the run ends if the clock did not print it.
+    let mut pending: Option<String> = None;
+    let mut on_goal = |p: &Progress| {
+        if p.run_index != current_run {
+            if let Some(line) = pending.take() {
+                eprintln!("{line}");
+            }
+            current_run = p.run_index;
+            run_started = Instant::now();
+        }
+        let rate = p.steps_done as f64 / run_started.elapsed().as_secs_f64().max(1e-9);
+        let line = format!(
+            "progress: run {}/{} {} seed {} d_th {:.2}: goals {} SR {:.1} % steps {}/{} ({:.0} steps/s)",
+            p.run_index + 1,
+            p.runs,
+            p.run.setting.label(),
+            p.run.seed,
+            p.run.d_th,
+            p.records.len(),
+            100.0 * p.success_rate(),
+            p.steps_done,
+            p.run.steps,
+            rate
+        );
+        if last_line.elapsed() >= PROGRESS_EVERY {
+            last_line = Instant::now();
+            eprintln!("{line}");
+            pending = None;
+        } else {
+            pending = Some(line);
+        }
+    };
+    let report = evaluate_with_progress(
+        &args.controller,
+        &sim.config,
+        &runs,
+        || {
+            AnyPlant::new(backend, sim).map_err(|e| shared::Error::Invalid {
+                what: format!("{} plant", backend.name()),
+                message: e.to_string(),
+            })
+        },
+        &mut controller,
+        &mut on_goal,
+    );
+    drop(on_goal);
+    if let Some(line) = pending.take() {
+        eprintln!("{line}");
+    }
+    let report = match report {
+        Ok(report) => report,
+        Err(e) if controller.interrupted() => {
+            say(&format!("stopped: {e}"));
+            bail!("evaluation interrupted by a signal; no report written");
+        }
+        Err(e) => return Err(e).context("evaluation failed"),
+    };
+    let elapsed = started.elapsed().as_secs_f64();
+    let steps = controller.steps();
+    say(&format!(
+        "{steps} steps in {elapsed:.1} s ({:.0} steps/s, mean round trip {} us)",
+        steps as f64 / elapsed.max(1e-9),
+        controller.mean_round_trip().as_micros()
+    ));
+    drop(controller);
+
+    let (md, json) = write_report(&report, &args.out, "eval")?;
+    let config_path = args.out.join("eval_config.toml");
+    std::fs::write(&config_path, sim.to_toml())
+        .with_context(|| format!("writing {}", config_path.display()))?;
+    let figures_dir = args.out.join("figures");
+    let mut figures = write_trajectory_figures(&report, &figures_dir)?;
+    if let Some(csv) = &args.training_csv {
+        let out = figures_dir.join("training_curves.svg");
+        write_training_curves(csv, &out)?;
+        figures.push(out);
+    }
+    print!("{}", std::fs::read_to_string(&md)?);
+    say(&format!(
+        "wrote {}, {}, {} and {} figures in {}",
+        md.display(),
+        json.display(),
+        config_path.display(),
+        figures.len(),
+        figures_dir.display()
+    ));
+    Ok(())
+}
