@@ -139,6 +139,12 @@ pub struct ServeArgs {
     /// Drive with an exported policy file instead of the learner's weights.
     #[arg(long)]
     pub policy: Option<PathBuf>,
+    /// Answer with the classical controller (Reeds-Shepp path, pure pursuit; `[classical]` and `[robot]` of the
+    /// config) instead of a policy: the evaluation baseline, on the same services.
+    #[arg(long, conflicts_with_all = [
+        "policy", "hidden", "no_batch_norm", "bn_eps", "log_std_min", "log_std_max"
+    ])]
+    pub classical: bool,
     /// Seed of the random actions and the exploration noise.
     #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
@@ -152,6 +158,11 @@ pub struct Resolved {
 }
 
 impl ServeArgs {
+    /// The run's config (defaults, the file, the overrides): what the classical controller is built from.
+    pub fn load_config(&self) -> Result<Config> {
+        Ok(Config::load(self.config.as_deref(), &self.set)?)
+    }
+
     pub fn resolve(&self) -> Result<Resolved> {
         if self.config.is_none() && self.set.is_empty() {
             return Ok(Resolved {
@@ -160,7 +171,7 @@ impl ServeArgs {
                 seed: self.seed,
             });
         }
-        let config = Config::load(self.config.as_deref(), &self.set)?;
+        let config = self.load_config()?;
         let learner = &config.learner;
         let (hidden, batch_norm, bn_eps) = match learner.algo {
             Algo::CrossQ => {
@@ -248,6 +259,16 @@ mod tests {
         assert_eq!(resolved.arch.hidden, vec![64, 64]);
         assert!(!resolved.arch.batch_norm);
         assert_eq!(resolved.protocol.num_envs, 4);
+    }
+
+    #[test]
+    fn classical_excludes_a_policy_and_network_flags() {
+        assert!(serve(&["--classical"]).unwrap().classical);
+        let err = serve(&["--classical", "--policy", "p.safetensors"])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("--policy"), "{err}");
+        assert!(serve(&["--classical", "--hidden", "8"]).is_err());
     }
 
     #[test]

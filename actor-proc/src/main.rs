@@ -2,6 +2,7 @@
 
 mod bench;
 mod brain;
+mod classical;
 mod cli;
 mod policy_file;
 mod serve;

@@ -1,5 +1,6 @@
 //! The actor's event loop: sleep in a `WaitSet` until observations, weights, a missed deadline or a signal;
-//! answer every observation batch exactly once, in order, with the newest checked weights.
+//! answer every observation batch exactly once, in order, with the newest checked weights, or, with
+//! `--classical`, with the classical controller (which needs no weights).
 //!
 //! A simulator that stops sending for `peer_timeout_ms` triggers a dead-node check: a killed peer is reported
 //! and its resources cleaned up, and the actor keeps its weights and RNG state and answers the next simulator
@@ -9,49 +10,97 @@ use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use shared::protocol::{
-    ActorPorts, BatchHeader, ObservationRecord, PROTOCOL_VERSION, Role, RunName, RunNode,
-    StreamEvents,
+    ActionRecord, ActorPorts, BatchHeader, ObservationRecord, PROTOCOL_VERSION, Role, RunName,
+    RunNode, StreamEvents,
 };
 
 use shared::policy::PolicyLayout;
 
 use crate::brain::{Brain, ParamsOrigin};
+use crate::classical::ClassicalDriver;
 use crate::cli::ServeArgs;
 use crate::policy_file;
+
+/// What answers the observations.
+enum Driver {
+    Policy(Brain),
+    Classical(ClassicalDriver),
+}
+
+impl Driver {
+    fn weights_version(&self) -> u64 {
+        match self {
+            Driver::Policy(brain) => brain.weights_version(),
+            Driver::Classical(_) => 0,
+        }
+    }
+
+    fn act(
+        &mut self,
+        records: &[ObservationRecord],
+        deterministic: bool,
+        out: &mut [ActionRecord],
+    ) -> Result<()> {
+        match self {
+            Driver::Policy(brain) => brain.act(records, deterministic, out),
+            // Deterministic by construction.
+            Driver::Classical(classical) => classical.act(records, out),
+        }
+    }
+}
 
 pub fn run(args: ServeArgs) -> Result<()> {
     let run = RunName::new(&args.run.run)?;
     let resolved = args.resolve()?;
     let protocol = resolved.protocol;
-    let (layout, file_params) = match &args.policy {
-        Some(path) => {
-            let (layout, params) = policy_file::load(path)?;
-            (layout, Some(params))
-        }
-        None => (PolicyLayout::new(resolved.arch)?, None),
-    };
-    let mut brain = Brain::new(layout, protocol.num_envs, resolved.seed, args.deterministic)?;
-    let listen_to_learner = file_params.is_none();
-    if let Some(params) = file_params {
-        brain.load_file_params(params)?;
-    }
     let log = Log {
         run: run.as_str().to_string(),
+    };
+    let (mut driver, listen_to_learner, origin) = if args.classical {
+        let classical = ClassicalDriver::new(&args.load_config()?, protocol.num_envs)?;
+        let origin = format!(
+            "the classical controller, planning turning radius {:.3} m",
+            classical.turning_radius()
+        );
+        (Driver::Classical(classical), false, origin)
+    } else {
+        let (layout, file_params) = match &args.policy {
+            Some(path) => {
+                let (layout, params) = policy_file::load(path)?;
+                (layout, Some(params))
+            }
+            None => (PolicyLayout::new(resolved.arch)?, None),
+        };
+        let mut brain = Brain::new(layout, protocol.num_envs, resolved.seed, args.deterministic)?;
+        let listen_to_learner = file_params.is_none();
+        if let Some(params) = file_params {
+            brain.load_file_params(params)?;
+        }
+        let origin = format!(
+            "layout hash {:#018x}, {} parameters, {}",
+            brain.layout().hash,
+            brain.layout().len,
+            if listen_to_learner {
+                "weights from the learner"
+            } else {
+                "weights from the policy file"
+            }
+        );
+        (Driver::Policy(brain), listen_to_learner, origin)
     };
 
     let node = RunNode::open(&run, Role::Actor, &protocol)?;
     let ports = ActorPorts::open(&node)?;
     log.say(&format!(
-        "serving (protocol version {PROTOCOL_VERSION}, layout hash {:#018x}, {} parameters, {})",
-        brain.layout().hash,
-        brain.layout().len,
-        if listen_to_learner {
-            "weights from the learner"
-        } else {
-            "weights from the policy file"
-        }
+        "serving (protocol version {PROTOCOL_VERSION}, {origin})"
     ));
-    let stop = serve(&node, &ports, &mut brain, listen_to_learner, &log)?;
+    let stop = serve(&node, &ports, &mut driver, listen_to_learner, &log)?;
+    if let Driver::Classical(classical) = &driver {
+        log.say(&format!(
+            "the classical controller saw {} goals",
+            classical.goals()
+        ));
+    }
     log.say(&format!(
         "stopping on {}",
         match stop {
@@ -83,7 +132,7 @@ struct PeerWatch {
 fn serve(
     node: &RunNode,
     ports: &ActorPorts,
-    brain: &mut Brain,
+    driver: &mut Driver,
     listen_to_learner: bool,
     log: &Log,
 ) -> Result<WaitSetRunResult> {
@@ -130,12 +179,12 @@ fn serve(
         if weights_woke {
             ports.weights.take_events()?;
         }
-        if listen_to_learner {
+        if let (true, Driver::Policy(brain)) = (listen_to_learner, &mut *driver) {
             take_newest_weights(ports, brain, log)?;
         }
         if obs_woke {
             let events = ports.observations.take_events()?;
-            report_peer_events(&events, &mut watch, brain, log);
+            report_peer_events(&events, &mut watch, driver, log);
         }
         // Also after a deadline: a batch sent before our listener existed woke nobody.
         {
@@ -144,16 +193,16 @@ fn serve(
                     watch.sim_attached = true;
                     log.say("simulator attached");
                 }
-                if listen_to_learner {
+                if let (true, Driver::Policy(brain)) = (listen_to_learner, &mut *driver) {
                     // In lockstep the learner publishes before the sim steps: act with those weights.
                     take_newest_weights(ports, brain, log)?;
                 }
-                answer(ports, brain, sample.user_header(), sample.payload())?;
+                answer(ports, driver, sample.user_header(), sample.payload())?;
                 answered += 1;
             }
         }
         if missed {
-            check_for_dead_peers(node, ports, &mut watch, brain, log);
+            check_for_dead_peers(node, ports, &mut watch, driver, log);
         }
     }
 }
@@ -183,7 +232,7 @@ fn take_newest_weights(ports: &ActorPorts, brain: &mut Brain, log: &Log) -> Resu
 
 fn answer(
     ports: &ActorPorts,
-    brain: &mut Brain,
+    driver: &mut Driver,
     obs_header: &BatchHeader,
     records: &[ObservationRecord],
 ) -> Result<()> {
@@ -191,22 +240,22 @@ fn answer(
         protocol_version: PROTOCOL_VERSION,
         flags: obs_header.flags,
         seq: obs_header.seq,
-        weights_version: brain.weights_version(),
+        weights_version: driver.weights_version(),
     };
     let mut sample = ports.actions.loan(records.len(), header)?;
-    brain
+    driver
         .act(records, obs_header.deterministic(), sample.payload_mut())
         .with_context(|| format!("observation batch {}", obs_header.seq))?;
     ports.actions.send(sample)?;
     Ok(())
 }
 
-fn report_peer_events(events: &StreamEvents, watch: &mut PeerWatch, brain: &Brain, log: &Log) {
+fn report_peer_events(events: &StreamEvents, watch: &mut PeerWatch, driver: &Driver, log: &Log) {
     // Our own cleanup also raises PEER_DIED; report only deaths we had not noticed.
     if events.peers_died > 0 && watch.sim_attached {
         log.say(&format!(
             "a dead simulator was detected and cleaned up by another process; state kept (weights version {})",
-            brain.weights_version()
+            driver.weights_version()
         ));
         watch.sim_attached = false;
     }
@@ -220,7 +269,7 @@ fn check_for_dead_peers(
     node: &RunNode,
     ports: &ActorPorts,
     watch: &mut PeerWatch,
-    brain: &Brain,
+    driver: &Driver,
     log: &Log,
 ) {
     let dead = node.dead_peers();
@@ -230,7 +279,7 @@ fn check_for_dead_peers(
             "dead peer detected: {} node(s) {:?} cleaned up; state kept (weights version {})",
             cleaned,
             dead,
-            brain.weights_version()
+            driver.weights_version()
         ));
     }
     if ports.observations.senders() == 0 && watch.sim_attached {
