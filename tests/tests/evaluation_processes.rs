@@ -1,0 +1,200 @@
+//! The evaluation protocol through real processes: `sim-proc eval` steps the kinematic env and asks
+//! `actor-proc serve --classical` for every action over the run's observation / action services.
+//! - the reports: eval.md's aggregates are exactly those recomputed from eval.json's goal records, each record
+//!   carries what a reader needs, and the whole table equals the one of the same evaluation in process (so the
+//!   controller behind iceoryx2 replans at each new goal just as the in-process runner's reset makes it);
+//! - the classical controller reaches its goals (>= 99 % in setting i and at d_th 0.10 on the seen seed);
+//! - an absent controller, or one killed mid-run, is an error naming it, within the deadline, not a hang.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use pipeline_tests::{Proc, unique_run, workspace_binary};
+use shared::classical::ClassicalController;
+use shared::config::Config;
+use shared::evaluation::{Setting, evaluate, from_json, markdown, protocol, recomputed};
+use shared::protocol::{RunName, leftover_shm_files};
+use shared::robot::KinematicPlant;
+
+/// Env steps per run of the protocol: about 20 goals each, a few seconds for all eleven runs.
+const STEPS: u64 = 3000;
+const EVAL_TIMEOUT: Duration = Duration::from_secs(60);
+const EXIT: Duration = Duration::from_secs(10);
+
+fn out_dir(run: &RunName) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("maneuvernet-{}", run.as_str()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn spawn_classical(run: &RunName) -> Proc {
+    Proc::spawn(
+        workspace_binary("actor-proc"),
+        &["serve", "--run", run.as_str(), "--classical"],
+    )
+}
+
+fn spawn_eval(run: &RunName, out: &Path, steps: u64, extra: &[&str]) -> Proc {
+    let steps = format!("eval.steps_per_setting={steps}");
+    let mut args = vec![
+        "eval",
+        "--run",
+        run.as_str(),
+        "--backend",
+        "kinematic",
+        "--controller",
+        "classical",
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        &steps,
+    ];
+    args.extend_from_slice(extra);
+    Proc::spawn(workspace_binary("sim-proc"), &args)
+}
+
+fn assert_no_shm(run: &RunName) {
+    assert_eq!(
+        leftover_shm_files(run),
+        Vec::<String>::new(),
+        "shared memory left behind"
+    );
+}
+
+#[test]
+fn evaluation_through_the_processes_reports_exactly_its_records_and_the_classical_controller_succeeds()
+ {
+    let run = unique_run("eval");
+    let out = out_dir(&run);
+    let mut controller = spawn_classical(&run);
+    let mut sim = spawn_eval(&run, &out, STEPS, &[]);
+    let status = sim.wait_exit(EVAL_TIMEOUT);
+    assert!(
+        status.success(),
+        "sim-proc eval: {status}\n{}\ncontroller:\n{}",
+        sim.output(),
+        controller.output()
+    );
+    controller.terminate();
+    let status = controller.wait_exit(EXIT);
+    assert!(
+        status.success(),
+        "controller: {status}\n{}",
+        controller.output()
+    );
+    assert_no_shm(&run);
+    let sim_output = sim.output();
+    assert!(
+        sim_output.contains("progress: run 1/11 (i) seen seed 9527"),
+        "progress lines name the run:\n{sim_output}"
+    );
+
+    let md = std::fs::read_to_string(out.join("eval.md")).expect("eval.md written");
+    let json = std::fs::read_to_string(out.join("eval.json")).expect("eval.json written");
+    let report = from_json(&json).unwrap();
+    assert_eq!(report.runs.len(), 11, "every run of the protocol");
+    assert_eq!(
+        markdown(&recomputed(&report).unwrap()),
+        md,
+        "eval.md's aggregates are those recomputed from eval.json's records"
+    );
+    // One record per goal with what a reader needs, under these names.
+    let raw: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let record = &raw["runs"][0]["records"][0];
+    for key in [
+        "seed",
+        "setting",
+        "start_pose",
+        "goal",
+        "success",
+        "final_distance",
+        "path_length",
+        "straight_distance",
+        "reeds_shepp_distance",
+        "steps",
+    ] {
+        assert!(!record[key].is_null(), "record without {key}: {record}");
+    }
+
+    let rate = |setting: Setting, seed: u64, d_th: f64| {
+        let r = report
+            .runs
+            .iter()
+            .find(|r| r.run.setting == setting && r.run.seed == seed && r.run.d_th == d_th)
+            .unwrap_or_else(|| panic!("no run {setting:?} seed {seed} d_th {d_th}"));
+        assert!(r.summary.goals >= 15, "{:?}", r.summary);
+        r.summary.success_rate
+    };
+    let seen = rate(Setting::Seen, 9527, 0.15);
+    let precise = rate(Setting::Precision, 9527, 0.10);
+    assert!(
+        seen >= 0.99 && precise >= 0.99,
+        "SR {seen} at 0.15 m, {precise} at 0.10 m\n{md}"
+    );
+
+    // The same evaluation in process gives the same table, to the last printed digit.
+    let config = Config::load(None, &[format!("eval.steps_per_setting={STEPS}")]).unwrap();
+    let mut classical = ClassicalController::from_config(&config).unwrap();
+    let local = evaluate(
+        "classical",
+        &config,
+        &protocol(&config),
+        || Ok(KinematicPlant::new(config.robot)),
+        &mut classical,
+    )
+    .unwrap();
+    assert_eq!(markdown(&local), md, "through the processes = in process");
+
+    let figures = std::fs::read_dir(out.join("figures")).unwrap().count();
+    assert_eq!(figures, 11, "one trajectory figure per run");
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn evaluation_without_a_controller_fails_naming_it_within_its_deadline() {
+    let run = unique_run("eval-alone");
+    let out = out_dir(&run);
+    let started = Instant::now();
+    let mut sim = spawn_eval(&run, &out, STEPS, &["--connect-timeout", "2"]);
+    let status = sim.wait_exit(Duration::from_secs(30));
+    let elapsed = started.elapsed();
+    let output = sim.output();
+    assert!(!status.success(), "{output}");
+    assert!(
+        output.contains("no controller attached") && output.contains("actor-proc serve"),
+        "the error names what is missing and how to start it:\n{output}"
+    );
+    assert!(elapsed < Duration::from_secs(15), "took {elapsed:?}");
+    assert!(
+        !out.join("eval.json").exists(),
+        "no report without a controller"
+    );
+    assert_no_shm(&run);
+}
+
+#[test]
+fn a_controller_killed_mid_evaluation_is_named_by_the_simulator() {
+    let run = unique_run("eval-kill");
+    let out = out_dir(&run);
+    let mut controller = spawn_classical(&run);
+    // Far more steps than the test waits for: the evaluation is under way when the controller dies.
+    let mut sim = spawn_eval(&run, &out, 10_000_000, &["--settings", "i"]);
+    sim.wait_for_line("controller attached", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(500));
+    controller.kill();
+    let killed = Instant::now();
+    let status = sim.wait_exit(Duration::from_secs(30));
+    let output = sim.output();
+    assert!(!status.success(), "{output}");
+    assert!(
+        output.contains("controller process died"),
+        "the error names the dead controller:\n{output}"
+    );
+    assert!(
+        killed.elapsed() < Duration::from_secs(10),
+        "noticed after {:?}",
+        killed.elapsed()
+    );
+    assert_no_shm(&run);
+    std::fs::remove_dir_all(&out).ok();
+}
