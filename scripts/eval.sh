@@ -1,0 +1,140 @@
+#!/usr/bin/env bash
+# Evaluates a controller with the paper's protocol (SPEC section 5) through two real processes in one unique
+# run namespace: the controller (`actor-proc serve`, a policy or the classical controller) and the evaluating
+# simulator (`sim-proc eval`), talking over the run's observation / action services.
+#
+#   scripts/eval.sh POLICY_OR_RUN_DIR|classical [--settings i,ii,iii,iv,benchmark] [--backend rapier|kinematic]
+#                   [--steps N] [--out DIR] [--config FILE] [--set SECTION.KEY=VALUE ...]
+#
+# A run directory gives its policy.safetensors and config.toml (the policy file's metadata gives the network;
+# the config the task, robot and eval keys), and its training.csv is drawn too. A policy file alone runs with
+# --config or the defaults; `classical` runs shared::classical from the controller process.
+# --steps N sets eval.steps_per_setting (default 100 000 per run of the protocol).
+#
+# Writes into --out (default: the run directory, the policy file's directory, or runs/eval-classical-<time>):
+# eval.md (table III's layout plus one line per run), eval.json (aggregates and one record per goal),
+# eval_config.toml, figures/ (trajectories per run, training curves) and the logs eval-sim.log and
+# eval-controller.log. Progress lines (run, goals, SR so far) are shown while it runs.
+# Ctrl-C stops both processes. Exits 0 only when both did; otherwise names the one that failed.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+
+usage() { sed -n '2,18p' "$0"; }
+[[ $# -ge 1 ]] || { usage >&2; exit 2; }
+target="$1"; shift
+case "$target" in -h|--help) usage; exit 0 ;; esac
+
+out=""
+config=""
+sim_args=()
+sets=()
+while [[ $# -gt 0 ]]; do
+    case "$1" in
+        --settings|--backend)
+            [[ $# -ge 2 ]] || { echo "eval.sh: $1 needs a value (see --help)" >&2; exit 2; }
+            sim_args+=("$1" "$2"); shift 2 ;;
+        --steps)
+            [[ $# -ge 2 && "$2" =~ ^[0-9]+$ ]] || { echo "eval.sh: --steps needs a number of env steps" >&2; exit 2; }
+            sets+=(--set "eval.steps_per_setting=$2"); shift 2 ;;
+        --out)
+            [[ $# -ge 2 ]] || { echo "eval.sh: --out needs a DIR" >&2; exit 2; }
+            out="$2"; shift 2 ;;
+        --config)
+            [[ $# -ge 2 ]] || { echo "eval.sh: --config needs a FILE" >&2; exit 2; }
+            config="$2"; shift 2 ;;
+        --set)
+            [[ $# -ge 2 ]] || { echo "eval.sh: --set needs SECTION.KEY=VALUE" >&2; exit 2; }
+            sets+=(--set "$2"); shift 2 ;;
+        -h|--help)
+            usage; exit 0 ;;
+        *)
+            echo "eval.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
+    esac
+done
+
+stamp="$(date -u +%Y%m%d-%H%M%S)"
+training_csv=""
+if [[ "$target" == classical ]]; then
+    controller_args=(--classical)
+    label="classical"
+    out="${out:-runs/eval-classical-$stamp}"
+elif [[ -d "$target" ]]; then
+    policy="$target/policy.safetensors"
+    [[ -f "$policy" ]] || { echo "eval.sh: no policy.safetensors in the run directory $target" >&2; exit 2; }
+    [[ -z "$config" && -f "$target/config.toml" ]] && config="$target/config.toml"
+    [[ -f "$target/training.csv" ]] && training_csv="$target/training.csv"
+    controller_args=(--policy "$policy" --deterministic)
+    label="policy $policy"
+    out="${out:-$target}"
+elif [[ -f "$target" ]]; then
+    controller_args=(--policy "$target" --deterministic)
+    label="policy $target"
+    out="${out:-$(dirname "$target")}"
+else
+    echo "eval.sh: '$target' is neither 'classical', a run directory nor a policy file" >&2
+    exit 2
+fi
+[[ -z "$config" || -f "$config" ]] || { echo "eval.sh: config file '$config' does not exist" >&2; exit 2; }
+mkdir -p "$out" || exit 1
+
+echo "eval.sh: building (release)"
+cargo build --release -p sim-proc -p actor-proc || { echo "eval.sh: build failed" >&2; exit 1; }
+bin=target/release
+
+run="eval-$stamp-$$"
+config_args=()
+[[ -n "$config" ]] && config_args=(--config "$config")
+sim_args+=(--run "$run" --out "$out" --controller "$label")
+[[ -n "$training_csv" ]] && sim_args+=(--training-csv "$training_csv")
+
+echo "eval.sh: run $run, $label, config ${config:-<defaults>}, results in $out"
+"$bin/actor-proc" serve --run "$run" "${controller_args[@]}" "${config_args[@]}" "${sets[@]}" \
+    2>> "$out/eval-controller.log" &
+controller=$!
+# The table goes to the terminal; progress and errors to both the terminal and the log.
+"$bin/sim-proc" eval "${sim_args[@]}" "${config_args[@]}" "${sets[@]}" \
+    2> >(tee -a "$out/eval-sim.log" | grep --line-buffered -E "^(progress|sim-proc|error)" >&2) &
+sim=$!
+
+declare -A name=([$controller]="actor-proc (controller)" [$sim]="sim-proc eval")
+declare -A log=([$controller]="$out/eval-controller.log" [$sim]="$out/eval-sim.log")
+declare -A status=()
+trap 'echo "eval.sh: stopping both processes" >&2; for p in "$sim" "$controller"; do [[ -z "${status[$p]+x}" ]] && kill -INT "$p" 2>/dev/null; done' INT TERM
+
+# The evaluation ends the run; the controller is then told to stop. A controller that dies first is noticed
+# by the simulator, which fails naming it.
+while [[ ${#status[@]} -lt 2 ]]; do
+    running=()
+    for pid in "$sim" "$controller"; do [[ -z "${status[$pid]+x}" ]] && running+=("$pid"); done
+    wait -n -p done_pid "${running[@]}"
+    rc=$?
+    [[ -z "${done_pid:-}" ]] && continue
+    status[$done_pid]=$rc
+    [[ $rc -ne 0 ]] && echo "eval.sh: ${name[$done_pid]} exited with status $rc (its log: ${log[$done_pid]})" >&2
+    if [[ $done_pid == "$sim" && -z "${status[$controller]+x}" ]]; then
+        kill -TERM "$controller" 2>/dev/null
+    elif [[ $done_pid == "$controller" && -z "${status[$sim]+x}" ]]; then
+        # Give the simulator its own error (it names the missing controller), then stop it.
+        sleep 3
+        kill -INT "$sim" 2>/dev/null
+    fi
+    unset done_pid
+done
+wait  # the log filter
+
+# Both processes are gone; files of this run's namespace left by a crash are of no use to anyone.
+leftover=(/dev/shm/mnv_"${run}"_*)
+if [[ -e "${leftover[0]}" ]]; then
+    echo "eval.sh: removing ${#leftover[@]} shared-memory file(s) left by run $run" >&2
+    rm -f "${leftover[@]}"
+fi
+
+failed=()
+for pid in "$sim" "$controller"; do
+    [[ ${status[$pid]} -ne 0 ]] && failed+=("${name[$pid]} (status ${status[$pid]}, log ${log[$pid]})")
+done
+if [[ ${#failed[@]} -gt 0 ]]; then
+    echo "eval.sh: failed: ${failed[*]}" >&2
+    exit 1
+fi
+echo "eval.sh: done; $out/eval.md, $out/eval.json, figures in $out/figures"
