@@ -110,7 +110,10 @@ while [[ ${#status[@]} -lt 2 ]]; do
     rc=$?
     [[ -z "${done_pid:-}" ]] && continue
     status[$done_pid]=$rc
-    [[ $rc -ne 0 ]] && echo "eval.sh: ${name[$done_pid]} exited with status $rc (its log: ${log[$done_pid]})" >&2
+    if [[ $rc -ne 0 ]]; then
+        echo "eval.sh: ${name[$done_pid]} exited with status $rc; the end of its log ${log[$done_pid]}:" >&2
+        tail -n 3 "${log[$done_pid]}" | sed 's/^/    /' >&2
+    fi
     if [[ $done_pid == "$sim" && -z "${status[$controller]+x}" ]]; then
         kill -TERM "$controller" 2>/dev/null
     elif [[ $done_pid == "$controller" && -z "${status[$sim]+x}" ]]; then
