@@ -4,7 +4,8 @@
 //!   carries what a reader needs, and the whole table equals the one of the same evaluation in process (so the
 //!   controller behind iceoryx2 replans at each new goal just as the in-process runner's reset makes it);
 //! - the classical controller reaches its goals (>= 99 % in setting i and at d_th 0.10 on the seen seed);
-//! - an absent controller, or one killed mid-run, is an error naming it, within the deadline, not a hang.
+//! - an absent controller, one killed mid-run, or one that stops answering is an error naming it, within its
+//!   deadline, not a hang.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -194,6 +195,50 @@ fn a_controller_killed_mid_evaluation_is_named_by_the_simulator() {
         killed.elapsed() < Duration::from_secs(10),
         "noticed after {:?}",
         killed.elapsed()
+    );
+    assert_no_shm(&run);
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn a_controller_that_stops_answering_fails_the_evaluation_at_the_answer_deadline() {
+    let run = unique_run("eval-stuck");
+    let out = out_dir(&run);
+    let mut controller = spawn_classical(&run);
+    let mut sim = spawn_eval(
+        &run,
+        &out,
+        10_000_000,
+        &["--settings", "i", "--answer-timeout", "2"],
+    );
+    sim.wait_for_line("controller attached", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(300));
+    // Alive but frozen: no dead node to find, only the deadline can end the wait.
+    let signal = |which: &str| {
+        let pid = controller.pid().to_string();
+        let status = std::process::Command::new("kill")
+            .args([which, &pid])
+            .status()
+            .unwrap();
+        assert!(status.success(), "kill {which} {pid}");
+    };
+    signal("-STOP");
+    let stopped = Instant::now();
+    let status = sim.wait_exit(Duration::from_secs(30));
+    let waited = stopped.elapsed();
+    signal("-CONT");
+    let output = sim.output();
+    assert!(!status.success(), "{output}");
+    assert!(
+        output.contains("no answer to observation") && output.contains("--answer-timeout"),
+        "the error names the silent controller and the deadline:\n{output}"
+    );
+    assert!(waited < Duration::from_secs(10), "noticed after {waited:?}");
+    controller.terminate();
+    assert!(
+        controller.wait_exit(EXIT).success(),
+        "{}",
+        controller.output()
     );
     assert_no_shm(&run);
     std::fs::remove_dir_all(&out).ok();
