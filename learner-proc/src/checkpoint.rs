@@ -149,17 +149,22 @@ impl Checkpoint {
         self.entries.keys().map(String::as_str)
     }
 
-    /// Fails with the first key whose value differs between the saved config and `current`.
+    /// Fails with the first key whose value differs between the saved config and `current`, except the keys
+    /// of [`CHANGEABLE_ON_RESUME`].
     pub fn check_config<C: serde::Serialize>(&self, current: &C) -> Result<(), CheckpointError> {
-        let current =
+        let mut current =
             serde_json::to_value(current).map_err(|e| CheckpointError::Encode(e.to_string()))?;
         let saved_text = self.meta(META_CONFIG).unwrap_or("null");
-        let saved: serde_json::Value =
+        let mut saved: serde_json::Value =
             serde_json::from_str(saved_text).map_err(|e| CheckpointError::Format {
                 key: META_CONFIG,
                 got: format!("unparsable JSON ({e})"),
                 expected: "the run's config as JSON".into(),
             })?;
+        for key in CHANGEABLE_ON_RESUME {
+            forget_key(&mut saved, key);
+            forget_key(&mut current, key);
+        }
         match first_difference("", &saved, &current) {
             Some((key, saved, current)) => Err(CheckpointError::ConfigMismatch {
                 key,
@@ -363,6 +368,29 @@ impl Checkpoint {
             .filter(|k| k.starts_with(prefix) && !used.contains(*k))
             .cloned()
             .collect()
+    }
+}
+
+/// Config keys a resumed run may change: how long it runs and how often it saves. Every other key shapes the
+/// state in the checkpoint or the run's course, so a difference there is refused.
+pub const CHANGEABLE_ON_RESUME: [&str; 2] = ["learner.total_steps", "pipeline.checkpoint_interval"];
+
+/// Removes the dotted `key` from a JSON object tree, if it is there.
+fn forget_key(value: &mut serde_json::Value, key: &str) {
+    let mut node = value;
+    let mut parts = key.split('.').peekable();
+    while let Some(part) = parts.next() {
+        let Some(object) = node.as_object_mut() else {
+            return;
+        };
+        if parts.peek().is_none() {
+            object.remove(part);
+            return;
+        }
+        match object.get_mut(part) {
+            Some(child) => node = child,
+            None => return,
+        }
     }
 }
 
@@ -641,6 +669,20 @@ mod tests {
         back.get_f32_into("a", &mut a).unwrap();
         assert_eq!(a, [1.5, -2.25, f32::MIN_POSITIVE]);
         fs::remove_dir_all(path.parent().unwrap()).unwrap();
+    }
+
+    #[test]
+    fn a_resumed_run_may_change_its_length_and_save_interval_only() {
+        let saved = shared::config::Config::default();
+        let ck = Checkpoint::new(&saved).unwrap();
+        let mut longer = saved.clone();
+        longer.learner.total_steps *= 2;
+        longer.pipeline.checkpoint_interval += 1;
+        ck.check_config(&longer).unwrap();
+        let mut other = saved.clone();
+        other.learner.batch_size = 128;
+        let err = ck.check_config(&other).unwrap_err().to_string();
+        assert!(err.contains("`learner.batch_size`"), "{err}");
     }
 
     #[test]
