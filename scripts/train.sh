@@ -3,12 +3,13 @@
 # run namespace, and shows the learner's progress lines.
 #
 #   scripts/train.sh [--preset quick|paper] [--config FILE] [--set SECTION.KEY=VALUE ...]
-#                    [--run-dir DIR] [--resume DIR]
+#                    [--run-dir DIR] [--resume DIR] [--check-steps N]
 #
 # --preset takes configs/<preset>.toml (default: quick); --config a file of your own (the later one wins). --resume DIR continues
 # the run in DIR from its checkpoint, with DIR's resolved config.toml unless a config is given. The run
 # directory (default runs/<run>) receives the resolved config, training.csv, checkpoint.safetensors,
-# policy.safetensors and one log per process; nothing in it is ever removed.
+# policy.safetensors and one log per process; nothing in it is ever removed. At the end the deterministic policy
+# is evaluated on setting (i) for --check-steps env steps (default 20000; 0 skips it) and its SR printed.
 #
 # Ctrl-C (or SIGTERM) stops all three cleanly: the learner writes its checkpoint and policy first. The script
 # exits 0 only when every process did, and names those that did not.
@@ -18,6 +19,7 @@ cd "$(dirname "$0")/.."
 config=""
 run_dir=""
 resume=""
+check_steps=20000
 sets=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
@@ -38,6 +40,9 @@ while [[ $# -gt 0 ]]; do
         --resume)
             [[ $# -ge 2 ]] || { echo "train.sh: --resume needs a DIR" >&2; exit 2; }
             resume="$2"; shift 2 ;;
+        --check-steps)
+            [[ $# -ge 2 && "$2" =~ ^[0-9]+$ ]] || { echo "train.sh: --check-steps needs a number of env steps (0: none)" >&2; exit 2; }
+            check_steps="$2"; shift 2 ;;
         -h|--help)
             sed -n '2,14p' "$0"; exit 0 ;;
         *)
@@ -115,3 +120,16 @@ if [[ ${#failed[@]} -gt 0 ]]; then
     exit 1
 fi
 echo "train.sh: done; run directory $run_dir (training.csv, checkpoint.safetensors, policy.safetensors, logs)"
+
+# The training window's success is the stochastic policy's; the deployed one is deterministic. Measure that one
+# on setting (i) of the paper's protocol (seen seed, the run's d_th, 300-step limit) for --check-steps env steps.
+if [[ "$check_steps" -gt 0 ]]; then
+    echo "train.sh: checking the deterministic policy: setting (i), $check_steps env steps (scripts/eval.sh; --check-steps 0 skips this)"
+    scripts/eval.sh "$run_dir" --settings i --steps "$check_steps" --out "$run_dir/check" > "$run_dir/check.log" 2>&1 \
+        || { echo "train.sh: the check failed; see $run_dir/check.log" >&2; exit 1; }
+    awk -F'|' -v md="$run_dir/check/eval.md" '/^\| \(i\) seen/ {
+        for (i = 2; i < NF; i++) gsub(/^ +| +$/, "", $i)
+        printf "train.sh: deterministic policy, setting (i), seed %s, d_th %s cm: SR %s %% of %s goals, AE %s m, SPL %s, SPL_RS %s (%s)\n", $3, $5, $10, $9, $11, $12, $13, md
+        exit
+    }' "$run_dir/check/eval.md"
+fi
