@@ -78,7 +78,8 @@ fi
 mkdir -p "$out" || exit 1
 
 echo "eval.sh: building (release)"
-cargo build --release -p sim-proc -p actor-proc || { echo "eval.sh: build failed" >&2; exit 1; }
+# The same packages as train.sh builds, so that switching between the two scripts does not rebuild.
+cargo build --release -p sim-proc -p actor-proc -p learner-proc || { echo "eval.sh: build failed" >&2; exit 1; }
 bin=target/release
 
 run="eval-$stamp-$$"
