@@ -86,6 +86,7 @@ impl Brain {
     pub fn load_weights(&mut self, header: &WeightsHeader, params: &[f32]) -> Result<()> {
         let layout = self.policy.layout();
         header.check(layout.hash, layout.len, params.len())?;
+        header.verify(params)?;
         layout.check_params(params).context("weights refused")?;
         self.params.clear();
         self.params.extend_from_slice(params);
@@ -205,6 +206,35 @@ mod tests {
         p
     }
 
+    /// A header as the learner's outlet sends it: with the parameters' checksum.
+    fn sealed(hash: u64, version: u64, step: u64, params: &[f32]) -> WeightsHeader {
+        let mut header = WeightsHeader::new(hash, version, step);
+        shared::protocol::Seal::seal(&mut header, params);
+        header
+    }
+
+    #[test]
+    fn torn_weights_are_refused_and_the_old_ones_kept() {
+        let layout = layout();
+        let params = params(&layout);
+        let mut brain = Brain::new(layout.clone(), 4, 1, false).unwrap();
+        brain
+            .load_weights(&sealed(layout.hash, 1, 0, &params), &params)
+            .unwrap();
+        let header = sealed(layout.hash, 2, 0, &params);
+        let mut torn = params.clone();
+        torn[0] += 1.0;
+        let err = brain.load_weights(&header, &torn).unwrap_err();
+        assert!(
+            matches!(
+                err.downcast_ref::<shared::protocol::ProtocolError>(),
+                Some(shared::protocol::ProtocolError::WeightsTorn { .. })
+            ),
+            "{err:#}"
+        );
+        assert_eq!(brain.weights_version(), 1);
+    }
+
     #[test]
     fn random_actions_are_seeded_in_range_and_echo_ids() {
         let obs = observations(3);
@@ -229,7 +259,7 @@ mod tests {
         let params = params(&layout);
         let mut brain = Brain::new(layout.clone(), 4, 1, false).unwrap();
         brain
-            .load_weights(&WeightsHeader::new(layout.hash, 5, 99), &params)
+            .load_weights(&sealed(layout.hash, 5, 99, &params), &params)
             .unwrap();
         assert_eq!(brain.weights_version(), 5);
         let obs = observations(2);
@@ -247,13 +277,16 @@ mod tests {
         let layout = layout();
         let mut brain = Brain::new(layout.clone(), 4, 1, false).unwrap();
         let err = brain
-            .load_weights(&WeightsHeader::new(layout.hash ^ 1, 1, 0), &params(&layout))
+            .load_weights(
+                &sealed(layout.hash ^ 1, 1, 0, &params(&layout)),
+                &params(&layout),
+            )
             .unwrap_err();
         assert!(err.to_string().contains("layout hash"), "{err}");
         let mut bad = params(&layout);
         bad[3] = f32::NAN;
         let err = brain
-            .load_weights(&WeightsHeader::new(layout.hash, 1, 0), &bad)
+            .load_weights(&sealed(layout.hash, 1, 0, &bad), &bad)
             .unwrap_err();
         assert!(format!("{err:#}").contains("NaN"), "{err:#}");
         assert_eq!(brain.origin(), ParamsOrigin::None);
@@ -264,7 +297,10 @@ mod tests {
         let layout = layout();
         let mut brain = Brain::new(layout.clone(), 4, 1, true).unwrap();
         brain
-            .load_weights(&WeightsHeader::new(layout.hash, 1, 0), &params(&layout))
+            .load_weights(
+                &sealed(layout.hash, 1, 0, &params(&layout)),
+                &params(&layout),
+            )
             .unwrap();
         let mut obs = observations(1);
         obs[0].observation[4] = f32::INFINITY;

@@ -148,6 +148,9 @@ pub struct ServeArgs {
     /// Seed of the random actions and the exploration noise.
     #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
+    /// Keep this process's counters (batches answered, weights read, torn reads) in FILE, rewritten in place.
+    #[arg(long, value_name = "FILE")]
+    pub stats: Option<PathBuf>,
 }
 
 /// What the actor runs with, from the flags or from the run's config.

@@ -2,17 +2,28 @@
 //! answer every observation batch exactly once, in order, with the newest checked weights, or, with
 //! `--classical`, with the classical controller (which needs no weights).
 //!
+//! Each sim's batches are answered on that sim's actions service (opened at its first batch). A batch asks
+//! for weights at least as new as the sim has seen (`weights_version` of its header); a restarted actor that
+//! has not received them yet keeps the batch until they arrive rather than answer at random. Every weights
+//! sample is checked (layout, length, checksum) before use; a sample whose checksum does not match is a torn
+//! read: it is counted and refused, and the actor keeps its weights. `--stats FILE` keeps the counts.
+//!
 //! A simulator that stops sending for `peer_timeout_ms` triggers a dead-node check: a killed peer is reported
 //! and its resources cleaned up, and the actor keeps its weights and RNG state and answers the next simulator
 //! that attaches to the run. SIGINT and SIGTERM end the loop; the ports, then the node, are dropped on return.
+
+use std::collections::VecDeque;
 
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use shared::protocol::{
-    ActionRecord, ActorPorts, BatchHeader, ObservationRecord, PROTOCOL_VERSION, Role, RunName,
-    RunNode, StreamEvents,
+    ActionOutlets, ActionRecord, ActorPorts, BatchHeader, ObservationInlet, ObservationRecord,
+    PROTOCOL_VERSION, ProtocolError, Role, RunName, RunNode, StreamEvents, WeightsInlet,
 };
+use shared::run_stats::{ActorStats, StatsSink};
+
+type Stats = StatsSink<ActorStats>;
 
 use shared::policy::PolicyLayout;
 
@@ -90,11 +101,30 @@ pub fn run(args: ServeArgs) -> Result<()> {
     };
 
     let node = RunNode::open(&run, Role::Actor, &protocol)?;
-    let ports = ActorPorts::open(&node)?;
+    // A killed predecessor's observation queue would otherwise stay attached until someone cleans it up, and
+    // the sims' lossless sends would wait on it once it is full.
+    node.cleanup_dead_peers();
+    let mut ports = ActorPorts::open(&node)?;
+    let mut stats = Stats::open(
+        args.stats.as_deref(),
+        ActorStats {
+            pid: std::process::id(),
+            ..ActorStats::default()
+        },
+    )?;
     log.say(&format!(
         "serving (protocol version {PROTOCOL_VERSION}, {origin})"
     ));
-    let stop = serve(&node, &ports, &mut driver, listen_to_learner, &log)?;
+    let stop = serve(
+        &node,
+        &mut ports,
+        &mut driver,
+        listen_to_learner,
+        &log,
+        &mut stats,
+    )?;
+    stats.stats.clean_exit = true;
+    stats.write()?;
     if let Driver::Classical(classical) = &driver {
         log.say(&format!(
             "the classical controller saw {} goals",
@@ -123,6 +153,12 @@ impl Log {
     }
 }
 
+/// An observation batch kept until the weights it asks for arrive.
+struct Pending {
+    header: BatchHeader,
+    records: Vec<ObservationRecord>,
+}
+
 /// Whether a simulator is feeding the actor, to report changes once.
 #[derive(Default)]
 struct PeerWatch {
@@ -131,21 +167,28 @@ struct PeerWatch {
 
 fn serve(
     node: &RunNode,
-    ports: &ActorPorts,
+    ports: &mut ActorPorts,
     driver: &mut Driver,
     listen_to_learner: bool,
     log: &Log,
+    stats: &mut Stats,
 ) -> Result<WaitSetRunResult> {
+    let ActorPorts {
+        observations,
+        actions,
+        weights,
+    } = ports;
+    let (observations, weights) = (&*observations, &*weights);
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .context("cannot create the WaitSet")?;
     let obs_guard = waitset
-        .attach_deadline(&ports.observations, node.config().peer_timeout())
+        .attach_deadline(observations, node.config().peer_timeout())
         .context("cannot attach the observations to the WaitSet")?;
     let weights_guard = if listen_to_learner {
         Some(
             waitset
-                .attach_notification(&ports.weights)
+                .attach_notification(weights)
                 .context("cannot attach the weights to the WaitSet")?,
         )
     } else {
@@ -153,6 +196,7 @@ fn serve(
     };
     let mut watch = PeerWatch::default();
     let mut answered: u64 = 0;
+    let mut pending: VecDeque<Pending> = VecDeque::new();
     loop {
         let (mut obs_woke, mut weights_woke, mut missed) = (false, false, false);
         let result = waitset
@@ -177,51 +221,103 @@ fn serve(
             return Ok(result);
         }
         if weights_woke {
-            ports.weights.take_events()?;
+            weights.take_events()?;
         }
         if let (true, Driver::Policy(brain)) = (listen_to_learner, &mut *driver) {
-            take_newest_weights(ports, brain, log)?;
+            take_newest_weights(weights, brain, log, &mut stats.stats)?;
         }
         if obs_woke {
-            let events = ports.observations.take_events()?;
+            let events = observations.take_events()?;
             report_peer_events(&events, &mut watch, driver, log);
         }
+        // Batches that waited for newer weights go first, in order.
+        while let Some(first) = pending.front() {
+            if !weights_ready(driver, listen_to_learner, &first.header) {
+                break;
+            }
+            let first = pending.pop_front().expect("a front exists");
+            answer(node, actions, driver, &first.header, &first.records)?;
+            answered += 1;
+        }
         // Also after a deadline: a batch sent before our listener existed woke nobody.
-        {
-            while let Some(sample) = ports.observations.receive()? {
-                if !watch.sim_attached {
-                    watch.sim_attached = true;
-                    log.say("simulator attached");
-                }
-                if let (true, Driver::Policy(brain)) = (listen_to_learner, &mut *driver) {
-                    // In lockstep the learner publishes before the sim steps: act with those weights.
-                    take_newest_weights(ports, brain, log)?;
-                }
-                answer(ports, driver, sample.user_header(), sample.payload())?;
+        while let Some(sample) = observations.receive()? {
+            if !watch.sim_attached {
+                watch.sim_attached = true;
+                log.say("simulator attached");
+            }
+            if let (true, Driver::Policy(brain)) = (listen_to_learner, &mut *driver) {
+                // In lockstep the learner publishes before the sim steps: act with those weights.
+                take_newest_weights(weights, brain, log, &mut stats.stats)?;
+            }
+            let header = *sample.user_header();
+            if pending.is_empty() && weights_ready(driver, listen_to_learner, &header) {
+                answer(node, actions, driver, &header, sample.payload())?;
                 answered += 1;
+            } else {
+                if pending.is_empty() {
+                    log.say(&format!(
+                        "sim {} asks for weights version {} or newer; waiting for them",
+                        header.sim_id, header.weights_version
+                    ));
+                }
+                pending.push_back(Pending {
+                    header,
+                    records: sample.payload().to_vec(),
+                });
             }
         }
+        stats.stats.batches_answered = answered;
+        stats.write()?;
         if missed {
-            check_for_dead_peers(node, ports, &mut watch, driver, log);
+            check_for_dead_peers(node, observations, &mut watch, driver, log);
         }
     }
 }
 
-fn take_newest_weights(ports: &ActorPorts, brain: &mut Brain, log: &Log) -> Result<()> {
-    if let Some(sample) = ports.weights.receive_newest()? {
+/// Whether the weights in use are as new as the batch asks (a policy file or the classical controller answer
+/// anything).
+fn weights_ready(driver: &Driver, listen_to_learner: bool, header: &BatchHeader) -> bool {
+    !listen_to_learner || driver.weights_version() >= header.weights_version
+}
+
+fn take_newest_weights(
+    weights: &WeightsInlet,
+    brain: &mut Brain,
+    log: &Log,
+    counts: &mut ActorStats,
+) -> Result<()> {
+    if let Some(sample) = weights.receive_newest()? {
         let header = *sample.user_header();
         if brain.weights_version() == header.version && brain.origin() != ParamsOrigin::None {
             return Ok(());
         }
-        brain
-            .load_weights(&header, sample.payload())
-            .with_context(|| {
-                format!(
-                    "weights version {} from {:?}",
-                    header.version,
-                    ports.weights.service_name()
-                )
-            })?;
+        counts.weights_read += 1;
+        if header.version < brain.weights_version() {
+            counts.weights_stale += 1;
+            log.say(&format!(
+                "weights version {} refused: older than version {} in use",
+                header.version,
+                brain.weights_version()
+            ));
+            return Ok(());
+        }
+        if let Err(e) = brain.load_weights(&header, sample.payload()) {
+            if let Some(torn @ ProtocolError::WeightsTorn { .. }) = e.downcast_ref::<ProtocolError>()
+            {
+                counts.weights_torn += 1;
+                log.say(&format!(
+                    "{torn}; keeping version {}",
+                    brain.weights_version()
+                ));
+                return Ok(());
+            }
+            return Err(e.context(format!(
+                "weights version {} from {:?}",
+                header.version,
+                weights.service_name()
+            )));
+        }
+        counts.weights_taken += 1;
         log.say(&format!(
             "acting with weights version {} (learner step {})",
             header.version, header.learner_step
@@ -231,22 +327,28 @@ fn take_newest_weights(ports: &ActorPorts, brain: &mut Brain, log: &Log) -> Resu
 }
 
 fn answer(
-    ports: &ActorPorts,
+    node: &RunNode,
+    actions: &mut ActionOutlets,
     driver: &mut Driver,
     obs_header: &BatchHeader,
     records: &[ObservationRecord],
 ) -> Result<()> {
     let header = BatchHeader {
         protocol_version: PROTOCOL_VERSION,
-        flags: obs_header.flags,
-        seq: obs_header.seq,
         weights_version: driver.weights_version(),
+        ..*obs_header
     };
-    let mut sample = ports.actions.loan(records.len(), header)?;
+    let outlet = actions.get(node, obs_header.sim_id)?;
+    let mut sample = outlet.loan(records.len(), header)?;
     driver
         .act(records, obs_header.deterministic(), sample.payload_mut())
-        .with_context(|| format!("observation batch {}", obs_header.seq))?;
-    ports.actions.send(sample)?;
+        .with_context(|| {
+            format!(
+                "observation batch {} of sim {}",
+                obs_header.seq, obs_header.sim_id
+            )
+        })?;
+    outlet.send(sample)?;
     Ok(())
 }
 
@@ -267,7 +369,7 @@ fn report_peer_events(events: &StreamEvents, watch: &mut PeerWatch, driver: &Dri
 
 fn check_for_dead_peers(
     node: &RunNode,
-    ports: &ActorPorts,
+    observations: &ObservationInlet,
     watch: &mut PeerWatch,
     driver: &Driver,
     log: &Log,
@@ -282,7 +384,7 @@ fn check_for_dead_peers(
             driver.weights_version()
         ));
     }
-    if ports.observations.senders() == 0 && watch.sim_attached {
+    if observations.senders() == 0 && watch.sim_attached {
         watch.sim_attached = false;
         log.say("simulator gone; waiting for a new one");
     }

@@ -35,12 +35,25 @@
 //! the pool steps whose updates are all done (Reverb-style rate limiter): the simulator runs ahead with
 //! slightly stale weights by at most `pipeline.max_lead_steps` env steps.
 //!
+//! # Several simulators (free-running)
+//! With `S = pipeline.num_sims`, sim `s` stamps its batches with its sim id and process id, and its envs are
+//! the replay buffer's `s * num_envs ..`. Pool steps and sequence numbers count per sim; `R` above is the
+//! total over the sims, which the updates owed and the rate limiter use. Each control sample holds one record
+//! per sim: its own budget and the pool steps received from it (where its successor continues). The room
+//! the limiter leaves, `trained + max_lead_steps / num_envs - R`, is shared evenly: sim `s` may run to
+//! `R_s + ceil(room / S)`, so the envs in flight stay within `max_lead_steps` (plus fewer than `S` pool
+//! steps from the rounding), and a dead sim's share waits for its successor.
+//!
 //! # Peers
-//! Without transitions for `peer_timeout_ms` the learner looks for dead nodes, cleans them up and reports;
-//! it keeps its state, republishes the newest budget and weights, and a restarted simulator continues at
-//! pool step `R`. Pool steps a dead simulator's successor sends again are skipped and counted; any other
-//! repeat or gap of sequence numbers is an error naming the numbers. SIGINT / SIGTERM stop the learner with a
-//! checkpoint and the exported policy, like the end of the run.
+//! The learner looks for dead nodes every [`REAP_INTERVAL`] and cleans them up (a dead sim's control queue
+//! would otherwise fill and stall the learner while the other sims run), and reports; it keeps its state,
+//! republishes the newest budget and weights, and a restarted simulator continues at its pool step `R_s`.
+//! A batch from a new process of a sim id (a new `incarnation` in its header) may repeat pool steps already
+//! received: those are skipped and counted; any other repeat or gap of sequence numbers is an error naming
+//! the numbers. SIGINT / SIGTERM stop the learner with a checkpoint and the exported policy, like the end of
+//! the run; after its `Stop` it reads what the sims had sent until they are gone (at most
+//! [`STOP_DRAIN_TIMEOUT`]). What it received from each sim and each of its processes is kept in
+//! `learner_stats.json` in the run directory.
 
 pub mod actor_mirror;
 pub mod training_log;
@@ -60,6 +73,7 @@ use shared::protocol::{
     WeightsHeader,
 };
 use shared::robot::KinematicPlant;
+use shared::run_stats::{IncarnationReceipt, LearnerStats, SimReceipt, StatsFile};
 
 use crate::agent::{Agent, AgentError, BatchRef, StateVisitor, UpdateStats};
 use crate::checkpoint::{self, Checkpoint};
@@ -76,10 +90,32 @@ pub const SAMPLE_STREAM: u64 = 2;
 pub const CHECKPOINT_NAME: &str = "checkpoint.safetensors";
 pub const POLICY_NAME: &str = "policy.safetensors";
 pub const CONFIG_NAME: &str = "config.toml";
-/// Subscribers of the weights stream in a running pipeline: the simulator (which checks versions) and the actor.
-const RUN_PEERS: usize = 2;
+pub const STATS_NAME: &str = "learner_stats.json";
 /// How often a waiting learner hands the newest budget and weights to receivers that attached meanwhile.
 const HISTORY_TICK: Duration = Duration::from_millis(50);
+/// How often the learner looks for dead peers, whatever arrives.
+pub const REAP_INTERVAL: Duration = Duration::from_millis(100);
+/// After its `Stop`, the learner reads the sims' last transitions for at most this long.
+pub const STOP_DRAIN_TIMEOUT: Duration = Duration::from_secs(3);
+
+/// What the learner has received from one sim id.
+#[derive(Default)]
+struct SimFeed {
+    /// Pool steps received (stored).
+    received: u64,
+    /// Sequence number of the next transition due.
+    expected_seq: u64,
+    /// Sequence number of the first transition stored (this session, or the checkpoint's next).
+    first_seq: Option<u64>,
+    /// The process id on its newest batches.
+    incarnation: Option<u32>,
+    /// A new process took over from a dead one and may resend pool steps already received.
+    rejoining: bool,
+    /// The step budget last granted.
+    last_budget: u64,
+    /// What each of its processes delivered.
+    incarnations: Vec<IncarnationReceipt>,
+}
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct TrainArgs {
@@ -242,10 +278,15 @@ pub fn run(args: TrainArgs) -> Result<()> {
         learner.resume(&dir.join(CHECKPOINT_NAME))?;
     }
     let node = RunNode::open(&run, Role::Learner, &protocol_config(&config))?;
-    let ports = LearnerPorts::open(&node, learner.agent.policy_layout().len)?;
+    let ports = LearnerPorts::open(
+        &node,
+        learner.agent.policy_layout().len,
+        config.pipeline.num_sims,
+    )?;
     learner.say(&format!(
-        "{:?} training, {} envs, {} of {} env steps done, {} updates, matrix products in {}; run {:?}, run dir {}",
+        "{:?} training, {} sim(s) of {} envs, {} of {} env steps done, {} updates, matrix products in {}; run {:?}, run dir {}",
         config.pipeline.timing,
+        config.pipeline.num_sims,
         config.pipeline.num_envs,
         learner.env_steps(),
         config.learner.total_steps,
@@ -259,13 +300,24 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let finish = learner.finish();
     let stopped = outcome?;
     finish?;
+    learner.write_stats(true)?;
+    let ranges: Vec<String> = learner
+        .sims
+        .iter()
+        .map(|f| {
+            format!(
+                "{}..{}",
+                f.first_seq.unwrap_or(f.expected_seq),
+                f.expected_seq
+            )
+        })
+        .collect();
     learner.say(&format!(
-        "{}: received {} transitions exactly once (seq {}..{}), {} skipped from a restarted simulator, \
+        "{}: received {} transitions exactly once (seq {}), {} skipped from a restarted simulator, \
          {} updates, last weights version {}, {} episodes; updates_per_s={:.2} (from the first update on)",
         stopped,
         learner.received_transitions,
-        learner.first_seq,
-        learner.expected_seq,
+        ranges.join(", "),
         learner.skipped_transitions,
         learner.agent.n_updates(),
         learner.published_version,
@@ -287,20 +339,15 @@ pub struct Learner {
     num_envs: u64,
     random_pool_steps: u64,
     total_pool_steps: u64,
-    /// Pool steps received.
+    /// Pool steps received, over all sims.
     received: u64,
-    /// Sequence number of the next transition due.
-    expected_seq: u64,
-    first_seq: u64,
+    /// Per sim id.
+    sims: Vec<SimFeed>,
     received_transitions: u64,
     skipped_transitions: u64,
-    /// A simulator was found dead: its successor may resend pool steps already received.
-    rejoin_expected: bool,
     /// Updates owed and not yet done (free-running).
     owed: u64,
     published_version: u64,
-    /// The step budget last granted.
-    last_budget: u64,
     /// Header sequence number of the next control record.
     control_seq: u64,
     log: TrainingLog,
@@ -311,6 +358,7 @@ pub struct Learner {
     last_progress: Instant,
     progress_mark: (Instant, u64, u64),
     sim_attached: bool,
+    stats_file: Option<StatsFile>,
     /// When the first update of this process was made, and the update count then: the rate's origin.
     first_update: Option<(Instant, u64)>,
 }
@@ -320,7 +368,10 @@ impl Learner {
         let l = &config.learner;
         let num_envs = config.pipeline.num_envs as u64;
         let agent = AnyAgent::from_config(config)?;
-        let replay = ReplayBuffer::with_envs(l.buffer_size, config.pipeline.num_envs)?;
+        let replay = ReplayBuffer::with_envs(
+            l.buffer_size,
+            config.pipeline.num_envs * config.pipeline.num_sims,
+        )?;
         let her = l
             .her
             .enabled
@@ -351,14 +402,13 @@ impl Learner {
             random_pool_steps: l.learning_starts.div_ceil(num_envs),
             total_pool_steps: l.total_steps.div_ceil(num_envs),
             received: 0,
-            expected_seq: 0,
-            first_seq: 0,
+            sims: (0..config.pipeline.num_sims)
+                .map(|_| SimFeed::default())
+                .collect(),
             received_transitions: 0,
             skipped_transitions: 0,
-            rejoin_expected: false,
             owed: 0,
             published_version: 0,
-            last_budget: 0,
             control_seq: 0,
             log,
             wall_offset_s: 0.0,
@@ -368,6 +418,7 @@ impl Learner {
             last_progress: now,
             progress_mark: (now, 0, 0),
             sim_attached: false,
+            stats_file: None,
             first_update: None,
         })
     }
@@ -439,15 +490,20 @@ impl Learner {
             .context("cannot attach the episodes to the WaitSet")?;
         let peer_timeout = node.config().peer_timeout();
         let mut last_data = Instant::now();
+        let mut last_reap = Instant::now();
         let mut started = false;
+        // Every sim (which checks versions) and the actor read the weights stream.
+        let run_peers = self.sims.len() + 1;
         loop {
             let mut got_data = false;
             if !started {
-                // The simulator and the actor both read the weights stream: once both are there, nothing
-                // published from now on can miss either of them.
-                if ports.weights.receivers() >= RUN_PEERS {
+                // Once every sim and the actor are there, nothing published from now on can miss any of them.
+                if ports.weights.receivers() >= run_peers {
                     started = true;
-                    self.say("simulator and actor attached: starting");
+                    self.say(&format!(
+                        "{} simulator(s) and the actor attached: starting",
+                        self.sims.len()
+                    ));
                     self.grant(ports)?;
                 }
             } else {
@@ -467,14 +523,19 @@ impl Learner {
                 self.grant(ports)?;
                 got_data |= self.drain(ports)?;
                 self.maybe_progress_and_checkpoint()?;
+                if last_reap.elapsed() >= REAP_INTERVAL {
+                    last_reap = Instant::now();
+                    self.check_for_dead_peers(node, ports)?;
+                }
                 if self.signalled(&waitset)? {
-                    return self.stop_on_signal(ports);
+                    return self.stop_on_signal(ports, &waitset);
                 }
             }
             self.maybe_progress_and_checkpoint()?;
             if started && self.received >= self.total_pool_steps && self.owed == 0 {
                 self.drain(ports)?;
-                self.send_control(ports, ControlKind::Stop, self.total_pool_steps)?;
+                self.send_control(ports, ControlKind::Stop)?;
+                self.drain_until_sims_gone(ports, &waitset)?;
                 return Ok("run complete");
             }
             if got_data {
@@ -494,7 +555,7 @@ impl Learner {
                 result,
                 WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
             ) {
-                return self.stop_on_signal(ports);
+                return self.stop_on_signal(ports, &waitset);
             }
             let events = ports.transitions.take_events()?;
             ports.episodes.take_events()?;
@@ -504,7 +565,6 @@ impl Learner {
             ports.weights.deliver_history()?;
             if events.peers_died > 0 && self.sim_attached {
                 self.sim_attached = false;
-                self.rejoin_expected = true;
                 self.say(&format!(
                     "a dead simulator was cleaned up by another process; state kept ({} env steps, {} updates); \
                      waiting for a simulator to continue at pool step {}",
@@ -513,17 +573,43 @@ impl Learner {
                     self.received
                 ));
             }
-            if last_data.elapsed() >= peer_timeout {
+            if last_data.elapsed() >= peer_timeout || last_reap.elapsed() >= REAP_INTERVAL {
                 last_data = Instant::now();
+                last_reap = Instant::now();
                 self.check_for_dead_peers(node, ports)?;
             }
         }
     }
 
-    /// A signal ends the run here: the simulator is told to stop too (the state is saved by `finish`).
-    fn stop_on_signal(&mut self, ports: &LearnerPorts) -> Result<&'static str> {
-        self.send_control(ports, ControlKind::Stop, self.last_budget)?;
+    /// A signal ends the run here: the simulators are told to stop too (the state is saved by `finish`).
+    fn stop_on_signal(
+        &mut self,
+        ports: &LearnerPorts,
+        waitset: &WaitSet<ipc::Service>,
+    ) -> Result<&'static str> {
+        self.send_control(ports, ControlKind::Stop)?;
+        self.drain_until_sims_gone(ports, waitset)?;
         Ok("stopped by a signal")
+    }
+
+    /// After a `Stop`: takes what the sims sent before they read it, until every sim is gone or
+    /// [`STOP_DRAIN_TIMEOUT`] passed (a sim killed meanwhile would otherwise be waited for).
+    fn drain_until_sims_gone(
+        &mut self,
+        ports: &LearnerPorts,
+        waitset: &WaitSet<ipc::Service>,
+    ) -> Result<()> {
+        let deadline = Instant::now() + STOP_DRAIN_TIMEOUT;
+        loop {
+            self.drain_stored_only(ports)?;
+            if ports.transitions.senders() == 0 || Instant::now() >= deadline {
+                return Ok(());
+            }
+            waitset
+                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, HISTORY_TICK)
+                .context("waiting for the last transitions")?;
+            ports.transitions.take_events()?;
+        }
     }
 
     fn policy_delay(&self) -> u32 {
@@ -550,44 +636,10 @@ impl Learner {
         let mut got = false;
         while let Some(sample) = ports.transitions.receive()? {
             got = true;
-            if !self.sim_attached {
-                self.sim_attached = true;
-                self.say(&format!(
-                    "simulator attached (pool step {})",
-                    sample.user_header().seq
-                ));
-            }
-            let pool_step = sample.user_header().seq;
-            if pool_step < self.received && self.rejoin_expected {
-                self.skipped_transitions += sample.payload().len() as u64;
+            if !self.store(sample.user_header(), sample.payload())? {
                 continue;
             }
-            if pool_step != self.received {
-                bail!(
-                    "transitions: pool step {pool_step} arrived where {} was due (lost or repeated samples)",
-                    self.received
-                );
-            }
-            self.rejoin_expected = false;
-            for t in sample.payload() {
-                if t.seq != self.expected_seq {
-                    bail!(
-                        "transitions: sequence number {} where {} was due (lost or repeated samples)",
-                        t.seq,
-                        self.expected_seq
-                    );
-                }
-                if self.received_transitions == 0 {
-                    self.first_seq = t.seq;
-                }
-                self.expected_seq += 1;
-                self.received_transitions += 1;
-                self.replay
-                    .push_env(t.env_id as usize, &Transition::from(t))
-                    .with_context(|| format!("transition {}", t.seq))?;
-            }
             drop(sample);
-            self.received += 1;
             self.drain_episodes(ports)?;
             let owed = self.updates_owed_now();
             if self.lockstep() {
@@ -606,6 +658,81 @@ impl Learner {
         }
         got |= self.drain_episodes(ports)?;
         Ok(got)
+    }
+
+    /// Like [`Learner::drain`] without updates or grants: after the `Stop`, only what was sent is taken in.
+    fn drain_stored_only(&mut self, ports: &LearnerPorts) -> Result<()> {
+        while let Some(sample) = ports.transitions.receive()? {
+            self.store(sample.user_header(), sample.payload())?;
+        }
+        self.drain_episodes(ports)?;
+        Ok(())
+    }
+
+    /// Checks a pool step's numbers and puts its transitions into the replay buffer. False when it repeats pool
+    /// steps already received from a sim's predecessor (skipped and counted).
+    fn store(
+        &mut self,
+        header: &BatchHeader,
+        payload: &[shared::protocol::Transition],
+    ) -> Result<bool> {
+        let num_sims = self.sims.len();
+        let sim = header.sim_id as usize;
+        let Some(feed) = self.sims.get_mut(sim) else {
+            bail!(
+                "transitions from sim {sim}, but pipeline.num_sims = {num_sims}: give every sim-proc a --sim-id \
+                 below it and the same config as the learner"
+            );
+        };
+        if !self.sim_attached {
+            self.sim_attached = true;
+            eprintln!(
+                "learner-proc: simulator attached (pool step {})",
+                header.seq
+            );
+        }
+        if feed.incarnation != Some(header.incarnation) {
+            // A new process of this sim id: after a predecessor, it may resend what was received already.
+            feed.rejoining = feed.incarnation.is_some();
+            feed.incarnation = Some(header.incarnation);
+            feed.incarnations.push(IncarnationReceipt {
+                pid: header.incarnation,
+                ..IncarnationReceipt::default()
+            });
+        }
+        let receipt = feed.incarnations.last_mut().expect("pushed above");
+        let pool_step = header.seq;
+        if pool_step < feed.received && feed.rejoining {
+            receipt.resent += payload.len() as u64;
+            self.skipped_transitions += payload.len() as u64;
+            return Ok(false);
+        }
+        if pool_step != feed.received {
+            bail!(
+                "transitions of sim {sim}: pool step {pool_step} arrived where {} was due (lost or repeated samples)",
+                feed.received
+            );
+        }
+        feed.rejoining = false;
+        for t in payload {
+            if t.seq != feed.expected_seq {
+                bail!(
+                    "transitions of sim {sim}: sequence number {} where {} was due (lost or repeated samples)",
+                    t.seq,
+                    feed.expected_seq
+                );
+            }
+            feed.first_seq.get_or_insert(t.seq);
+            feed.expected_seq += 1;
+            receipt.stored += 1;
+            self.received_transitions += 1;
+            self.replay
+                .push_env(t.env_id as usize, &Transition::from(t))
+                .with_context(|| format!("transition {} of sim {sim}", t.seq))?;
+        }
+        feed.received += 1;
+        self.received += 1;
+        Ok(true)
     }
 
     fn drain_episodes(&mut self, ports: &LearnerPorts) -> Result<bool> {
@@ -637,52 +764,82 @@ impl Learner {
         Ok(())
     }
 
-    /// The budget the timing mode allows now; sent when it grew.
+    /// The budgets the timing mode allows now; sent when they grew.
     fn grant(&mut self, ports: &LearnerPorts) -> Result<()> {
-        let budget = if self.lockstep() {
-            if self.received < self.random_pool_steps {
+        let budgets: Vec<u64> = if self.lockstep() {
+            // One sim (the config refuses more in lockstep).
+            let budget = if self.received < self.random_pool_steps {
                 self.random_pool_steps
             } else {
                 if self.published_version == 0 {
                     self.publish_weights(ports)?;
                 }
                 self.received + 1
-            }
+            };
+            vec![budget.min(self.total_pool_steps)]
         } else {
             let per_step = u64::from(self.config.learner.utd) * self.num_envs;
             let untrained = self.owed.div_ceil(per_step.max(1));
             let trained = self.received - untrained;
             let lead = (self.config.pipeline.max_lead_steps / self.num_envs).max(1);
-            let budget = (trained + lead).max(self.random_pool_steps);
-            // Small increments are batched: the simulator is far from the limit when it moves by little.
-            if self.last_budget > 0
-                && budget < self.last_budget + (lead / 8).max(1)
-                && budget < self.total_pool_steps
-            {
+            let limit = (trained + lead)
+                .max(self.random_pool_steps)
+                .min(self.total_pool_steps);
+            let sims = self.sims.len() as u64;
+            let share = limit.saturating_sub(self.received).div_ceil(sims);
+            let budgets: Vec<u64> = self
+                .sims
+                .iter()
+                .map(|f| (f.received + share).max(f.last_budget))
+                .collect();
+            // Small increments are batched: a simulator is far from its limit when it moves by little.
+            let step = (lead / sims / 8).max(1);
+            let worth_sending = self.control_seq == 0
+                || limit >= self.total_pool_steps
+                || budgets
+                    .iter()
+                    .zip(&self.sims)
+                    .any(|(b, f)| *b >= f.last_budget + step);
+            if !worth_sending {
                 return Ok(());
             }
-            budget
-        }
-        .min(self.total_pool_steps);
-        if budget > self.last_budget || self.control_seq == 0 {
-            self.send_control(ports, ControlKind::StepBudget, budget)?;
-            self.last_budget = budget;
+            budgets
+        };
+        let grew = budgets
+            .iter()
+            .zip(&self.sims)
+            .any(|(b, f)| *b > f.last_budget);
+        if grew || self.control_seq == 0 {
+            for (feed, budget) in self.sims.iter_mut().zip(budgets) {
+                feed.last_budget = feed.last_budget.max(budget);
+            }
+            self.send_control(ports, ControlKind::StepBudget)?;
         }
         Ok(())
     }
 
-    fn send_control(&mut self, ports: &LearnerPorts, kind: ControlKind, budget: u64) -> Result<()> {
-        let record = ControlRecord::new(kind, budget, self.received);
+    /// One record per sim: its budget granted last and the pool steps received from it.
+    fn send_control(&mut self, ports: &LearnerPorts, kind: ControlKind) -> Result<()> {
+        let records: Vec<ControlRecord> = self
+            .sims
+            .iter()
+            .enumerate()
+            .map(|(i, f)| ControlRecord::new(kind, f.last_budget, f.received).for_sim(i as u32))
+            .collect();
         ports
             .control
-            .send_copy(BatchHeader::new(self.control_seq), &[record])?;
+            .send_copy(BatchHeader::new(self.control_seq), &records)?;
         self.control_seq += 1;
         Ok(())
     }
 
     fn check_for_dead_peers(&mut self, node: &RunNode, ports: &LearnerPorts) -> Result<()> {
         let dead = node.dead_peers();
-        let cleaned = node.cleanup_dead_peers();
+        let cleaned = if dead.is_empty() {
+            0
+        } else {
+            node.cleanup_dead_peers()
+        };
         if cleaned > 0 {
             self.say(&format!(
                 "dead peer detected: {cleaned} node(s) {dead:?} cleaned up; state kept ({} env steps, {} updates, \
@@ -694,18 +851,47 @@ impl Learner {
         }
         if self.sim_attached && ports.transitions.senders() == 0 {
             self.sim_attached = false;
-            self.rejoin_expected = true;
             self.say(&format!(
                 "simulator gone; waiting for a simulator to continue at pool step {}",
                 self.received
             ));
         }
         if cleaned > 0 && self.control_seq > 0 {
-            // The newest budget again, so a successor reads where to continue.
-            let kind = ControlKind::StepBudget;
-            let budget = self.last_budget;
-            self.send_control(ports, kind, budget)?;
+            // The newest budgets again, so a successor reads where to continue.
+            self.send_control(ports, ControlKind::StepBudget)?;
         }
+        Ok(())
+    }
+
+    /// Writes `learner_stats.json` (what was received from each sim and each of its processes).
+    pub fn write_stats(&mut self, clean_exit: bool) -> Result<()> {
+        let stats = LearnerStats {
+            pid: std::process::id(),
+            env_steps: self.env_steps(),
+            updates: self.agent.n_updates(),
+            weights_version: self.published_version,
+            episodes: self.log.episodes,
+            sims: self
+                .sims
+                .iter()
+                .enumerate()
+                .map(|(i, f)| SimReceipt {
+                    sim_id: i as u32,
+                    pool_steps: f.received,
+                    first_seq: f.first_seq.unwrap_or(f.expected_seq),
+                    next_seq: f.expected_seq,
+                    incarnations: f.incarnations.clone(),
+                })
+                .collect(),
+            clean_exit,
+        };
+        if self.stats_file.is_none() {
+            self.stats_file = Some(StatsFile::create(&self.run_dir.join(STATS_NAME))?);
+        }
+        self.stats_file
+            .as_mut()
+            .expect("created above")
+            .write(&stats)?;
         Ok(())
     }
 
@@ -717,6 +903,7 @@ impl Learner {
         if self.last_progress.elapsed() >= self.progress_interval {
             self.last_progress = Instant::now();
             self.progress();
+            self.write_stats(false)?;
         }
         Ok(())
     }
@@ -757,12 +944,19 @@ impl Learner {
             "learner/counters",
             &[
                 self.received,
-                self.expected_seq,
+                self.sims[0].expected_seq,
                 self.log.episodes,
                 self.owed,
                 self.wall_s().to_bits(),
             ],
         );
+        // Per sim: pool steps received and the next sequence number due.
+        let feeds: Vec<u64> = self
+            .sims
+            .iter()
+            .flat_map(|f| [f.received, f.expected_seq])
+            .collect();
+        ck.put_u64("learner/sim_feeds", &feeds);
         let window: Vec<&EpisodeSummary> = self.log.window().collect();
         ck.put_u64(
             "learner/window/return",
@@ -804,8 +998,24 @@ impl Learner {
         ck.get_u64_into("learner/counters", &mut counters)?;
         let [received, expected_seq, episodes, owed, wall] = counters;
         self.received = received;
-        self.expected_seq = expected_seq;
-        self.first_seq = expected_seq;
+        match ck.len_of("learner/sim_feeds") {
+            Some(n) => {
+                let mut feeds = vec![0u64; n];
+                ck.get_u64_into("learner/sim_feeds", &mut feeds)?;
+                for (feed, pair) in self.sims.iter_mut().zip(feeds.chunks_exact(2)) {
+                    feed.received = pair[0];
+                    feed.expected_seq = pair[1];
+                }
+            }
+            // A checkpoint from before several sims: one sim had it all.
+            None => {
+                self.sims[0].received = received;
+                self.sims[0].expected_seq = expected_seq;
+            }
+        }
+        for feed in &mut self.sims {
+            feed.first_seq = Some(feed.expected_seq);
+        }
         self.owed = owed;
         self.wall_offset_s = f64::from_bits(wall);
         self.last_checkpoint_steps = self.env_steps();

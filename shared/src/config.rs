@@ -438,6 +438,9 @@ pub struct PipelineConfig {
     pub timing: TimingMode,
     /// Envs stepped by one sim process.
     pub num_envs: usize,
+    /// Sim processes feeding the run, with sim ids `0..num_sims` (more than one: free-running only). Sim `s`
+    /// steps the envs `s * num_envs .. (s + 1) * num_envs` of the learner's replay buffer.
+    pub num_sims: usize,
     /// Env steps between checkpoints.
     pub checkpoint_interval: u64,
     /// Training metrics are logged every this many episodes...
@@ -455,6 +458,7 @@ impl Default for PipelineConfig {
         Self {
             timing: TimingMode::Lockstep,
             num_envs: 1,
+            num_sims: 1,
             checkpoint_interval: 50_000,
             log_interval_episodes: 10,
             log_window_episodes: 100,
@@ -873,6 +877,16 @@ impl Config {
     fn validate_pipeline(&self) -> Result<(), Error> {
         let p = &self.pipeline;
         at_least("pipeline.num_envs", p.num_envs as f64, 1.0)?;
+        at_least("pipeline.num_sims", p.num_sims as f64, 1.0)?;
+        if p.num_sims > 1 && p.timing == TimingMode::Lockstep {
+            return Err(Error::config(
+                "pipeline.num_sims",
+                format!(
+                    "{} sims need pipeline.timing = \"free-running\": lockstep serialises one sim with the learner",
+                    p.num_sims
+                ),
+            ));
+        }
         at_least(
             "pipeline.checkpoint_interval",
             p.checkpoint_interval as f64,

@@ -27,6 +27,9 @@ pub enum Error {
     /// wrongly; `what` names it.
     #[error("{what}: {message}")]
     Peer { what: String, message: String },
+    /// A file could not be created, written, read or parsed.
+    #[error("{path}: {detail}")]
+    Io { path: String, detail: String },
 }
 
 impl Error {

@@ -14,6 +14,7 @@
 //! - [`classical`]: the classical reference controller (Reeds-Shepp path, pure-pursuit tracking).
 //! - [`config`]: the run's TOML configuration with every constant of the paper as a default.
 //! - [`error`]: the domain's error type; every variant names the offending value or key.
+//! - [`protocol`]: the IPC protocol of the pipeline; [`run_stats`]: the counters its processes write for reports.
 
 pub mod classical;
 pub mod config;
@@ -25,6 +26,7 @@ pub mod protocol;
 pub mod reeds_shepp;
 pub mod rewards;
 pub mod robot;
+pub mod run_stats;
 pub mod task;
 
 pub use error::Error;

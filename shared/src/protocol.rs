@@ -11,6 +11,12 @@
 //! the run. Every service carries the attribute `maneuvernet.protocol_version`; a process of another protocol
 //! version is refused on attach with a message naming both versions, and every sample's user header repeats the
 //! version so a stray sample is refused too.
+//!
+//! Several simulators may feed one run (free-running only): each has a sim id (`0..pipeline.num_sims`), stamped
+//! in the header of every batch it sends. Observations, transitions and episodes of all sims share one service
+//! each (the receiver tells them apart by the header's sim id); the actions have one service per sim
+//! (`.../actions/<sim id>`), so a sim only ever holds its own answers and a killed sim's full queue cannot block
+//! the actor's answers to the others. Control samples carry one record per sim.
 
 use core::fmt::Debug;
 use core::time::Duration;
@@ -35,7 +41,7 @@ use iceoryx2::service::port_factory::{
 use serde::{Deserialize, Serialize};
 
 /// The version of the wire format. Bump it whenever a payload, a header, a service name or a QoS changes.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Float32 values per observation: the task's observation, in its order (SPEC §2).
 pub const OBSERVATION_LEN: usize = crate::task::OBS_DIM;
@@ -116,6 +122,15 @@ pub enum ProtocolError {
         expected: String,
     },
     #[error(
+        "weights version {version}: checksum {payload:#010x} of the parameters read differs from {header:#010x} \
+         in their header (a torn or corrupted read); the sample is refused"
+    )]
+    WeightsTorn {
+        version: u64,
+        header: u32,
+        payload: u32,
+    },
+    #[error(
         "{service:?}: a receiver kept its queue full for {waited_ms} ms (send_timeout_ms) and lost a sample \
          ({attached} receiver(s) attached); it stopped consuming"
     )]
@@ -170,11 +185,13 @@ impl Default for ProtocolConfig {
     fn default() -> Self {
         Self {
             num_envs: 1,
-            step_buffer: 4,
+            // One pending batch per sim plus its resend to a restarted actor, for a few sims.
+            step_buffer: 8,
             transition_buffer: 1024,
             episode_buffer: 256,
             control_buffer: 16,
-            max_ports_per_service: 4,
+            // A few sims, each possibly with a dead predecessor not yet cleaned up.
+            max_ports_per_service: 8,
             peer_timeout_ms: 1000,
             send_timeout_ms: 10_000,
             service_root: DEFAULT_SERVICE_ROOT.to_string(),
@@ -276,6 +293,11 @@ impl Stream {
         }
     }
 
+    /// Whether each sim has its own service of this stream (the actions: see the module doc).
+    pub fn per_sim(self) -> bool {
+        self == Stream::Actions
+    }
+
     /// The stream's QoS; the single definition every process uses.
     pub fn qos(self, config: &ProtocolConfig) -> StreamQos {
         let lossless = |buffer| StreamQos {
@@ -293,11 +315,13 @@ impl Stream {
                 buffer: 1,
                 safe_overflow: true,
             },
-            // The newest step budget is what counts; a sim that attaches late must get it.
+            // The newest record is what counts (budgets only grow, Stop is the last word), and a sim that attaches
+            // late must get it. A full queue drops its oldest record rather than stall the learner: a sim that
+            // is slow to read, not yet connected or dead (its queue stays until cleanup) loses nothing it needs.
             Stream::Control => StreamQos {
                 history: 1,
                 buffer: config.control_buffer,
-                safe_overflow: false,
+                safe_overflow: true,
             },
         }
     }
@@ -322,9 +346,17 @@ pub struct BatchHeader {
     pub protocol_version: u32,
     /// [`BatchHeader::DETERMINISTIC`] and future flags.
     pub flags: u32,
-    /// Sequence number of the batch on its stream; an action batch repeats the one of the observations it answers.
+    /// The sending simulator (`0..pipeline.num_sims`); an action batch repeats the one of the observations.
+    pub sim_id: u32,
+    /// The sending sim's process id (0 from other senders): tells a restarted sim's batches from its dead
+    /// predecessor's; an action batch repeats the one of the observations.
+    pub incarnation: u32,
+    /// Sequence number of the batch on its stream (per sim); an action batch repeats the one of the observations
+    /// it answers.
     pub seq: u64,
-    /// Version of the weights that chose the actions (0: random actions, no weights yet).
+    /// On actions: version of the weights that chose them (0: random actions, no weights yet). On observations:
+    /// the oldest version the sim accepts (the newest it has seen), so a restarted actor waits for the weights
+    /// instead of answering at random.
     pub weights_version: u64,
 }
 
@@ -336,9 +368,16 @@ impl BatchHeader {
         Self {
             protocol_version: PROTOCOL_VERSION,
             flags: 0,
+            sim_id: 0,
+            incarnation: 0,
             seq,
             weights_version: 0,
         }
+    }
+
+    /// The same header from simulator `sim_id`.
+    pub fn from_sim(self, sim_id: u32) -> Self {
+        Self { sim_id, ..self }
     }
 
     pub fn deterministic(&self) -> bool {
@@ -449,8 +488,11 @@ pub enum ControlKind {
 pub struct ControlRecord {
     /// A [`ControlKind`] as u32 (read with [`ControlRecord::kind`]).
     pub kind: u32,
-    pub reserved: u32,
+    /// The sim this record is for: a control sample holds one record per sim, in sim-id order.
+    pub sim_id: u32,
+    /// The sim may take its pool steps `k < step_budget`.
     pub step_budget: u64,
+    /// Pool steps the learner has received from this sim: where a (restarted) sim continues.
     pub learner_step: u64,
 }
 
@@ -458,10 +500,15 @@ impl ControlRecord {
     pub fn new(kind: ControlKind, step_budget: u64, learner_step: u64) -> Self {
         Self {
             kind: kind as u32,
-            reserved: 0,
+            sim_id: 0,
             step_budget,
             learner_step,
         }
+    }
+
+    /// The same record for sim `sim_id`.
+    pub fn for_sim(self, sim_id: u32) -> Self {
+        Self { sim_id, ..self }
     }
 
     /// The kind, or an error naming the unknown value.
@@ -484,7 +531,9 @@ impl ControlRecord {
 #[repr(C)]
 pub struct WeightsHeader {
     pub protocol_version: u32,
-    pub reserved: u32,
+    /// [`weights_checksum`] of the payload, written by the sending outlet after the parameters: a receiver that
+    /// reads a sample while it is being overwritten (a torn read) sees a mismatch.
+    pub checksum: u32,
     /// Hash of the parameter layout (shapes and order); a receiver refuses weights of another layout.
     pub layout_hash: u64,
     /// Increases with every publication.
@@ -497,7 +546,7 @@ impl WeightsHeader {
     pub fn new(layout_hash: u64, version: u64, learner_step: u64) -> Self {
         Self {
             protocol_version: PROTOCOL_VERSION,
-            reserved: 0,
+            checksum: 0,
             layout_hash,
             version,
             learner_step,
@@ -533,6 +582,42 @@ impl WeightsHeader {
             });
         }
         Ok(())
+    }
+
+    /// Refuses parameters whose checksum is not the header's (a torn or corrupted read).
+    pub fn verify(&self, params: &[f32]) -> Result<(), ProtocolError> {
+        let got = weights_checksum(params);
+        if got != self.checksum {
+            return Err(ProtocolError::WeightsTorn {
+                version: self.version,
+                header: self.checksum,
+                payload: got,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A checksum of the parameters' bits (FNV-1a over 32-bit words): cheap next to an update, and any changed
+/// value changes it.
+pub fn weights_checksum(params: &[f32]) -> u32 {
+    let mut h: u32 = 0x811c_9dc5;
+    for p in params {
+        h = (h ^ p.to_bits()).wrapping_mul(0x0100_0193);
+    }
+    h
+}
+
+/// Fills a header's integrity field from the payload just before the sample is sent.
+pub trait Seal<T> {
+    fn seal(&mut self, payload: &[T]);
+}
+impl<T> Seal<T> for BatchHeader {
+    fn seal(&mut self, _payload: &[T]) {}
+}
+impl Seal<f32> for WeightsHeader {
+    fn seal(&mut self, payload: &[f32]) {
+        self.checksum = weights_checksum(payload);
     }
 }
 
@@ -737,14 +822,24 @@ impl RunNode {
         self.node.as_ref().expect("the node lives until drop")
     }
 
-    /// `maneuver/<run>/<leaf>`.
+    /// `maneuver/<run>/<leaf>` (the actions: sim 0's, `maneuver/<run>/actions/0`).
     pub fn service_name(&self, stream: Stream) -> String {
-        format!(
+        self.sim_service_name(stream, 0)
+    }
+
+    /// `maneuver/<run>/<leaf>`, and `maneuver/<run>/actions/<sim_id>` for the actions of sim `sim_id`.
+    pub fn sim_service_name(&self, stream: Stream, sim_id: u32) -> String {
+        let base = format!(
             "{}/{}/{}",
             self.config.service_root,
             self.run.as_str(),
             stream.leaf()
-        )
+        );
+        if stream.per_sim() {
+            format!("{base}/{sim_id}")
+        } else {
+            base
+        }
     }
 
     fn version_attribute(&self) -> Result<AttributeVerifier, ProtocolError> {
@@ -797,12 +892,12 @@ impl RunNode {
     fn open_data_service<T: Record, H: VersionedHeader>(
         &self,
         stream: Stream,
+        name: &str,
     ) -> Result<pubsub_service::PortFactory<ipc::Service, [T], H>, ProtocolError> {
-        let name = self.service_name(stream);
         let qos = stream.qos(&self.config);
         let ports = self.config.max_ports_per_service;
         let service_name =
-            ServiceName::new(&name).map_err(|e| ipc_error(format!("service name {name:?}"), e))?;
+            ServiceName::new(name).map_err(|e| ipc_error(format!("service name {name:?}"), e))?;
         let verifier = self.version_attribute()?;
         let mut attempts = 0;
         loop {
@@ -842,7 +937,7 @@ impl RunNode {
                         | Open::DoesNotSupportRequestedAmountOfSubscribers
                         | Open::DoesNotSupportRequestedAmountOfNodes,
                     ),
-                ) => return Err(self.refuse(&name, e)),
+                ) => return Err(self.refuse(name, e)),
                 Err(e) => {
                     return Err(ipc_error(
                         format!("cannot open or create service {name:?}"),
@@ -855,12 +950,11 @@ impl RunNode {
 
     fn open_event_service(
         &self,
-        stream: Stream,
+        name: &str,
     ) -> Result<event_service::PortFactory<ipc::Service>, ProtocolError> {
-        let name = self.service_name(stream);
         let ports = self.config.max_ports_per_service;
         let service_name =
-            ServiceName::new(&name).map_err(|e| ipc_error(format!("service name {name:?}"), e))?;
+            ServiceName::new(name).map_err(|e| ipc_error(format!("service name {name:?}"), e))?;
         let verifier = self.version_attribute()?;
         let mut attempts = 0;
         loop {
@@ -899,7 +993,7 @@ impl RunNode {
                         | Open::DoesNotSupportRequestedMaxEventId
                         | Open::DoesNotSupportRequestedAmountOfNodes,
                     ),
-                ) => return Err(self.refuse(&name, e)),
+                ) => return Err(self.refuse(name, e)),
                 Err(e) => {
                     return Err(ipc_error(
                         format!("cannot open or create event service {name:?}"),
@@ -919,11 +1013,25 @@ impl RunNode {
     ) -> Result<Outlet<T, H>, ProtocolError>
     where
         T: Record,
-        H: VersionedHeader,
+        H: VersionedHeader + Seal<T>,
     {
-        let name = self.service_name(stream);
-        let data = self.open_data_service::<T, H>(stream)?;
-        let events = self.open_event_service(stream)?;
+        self.sim_outlet(stream, 0, initial_len)
+    }
+
+    /// Like [`RunNode::outlet`], on sim `sim_id`'s service of a per-sim stream (the actions).
+    pub fn sim_outlet<T, H>(
+        &self,
+        stream: Stream,
+        sim_id: u32,
+        initial_len: usize,
+    ) -> Result<Outlet<T, H>, ProtocolError>
+    where
+        T: Record,
+        H: VersionedHeader + Seal<T>,
+    {
+        let name = self.sim_service_name(stream, sim_id);
+        let data = self.open_data_service::<T, H>(stream, &name)?;
+        let events = self.open_event_service(&name)?;
         let send_timeout = self.config.send_timeout();
         let publisher = data
             .publisher_builder()
@@ -961,9 +1069,18 @@ impl RunNode {
         T: Record,
         H: VersionedHeader,
     {
-        let name = self.service_name(stream);
-        let data = self.open_data_service::<T, H>(stream)?;
-        let events = self.open_event_service(stream)?;
+        self.sim_inlet(stream, 0)
+    }
+
+    /// Like [`RunNode::inlet`], on sim `sim_id`'s service of a per-sim stream (the actions).
+    pub fn sim_inlet<T, H>(&self, stream: Stream, sim_id: u32) -> Result<Inlet<T, H>, ProtocolError>
+    where
+        T: Record,
+        H: VersionedHeader,
+    {
+        let name = self.sim_service_name(stream, sim_id);
+        let data = self.open_data_service::<T, H>(stream, &name)?;
+        let events = self.open_event_service(&name)?;
         let subscriber = data
             .subscriber_builder()
             .create()
@@ -1007,7 +1124,7 @@ impl RunNode {
 }
 
 /// The sending end of a stream: a publisher of `[T]` slices with header `H`, and the notifier that wakes receivers.
-pub struct Outlet<T: Record, H: VersionedHeader> {
+pub struct Outlet<T: Record, H: VersionedHeader + Seal<T>> {
     name: String,
     protocol_version: u32,
     publisher: Publisher<ipc::Service, [T], H>,
@@ -1019,7 +1136,7 @@ pub struct Outlet<T: Record, H: VersionedHeader> {
     send_timeout: Duration,
 }
 
-impl<T: Record, H: VersionedHeader> Outlet<T, H> {
+impl<T: Record, H: VersionedHeader + Seal<T>> Outlet<T, H> {
     pub fn service_name(&self) -> &str {
         &self.name
     }
@@ -1076,8 +1193,15 @@ impl<T: Record, H: VersionedHeader> Outlet<T, H> {
         self.send(sample.write_from_slice(records))
     }
 
-    /// Sends a filled sample and wakes the receivers.
-    pub fn send(&self, sample: SampleMut<ipc::Service, [T], H>) -> Result<usize, ProtocolError> {
+    /// Sends a filled sample and wakes the receivers; the header's integrity field is filled here, after the
+    /// payload was written.
+    pub fn send(
+        &self,
+        mut sample: SampleMut<ipc::Service, [T], H>,
+    ) -> Result<usize, ProtocolError> {
+        let mut header = *sample.user_header();
+        header.seal(sample.payload());
+        *sample.user_header_mut() = header;
         let attached = self.data.dynamic_config().number_of_subscribers();
         let stalled = || ProtocolError::ReceiverStalled {
             service: self.name.clone(),
@@ -1282,20 +1406,47 @@ pub type ControlInlet = Inlet<ControlRecord, BatchHeader>;
 pub type WeightsOutlet = Outlet<f32, WeightsHeader>;
 pub type WeightsInlet = Inlet<f32, WeightsHeader>;
 
-/// The actor's ports: observations in, actions out, weights in.
+/// The actor's ports: observations in, actions out (one outlet per sim), weights in.
 pub struct ActorPorts {
     pub observations: ObservationInlet,
-    pub actions: ActionOutlet,
+    pub actions: ActionOutlets,
     pub weights: WeightsInlet,
 }
 
 impl ActorPorts {
+    /// Sim 0's actions outlet is opened at once, so a single sim (or the bridge) finds it when it attaches.
     pub fn open(node: &RunNode) -> Result<Self, ProtocolError> {
+        let mut actions = ActionOutlets::new(node.config().num_envs);
+        actions.get(node, 0)?;
         Ok(Self {
             observations: node.inlet(Stream::Observations)?,
-            actions: node.outlet(Stream::Actions, node.config().num_envs)?,
+            actions,
             weights: node.inlet(Stream::Weights)?,
         })
+    }
+}
+
+/// The actor's outlets on the per-sim actions services, opened when a sim's first observations arrive.
+pub struct ActionOutlets {
+    num_envs: usize,
+    outlets: std::collections::BTreeMap<u32, ActionOutlet>,
+}
+
+impl ActionOutlets {
+    pub fn new(num_envs: usize) -> Self {
+        Self {
+            num_envs,
+            outlets: Default::default(),
+        }
+    }
+
+    /// The outlet answering sim `sim_id`.
+    pub fn get(&mut self, node: &RunNode, sim_id: u32) -> Result<&ActionOutlet, ProtocolError> {
+        if !self.outlets.contains_key(&sim_id) {
+            let outlet = node.sim_outlet(Stream::Actions, sim_id, self.num_envs)?;
+            self.outlets.insert(sim_id, outlet);
+        }
+        Ok(&self.outlets[&sim_id])
     }
 }
 
@@ -1309,11 +1460,11 @@ pub struct SimPorts {
 }
 
 impl SimPorts {
-    pub fn open(node: &RunNode) -> Result<Self, ProtocolError> {
+    pub fn open(node: &RunNode, sim_id: u32) -> Result<Self, ProtocolError> {
         let num_envs = node.config().num_envs;
         Ok(Self {
             observations: node.outlet(Stream::Observations, num_envs)?,
-            actions: node.inlet(Stream::Actions)?,
+            actions: node.sim_inlet(Stream::Actions, sim_id)?,
             transitions: node.outlet(Stream::Transitions, num_envs)?,
             episodes: node.outlet(Stream::Episodes, 1)?,
             control: node.inlet(Stream::Control)?,
@@ -1330,13 +1481,17 @@ pub struct LearnerPorts {
 }
 
 impl LearnerPorts {
-    /// `weights_len`: the policy's parameter count.
-    pub fn open(node: &RunNode, weights_len: usize) -> Result<Self, ProtocolError> {
+    /// `weights_len`: the policy's parameter count; `num_sims`: the records of a control sample.
+    pub fn open(
+        node: &RunNode,
+        weights_len: usize,
+        num_sims: usize,
+    ) -> Result<Self, ProtocolError> {
         Ok(Self {
             transitions: node.inlet(Stream::Transitions)?,
             episodes: node.inlet(Stream::Episodes)?,
             weights: node.outlet(Stream::Weights, weights_len)?,
-            control: node.outlet(Stream::Control, 1)?,
+            control: node.outlet(Stream::Control, num_sims)?,
         })
     }
 }
@@ -1356,7 +1511,10 @@ impl ReceiverWatch {
 
     /// True when a receiver appeared since the last call and every receiver can be woken (a receiver still
     /// creating its listener is reported at a later call).
-    pub fn newcomers<T: Record, H: VersionedHeader>(&mut self, outlet: &Outlet<T, H>) -> bool {
+    pub fn newcomers<T: Record, H: VersionedHeader + Seal<T>>(
+        &mut self,
+        outlet: &Outlet<T, H>,
+    ) -> bool {
         let ids = outlet.receiver_ids();
         if outlet.receivers() < ids.len() {
             return false;
@@ -1419,7 +1577,7 @@ mod tests {
     #[test]
     fn payload_layouts_are_fixed() {
         // The wire format is these sizes; a change must bump PROTOCOL_VERSION.
-        assert_eq!(core::mem::size_of::<BatchHeader>(), 24);
+        assert_eq!(core::mem::size_of::<BatchHeader>(), 32);
         assert_eq!(core::mem::size_of::<WeightsHeader>(), 32);
         assert_eq!(
             core::mem::size_of::<ObservationRecord>(),
@@ -1486,7 +1644,8 @@ mod tests {
         }
         let weights = Stream::Weights.qos(&config);
         assert!(weights.safe_overflow && weights.history == 1);
-        assert_eq!(Stream::Control.qos(&config).history, 1);
+        let control = Stream::Control.qos(&config);
+        assert!(control.safe_overflow && control.history == 1);
     }
 
     #[test]
@@ -1507,6 +1666,37 @@ mod tests {
         assert_eq!(stale.layout_hash, 0xabc);
         let err = stale.check(0xabc, 10, 10).unwrap_err().to_string();
         assert!(err.contains("protocol version"), "{err}");
+    }
+
+    #[test]
+    fn a_changed_parameter_fails_the_checksum() {
+        let params = [0.5f32, -1.0, 3.25, 0.0];
+        let mut header = WeightsHeader::new(1, 2, 3);
+        Seal::seal(&mut header, &params[..]);
+        assert!(header.verify(&params).is_ok());
+        let mut torn = params;
+        torn[2] = 3.5;
+        let err = header.verify(&torn).unwrap_err().to_string();
+        assert!(err.contains("torn") && err.contains("version 2"), "{err}");
+    }
+
+    #[test]
+    fn each_sim_has_its_own_actions_service() {
+        let run = unique_run("names");
+        let node = RunNode::open(&run, Role::Sim, &ProtocolConfig::default()).unwrap();
+        let base = format!("maneuver/{}", run.as_str());
+        assert_eq!(
+            node.service_name(Stream::Actions),
+            format!("{base}/actions/0")
+        );
+        assert_eq!(
+            node.sim_service_name(Stream::Actions, 3),
+            format!("{base}/actions/3")
+        );
+        assert_eq!(
+            node.sim_service_name(Stream::Transitions, 3),
+            format!("{base}/transitions")
+        );
     }
 
     #[test]

@@ -13,6 +13,13 @@
 //!
 //! A peer silent for `peer_timeout_ms` triggers a dead-node check and a report; the sim keeps its envs and
 //! waits, and resends the pending observations when a new actor attaches. SIGINT / SIGTERM stop it cleanly.
+//!
+//! Several sims (free-running, `pipeline.num_sims`): each runs with its own `--sim-id s`, stamps `s` and its
+//! process id on every batch, reads its own record of each control sample, takes its actions from its own
+//! service, and steps the learner's envs `s * N .. (s + 1) * N` (the env ids of its transitions and episodes).
+//! Env `i` of sim `s` joining at pool step `k` is seeded `task.seed + (k * S + s) * N + i` with `S` sims, which
+//! is the single-sim rule for `S = 1`. `--stats FILE` keeps the sim's counters and its observation-to-action
+//! latencies in a file rewritten around every send (see `shared::run_stats`), so they survive a SIGKILL.
 
 use std::time::Instant;
 
@@ -26,6 +33,7 @@ use shared::protocol::{
     ObservationOutlet, ProtocolConfig, ReceiverWatch, Role, RunName, RunNode, Stream, Transition,
     TransitionOutlet, WeightsInlet,
 };
+use shared::run_stats::{SimStats, StatsSink};
 use shared::task::OBS_DIM;
 use sim_proc::env_pool::{EnvPool, PoolStep};
 use sim_proc::recorder::{Recorder, StepRecord};
@@ -39,6 +47,12 @@ pub struct TrainArgs {
     /// Write every env step as JSON Lines (env and episode tagged).
     #[arg(long, value_name = "FILE")]
     pub record: Option<std::path::PathBuf>,
+    /// This sim's id, `0..pipeline.num_sims`.
+    #[arg(long, default_value_t = 0)]
+    pub sim_id: u32,
+    /// Keep this process's counters and latencies in FILE (JSON, rewritten in place as the sim goes).
+    #[arg(long, value_name = "FILE")]
+    pub stats: Option<std::path::PathBuf>,
 }
 
 /// The sim's ports, opened control first: a learner that sees our transitions sender attach hands its
@@ -53,12 +67,12 @@ struct Ports {
 }
 
 impl Ports {
-    fn open(node: &RunNode) -> Result<Self> {
+    fn open(node: &RunNode, sim_id: u32) -> Result<Self> {
         let n = node.config().num_envs;
         Ok(Self {
             control: node.inlet(Stream::Control)?,
             weights: node.inlet(Stream::Weights)?,
-            actions: node.inlet(Stream::Actions)?,
+            actions: node.sim_inlet(Stream::Actions, sim_id)?,
             observations: node.outlet(Stream::Observations, n)?,
             transitions: node.outlet(Stream::Transitions, n)?,
             episodes: node.outlet(Stream::Episodes, n)?,
@@ -110,13 +124,37 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
         );
     }
     let num_envs = config.pipeline.num_envs;
+    let num_sims = config.pipeline.num_sims;
+    let sim_id = args.sim_id;
+    if sim_id as usize >= num_sims {
+        bail!(
+            "--sim-id {sim_id} is not below pipeline.num_sims = {num_sims}: sim ids are 0..{num_sims}"
+        );
+    }
+    let incarnation = std::process::id();
     let protocol = ProtocolConfig {
         num_envs,
         ..ProtocolConfig::default()
     };
     let node = RunNode::open(&run, Role::Sim, &protocol)?;
-    let ports = Ports::open(&node)?;
-    let say = |m: &str| eprintln!("sim-proc [{}]: {m}", run.as_str());
+    // A predecessor killed with its ports still registered holds a port slot and a queue the learner and the
+    // actor would fill; clean it up before taking its place.
+    node.cleanup_dead_peers();
+    let ports = Ports::open(&node, sim_id)?;
+    let say = |m: &str| eprintln!("sim-proc [{}] sim {sim_id}: {m}", run.as_str());
+    let mut sink = StatsSink::open(
+        args.stats.as_deref(),
+        SimStats {
+            sim_id,
+            pid: incarnation,
+            ..SimStats::default()
+        },
+    )?;
+    let header_of = |seq: u64| BatchHeader {
+        incarnation,
+        ..BatchHeader::new(seq).from_sim(sim_id)
+    };
+    let env_base = sim_id * num_envs as u32;
     let lockstep = config.pipeline.timing == TimingMode::Lockstep;
     let random_pool_steps = config.learner.learning_starts.div_ceil(num_envs as u64);
 
@@ -137,7 +175,7 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
      -> Result<Wake> {
         let mut since = Instant::now();
         loop {
-            read_control(&ports.control, pacing)?;
+            read_control(&ports.control, sim_id, pacing)?;
             if let Some(w) = ports.weights.receive_newest()? {
                 pacing.newest_version = w.user_header().version;
             }
@@ -186,11 +224,11 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
     }
     let start = pacing.join_at.unwrap_or(0);
     let mut sim = sim.clone();
-    sim.config.task.seed = sim
-        .config
-        .task
-        .seed
-        .wrapping_add(start.wrapping_mul(num_envs as u64));
+    sim.config.task.seed = sim.config.task.seed.wrapping_add(
+        (start.wrapping_mul(num_sims as u64))
+            .wrapping_add(u64::from(sim_id))
+            .wrapping_mul(num_envs as u64),
+    );
     let mut pool = EnvPool::from_config(&sim)?;
     let mut obs = vec![[0.0f32; OBS_DIM]; num_envs];
     pool.reset(&mut obs);
@@ -209,6 +247,9 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
         next_seq: start * num_envs as u64,
         ..Tally::default()
     };
+    sink.stats.first_seq = tally.next_seq;
+    sink.stats.next_seq = tally.next_seq;
+    sink.write()?;
     say(&format!(
         "{:?}, {} envs on {}, joining at pool step {start}",
         config.pipeline.timing,
@@ -237,7 +278,8 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
                 break "a signal";
             }
         }
-        let required = pacing.newest_version;
+        // The actor must answer with weights at least this new (a restarted actor waits for them).
+        let required = pacing.newest_version.max(tally.max_version);
         if ports.observations.receivers() == 0 {
             say("waiting for an actor");
             if let Wake::Signal = wait_until(&mut pacing, "an actor", &mut |_| {
@@ -246,14 +288,24 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
                 break "a signal";
             }
         }
-        send_observations(&ports.observations, k, &obs)?;
+        let obs_header = BatchHeader {
+            weights_version: required,
+            ..header_of(k)
+        };
+        send_observations(&ports.observations, obs_header, env_base, &obs)?;
+        let obs_sent = Instant::now();
         // The receivers that saw this step's observations; a count alone misses a dead actor replaced between
         // two looks, so the watch compares receiver ids.
         watch.newcomers(&ports.observations);
         let mut version = 0;
         let wake = wait_until(&mut pacing, "the actions", &mut |_| {
-            if let Some(sample) = ports.actions.receive()? {
+            while let Some(sample) = ports.actions.receive()? {
                 let header = *sample.user_header();
+                if header.incarnation != incarnation {
+                    // The answer to a predecessor's last observations, sent after it died.
+                    sink.stats.stale_actions += 1;
+                    continue;
+                }
                 if header.seq != k {
                     bail!("actions for pool step {} where {k} was due", header.seq);
                 }
@@ -271,13 +323,14 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
             }
             // A new actor took the place of a dead one: it never saw this step's observations.
             if watch.newcomers(&ports.observations) {
-                send_observations(&ports.observations, k, &obs)?;
+                send_observations(&ports.observations, obs_header, env_base, &obs)?;
             }
             Ok(false)
         })?;
         if let Wake::Signal = wake {
             break "a signal";
         }
+        sink.stats.latency.record(obs_sent.elapsed());
         if lockstep {
             if version != required {
                 bail!(
@@ -299,13 +352,17 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
         let first_seq = tally.next_seq;
         let header = BatchHeader {
             weights_version: version,
-            ..BatchHeader::new(k)
+            ..header_of(k)
         };
+        // Counted before the send and confirmed after it: a sim killed in between is known to have been sending.
+        sink.stats.next_seq = first_seq + num_envs as u64;
+        sink.stats.sending = true;
+        sink.write()?;
         ports.transitions.send_with(num_envs, header, |records| {
             for (i, (t, step)) in records.iter_mut().zip(&steps).enumerate() {
                 *t = Transition {
                     seq: first_seq + i as u64,
-                    env_id: i as u32,
+                    env_id: env_base + i as u32,
                     terminated: step.outcome.terminated as u8,
                     truncated: step.outcome.truncated as u8,
                     step: k,
@@ -333,7 +390,7 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
                 Some(next) => {
                     let facts = EpisodeFacts::from_final_step(&step.outcome, turning_radius);
                     finished.push(EpisodeRecord {
-                        env_id: i as u32,
+                        env_id: env_base + i as u32,
                         success: facts.success as u8,
                         episode: r.episode,
                         steps: u64::from(facts.steps),
@@ -354,12 +411,18 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
             }
         }
         if !finished.is_empty() {
-            ports.episodes.send_copy(BatchHeader::new(k), &finished)?;
+            ports.episodes.send_copy(header_of(k), &finished)?;
             tally.episodes += finished.len() as u64;
         }
         tally.pool_steps += 1;
         k += 1;
+        sink.stats.sending = false;
+        sink.stats.pool_steps = tally.pool_steps;
+        sink.stats.episodes = tally.episodes;
+        sink.write()?;
     };
+    sink.stats.clean_exit = true;
+    sink.write()?;
     if let Some(recorder) = recorder {
         recorder.finish()?;
     }
@@ -378,9 +441,9 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
-fn read_control(control: &ControlInlet, pacing: &mut Pacing) -> Result<()> {
+fn read_control(control: &ControlInlet, sim_id: u32, pacing: &mut Pacing) -> Result<()> {
     while let Some(sample) = control.receive()? {
-        for record in sample.payload() {
+        for record in sample.payload().iter().filter(|r| r.sim_id == sim_id) {
             match record.kind()? {
                 ControlKind::StepBudget => {
                     pacing.budget = pacing.budget.max(record.step_budget);
@@ -393,11 +456,16 @@ fn read_control(control: &ControlInlet, pacing: &mut Pacing) -> Result<()> {
     Ok(())
 }
 
-fn send_observations(outlet: &ObservationOutlet, k: u64, obs: &[[f32; OBS_DIM]]) -> Result<()> {
-    outlet.send_with(obs.len(), BatchHeader::new(k), |records| {
+fn send_observations(
+    outlet: &ObservationOutlet,
+    header: BatchHeader,
+    env_base: u32,
+    obs: &[[f32; OBS_DIM]],
+) -> Result<()> {
+    outlet.send_with(obs.len(), header, |records| {
         for (i, (r, o)) in records.iter_mut().zip(obs).enumerate() {
-            r.env_id = i as u32;
-            r.step = k;
+            r.env_id = env_base + i as u32;
+            r.step = header.seq;
             r.observation = *o;
         }
     })?;
