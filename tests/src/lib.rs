@@ -5,6 +5,8 @@
 //! beside the test executable's profile directory (`target/<profile>/<name>`); `scripts/test.sh` builds them
 //! first, in the profile the tests run in.
 
+pub mod stress_report;
+
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
