@@ -1,5 +1,6 @@
 //! Helpers for the multi-process tests of the pipeline: finding the workspace's binaries, a unique run per test,
-//! and child processes whose stderr lines can be awaited.
+//! and child processes whose stderr lines can be awaited; and [`stress_report`], the report of
+//! `scripts/stress.sh` (its `stress-report` binary).
 //!
 //! The binaries of other packages are not visible to these tests through `CARGO_BIN_EXE_*`, so they are found
 //! beside the test executable's profile directory (`target/<profile>/<name>`); `scripts/test.sh` builds them
