@@ -302,7 +302,8 @@ fn take_newest_weights(
             return Ok(());
         }
         if let Err(e) = brain.load_weights(&header, sample.payload()) {
-            if let Some(torn @ ProtocolError::WeightsTorn { .. }) = e.downcast_ref::<ProtocolError>()
+            if let Some(torn @ ProtocolError::WeightsTorn { .. }) =
+                e.downcast_ref::<ProtocolError>()
             {
                 counts.weights_torn += 1;
                 log.say(&format!(
