@@ -184,9 +184,12 @@ pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
     let figures_dir = args.out.join("figures");
     let mut figures = write_trajectory_figures(&report, &figures_dir)?;
     if let Some(csv) = &args.training_csv {
+        // The curves are an extra: a run too short to have logged a row must not fail its evaluation.
         let out = figures_dir.join("training_curves.svg");
-        write_training_curves(csv, &out)?;
-        figures.push(out);
+        match write_training_curves(csv, &out) {
+            Ok(()) => figures.push(out),
+            Err(e) => say(&format!("no training curves drawn: {e:#}")),
+        }
     }
     print!("{}", std::fs::read_to_string(&md)?);
     say(&format!(
