@@ -186,6 +186,13 @@ pub struct RapierTuning {
     /// Physics steps at zero command after building the world, so that reset starts from a robot resting on
     /// its wheels rather than one dropped onto them.
     pub settle_steps: usize,
+    /// Factor on the physical wheel radius of the simulated robot only (robustness runs: a worn or inflated
+    /// tyre). The action pipeline and every controller keep `robot.r`, so with a factor above 1 the wheels
+    /// roll farther than the controller's model says. Default 1 (neutral); allowed [0.5, 2].
+    pub wheel_radius_scale: f64,
+    /// Factor on the simulated chassis' mass and inertia together (a load of the same distribution; the
+    /// controller's model has no mass). Default 1 (neutral); allowed [0.25, 4].
+    pub chassis_mass_scale: f64,
 }
 
 impl Default for RapierTuning {
@@ -204,6 +211,8 @@ impl Default for RapierTuning {
             wall_thickness: 0.05,
             wall_height: 1.0,
             settle_steps: 480,
+            wheel_radius_scale: 1.0,
+            chassis_mass_scale: 1.0,
         }
     }
 }
@@ -788,6 +797,20 @@ impl Config {
             at_least(&format!("physics.rapier.knuckle_inertia[{i}]"), *v, 0.0)?;
         }
         finite("physics.rapier.chassis_com_height", t.chassis_com_height)?;
+        // Bounded rather than merely positive: these are perturbations of the nominal robot, and a factor far
+        // outside them is a typo (a percentage, say) rather than a robot.
+        in_closed(
+            "physics.rapier.wheel_radius_scale",
+            t.wheel_radius_scale,
+            0.5,
+            2.0,
+        )?;
+        in_closed(
+            "physics.rapier.chassis_mass_scale",
+            t.chassis_mass_scale,
+            0.25,
+            4.0,
+        )?;
         if t.chassis_ground_clearance >= self.physics.chassis_size[2] {
             return Err(Error::config(
                 "physics.rapier.chassis_ground_clearance",
@@ -1042,6 +1065,14 @@ fn in_open(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), Error> {
         Ok(())
     } else {
         Err(out_of_range(key, v, &format!("in ({lo}, {hi})")))
+    }
+}
+
+fn in_closed(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), Error> {
+    if v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, &format!("in [{lo}, {hi}]")))
     }
 }
 

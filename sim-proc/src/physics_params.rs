@@ -27,8 +27,10 @@ pub struct RapierParams {
     pub rear_axle_x: f64,
     /// Physical track between left and right wheel centres (m), as in the URDF.
     pub physical_track: f64,
+    /// Chassis mass (kg): `physics.chassis_mass` times `physics.rapier.chassis_mass_scale`, already applied.
     pub chassis_mass: f64,
-    /// Chassis principal inertia about its centre of mass, [xx, yy, zz] (kg m^2).
+    /// Chassis principal inertia about its centre of mass, [xx, yy, zz] (kg m^2), scaled with the mass (the
+    /// same mass distribution).
     pub chassis_inertia: [f64; 3],
     /// Chassis collision box [length, width, height] (m).
     pub chassis_size: [f64; 3],
@@ -67,6 +69,7 @@ impl RapierParams {
     pub fn from_config(config: &Config, tuning: &RapierTuning) -> Self {
         let p = &config.physics;
         let corner_mass = p.knuckle_mass + p.wheel_mass;
+        let mass_scale = tuning.chassis_mass_scale;
         Self {
             physics_dt: p.timestep,
             steps_per_action: p.steps_per_action as usize,
@@ -74,8 +77,8 @@ impl RapierParams {
             front_axle_x: p.front_axle_x,
             rear_axle_x: p.rear_axle_x,
             physical_track: p.track,
-            chassis_mass: p.chassis_mass,
-            chassis_inertia: p.chassis_inertia,
+            chassis_mass: p.chassis_mass * mass_scale,
+            chassis_inertia: p.chassis_inertia.map(|i| i * mass_scale),
             chassis_size: p.chassis_size,
             knuckle_mass: corner_mass * (1.0 - tuning.wheel_mass_share),
             wheel_mass: corner_mass * tuning.wheel_mass_share,
@@ -87,6 +90,12 @@ impl RapierParams {
             wall_distance: config.task.workspace_half_size,
             tuning: tuning.clone(),
         }
+    }
+
+    /// Radius of the simulated wheels (m): the controller's nominal `robot_r` times
+    /// `physics.rapier.wheel_radius_scale`. Only the physics uses it; the action pipeline keeps `robot.r`.
+    pub fn physical_wheel_radius(&self, robot_r: f64) -> f64 {
+        robot_r * self.tuning.wheel_radius_scale
     }
 
     /// Point midway between the axles on the chassis' long axis: the centre whose pose the plant reports.
@@ -176,6 +185,31 @@ impl RapierParams {
                     key,
                     value: value.to_string(),
                     reason: "must be finite",
+                });
+            }
+        }
+        // Factors on the nominal robot for robustness runs; the config's validation bounds them the same way.
+        for (key, value, lo, hi, reason) in [
+            (
+                "physics.rapier.wheel_radius_scale",
+                t.wheel_radius_scale,
+                0.5,
+                2.0,
+                "must be in [0.5, 2] (a factor on the nominal wheel radius; 1 is neutral)",
+            ),
+            (
+                "physics.rapier.chassis_mass_scale",
+                t.chassis_mass_scale,
+                0.25,
+                4.0,
+                "must be in [0.25, 4] (a factor on the nominal chassis mass; 1 is neutral)",
+            ),
+        ] {
+            if !(value >= lo && value <= hi) {
+                return Err(BadParam {
+                    key,
+                    value: value.to_string(),
+                    reason,
                 });
             }
         }

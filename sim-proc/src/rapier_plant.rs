@@ -289,7 +289,9 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
         );
     }
 
-    let r = robot.r as f32;
+    // The physical radius, which a robustness run may perturb; the wheel speed targets arrive computed with
+    // the controller's nominal `robot.r`, so a larger wheel rolls farther than commanded, as a real one would.
+    let r = params.physical_wheel_radius(robot.r) as f32;
     let [length, width, height] = params.chassis_size.map(|v| v as f32);
     let box_bottom = params.tuning.chassis_ground_clearance as f32 - r;
     let box_half_height = 0.5 * (height - params.tuning.chassis_ground_clearance as f32);
