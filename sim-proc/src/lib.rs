@@ -12,6 +12,8 @@
 //! - [`remote_controller`]: a controller in another process, behind the observation / action services, for
 //!   the evaluation runner.
 //! - [`figures`]: SVG figures: training curves, evaluation trajectories, reward heat maps.
+//! - [`robustness`]: the conditions of the robustness table (other backend, perturbed physics) and its
+//!   assembly from one evaluation per condition.
 //! - [`bench`]: actions per second of each backend.
 
 pub mod action_file;
@@ -24,4 +26,5 @@ pub mod rapier_plant;
 pub mod recorder;
 pub mod remote_controller;
 pub mod replay;
+pub mod robustness;
 pub mod sim_config;

@@ -14,7 +14,7 @@ use sim_proc::backend::AnyPlant;
 use sim_proc::bench::{self, BenchPlan};
 use sim_proc::recorder::Recorder;
 use sim_proc::sim_config::{Backend, SimConfig};
-use sim_proc::{action_file, replay};
+use sim_proc::{action_file, replay, robustness};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -130,6 +130,30 @@ enum Command {
         #[command(flatten)]
         config: ConfigArgs,
     },
+    /// The robustness table's conditions (`plan`) and their assembly into robustness.md / .json (`table`);
+    /// `scripts/robustness.sh` runs one evaluation per condition between the two.
+    Robustness {
+        #[command(subcommand)]
+        step: RobustnessStep,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum RobustnessStep {
+    /// Print one line per condition: `name<TAB>backend<TAB>--set overrides`, nominal first.
+    Plan {
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
+    /// Read DIR/robustness/<condition>/eval.json of every condition and write DIR/robustness.md and .json.
+    Table {
+        /// Directory holding robustness/<condition>/ and receiving the table.
+        #[arg(long, value_name = "DIR")]
+        dir: PathBuf,
+        /// The config the conditions were planned with (the same as for `plan`).
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -141,7 +165,27 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench(args) => run_bench(&args),
         Command::Train { train, config } => train::run(&config.load_sim()?, &train),
         Command::Eval { eval, config } => eval::run(&config.load_sim()?, &eval),
+        Command::Robustness { step } => run_robustness(step),
     }
+}
+
+fn run_robustness(step: RobustnessStep) -> Result<()> {
+    match step {
+        RobustnessStep::Plan { config } => {
+            let config = config.load_sim()?.config;
+            print!(
+                "{}",
+                robustness::plan_lines(&robustness::conditions(&config))
+            );
+        }
+        RobustnessStep::Table { dir, config } => {
+            let report = robustness::assemble(&config.load_sim()?.config, &dir)?;
+            let (md, json) = robustness::write(&report, &dir)?;
+            print!("{}", robustness::markdown(&report));
+            eprintln!("sim-proc: wrote {} and {}", md.display(), json.display());
+        }
+    }
+    Ok(())
 }
 
 fn run_replay(args: &ReplayArgs) -> Result<()> {

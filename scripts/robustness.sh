@@ -1,0 +1,97 @@
+#!/usr/bin/env bash
+# The robustness table: one controller under the paper's setting (i) (seen seed, the first success radius,
+# reset before every goal) on its nominal plant, on the other backend, and on perturbed rapier physics
+# (effective wheel-ground friction 0.4 / 0.7 / 1.0 / 1.5, chassis mass -30 % / +30 %, physical wheel radius
+# -5 % / +5 %; the controller and the action pipeline keep the nominal robot).
+#
+#   scripts/robustness.sh POLICY_OR_RUN_DIR|classical [--steps N] [--out DIR] [--config FILE]
+#
+# A run directory gives its policy and config.toml; its physics.backend (the training backend) is the nominal
+# row, the other backend the second. Each condition is one scripts/eval.sh run (--settings i, its own --set
+# overrides, results in DIR/robustness/<condition>/), so the protocol and the process supervision are
+# eval.sh's; `sim-proc robustness plan` lists the conditions and `sim-proc robustness table` assembles
+# DIR/robustness.md and DIR/robustness.json from their eval.json files.
+# --steps N sets the env steps per condition (default eval.steps_per_setting, 100 000).
+# --out DIR defaults to the run directory, the policy file's directory, or runs/robustness-classical-<time>.
+# Exits non-zero at the first failed condition; eval.sh's lines above name the process that failed.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+
+usage() { sed -n '2,17p' "$0"; }
+[[ $# -ge 1 ]] || { usage >&2; exit 2; }
+target="$1"; shift
+case "$target" in -h|--help) usage; exit 0 ;; esac
+
+out=""
+config=""
+steps=()
+while [[ $# -gt 0 ]]; do
+    case "$1" in
+        --steps)
+            [[ $# -ge 2 && "$2" =~ ^[0-9]+$ ]] || { echo "robustness.sh: --steps needs a number of env steps" >&2; exit 2; }
+            steps=(--steps "$2"); shift 2 ;;
+        --out)
+            [[ $# -ge 2 ]] || { echo "robustness.sh: --out needs a DIR" >&2; exit 2; }
+            out="$2"; shift 2 ;;
+        --config)
+            [[ $# -ge 2 ]] || { echo "robustness.sh: --config needs a FILE" >&2; exit 2; }
+            config="$2"; shift 2 ;;
+        -h|--help)
+            usage; exit 0 ;;
+        *)
+            echo "robustness.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
+    esac
+done
+
+# The same choice of config and output directory as eval.sh makes, so that the plan is made from the
+# config the evaluations will load.
+if [[ "$target" == classical ]]; then
+    out="${out:-runs/robustness-classical-$(date -u +%Y%m%d-%H%M%S)}"
+elif [[ -d "$target" ]]; then
+    [[ -f "$target/policy.safetensors" ]] || { echo "robustness.sh: no policy.safetensors in the run directory $target" >&2; exit 2; }
+    [[ -z "$config" && -f "$target/config.toml" ]] && config="$target/config.toml"
+    out="${out:-$target}"
+elif [[ -f "$target" ]]; then
+    out="${out:-$(dirname "$target")}"
+else
+    echo "robustness.sh: '$target' is neither 'classical', a run directory nor a policy file" >&2
+    exit 2
+fi
+[[ -z "$config" || -f "$config" ]] || { echo "robustness.sh: config file '$config' does not exist" >&2; exit 2; }
+config_args=()
+[[ -n "$config" ]] && config_args=(--config "$config")
+mkdir -p "$out" || exit 1
+
+echo "robustness.sh: building (release)"
+cargo build --release -p sim-proc -p actor-proc || { echo "robustness.sh: build failed" >&2; exit 1; }
+plan="$(target/release/sim-proc robustness plan "${config_args[@]}")" || {
+    echo "robustness.sh: sim-proc robustness plan failed (see its error above)" >&2; exit 1; }
+total=$(wc -l <<< "$plan")
+echo "robustness.sh: $target, config ${config:-<defaults>}, nominal backend $(head -n 1 <<< "$plan" | cut -f 2), $total conditions, results in $out"
+
+index=0
+while IFS=$'\t' read -r name backend overrides; do
+    index=$((index + 1))
+    sets=()
+    for o in $overrides; do sets+=(--set "$o"); done
+    dir="$out/robustness/$name"
+    rm -rf "$dir"  # a stale eval.json of an earlier run must not stand in for this one
+    mkdir -p "$dir" || exit 1
+    echo "robustness: condition $index/$total $name on $backend (${overrides})"
+    # eval.sh's progress lines (SR so far) are shown under the condition's name; its table goes to its log.
+    scripts/eval.sh "$target" --settings i "${steps[@]}" --out "$dir" "${config_args[@]}" "${sets[@]}" \
+        > "$dir/eval-table.log" \
+        2> >(grep --line-buffered -vE '^ *(Compiling|Finished) |^eval.sh: building' | sed -u "s/^/  [$name] /" >&2) \
+        < /dev/null
+    rc=$?
+    if [[ $rc -ne 0 ]]; then
+        echo "robustness.sh: condition $name failed (eval.sh status $rc; the lines above name the failed process; logs in $dir)" >&2
+        exit 1
+    fi
+    last="$(grep '^progress' "$dir/eval-sim.log" | tail -n 1)"
+    echo "robustness: condition $index/$total $name done: ${last#progress: }"
+done <<< "$plan"
+
+target/release/sim-proc robustness table --dir "$out" "${config_args[@]}" || {
+    echo "robustness.sh: sim-proc robustness table failed (see its error above)" >&2; exit 1; }
+echo "robustness.sh: done; $out/robustness.md, $out/robustness.json"

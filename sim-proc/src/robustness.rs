@@ -1,0 +1,361 @@
+//! The robustness table: one controller under setting (i) of the paper's protocol (seen seed, the first
+//! success radius, reset before every goal) on the other backend and on perturbed physics, the paper's
+//! sim-to-sim and multi-terrain claim.
+//!
+//! Nothing here evaluates: each condition is one ordinary `sim-proc eval` run (through `scripts/eval.sh`) with
+//! `--set` overrides, so the protocol, the records and the metrics stay those of [`shared::evaluation`]. This
+//! module owns the list of conditions ([`conditions`]: printed by `sim-proc robustness plan` for the script to
+//! loop over) and the assembly of the table from each condition's `eval.json` ([`assemble`], `sim-proc
+//! robustness table`), so the plan the script ran and the plan the table reads cannot drift apart.
+//!
+//! Every perturbation changes the simulated robot only, never the controller's model or the action pipeline:
+//! friction through `physics.ground_friction` / `physics.wheel_friction`, mass and wheel radius through the
+//! physics-only factors `physics.rapier.chassis_mass_scale` and `physics.rapier.wheel_radius_scale` (the
+//! action scaling and the double-Ackermann mapping keep `robot.r`). The kinematic model has no friction, mass
+//! or wheel to perturb, so the perturbed conditions run on rapier whatever the training backend.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use shared::config::{Backend, Config};
+use shared::evaluation::{Setting, format_cells, from_json};
+use shared::metrics::Summary;
+
+use crate::sim_config::SimConfig;
+
+/// Effective wheel-ground friction coefficients of the sweep: the product `physics.ground_friction *
+/// physics.wheel_friction` (PyBullet's and rapier's multiply rule). The nominal robot has 3.0 * 0.5 = 1.5.
+pub const FRICTION_SWEEP: [f64; 4] = [0.4, 0.7, 1.0, 1.5];
+/// Factors on the chassis' mass and inertia (-30 %, +30 %).
+pub const MASS_SCALES: [f64; 2] = [0.7, 1.3];
+/// Factors on the physical wheel radius (-5 %, +5 %).
+pub const WHEEL_RADIUS_SCALES: [f64; 2] = [0.95, 1.05];
+
+/// One row of the table: what is changed and on which plant.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Condition {
+    /// Directory-safe name, e.g. `friction-0.4`; the condition's results live in `<dir>/robustness/<name>/`.
+    pub name: String,
+    /// The table's label, e.g. `wheel-ground friction 0.4`.
+    pub label: String,
+    pub backend: Backend,
+    /// `--set` overrides of the condition, `physics.backend` first.
+    pub overrides: Vec<String>,
+}
+
+fn signed_percent(scale: f64) -> String {
+    format!("{:+.0} %", 100.0 * (scale - 1.0))
+}
+
+/// The conditions for a controller evaluated with `config`, nominal first. The nominal backend is the
+/// config's `physics.backend` (a run's training backend); the second row is the other backend.
+pub fn conditions(config: &Config) -> Vec<Condition> {
+    let nominal = config.physics.backend;
+    let other = match nominal {
+        Backend::Rapier => Backend::Kinematic,
+        Backend::Kinematic => Backend::Rapier,
+    };
+    let on = |backend: Backend, extra: Vec<String>| {
+        let mut overrides = vec![format!("physics.backend={}", backend.name())];
+        overrides.extend(extra);
+        overrides
+    };
+    let p = &config.physics;
+    let nominal_friction = p.ground_friction * p.wheel_friction;
+    let mut list = vec![
+        Condition {
+            name: "nominal".into(),
+            label: format!("nominal ({})", nominal.name()),
+            backend: nominal,
+            overrides: on(nominal, vec![]),
+        },
+        Condition {
+            name: format!("backend-{}", other.name()),
+            label: format!("other backend: {}", other.name()),
+            backend: other,
+            overrides: on(other, vec![]),
+        },
+    ];
+    for mu in FRICTION_SWEEP {
+        // The ground keeps its coefficient and the wheel takes the rest of the product, so the wheel-ground
+        // contact has exactly `mu` whatever the run's config says about each side.
+        let wheel = mu / p.ground_friction;
+        let nominal_mark = if (mu - nominal_friction).abs() < 1e-9 {
+            " (nominal)"
+        } else {
+            ""
+        };
+        list.push(Condition {
+            name: format!("friction-{mu:.1}"),
+            label: format!("wheel-ground friction {mu:.1}{nominal_mark}"),
+            backend: Backend::Rapier,
+            overrides: on(
+                Backend::Rapier,
+                vec![
+                    format!("physics.ground_friction={}", p.ground_friction),
+                    format!("physics.wheel_friction={wheel}"),
+                ],
+            ),
+        });
+    }
+    // The physics-only factors: (condition name, config key, factor, label).
+    let factors = MASS_SCALES
+        .map(|scale| {
+            (
+                "chassis-mass",
+                "physics.rapier.chassis_mass_scale",
+                scale,
+                format!(
+                    "chassis mass {} ({:.0} kg)",
+                    signed_percent(scale),
+                    p.chassis_mass * scale
+                ),
+            )
+        })
+        .into_iter()
+        .chain(WHEEL_RADIUS_SCALES.map(|scale| {
+            (
+                "wheel-radius",
+                "physics.rapier.wheel_radius_scale",
+                scale,
+                format!(
+                    "wheel radius {} ({:.4} m, controller keeps {} m)",
+                    signed_percent(scale),
+                    config.robot.r * scale,
+                    config.robot.r
+                ),
+            )
+        }));
+    for (name, key, scale, label) in factors {
+        list.push(Condition {
+            name: format!("{name}-{scale}"),
+            label,
+            backend: Backend::Rapier,
+            overrides: on(Backend::Rapier, vec![format!("{key}={scale}")]),
+        });
+    }
+    list
+}
+
+/// The plan as `sim-proc robustness plan` prints it for the script: one line per condition,
+/// `name<TAB>backend<TAB>override override ...` (overrides hold no whitespace).
+pub fn plan_lines(conditions: &[Condition]) -> String {
+    let mut out = String::new();
+    for c in conditions {
+        let _ = writeln!(
+            out,
+            "{}\t{}\t{}",
+            c.name,
+            c.backend.name(),
+            c.overrides.join(" ")
+        );
+    }
+    out
+}
+
+/// One measured row.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    pub condition: Condition,
+    /// The run of setting (i) as the evaluation described it (seed, d_th, limit, steps).
+    pub seed: u64,
+    pub d_th: f64,
+    pub max_episode_steps: u32,
+    pub steps: u64,
+    pub summary: Summary,
+}
+
+/// The whole table, as `robustness.json` holds it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobustnessReport {
+    pub controller: String,
+    /// The config's `physics.backend`: the training backend of a run directory.
+    pub nominal_backend: Backend,
+    /// Effective wheel-ground friction of the config (`physics.ground_friction * physics.wheel_friction`).
+    pub nominal_friction: f64,
+    pub rows: Vec<Row>,
+}
+
+/// Where the evaluation of one condition writes (its `eval.sh --out`).
+pub fn condition_dir(dir: &Path, condition: &Condition) -> PathBuf {
+    dir.join("robustness").join(&condition.name)
+}
+
+/// Reads every condition's `eval.json` and `eval_config.toml` under `dir` into the table. Fails naming the
+/// condition whose results are missing or are not one run of setting (i) on the planned backend.
+pub fn assemble(config: &Config, dir: &Path) -> Result<RobustnessReport> {
+    let mut rows = Vec::new();
+    let mut controller = None;
+    for condition in conditions(config) {
+        let cdir = condition_dir(dir, &condition);
+        let json_path = cdir.join("eval.json");
+        let text = std::fs::read_to_string(&json_path).with_context(|| {
+            format!(
+                "condition {}: cannot read {} (run scripts/robustness.sh, which evaluates every condition \
+                 before assembling)",
+                condition.name,
+                json_path.display()
+            )
+        })?;
+        let report = from_json(&text)
+            .with_context(|| format!("condition {}: {}", condition.name, json_path.display()))?;
+        let config_path = cdir.join("eval_config.toml");
+        let used = SimConfig::load(Some(&config_path), &[]).with_context(|| {
+            format!(
+                "condition {}: the evaluation's config {}",
+                condition.name,
+                config_path.display()
+            )
+        })?;
+        if Backend::from(used.backend) != condition.backend {
+            bail!(
+                "condition {}: evaluated on {} ({}), planned on {}; rerun scripts/robustness.sh",
+                condition.name,
+                used.backend.name(),
+                config_path.display(),
+                condition.backend.name()
+            );
+        }
+        let [run] = report.runs.as_slice() else {
+            bail!(
+                "condition {}: {} holds {} runs, expected the one run of setting (i)",
+                condition.name,
+                json_path.display(),
+                report.runs.len()
+            );
+        };
+        if run.run.setting != Setting::Seen {
+            bail!(
+                "condition {}: {} is a run of {}, expected setting (i)",
+                condition.name,
+                json_path.display(),
+                run.run.setting.label()
+            );
+        }
+        controller.get_or_insert_with(|| report.controller.clone());
+        rows.push(Row {
+            seed: run.run.seed,
+            d_th: run.run.d_th,
+            max_episode_steps: run.run.max_episode_steps,
+            steps: run.run.steps,
+            summary: run.summary,
+            condition,
+        });
+    }
+    Ok(RobustnessReport {
+        controller: controller.unwrap_or_default(),
+        nominal_backend: config.physics.backend,
+        nominal_friction: config.physics.ground_friction * config.physics.wheel_friction,
+        rows,
+    })
+}
+
+/// The Markdown table: one row per condition, nominal first.
+pub fn markdown(report: &RobustnessReport) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# Robustness of {}\n", report.controller);
+    if let Some(first) = report.rows.first() {
+        let _ = writeln!(
+            out,
+            "Setting (i): seed {}, d_th {} m, {}-step limit, {} env steps per condition. Nominal backend \
+             (the config's `physics.backend`): {}; nominal wheel-ground friction {}.\n",
+            first.seed,
+            first.d_th,
+            first.max_episode_steps,
+            first.steps,
+            report.nominal_backend.name(),
+            report.nominal_friction
+        );
+    }
+    let _ = writeln!(
+        out,
+        "| condition | backend | SR % | AE (std) m | SPL | SPL_RS | goals |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|");
+    for row in &report.rows {
+        let [sr, ae, spl, spl_rs] = format_cells(&row.summary);
+        let _ = writeln!(
+            out,
+            "| {} | {} | {sr} | {ae} | {spl} | {spl_rs} | {} |",
+            row.condition.label,
+            row.condition.backend.name(),
+            row.summary.goals
+        );
+    }
+    out
+}
+
+/// Writes `robustness.md` and `robustness.json` into `dir` and returns their paths.
+pub fn write(report: &RobustnessReport, dir: &Path) -> Result<(PathBuf, PathBuf)> {
+    let md = dir.join("robustness.md");
+    let json = dir.join("robustness.json");
+    std::fs::write(&md, markdown(report)).with_context(|| format!("writing {}", md.display()))?;
+    let text = serde_json::to_string_pretty(report).context("robustness report as JSON")?;
+    std::fs::write(&json, text).with_context(|| format!("writing {}", json.display()))?;
+    Ok((md, json))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_condition_resolves_and_only_the_physics_changes() {
+        let base = Config::default();
+        let list = conditions(&base);
+        assert_eq!(list.len(), 10);
+        assert_eq!(list[0].name, "nominal");
+        assert_eq!(list[1].backend, Backend::Kinematic);
+        for c in &list {
+            let sim = SimConfig::load(None, &c.overrides).unwrap();
+            assert_eq!(Backend::from(sim.backend), c.backend, "{}", c.name);
+            // The controller's and the action pipeline's model stay nominal.
+            assert_eq!(sim.config.robot, base.robot, "{}", c.name);
+            assert!(!c.name.contains(char::is_whitespace));
+        }
+        let friction: Vec<f64> = list
+            .iter()
+            .filter(|c| c.name.starts_with("friction-"))
+            .map(|c| {
+                let p = SimConfig::load(None, &c.overrides)
+                    .unwrap()
+                    .physics_params();
+                p.ground_friction * p.wheel_friction
+            })
+            .collect();
+        for (got, want) in friction.iter().zip(FRICTION_SWEEP) {
+            assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        }
+        assert!(list.iter().any(|c| c.label.ends_with("1.5 (nominal)")));
+        let heavy = list.iter().find(|c| c.name == "chassis-mass-1.3").unwrap();
+        let p = SimConfig::load(None, &heavy.overrides)
+            .unwrap()
+            .physics_params();
+        assert!((p.chassis_mass - 156.0).abs() < 1e-9);
+        assert!((p.chassis_inertia[2] - 8.18 * 1.3).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_kinematic_run_is_nominal_on_kinematic_and_perturbed_on_rapier() {
+        let config = Config::from_toml_str("[physics]\nbackend = \"kinematic\"\n").unwrap();
+        let list = conditions(&config);
+        assert_eq!(list[0].backend, Backend::Kinematic);
+        assert_eq!(list[1].backend, Backend::Rapier);
+        assert!(list[2..].iter().all(|c| c.backend == Backend::Rapier));
+        let lines = plan_lines(&list);
+        assert_eq!(lines.lines().count(), list.len());
+        assert!(
+            lines.starts_with("nominal\tkinematic\tphysics.backend=kinematic\n"),
+            "{lines}"
+        );
+    }
+
+    #[test]
+    fn missing_results_name_the_condition() {
+        let dir = std::env::temp_dir().join(format!("robustness-missing-{}", std::process::id()));
+        let err = assemble(&Config::default(), &dir).unwrap_err();
+        assert!(format!("{err:#}").contains("condition nominal"), "{err:#}");
+    }
+}
