@@ -80,10 +80,10 @@ while IFS=$'\t' read -r name backend overrides; do
     echo "robustness: condition $index/$total $name on $backend (${overrides})"
     # eval.sh's progress lines (SR so far) are shown under the condition's name; its table goes to its log.
     scripts/eval.sh "$target" --settings i "${steps[@]}" --out "$dir" "${config_args[@]}" "${sets[@]}" \
-        > "$dir/eval-table.log" \
-        2> >(grep --line-buffered -vE '^ *(Compiling|Finished) |^eval.sh: building' | sed -u "s/^/  [$name] /" >&2) \
-        < /dev/null
-    rc=$?
+        2>&1 > "$dir/eval-table.log" < /dev/null \
+        | grep --line-buffered -vE '^ *(Compiling|Finished) |^eval.sh: building' \
+        | sed -u "s/^/  [$name] /" >&2
+    rc=${PIPESTATUS[0]}
     if [[ $rc -ne 0 ]]; then
         echo "robustness.sh: condition $name failed (eval.sh status $rc; the lines above name the failed process; logs in $dir)" >&2
         exit 1
