@@ -67,7 +67,7 @@ cargo build --release -p sim-proc -p actor-proc || { echo "robustness.sh: build 
 plan="$(target/release/sim-proc robustness plan "${config_args[@]}")" || {
     echo "robustness.sh: sim-proc robustness plan failed (see its error above)" >&2; exit 1; }
 total=$(wc -l <<< "$plan")
-echo "robustness.sh: $target, config ${config:-<defaults>}, nominal backend $(head -n 1 <<< "$plan" | cut -f 2), $total conditions, results in $out"
+echo "robustness.sh: $target, config ${config:-<defaults>}, nominal backend (the config's physics.backend, a run's training backend) $(head -n 1 <<< "$plan" | cut -f 2), $total conditions, results in $out"
 
 index=0
 while IFS=$'\t' read -r name backend overrides; do

@@ -260,7 +260,8 @@ pub fn markdown(report: &RobustnessReport) -> String {
         let _ = writeln!(
             out,
             "Setting (i): seed {}, d_th {} m, {}-step limit, {} env steps per condition. Nominal backend \
-             (the config's `physics.backend`): {}; nominal wheel-ground friction {}.\n",
+             (the config's `physics.backend`, a run's training backend): {}; nominal wheel-ground friction \
+             {}.\n",
             first.seed,
             first.d_th,
             first.max_episode_steps,
