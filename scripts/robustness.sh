@@ -63,7 +63,8 @@ config_args=()
 mkdir -p "$out" || exit 1
 
 echo "robustness.sh: building (release)"
-cargo build --release -p sim-proc -p actor-proc || { echo "robustness.sh: build failed" >&2; exit 1; }
+# The packages eval.sh and train.sh build, so that eval.sh's own build of each condition finds nothing to do.
+cargo build --release -p sim-proc -p actor-proc -p learner-proc || { echo "robustness.sh: build failed" >&2; exit 1; }
 plan="$(target/release/sim-proc robustness plan "${config_args[@]}")" || {
     echo "robustness.sh: sim-proc robustness plan failed (see its error above)" >&2; exit 1; }
 total=$(wc -l <<< "$plan")
