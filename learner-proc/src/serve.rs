@@ -89,6 +89,8 @@ pub const SAMPLE_STREAM: u64 = 2;
 /// File names in the run directory.
 pub const CHECKPOINT_NAME: &str = "checkpoint.safetensors";
 pub const POLICY_NAME: &str = "policy.safetensors";
+/// Folder of the run directory with a copy of the policy at every checkpoint.
+pub const POLICY_SNAPSHOT_DIR: &str = "policies";
 pub const CONFIG_NAME: &str = "config.toml";
 pub const STATS_NAME: &str = "learner_stats.json";
 /// How often a waiting learner hands the newest budget and weights to receivers that attached meanwhile.
@@ -899,6 +901,7 @@ impl Learner {
         let steps = self.env_steps();
         if steps >= self.last_checkpoint_steps + self.config.pipeline.checkpoint_interval {
             self.save_checkpoint()?;
+            self.export_policy()?;
         }
         if self.last_progress.elapsed() >= self.progress_interval {
             self.last_progress = Instant::now();
@@ -1045,12 +1048,26 @@ impl Learner {
         Ok(())
     }
 
+    /// Writes the policy to `<run_dir>/policy.safetensors` and keeps a copy as
+    /// `<run_dir>/policies/policy-<env steps>.safetensors`, so a long run can be evaluated while it trains and
+    /// its snapshots compared afterwards.
+    fn export_policy(&self) -> Result<()> {
+        let path = self.run_dir.join(POLICY_NAME);
+        crate::export::export_agent(&path, &self.agent, &self.config.robot)?;
+        let snapshots = self.run_dir.join(POLICY_SNAPSHOT_DIR);
+        std::fs::create_dir_all(&snapshots)
+            .with_context(|| format!("cannot create {}", snapshots.display()))?;
+        let snapshot = snapshots.join(format!("policy-{}.safetensors", self.env_steps()));
+        std::fs::copy(&path, &snapshot)
+            .with_context(|| format!("cannot copy the policy to {}", snapshot.display()))?;
+        Ok(())
+    }
+
     /// The end of a run (complete or stopped): checkpoint and exported policy.
     fn finish(&mut self) -> Result<()> {
         self.progress();
         self.save_checkpoint()?;
-        let path = self.run_dir.join(POLICY_NAME);
-        crate::export::export_agent(&path, &self.agent, &self.config.robot)?;
+        self.export_policy()?;
         self.say(&format!(
             "checkpoint and policy written to {} ({} env steps, {} updates)",
             self.run_dir.display(),

@@ -342,6 +342,16 @@ fn a_lockstep_run_delivers_every_transition_once_with_the_required_weights() {
     ] {
         assert!(run.dir.join(file).exists(), "{file} missing in the run dir");
     }
+    // A policy snapshot at every checkpoint (interval 1000) and at the end.
+    let snapshots: Vec<String> = std::fs::read_dir(run.dir.join("policies"))
+        .expect("no policies/ in the run dir")
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(snapshots.len() >= 3, "{snapshots:?}");
+    assert!(
+        snapshots.contains(&format!("policy-{total}.safetensors")),
+        "{snapshots:?}"
+    );
     let csv = std::fs::read_to_string(run.dir.join("training.csv")).unwrap();
     assert!(csv.starts_with(
         "episode,env_steps,success_rate_100,mean_return_100,mean_length_100,mean_final_distance_100,updates,wall_s"
