@@ -44,10 +44,10 @@ impl Brain {
         seed: u64,
         deterministic: bool,
     ) -> Result<Self> {
-        if layout.arch.obs_dim != OBSERVATION_LEN || layout.arch.action_dim != ACTION_LEN {
+        if layout.input_len() != OBSERVATION_LEN || layout.arch.action_dim != ACTION_LEN {
             bail!(
-                "policy arch has obs_dim {} and action_dim {}, the protocol carries {} and {}",
-                layout.arch.obs_dim,
+                "policy takes {} observation values and gives {} actions, the protocol carries {} and {}",
+                layout.input_len(),
                 layout.arch.action_dim,
                 OBSERVATION_LEN,
                 ACTION_LEN
@@ -173,6 +173,7 @@ mod tests {
     fn layout() -> PolicyLayout {
         PolicyLayout::new(PolicyArch {
             obs_dim: OBSERVATION_LEN,
+            features: shared::features::InputFeatures::Raw,
             action_dim: ACTION_LEN,
             hidden: vec![8, 8],
             batch_norm: true,

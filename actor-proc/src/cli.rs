@@ -8,8 +8,9 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
 use shared::config::{Algo, Config};
+use shared::features::InputFeatures;
 use shared::policy::{PolicyArch, PolicyLayout};
-use shared::protocol::{ACTION_LEN, OBSERVATION_LEN, ProtocolConfig};
+use shared::protocol::{ACTION_LEN, ProtocolConfig};
 
 /// SPEC §4: actor 2 x 256.
 pub const DEFAULT_HIDDEN: &str = "256,256";
@@ -54,12 +55,21 @@ pub struct NetArgs {
     pub log_std_min: f32,
     #[arg(long, default_value_t = DEFAULT_LOG_STD_MAX, allow_hyphen_values = true)]
     pub log_std_max: f32,
+    /// What the network sees of an observation: raw (the paper) or egocentric (`learner.input_features`).
+    #[arg(long, default_value = "raw", value_parser = parse_features)]
+    pub features: InputFeatures,
+}
+
+fn parse_features(name: &str) -> Result<InputFeatures, String> {
+    InputFeatures::from_name(name)
+        .ok_or_else(|| format!("unknown input features `{name}`: expected raw or egocentric"))
 }
 
 impl NetArgs {
     pub fn layout(&self) -> Result<PolicyLayout> {
         Ok(PolicyLayout::new(PolicyArch {
-            obs_dim: OBSERVATION_LEN,
+            obs_dim: self.features.dim(),
+            features: self.features,
             action_dim: ACTION_LEN,
             hidden: self.hidden.clone(),
             batch_norm: !self.no_batch_norm,
@@ -81,6 +91,8 @@ impl NetArgs {
             self.log_std_min.to_string(),
             "--log-std-max".into(),
             self.log_std_max.to_string(),
+            "--features".into(),
+            self.features.name().into(),
         ];
         if self.no_batch_norm {
             args.push("--no-batch-norm".into());
@@ -194,7 +206,8 @@ impl ServeArgs {
                 ..self.run.protocol()
             },
             arch: PolicyArch {
-                obs_dim: OBSERVATION_LEN,
+                obs_dim: learner.input_features.dim(),
+                features: learner.input_features,
                 action_dim: ACTION_LEN,
                 hidden,
                 batch_norm,

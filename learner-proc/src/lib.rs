@@ -2,13 +2,15 @@
 //! train the RR100's policy, plus the throughput benchmark of one gradient step.
 //!
 //! - [`nn`]: layers with hand-written forward and backward passes over preallocated buffers, Adam, init.
-//! - [`agent`]: the interface the training loop and checkpoints use, whatever the algorithm.
+//! - [`agent`]: the interface the training loop and checkpoints use, whatever the algorithm;
+//!   [`any_agent`]: the algorithm a config names, behind its input features.
 //! - [`crossq`]: CrossQ (batch-renormalised critics, joint forward pass, no target networks).
 //! - [`sac`]: Soft Actor-Critic with Polyak-averaged target critics, the "standard DRL" baseline.
 //! - [`bench`]: gradient steps per second on synthetic batches.
 //! - [`replay`], [`her`]: the replay buffer and hindsight relabelling.
 
 pub mod agent;
+pub mod any_agent;
 pub mod bench;
 pub mod checkpoint;
 pub mod crossq;

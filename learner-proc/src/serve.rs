@@ -75,12 +75,11 @@ use shared::protocol::{
 use shared::robot::KinematicPlant;
 use shared::run_stats::{IncarnationReceipt, LearnerStats, SimReceipt, StatsFile};
 
-use crate::agent::{Agent, AgentError, BatchRef, StateVisitor, UpdateStats};
+pub use crate::any_agent::AnyAgent;
+use crate::agent::Agent;
 use crate::checkpoint::{self, Checkpoint};
-use crate::crossq::{CrossQ, CrossQParams};
 use crate::her::{HerConfig, HerSampler};
-use crate::replay::{ACTION_DIM, Batch, OBS_DIM, ReplayBuffer, Transition};
-use crate::sac::{Sac, SacParams};
+use crate::replay::{Batch, ReplayBuffer, Transition};
 use crate::train_loop::{GoalSource, LoopSettings, TrainLoop};
 use training_log::{EpisodeSummary, TrainingLog};
 
@@ -147,70 +146,6 @@ pub struct TrainArgs {
     pub progress_interval_s: f64,
 }
 
-/// CrossQ or SAC, as `learner.algo` says.
-pub enum AnyAgent {
-    CrossQ(Box<CrossQ>),
-    Sac(Box<Sac>),
-}
-
-impl AnyAgent {
-    pub fn from_config(config: &Config) -> Result<Self, AgentError> {
-        Ok(match config.learner.algo {
-            Algo::CrossQ => AnyAgent::CrossQ(Box::new(CrossQ::new(CrossQParams::from_config(
-                &config.learner,
-                OBS_DIM,
-                ACTION_DIM,
-            ))?)),
-            Algo::Sac => AnyAgent::Sac(Box::new(Sac::new(SacParams::from_config(
-                &config.learner,
-                OBS_DIM,
-                ACTION_DIM,
-            ))?)),
-        })
-    }
-
-    fn get(&self) -> &dyn Agent {
-        match self {
-            AnyAgent::CrossQ(a) => a.as_ref(),
-            AnyAgent::Sac(a) => a.as_ref(),
-        }
-    }
-
-    fn get_mut(&mut self) -> &mut dyn Agent {
-        match self {
-            AnyAgent::CrossQ(a) => a.as_mut(),
-            AnyAgent::Sac(a) => a.as_mut(),
-        }
-    }
-}
-
-impl Agent for AnyAgent {
-    fn act(
-        &mut self,
-        obs: &[f32],
-        out: &mut [f32],
-        deterministic: bool,
-        rng: &mut ChaCha8Rng,
-    ) -> Result<(), AgentError> {
-        self.get_mut().act(obs, out, deterministic, rng)
-    }
-    fn update(&mut self, batch: &BatchRef<'_>) -> Result<UpdateStats, AgentError> {
-        self.get_mut().update(batch)
-    }
-    fn policy_layout(&self) -> &shared::policy::PolicyLayout {
-        self.get().policy_layout()
-    }
-    fn write_actor_params(&self, out: &mut [f32]) {
-        self.get().write_actor_params(out)
-    }
-    fn visit_state(&mut self, visitor: &mut dyn StateVisitor) {
-        self.get_mut().visit_state(visitor)
-    }
-    fn n_updates(&self) -> u64 {
-        self.get().n_updates()
-    }
-}
-
 /// The `actor-proc serve` flags that give the actor the learner's policy layout, env count and seed.
 pub fn actor_args(config: &Config) -> Vec<String> {
     let l = &config.learner;
@@ -235,6 +170,7 @@ pub fn actor_args(config: &Config) -> Vec<String> {
     if !batch_norm {
         args.push("--no-batch-norm".into());
     }
+    args.extend(["--features".into(), l.input_features.name().into()]);
     args
 }
 

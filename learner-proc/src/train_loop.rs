@@ -574,6 +574,7 @@ mod tests {
         fn new() -> Self {
             let layout = PolicyLayout::new(PolicyArch {
                 obs_dim: OBS_DIM,
+                features: shared::features::InputFeatures::Raw,
                 action_dim: ACTION_DIM,
                 hidden: vec![1],
                 batch_norm: false,

@@ -10,6 +10,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Error;
+use crate::features::InputFeatures;
 use crate::rewards::{RewardConfig, RewardKind};
 use crate::robot::{CentreCommand, RobotParams, double_ackermann};
 use crate::task::TaskConfig;
@@ -289,6 +290,8 @@ pub struct LearnerConfig {
     pub seed: u64,
     /// Precision of the wide matrix products: "auto", "f32" or "bf16".
     pub matmul: MatMul,
+    /// What the networks see of an observation: "raw" (the paper) or "egocentric" (see `shared::features`).
+    pub input_features: InputFeatures,
     pub crossq: CrossQConfig,
     pub sac: SacConfig,
     pub her: HerConfig,
@@ -310,6 +313,7 @@ impl Default for LearnerConfig {
             log_std_max: 2.0,
             seed: 9527,
             matmul: MatMul::Auto,
+            input_features: InputFeatures::Raw,
             crossq: CrossQConfig::default(),
             sac: SacConfig::default(),
             her: HerConfig::default(),
@@ -1230,6 +1234,15 @@ mod tests {
         assert_eq!(c.learner.matmul, MatMul::F32);
         let e = err("[learner]\nmatmul = \"bf17\"\n");
         assert!(e.contains("learner.matmul") && e.contains("bf16"), "{e}");
+    }
+
+    #[test]
+    fn input_features_are_a_named_choice() {
+        assert_eq!(Config::default().learner.input_features, InputFeatures::Raw);
+        let c = Config::from_toml_str("[learner]\ninput_features = \"egocentric\"\n").unwrap();
+        assert_eq!(c.learner.input_features, InputFeatures::Egocentric);
+        let e = err("[learner]\ninput_features = \"ego\"\n");
+        assert!(e.contains("learner.input_features") && e.contains("egocentric"), "{e}");
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! - [`robot`]: the RR100's parameters, the action pipeline (clip, scale, rate limit, double-Ackermann mapping)
 //!   and the kinematic model of the robot.
 //! - [`task`]: goals, the 14-value observation, frames, success, termination and truncation.
+//! - [`features`]: what the networks see of an observation (the paper's values, or egocentric features).
 //! - [`env`](mod@env): a plant wrapped with the action pipeline, the task and a reward: what learners and sims step.
 //! - [`rewards`]: the nine reward functions of the paper and its baselines.
 //! - [`metrics`]: SR, AE, SPL and SPL with Reeds-Shepp path lengths.
@@ -21,6 +22,7 @@ pub mod config;
 pub mod env;
 pub mod error;
 pub mod evaluation;
+pub mod features;
 pub mod metrics;
 pub mod protocol;
 pub mod reeds_shepp;

@@ -14,10 +14,16 @@
 
 use rand::Rng;
 
+use crate::features::InputFeatures;
+use crate::task::OBS_DIM;
+
 /// The architecture of a policy network: enough to derive its layout.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolicyArch {
+    /// Width of the network's input: the observation's length when `features` is raw, else the features'.
     pub obs_dim: usize,
+    /// The transform from an observation (SPEC section 2) to the network's input (`crate::features`).
+    pub features: InputFeatures,
     pub action_dim: usize,
     pub hidden: Vec<usize>,
     /// BatchRenorm on the input and after every ReLU (CrossQ) or none (SAC).
@@ -95,6 +101,14 @@ impl PolicyLayout {
                 arch.obs_dim, arch.action_dim, arch.hidden
             )));
         }
+        if arch.features != InputFeatures::Raw && arch.obs_dim != arch.features.dim() {
+            return Err(PolicyError::Arch(format!(
+                "obs_dim {} does not match the {} input features, which have {} values",
+                arch.obs_dim,
+                arch.features.name(),
+                arch.features.dim()
+            )));
+        }
         // Written so that NaN fails every check.
         let ordered = |a: f32, b: f32| a.partial_cmp(&b) == Some(std::cmp::Ordering::Less);
         if !ordered(0.0, arch.bn_eps) || !ordered(arch.log_std_min, arch.log_std_max) {
@@ -146,6 +160,10 @@ impl PolicyLayout {
             arch.log_std_min.to_bits(),
             arch.log_std_max.to_bits()
         ));
+        if arch.features != InputFeatures::Raw {
+            // Appended only when not raw, so the hashes of existing raw policies stay what they were.
+            canonical.push_str(&format!(";features={}", arch.features.name()));
+        }
         let hash = fnv1a64(canonical.as_bytes());
         Ok(Self {
             arch,
@@ -153,6 +171,14 @@ impl PolicyLayout {
             len,
             hash,
         })
+    }
+
+    /// Values per row that [`Policy::forward`] takes: the observation's length (before the features).
+    pub fn input_len(&self) -> usize {
+        match self.arch.features {
+            InputFeatures::Raw => self.arch.obs_dim,
+            _ => OBS_DIM,
+        }
     }
 
     pub fn tensor(&self, name: &str) -> Option<&TensorSpec> {
@@ -310,11 +336,12 @@ impl Policy {
                 hash: self.layout.hash,
             });
         }
-        if obs.len() != rows * arch.obs_dim || rows > self.rows_capacity {
+        let input_len = self.layout.input_len();
+        if obs.len() != rows * input_len || rows > self.rows_capacity {
             return Err(PolicyError::Shape {
                 what: "obs",
                 got: obs.len(),
-                expected: rows * arch.obs_dim,
+                expected: rows * input_len,
                 rows,
             });
         }
@@ -323,7 +350,10 @@ impl Policy {
         }
         let (a, b) = (&mut self.buf_a, &mut self.buf_b);
         let mut width = arch.obs_dim;
-        a[..rows * width].copy_from_slice(obs);
+        match arch.features {
+            InputFeatures::Raw => a[..rows * width].copy_from_slice(obs),
+            features => features.rows(obs, &mut a[..rows * width]),
+        }
         if arch.batch_norm {
             let mul = &mut self.bn_mul[..width];
             eval_batch_renorm(
@@ -480,6 +510,7 @@ mod tests {
     fn arch(batch_norm: bool) -> PolicyArch {
         PolicyArch {
             obs_dim: 3,
+            features: crate::features::InputFeatures::Raw,
             action_dim: 2,
             hidden: vec![4, 5],
             batch_norm,

@@ -5,7 +5,8 @@
 //! `fc{k}.weight` is `[in, out]` so `z = x W + b`). The metadata says everything needed to run it:
 //! - `format` / `format_version`: this file's kind;
 //! - `layout_hash`: the hash of `shared::policy`, checked on load so a changed layout is refused;
-//! - `arch`: JSON `{obs_dim, action_dim, hidden, batch_norm, bn_eps, log_std_min, log_std_max}`;
+//! - `arch`: JSON `{obs_dim, action_dim, hidden, batch_norm, bn_eps, log_std_min, log_std_max}`, plus `features`
+//!   when the network's input is not the raw observation (`"egocentric"`: see `crate::features`; absent = raw);
 //! - `observation`: JSON list of the observation's value names, in order (SPEC §2, not normalised);
 //! - `action`: JSON list of `{name, scale, unit}`: the policy outputs `tanh(mean)` in [-1, 1], multiplied by
 //!   `scale` it is the target omega_c (rad/s) and phi_c (rad) before rate limiting;
@@ -17,6 +18,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
+use crate::features::InputFeatures;
 use crate::policy::{PolicyArch, PolicyError, PolicyLayout};
 use crate::robot::{ACTION_NAMES, RobotParams};
 use crate::task::OBS_NAMES;
@@ -26,7 +28,8 @@ use serde::{Deserialize, Serialize};
 pub const FORMAT_NAME: &str = "maneuvernet-policy";
 pub const FORMAT_VERSION: u32 = 1;
 
-const INFERENCE: &str = "x = obs; if batch_norm: x = (x - bn0.mean) / sqrt(bn0.var + bn_eps) * bn0.scale + bn0.bias; \
+const INFERENCE: &str = "x = obs; with arch.features = egocentric, \
+x = [R(-yaw) (goal - pos), |goal - pos|, pos, cos yaw, sin yaw, obs[4:10], R(-yaw) (vx, vy), yaw rate]; if batch_norm: x = (x - bn0.mean) / sqrt(bn0.var + bn_eps) * bn0.scale + bn0.bias; \
 for k in 1..=len(hidden): x = relu(x @ fc{k}.weight + fc{k}.bias), then the same normalisation with bn{k}; \
 out = x @ head.weight + head.bias; mean = out[:action_dim]; log_std = clip(out[action_dim:], log_std_min, log_std_max); \
 action = tanh(mean) (deterministic) or tanh(mean + exp(log_std) * eps), eps ~ N(0, 1); target = action * scale";
@@ -61,6 +64,8 @@ pub enum ExportError {
 #[serde(deny_unknown_fields)]
 struct ArchMeta {
     obs_dim: usize,
+    #[serde(default, skip_serializing_if = "is_raw")]
+    features: InputFeatures,
     action_dim: usize,
     hidden: Vec<usize>,
     batch_norm: bool,
@@ -69,10 +74,15 @@ struct ArchMeta {
     log_std_max: f32,
 }
 
+fn is_raw(f: &InputFeatures) -> bool {
+    *f == InputFeatures::Raw
+}
+
 impl From<&PolicyArch> for ArchMeta {
     fn from(a: &PolicyArch) -> Self {
         Self {
             obs_dim: a.obs_dim,
+            features: a.features,
             action_dim: a.action_dim,
             hidden: a.hidden.clone(),
             batch_norm: a.batch_norm,
@@ -87,6 +97,7 @@ impl From<ArchMeta> for PolicyArch {
     fn from(a: ArchMeta) -> Self {
         Self {
             obs_dim: a.obs_dim,
+            features: a.features,
             action_dim: a.action_dim,
             hidden: a.hidden,
             batch_norm: a.batch_norm,
@@ -262,7 +273,11 @@ pub fn policy_from_bytes(bytes: &[u8], origin: &Path) -> Result<ExportedPolicy, 
         serde_json::from_str(get("observation")?).map_err(|e| json("observation", e))?;
     let action: Vec<ActionScale> =
         serde_json::from_str(get("action")?).map_err(|e| json("action", e))?;
-    if observation.len() != arch.obs_dim || action.len() != arch.action_dim {
+    let input_len = match arch.features {
+        InputFeatures::Raw => arch.obs_dim,
+        _ => OBS_NAMES.len(),
+    };
+    if observation.len() != input_len || action.len() != arch.action_dim {
         return Err(ExportError::Metadata {
             key: "observation",
             got: format!(
@@ -271,8 +286,8 @@ pub fn policy_from_bytes(bytes: &[u8], origin: &Path) -> Result<ExportedPolicy, 
                 action.len()
             ),
             expected: format!(
-                "obs_dim {} and action_dim {} of `arch`",
-                arch.obs_dim, arch.action_dim
+                "{input_len} observation values and action_dim {} of `arch`",
+                arch.action_dim
             ),
         });
     }
@@ -334,6 +349,7 @@ mod tests {
     fn arch() -> PolicyArch {
         PolicyArch {
             obs_dim: OBS_DIM,
+            features: crate::features::InputFeatures::Raw,
             action_dim: 2,
             hidden: vec![8, 4],
             batch_norm: true,
@@ -365,6 +381,34 @@ mod tests {
         let file = SafeTensors::deserialize(&bytes).unwrap();
         assert_eq!(file.tensor("fc1.weight").unwrap().shape(), &[OBS_DIM, 8]);
         std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn an_egocentric_policy_keeps_its_features_through_the_file() {
+        use crate::features::{EGOCENTRIC_DIM, InputFeatures};
+        let layout = PolicyLayout::new(PolicyArch {
+            obs_dim: EGOCENTRIC_DIM,
+            features: InputFeatures::Egocentric,
+            ..arch()
+        })
+        .unwrap();
+        let params = some_params(&layout);
+        let bytes = policy_to_bytes(&layout, &params, &RobotParams::default()).unwrap();
+        let back = policy_from_bytes(&bytes, Path::new("p.safetensors")).unwrap();
+        assert_eq!(back.layout, layout);
+        assert_eq!(back.layout.input_len(), OBS_DIM);
+        // The file's input is still the env's observation; the network's first layer is the features'.
+        assert_eq!(back.observation.len(), OBS_DIM);
+        let file = SafeTensors::deserialize(&bytes).unwrap();
+        assert_eq!(file.tensor("fc1.weight").unwrap().shape(), &[EGOCENTRIC_DIM, 8]);
+        // The same tensors under a raw layout are another policy: refused by width, not run wrongly.
+        assert!(
+            PolicyLayout::new(PolicyArch {
+                obs_dim: OBS_DIM,
+                ..layout.arch.clone()
+            })
+            .is_err()
+        );
     }
 
     #[test]

@@ -152,6 +152,7 @@ fn json_records_recompute_exactly_the_table_numbers() {
 fn a_deterministic_policy_drives_the_runner() {
     let layout = PolicyLayout::new(PolicyArch {
         obs_dim: OBS_DIM,
+        features: shared::features::InputFeatures::Raw,
         action_dim: 2,
         hidden: vec![8, 8],
         batch_norm: false,

@@ -37,6 +37,7 @@ fn spawn_actor(run: &RunName, extra: &[&str]) -> Proc {
 fn layout() -> PolicyLayout {
     PolicyLayout::new(PolicyArch {
         obs_dim: OBSERVATION_LEN,
+        features: shared::features::InputFeatures::Raw,
         action_dim: ACTION_LEN,
         hidden: vec![32, 32],
         batch_norm: true,

@@ -42,6 +42,7 @@ impl Actor {
     pub fn new<R: Rng + ?Sized>(cfg: ActorConfig, mm: MatMulConfig, rng: &mut R) -> Self {
         let layout = PolicyLayout::new(PolicyArch {
             obs_dim: cfg.obs_dim,
+            features: shared::features::InputFeatures::Raw,
             action_dim: cfg.action_dim,
             hidden: cfg.hidden.clone(),
             batch_norm: cfg.batch_norm.is_some(),

@@ -1,0 +1,227 @@
+//! The agent a run trains: CrossQ or SAC as `learner.algo` says, seeing each observation through
+//! `learner.input_features`.
+//!
+//! The replay buffer, HER and the wire keep the env's observations; the networks take their features
+//! (`shared::features`). Transforming here, at the agent's boundary, keeps both sides simple: a relabelled goal
+//! is just a changed observation, and the exported policy names the transform so the deployed actor applies the
+//! same one. With raw features the batches pass through untouched, so a raw run is bit for bit what it was.
+
+use rand_chacha::ChaCha8Rng;
+use shared::config::{Algo, Config};
+use shared::features::InputFeatures;
+use shared::policy::{PolicyArch, PolicyLayout};
+use shared::task::OBS_DIM;
+
+use crate::agent::{Agent, AgentError, BatchRef, StateVisitor, UpdateStats};
+use crate::crossq::{CrossQ, CrossQParams};
+use crate::replay::ACTION_DIM;
+use crate::sac::{Sac, SacParams};
+
+enum Algorithm {
+    CrossQ(Box<CrossQ>),
+    Sac(Box<Sac>),
+}
+
+/// CrossQ or SAC behind its input features.
+pub struct AnyAgent {
+    algorithm: Algorithm,
+    features: InputFeatures,
+    /// The inner agent's layout with the features named (a different hash when they are not raw).
+    layout: PolicyLayout,
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    act_obs: Vec<f32>,
+}
+
+impl AnyAgent {
+    pub fn from_config(config: &Config) -> Result<Self, AgentError> {
+        let features = config.learner.input_features;
+        let input = features.dim();
+        let algorithm = match config.learner.algo {
+            Algo::CrossQ => Algorithm::CrossQ(Box::new(CrossQ::new(CrossQParams::from_config(
+                &config.learner,
+                input,
+                ACTION_DIM,
+            ))?)),
+            Algo::Sac => Algorithm::Sac(Box::new(Sac::new(SacParams::from_config(
+                &config.learner,
+                input,
+                ACTION_DIM,
+            ))?)),
+        };
+        let inner = match &algorithm {
+            Algorithm::CrossQ(a) => a.policy_layout(),
+            Algorithm::Sac(a) => a.policy_layout(),
+        };
+        let layout = PolicyLayout::new(PolicyArch {
+            features,
+            ..inner.arch.clone()
+        })
+        .expect("the networks' input width is the features' by construction");
+        let batch = config.learner.batch_size;
+        Ok(Self {
+            algorithm,
+            features,
+            layout,
+            obs: vec![0.0; batch * input],
+            next_obs: vec![0.0; batch * input],
+            act_obs: vec![0.0; input],
+        })
+    }
+
+    pub fn features(&self) -> InputFeatures {
+        self.features
+    }
+
+    fn get(&self) -> &dyn Agent {
+        match &self.algorithm {
+            Algorithm::CrossQ(a) => a.as_ref(),
+            Algorithm::Sac(a) => a.as_ref(),
+        }
+    }
+
+    fn get_mut(&mut self) -> &mut dyn Agent {
+        match &mut self.algorithm {
+            Algorithm::CrossQ(a) => a.as_mut(),
+            Algorithm::Sac(a) => a.as_mut(),
+        }
+    }
+}
+
+/// Checks that `data` holds `size` observations before they are transformed.
+fn check_obs(field: &'static str, data: &[f32], size: usize) -> Result<(), AgentError> {
+    if data.len() != size * OBS_DIM {
+        return Err(AgentError::BatchShape {
+            field,
+            got: data.len(),
+            expected: size * OBS_DIM,
+            size,
+        });
+    }
+    Ok(())
+}
+
+impl Agent for AnyAgent {
+    fn act(
+        &mut self,
+        obs: &[f32],
+        out: &mut [f32],
+        deterministic: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(), AgentError> {
+        if self.features == InputFeatures::Raw {
+            return self.get_mut().act(obs, out, deterministic, rng);
+        }
+        if obs.len() != OBS_DIM {
+            return Err(AgentError::ObsShape {
+                got: obs.len(),
+                expected: OBS_DIM,
+            });
+        }
+        let mut features = std::mem::take(&mut self.act_obs);
+        self.features.row(obs, &mut features);
+        let result = self.get_mut().act(&features, out, deterministic, rng);
+        self.act_obs = features;
+        result
+    }
+
+    fn update(&mut self, batch: &BatchRef<'_>) -> Result<UpdateStats, AgentError> {
+        if self.features == InputFeatures::Raw {
+            return self.get_mut().update(batch);
+        }
+        check_obs("obs", batch.obs, batch.size)?;
+        check_obs("next_obs", batch.next_obs, batch.size)?;
+        let dim = self.features.dim();
+        let (mut obs, mut next_obs) = (
+            std::mem::take(&mut self.obs),
+            std::mem::take(&mut self.next_obs),
+        );
+        obs.resize(batch.size * dim, 0.0);
+        next_obs.resize(batch.size * dim, 0.0);
+        self.features.rows(batch.obs, &mut obs);
+        self.features.rows(batch.next_obs, &mut next_obs);
+        let result = self.get_mut().update(&BatchRef {
+            obs: &obs,
+            next_obs: &next_obs,
+            ..*batch
+        });
+        (self.obs, self.next_obs) = (obs, next_obs);
+        result
+    }
+
+    fn policy_layout(&self) -> &PolicyLayout {
+        &self.layout
+    }
+
+    fn write_actor_params(&self, out: &mut [f32]) {
+        self.get().write_actor_params(out)
+    }
+
+    fn visit_state(&mut self, visitor: &mut dyn StateVisitor) {
+        self.get_mut().visit_state(visitor)
+    }
+
+    fn n_updates(&self) -> u64 {
+        self.get().n_updates()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn config(features: &str) -> Config {
+        Config::from_toml_str(&format!(
+            "[learner]\ninput_features = \"{features}\"\nbatch_size = 4\n\
+             [learner.crossq]\nactor_width = 8\ncritic_width = 256\n"
+        ))
+        .unwrap()
+    }
+
+    #[test]
+    fn egocentric_layout_names_its_features_and_takes_raw_observations() {
+        let raw = AnyAgent::from_config(&config("raw")).unwrap();
+        let ego = AnyAgent::from_config(&config("egocentric")).unwrap();
+        assert_eq!(raw.policy_layout().arch.obs_dim, OBS_DIM);
+        assert_eq!(ego.policy_layout().arch.obs_dim, shared::features::EGOCENTRIC_DIM);
+        assert_eq!(ego.policy_layout().input_len(), OBS_DIM);
+        assert_ne!(raw.policy_layout().hash, ego.policy_layout().hash);
+    }
+
+    #[test]
+    fn the_deployed_policy_acts_like_the_learner_on_raw_observations() {
+        let mut agent = AnyAgent::from_config(&config("egocentric")).unwrap();
+        let layout = agent.policy_layout().clone();
+        let mut params = vec![0.0; layout.len];
+        agent.write_actor_params(&mut params);
+        let mut policy = shared::policy::Policy::new(layout, 1);
+        let obs: Vec<f32> = (0..OBS_DIM).map(|i| 0.3 * i as f32 - 1.0).collect();
+        let head = policy.forward(&params, &obs, 1).unwrap().to_vec();
+        let mut action = [0f32; 2];
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        agent.act(&obs, &mut action, true, &mut rng).unwrap();
+        for k in 0..2 {
+            assert!((action[k] - head[k].tanh()).abs() < 1e-5, "{action:?} vs tanh({head:?})");
+        }
+    }
+
+    #[test]
+    fn a_batch_of_the_wrong_shape_is_refused_before_the_transform() {
+        let mut agent = AnyAgent::from_config(&config("egocentric")).unwrap();
+        let zeros = vec![0f32; 4 * OBS_DIM];
+        let short = vec![0f32; 4 * OBS_DIM - 1];
+        let a = vec![0f32; 8];
+        let r = vec![0f32; 4];
+        let batch = BatchRef {
+            size: 4,
+            obs: &short,
+            actions: &a,
+            rewards: &r,
+            next_obs: &zeros,
+            terminated: &r,
+        };
+        let e = agent.update(&batch).unwrap_err().to_string();
+        assert!(e.contains("`obs`"), "{e}");
+    }
+}
