@@ -387,9 +387,24 @@ fn agent_state(
 
 #[test]
 fn lockstep_through_the_processes_is_the_in_process_loop() {
+    lockstep_equals_the_loop("same", "raw");
+}
+
+/// The actor process applies the policy file's input features exactly as the learner's networks see them.
+#[test]
+fn lockstep_with_egocentric_features_is_the_in_process_loop() {
+    lockstep_equals_the_loop("ego", "egocentric");
+}
+
+fn lockstep_equals_the_loop(tag: &str, features: &str) {
     // No random phase: actor-proc draws its random actions from its own stream, the loop from another.
     let total = 400u64;
-    let run = Run::new("same", &tiny_config(total, 0));
+    let toml = tiny_config(total, 0).replace(
+        "[learner]\n",
+        &format!("[learner]\ninput_features = \"{features}\"\n"),
+    );
+    let run = Run::new(tag, &toml);
+    assert_eq!(run.config.learner.input_features.name(), features);
     let mut learner = run.learner();
     let mut actor = run.actor();
     let mut sim = run.sim();
