@@ -34,7 +34,7 @@ use crate::policy_file;
 
 /// What answers the observations.
 enum Driver {
-    Policy(Brain),
+    Policy(Box<Brain>),
     Classical(ClassicalDriver),
 }
 
@@ -97,7 +97,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
                 "weights from the policy file"
             }
         );
-        (Driver::Policy(brain), listen_to_learner, origin)
+        (Driver::Policy(Box::new(brain)), listen_to_learner, origin)
     };
 
     let node = RunNode::open(&run, Role::Actor, &protocol)?;

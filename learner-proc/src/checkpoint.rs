@@ -18,7 +18,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use rand_chacha::ChaCha8Rng;
-use safetensors::{Dtype, SafeTensors, View};
+use safetensors::{Dtype, View};
 
 use crate::agent::{Agent, StateVisitor};
 use crate::replay::{EnvRing, ReplayBuffer};
@@ -290,14 +290,7 @@ impl Checkpoint {
             path: origin.to_path_buf(),
             why,
         };
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| corrupt(e.to_string()))?;
-        let tensors = SafeTensors::deserialize(bytes).map_err(|e| corrupt(e.to_string()))?;
-        let metadata: BTreeMap<String, String> = header
-            .metadata()
-            .clone()
-            .unwrap_or_default()
-            .into_iter()
-            .collect();
+        let (tensors, metadata) = shared::policy_file::read_safetensors(bytes).map_err(corrupt)?;
         let found = |key: &'static str| {
             metadata
                 .get(key)

@@ -216,6 +216,20 @@ pub fn export_policy(
     std::fs::rename(&tmp, path).map_err(io)
 }
 
+/// Parses a safetensors file into its tensors and its metadata map (empty when it has none); the error says
+/// why the bytes are not a safetensors file. The checkpoint reader uses it too.
+pub fn read_safetensors(bytes: &[u8]) -> Result<(SafeTensors<'_>, BTreeMap<String, String>), String> {
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
+    let tensors = SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
+    let metadata = header
+        .metadata()
+        .clone()
+        .unwrap_or_default()
+        .into_iter()
+        .collect();
+    Ok((tensors, metadata))
+}
+
 pub fn load_policy(path: &Path) -> Result<ExportedPolicy, ExportError> {
     let bytes = std::fs::read(path).map_err(|source| ExportError::Io {
         path: path.to_path_buf(),
@@ -232,14 +246,7 @@ pub fn policy_from_bytes(bytes: &[u8], origin: &Path) -> Result<ExportedPolicy, 
         path: origin.to_path_buf(),
         why,
     };
-    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| corrupt(e.to_string()))?;
-    let tensors = SafeTensors::deserialize(bytes).map_err(|e| corrupt(e.to_string()))?;
-    let metadata: BTreeMap<String, String> = header
-        .metadata()
-        .clone()
-        .unwrap_or_default()
-        .into_iter()
-        .collect();
+    let (tensors, metadata) = read_safetensors(bytes).map_err(corrupt)?;
     let get = |key: &'static str| -> Result<&str, ExportError> {
         metadata
             .get(key)

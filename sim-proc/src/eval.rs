@@ -156,7 +156,6 @@ pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
         &mut controller,
         &mut on_goal,
     );
-    drop(on_goal);
     if let Some(line) = pending.take() {
         eprintln!("{line}");
     }
@@ -175,7 +174,6 @@ pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
         steps as f64 / elapsed.max(1e-9),
         controller.mean_round_trip().as_micros()
     ));
-    drop(controller);
 
     let (md, json) = write_report(&report, &args.out, "eval")?;
     let config_path = args.out.join("eval_config.toml");
