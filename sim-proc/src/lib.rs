@@ -14,6 +14,7 @@
 //! - [`figures`]: SVG figures: training curves, evaluation trajectories, reward heat maps.
 //! - [`robustness`]: the conditions of the robustness table (other backend, perturbed physics) and its
 //!   assembly from one evaluation per condition.
+//! - [`study`]: the rows of the reward and baseline study (tables II and III) and their assembly.
 //! - [`bench`]: actions per second of each backend.
 
 pub mod action_file;
@@ -28,3 +29,4 @@ pub mod remote_controller;
 pub mod replay;
 pub mod robustness;
 pub mod sim_config;
+pub mod study;

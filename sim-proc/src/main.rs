@@ -14,7 +14,7 @@ use sim_proc::backend::AnyPlant;
 use sim_proc::bench::{self, BenchPlan};
 use sim_proc::recorder::Recorder;
 use sim_proc::sim_config::{Backend, SimConfig};
-use sim_proc::{action_file, replay, robustness};
+use sim_proc::{action_file, replay, robustness, study};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -136,6 +136,24 @@ enum Command {
         #[command(subcommand)]
         step: RobustnessStep,
     },
+    /// The rows of the reward and baseline study (`plan`) and their assembly into tables II and III
+    /// (`table`); `scripts/study.sh` trains and evaluates each row between the two.
+    Study {
+        #[command(subcommand)]
+        step: StudyStep,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum StudyStep {
+    /// Print one line per row: `name<TAB>--set overrides` on top of configs/quick.toml.
+    Plan,
+    /// Read every row's eval/ and eval-benchmark/ under DIR and write DIR/study.md and DIR/study.json.
+    Table {
+        /// The study directory (scripts/study.sh --out).
+        #[arg(long, value_name = "DIR")]
+        dir: PathBuf,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -166,7 +184,21 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train { train, config } => train::run(&config.load_sim()?, &train),
         Command::Eval { eval, config } => eval::run(&config.load_sim()?, &eval),
         Command::Robustness { step } => run_robustness(step),
+        Command::Study { step } => run_study(step),
     }
+}
+
+fn run_study(step: StudyStep) -> Result<()> {
+    match step {
+        StudyStep::Plan => print!("{}", study::plan_lines(&study::rows())),
+        StudyStep::Table { dir } => {
+            let report = study::assemble(&dir)?;
+            let (md, json) = study::write(&report, &dir)?;
+            print!("{}", study::markdown(&report));
+            eprintln!("sim-proc: wrote {} and {}", md.display(), json.display());
+        }
+    }
+    Ok(())
 }
 
 fn run_robustness(step: RobustnessStep) -> Result<()> {

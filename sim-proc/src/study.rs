@@ -1,0 +1,307 @@
+//! The study behind tables II and III at a small budget: one training run per reward or baseline, all from the
+//! quick preset with the same seeds and the same number of steps, each evaluated with the paper's protocol.
+//!
+//! Nothing here trains or evaluates. This module owns the list of rows ([`rows`], printed by `sim-proc study
+//! plan` for `scripts/study.sh` to loop over) and the assembly of both tables from each row's `eval.json`
+//! ([`assemble`], `sim-proc study table`), so the rows the script trained and the rows the table reads cannot
+//! drift apart.
+//!
+//! Per row, under the study directory:
+//! - `<row>/`: the training run (`learner-proc train --in-process`, kinematic plant, the row's overrides);
+//! - `<row>/eval/`: settings (i)-(iii) on the training plant (kinematic): table III;
+//! - `<row>/eval-benchmark/`: the table-II benchmark (seed 10, continual goals, d_th 0.15) on rapier, a
+//!   sim-to-sim transfer like the paper's Gazebo test;
+//! - `classical/eval-benchmark/`: the classical controller on the same benchmark.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use shared::evaluation::{EvaluationReport, Setting, format_cells, from_json};
+use shared::metrics::Summary;
+
+/// One trained row of the study.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StudyRow {
+    /// Directory-safe name, e.g. `hs`.
+    pub name: String,
+    /// The tables' label.
+    pub label: String,
+    /// `--set` overrides on top of the quick preset (no whitespace in any).
+    pub overrides: Vec<String>,
+}
+
+fn row(name: &str, label: &str, overrides: &[&str]) -> StudyRow {
+    StudyRow {
+        name: name.into(),
+        label: label.into(),
+        overrides: overrides.iter().map(|s| s.to_string()).collect(),
+    }
+}
+
+/// The rows, ours first. The HS rows take away HER, then the egocentric features (which leaves the paper's
+/// recipe at the quick preset's budget). The other CrossQ rows keep the quick preset's recipe (egocentric
+/// features, HER relabelled with the row's own reward) and change the reward only; the two baselines of table II are the paper's: SAC with
+/// its defaults on the raw observation, without HER.
+pub fn rows() -> Vec<StudyRow> {
+    vec![
+        row("hs", "HS + CrossQ (quick preset)", &[]),
+        row("hs-no-her", "HS + CrossQ, no HER", &["learner.her.enabled=false"]),
+        row(
+            "hs-paper",
+            "HS + CrossQ, the paper's recipe: raw observation, no HER",
+            &["learner.her.enabled=false", "learner.input_features=raw"],
+        ),
+        row("es", "ES + CrossQ", &["reward.name=es"]),
+        row("ch", "Ch + CrossQ", &["reward.name=ch"]),
+        row("cl", "Cl + CrossQ", &["reward.name=cl"]),
+        row("euclid", "Euclid + CrossQ", &["reward.name=euclid"]),
+        row(
+            "her-sparse",
+            "sparse + HER (SB3 relabelling) + CrossQ",
+            &["reward.name=sparse", "learner.her.relabel=sparse"],
+        ),
+        row(
+            "sac-euclid",
+            "standard DRL: SAC + Euclid, raw observation, no HER",
+            &[
+                "learner.algo=sac",
+                "reward.name=euclid",
+                "learner.her.enabled=false",
+                "learner.input_features=raw",
+            ],
+        ),
+        row(
+            "fastrlap",
+            "FastRLap: SAC + FastRLap reward, raw observation, no HER",
+            &[
+                "learner.algo=sac",
+                "reward.name=fastrlap",
+                "learner.her.enabled=false",
+                "learner.input_features=raw",
+            ],
+        ),
+    ]
+}
+
+/// The plan as `sim-proc study plan` prints it: `name<TAB>override override ...` per row.
+pub fn plan_lines(rows: &[StudyRow]) -> String {
+    let mut out = String::new();
+    for r in rows {
+        let _ = writeln!(out, "{}\t{}", r.name, r.overrides.join(" "));
+    }
+    out
+}
+
+/// Where a row's table-III evaluation and its benchmark evaluation are written.
+pub fn table_iii_dir(dir: &Path, row: &str) -> PathBuf {
+    dir.join(row).join("eval")
+}
+
+pub fn benchmark_dir(dir: &Path, row: &str) -> PathBuf {
+    dir.join(row).join("eval-benchmark")
+}
+
+/// Table III's cells of one row: per success radius (largest first), the Seen, Unseen 1 and Unseen 2 summaries.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TableIiiRow {
+    pub label: String,
+    /// (d_th, [Seen, Unseen 1, Unseen 2]).
+    pub cells: Vec<(f64, [Summary; 3])>,
+}
+
+/// Table II's row: the benchmark summary.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TableIiRow {
+    pub label: String,
+    pub summary: Summary,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StudyReport {
+    /// Env steps per evaluation run (the protocol's 100 000 unless reduced).
+    pub eval_steps: u64,
+    pub table_iii: Vec<TableIiiRow>,
+    pub table_ii: Vec<TableIiRow>,
+}
+
+const COLUMNS: [&str; 3] = ["Seen", "Unseen 1", "Unseen 2"];
+
+fn read_report(path: &Path, what: &str) -> Result<EvaluationReport> {
+    let text = std::fs::read_to_string(path).with_context(|| {
+        format!(
+            "{what}: cannot read {} (scripts/study.sh evaluates every row before assembling)",
+            path.display()
+        )
+    })?;
+    from_json(&text).with_context(|| format!("{what}: {}", path.display()))
+}
+
+fn table_iii_row(label: &str, report: &EvaluationReport, path: &Path) -> Result<TableIiiRow> {
+    let mut radii: Vec<f64> = report
+        .runs
+        .iter()
+        .filter(|r| matches!(r.run.setting, Setting::Seen | Setting::Unseen | Setting::Precision))
+        .map(|r| r.run.d_th)
+        .collect();
+    radii.sort_by(|a, b| b.total_cmp(a));
+    radii.dedup();
+    let mut cells = Vec::new();
+    for d_th in radii {
+        let mut three = Vec::new();
+        for column in COLUMNS {
+            let found = report.runs.iter().find(|r| {
+                r.run.column == column
+                    && r.run.d_th == d_th
+                    && matches!(r.run.setting, Setting::Seen | Setting::Unseen | Setting::Precision)
+            });
+            match found {
+                Some(r) => three.push(r.summary),
+                None => bail!(
+                    "{label}: {} has no run for column {column} at d_th {d_th} (evaluate settings i,ii,iii)",
+                    path.display()
+                ),
+            }
+        }
+        cells.push((d_th, [three[0], three[1], three[2]]));
+    }
+    if cells.is_empty() {
+        bail!("{label}: {} holds no run of settings i-iii", path.display());
+    }
+    Ok(TableIiiRow {
+        label: label.into(),
+        cells,
+    })
+}
+
+fn benchmark_summary(label: &str, report: &EvaluationReport, path: &Path) -> Result<(Summary, u64)> {
+    match report.runs.as_slice() {
+        [run] if run.run.setting == Setting::Benchmark => Ok((run.summary, run.run.steps)),
+        _ => bail!(
+            "{label}: {} is not the one run of the table-II benchmark",
+            path.display()
+        ),
+    }
+}
+
+/// Reads every row's evaluations under `dir` into both tables; fails naming the row whose results are missing.
+pub fn assemble(dir: &Path) -> Result<StudyReport> {
+    let mut table_iii = Vec::new();
+    let mut table_ii = Vec::new();
+    let mut eval_steps = 0;
+    for r in rows() {
+        let path = table_iii_dir(dir, &r.name).join("eval.json");
+        let report = read_report(&path, &format!("row {}", r.name))?;
+        table_iii.push(table_iii_row(&r.label, &report, &path)?);
+        let path = benchmark_dir(dir, &r.name).join("eval.json");
+        let report = read_report(&path, &format!("row {}", r.name))?;
+        let (summary, steps) = benchmark_summary(&r.label, &report, &path)?;
+        eval_steps = steps;
+        table_ii.push(TableIiRow {
+            label: r.label.clone(),
+            summary,
+        });
+    }
+    let path = benchmark_dir(dir, "classical").join("eval.json");
+    let report = read_report(&path, "the classical controller")?;
+    let (summary, _) = benchmark_summary("classical", &report, &path)?;
+    table_ii.push(TableIiRow {
+        label: "classical controller (Reeds-Shepp + pure pursuit, in place of TEB)".into(),
+        summary,
+    });
+    Ok(StudyReport {
+        eval_steps,
+        table_iii,
+        table_ii,
+    })
+}
+
+/// Both tables in Markdown.
+pub fn markdown(report: &StudyReport) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "# Tables II and III at the study's budget\n\n\
+         Every row trained in-process on the kinematic plant from configs/quick.toml with its overrides \
+         (`sim-proc study plan`); {} env steps per evaluation run; deterministic policies.\n",
+        report.eval_steps
+    );
+    let _ = writeln!(out, "## Table III: settings (i)-(iii) on the training plant (kinematic)\n");
+    let mut header = String::from("| training | d_th (cm) |");
+    let mut rule = String::from("|---|---|");
+    for c in COLUMNS {
+        let _ = write!(header, " {c} SR % | {c} AE (std) m | {c} SPL |");
+        rule.push_str("---|---|---|");
+    }
+    let _ = writeln!(out, "{header}\n{rule}");
+    for row in &report.table_iii {
+        for (d_th, three) in &row.cells {
+            let _ = write!(out, "| {} | {:.0} |", row.label, 100.0 * d_th);
+            for s in three {
+                let [sr, ae, spl, _] = format_cells(s);
+                let _ = write!(out, " {sr} | {ae} | {spl} |");
+            }
+            out.push('\n');
+        }
+    }
+    let _ = writeln!(
+        out,
+        "\n## Table II: the benchmark (seed 10, continual goals, d_th 0.15 m) on rapier\n"
+    );
+    let _ = writeln!(out, "| method | SR % | AE (std) m | SPL | SPL_RS | goals |");
+    let _ = writeln!(out, "|---|---|---|---|---|---|");
+    for row in &report.table_ii {
+        let [sr, ae, spl, spl_rs] = format_cells(&row.summary);
+        let _ = writeln!(
+            out,
+            "| {} | {sr} | {ae} | {spl} | {spl_rs} | {} |",
+            row.label, row.summary.goals
+        );
+    }
+    out
+}
+
+/// Writes `study.md` and `study.json` into `dir` and returns their paths.
+pub fn write(report: &StudyReport, dir: &Path) -> Result<(PathBuf, PathBuf)> {
+    let md = dir.join("study.md");
+    let json = dir.join("study.json");
+    std::fs::write(&md, markdown(report)).with_context(|| format!("writing {}", md.display()))?;
+    let text = serde_json::to_string_pretty(report).context("study report as JSON")?;
+    std::fs::write(&json, text).with_context(|| format!("writing {}", json.display()))?;
+    Ok((md, json))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::config::Config;
+
+    #[test]
+    fn every_row_resolves_on_the_quick_preset() {
+        let quick = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/quick.toml");
+        let base = Config::load(Some(Path::new(quick)), &[]).unwrap();
+        let list = rows();
+        assert_eq!(list[0].name, "hs");
+        for r in &list {
+            let c = Config::load(Some(Path::new(quick)), &r.overrides)
+                .unwrap_or_else(|e| panic!("row {}: {e:#}", r.name));
+            // Every row trains the same task for the same steps with the same seeds.
+            assert_eq!(c.task, base.task, "{}", r.name);
+            assert_eq!(c.learner.total_steps, base.learner.total_steps, "{}", r.name);
+            assert_eq!(c.learner.seed, base.learner.seed, "{}", r.name);
+            assert!(!r.name.contains(char::is_whitespace));
+            assert!(r.overrides.iter().all(|o| !o.contains(char::is_whitespace)));
+        }
+        let lines = plan_lines(&list);
+        assert_eq!(lines.lines().count(), list.len());
+        assert!(lines.contains("es\treward.name=es\n"), "{lines}");
+    }
+
+    #[test]
+    fn missing_results_name_the_row() {
+        let dir = std::env::temp_dir().join(format!("study-missing-{}", std::process::id()));
+        let err = assemble(&dir).unwrap_err();
+        assert!(format!("{err:#}").contains("row hs"), "{err:#}");
+    }
+}
