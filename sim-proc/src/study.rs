@@ -32,55 +32,82 @@ pub struct StudyRow {
     pub overrides: Vec<String>,
 }
 
-fn row(name: &str, label: &str, overrides: &[&str]) -> StudyRow {
+/// A row's recipe, spelled out in full so that it does not depend on what the quick preset picks.
+fn recipe(
+    name: &str,
+    label: &str,
+    algo: &str,
+    reward: &str,
+    her: Option<&str>,
+    features: &str,
+) -> StudyRow {
+    let mut overrides = vec![
+        format!("learner.algo={algo}"),
+        format!("reward.name={reward}"),
+        format!("learner.her.enabled={}", her.is_some()),
+        format!("learner.input_features={features}"),
+    ];
+    if let Some(relabel) = her {
+        overrides.push(format!("learner.her.relabel={relabel}"));
+    }
     StudyRow {
         name: name.into(),
         label: label.into(),
-        overrides: overrides.iter().map(|s| s.to_string()).collect(),
+        overrides,
     }
 }
 
-/// The rows, ours first. The HS rows take away HER, then the egocentric features (which leaves the paper's
-/// recipe at the quick preset's budget). The other CrossQ rows keep the quick preset's recipe (egocentric
-/// features, HER relabelled with the row's own reward) and change the reward only; the two baselines of table II are the paper's: SAC with
-/// its defaults on the raw observation, without HER.
+/// The rows, ours first. CrossQ rows share egocentric features and HER relabelled with the row's own reward,
+/// and change the reward only; the HS rows then take away HER, and the egocentric features (which leaves the
+/// paper's recipe at this budget). `her-sparse` is the paper's HER baseline (sparse reward, SB3's relabelling).
+/// The two baselines of table II are the paper's: SAC with its defaults on the raw observation, without HER.
+/// Everything else (task, network widths, steps, seeds) is the quick preset's.
 pub fn rows() -> Vec<StudyRow> {
+    let ego = "egocentric";
     vec![
-        row("hs", "HS + CrossQ (quick preset)", &[]),
-        row("hs-no-her", "HS + CrossQ, no HER", &["learner.her.enabled=false"]),
-        row(
+        recipe("hs", "HS + CrossQ, HER with HS", "crossq", "hs", Some("task"), ego),
+        recipe("hs-no-her", "HS + CrossQ, no HER", "crossq", "hs", None, ego),
+        recipe(
             "hs-paper",
             "HS + CrossQ, the paper's recipe: raw observation, no HER",
-            &["learner.her.enabled=false", "learner.input_features=raw"],
+            "crossq",
+            "hs",
+            None,
+            "raw",
         ),
-        row("es", "ES + CrossQ", &["reward.name=es"]),
-        row("ch", "Ch + CrossQ", &["reward.name=ch"]),
-        row("cl", "Cl + CrossQ", &["reward.name=cl"]),
-        row("euclid", "Euclid + CrossQ", &["reward.name=euclid"]),
-        row(
+        recipe("es", "ES + CrossQ, HER with ES", "crossq", "es", Some("task"), ego),
+        recipe("ch", "Ch + CrossQ, HER with Ch", "crossq", "ch", Some("task"), ego),
+        recipe(
+            "euclid",
+            "Euclid + CrossQ, HER with Euclid",
+            "crossq",
+            "euclid",
+            Some("task"),
+            ego,
+        ),
+        recipe(
             "her-sparse",
             "sparse + HER (SB3 relabelling) + CrossQ",
-            &["reward.name=sparse", "learner.her.relabel=sparse"],
+            "crossq",
+            "sparse",
+            Some("sparse"),
+            ego,
         ),
-        row(
+        recipe(
             "sac-euclid",
             "standard DRL: SAC + Euclid, raw observation, no HER",
-            &[
-                "learner.algo=sac",
-                "reward.name=euclid",
-                "learner.her.enabled=false",
-                "learner.input_features=raw",
-            ],
+            "sac",
+            "euclid",
+            None,
+            "raw",
         ),
-        row(
+        recipe(
             "fastrlap",
             "FastRLap: SAC + FastRLap reward, raw observation, no HER",
-            &[
-                "learner.algo=sac",
-                "reward.name=fastrlap",
-                "learner.her.enabled=false",
-                "learner.input_features=raw",
-            ],
+            "sac",
+            "fastrlap",
+            None,
+            "raw",
         ),
     ]
 }
@@ -295,7 +322,70 @@ mod tests {
         }
         let lines = plan_lines(&list);
         assert_eq!(lines.lines().count(), list.len());
-        assert!(lines.contains("es\treward.name=es\n"), "{lines}");
+        assert!(lines.contains("es\tlearner.algo=crossq reward.name=es learner.her.enabled=true"), "{lines}");
+    }
+
+    /// Writes `eval.json` files as `scripts/eval.sh` would, with a success rate that names the row and the run.
+    fn fake_evaluations(dir: &Path) {
+        use shared::evaluation::{RunResult, protocol, to_json};
+        let runs = protocol(&Config::default());
+        let write = |out: PathBuf, settings: &[Setting], sr: f64| {
+            let report = EvaluationReport {
+                controller: "test".into(),
+                runs: runs
+                    .iter()
+                    .filter(|r| settings.contains(&r.setting))
+                    .enumerate()
+                    .map(|(i, r)| RunResult {
+                        run: r.clone(),
+                        summary: Summary {
+                            goals: 100,
+                            success_rate: sr + 0.01 * i as f64,
+                            ae_mean: 0.1,
+                            ae_std: 0.01,
+                            spl: 0.8,
+                            spl_rs: 0.9,
+                        },
+                        records: vec![],
+                        trajectories: vec![],
+                    })
+                    .collect(),
+            };
+            std::fs::create_dir_all(&out).unwrap();
+            std::fs::write(out.join("eval.json"), to_json(&report)).unwrap();
+        };
+        for (k, r) in rows().iter().enumerate() {
+            let sr = 0.5 + 0.01 * k as f64;
+            write(
+                table_iii_dir(dir, &r.name),
+                &[Setting::Seen, Setting::Unseen, Setting::Precision],
+                sr,
+            );
+            write(benchmark_dir(dir, &r.name), &[Setting::Benchmark], sr);
+        }
+        write(benchmark_dir(dir, "classical"), &[Setting::Benchmark], 0.99);
+    }
+
+    #[test]
+    fn the_tables_hold_each_rows_runs_in_the_papers_columns() {
+        let dir = std::env::temp_dir().join(format!("study-tables-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        fake_evaluations(&dir);
+        let report = assemble(&dir).unwrap();
+        assert_eq!(report.table_iii.len(), rows().len());
+        assert_eq!(report.table_ii.len(), rows().len() + 1);
+        let first = &report.table_iii[0];
+        // Settings i and ii at 0.15 m: runs 0 (seed 9527), 1 and 2 (the two unseen seeds) of the protocol.
+        assert_eq!(first.cells[0].0, 0.15);
+        let sr: Vec<f64> = first.cells[0].1.iter().map(|s| s.success_rate).collect();
+        assert!((sr[0] - 0.50).abs() < 1e-12 && (sr[1] - 0.51).abs() < 1e-12 && (sr[2] - 0.52).abs() < 1e-12);
+        // Setting iii at 0.10 m fills the same three columns from its own runs, not seed 10's.
+        assert_eq!(first.cells[1].0, 0.10);
+        assert!(first.cells[1].1.iter().all(|s| s.success_rate > 0.52));
+        assert_eq!(report.table_ii.last().unwrap().summary.success_rate, 0.99);
+        let md = markdown(&report);
+        assert!(md.contains("| HS + CrossQ, HER with HS | 15 | 50 |"), "{md}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
