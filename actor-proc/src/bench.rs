@@ -85,10 +85,11 @@ fn summary(mut samples: Vec<Duration>) -> String {
 /// The policy's forward pass alone, with the same weights and batch, to separate inference from transport.
 fn measure_inference(layout: &PolicyLayout, args: &BenchArgs) -> Result<Vec<Duration>> {
     let mut brain = Brain::new(layout.clone(), args.num_envs, 0, false)?;
-    brain.load_weights(
-        &WeightsHeader::new(layout.hash, 1, 0),
-        &synthetic_params(layout),
-    )?;
+    let params = synthetic_params(layout);
+    // Sealed as an outlet seals what it sends, or the brain refuses the weights as torn.
+    let mut header = WeightsHeader::new(layout.hash, 1, 0);
+    shared::protocol::Seal::seal(&mut header, &params);
+    brain.load_weights(&header, &params)?;
     let observations: Vec<ObservationRecord> = (0..args.num_envs)
         .map(|i| ObservationRecord {
             env_id: i as u32,

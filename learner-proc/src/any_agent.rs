@@ -37,18 +37,17 @@ impl AnyAgent {
     pub fn from_config(config: &Config) -> Result<Self, AgentError> {
         let features = config.learner.input_features;
         let input = features.dim();
-        let algorithm = match config.learner.algo {
-            Algo::CrossQ => Algorithm::CrossQ(Box::new(CrossQ::new(CrossQParams::from_config(
-                &config.learner,
-                input,
-                ACTION_DIM,
-            ))?)),
-            Algo::Sac => Algorithm::Sac(Box::new(Sac::new(SacParams::from_config(
-                &config.learner,
-                input,
-                ACTION_DIM,
-            ))?)),
-        };
+        let algorithm =
+            match config.learner.algo {
+                Algo::CrossQ => Algorithm::CrossQ(Box::new(CrossQ::new(
+                    CrossQParams::from_config(&config.learner, input, ACTION_DIM),
+                )?)),
+                Algo::Sac => Algorithm::Sac(Box::new(Sac::new(SacParams::from_config(
+                    &config.learner,
+                    input,
+                    ACTION_DIM,
+                ))?)),
+            };
         let inner = match &algorithm {
             Algorithm::CrossQ(a) => a.policy_layout(),
             Algorithm::Sac(a) => a.policy_layout(),
@@ -184,7 +183,10 @@ mod tests {
         let raw = AnyAgent::from_config(&config("raw")).unwrap();
         let ego = AnyAgent::from_config(&config("egocentric")).unwrap();
         assert_eq!(raw.policy_layout().arch.obs_dim, OBS_DIM);
-        assert_eq!(ego.policy_layout().arch.obs_dim, shared::features::EGOCENTRIC_DIM);
+        assert_eq!(
+            ego.policy_layout().arch.obs_dim,
+            shared::features::EGOCENTRIC_DIM
+        );
         assert_eq!(ego.policy_layout().input_len(), OBS_DIM);
         assert_ne!(raw.policy_layout().hash, ego.policy_layout().hash);
     }
@@ -202,7 +204,10 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         agent.act(&obs, &mut action, true, &mut rng).unwrap();
         for k in 0..2 {
-            assert!((action[k] - head[k].tanh()).abs() < 1e-5, "{action:?} vs tanh({head:?})");
+            assert!(
+                (action[k] - head[k].tanh()).abs() < 1e-5,
+                "{action:?} vs tanh({head:?})"
+            );
         }
     }
 

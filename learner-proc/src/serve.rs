@@ -75,8 +75,8 @@ use shared::protocol::{
 use shared::robot::KinematicPlant;
 use shared::run_stats::{IncarnationReceipt, LearnerStats, SimReceipt, StatsFile};
 
-pub use crate::any_agent::AnyAgent;
 use crate::agent::Agent;
+pub use crate::any_agent::AnyAgent;
 use crate::checkpoint::{self, Checkpoint};
 use crate::her::{HerConfig, HerSampler};
 use crate::replay::{Batch, ReplayBuffer, Transition};

@@ -1242,7 +1242,10 @@ mod tests {
         let c = Config::from_toml_str("[learner]\ninput_features = \"egocentric\"\n").unwrap();
         assert_eq!(c.learner.input_features, InputFeatures::Egocentric);
         let e = err("[learner]\ninput_features = \"ego\"\n");
-        assert!(e.contains("learner.input_features") && e.contains("egocentric"), "{e}");
+        assert!(
+            e.contains("learner.input_features") && e.contains("egocentric"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -104,19 +104,14 @@ impl InputFeatures {
 
 fn egocentric(obs: &[f32], out: &mut [f32]) {
     let (x, y) = (obs[0] as f64, obs[1] as f64);
-    let (gx, gy) = (obs[DESIRED_GOAL.start] as f64, obs[DESIRED_GOAL.start + 1] as f64);
+    let (gx, gy) = (
+        obs[DESIRED_GOAL.start] as f64,
+        obs[DESIRED_GOAL.start + 1] as f64,
+    );
     let (s, c) = (obs[YAW] as f64).sin_cos();
     let (dx, dy) = (gx - x, gy - y);
     let (vx, vy) = (obs[10] as f64, obs[11] as f64);
-    let values = [
-        c * dx + s * dy,
-        -s * dx + c * dy,
-        dx.hypot(dy),
-        x,
-        y,
-        c,
-        s,
-    ];
+    let values = [c * dx + s * dy, -s * dx + c * dy, dx.hypot(dy), x, y, c, s];
     for (o, v) in out.iter_mut().zip(values) {
         *o = v as f32;
     }
@@ -145,7 +140,12 @@ mod tests {
 
     #[test]
     fn egocentric_goal_is_the_rewards_robot_frame_goal() {
-        for &(x, y, yaw) in &[(0.0, 0.0, 0.0), (1.0, -0.5, 2.5), (-1.5, 1.2, -3.0), (0.3, 0.2, 1.57)] {
+        for &(x, y, yaw) in &[
+            (0.0, 0.0, 0.0),
+            (1.0, -0.5, 2.5),
+            (-1.5, 1.2, -3.0),
+            (0.3, 0.2, 1.57),
+        ] {
             let s = state(x, y, yaw, 0.0, 0.0);
             let goal = [0.7, -1.3];
             let obs = observation(&s, goal).unwrap();
@@ -161,7 +161,11 @@ mod tests {
     #[test]
     fn egocentric_velocity_is_forward_and_lateral() {
         // Facing +y and driving along +y: all of it is forward speed.
-        let obs = observation(&state(0.0, 0.0, std::f64::consts::FRAC_PI_2, 0.0, 0.5), [1.0, 1.0]).unwrap();
+        let obs = observation(
+            &state(0.0, 0.0, std::f64::consts::FRAC_PI_2, 0.0, 0.5),
+            [1.0, 1.0],
+        )
+        .unwrap();
         let mut f = [0f32; EGOCENTRIC_DIM];
         InputFeatures::Egocentric.row(&obs, &mut f);
         assert!((f[13] - 0.5).abs() < 1e-6 && f[14].abs() < 1e-6, "{f:?}");
@@ -180,7 +184,11 @@ mod tests {
         InputFeatures::Egocentric.row(&a, &mut fa);
         InputFeatures::Egocentric.row(&b, &mut fb);
         for i in [0, 1, 2, 13, 14] {
-            assert!((fa[i] - fb[i]).abs() < 1e-5, "feature {i} ({}): {fa:?} vs {fb:?}", EGOCENTRIC_NAMES[i]);
+            assert!(
+                (fa[i] - fb[i]).abs() < 1e-5,
+                "feature {i} ({}): {fa:?} vs {fb:?}",
+                EGOCENTRIC_NAMES[i]
+            );
         }
     }
 

@@ -218,7 +218,9 @@ pub fn export_policy(
 
 /// Parses a safetensors file into its tensors and its metadata map (empty when it has none); the error says
 /// why the bytes are not a safetensors file. The checkpoint reader uses it too.
-pub fn read_safetensors(bytes: &[u8]) -> Result<(SafeTensors<'_>, BTreeMap<String, String>), String> {
+pub fn read_safetensors(
+    bytes: &[u8],
+) -> Result<(SafeTensors<'_>, BTreeMap<String, String>), String> {
     let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
     let tensors = SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
     let metadata = header
@@ -407,7 +409,10 @@ mod tests {
         // The file's input is still the env's observation; the network's first layer is the features'.
         assert_eq!(back.observation.len(), OBS_DIM);
         let file = SafeTensors::deserialize(&bytes).unwrap();
-        assert_eq!(file.tensor("fc1.weight").unwrap().shape(), &[EGOCENTRIC_DIM, 8]);
+        assert_eq!(
+            file.tensor("fc1.weight").unwrap().shape(),
+            &[EGOCENTRIC_DIM, 8]
+        );
         // The same tensors under a raw layout are another policy: refused by width, not run wrongly.
         assert!(
             PolicyLayout::new(PolicyArch {

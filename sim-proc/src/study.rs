@@ -65,8 +65,22 @@ fn recipe(
 pub fn rows() -> Vec<StudyRow> {
     let ego = "egocentric";
     vec![
-        recipe("hs", "HS + CrossQ, HER with HS", "crossq", "hs", Some("task"), ego),
-        recipe("hs-no-her", "HS + CrossQ, no HER", "crossq", "hs", None, ego),
+        recipe(
+            "hs",
+            "HS + CrossQ, HER with HS",
+            "crossq",
+            "hs",
+            Some("task"),
+            ego,
+        ),
+        recipe(
+            "hs-no-her",
+            "HS + CrossQ, no HER",
+            "crossq",
+            "hs",
+            None,
+            ego,
+        ),
         recipe(
             "hs-paper",
             "HS + CrossQ, the paper's recipe: raw observation, no HER",
@@ -75,8 +89,22 @@ pub fn rows() -> Vec<StudyRow> {
             None,
             "raw",
         ),
-        recipe("es", "ES + CrossQ, HER with ES", "crossq", "es", Some("task"), ego),
-        recipe("ch", "Ch + CrossQ, HER with Ch", "crossq", "ch", Some("task"), ego),
+        recipe(
+            "es",
+            "ES + CrossQ, HER with ES",
+            "crossq",
+            "es",
+            Some("task"),
+            ego,
+        ),
+        recipe(
+            "ch",
+            "Ch + CrossQ, HER with Ch",
+            "crossq",
+            "ch",
+            Some("task"),
+            ego,
+        ),
         recipe(
             "euclid",
             "Euclid + CrossQ, HER with Euclid",
@@ -169,7 +197,12 @@ fn table_iii_row(label: &str, report: &EvaluationReport, path: &Path) -> Result<
     let mut radii: Vec<f64> = report
         .runs
         .iter()
-        .filter(|r| matches!(r.run.setting, Setting::Seen | Setting::Unseen | Setting::Precision))
+        .filter(|r| {
+            matches!(
+                r.run.setting,
+                Setting::Seen | Setting::Unseen | Setting::Precision
+            )
+        })
         .map(|r| r.run.d_th)
         .collect();
     radii.sort_by(|a, b| b.total_cmp(a));
@@ -181,7 +214,10 @@ fn table_iii_row(label: &str, report: &EvaluationReport, path: &Path) -> Result<
             let found = report.runs.iter().find(|r| {
                 r.run.column == column
                     && r.run.d_th == d_th
-                    && matches!(r.run.setting, Setting::Seen | Setting::Unseen | Setting::Precision)
+                    && matches!(
+                        r.run.setting,
+                        Setting::Seen | Setting::Unseen | Setting::Precision
+                    )
             });
             match found {
                 Some(r) => three.push(r.summary),
@@ -202,7 +238,11 @@ fn table_iii_row(label: &str, report: &EvaluationReport, path: &Path) -> Result<
     })
 }
 
-fn benchmark_summary(label: &str, report: &EvaluationReport, path: &Path) -> Result<(Summary, u64)> {
+fn benchmark_summary(
+    label: &str,
+    report: &EvaluationReport,
+    path: &Path,
+) -> Result<(Summary, u64)> {
     match report.runs.as_slice() {
         [run] if run.run.setting == Setting::Benchmark => Ok((run.summary, run.run.steps)),
         _ => bail!(
@@ -254,7 +294,10 @@ pub fn markdown(report: &StudyReport) -> String {
          (`sim-proc study plan`); {} env steps per evaluation run; deterministic policies.\n",
         report.eval_steps
     );
-    let _ = writeln!(out, "## Table III: settings (i)-(iii) on the training plant (kinematic)\n");
+    let _ = writeln!(
+        out,
+        "## Table III: settings (i)-(iii) on the training plant (kinematic)\n"
+    );
     let mut header = String::from("| training | d_th (cm) |");
     let mut rule = String::from("|---|---|");
     for c in COLUMNS {
@@ -315,14 +358,21 @@ mod tests {
                 .unwrap_or_else(|e| panic!("row {}: {e:#}", r.name));
             // Every row trains the same task for the same steps with the same seeds.
             assert_eq!(c.task, base.task, "{}", r.name);
-            assert_eq!(c.learner.total_steps, base.learner.total_steps, "{}", r.name);
+            assert_eq!(
+                c.learner.total_steps, base.learner.total_steps,
+                "{}",
+                r.name
+            );
             assert_eq!(c.learner.seed, base.learner.seed, "{}", r.name);
             assert!(!r.name.contains(char::is_whitespace));
             assert!(r.overrides.iter().all(|o| !o.contains(char::is_whitespace)));
         }
         let lines = plan_lines(&list);
         assert_eq!(lines.lines().count(), list.len());
-        assert!(lines.contains("es\tlearner.algo=crossq reward.name=es learner.her.enabled=true"), "{lines}");
+        assert!(
+            lines.contains("es\tlearner.algo=crossq reward.name=es learner.her.enabled=true"),
+            "{lines}"
+        );
     }
 
     /// Writes `eval.json` files as `scripts/eval.sh` would, with a success rate that names the row and the run.
@@ -378,13 +428,20 @@ mod tests {
         // Settings i and ii at 0.15 m: runs 0 (seed 9527), 1 and 2 (the two unseen seeds) of the protocol.
         assert_eq!(first.cells[0].0, 0.15);
         let sr: Vec<f64> = first.cells[0].1.iter().map(|s| s.success_rate).collect();
-        assert!((sr[0] - 0.50).abs() < 1e-12 && (sr[1] - 0.51).abs() < 1e-12 && (sr[2] - 0.52).abs() < 1e-12);
+        assert!(
+            (sr[0] - 0.50).abs() < 1e-12
+                && (sr[1] - 0.51).abs() < 1e-12
+                && (sr[2] - 0.52).abs() < 1e-12
+        );
         // Setting iii at 0.10 m fills the same three columns from its own runs, not seed 10's.
         assert_eq!(first.cells[1].0, 0.10);
         assert!(first.cells[1].1.iter().all(|s| s.success_rate > 0.52));
         assert_eq!(report.table_ii.last().unwrap().summary.success_rate, 0.99);
         let md = markdown(&report);
-        assert!(md.contains("| HS + CrossQ, HER with HS | 15 | 50 |"), "{md}");
+        assert!(
+            md.contains("| HS + CrossQ, HER with HS | 15 | 50 |"),
+            "{md}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -501,3 +501,24 @@ fn a_restarted_actor_gets_the_pending_batch_and_the_simulator_goes_on() {
         "shared memory left behind"
     );
 }
+
+/// The round-trip benchmark of the README runs end to end: its weights pass the actor's integrity checks, in
+/// process and over iceoryx2.
+#[test]
+fn the_round_trip_benchmark_runs() {
+    let out = std::process::Command::new(workspace_binary("actor-proc"))
+        .args(["bench-roundtrip", "--iterations", "200", "--warmup", "20"])
+        .output()
+        .expect("actor-proc runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "bench-roundtrip failed: {stderr}\n{stdout}"
+    );
+    assert!(
+        stdout.contains("inference alone") && stdout.contains("round trip obs -> action"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("n=200 "), "{stdout}");
+}
