@@ -73,14 +73,24 @@ impl AnyAgent {
     }
 
     fn get(&self) -> &dyn Agent {
-        match &self.algorithm {
+        self.algorithm.get()
+    }
+
+    fn get_mut(&mut self) -> &mut dyn Agent {
+        self.algorithm.get_mut()
+    }
+}
+
+impl Algorithm {
+    fn get(&self) -> &dyn Agent {
+        match self {
             Algorithm::CrossQ(a) => a.as_ref(),
             Algorithm::Sac(a) => a.as_ref(),
         }
     }
 
     fn get_mut(&mut self) -> &mut dyn Agent {
-        match &mut self.algorithm {
+        match self {
             Algorithm::CrossQ(a) => a.as_mut(),
             Algorithm::Sac(a) => a.as_mut(),
         }
@@ -117,11 +127,10 @@ impl Agent for AnyAgent {
                 expected: OBS_DIM,
             });
         }
-        let mut features = std::mem::take(&mut self.act_obs);
-        self.features.row(obs, &mut features);
-        let result = self.get_mut().act(&features, out, deterministic, rng);
-        self.act_obs = features;
-        result
+        self.features.row(obs, &mut self.act_obs);
+        self.algorithm
+            .get_mut()
+            .act(&self.act_obs, out, deterministic, rng)
     }
 
     fn update(&mut self, batch: &BatchRef<'_>) -> Result<UpdateStats, AgentError> {
@@ -131,21 +140,15 @@ impl Agent for AnyAgent {
         check_obs("obs", batch.obs, batch.size)?;
         check_obs("next_obs", batch.next_obs, batch.size)?;
         let dim = self.features.dim();
-        let (mut obs, mut next_obs) = (
-            std::mem::take(&mut self.obs),
-            std::mem::take(&mut self.next_obs),
-        );
-        obs.resize(batch.size * dim, 0.0);
-        next_obs.resize(batch.size * dim, 0.0);
-        self.features.rows(batch.obs, &mut obs);
-        self.features.rows(batch.next_obs, &mut next_obs);
-        let result = self.get_mut().update(&BatchRef {
-            obs: &obs,
-            next_obs: &next_obs,
+        self.obs.resize(batch.size * dim, 0.0);
+        self.next_obs.resize(batch.size * dim, 0.0);
+        self.features.rows(batch.obs, &mut self.obs);
+        self.features.rows(batch.next_obs, &mut self.next_obs);
+        self.algorithm.get_mut().update(&BatchRef {
+            obs: &self.obs,
+            next_obs: &self.next_obs,
             ..*batch
-        });
-        (self.obs, self.next_obs) = (obs, next_obs);
-        result
+        })
     }
 
     fn policy_layout(&self) -> &PolicyLayout {

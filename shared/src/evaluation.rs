@@ -621,15 +621,26 @@ pub fn write_report(
     dir: &std::path::Path,
     stem: &str,
 ) -> Result<(std::path::PathBuf, std::path::PathBuf), Error> {
+    write_markdown_and_json(dir, stem, &markdown(report), &to_json(report))
+}
+
+/// Writes a report's two forms, `<stem>.md` and `<stem>.json`, into `dir` (created if missing) and returns their
+/// paths; the evaluation, robustness and study reports all land this way.
+pub fn write_markdown_and_json(
+    dir: &std::path::Path,
+    stem: &str,
+    markdown: &str,
+    json: &str,
+) -> Result<(std::path::PathBuf, std::path::PathBuf), Error> {
     let io = |p: &std::path::Path, e: std::io::Error| {
-        Error::invalid("evaluation output", format!("{}: {e}", p.display()))
+        Error::invalid("report output", format!("{}: {e}", p.display()))
     };
     std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
     let md = dir.join(format!("{stem}.md"));
-    let json = dir.join(format!("{stem}.json"));
-    std::fs::write(&md, markdown(report)).map_err(|e| io(&md, e))?;
-    std::fs::write(&json, to_json(report)).map_err(|e| io(&json, e))?;
-    Ok((md, json))
+    let json_path = dir.join(format!("{stem}.json"));
+    std::fs::write(&md, markdown).map_err(|e| io(&md, e))?;
+    std::fs::write(&json_path, json).map_err(|e| io(&json_path, e))?;
+    Ok((md, json_path))
 }
 
 #[cfg(test)]

@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use shared::config::{Backend, Config};
-use shared::evaluation::{Setting, format_cells, from_json};
+use shared::evaluation::{Setting, format_cells, from_json, write_markdown_and_json};
 use shared::metrics::Summary;
 
 use crate::sim_config::SimConfig;
@@ -290,12 +290,13 @@ pub fn markdown(report: &RobustnessReport) -> String {
 
 /// Writes `robustness.md` and `robustness.json` into `dir` and returns their paths.
 pub fn write(report: &RobustnessReport, dir: &Path) -> Result<(PathBuf, PathBuf)> {
-    let md = dir.join("robustness.md");
-    let json = dir.join("robustness.json");
-    std::fs::write(&md, markdown(report)).with_context(|| format!("writing {}", md.display()))?;
     let text = serde_json::to_string_pretty(report).context("robustness report as JSON")?;
-    std::fs::write(&json, text).with_context(|| format!("writing {}", json.display()))?;
-    Ok((md, json))
+    Ok(write_markdown_and_json(
+        dir,
+        "robustness",
+        &markdown(report),
+        &text,
+    )?)
 }
 
 #[cfg(test)]

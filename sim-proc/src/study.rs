@@ -18,7 +18,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
-use shared::evaluation::{EvaluationReport, Setting, format_cells, from_json};
+use shared::evaluation::{
+    EvaluationReport, Setting, format_cells, from_json, write_markdown_and_json,
+};
 use shared::metrics::Summary;
 
 /// One trained row of the study.
@@ -334,12 +336,13 @@ pub fn markdown(report: &StudyReport) -> String {
 
 /// Writes `study.md` and `study.json` into `dir` and returns their paths.
 pub fn write(report: &StudyReport, dir: &Path) -> Result<(PathBuf, PathBuf)> {
-    let md = dir.join("study.md");
-    let json = dir.join("study.json");
-    std::fs::write(&md, markdown(report)).with_context(|| format!("writing {}", md.display()))?;
     let text = serde_json::to_string_pretty(report).context("study report as JSON")?;
-    std::fs::write(&json, text).with_context(|| format!("writing {}", json.display()))?;
-    Ok((md, json))
+    Ok(write_markdown_and_json(
+        dir,
+        "study",
+        &markdown(report),
+        &text,
+    )?)
 }
 
 #[cfg(test)]
