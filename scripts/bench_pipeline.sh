@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
 # Updates per second of lockstep training through the three processes against the serial in-process loop
-# (learner-proc train --in-process), same config, same networks, kinematic backend; prints both and the ratio.
+# (learner-proc train --in-process), same config, same networks, kinematic backend. The two alternate --repeat
+# times (the machine is shared and its speed drifts between runs); prints every pair, the medians and their ratio.
 #
-#   scripts/bench_pipeline.sh [--steps N] [--critic-width W] [--actor-width W] [--batch B]
+#   scripts/bench_pipeline.sh [--repeat N] [--steps N] [--critic-width W] [--actor-width W] [--batch B]
 set -uo pipefail
 cd "$(dirname "$0")/.."
-steps=3000 critic=256 actor=64 batch=256
+repeat=5 steps=3000 critic=256 actor=64 batch=256
 while [[ $# -gt 0 ]]; do
     case "$1" in
+        --repeat) repeat="$2"; shift 2 ;;
         --steps) steps="$2"; shift 2 ;;
         --critic-width) critic="$2"; shift 2 ;;
         --actor-width) actor="$2"; shift 2 ;;
@@ -23,25 +25,48 @@ sets=(--set physics.backend=kinematic --set learner.total_steps="$steps" --set l
       --set learner.batch_size="$batch" --set learner.crossq.critic_width="$critic"
       --set learner.crossq.actor_width="$actor" --set learner.buffer_size="$steps"
       --set pipeline.checkpoint_interval=100000000)
-echo "config: kinematic, $steps env steps, learning_starts 100, batch $batch, critics 2 x $critic, actor 2 x $actor; load $(cut -d' ' -f1-3 /proc/loadavg)"
+echo "config: kinematic, $steps env steps, learning_starts 100, batch $batch, critics 2 x $critic, actor 2 x $actor;" \
+     "$repeat alternating pairs; load $(cut -d' ' -f1-3 /proc/loadavg)"
 
-serial=$("$bin/learner-proc" train "${sets[@]}" --in-process --run-dir "$work/serial" | grep -o 'updates_per_s=[0-9.]*' | cut -d= -f2)
-echo "in-process loop:            updates_per_s=$serial"
+in_process() {
+    "$bin/learner-proc" train "${sets[@]}" --in-process --run-dir "$work/serial" --progress-interval-s 1000 \
+        | grep -o 'updates_per_s=[0-9.]*.*ms per update' | sed 's/updates_per_s=//; s/ (from.*, / /; s/ ms per update//'
+}
 
-run="bench-$$"
-read -r -a actor_args <<< "$("$bin/learner-proc" train "${sets[@]}" --print-actor-args)"
-"$bin/learner-proc" train "${sets[@]}" --run "$run" --run-dir "$work/pipe" --progress-interval-s 1000 2> "$work/learner.log" &
-learner=$!
-"$bin/actor-proc" serve --run "$run" "${actor_args[@]}" 2> "$work/actor.log" &
-actor=$!
-"$bin/sim-proc" train "${sets[@]}" --run "$run" 2> "$work/sim.log" &
-sim=$!
-wait "$learner"; lrc=$?
-wait "$sim"; src=$?
-kill -TERM "$actor"; wait "$actor"
-if [[ $lrc -ne 0 || $src -ne 0 ]]; then
-    echo "pipeline failed (learner $lrc, sim $src):" >&2; tail -n 5 "$work"/*.log >&2; exit 1
-fi
-piped=$(grep -o 'updates_per_s=[0-9.]*' "$work/learner.log" | cut -d= -f2)
-echo "lockstep, three processes:  updates_per_s=$piped"
+three_processes() {
+    local run="bench-$$-$1"
+    local actor_args learner actor sim lrc src
+    read -r -a actor_args <<< "$("$bin/learner-proc" train "${sets[@]}" --print-actor-args)"
+    "$bin/learner-proc" train "${sets[@]}" --run "$run" --run-dir "$work/pipe" --progress-interval-s 1000 \
+        2> "$work/learner.log" &
+    learner=$!
+    "$bin/actor-proc" serve --run "$run" "${actor_args[@]}" 2> "$work/actor.log" &
+    actor=$!
+    "$bin/sim-proc" train "${sets[@]}" --run "$run" 2> "$work/sim.log" &
+    sim=$!
+    wait "$learner"; lrc=$?
+    wait "$sim"; src=$?
+    kill -TERM "$actor"; wait "$actor"
+    if [[ $lrc -ne 0 || $src -ne 0 ]]; then
+        echo "pipeline failed (learner $lrc, sim $src):" >&2; tail -n 5 "$work"/*.log >&2; return 1
+    fi
+    # The learner's closing line also gives its time per update: the rest is what the processes cost.
+    grep -o 'updates_per_s=[0-9.]*.*ms per update' "$work/learner.log" | sed 's/updates_per_s=//; s/ (from.*, / /; s/ ms per update//'
+}
+
+serial_all=() piped_all=()
+for ((i = 1; i <= repeat; i++)); do
+    read -r serial serial_update <<< "$(in_process)" || exit 1
+    read -r piped piped_update <<< "$(three_processes "$i")" || exit 1
+    [[ -n "$serial" && -n "$piped" ]] || { echo "a run printed no updates_per_s" >&2; exit 1; }
+    serial_all+=("$serial") piped_all+=("$piped")
+    awk -v i="$i" -v a="$piped" -v b="$serial" -v ua="$piped_update" -v ub="$serial_update" 'BEGIN {
+        printf "pair %d: in-process %.1f, three processes %.1f updates/s (%+.1f %%); ms per step: %.3f (%.3f updating) in-process, %.3f (%.3f updating) through the processes\n",
+               i, b, a, 100 * (a / b - 1), 1000 / b, ub, 1000 / a, ua }'
+done
+median() { printf '%s\n' "$@" | sort -g | awk '{ v[NR] = $1 } END { print (NR % 2) ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2 }'; }
+serial=$(median "${serial_all[@]}")
+piped=$(median "${piped_all[@]}")
+echo "in-process loop:            updates_per_s=$serial (median)"
+echo "lockstep, three processes:  updates_per_s=$piped (median)"
 awk -v a="$piped" -v b="$serial" 'BEGIN { printf "pipeline / in-process: %.3f (%+.1f %%)\n", a / b, 100 * (a / b - 1) }'

@@ -3,9 +3,14 @@
 //! so each figure is notify -> wake -> inference -> notify -> wake through iceoryx2, as in lockstep training.
 //!
 //! `actor-proc bench-roundtrip` prints p50 / p99 / p99.9 / max in microseconds, for the forward pass alone and
-//! for the whole round trip.
+//! for the whole round trip, once per `--busy-threads` entry: with that many threads spinning beside it, so the
+//! idle machine and a busy one are measured in the same run. Idle cores of a virtual machine wake slowly, so the
+//! idle figure is usually the worse one.
 
 use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -42,11 +47,6 @@ pub fn run(args: BenchArgs) -> Result<()> {
     )?;
 
     let inference = measure_inference(&layout, &args)?;
-    let mut actor = spawn_actor(&run, &args)?;
-    let result = measure(&observations, &actions, &weights, &mut actor, &args);
-    stop_actor(&mut actor)?;
-    let rtt = result?;
-
     let what = format!(
         "{} env(s), actor {:?} batch_norm={}",
         args.num_envs, layout.arch.hidden, layout.arch.batch_norm
@@ -55,13 +55,64 @@ pub fn run(args: BenchArgs) -> Result<()> {
         "inference alone (in process), {what}: {}",
         summary(inference)
     );
-    println!(
-        "round trip obs -> action through iceoryx2, event-driven, {what}: {}",
-        summary(rtt)
-    );
+    let mut actor = spawn_actor(&run, &args)?;
+    let result: Result<()> = args.busy_threads.iter().try_for_each(|&busy| {
+        let load = BusyLoad::start(busy);
+        let rtt = measure(&observations, &actions, &weights, &mut actor, &args);
+        load.stop();
+        println!(
+            "round trip obs -> action through iceoryx2, event-driven, {what}, {busy} busy thread(s), load {}: {}",
+            load_average(),
+            summary(rtt?)
+        );
+        Ok(())
+    });
+    stop_actor(&mut actor)?;
+    result?;
     drop((observations, actions, weights));
     drop(node);
     Ok(())
+}
+
+/// Threads that spin until stopped: the other work of a busy machine, at the same priority as the pipeline's.
+struct BusyLoad {
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl BusyLoad {
+    fn start(n: usize) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let threads = (0..n)
+            .map(|_| {
+                let stop = Arc::clone(&stop);
+                std::thread::spawn(move || {
+                    let mut x = 0u64;
+                    while !stop.load(Ordering::Relaxed) {
+                        x = std::hint::black_box(
+                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                        );
+                    }
+                })
+            })
+            .collect();
+        Self { stop, threads }
+    }
+
+    fn stop(self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The 1-minute load average, or `?` where /proc has none.
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().map(str::to_owned))
+        .unwrap_or_else(|| "?".into())
 }
 
 /// `n=.. p50=.. p99=.. p99.9=.. max=.. mean=..` in microseconds.

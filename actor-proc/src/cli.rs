@@ -231,6 +231,10 @@ pub struct BenchArgs {
     /// Envs per observation batch.
     #[arg(long, default_value_t = 1)]
     pub num_envs: usize,
+    /// Busy-loop threads running beside each measurement, comma-separated: one measurement per entry (0: the
+    /// machine as it is; the number of cores: a busy machine).
+    #[arg(long, value_delimiter = ',', default_values_t = [0, 2])]
+    pub busy_threads: Vec<usize>,
     #[command(flatten)]
     pub net: NetArgs,
 }

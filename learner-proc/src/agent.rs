@@ -92,6 +92,20 @@ pub trait Agent {
     fn visit_state(&mut self, visitor: &mut dyn StateVisitor);
     /// Gradient steps done so far.
     fn n_updates(&self) -> u64;
+    /// Whether any of the next `updates` gradient steps changes what [`Agent::write_actor_params`] writes.
+    /// In lockstep the learner grants the next env step before updates that do not: their actions come from
+    /// the same parameters either way, so the sim and the actor work while the critics learn. The default, true,
+    /// is always safe.
+    fn actor_changes_within(&self, updates: u64) -> bool {
+        updates > 0
+    }
+}
+
+/// The policy-delay schedule of SBX shared by CrossQ and SAC: update `n` (counted from 1) steps the actor when
+/// `n % policy_delay == 0`. True when one of the `updates` after the first `done` does.
+pub fn actor_steps_within(done: u64, updates: u64, policy_delay: u64) -> bool {
+    let delay = policy_delay.max(1);
+    (done + updates) / delay > done / delay
 }
 
 impl BatchRef<'_> {
@@ -162,4 +176,22 @@ pub fn visit_chacha(name: &str, rng: &mut ChaCha8Rng, v: &mut dyn StateVisitor) 
     *rng = ChaCha8Rng::from_seed(bytes);
     rng.set_stream(stream);
     rng.set_word_pos(u128::from(lo) | (u128::from(hi) << 64));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::actor_steps_within;
+
+    #[test]
+    fn the_policy_delay_schedule_counts_updates_from_one() {
+        // Delay 3: updates 3, 6, 9, ... step the actor.
+        let steps: Vec<bool> = (0..7).map(|done| actor_steps_within(done, 1, 3)).collect();
+        assert_eq!(steps, [false, false, true, false, false, true, false]);
+        assert!(actor_steps_within(0, 3, 3));
+        assert!(!actor_steps_within(3, 2, 3));
+        assert!(!actor_steps_within(5, 0, 3));
+        // Delay 1 (SAC): every update; 0 is read as 1.
+        assert!(actor_steps_within(7, 1, 1));
+        assert!(actor_steps_within(7, 1, 0));
+    }
 }

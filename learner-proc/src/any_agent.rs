@@ -166,6 +166,10 @@ impl Agent for AnyAgent {
     fn n_updates(&self) -> u64 {
         self.get().n_updates()
     }
+
+    fn actor_changes_within(&self, updates: u64) -> bool {
+        self.get().actor_changes_within(updates)
+    }
 }
 
 #[cfg(test)]

@@ -320,4 +320,9 @@ impl Agent for CrossQ {
     fn n_updates(&self) -> u64 {
         self.n_updates
     }
+
+    /// Critic steps evaluate the actor in eval mode, which leaves its statistics alone.
+    fn actor_changes_within(&self, updates: u64) -> bool {
+        crate::agent::actor_steps_within(self.n_updates, updates, self.params.policy_delay)
+    }
 }

@@ -480,6 +480,10 @@ impl Agent for Sac {
     fn n_updates(&self) -> u64 {
         self.n_updates
     }
+
+    fn actor_changes_within(&self, updates: u64) -> bool {
+        crate::agent::actor_steps_within(self.n_updates, updates, self.params.policy_delay)
+    }
 }
 
 /// The actor's action for one observation (eval mode), shared by both agents.

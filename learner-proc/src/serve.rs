@@ -17,7 +17,11 @@
 //!   `R + 1`. On receiving pool step `k` (`c = k + 1` received) it stores the transitions; if
 //!   `c * num_envs > learning_starts` and the buffer can be sampled (HER: a finished episode exists) it runs
 //!   `utd * num_envs` updates; if `c >= P` it publishes the weights (version `n_updates + 1`) and only then
-//!   grants `c + 1`.
+//!   grants `c + 1`. Except where none of these updates changes the actor (CrossQ and SAC step it only on
+//!   every `policy_delay`-th update) and weights are out: then it grants `c + 1` before the updates and
+//!   publishes nothing after them. The actions of pool step `c` come from the same parameters either way, and
+//!   the sim and the actor no longer wait for the critics: with policy delay 3, two steps in three hide the
+//!   four hand-offs between the processes behind the update.
 //! - simulator: before pool step `k` it waits until `B > k`, reads the newest weights header on the weights
 //!   stream (version `V`, 0 if none), publishes the observations, waits for the actions, and refuses actions
 //!   whose `weights_version` is not `V`; then it steps, publishes the transitions and finished episodes.
@@ -252,7 +256,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
         .collect();
     learner.say(&format!(
         "{}: received {} transitions exactly once (seq {}), {} skipped from a restarted simulator, \
-         {} updates, last weights version {}, {} episodes; updates_per_s={:.2} (from the first update on)",
+         {} updates, last weights version {}, {} episodes; updates_per_s={:.2} (from the first update on), {:.3} ms per update in sampling and \
+         the update itself",
         stopped,
         learner.received_transitions,
         ranges.join(", "),
@@ -260,7 +265,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
         learner.agent.n_updates(),
         learner.published_version,
         learner.log.episodes,
-        updates_per_s
+        updates_per_s,
+        1e3 * learner.update_time.as_secs_f64() / learner.agent.n_updates().max(1) as f64
     ));
     Ok(())
 }
@@ -299,6 +305,8 @@ pub struct Learner {
     stats_file: Option<StatsFile>,
     /// When the first update of this process was made, and the update count then: the rate's origin.
     first_update: Option<(Instant, u64)>,
+    /// Time spent sampling and updating, for the closing line (what the pipeline costs is the rest).
+    update_time: Duration,
 }
 
 impl Learner {
@@ -358,6 +366,7 @@ impl Learner {
             sim_attached: false,
             stats_file: None,
             first_update: None,
+            update_time: Duration::ZERO,
         })
     }
 
@@ -403,6 +412,7 @@ impl Learner {
     }
 
     fn update_once(&mut self) -> Result<()> {
+        let started = Instant::now();
         match &mut self.her {
             Some(her) => her.sample(&self.replay, &mut self.sample_rng, &mut self.batch)?,
             None => self
@@ -410,6 +420,7 @@ impl Learner {
                 .sample_uniform(&mut self.sample_rng, &mut self.batch)?,
         }
         self.agent.update(&self.batch.view())?;
+        self.update_time += started.elapsed();
         if self.first_update.is_none() {
             self.first_update = Some((Instant::now(), self.agent.n_updates()));
         }
@@ -581,10 +592,19 @@ impl Learner {
             self.drain_episodes(ports)?;
             let owed = self.updates_owed_now();
             if self.lockstep() {
+                // Updates that leave the actor as it is (critic steps between two policy-delay steps) cannot
+                // change the next actions: the next step is granted first, and the sim and the actor work
+                // while the critics learn.
+                let granted_early = self.published_version > 0
+                    && self.received >= self.random_pool_steps
+                    && !self.agent.actor_changes_within(owed);
+                if granted_early {
+                    self.grant(ports)?;
+                }
                 for _ in 0..owed {
                     self.update_once()?;
                 }
-                if self.received >= self.random_pool_steps {
+                if !granted_early && self.received >= self.random_pool_steps {
                     self.publish_weights(ports)?;
                 }
                 self.grant(ports)?;
@@ -1088,8 +1108,9 @@ fn run_in_process(config: &Config, run_dir: &Path, progress_interval_s: f64) -> 
     crate::export::export_agent(&run_dir.join(POLICY_NAME), run.agent(), &config.robot)?;
     println!(
         "in-process loop: {} env steps, {updates} updates in {wall:.2} s; updates_per_s={updates_per_s:.2} \
-         (from the first update on); window success {:.2}",
+         (from the first update on), {:.3} ms per update in sampling and the update itself; window success {:.2}",
         run.steps(),
+        1e3 * run.update_time().as_secs_f64() / updates.max(1) as f64,
         run.summary().success_rate
     );
     Ok(())

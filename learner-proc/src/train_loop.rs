@@ -136,6 +136,8 @@ pub struct TrainLoop<P: Plant, A: Agent> {
     episode_return: f64,
     episode_length: u32,
     window: VecDeque<EpisodeRecord>,
+    /// Time spent sampling and updating (the pipeline benchmark compares it with the learner process's).
+    update_time: std::time::Duration,
     /// Print a window summary to stderr every `log_interval_episodes` episodes.
     pub verbose: bool,
 }
@@ -183,6 +185,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
             episode_return: 0.0,
             episode_length: 0,
             window: VecDeque::new(),
+            update_time: std::time::Duration::ZERO,
             verbose: false,
         };
         this.start_episode()?;
@@ -289,6 +292,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
 
         let mut update = None;
         if self.steps > self.settings.learning_starts && self.can_sample() {
+            let started = std::time::Instant::now();
             for _ in 0..self.settings.utd {
                 match &mut self.her {
                     Some(her) => her.sample(&self.replay, &mut self.sample_rng, &mut self.batch)?,
@@ -298,11 +302,17 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
                 }
                 update = Some(self.agent.update(&self.batch.view())?);
             }
+            self.update_time += started.elapsed();
         }
         Ok(StepReport {
             episode_finished: finished,
             update,
         })
+    }
+
+    /// Time spent in sampling and updates so far.
+    pub fn update_time(&self) -> std::time::Duration {
+        self.update_time
     }
 
     fn can_sample(&self) -> bool {

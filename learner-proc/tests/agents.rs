@@ -116,6 +116,51 @@ fn actor_and_temperature_update_on_every_third_update_as_sbx() {
     assert_eq!(agent.n_updates(), 9);
 }
 
+/// The lockstep learner grants the next env step before updates that `actor_changes_within` calls harmless:
+/// what the actor process would receive must then be the same bits before and after them.
+#[test]
+fn updates_said_to_leave_the_actor_leave_its_published_parameters() {
+    let agents: [(&str, Box<dyn Agent>); 2] = [
+        ("crossq", Box::new(small_crossq(8, 3))),
+        ("sac", Box::new(small_sac(8, 3))),
+    ];
+    for (name, mut agent) in agents {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let len = agent.policy_layout().len;
+        let (mut before, mut after) = (vec![0.0f32; len], vec![0.0f32; len]);
+        let mut changed = Vec::new();
+        for _ in 0..7 {
+            let predicted = agent.actor_changes_within(1);
+            assert!(
+                agent.actor_changes_within(3),
+                "{name}: three updates always include an actor step"
+            );
+            agent.write_actor_params(&mut before);
+            agent
+                .update(&OwnedBatch::random(8, &mut rng).view())
+                .unwrap();
+            agent.write_actor_params(&mut after);
+            let differs = before
+                .iter()
+                .zip(&after)
+                .any(|(a, b)| a.to_bits() != b.to_bits());
+            assert_eq!(
+                differs,
+                predicted,
+                "{name}, update {}: actor changed {differs}, predicted {predicted}",
+                agent.n_updates()
+            );
+            changed.push(differs);
+        }
+        let expected: Vec<bool> = match name {
+            // CrossQ's policy delay 3; SAC's (SBX default) 1.
+            "crossq" => (1..=7).map(|n| n % 3 == 0).collect(),
+            _ => vec![true; 7],
+        };
+        assert_eq!(changed, expected, "{name}");
+    }
+}
+
 #[test]
 fn learner_actor_and_shared_policy_agree() {
     let mut rng = ChaCha8Rng::seed_from_u64(5);

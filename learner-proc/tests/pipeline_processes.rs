@@ -301,7 +301,14 @@ fn a_lockstep_run_delivers_every_transition_once_with_the_required_weights() {
         number_after(&done, "skipped from a restarted simulator,"),
         updates
     );
-    assert_eq!(number_after(&done, "last weights version"), updates + 1);
+    // Weights go out only when the actor changed: after every policy-delay-th update (the default delay, 3),
+    // and once when learning starts (version 1, before any update). Version `n + 1` follows update `n`.
+    let delay = 3u64;
+    let last_actor_step = |n: u64| n / delay * delay;
+    assert_eq!(
+        number_after(&done, "last weights version"),
+        last_actor_step(updates) + 1
+    );
     let sent = sim.wait_for("the sim summary", Duration::ZERO, |l| {
         l.contains("stopped on")
     });
@@ -311,10 +318,13 @@ fn a_lockstep_run_delivers_every_transition_once_with_the_required_weights() {
         )),
         "{sent}"
     );
-    // Step t acts with the weights after the updates owed at t: version t - learning_starts + 1 from step
-    // learning_starts on, so the last step uses the version after updates - 1 updates.
+    // Step t acts with the actor after the updates owed at t - 1: random before learning_starts, then version
+    // 1, then the version after the last actor step among them. The last step follows updates - 1 updates.
     assert!(
-        sent.contains(&format!("weights versions 0..{updates}")),
+        sent.contains(&format!(
+            "weights versions 0..{}",
+            last_actor_step(updates - 1) + 1
+        )),
         "{sent}"
     );
     assert_eq!(number_after(&sent, "lockstep version checks passed"), total);
@@ -330,9 +340,15 @@ fn a_lockstep_run_delivers_every_transition_once_with_the_required_weights() {
         versions.windows(2).all(|w| w[1] > w[0]),
         "weight versions must rise: {versions:?}"
     );
-    // The actor also loads the publication after the last update when it wakes for it.
-    let last = *versions.last().unwrap();
-    assert!(last == updates || last == updates + 1, "{versions:?}");
+    assert!(
+        versions.iter().all(|v| (v - 1) % delay == 0),
+        "weights published after a critic-only update: {versions:?}"
+    );
+    assert_eq!(
+        versions.len() as u64,
+        last_actor_step(updates) / delay + 1,
+        "one publication per actor step: {versions:?}"
+    );
 
     for file in [
         "config.toml",

@@ -92,4 +92,8 @@ impl<A: Agent> Agent for ActorMirror<A> {
     fn n_updates(&self) -> u64 {
         self.inner.n_updates()
     }
+
+    fn actor_changes_within(&self, updates: u64) -> bool {
+        self.inner.actor_changes_within(updates)
+    }
 }
