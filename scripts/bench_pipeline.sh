@@ -4,9 +4,10 @@
 # times (the machine is shared and its speed drifts between runs); prints every pair, the medians and their ratio.
 #
 #   scripts/bench_pipeline.sh [--repeat N] [--steps N] [--critic-width W] [--actor-width W] [--batch B]
+#                             [--set KEY=VALUE ...]   (config overrides for both loops, e.g. pipeline.realtime_priority=10)
 set -uo pipefail
 cd "$(dirname "$0")/.."
-repeat=5 steps=3000 critic=256 actor=64 batch=256
+repeat=5 steps=3000 critic=256 actor=64 batch=256 extra=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --repeat) repeat="$2"; shift 2 ;;
@@ -14,6 +15,7 @@ while [[ $# -gt 0 ]]; do
         --critic-width) critic="$2"; shift 2 ;;
         --actor-width) actor="$2"; shift 2 ;;
         --batch) batch="$2"; shift 2 ;;
+        --set) extra+=(--set "$2"); shift 2 ;;
         *) echo "bench_pipeline.sh: unknown argument '$1'" >&2; exit 2 ;;
     esac
 done
@@ -24,8 +26,8 @@ trap 'rm -rf "$work"' EXIT
 sets=(--set physics.backend=kinematic --set learner.total_steps="$steps" --set learner.learning_starts=100
       --set learner.batch_size="$batch" --set learner.crossq.critic_width="$critic"
       --set learner.crossq.actor_width="$actor" --set learner.buffer_size="$steps"
-      --set pipeline.checkpoint_interval=100000000)
-echo "config: kinematic, $steps env steps, learning_starts 100, batch $batch, critics 2 x $critic, actor 2 x $actor;" \
+      --set pipeline.checkpoint_interval=100000000 "${extra[@]}")
+echo "config: kinematic, $steps env steps, learning_starts 100, batch $batch, critics 2 x $critic, actor 2 x $actor${extra:+, ${extra[*]}};" \
      "$repeat alternating pairs; load $(cut -d' ' -f1-3 /proc/loadavg)"
 
 in_process() {

@@ -3,14 +3,13 @@
 //! so each figure is notify -> wake -> inference -> notify -> wake through iceoryx2, as in lockstep training.
 //!
 //! `actor-proc bench-roundtrip` prints p50 / p99 / p99.9 / max in microseconds, for the forward pass alone and
-//! for the whole round trip, once per `--busy-threads` entry: with that many threads spinning beside it, so the
-//! idle machine and a busy one are measured in the same run. Idle cores of a virtual machine wake slowly, so the
-//! idle figure is usually the worse one.
+//! for the whole round trip, once per `--busy-processes` entry: with that many processes spinning beside it, so
+//! the idle machine and a busy one are measured in the same run. Idle cores of a virtual machine wake slowly,
+//! and on busy cores the default scheduler puts milliseconds into the tail; `--realtime-priority` runs both
+//! sides as `pipeline.realtime_priority` does (see `shared::latency`).
 
+use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -30,6 +29,8 @@ const ANSWER_TIMEOUT: Duration = Duration::from_secs(5);
 const WEIGHTS_PICKUP_BATCHES: u64 = 1_000;
 
 pub fn run(args: BenchArgs) -> Result<()> {
+    shared::latency::request_realtime_priority(args.realtime_priority)
+        .map_err(anyhow::Error::msg)?;
     let run = RunName::new(&format!("bench-{}", std::process::id()))?;
     let protocol = ProtocolConfig {
         num_envs: args.num_envs,
@@ -55,13 +56,17 @@ pub fn run(args: BenchArgs) -> Result<()> {
         "inference alone (in process), {what}: {}",
         summary(inference)
     );
+    println!(
+        "the sim's side (this process) and the actor: {}",
+        shared::latency::describe(args.realtime_priority)
+    );
     let mut actor = spawn_actor(&run, &args)?;
-    let result: Result<()> = args.busy_threads.iter().try_for_each(|&busy| {
-        let load = BusyLoad::start(busy);
+    let result: Result<()> = args.busy_processes.iter().try_for_each(|&busy| {
+        let load = BusyLoad::start(busy)?;
         let rtt = measure(&observations, &actions, &weights, &mut actor, &args);
-        load.stop();
+        drop(load);
         println!(
-            "round trip obs -> action through iceoryx2, event-driven, {what}, {busy} busy thread(s), load {}: {}",
+            "round trip obs -> action through iceoryx2, event-driven, {what}, {busy} busy process(es), load {}: {}",
             load_average(),
             summary(rtt?)
         );
@@ -74,36 +79,55 @@ pub fn run(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// Threads that spin until stopped: the other work of a busy machine, at the same priority as the pipeline's.
+/// Processes that spin until stopped: other work on the machine, each in its own session (so in its own
+/// scheduling group, as a build or another user's job would be) and on the default scheduler.
 struct BusyLoad {
-    stop: Arc<AtomicBool>,
-    threads: Vec<JoinHandle<()>>,
+    children: Vec<Child>,
 }
 
 impl BusyLoad {
-    fn start(n: usize) -> Self {
-        let stop = Arc::new(AtomicBool::new(false));
-        let threads = (0..n)
-            .map(|_| {
-                let stop = Arc::clone(&stop);
-                std::thread::spawn(move || {
-                    let mut x = 0u64;
-                    while !stop.load(Ordering::Relaxed) {
-                        x = std::hint::black_box(
-                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
-                        );
+    fn start(n: usize) -> Result<Self> {
+        let exe =
+            std::env::current_exe().context("cannot find this executable to spawn busy loops")?;
+        let mut load = Self {
+            children: Vec::new(),
+        };
+        for _ in 0..n {
+            let mut command = Command::new(&exe);
+            command
+                .arg("busy-loop")
+                .stdin(Stdio::null())
+                .stdout(Stdio::null());
+            // SAFETY: setsid is async-signal-safe and touches nothing of the parent's.
+            unsafe {
+                command.pre_exec(|| {
+                    if libc::setsid() < 0 {
+                        return Err(std::io::Error::last_os_error());
                     }
-                })
-            })
-            .collect();
-        Self { stop, threads }
-    }
-
-    fn stop(self) {
-        self.stop.store(true, Ordering::Relaxed);
-        for t in self.threads {
-            let _ = t.join();
+                    Ok(())
+                });
+            }
+            load.children
+                .push(command.spawn().context("cannot spawn a busy loop")?);
         }
+        Ok(load)
+    }
+}
+
+impl Drop for BusyLoad {
+    fn drop(&mut self) {
+        for child in &mut self.children {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// `actor-proc busy-loop`.
+pub fn busy_loop() -> Result<()> {
+    let mut x = 0u64;
+    loop {
+        x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
     }
 }
 
@@ -184,6 +208,7 @@ fn spawn_actor(run: &RunName, args: &BenchArgs) -> Result<Child> {
             &args.num_envs.to_string(),
         ])
         .args(args.net.to_args())
+        .args(["--realtime-priority", &args.realtime_priority.to_string()])
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::inherit())

@@ -38,6 +38,9 @@ pub enum Command {
     Serve(ServeArgs),
     /// Measure observation -> action round trips through iceoryx2 against a spawned `actor-proc serve`.
     BenchRoundtrip(BenchArgs),
+    /// Spin until killed: the benchmark's stand-in for other work on the machine.
+    #[command(hide = true)]
+    BusyLoop,
 }
 
 /// The policy network the actor runs (ignored with --policy: the file says).
@@ -163,6 +166,10 @@ pub struct ServeArgs {
     /// Keep this process's counters (batches answered, weights read, torn reads) in FILE, rewritten in place.
     #[arg(long, value_name = "FILE")]
     pub stats: Option<PathBuf>,
+    /// Run under SCHED_FIFO at this priority (1-49; 0: the default scheduler), as `pipeline.realtime_priority`
+    /// of the config does; needs CAP_SYS_NICE or an rtprio limit (see `shared::latency`).
+    #[arg(long, value_name = "N")]
+    pub realtime_priority: Option<u8>,
 }
 
 /// What the actor runs with, from the flags or from the run's config.
@@ -170,6 +177,8 @@ pub struct Resolved {
     pub protocol: ProtocolConfig,
     pub arch: PolicyArch,
     pub seed: u64,
+    /// SCHED_FIFO priority, 0 for the default scheduler.
+    pub realtime_priority: u8,
 }
 
 impl ServeArgs {
@@ -184,6 +193,7 @@ impl ServeArgs {
                 protocol: self.run.protocol(),
                 arch: self.net.layout()?.arch,
                 seed: self.seed,
+                realtime_priority: self.realtime_priority.unwrap_or(0),
             });
         }
         let config = self.load_config()?;
@@ -216,6 +226,9 @@ impl ServeArgs {
                 log_std_max: learner.log_std_max as f32,
             },
             seed: learner.seed,
+            realtime_priority: self
+                .realtime_priority
+                .unwrap_or(config.pipeline.realtime_priority),
         })
     }
 }
@@ -231,10 +244,15 @@ pub struct BenchArgs {
     /// Envs per observation batch.
     #[arg(long, default_value_t = 1)]
     pub num_envs: usize,
-    /// Busy-loop threads running beside each measurement, comma-separated: one measurement per entry (0: the
-    /// machine as it is; the number of cores: a busy machine).
+    /// Busy-loop processes running beside each measurement, comma-separated: one measurement per entry (0: the
+    /// machine as it is; the number of cores: a busy machine). Each is in a session of its own, as other work on
+    /// the machine would be, on the default scheduler.
     #[arg(long, value_delimiter = ',', default_values_t = [0, 2])]
-    pub busy_threads: Vec<usize>,
+    pub busy_processes: Vec<usize>,
+    /// This process (the sim's side) and the spawned actor run under SCHED_FIFO at this priority (0: the
+    /// default scheduler); the busy processes stay on the default scheduler.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub realtime_priority: u8,
     #[command(flatten)]
     pub net: NetArgs,
 }
@@ -248,7 +266,7 @@ mod tests {
         argv.extend_from_slice(args);
         Cli::try_parse_from(argv).map(|cli| match cli.command {
             Command::Serve(args) => args,
-            Command::BenchRoundtrip(_) => unreachable!(),
+            Command::BenchRoundtrip(_) | Command::BusyLoop => unreachable!(),
         })
     }
 

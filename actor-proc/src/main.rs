@@ -16,6 +16,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         cli::Command::Serve(args) => serve::run(args),
         cli::Command::BenchRoundtrip(args) => bench::run(args),
+        cli::Command::BusyLoop => bench::busy_loop(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -112,8 +112,11 @@ pub fn run(args: ServeArgs) -> Result<()> {
             ..ActorStats::default()
         },
     )?;
+    shared::latency::request_realtime_priority(resolved.realtime_priority)
+        .map_err(anyhow::Error::msg)?;
     log.say(&format!(
-        "serving (protocol version {PROTOCOL_VERSION}, {origin})"
+        "serving (protocol version {PROTOCOL_VERSION}, {origin}, {})",
+        shared::latency::describe(resolved.realtime_priority)
     ));
     let stop = serve(
         &node,

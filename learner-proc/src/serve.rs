@@ -175,6 +175,12 @@ pub fn actor_args(config: &Config) -> Vec<String> {
         args.push("--no-batch-norm".into());
     }
     args.extend(["--features".into(), l.input_features.name().into()]);
+    if config.pipeline.realtime_priority > 0 {
+        args.extend([
+            "--realtime-priority".into(),
+            config.pipeline.realtime_priority.to_string(),
+        ]);
+    }
     args
 }
 

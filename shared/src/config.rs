@@ -464,6 +464,9 @@ pub struct PipelineConfig {
     pub service_root: String,
     /// Free-running mode: the most env steps the sim may be ahead of the updates owed.
     pub max_lead_steps: u64,
+    /// SCHED_FIFO priority of `sim-proc train` and the actor (1-49), for a short round-trip tail on a busy machine or
+    /// the robot; 0: the default scheduler. Needs CAP_SYS_NICE or an rtprio limit (see `shared::latency`).
+    pub realtime_priority: u8,
 }
 
 impl Default for PipelineConfig {
@@ -477,6 +480,7 @@ impl Default for PipelineConfig {
             log_window_episodes: 100,
             service_root: "maneuver".to_string(),
             max_lead_steps: 1_000,
+            realtime_priority: 0,
         }
     }
 }
@@ -930,6 +934,12 @@ impl Config {
             1.0,
         )?;
         at_least("pipeline.max_lead_steps", p.max_lead_steps as f64, 1.0)?;
+        in_closed(
+            "pipeline.realtime_priority",
+            f64::from(p.realtime_priority),
+            0.0,
+            f64::from(crate::latency::MAX_REALTIME_PRIORITY),
+        )?;
         let valid_name = !p.service_root.is_empty()
             && p.service_root
                 .chars()

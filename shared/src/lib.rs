@@ -15,6 +15,7 @@
 //! - [`classical`]: the classical reference controller (Reeds-Shepp path, pure-pursuit tracking).
 //! - [`config`]: the run's TOML configuration with every constant of the paper as a default.
 //! - [`error`]: the domain's error type; every variant names the offending value or key.
+//! - [`latency`]: opt-in real-time scheduling for the processes that answer within a control step.
 //! - [`protocol`]: the IPC protocol of the pipeline; [`run_stats`]: the counters its processes write for reports.
 
 pub mod classical;
@@ -23,6 +24,7 @@ pub mod env;
 pub mod error;
 pub mod evaluation;
 pub mod features;
+pub mod latency;
 pub mod metrics;
 pub mod protocol;
 pub mod reeds_shepp;

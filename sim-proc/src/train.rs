@@ -131,6 +131,8 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
             "--sim-id {sim_id} is not below pipeline.num_sims = {num_sims}: sim ids are 0..{num_sims}"
         );
     }
+    shared::latency::request_realtime_priority(config.pipeline.realtime_priority)
+        .map_err(anyhow::Error::msg)?;
     let incarnation = std::process::id();
     let protocol = ProtocolConfig {
         num_envs,
@@ -251,10 +253,11 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
     sink.stats.next_seq = tally.next_seq;
     sink.write()?;
     say(&format!(
-        "{:?}, {} envs on {}, joining at pool step {start}",
+        "{:?}, {} envs on {}, joining at pool step {start}, {}",
         config.pipeline.timing,
         num_envs,
-        sim.backend.name()
+        sim.backend.name(),
+        shared::latency::describe(config.pipeline.realtime_priority)
     ));
     let mut k = start;
     let reason = loop {

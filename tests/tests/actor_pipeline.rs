@@ -503,11 +503,20 @@ fn a_restarted_actor_gets_the_pending_batch_and_the_simulator_goes_on() {
 }
 
 /// The round-trip benchmark of the README runs end to end: its weights pass the actor's integrity checks, in
-/// process and over iceoryx2.
+/// process and over iceoryx2, and it measures on the machine as it is and beside a busy process it starts and
+/// stops.
 #[test]
 fn the_round_trip_benchmark_runs() {
     let out = std::process::Command::new(workspace_binary("actor-proc"))
-        .args(["bench-roundtrip", "--iterations", "200", "--warmup", "20"])
+        .args([
+            "bench-roundtrip",
+            "--iterations",
+            "200",
+            "--warmup",
+            "20",
+            "--busy-processes",
+            "0,1",
+        ])
         .output()
         .expect("actor-proc runs");
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -520,5 +529,15 @@ fn the_round_trip_benchmark_runs() {
         stdout.contains("inference alone") && stdout.contains("round trip obs -> action"),
         "{stdout}"
     );
-    assert!(stdout.contains("n=200 "), "{stdout}");
+    assert_eq!(stdout.matches("n=200 ").count(), 3, "{stdout}");
+    assert!(stdout.contains("1 busy process(es)"), "{stdout}");
+    let spinning = std::process::Command::new("pgrep")
+        .args(["-f", "actor-proc busy-loop"])
+        .output()
+        .expect("pgrep runs");
+    assert!(
+        spinning.stdout.is_empty(),
+        "busy loops left running: {}",
+        String::from_utf8_lossy(&spinning.stdout)
+    );
 }

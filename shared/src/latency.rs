@@ -1,0 +1,95 @@
+//! Real-time scheduling for the processes that answer within a control step (the sim and the actor).
+//!
+//! A process woken by an iceoryx2 event waits for a core until the scheduler preempts what runs there. On a
+//! busy machine the default scheduler (EEVDF, fair to everyone) often lets the running task finish its slice,
+//! which puts milliseconds into the tail of an observation-to-action round trip (`actor-proc bench-roundtrip`
+//! measures it beside busy processes). `SCHED_FIFO` preempts at once. It is what robots' control stacks use,
+//! and it needs a privilege (CAP_SYS_NICE, or an `rtprio` limit such as `ulimit -r 10`), so it is opt-in:
+//! `pipeline.realtime_priority` (0, the default: off). The sim and the actor block between steps, so a
+//! real-time priority cannot starve the machine; the learner, which computes all the time, never asks for one.
+
+/// The largest priority accepted (SCHED_FIFO's range is 1..=99; above 50 are the kernel's own threads).
+pub const MAX_REALTIME_PRIORITY: u8 = 49;
+
+/// Runs the calling thread (and the threads it starts afterwards, not its child processes) under SCHED_FIFO
+/// at `priority`; 0 does nothing. The error says what to change when the system refuses.
+pub fn request_realtime_priority(priority: u8) -> Result<(), String> {
+    if priority == 0 {
+        return Ok(());
+    }
+    if priority > MAX_REALTIME_PRIORITY {
+        return Err(format!(
+            "pipeline.realtime_priority = {priority}: use 1..={MAX_REALTIME_PRIORITY} (or 0 for the default scheduler)"
+        ));
+    }
+    imp::set_fifo(priority)
+}
+
+/// What [`request_realtime_priority`] gave, for a process's start-up line.
+pub fn describe(priority: u8) -> String {
+    if priority == 0 {
+        "default scheduler".into()
+    } else {
+        format!("SCHED_FIFO priority {priority}")
+    }
+}
+
+#[cfg(target_os = "linux")]
+mod imp {
+    pub fn set_fifo(priority: u8) -> Result<(), String> {
+        let param = libc::sched_param {
+            sched_priority: i32::from(priority),
+        };
+        // RESET_ON_FORK: a process this one starts gets the default scheduler back.
+        // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
+        let rc = unsafe {
+            libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
+        };
+        if rc == 0 {
+            return Ok(());
+        }
+        let err = std::io::Error::last_os_error();
+        Err(match err.raw_os_error() {
+            Some(libc::EPERM) => format!(
+                "SCHED_FIFO priority {priority} was refused ({err}): allow it with `ulimit -r {priority}` (an rtprio \
+                 limit in /etc/security/limits.conf) or CAP_SYS_NICE, or set pipeline.realtime_priority = 0"
+            ),
+            _ => format!("SCHED_FIFO priority {priority} failed: {err}"),
+        })
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+mod imp {
+    pub fn set_fifo(priority: u8) -> Result<(), String> {
+        Err(format!(
+            "pipeline.realtime_priority = {priority}: real-time scheduling is only supported on Linux; set it to 0"
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_is_the_default_scheduler_and_out_of_range_priorities_are_named() {
+        assert!(request_realtime_priority(0).is_ok());
+        let err = request_realtime_priority(90).unwrap_err();
+        assert!(
+            err.contains("realtime_priority = 90") && err.contains("1..=49"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_priority_is_granted_or_refused_with_what_to_change() {
+        // Its own thread, so the test harness keeps the default scheduler.
+        let result = std::thread::spawn(|| request_realtime_priority(5))
+            .join()
+            .unwrap();
+        if let Err(why) = result {
+            assert!(why.contains("ulimit -r") || why.contains("failed"), "{why}");
+        }
+    }
+}
