@@ -56,12 +56,13 @@ three_processes() {
     grep -o 'updates_per_s=[0-9.]*.*ms per update' "$work/learner.log" | sed 's/updates_per_s=//; s/ (from.*, / /; s/ ms per update//'
 }
 
-serial_all=() piped_all=()
+serial_all=() piped_all=() change_all=()
 for ((i = 1; i <= repeat; i++)); do
     read -r serial serial_update <<< "$(in_process)" || exit 1
     read -r piped piped_update <<< "$(three_processes "$i")" || exit 1
     [[ -n "$serial" && -n "$piped" ]] || { echo "a run printed no updates_per_s" >&2; exit 1; }
     serial_all+=("$serial") piped_all+=("$piped")
+    change_all+=("$(awk -v a="$piped" -v b="$serial" 'BEGIN { print 100 * (a / b - 1) }')")
     awk -v i="$i" -v a="$piped" -v b="$serial" -v ua="$piped_update" -v ub="$serial_update" 'BEGIN {
         printf "pair %d: in-process %.1f, three processes %.1f updates/s (%+.1f %%); ms per step: %.3f (%.3f updating) in-process, %.3f (%.3f updating) through the processes\n",
                i, b, a, 100 * (a / b - 1), 1000 / b, ub, 1000 / a, ua }'
@@ -71,4 +72,7 @@ serial=$(median "${serial_all[@]}")
 piped=$(median "${piped_all[@]}")
 echo "in-process loop:            updates_per_s=$serial (median)"
 echo "lockstep, three processes:  updates_per_s=$piped (median)"
-awk -v a="$piped" -v b="$serial" 'BEGIN { printf "pipeline / in-process: %.3f (%+.1f %%)\n", a / b, 100 * (a / b - 1) }'
+awk -v a="$piped" -v b="$serial" 'BEGIN { printf "pipeline / in-process, ratio of the medians: %.3f (%+.1f %%)\n", a / b, 100 * (a / b - 1) }'
+# The machine's speed drifts from run to run and the two runs of a pair are the closest in time: the change within
+# a pair is the less drift-prone figure.
+printf 'pipeline against in-process, median of the %d pairs: %+.1f %%\n' "$repeat" "$(median "${change_all[@]}")"

@@ -364,9 +364,14 @@ impl Checkpoint {
     }
 }
 
-/// Config keys a resumed run may change: how long it runs and how often it saves. Every other key shapes the
-/// state in the checkpoint or the run's course, so a difference there is refused.
-pub const CHANGEABLE_ON_RESUME: [&str; 2] = ["learner.total_steps", "pipeline.checkpoint_interval"];
+/// Config keys a resumed run may change: how long it runs, how often it saves, and how its processes are
+/// scheduled (also absent from checkpoints older than the key). Every other key shapes the state in the
+/// checkpoint or the run's course, so a difference there is refused.
+pub const CHANGEABLE_ON_RESUME: [&str; 3] = [
+    "learner.total_steps",
+    "pipeline.checkpoint_interval",
+    "pipeline.realtime_priority",
+];
 
 /// Removes the dotted `key` from a JSON object tree, if it is there.
 fn forget_key(value: &mut serde_json::Value, key: &str) {
@@ -665,12 +670,13 @@ mod tests {
     }
 
     #[test]
-    fn a_resumed_run_may_change_its_length_and_save_interval_only() {
+    fn a_resumed_run_may_change_its_length_save_interval_and_scheduling_only() {
         let saved = shared::config::Config::default();
         let ck = Checkpoint::new(&saved).unwrap();
         let mut longer = saved.clone();
         longer.learner.total_steps *= 2;
         longer.pipeline.checkpoint_interval += 1;
+        longer.pipeline.realtime_priority = 10;
         ck.check_config(&longer).unwrap();
         let mut other = saved.clone();
         other.learner.batch_size = 128;
