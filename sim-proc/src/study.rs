@@ -44,6 +44,8 @@ fn recipe(
     features: &str,
 ) -> StudyRow {
     let mut overrides = vec![
+        // The paper's training radius (its table IV), whatever the quick preset trains at.
+        "task.d_th=0.15".to_string(),
         format!("learner.algo={algo}"),
         format!("reward.name={reward}"),
         format!("learner.her.enabled={}", her.is_some()),
@@ -359,8 +361,13 @@ mod tests {
         for r in &list {
             let c = Config::load(Some(Path::new(quick)), &r.overrides)
                 .unwrap_or_else(|e| panic!("row {}: {e:#}", r.name));
-            // Every row trains the same task for the same steps with the same seeds.
-            assert_eq!(c.task, base.task, "{}", r.name);
+            // Every row trains the same task, at the paper's training radius, for the same steps with the same
+            // seeds.
+            let paper_task = shared::task::TaskConfig {
+                d_th: 0.15,
+                ..base.task.clone()
+            };
+            assert_eq!(c.task, paper_task, "{}", r.name);
             assert_eq!(
                 c.learner.total_steps, base.learner.total_steps,
                 "{}",
@@ -373,7 +380,9 @@ mod tests {
         let lines = plan_lines(&list);
         assert_eq!(lines.lines().count(), list.len());
         assert!(
-            lines.contains("es\tlearner.algo=crossq reward.name=es learner.her.enabled=true"),
+            lines.contains(
+                "es\ttask.d_th=0.15 learner.algo=crossq reward.name=es learner.her.enabled=true"
+            ),
             "{lines}"
         );
     }
