@@ -940,6 +940,16 @@ impl Config {
             0.0,
             f64::from(crate::latency::MAX_REALTIME_PRIORITY),
         )?;
+        if p.realtime_priority > 0 && p.timing == TimingMode::FreeRunning {
+            return Err(Error::config(
+                "pipeline.realtime_priority",
+                format!(
+                    "{} needs pipeline.timing = \"lockstep\": free-running, the sim and the actor step as fast as \
+                     they can and at a real-time priority would starve the learner; set it to 0",
+                    p.realtime_priority
+                ),
+            ));
+        }
         let valid_name = !p.service_root.is_empty()
             && p.service_root
                 .chars()
@@ -1405,5 +1415,32 @@ mod tests {
             .to_string();
         assert!(missing.contains("none.toml"), "{missing}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_realtime_priority_is_a_lockstep_setting_within_range() {
+        let mut c = Config::default();
+        c.apply_overrides(&["pipeline.realtime_priority=10".to_string()])
+            .unwrap();
+        assert_eq!(c.pipeline.realtime_priority, 10);
+        let too_high = Config::default()
+            .apply_overrides(&["pipeline.realtime_priority=60".to_string()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            too_high.contains("pipeline.realtime_priority"),
+            "{too_high}"
+        );
+        let free = Config::default()
+            .apply_overrides(&[
+                "pipeline.timing=\"free-running\"".to_string(),
+                "pipeline.realtime_priority=10".to_string(),
+            ])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            free.contains("pipeline.realtime_priority") && free.contains("lockstep"),
+            "{free}"
+        );
     }
 }

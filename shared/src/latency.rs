@@ -5,8 +5,9 @@
 //! which puts milliseconds into the tail of an observation-to-action round trip (`actor-proc bench-roundtrip`
 //! measures it beside busy processes). `SCHED_FIFO` preempts at once. It is what robots' control stacks use,
 //! and it needs a privilege (CAP_SYS_NICE, or an `rtprio` limit such as `ulimit -r 10`), so it is opt-in:
-//! `pipeline.realtime_priority` (0, the default: off). The sim and the actor block between steps, so a
-//! real-time priority cannot starve the machine; the learner, which computes all the time, never asks for one.
+//! `pipeline.realtime_priority` (0, the default: off). In lockstep the sim and the actor block while the learner
+//! updates, so a real-time priority cannot starve it; free-running they would step flat out, so the config refuses
+//! the key there. The learner, which computes all the time, never asks for one.
 
 /// The largest priority accepted (SCHED_FIFO's range is 1..=99; above 50 are the kernel's own threads).
 pub const MAX_REALTIME_PRIORITY: u8 = 49;
