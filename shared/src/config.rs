@@ -465,7 +465,8 @@ pub struct PipelineConfig {
     /// Free-running mode: the most env steps the sim may be ahead of the updates owed.
     pub max_lead_steps: u64,
     /// SCHED_FIFO priority of `sim-proc train` and the actor (1-49), for a short round-trip tail on a busy machine or
-    /// the robot; 0: the default scheduler. Needs CAP_SYS_NICE or an rtprio limit (see `shared::latency`).
+    /// the robot; 0: the default scheduler. Lockstep only. Needs CAP_SYS_NICE or an rtprio limit (see
+    /// `shared::latency`).
     pub realtime_priority: u8,
 }
 
