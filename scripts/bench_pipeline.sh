@@ -30,9 +30,13 @@ sets=(--set physics.backend=kinematic --set learner.total_steps="$steps" --set l
 echo "config: kinematic, $steps env steps, learning_starts 100, batch $batch, critics 2 x $critic, actor 2 x $actor${extra:+, ${extra[*]}};" \
      "$repeat alternating pairs; load $(cut -d' ' -f1-3 /proc/loadavg)"
 
+# "updates_per_s=R (from ...), U ms per update ..." -> "R U"
+rate_and_update_ms() {
+    grep -o 'updates_per_s=[0-9.]*.*ms per update' | sed 's/updates_per_s=//; s/ (from.*, / /; s/ ms per update//'
+}
+
 in_process() {
-    "$bin/learner-proc" train "${sets[@]}" --in-process --run-dir "$work/serial" --progress-interval-s 1000 \
-        | grep -o 'updates_per_s=[0-9.]*.*ms per update' | sed 's/updates_per_s=//; s/ (from.*, / /; s/ ms per update//'
+    "$bin/learner-proc" train "${sets[@]}" --in-process --run-dir "$work/serial" --progress-interval-s 1000 | rate_and_update_ms
 }
 
 three_processes() {
@@ -53,7 +57,7 @@ three_processes() {
         echo "pipeline failed (learner $lrc, sim $src):" >&2; tail -n 5 "$work"/*.log >&2; return 1
     fi
     # The learner's closing line also gives its time per update: the rest is what the processes cost.
-    grep -o 'updates_per_s=[0-9.]*.*ms per update' "$work/learner.log" | sed 's/updates_per_s=//; s/ (from.*, / /; s/ ms per update//'
+    rate_and_update_ms < "$work/learner.log"
 }
 
 serial_all=() piped_all=() change_all=()

@@ -67,7 +67,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         drop(load);
         println!(
             "round trip obs -> action through iceoryx2, event-driven, {what}, {busy} busy process(es), load {}: {}",
-            load_average(),
+            shared::latency::load_average().map_or("?".into(), |l| l.to_string()),
             summary(rtt?)
         );
         Ok(())
@@ -129,14 +129,6 @@ pub fn busy_loop() -> Result<()> {
     loop {
         x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
     }
-}
-
-/// The 1-minute load average, or `?` where /proc has none.
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .ok()
-        .and_then(|s| s.split_whitespace().next().map(str::to_owned))
-        .unwrap_or_else(|| "?".into())
 }
 
 /// `n=.. p50=.. p99=.. p99.9=.. max=.. mean=..` in microseconds.
@@ -277,10 +269,13 @@ fn measure(
 fn stop_actor(actor: &mut Child) -> Result<()> {
     if actor.try_wait()?.is_none() {
         // SIGTERM, the clean stop; std only offers SIGKILL.
-        Command::new("kill")
-            .args(["-TERM", &actor.id().to_string()])
-            .status()
-            .context("cannot run kill")?;
+        // SAFETY: kill(2) on our own child's pid, which `wait` below has not reaped yet.
+        if unsafe { libc::kill(actor.id() as libc::pid_t, libc::SIGTERM) } != 0 {
+            bail!(
+                "cannot signal the actor: {}",
+                std::io::Error::last_os_error()
+            );
+        }
     }
     let status = actor.wait()?;
     if !status.success() {

@@ -221,15 +221,6 @@ fn process_cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
-fn load_average() -> Option<f64> {
-    std::fs::read_to_string("/proc/loadavg")
-        .ok()?
-        .split_whitespace()
-        .next()?
-        .parse()
-        .ok()
-}
-
 impl BenchReport {
     pub fn updates_per_s(&self) -> f64 {
         self.updates as f64 / self.seconds
@@ -307,7 +298,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         agent.update(&batches[i % batches.len()].view())?;
     }
     profile::reset();
-    let load_before = load_average();
+    let load_before = shared::latency::load_average();
     let cpu_start = process_cpu_seconds();
     let start = Instant::now();
     for i in 0..args.updates {

@@ -26,6 +26,16 @@ pub fn request_realtime_priority(priority: u8) -> Result<(), String> {
     imp::set_fifo(priority)
 }
 
+/// The 1-minute load average, for benchmarks to print beside their figures; None where /proc has none.
+pub fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
 /// What [`request_realtime_priority`] gave, for a process's start-up line.
 pub fn describe(priority: u8) -> String {
     if priority == 0 {
