@@ -1,16 +1,25 @@
 //! The RR100 as a rigid multi-body in rapier3d physics, behind `shared`'s [`Plant`] interface.
 //!
-//! Nine bodies: the chassis, four steering knuckles on revolute joints about the chassis' vertical axis and
-//! four wheels on revolute joints about the knuckles' lateral axis, on a flat ground with thin walls
-//! around the arena. World z is up; the robot faces +x at reset.
+//! Ten bodies: the chassis as two coincident welded halves, four steering knuckles on revolute joints about
+//! the chassis' vertical axis (the left ones on the left half, the right ones on the right half) and four
+//! wheels on revolute joints about the knuckles' lateral axis, on a flat ground with thin walls around the
+//! arena. World z is up; the robot faces +x at reset.
 //!
-//! Joints are *impulse* joints, not reduced-coordinate multibody joints. SPEC §7 measured an impulse-joint car
-//! at about 50 000 physics steps/s and a multibody one at about 7 000: at 6 physics steps per action only the
-//! impulse version can reach thousands of actions per second on one core. The price is a little joint
+//! Joints are *impulse* joints, not reduced-coordinate multibody joints: an impulse-joint car steps at about
+//! 50 000 physics steps/s and a multibody one at about 7 000, and at 6 physics steps per action only the
+//! impulse version reaches thousands of actions per second on one core. The price is a little joint
 //! compliance between the 120 kg chassis and the light wheels; the tests bound its effect on what the task
-//! sees (top speed, turning radius, drift at rest, agreement with the kinematic model). Measured with
-//! `sim-proc bench` on this project's 2-core machine: 7 000 to 12 000 actions/s (40 000 to 70 000 physics
-//! steps/s) for one env on one core, depending on the load of the other core.
+//! sees (top speed, turning radius, drift at rest, agreement with the kinematic model).
+//!
+//! Why two chassis halves: rapier solves joints by Gauss-Seidel sweeps in a fixed order, and with 2 solver
+//! iterations the 5 kg knuckles' joints to the 120 kg chassis do not converge, so whichever joint is solved
+//! first transmits less force. With all four knuckles on one chassis body the left ones came first, and a
+//! sustained left turn ran about 6 % slower in yaw rate than the mirrored right turn (0.24 m apart after 300
+//! full-lock steps). Hung on two halves, a left and a right knuckle share no body, so rapier puts each mirror
+//! pair into one colour, where neither sees the other's impulse; the weld, solved after them, then makes the
+//! halves agree. Mirrored actions now drive mirrored paths to within micrometres
+//! (`tests/mirror_symmetry.rs`), and a full-lock turn is within 0.3 % of the converged solution (32
+//! iterations).
 //!
 //! Wheel contact: by default each wheel touches the ground through a sphere of the wheel radius, not the URDF's
 //! cylinder (selectable: `physics.rapier.wheel_shape = "cylinder"`). On flat ground a sphere touches at the same
@@ -41,6 +50,12 @@ use crate::physics_params::{BadParam, RapierParams, WheelShape};
 const SIDE: [f64; 4] = [1.0, -1.0, 1.0, -1.0];
 /// Whether each wheel is on the front axle, in wheel order.
 const IS_FRONT: [bool; 4] = [true, true, false, false];
+/// The chassis half that carries each wheel's knuckle, in wheel order: 0 = left, 1 = right.
+const HALF: [usize; 4] = [0, 1, 0, 1];
+
+/// How close to its end stop (rad) a steering joint gets its travel limit as a solver row: four physics steps
+/// at the steering servo's top rate.
+const LIMIT_ROW_MARGIN: f64 = 0.06;
 
 /// Collision group of the static environment (ground and walls).
 const ENVIRONMENT: Group = Group::GROUP_1;
@@ -50,7 +65,8 @@ const ROBOT: Group = Group::GROUP_2;
 /// Handles of the robot's bodies and joints in the world.
 #[derive(Clone, Copy, Debug)]
 struct RobotHandles {
-    chassis: RigidBodyHandle,
+    /// The chassis as two coincident halves, [left, right], welded together (see the module doc).
+    chassis: [RigidBodyHandle; 2],
     knuckles: [RigidBodyHandle; 4],
     wheels: [RigidBodyHandle; 4],
     steer_joints: [ImpulseJointHandle; 4],
@@ -148,19 +164,31 @@ impl RapierPlant {
     /// Height of the chassis origin above the ground (m): about the wheel radius while the robot stands on
     /// its wheels.
     pub fn chassis_height(&self) -> f64 {
-        self.world.bodies[self.handles.chassis].translation().z as f64
+        self.chassis_pose().translation.z as f64
     }
 
     /// z component of the chassis' up axis in the world: 1 upright, 0 on its side.
     pub fn chassis_up_z(&self) -> f64 {
-        (*self.world.bodies[self.handles.chassis].rotation() * Vector::Z).z as f64
+        (self.chassis_pose().rotation * Vector::Z).z as f64
+    }
+
+    /// The chassis' pose: the mean of its two welded halves, so that left and right count alike.
+    fn chassis_pose(&self) -> Pose {
+        let [left, right] = self
+            .handles
+            .chassis
+            .map(|h| *self.world.bodies[h].position());
+        Pose::from_parts(
+            0.5 * (left.translation + right.translation),
+            left.rotation.slerp(right.rotation, 0.5),
+        )
     }
 
     /// Centre pose in the physics world's own frame, before expressing it in the reset frame.
     fn raw_centre_pose(&self) -> (f64, f64, f64) {
-        let chassis = &self.world.bodies[self.handles.chassis];
-        let centre = chassis.position().transform_point(self.centre_local());
-        let forward = *chassis.rotation() * Vector::X;
+        let chassis = self.chassis_pose();
+        let centre = chassis.transform_point(self.centre_local());
+        let forward = chassis.rotation * Vector::X;
         (
             centre.x as f64,
             centre.y as f64,
@@ -206,30 +234,35 @@ impl Plant for RapierPlant {
 
     fn state(&self) -> RobotState {
         let bodies = &self.world.bodies;
-        let chassis = &bodies[self.handles.chassis];
+        let halves = self.handles.chassis.map(|h| &bodies[h]);
         let (raw_x, raw_y, raw_yaw) = self.raw_centre_pose();
         let frame = self.reset_frame;
         let (sin0, cos0) = frame.yaw.sin_cos();
         let (dx, dy) = (raw_x - frame.x, raw_y - frame.y);
-        let centre_world = chassis.position().transform_point(self.centre_local());
-        let velocity = chassis.velocity_at_point(centre_world);
+        let chassis = self.chassis_pose();
+        let centre_world = chassis.transform_point(self.centre_local());
+        let velocity = 0.5
+            * (halves[0].velocity_at_point(centre_world)
+                + halves[1].velocity_at_point(centre_world));
+        let angvel = 0.5 * (halves[0].angvel() + halves[1].angvel());
         let (vx, vy) = (velocity.x as f64, velocity.y as f64);
-        let up = *chassis.rotation() * Vector::Z;
+        let up = chassis.rotation * Vector::Z;
         let mut state = RobotState {
             x: cos0 * dx + sin0 * dy,
             y: -sin0 * dx + cos0 * dy,
             yaw: wrap_angle(raw_yaw - frame.yaw),
             vx: cos0 * vx + sin0 * vy,
             vy: -sin0 * vx + cos0 * vy,
-            yaw_rate: chassis.angvel().dot(up) as f64,
+            yaw_rate: angvel.dot(up) as f64,
             ..RobotState::default()
         };
         for i in 0..4 {
             let knuckle = &bodies[self.handles.knuckles[i]];
             let wheel = &bodies[self.handles.wheels[i]];
-            let relative = chassis.rotation().inverse() * *knuckle.rotation();
+            let half = halves[HALF[i]];
+            let relative = half.rotation().inverse() * *knuckle.rotation();
             state.steer[i] = twist_about_z(relative);
-            state.steer_rate[i] = (knuckle.angvel() - chassis.angvel()).dot(up) as f64;
+            state.steer_rate[i] = (knuckle.angvel() - half.angvel()).dot(up) as f64;
             let axle = *knuckle.rotation() * Vector::Y;
             state.wheel_speed[i] = (wheel.angvel() - knuckle.angvel()).dot(axle) as f64;
         }
@@ -243,6 +276,9 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
     world.gravity = Vector::new(0.0, 0.0, -params.gravity as f32);
     world.integration_parameters.dt = params.physics_dt as f32;
     world.integration_parameters.num_solver_iterations = params.tuning.solver_iterations;
+    // Nothing here moves fast enough to tunnel (the robot covers 3 mm per physics step); rapier's CCD pass
+    // would only cost time.
+    world.integration_parameters.max_ccd_substeps = 0;
 
     let environment = InteractionGroups::new(ENVIRONMENT, ROBOT, InteractionTestMode::And);
     let robot_parts = InteractionGroups::new(ROBOT, ENVIRONMENT, InteractionTestMode::And);
@@ -295,30 +331,39 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
     let [length, width, height] = params.chassis_size.map(|v| v as f32);
     let box_bottom = params.tuning.chassis_ground_clearance as f32 - r;
     let box_half_height = 0.5 * (height - params.tuning.chassis_ground_clearance as f32);
-    let chassis = world.insert_body(
-        RigidBodyBuilder::dynamic()
-            .translation(Vector::new(0.0, 0.0, r))
-            .additional_mass_properties(MassProperties::new(
-                Vector::new(0.0, 0.0, params.tuning.chassis_com_height as f32),
-                params.chassis_mass as f32,
-                Vector::from(params.chassis_inertia.map(|v| v as f32)),
-            ))
-            .can_sleep(false),
-    );
-    world.insert_collider(
-        ColliderBuilder::cuboid(0.5 * length, 0.5 * width, box_half_height)
-            .translation(Vector::new(0.0, 0.0, box_bottom + box_half_height))
-            .density(0.0)
-            .friction(params.tuning.wall_friction as f32)
-            .friction_combine_rule(CoefficientCombineRule::Multiply)
-            .collision_groups(robot_parts),
-        Some(chassis),
-    );
+    // Two coincident halves, each with half the mass and inertia and the box on its own side, welded into
+    // one rigid chassis. The left knuckles hang on the left half and the right ones on the right half.
+    let chassis = [1.0f32, -1.0].map(|side| {
+        let half = world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .translation(Vector::new(0.0, 0.0, r))
+                .additional_mass_properties(MassProperties::new(
+                    Vector::new(0.0, 0.0, params.tuning.chassis_com_height as f32),
+                    0.5 * params.chassis_mass as f32,
+                    Vector::from(params.chassis_inertia.map(|v| 0.5 * v as f32)),
+                ))
+                .can_sleep(false),
+        );
+        world.insert_collider(
+            ColliderBuilder::cuboid(0.5 * length, 0.25 * width, box_half_height)
+                .translation(Vector::new(
+                    0.0,
+                    side * 0.25 * width,
+                    box_bottom + box_half_height,
+                ))
+                .density(0.0)
+                .friction(params.tuning.wall_friction as f32)
+                .friction_combine_rule(CoefficientCombineRule::Multiply)
+                .collision_groups(robot_parts),
+            Some(half),
+        );
+        half
+    });
 
-    let mut knuckles = [chassis; 4];
-    let mut wheels = [chassis; 4];
-    let mut steer_joints = Vec::with_capacity(4);
-    let mut wheel_joints = Vec::with_capacity(4);
+    let mut knuckles = [chassis[0]; 4];
+    let mut wheels = [chassis[0]; 4];
+    let mut steer_builders = Vec::new();
+    let mut spin_builders = Vec::new();
     for i in 0..4 {
         let axle_x = if IS_FRONT[i] {
             params.front_axle_x
@@ -363,21 +408,40 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
             .motor_velocity(0.0, params.tuning.servo_velocity_gain as f32)
             .motor_max_force(params.steer_max_torque as f32)
             .contacts_enabled(false);
-        steer_joints.push(world.insert_impulse_joint(chassis, knuckles[i], steer));
+        steer_builders.push(steer);
         let spin = RevoluteJointBuilder::new(Vector::Y)
             .local_anchor1(Vector::ZERO)
             .local_anchor2(Vector::ZERO)
             .motor_velocity(0.0, params.tuning.servo_velocity_gain as f32)
             .motor_max_force(params.wheel_max_torque as f32)
             .contacts_enabled(false);
-        wheel_joints.push(world.insert_impulse_joint(knuckles[i], wheels[i], spin));
+        spin_builders.push(spin);
     }
+    // The order of insertion is the order in which rapier colours the joints for its Gauss-Seidel sweeps.
+    // The steering joints go in mirror pairs (RL and RR, then FL and FR): the two of a pair share no body,
+    // so they fall into one colour and neither sees the other's impulse, which keeps left and right alike.
+    // The weld follows them so that each sweep makes the halves agree after all four knuckles have pushed on
+    // them; with the weld first, a full-lock turn came out 4 % slower than the converged solution (32
+    // iterations), with it here 0.3 %.
+    let mut steer_joints = [None; 4];
+    for i in [2, 3, 0, 1] {
+        steer_joints[i] =
+            Some(world.insert_impulse_joint(chassis[HALF[i]], knuckles[i], steer_builders[i]));
+    }
+    world.insert_impulse_joint(
+        chassis[0],
+        chassis[1],
+        FixedJointBuilder::new().contacts_enabled(false),
+    );
+    let wheel_joints = std::array::from_fn(|i| {
+        world.insert_impulse_joint(knuckles[i], wheels[i], spin_builders[i])
+    });
     let handles = RobotHandles {
         chassis,
         knuckles,
         wheels,
-        steer_joints: steer_joints.try_into().expect("four steering joints"),
-        wheel_joints: wheel_joints.try_into().expect("four wheel joints"),
+        steer_joints: steer_joints.map(|joint| joint.expect("every steering joint was inserted")),
+        wheel_joints,
     };
     (world, handles)
 }
@@ -389,7 +453,7 @@ fn set_wheel_speed_targets(
     targets: &WheelTargets,
 ) {
     for i in 0..4 {
-        if let Some(joint) = world.impulse_joints.get_mut(handles.wheel_joints[i], true) {
+        if let Some(joint) = world.impulse_joints.get_mut(handles.wheel_joints[i], false) {
             let gain = joint.data.motor(JointAxis::AngX).map_or(0.0, |m| m.damping);
             joint
                 .data
@@ -408,32 +472,43 @@ fn physics_step(
 ) {
     let limit = robot.steering_travel;
     let max_rate = robot.steering_max_rate;
-    let chassis_rotation = *world.bodies[handles.chassis].rotation();
-    let chassis_angvel = world.bodies[handles.chassis].angvel();
-    let up = chassis_rotation * Vector::Z;
-    let mut reaction = Vector::ZERO;
+    let mut reaction = [Vector::ZERO; 2];
     for i in 0..4 {
+        let half = &world.bodies[handles.chassis[HALF[i]]];
+        let (half_rotation, half_angvel) = (*half.rotation(), half.angvel());
+        let up = half_rotation * Vector::Z;
         let knuckle = &world.bodies[handles.knuckles[i]];
-        let steer = twist_about_z(chassis_rotation.inverse() * *knuckle.rotation());
-        let steer_rate = (knuckle.angvel() - chassis_angvel).dot(up);
+        let steer = twist_about_z(half_rotation.inverse() * *knuckle.rotation());
+        let steer_rate = (knuckle.angvel() - half_angvel).dot(up);
         let target = targets.steer[i].clamp(-limit, limit);
         let rate_command =
             (params.tuning.steer_position_gain * (target - steer)).clamp(-max_rate, max_rate);
-        if let Some(joint) = world.impulse_joints.get_mut(handles.steer_joints[i], true) {
+        if let Some(joint) = world.impulse_joints.get_mut(handles.steer_joints[i], false) {
             let gain = joint.data.motor(JointAxis::AngX).map_or(0.0, |m| m.damping);
             joint
                 .data
                 .set_motor_velocity(JointAxis::AngX, rate_command as f32, gain);
+            // The travel limit is a solver row only near the end stop: a limit that is not reached acts with
+            // zero impulse, and rapier would still solve its row every iteration.
+            if steer.abs() > limit - LIMIT_ROW_MARGIN {
+                joint
+                    .data
+                    .set_limits(JointAxis::AngX, [-limit as f32, limit as f32]);
+            } else {
+                joint.data.limit_axes.remove(JointAxesMask::ANG_X);
+            }
         }
         let damping_torque = up * (-(params.steer_joint_damping as f32) * steer_rate);
         let knuckle = &mut world.bodies[handles.knuckles[i]];
         knuckle.reset_torques(false);
         knuckle.add_torque(damping_torque, false);
-        reaction -= damping_torque;
+        reaction[HALF[i]] -= damping_torque;
     }
-    let chassis = &mut world.bodies[handles.chassis];
-    chassis.reset_torques(false);
-    chassis.add_torque(reaction, false);
+    for (half, torque) in handles.chassis.into_iter().zip(reaction) {
+        let half = &mut world.bodies[half];
+        half.reset_torques(false);
+        half.add_torque(torque, false);
+    }
     world.step();
 }
 
