@@ -3,5 +3,7 @@
 # learner-proc binaries, so those are built first, in the same (release) profile the tests run in.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# learner-proc's python_policy test runs python/maneuvernet_policy.py, which needs numpy.
+python3 -c "import numpy" 2>/dev/null || python3 -m pip install --quiet numpy
 cargo build --release --locked --workspace --bins
 cargo test --release --locked --workspace "$@"
