@@ -12,7 +12,9 @@
 //!   `scale` it is the target omega_c (rad/s) and phi_c (rad) before rate limiting;
 //! - `inference`: a one-line description of the forward pass, for readers in other languages.
 //!
-//! In Python: `safetensors.numpy.load_file(path)` gives the arrays, `safe_open(path, "np").metadata()` the rest.
+//! In Python: `python/maneuvernet_policy.py` reads and runs the file with numpy alone (checked against
+//! [`crate::policy::Policy`] by `learner-proc/tests/python_policy.rs`); with the `safetensors` package,
+//! `safetensors.numpy.load_file(path)` gives the arrays and `safe_open(path, "np").metadata()` the rest.
 //! The loader here returns the layout and the flat parameter vector that `crate::policy::Policy` runs.
 
 use std::collections::{BTreeMap, HashMap};
