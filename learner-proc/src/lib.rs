@@ -8,6 +8,7 @@
 //! - [`sac`]: Soft Actor-Critic with Polyak-averaged target critics, the "standard DRL" baseline.
 //! - [`bench`]: gradient steps per second on synthetic batches.
 //! - [`replay`], [`her`]: the replay buffer and hindsight relabelling.
+//! - [`tensorboard`]: the training curves as TensorBoard event files in the run directory.
 
 pub mod agent;
 pub mod any_agent;
@@ -20,4 +21,5 @@ pub mod nn;
 pub mod replay;
 pub mod sac;
 pub mod serve;
+pub mod tensorboard;
 pub mod train_loop;
