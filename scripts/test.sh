@@ -3,5 +3,6 @@
 # learner-proc binaries, so those are built first, in the same (release) profile the tests run in.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+python3 -c 'import tensorboard' 2>/dev/null || python3 -m pip install --quiet tensorboard || echo "test.sh: pip install tensorboard failed; the TensorBoard read-back tests will fail" >&2
 cargo build --release --locked --workspace --bins
 cargo test --release --locked --workspace "$@"

@@ -1,6 +1,7 @@
 //! `learner-proc train`: the learner of the three-process pipeline. It receives the simulator's transitions
 //! into the replay buffer, runs the updates owed, publishes the actor's weights and paces the simulator with
-//! step budgets; it writes the run directory (resolved config, training CSV, checkpoints, final policy).
+//! step budgets; it writes the run directory (resolved config, training CSV, TensorBoard events, checkpoints,
+//! final policy).
 //!
 //! # Counting
 //! A *pool step* `k` is one batch of `pipeline.num_envs` observations, actions and transitions; transition
@@ -84,6 +85,7 @@ pub use crate::any_agent::AnyAgent;
 use crate::checkpoint::{self, Checkpoint};
 use crate::her::{HerConfig, HerSampler};
 use crate::replay::{Batch, ReplayBuffer, Transition};
+use crate::tensorboard::{EventWriter, RunScalars};
 use crate::train_loop::{GoalSource, LoopSettings, TrainLoop};
 use training_log::{EpisodeSummary, TrainingLog};
 
@@ -225,6 +227,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(dir) = &args.resume {
         learner.resume(&dir.join(CHECKPOINT_NAME))?;
     }
+    learner.events = Some(EventWriter::create(&run_dir, learner.env_steps()));
     let node = RunNode::open(&run, Role::Learner, &protocol_config(&config))?;
     let ports = LearnerPorts::open(
         &node,
@@ -313,6 +316,9 @@ pub struct Learner {
     first_update: Option<(Instant, u64)>,
     /// Time spent sampling and updating, for the closing line (what the pipeline costs is the rest).
     update_time: Duration,
+    /// The TensorBoard event file (opened once the session's first env step is known) and its next point.
+    events: Option<EventWriter>,
+    scalars: RunScalars,
 }
 
 impl Learner {
@@ -373,6 +379,8 @@ impl Learner {
             stats_file: None,
             first_update: None,
             update_time: Duration::ZERO,
+            events: None,
+            scalars: RunScalars::default(),
         })
     }
 
@@ -425,8 +433,9 @@ impl Learner {
                 .replay
                 .sample_uniform(&mut self.sample_rng, &mut self.batch)?,
         }
-        self.agent.update(&self.batch.view())?;
+        let stats = self.agent.update(&self.batch.view())?;
         self.update_time += started.elapsed();
+        self.scalars.add(&stats);
         if self.first_update.is_none() {
             self.first_update = Some((Instant::now(), self.agent.n_updates()));
         }
@@ -873,6 +882,8 @@ impl Learner {
         Ok(())
     }
 
+    /// The progress line on stderr, and the same figures (with the losses) as one point of the TensorBoard
+    /// curves at the current env step.
     fn progress(&mut self) {
         let (t0, steps0, updates0) = self.progress_mark;
         let dt = t0.elapsed().as_secs_f64().max(1e-9);
@@ -897,6 +908,10 @@ impl Learner {
             format_duration(self.wall_s()),
             w = self.config.pipeline.log_window_episodes,
         );
+        let point = self.scalars.take(&f, steps_per_s, updates_per_s);
+        if let Some(events) = &mut self.events {
+            events.scalars(steps, &point);
+        }
     }
 
     /// Writes `<run_dir>/checkpoint.safetensors`: agent, replay buffer, sampling stream, counters, log window.
@@ -984,6 +999,8 @@ impl Learner {
         self.owed = owed;
         self.wall_offset_s = f64::from_bits(wall);
         self.last_checkpoint_steps = self.env_steps();
+        // The first rates of this session count from the checkpoint's figures, not from zero.
+        self.progress_mark = (Instant::now(), self.env_steps(), self.agent.n_updates());
         let n = ck.len_of("learner/window/return").unwrap_or(0);
         let (mut ret, mut success, mut steps, mut dist) =
             (vec![0u64; n], vec![0u8; n], vec![0u64; n], vec![0u64; n]);
@@ -1069,10 +1086,32 @@ fn run_in_process(config: &Config, run_dir: &Path, progress_interval_s: f64) -> 
     let total = config.learner.total_steps;
     let started = Instant::now();
     let progress_interval = Duration::from_secs_f64(progress_interval_s.max(0.1));
-    let mut last_progress = (Instant::now(), 0u64);
+    let mut last_progress = (Instant::now(), 0u64, 0u64);
     let mut timed_from: Option<(Instant, u64)> = None;
+    let mut events = EventWriter::create(run_dir, 0);
+    let mut scalars = RunScalars::default();
+    // One point of the TensorBoard curves at every progress line and at the end, with the rates since the
+    // previous one.
+    let point = |events: &mut EventWriter,
+                 scalars: &mut RunScalars,
+                 run: &TrainLoop<_, AnyAgent>,
+                 log: &TrainingLog,
+                 last: (Instant, u64, u64)| {
+        let dt = last.0.elapsed().as_secs_f64().max(1e-9);
+        let (steps, updates) = (run.steps(), run.agent().n_updates());
+        let values = scalars.take(
+            &log.figures(),
+            (steps - last.1) as f64 / dt,
+            (updates - last.2) as f64 / dt,
+        );
+        events.scalars(steps, &values);
+    };
     while run.steps() < total {
         let report = run.step()?;
+        // The loop reports the last gradient step of each env step: every one at `learner.utd = 1`.
+        if let Some(stats) = &report.update {
+            scalars.add(stats);
+        }
         if let Some(e) = report.episode_finished {
             let summary = EpisodeSummary {
                 episode_return: e.episode_return,
@@ -1087,6 +1126,7 @@ fn run_in_process(config: &Config, run_dir: &Path, progress_interval_s: f64) -> 
             timed_from = Some((Instant::now(), run.agent().n_updates()));
         }
         if last_progress.0.elapsed() >= progress_interval {
+            point(&mut events, &mut scalars, &run, &log, last_progress);
             let steps_per_s =
                 (run.steps() - last_progress.1) as f64 / last_progress.0.elapsed().as_secs_f64();
             let f = log.figures();
@@ -1103,9 +1143,10 @@ fn run_in_process(config: &Config, run_dir: &Path, progress_interval_s: f64) -> 
                 format_duration(started.elapsed().as_secs_f64()),
                 w = config.pipeline.log_window_episodes,
             );
-            last_progress = (Instant::now(), run.steps());
+            last_progress = (Instant::now(), run.steps(), run.agent().n_updates());
         }
     }
+    point(&mut events, &mut scalars, &run, &log, last_progress);
     let wall = started.elapsed().as_secs_f64();
     let updates = run.agent().n_updates();
     let updates_per_s = timed_from.map_or(0.0, |(t, u0)| {

@@ -7,9 +7,12 @@
 //! - a SIGKILLed simulator is reported by the learner and the actor, which keep their state, and a restarted
 //!   simulator finishes the run;
 //! - free-running, every update owed is made and the simulator's weights are never staler than the
-//!   replay-ratio limit allows.
+//!   replay-ratio limit allows;
+//! - the learner's TensorBoard curves read back with TensorBoard's own reader (`pip install tensorboard`).
 //!
 //! The binaries are taken from the test executable's profile directory (`scripts/test.sh` builds them first).
+
+mod tfevents;
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
@@ -373,6 +376,27 @@ fn a_lockstep_run_delivers_every_transition_once_with_the_required_weights() {
         "episode,env_steps,success_rate_100,mean_return_100,mean_length_100,mean_final_distance_100,updates,wall_s"
     ));
     assert!(csv.lines().count() >= 3, "{csv}");
+    // TensorBoard's curves against env steps, up to the run's end (a point at every progress line).
+    let read = tfevents::read_back(&run.dir);
+    for tag in [
+        "rollout/success_rate",
+        "rollout/ep_rew_mean",
+        "rollout/ep_len_mean",
+        "rollout/final_distance",
+        "train/critic_loss",
+        "train/actor_loss",
+        "train/ent_coef",
+        "train/entropy",
+        "time/updates_per_s",
+        "time/env_steps_per_s",
+    ] {
+        let points = tfevents::points(&read, tag);
+        assert!(
+            points.windows(2).all(|w| w[0].0 < w[1].0),
+            "{tag}: {points:?}"
+        );
+        assert_eq!(points.last().map(|p| p.0), Some(total), "{tag}: {points:?}");
+    }
     run.assert_no_shm_left();
 }
 
