@@ -7,7 +7,7 @@
 #
 # --preset takes configs/<preset>.toml (default: quick); --config a file of your own (the later one wins). --resume DIR continues
 # the run in DIR from its checkpoint, with DIR's resolved config.toml unless a config is given. The run
-# directory (default runs/<run>) receives the resolved config, training.csv, checkpoint.safetensors,
+# directory (default runs/<run>) receives the resolved config, training.csv, TensorBoard events, checkpoint.safetensors,
 # policy.safetensors and one log per process; nothing in it is ever removed. At the end the deterministic policy
 # is evaluated on setting (i) for --check-steps env steps (default 20000; 0 skips it) and its SR printed.
 #
