@@ -16,6 +16,7 @@ while [[ $# -gt 0 ]]; do
         --actor-width) actor="$2"; shift 2 ;;
         --batch) batch="$2"; shift 2 ;;
         --set) extra+=(--set "$2"); shift 2 ;;
+        -h|--help) sed -n '2,7p' "$0"; exit 0 ;;
         *) echo "bench_pipeline.sh: unknown argument '$1'" >&2; exit 2 ;;
     esac
 done
