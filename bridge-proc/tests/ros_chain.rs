@@ -260,7 +260,9 @@ fn ros_env(command: &mut Command, port: u16, home: &Path) {
 #[test]
 fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
     if let Err(why) = ros_installed() {
-        panic!("ROS 1 is not installed ({why}): run scripts/install-deps.sh (scripts/test.sh runs it)");
+        panic!(
+            "ROS 1 is not installed ({why}): run scripts/install-deps.sh (scripts/test.sh runs it)"
+        );
     }
     let actor_exe = actor_binary();
     let dir = std::env::temp_dir().join(format!("bridge-ros-chain-{}", std::process::id()));
