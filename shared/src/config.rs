@@ -151,9 +151,9 @@ pub enum WheelShape {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RapierTuning {
-    /// rapier's solver iterations (TGS-soft substeps) per physics step. Measured, 2 against 4: top speed
-    /// 0.65832 / 0.65829 m/s, full-lock radius 0.7095 / 0.7095 m, gap to the kinematic model on the gentle
-    /// maneuver test 0.047 / 0.042 m, and 7 800 / 4 700 actions/s on one core: 2 is the default. PyBullet's
+    /// rapier's solver iterations (TGS-soft substeps) per physics step. 2 is the default: 4 changed the top
+    /// speed, the full-lock radius and the gap to the kinematic model by under 0.1 %, under 1 mm and 5 mm
+    /// (measured with the one-body chassis, `docs/RESULTS.md`) at 40 % fewer actions per second. PyBullet's
     /// `physics.substeps` is a different solver's setting and is not used here.
     pub solver_iterations: usize,
     /// Shape through which each wheel touches the world (see the `rapier_plant` module doc for why a sphere).
