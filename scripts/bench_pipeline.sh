@@ -7,6 +7,7 @@
 #                             [--set KEY=VALUE ...]   (config overrides for both loops, e.g. pipeline.realtime_priority=10)
 set -uo pipefail
 cd "$(dirname "$0")/.."
+. scripts/lib.sh
 repeat=5 steps=3000 critic=256 actor=64 batch=256 extra=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
@@ -19,7 +20,7 @@ while [[ $# -gt 0 ]]; do
         *) echo "bench_pipeline.sh: unknown argument '$1'" >&2; exit 2 ;;
     esac
 done
-cargo build --release -p sim-proc -p actor-proc -p learner-proc >/dev/null 2>&1 || { echo "build failed" >&2; exit 1; }
+build_release >/dev/null 2>&1 || { echo "build failed" >&2; exit 1; }
 bin=target/release
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT

@@ -8,6 +8,7 @@
 # of the config (rviz's "2D Nav Goal" and "Publish Point" by default) or from --goal. See docs/bridge.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. scripts/lib.sh
 
 policy="" run="robot-$$" config="" goal=""
 while [ $# -gt 0 ]; do
@@ -29,7 +30,7 @@ if [ ! -f "$policy" ]; then
     exit 2
 fi
 
-cargo build --release --locked -p actor-proc -p bridge-proc
+build_release
 bin=target/release
 
 bridge_args=(--run "$run")

@@ -18,6 +18,7 @@
 # Ctrl-C stops both processes. Exits 0 only when both did; otherwise names the one that failed.
 set -uo pipefail
 cd "$(dirname "$0")/.."
+. scripts/lib.sh
 
 usage() { sed -n '2,18p' "$0"; }
 [[ $# -ge 1 ]] || { usage >&2; exit 2; }
@@ -79,7 +80,7 @@ mkdir -p "$out" || exit 1
 
 echo "eval.sh: building (release)"
 # The same packages as train.sh builds, so that switching between the two scripts does not rebuild.
-cargo build --release -p sim-proc -p actor-proc -p learner-proc || { echo "eval.sh: build failed" >&2; exit 1; }
+build_release || { echo "eval.sh: build failed" >&2; exit 1; }
 bin=target/release
 
 run="eval-$stamp-$$"

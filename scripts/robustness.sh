@@ -16,6 +16,7 @@
 # Exits non-zero at the first failed condition; eval.sh's lines above name the process that failed.
 set -uo pipefail
 cd "$(dirname "$0")/.."
+. scripts/lib.sh
 
 usage() { sed -n '2,17p' "$0"; }
 [[ $# -ge 1 ]] || { usage >&2; exit 2; }
@@ -64,7 +65,7 @@ mkdir -p "$out" || exit 1
 
 echo "robustness.sh: building (release)"
 # The packages eval.sh and train.sh build, so that eval.sh's own build of each condition finds nothing to do.
-cargo build --release -p sim-proc -p actor-proc -p learner-proc || { echo "robustness.sh: build failed" >&2; exit 1; }
+build_release || { echo "robustness.sh: build failed" >&2; exit 1; }
 plan="$(target/release/sim-proc robustness plan "${config_args[@]}")" || {
     echo "robustness.sh: sim-proc robustness plan failed (see its error above)" >&2; exit 1; }
 total=$(wc -l <<< "$plan")

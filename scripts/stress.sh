@@ -17,6 +17,7 @@
 # processes.tsv (how each process ended and its VmHWM), kills.tsv, script_broken.txt, report.md.
 set -uo pipefail
 cd "$(dirname "$0")/.."
+. scripts/lib.sh
 
 minutes=10
 sims=2
@@ -54,8 +55,7 @@ done
 
 if [[ -z "$bin_dir" ]]; then
     echo "stress.sh: building (release)"
-    cargo build --release -p sim-proc -p actor-proc -p learner-proc -p pipeline-tests --bins \
-        || { echo "stress.sh: build failed" >&2; exit 1; }
+    build_release || { echo "stress.sh: build failed" >&2; exit 1; }
     bin_dir=target/release
 fi
 for b in sim-proc actor-proc learner-proc stress-report; do

@@ -18,6 +18,7 @@
 # evaluation newer than its policy is kept. Exits non-zero at the first failed step, naming it and its log.
 set -uo pipefail
 cd "$(dirname "$0")/.."
+. scripts/lib.sh
 
 usage() { sed -n '2,18p' "$0"; }
 steps=""
@@ -48,7 +49,7 @@ mkdir -p "$out" || exit 1
 
 echo "study.sh: building (release)"
 # The packages eval.sh and train.sh build, so that eval.sh's own build finds nothing to do.
-cargo build --release -p sim-proc -p actor-proc -p learner-proc || { echo "study.sh: build failed" >&2; exit 1; }
+build_release || { echo "study.sh: build failed" >&2; exit 1; }
 plan="$(target/release/sim-proc study plan)" || { echo "study.sh: sim-proc study plan failed" >&2; exit 1; }
 total=$(wc -l <<< "$plan")
 step_set=()

@@ -15,6 +15,7 @@
 # exits 0 only when every process did, and names those that did not.
 set -uo pipefail
 cd "$(dirname "$0")/.."
+. scripts/lib.sh
 
 config=""
 run_dir=""
@@ -64,7 +65,7 @@ run_dir="${run_dir:-runs/$run}"
 mkdir -p "$run_dir" || exit 1
 
 echo "train.sh: building (release)"
-cargo build --release -p sim-proc -p actor-proc -p learner-proc || { echo "train.sh: build failed" >&2; exit 1; }
+build_release || { echo "train.sh: build failed" >&2; exit 1; }
 bin=target/release
 
 config_args=()
