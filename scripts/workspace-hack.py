@@ -94,8 +94,8 @@ def write(keys, whole):
 # Every workspace member depends on this crate. Its dependencies name each registry crate that some member
 # would otherwise build with fewer features than the whole workspace does, with the workspace's features, so
 # `cargo build -p X`, `cargo test -p X` and `cargo build --workspace` share one build of every dependency.
-# [build-dependencies] are the build machine's crates (of build scripts and proc-macros). Only for {HOST},
-# the platform it was generated on: elsewhere it names nothing and commands build without it.
+# [build-dependencies] are the build machine's crates (of build scripts and proc-macros). Both apply only on
+# {HOST}, where it was generated: elsewhere it names nothing.
 [package]
 name = "{HACK}"
 description = "Unifies the features of the workspace's dependencies across members (one build for every command)."
