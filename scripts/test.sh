@@ -8,6 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then sed -n '2,6p' "$0"; exit 0; fi
 command -v cargo >/dev/null 2>&1 || { echo "test.sh: cargo not found; install a stable Rust toolchain (rustup, 1.89 or newer)" >&2; exit 1; }
+. scripts/lib.sh
 bash scripts/install-deps.sh
-cargo build --release --locked --workspace --bins
+build_release
 cargo test --release --locked --workspace "$@"
