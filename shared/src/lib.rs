@@ -15,11 +15,13 @@
 //! - [`classical`]: the classical reference controller (Reeds-Shepp path, pure-pursuit tracking).
 //! - [`config`]: the run's TOML configuration with every constant of the paper as a default.
 //! - [`error`]: the domain's error type; every variant names the offending value or key.
+//! - [`console`]: the progress a process shows: its `progress:` lines, or a bar redrawn in place on a terminal.
 //! - [`latency`]: opt-in real-time scheduling for the processes that answer within a control step.
 //! - [`protocol`]: the IPC protocol of the pipeline; [`run_stats`]: the counters its processes write for reports.
 
 pub mod classical;
 pub mod config;
+pub mod console;
 pub mod env;
 pub mod error;
 pub mod evaluation;
