@@ -20,14 +20,21 @@ enum Command {
     Train(learner_proc::serve::TrainArgs),
 }
 
-fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
-        Command::Bench(args) if args.gemm_layouts => learner_proc::bench::gemm_layouts(&args),
-        Command::Bench(args) => {
-            let report = learner_proc::bench::run(&args)?;
-            learner_proc::bench::print(&report);
+fn main() {
+    let result = match Cli::parse().command {
+        Command::Bench(args) if args.gemm_layouts => {
+            learner_proc::bench::gemm_layouts(&args);
+            Ok(())
         }
-        Command::Train(args) => learner_proc::serve::run(args)?,
+        Command::Bench(args) => {
+            learner_proc::bench::run(&args).map(|r| learner_proc::bench::print(&r))
+        }
+        Command::Train(args) => learner_proc::serve::run(args),
+    };
+    // As `fn main() -> anyhow::Result<()>` reports it, and on the terminal of a progress bar too.
+    if let Err(e) = result {
+        shared::console::clear();
+        shared::console::message(&format!("Error: {e:?}"));
+        std::process::exit(1);
     }
-    Ok(())
 }

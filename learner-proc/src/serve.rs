@@ -72,6 +72,7 @@ use iceoryx2::waitset::WaitSetRunResult;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use shared::config::{Algo, Config, TimingMode};
+use shared::console::{self, ProgressMode};
 use shared::env::Env;
 use shared::protocol::{
     BatchHeader, ControlKind, ControlRecord, LearnerPorts, ProtocolConfig, Role, RunName, RunNode,
@@ -150,6 +151,11 @@ pub struct TrainArgs {
     /// Seconds between progress lines.
     #[arg(long, default_value_t = 3.0)]
     pub progress_interval_s: f64,
+    /// How progress is shown: `lines` (the progress lines on stderr), `bar` (also a bar redrawn on the
+    /// terminal; scripts/train.sh passes it when its stderr is one) or `auto` (a bar instead of the lines when
+    /// stderr is a terminal). See `shared::console`.
+    #[arg(long, default_value = "lines", value_name = "lines|bar|auto")]
+    pub progress: ProgressMode,
 }
 
 /// The `actor-proc serve` flags that give the actor the learner's policy layout, env count and seed.
@@ -196,6 +202,7 @@ pub fn protocol_config(config: &Config) -> ProtocolConfig {
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
+    console::init(args.progress);
     let config = Config::load(args.config.as_deref(), &args.set)?;
     if args.print_actor_args {
         println!("{}", actor_args(&config).join(" "));
@@ -319,6 +326,8 @@ pub struct Learner {
     /// The TensorBoard event file (opened once the session's first env step is known) and its next point.
     events: Option<EventWriter>,
     scalars: RunScalars,
+    /// Env steps per second for the progress bar.
+    bar_rate: console::Rate,
 }
 
 impl Learner {
@@ -381,6 +390,7 @@ impl Learner {
             update_time: Duration::ZERO,
             events: None,
             scalars: RunScalars::default(),
+            bar_rate: console::Rate::new(),
         })
     }
 
@@ -392,7 +402,7 @@ impl Learner {
     }
 
     fn say(&self, message: &str) {
-        eprintln!("learner-proc: {message}");
+        console::message(&format!("learner-proc: {message}"));
     }
 
     fn env_steps(&self) -> u64 {
@@ -659,10 +669,10 @@ impl Learner {
         };
         if !self.sim_attached {
             self.sim_attached = true;
-            eprintln!(
+            console::message(&format!(
                 "learner-proc: simulator attached (pool step {})",
                 header.seq
-            );
+            ));
         }
         if feed.incarnation != Some(header.incarnation) {
             // A new process of this sim id: after a predecessor, it may resend what was received already.
@@ -876,15 +886,29 @@ impl Learner {
         }
         if self.last_progress.elapsed() >= self.progress_interval {
             self.last_progress = Instant::now();
-            self.progress();
+            self.progress(false);
             self.write_stats(false)?;
+        }
+        if console::bar_due() {
+            let rate = self.bar_rate.update(steps);
+            let f = self.log.figures();
+            let total = self.config.learner.total_steps;
+            console::bar(
+                Some(steps as f64 / total.max(1) as f64),
+                &console::training_text(
+                    steps,
+                    total,
+                    (f.episodes > 0).then_some(f.success_rate),
+                    rate,
+                ),
+            );
         }
         Ok(())
     }
 
     /// The progress line on stderr, and the same figures (with the losses) as one point of the TensorBoard
-    /// curves at the current env step.
-    fn progress(&mut self) {
+    /// curves at the current env step. The `last` one, at the end, is shown on the terminal of a bar too.
+    fn progress(&mut self, last: bool) {
         let (t0, steps0, updates0) = self.progress_mark;
         let dt = t0.elapsed().as_secs_f64().max(1e-9);
         let (steps, updates) = (self.env_steps(), self.agent.n_updates());
@@ -898,7 +922,7 @@ impl Learner {
             "?".into()
         };
         let f = self.log.figures();
-        eprintln!(
+        let line = format!(
             "progress: env_steps {steps}/{total} ({:.1}%) episodes {} success_{w} {:.2} mean_return_{w} {:.1} \
              | {steps_per_s:.1} env steps/s {updates_per_s:.1} updates/s | elapsed {} ETA {eta}",
             100.0 * steps as f64 / total.max(1) as f64,
@@ -908,6 +932,12 @@ impl Learner {
             format_duration(self.wall_s()),
             w = self.config.pipeline.log_window_episodes,
         );
+        if last {
+            console::clear();
+            console::message(&line);
+        } else {
+            console::line(&line);
+        }
         let point = self.scalars.take(&f, steps_per_s, updates_per_s);
         if let Some(events) = &mut self.events {
             events.scalars(steps, &point);
@@ -1044,7 +1074,7 @@ impl Learner {
 
     /// The end of a run (complete or stopped): checkpoint and exported policy.
     fn finish(&mut self) -> Result<()> {
-        self.progress();
+        self.progress(true);
         self.save_checkpoint()?;
         self.export_policy()?;
         self.say(&format!(
@@ -1090,6 +1120,7 @@ fn run_in_process(config: &Config, run_dir: &Path, progress_interval_s: f64) -> 
     let mut timed_from: Option<(Instant, u64)> = None;
     let mut events = EventWriter::create(run_dir, 0);
     let mut scalars = RunScalars::default();
+    let mut bar_rate = console::Rate::new();
     // One point of the TensorBoard curves at every progress line and at the end, with the rates since the
     // previous one.
     let point = |events: &mut EventWriter,
@@ -1132,7 +1163,7 @@ fn run_in_process(config: &Config, run_dir: &Path, progress_interval_s: f64) -> 
             let f = log.figures();
             let eta =
                 format_duration(total.saturating_sub(run.steps()) as f64 / steps_per_s.max(1e-9));
-            eprintln!(
+            console::line(&format!(
                 "progress: env_steps {}/{total} ({:.1}%) episodes {} success_{w} {:.2} mean_return_{w} {:.1} \
                  | {steps_per_s:.1} env steps/s | elapsed {} ETA {eta}",
                 run.steps(),
@@ -1142,10 +1173,24 @@ fn run_in_process(config: &Config, run_dir: &Path, progress_interval_s: f64) -> 
                 f.mean_return,
                 format_duration(started.elapsed().as_secs_f64()),
                 w = config.pipeline.log_window_episodes,
-            );
+            ));
             last_progress = (Instant::now(), run.steps(), run.agent().n_updates());
         }
+        if console::bar_due() {
+            let rate = bar_rate.update(run.steps());
+            let f = log.figures();
+            console::bar(
+                Some(run.steps() as f64 / total.max(1) as f64),
+                &console::training_text(
+                    run.steps(),
+                    total,
+                    (f.episodes > 0).then_some(f.success_rate),
+                    rate,
+                ),
+            );
+        }
     }
+    console::clear();
     point(&mut events, &mut scalars, &run, &log, last_progress);
     let wall = started.elapsed().as_secs_f64();
     let updates = run.agent().n_updates();

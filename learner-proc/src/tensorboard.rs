@@ -225,10 +225,10 @@ impl EventWriter {
 
     fn fail(&mut self, e: &std::io::Error) {
         self.file = None;
-        eprintln!(
+        shared::console::message(&format!(
             "learner-proc: warning: cannot write the TensorBoard events {}: {e}; training goes on without them",
             self.path.display()
-        );
+        ));
     }
 }
 
