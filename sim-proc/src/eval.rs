@@ -7,13 +7,15 @@
 //! Writes into `--out`: `eval.md` (table III's layout and one line per run), `eval.json` (aggregates, one record
 //! per goal, the first trajectories), `eval_config.toml` (the resolved config), and under `figures/` one
 //! trajectory figure per run plus the training curves when `--training-csv` is given. Progress lines go to
-//! stderr: the run under way, goals finished, SR so far, steps and speed.
+//! stderr: the run under way, goals finished, SR so far, steps and speed; with `--progress bar` (or `auto` on a
+//! terminal) a bar on the terminal shows the same and the ETA of the whole evaluation ([`shared::console`]).
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
+use shared::console::{self, EvalStatus, ProgressMode};
 use shared::evaluation::{
     EvalRun, Progress, Setting, evaluate_with_progress, protocol, select, write_report,
 };
@@ -49,6 +51,11 @@ pub struct EvalArgs {
     /// Seconds to wait for one answer of an attached controller.
     #[arg(long, default_value_t = 10.0)]
     pub answer_timeout: f64,
+    /// How progress is shown: `lines` (the progress lines on stderr), `bar` (also a bar redrawn on the
+    /// terminal; scripts/eval.sh passes it when its stderr is one) or `auto` (a bar instead of the lines when
+    /// stderr is a terminal). See `shared::console`.
+    #[arg(long, default_value = "lines", value_name = "lines|bar|auto")]
+    pub progress: ProgressMode,
 }
 
 /// Seconds between two progress lines within a run.
@@ -75,6 +82,7 @@ fn runs_of(sim: &SimConfig, settings: &[String]) -> Result<Vec<EvalRun>> {
 }
 
 pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
+    console::init(args.progress);
     let run = RunName::new(&args.run)?;
     let backend = args.backend.unwrap_or(sim.backend);
     let runs = runs_of(sim, &args.settings)?;
@@ -82,7 +90,7 @@ pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
         connect: seconds("--connect-timeout", args.connect_timeout)?,
         answer: seconds("--answer-timeout", args.answer_timeout)?,
     };
-    let say = |m: &str| eprintln!("sim-proc [{}]: {m}", run.as_str());
+    let say = |m: &str| console::message(&format!("sim-proc [{}]: {m}", run.as_str()));
     // One env: the protocol's runs are sequential and each goal's record is the runner's.
     let protocol_config = ProtocolConfig {
         num_envs: 1,
@@ -113,13 +121,22 @@ pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
     let mut current_run = usize::MAX;
     // The newest line of the run under way, printed when the run ends if the clock did not print it.
     let mut pending: Option<String> = None;
+    // For the bar: env steps of the runs before the one under way, of all runs, and their rate.
+    let total_steps: u64 = runs.iter().map(|r| r.steps).sum();
+    let mut steps_before = 0u64;
+    let mut bar_rate = console::Rate::new();
     let mut on_goal = |p: &Progress| {
         if p.run_index != current_run {
+            // The last line of a finished run, also on the terminal of a bar.
             if let Some(line) = pending.take() {
-                eprintln!("{line}");
+                console::message(&line);
             }
             current_run = p.run_index;
             run_started = Instant::now();
+            steps_before = runs[..p.run_index.min(runs.len())]
+                .iter()
+                .map(|r| r.steps)
+                .sum();
         }
         let rate = p.steps_done as f64 / run_started.elapsed().as_secs_f64().max(1e-9);
         let line = format!(
@@ -137,10 +154,29 @@ pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
         );
         if last_line.elapsed() >= PROGRESS_EVERY {
             last_line = Instant::now();
-            eprintln!("{line}");
+            console::line(&line);
             pending = None;
         } else {
             pending = Some(line);
+        }
+        if console::bar_due() {
+            let steps = steps_before + p.steps_done;
+            let status = EvalStatus {
+                setting: p.run.setting.label(),
+                seed: p.run.seed,
+                run: p.run_index,
+                runs: p.runs,
+                goals: p.records.len(),
+                max_goals: p.run.max_goals,
+                success_rate: p.success_rate(),
+                steps,
+                total: total_steps,
+                steps_per_s: bar_rate.update(steps),
+            };
+            console::bar(
+                Some(steps as f64 / total_steps.max(1) as f64),
+                &console::eval_text(&status),
+            );
         }
     };
     let report = evaluate_with_progress(
@@ -156,8 +192,10 @@ pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
         &mut controller,
         &mut on_goal,
     );
+    // The bar gives way to the last line of the last run and the summary.
+    console::clear();
     if let Some(line) = pending.take() {
-        eprintln!("{line}");
+        console::message(&line);
     }
     let report = match report {
         Ok(report) => report,

@@ -279,7 +279,9 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            // On the terminal of a progress bar too (`sim-proc eval --progress bar`).
+            shared::console::clear();
+            shared::console::message(&format!("error: {e:#}"));
             ExitCode::FAILURE
         }
     }

@@ -243,3 +243,72 @@ fn a_controller_that_stops_answering_fails_the_evaluation_at_the_answer_deadline
     assert_no_shm(&run);
     std::fs::remove_dir_all(&out).ok();
 }
+
+/// An evaluation's lines with its run, its directory and every figure replaced, sorted (stdout and stderr are
+/// read by two threads) and each once.
+fn shapes(output: &str, run: &RunName, out: &Path) -> Vec<String> {
+    let text = output
+        .replace(out.to_str().unwrap(), "OUT")
+        .replace(run.as_str(), "RUN");
+    let mut shapes: Vec<String> = text
+        .lines()
+        .map(|l| {
+            let mut shape = String::new();
+            let mut in_number = false;
+            for c in l.chars() {
+                if c.is_ascii_digit() || (c == '.' && in_number) {
+                    if !in_number {
+                        shape.push('#');
+                    }
+                    in_number = true;
+                } else {
+                    in_number = false;
+                    shape.push(c);
+                }
+            }
+            shape
+        })
+        .collect();
+    shapes.sort();
+    shapes.dedup();
+    shapes
+}
+
+#[test]
+fn an_evaluation_without_a_terminal_prints_the_lines_of_old_whatever_its_progress_flag() {
+    let eval = |tag: &str, extra: &[&str]| {
+        let run = unique_run(tag);
+        let out = out_dir(&run);
+        let mut controller = spawn_classical(&run);
+        let mut args = vec!["--settings", "i"];
+        args.extend_from_slice(extra);
+        let mut sim = spawn_eval(&run, &out, 1000, &args);
+        let status = sim.wait_exit(EVAL_TIMEOUT);
+        let output = sim.output();
+        assert!(
+            status.success(),
+            "sim-proc eval {extra:?}: {status}\n{output}"
+        );
+        controller.terminate();
+        controller.wait_exit(EXIT);
+        let _ = std::fs::remove_dir_all(&out);
+        (output.clone(), shapes(&output, &run, &out))
+    };
+    let (plain, plain_shapes) = eval("eval-lines", &[]);
+    assert!(
+        plain_shapes.iter().any(|l| l
+            == "progress: run #/# (i) seen seed # d_th #: goals # SR # % steps #/# (# steps/s)"),
+        "{plain}"
+    );
+    for mode in ["lines", "auto", "bar"] {
+        let (output, shapes) = eval(&format!("eval-{mode}"), &["--progress", mode]);
+        assert!(
+            !output.contains('\r') && !output.contains('\x1b'),
+            "--progress {mode}: a bar in the output: {output:?}"
+        );
+        assert_eq!(
+            shapes, plain_shapes,
+            "--progress {mode}:\n{output}\nwithout the flag:\n{plain}"
+        );
+    }
+}
