@@ -14,12 +14,13 @@
 # Writes into --out (default: the run directory, the policy file's directory, or runs/eval-classical-<time>):
 # eval.md (table III's layout plus one line per run), eval.json (aggregates and one record per goal),
 # eval_config.toml, figures/ (trajectories per run, training curves) and the logs eval-sim.log and
-# eval-controller.log. Progress lines (run, goals, SR so far) are shown while it runs.
+# eval-controller.log. Progress (run, goals, SR so far) is shown while it runs: a bar redrawn in place when stderr
+# is a terminal, the progress lines otherwise (eval-sim.log has the lines either way).
 # Ctrl-C stops both processes. Exits 0 only when both did; otherwise names the one that failed.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 
-usage() { sed -n '2,18p' "$0"; }
+usage() { sed -n '2,19p' "$0"; }
 [[ $# -ge 1 ]] || { usage >&2; exit 2; }
 target="$1"; shift
 case "$target" in -h|--help) usage; exit 0 ;; esac
@@ -92,15 +93,23 @@ echo "eval.sh: run $run, $label, config ${config:-<defaults>}, results in $out"
 "$bin/actor-proc" serve --run "$run" "${controller_args[@]}" "${config_args[@]}" "${sets[@]}" \
     2>> "$out/eval-controller.log" &
 controller=$!
-# The table goes to the terminal; progress and errors to both the terminal and the log.
-"$bin/sim-proc" eval "${sim_args[@]}" "${config_args[@]}" "${sets[@]}" \
-    2> >(tee -a "$out/eval-sim.log" | grep --line-buffered -E "^(progress|sim-proc|error)" >&2) &
+# The table goes to stdout; progress and errors to both the terminal and the log. On a terminal the simulator
+# draws its progress bar there itself, with its messages and closing lines, and its stderr goes to the log alone.
+progress=lines
+if [[ -t 2 ]] && { : > /dev/tty; } 2> /dev/null; then progress=bar; fi
+sim_args+=(--progress "$progress")
+if [[ $progress == bar ]]; then
+    "$bin/sim-proc" eval "${sim_args[@]}" "${config_args[@]}" "${sets[@]}" 2>> "$out/eval-sim.log" &
+else
+    "$bin/sim-proc" eval "${sim_args[@]}" "${config_args[@]}" "${sets[@]}" \
+        2> >(tee -a "$out/eval-sim.log" | grep --line-buffered -E "^(progress|sim-proc|error)" >&2) &
+fi
 sim=$!
 
 declare -A name=([$controller]="actor-proc (controller)" [$sim]="sim-proc eval")
 declare -A log=([$controller]="$out/eval-controller.log" [$sim]="$out/eval-sim.log")
 declare -A status=()
-trap 'echo "eval.sh: stopping both processes" >&2; for p in "$sim" "$controller"; do [[ -z "${status[$p]+x}" ]] && kill -INT "$p" 2>/dev/null; done' INT TERM
+trap '[[ $progress == bar ]] && printf "\r\033[K" >&2; echo "eval.sh: stopping both processes" >&2; for p in "$sim" "$controller"; do [[ -z "${status[$p]+x}" ]] && kill -INT "$p" 2>/dev/null; done' INT TERM
 
 # The evaluation ends the run; the controller is then told to stop. A controller that dies first is noticed
 # by the simulator, which fails naming it.

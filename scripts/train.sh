@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Trains a policy with the three processes of the pipeline (sim-proc, actor-proc, learner-proc) in one unique
-# run namespace, and shows the learner's progress lines.
+# run namespace, and shows the learner's progress: a bar redrawn in place when stderr is a terminal, its progress
+# lines otherwise (learner.log has the lines either way).
 #
 #   scripts/train.sh [--preset quick|paper] [--config FILE] [--set SECTION.KEY=VALUE ...]
 #                    [--run-dir DIR] [--resume DIR] [--check-steps N]
@@ -44,7 +45,7 @@ while [[ $# -gt 0 ]]; do
             [[ $# -ge 2 && "$2" =~ ^[0-9]+$ ]] || { echo "train.sh: --check-steps needs a number of env steps (0: none)" >&2; exit 2; }
             check_steps="$2"; shift 2 ;;
         -h|--help)
-            sed -n '2,14p' "$0"; exit 0 ;;
+            sed -n '2,16p' "$0"; exit 0 ;;
         *)
             echo "train.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
     esac
@@ -74,8 +75,19 @@ learner_args=(train "${config_args[@]}" "${sets[@]}" --run "$run" --run-dir "$ru
 read -r -a actor_args <<< "$("$bin/learner-proc" train "${config_args[@]}" "${sets[@]}" --print-actor-args)" \
     || { echo "train.sh: the config is refused (see above)" >&2; exit 2; }
 
+# On a terminal the learner draws its progress bar there itself, with its messages and closing line, and its
+# stderr goes to learner.log alone; elsewhere (a pipe, a file, CI) its progress lines are shown as they come.
+progress=lines
+if [[ -t 2 ]] && { : > /dev/tty; } 2> /dev/null; then progress=bar; fi
+learner_args+=(--progress "$progress")
+clear_bar() { [[ $progress == bar ]] && printf '\r\033[K' >&2; }
+
 echo "train.sh: run $run, run dir $run_dir, config ${config:-<defaults>}"
-"$bin/learner-proc" "${learner_args[@]}" 2> >(tee -a "$run_dir/learner.log" | grep --line-buffered -E "^(progress|learner-proc)" >&2) &
+if [[ $progress == bar ]]; then
+    "$bin/learner-proc" "${learner_args[@]}" 2>> "$run_dir/learner.log" &
+else
+    "$bin/learner-proc" "${learner_args[@]}" 2> >(tee -a "$run_dir/learner.log" | grep --line-buffered -E "^(progress|learner-proc)" >&2) &
+fi
 learner=$!
 "$bin/actor-proc" serve --run "$run" "${actor_args[@]}" 2>> "$run_dir/actor.log" &
 actor=$!
@@ -90,7 +102,7 @@ stop_all() {
         [[ -z "${status[$pid]+x}" ]] && kill -INT "$pid" 2>/dev/null
     done
 }
-trap 'echo "train.sh: stopping all three" >&2; stop_all' INT TERM
+trap 'clear_bar; echo "train.sh: stopping all three" >&2; stop_all' INT TERM
 
 # Until all three have ended: the learner ends the run (it tells the sim to stop); the actor is then told.
 while [[ ${#status[@]} -lt 3 ]]; do
@@ -101,6 +113,7 @@ while [[ ${#status[@]} -lt 3 ]]; do
     [[ -z "${done_pid:-}" ]] && continue
     status[$done_pid]=$rc
     if [[ $rc -ne 0 ]]; then
+        clear_bar
         echo "train.sh: ${name[$done_pid]} exited with status $rc (its log: $run_dir/${name[$done_pid]%-proc}.log)" >&2
         stop_all
     elif [[ $done_pid == "$learner" || $done_pid == "$sim" ]]; then
