@@ -22,7 +22,7 @@ fn train(dir: &std::path::Path, progress: Option<&str>) -> Output {
         &config,
         "[physics]\nbackend = \"kinematic\"\n[task]\nmax_episode_steps = 100\n\
          [learner]\ntotal_steps = 1200\nlearning_starts = 200\nbatch_size = 32\nbuffer_size = 10000\n\
-         [learner.crossq]\nactor_width = 16\ncritic_width = 64\n",
+         [learner.crossq]\nactor_width = 16\ncritic_width = 256\n",
     )
     .unwrap();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_learner-proc"));
