@@ -3,7 +3,7 @@
 # messages for the bridge's test, numpy and tensorboard for the Python tests; nothing when they are there),
 # builds the workspace in release mode, and runs the suite. The multi-process tests in `tests/` start the real
 # sim-proc, actor-proc and learner-proc binaries, so those are built first, in the same (release) profile the
-# tests run in. Arguments go to `cargo test` (for example a test name to filter on).
+# tests run in. Its arguments are passed on to the test run (for example a test name to filter on).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then sed -n '2,6p' "$0"; exit 0; fi

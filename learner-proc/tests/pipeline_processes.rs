@@ -378,18 +378,7 @@ fn a_lockstep_run_delivers_every_transition_once_with_the_required_weights() {
     assert!(csv.lines().count() >= 3, "{csv}");
     // TensorBoard's curves against env steps, up to the run's end (a point at every progress line).
     let read = tfevents::read_back(&run.dir);
-    for tag in [
-        "rollout/success_rate",
-        "rollout/ep_rew_mean",
-        "rollout/ep_len_mean",
-        "rollout/final_distance",
-        "train/critic_loss",
-        "train/actor_loss",
-        "train/ent_coef",
-        "train/entropy",
-        "time/updates_per_s",
-        "time/env_steps_per_s",
-    ] {
+    for tag in tfevents::TAGS {
         let points = tfevents::points(&read, tag);
         assert!(
             points.windows(2).all(|w| w[0].0 < w[1].0),

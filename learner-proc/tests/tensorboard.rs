@@ -8,21 +8,7 @@ use std::path::PathBuf;
 use std::process::Command;
 
 use learner_proc::tensorboard::{EventWriter, FILE_VERSION};
-use tfevents::{points, read_back};
-
-/// The tags every run writes (once an episode ended and an actor update was made).
-const TAGS: [&str; 10] = [
-    "rollout/success_rate",
-    "rollout/ep_rew_mean",
-    "rollout/ep_len_mean",
-    "rollout/final_distance",
-    "train/critic_loss",
-    "train/actor_loss",
-    "train/ent_coef",
-    "train/entropy",
-    "time/updates_per_s",
-    "time/env_steps_per_s",
-];
+use tfevents::{TAGS, points, read_back};
 
 fn temp_dir(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("mnv-tb-{tag}-{}", std::process::id()));

@@ -4,6 +4,21 @@
 use std::path::Path;
 use std::process::Command;
 
+/// The tags every run writes (once an episode ended and an actor update was made), spelt out here rather than
+/// taken from the writer, so that a renamed tag fails the tests.
+pub const TAGS: [&str; 10] = [
+    "rollout/success_rate",
+    "rollout/ep_rew_mean",
+    "rollout/ep_len_mean",
+    "rollout/final_distance",
+    "train/critic_loss",
+    "train/actor_loss",
+    "train/ent_coef",
+    "train/entropy",
+    "time/updates_per_s",
+    "time/env_steps_per_s",
+];
+
 /// What `read_tfevents.py` printed: `files` (per file: `name`, `records`, `file_version`, `session_starts`),
 /// `file_version` and `scalars` (tag -> `[[step, value, wall_time], ...]`).
 pub fn read_back(dir: &Path) -> serde_json::Value {
