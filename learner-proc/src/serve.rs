@@ -890,18 +890,10 @@ impl Learner {
             self.write_stats(false)?;
         }
         if console::bar_due() {
-            let rate = self.bar_rate.update(steps);
             let f = self.log.figures();
             let total = self.config.learner.total_steps;
-            console::bar(
-                Some(steps as f64 / total.max(1) as f64),
-                &console::training_text(
-                    steps,
-                    total,
-                    (f.episodes > 0).then_some(f.success_rate),
-                    rate,
-                ),
-            );
+            let success_rate = (f.episodes > 0).then_some(f.success_rate);
+            console::training_bar(&mut self.bar_rate, steps, total, success_rate);
         }
         Ok(())
     }
@@ -1177,17 +1169,9 @@ fn run_in_process(config: &Config, run_dir: &Path, progress_interval_s: f64) -> 
             last_progress = (Instant::now(), run.steps(), run.agent().n_updates());
         }
         if console::bar_due() {
-            let rate = bar_rate.update(run.steps());
             let f = log.figures();
-            console::bar(
-                Some(run.steps() as f64 / total.max(1) as f64),
-                &console::training_text(
-                    run.steps(),
-                    total,
-                    (f.episodes > 0).then_some(f.success_rate),
-                    rate,
-                ),
-            );
+            let success_rate = (f.episodes > 0).then_some(f.success_rate);
+            console::training_bar(&mut bar_rate, run.steps(), total, success_rate);
         }
     }
     console::clear();

@@ -314,6 +314,19 @@ pub fn training_text(
     )
 }
 
+/// Redraws the training bar when one is due: `steps` of `total` env steps, the training window's success rate
+/// (`None` before the first episode), the rate measured by `rate`. Both learner drivers draw it.
+pub fn training_bar(rate: &mut Rate, steps: u64, total: u64, success_rate: Option<f64>) {
+    if !bar_due() {
+        return;
+    }
+    let steps_per_s = rate.update(steps);
+    bar(
+        Some(steps as f64 / total.max(1) as f64),
+        &training_text(steps, total, success_rate, steps_per_s),
+    );
+}
+
 /// What the evaluation bar says of the run under way.
 pub struct EvalStatus<'a> {
     /// `(i) seen`.

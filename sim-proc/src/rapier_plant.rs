@@ -146,7 +146,7 @@ impl RapierPlant {
         }
         plant.template = clone_world(&world);
         plant.world = world;
-        let (x, y, yaw) = plant.raw_centre_pose();
+        let (x, y, yaw) = plant.raw_centre_pose(&plant.chassis_pose());
         plant.reset_frame = ResetFrame { x, y, yaw };
         Ok(plant)
     }
@@ -185,8 +185,7 @@ impl RapierPlant {
     }
 
     /// Centre pose in the physics world's own frame, before expressing it in the reset frame.
-    fn raw_centre_pose(&self) -> (f64, f64, f64) {
-        let chassis = self.chassis_pose();
+    fn raw_centre_pose(&self, chassis: &Pose) -> (f64, f64, f64) {
         let centre = chassis.transform_point(self.centre_local());
         let forward = chassis.rotation * Vector::X;
         (
@@ -235,11 +234,11 @@ impl Plant for RapierPlant {
     fn state(&self) -> RobotState {
         let bodies = &self.world.bodies;
         let halves = self.handles.chassis.map(|h| &bodies[h]);
-        let (raw_x, raw_y, raw_yaw) = self.raw_centre_pose();
+        let chassis = self.chassis_pose();
+        let (raw_x, raw_y, raw_yaw) = self.raw_centre_pose(&chassis);
         let frame = self.reset_frame;
         let (sin0, cos0) = frame.yaw.sin_cos();
         let (dx, dy) = (raw_x - frame.x, raw_y - frame.y);
-        let chassis = self.chassis_pose();
         let centre_world = chassis.transform_point(self.centre_local());
         let velocity = 0.5
             * (halves[0].velocity_at_point(centre_world)

@@ -107,10 +107,10 @@ fn check_command(line: &str) -> Vec<String> {
         }
         (Some(help), format!("{binary} {}", subcommand.join(" ")))
     } else if first == "python" || first == "python3" {
-        if let Some(script) = words.get(1).filter(|w| w.ends_with(".py")) {
-            if !repo_root().join(script).is_file() {
-                problems.push(format!("`{command}`: {script} does not exist"));
-            }
+        if let Some(script) = words.get(1).filter(|w| w.ends_with(".py"))
+            && !repo_root().join(script).is_file()
+        {
+            problems.push(format!("`{command}`: {script} does not exist"));
         }
         (None, String::new())
     } else if first == "cargo" {
