@@ -4,7 +4,9 @@ The learner exports its actor as a safetensors file (``shared::policy_file`` in 
 actor process and the robot bridge can drive without the learner. This module is the same inference for Python:
 for plotting a policy, driving another simulator, or checking a policy on a machine without the Rust build. It
 parses the file by hand (8-byte little-endian header length, JSON header, raw little-endian tensors), checks it
-as the Rust loader does (format, version, layout hash, every tensor's name, dtype, shape and finiteness) and runs
+as the Rust loader does (format, version, every tensor's CRC-32 checksum in the metadata ``tensor_crc32``, layout
+hash, every tensor's name, dtype and shape, and values no trained policy has: non-finite, a magnitude above
+``MAX_ABS_VALUE``, a non-positive batch-normalisation variance) and runs
 the forward pass of ``shared::policy::Policy``: the input features (raw or egocentric), eval-mode BatchRenorm,
 Dense -> ReLU -> BatchRenorm blocks, the head's mean and clipped log_std, and tanh(mean) (deterministic) or
 tanh(mean + exp(log_std) * eps) (stochastic).
@@ -27,59 +29,99 @@ Usage::
 
 ``policy.features(obs)`` is the network's input, ``policy.forward(obs)`` the head's (mean, log_std) and
 ``policy.command(action)`` the targets omega_c (rad/s) and phi_c (rad). From the shell,
-``python3 python/maneuvernet_policy.py POLICY OBS...`` prints the deterministic action of one observation (its 14
-values, SPEC section 2: robot x, robot y, goal x, goal y, ..., yaw, yaw rate); ``--stochastic [--seed N]``
-samples, ``--command`` also prints the targets.
+``python3 python/maneuvernet_policy.py POLICY OBS...`` prints the deterministic action of one observation (its
+values in the order of ``policy.observation_names``: for the paper's layout the 14 values robot x, robot y,
+goal x, goal y, ..., yaw, yaw rate); ``--stochastic [--seed N]`` samples, ``--command`` also prints the targets.
+A policy of another observation layout (metadata ``arch.observation``, a list of fields) runs the same way.
 """
 
 from __future__ import annotations
 
 import json
 import sys
+import warnings
+import zlib
 
 import numpy as np
 
-__all__ = ["Policy", "FORMAT_NAME", "FORMAT_VERSION", "OBS_NAMES", "FEATURE_MODES"]
+__all__ = ["Policy", "FORMAT_NAME", "FORMAT_VERSION", "OBS_NAMES", "FIELDS", "FEATURE_MODES"]
 
 FORMAT_NAME = "maneuvernet-policy"
-FORMAT_VERSION = 1
+# Version 2 adds the tensors' checksums; version 1 files (without them) are read with a warning.
+FORMAT_VERSION = 2
+READ_VERSIONS = ("1", "2")
+# No weight, bias or statistic of a trained policy comes near this (shared::policy_file::MAX_ABS_VALUE).
+MAX_ABS_VALUE = 1e6
 
-# The observation the egocentric features are defined on (shared::task::OBS_NAMES).
-OBS_NAMES = (
-    "robot x",
-    "robot y",
-    "goal x",
-    "goal y",
-    "wheel speed FL",
-    "wheel speed FR",
-    "steering angle FL",
-    "steering angle FR",
-    "steering rate FL",
-    "steering rate FR",
-    "centre vx",
-    "centre vy",
+# The observation's fields and the names of their values (shared::observation::ObsField).
+FIELDS = {
+    "robot_position": ("robot x", "robot y"),
+    "goal_position": ("goal x", "goal y"),
+    "wheel_speeds": ("wheel speed FL", "wheel speed FR"),
+    "steering_angles": ("steering angle FL", "steering angle FR"),
+    "steering_rates": ("steering rate FL", "steering rate FR"),
+    "rear_wheel_speeds": ("wheel speed RL", "wheel speed RR"),
+    "rear_steering_angles": ("steering angle RL", "steering angle RR"),
+    "rear_steering_rates": ("steering rate RL", "steering rate RR"),
+    "centre_velocity": ("centre vx", "centre vy"),
+    "yaw": ("yaw",),
+    "yaw_rate": ("yaw rate",),
+}
+
+# The paper's layout (shared::observation::ObservationLayout::paper), the default of a policy file.
+PAPER_FIELDS = (
+    "robot_position",
+    "goal_position",
+    "wheel_speeds",
+    "steering_angles",
+    "steering_rates",
+    "centre_velocity",
     "yaw",
-    "yaw rate",
+    "yaw_rate",
 )
+OBS_NAMES = tuple(n for f in PAPER_FIELDS for n in FIELDS[f])
 
-# Feature mode -> width of the network's input (None: the observation's own length).
-FEATURE_MODES = {"raw": None, "egocentric": 16}
+# Fields every layout holds (the egocentric features read them).
+_REQUIRED = ("robot_position", "goal_position", "yaw")
 
-_ARCH_KEYS = {"obs_dim", "features", "action_dim", "hidden", "batch_norm", "bn_eps", "log_std_min", "log_std_max"}
+# The feature modes this module knows.
+FEATURE_MODES = ("raw", "egocentric")
+
+_ARCH_KEYS = {
+    "obs_dim", "features", "observation", "action_dim", "hidden", "batch_norm", "bn_eps", "log_std_min",
+    "log_std_max",
+}
 
 
-def _raw(obs):
+def _offsets(fields):
+    """field -> (start, length) in an observation of `fields`."""
+    out, k = {}, 0
+    for f in fields:
+        out[f] = (k, len(FIELDS[f]))
+        k += len(FIELDS[f])
+    return out
+
+
+def _feature_dim(mode, fields):
+    n = sum(len(FIELDS[f]) for f in fields)
+    return n if mode == "raw" else n + 2
+
+
+def _raw(obs, fields):
     return obs.copy()
 
 
-def _egocentric(obs):
-    """shared::features::egocentric for a batch: float64 arithmetic, each value rounded to float32."""
+def _egocentric(obs, fields):
+    """shared::features (egocentric) for a batch: float64 arithmetic, each value rounded to float32. First the
+    goal in the robot's frame, its distance, the position, cos and sin of the yaw; then every other field in
+    layout order, the centre velocity turned into the robot's frame."""
+    at = _offsets(fields)
     o = obs.astype(np.float64)
-    x, y, gx, gy = o[:, 0], o[:, 1], o[:, 2], o[:, 3]
-    s, c = np.sin(o[:, 12]), np.cos(o[:, 12])
+    (r, _), (g, _), (w, _) = at["robot_position"], at["goal_position"], at["yaw"]
+    x, y, gx, gy = o[:, r], o[:, r + 1], o[:, g], o[:, g + 1]
+    s, c = np.sin(o[:, w]), np.cos(o[:, w])
     dx, dy = gx - x, gy - y
-    vx, vy = o[:, 10], o[:, 11]
-    out = np.empty((obs.shape[0], 16), dtype=np.float32)
+    out = np.empty((obs.shape[0], _feature_dim("egocentric", fields)), dtype=np.float32)
     out[:, 0] = c * dx + s * dy
     out[:, 1] = -s * dx + c * dy
     out[:, 2] = np.hypot(dx, dy)
@@ -87,10 +129,18 @@ def _egocentric(obs):
     out[:, 4] = y
     out[:, 5] = c
     out[:, 6] = s
-    out[:, 7:13] = obs[:, 4:10]
-    out[:, 13] = c * vx + s * vy
-    out[:, 14] = -s * vx + c * vy
-    out[:, 15] = obs[:, 13]
+    k = 7
+    for f in fields:
+        if f in _REQUIRED:
+            continue
+        start, n = at[f]
+        if f == "centre_velocity":
+            vx, vy = o[:, start], o[:, start + 1]
+            out[:, k] = c * vx + s * vy
+            out[:, k + 1] = -s * vx + c * vy
+        else:
+            out[:, k : k + n] = obs[:, start : start + n]
+        k += n
     return out
 
 
@@ -151,6 +201,8 @@ def _layout(arch):
     )
     if arch["features"] != "raw":
         canonical += ";features=" + arch["features"]
+    if tuple(arch["observation"]) != PAPER_FIELDS:
+        canonical += ";observation=[" + ", ".join(arch["observation"]) + "]"
     return specs, "0x%016x" % _fnv1a64(canonical.encode())
 
 
@@ -185,6 +237,32 @@ def _read_safetensors(data: bytes, origin: str):
     return tensors, metadata
 
 
+def _verify_checksums(tensors, meta, version, origin):
+    """Every tensor's bytes against its CRC-32 in the metadata `tensor_crc32` (absent in version 1 files)."""
+    text = meta.get("tensor_crc32")
+    if text is None:
+        if version != "1":
+            raise ValueError(f"policy file {origin}: metadata `tensor_crc32` is absent (format version {version} has it)")
+        warnings.warn(f"policy file {origin} is of format version 1, written before checksums: its tensors cannot be verified")
+        return
+    try:
+        expected = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"policy file {origin}: metadata `tensor_crc32` is not valid JSON ({e})") from None
+    for name, (_, _, raw) in tensors.items():
+        got = f"{zlib.crc32(raw) & 0xFFFFFFFF:08x}"
+        if name not in expected:
+            raise ValueError(f"policy file {origin}: tensor `{name}` has no checksum in the file's metadata")
+        if expected[name] != got:
+            raise ValueError(
+                f"policy file {origin}: tensor `{name}` does not match its checksum (CRC-32 {got}, the file says "
+                f"{expected[name]}): the file was damaged after it was written"
+            )
+    missing = sorted(set(expected) - set(tensors))
+    if missing:
+        raise ValueError(f"policy file {origin}: tensor `{missing[0]}` has a checksum but is not in the file")
+
+
 class Policy:
     """A loaded policy file: its architecture, metadata and parameters, and the forward pass."""
 
@@ -192,6 +270,7 @@ class Policy:
         self.arch = arch
         self.params = params
         self.feature_mode = arch["features"]
+        self.fields = tuple(arch["observation"])
         self.observation_names = list(observation_names)
         self.action_names = [a["name"] for a in actions]
         self.action_units = [a["unit"] for a in actions]
@@ -230,21 +309,36 @@ class Policy:
             raise ValueError(
                 f"policy file {origin}: metadata `format` is {get('format')!r}, expected {FORMAT_NAME!r}"
             )
-        if get("format_version") != str(FORMAT_VERSION):
+        version = get("format_version")
+        if version not in READ_VERSIONS:
             raise ValueError(
-                f"policy file {origin}: metadata `format_version` is {get('format_version')!r}, "
-                f"this module reads {FORMAT_VERSION}"
+                f"policy file {origin}: metadata `format_version` is {version!r}, "
+                f"this module reads {' and '.join(READ_VERSIONS)}"
             )
+        _verify_checksums(tensors, meta, version, origin)
         arch = parse("arch")
         if not isinstance(arch, dict):
             raise ValueError(f"policy file {origin}: metadata `arch` is not a JSON object")
         unknown = sorted(set(arch) - _ARCH_KEYS)
         if unknown:
             raise ValueError(f"policy file {origin}: metadata `arch` has unknown keys {unknown}")
-        missing = sorted(_ARCH_KEYS - {"features"} - set(arch))
+        missing = sorted(_ARCH_KEYS - {"features", "observation"} - set(arch))
         if missing:
             raise ValueError(f"policy file {origin}: metadata `arch` lacks {missing}")
         arch.setdefault("features", "raw")
+        fields = arch.setdefault("observation", list(PAPER_FIELDS))
+        if fields == "paper":
+            fields = arch["observation"] = list(PAPER_FIELDS)
+        if (
+            not isinstance(fields, list)
+            or any(f not in FIELDS for f in fields)
+            or len(set(fields)) != len(fields)
+            or any(f not in fields for f in _REQUIRED)
+        ):
+            raise ValueError(
+                f"policy file {origin}: metadata `arch.observation` is {fields!r}: a list of distinct fields among "
+                f"{sorted(FIELDS)} holding {list(_REQUIRED)}"
+            )
         mode = arch["features"]
         if mode not in FEATURE_MODES:
             raise ValueError(
@@ -270,23 +364,17 @@ class Policy:
                 f"policy file {origin}: metadata `arch` has bn_eps {arch['bn_eps']} (must be > 0) and log_std "
                 f"[{arch['log_std_min']}, {arch['log_std_max']}] (min must be < max)"
             )
-        if FEATURE_MODES[mode] is not None and arch["obs_dim"] != FEATURE_MODES[mode]:
+        if arch["obs_dim"] != _feature_dim(mode, fields):
             raise ValueError(
-                f"policy file {origin}: metadata `arch.obs_dim` is {arch['obs_dim']}, the {mode} features have "
-                f"{FEATURE_MODES[mode]} values"
+                f"policy file {origin}: metadata `arch.obs_dim` is {arch['obs_dim']}, the {mode} features of "
+                f"the observation {fields} have {_feature_dim(mode, fields)} values"
             )
         observation = parse("observation")
         actions = parse("action")
-        input_len = arch["obs_dim"] if mode == "raw" else len(OBS_NAMES)
-        if not isinstance(observation, list) or len(observation) != input_len:
+        names = [n for f in fields for n in FIELDS[f]]
+        if observation != names:
             raise ValueError(
-                f"policy file {origin}: metadata `observation` names {len(observation)} values, the network "
-                f"takes {input_len}"
-            )
-        if mode != "raw" and tuple(observation) != OBS_NAMES:
-            raise ValueError(
-                f"policy file {origin}: metadata `observation` is {observation}, the {mode} features are defined "
-                f"on {list(OBS_NAMES)}"
+                f"policy file {origin}: metadata `observation` is {observation}, the layout {fields} names {names}"
             )
         if (
             not isinstance(actions, list)
@@ -322,6 +410,19 @@ class Policy:
             if not np.all(np.isfinite(value)):
                 bad = value.reshape(-1)[~np.isfinite(value.reshape(-1))][0]
                 raise ValueError(f"policy file {origin}: tensor `{name}` holds a non-finite value {bad}")
+            flat = value.reshape(-1)
+            if np.any(np.abs(flat) > MAX_ABS_VALUE):
+                i = int(np.argmax(np.abs(flat) > MAX_ABS_VALUE))
+                raise ValueError(
+                    f"policy file {origin}: tensor `{name}` holds {flat[i]} at index {i}: above 1e6 in magnitude, "
+                    "a damaged or diverged policy"
+                )
+            if name.endswith(".var") and np.any(flat <= 0):
+                i = int(np.argmax(flat <= 0))
+                raise ValueError(
+                    f"policy file {origin}: tensor `{name}` holds {flat[i]} at index {i}: not a positive running "
+                    "variance"
+                )
             params[name] = value
         unexpected = sorted(set(tensors) - set(params))
         if unexpected:
@@ -352,7 +453,7 @@ class Policy:
     def features(self, obs):
         """The network's input for an observation (1-D) or a batch (2-D): the feature transform of the file."""
         x, single = self._rows(obs)
-        f = self._transform(x)
+        f = self._transform(x, self.fields)
         return f[0] if single else f
 
     def _normalise(self, k, x):
@@ -373,7 +474,7 @@ class Policy:
         """The head's output: (mean, log_std clipped to [log_std_min, log_std_max]), each [rows, action_dim]
         (or [action_dim] for one observation)."""
         x, single = self._rows(obs)
-        x = self._transform(x)
+        x = self._transform(x, self.fields)
         p, bn = self.params, self.arch["batch_norm"]
         if bn:
             x = self._normalise(0, x)
@@ -413,7 +514,7 @@ def main(argv=None):
 
     parser = argparse.ArgumentParser(description="Print the action of a maneuvernet policy file for one observation.")
     parser.add_argument("policy", help="policy.safetensors")
-    parser.add_argument("obs", nargs="+", type=float, help="the observation's values (SPEC section 2)")
+    parser.add_argument("obs", nargs="+", type=float, help="the observation's values, in the policy's order")
     parser.add_argument("--stochastic", action="store_true", help="sample instead of tanh(mean)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the stochastic sample")
     parser.add_argument("--command", action="store_true", help="also print action * scale (omega_c, phi_c)")

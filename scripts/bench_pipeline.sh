@@ -18,11 +18,11 @@ while [[ $# -gt 0 ]]; do
         --batch) batch="$2"; shift 2 ;;
         --set) extra+=(--set "$2"); shift 2 ;;
         -h|--help) sed -n '2,7p' "$0"; exit 0 ;;
-        *) echo "bench_pipeline.sh: unknown argument '$1'" >&2; exit 2 ;;
+        *) usage_error "unknown argument '$1'" ;;
     esac
 done
 build_release >/dev/null 2>&1 || { echo "build failed" >&2; exit 1; }
-bin=target/release
+bin=$(release_dir)
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 sets=(--set physics.backend=kinematic --set learner.total_steps="$steps" --set learner.learning_starts=100
@@ -37,15 +37,16 @@ rate_and_update_ms() {
     grep -o 'updates_per_s=[0-9.]*.*ms per update' | sed 's/updates_per_s=//; s/ (from.*, / /; s/ ms per update//'
 }
 
+# Each run in a directory of its own: a learner refuses a directory that holds another run.
 in_process() {
-    "$bin/learner-proc" train "${sets[@]}" --in-process --run-dir "$work/serial" --progress-interval-s 1000 | rate_and_update_ms
+    "$bin/learner-proc" train "${sets[@]}" --in-process --run-dir "$work/serial-$1" --progress-interval-s 1000 | rate_and_update_ms
 }
 
 three_processes() {
     local run="bench-$$-$1"
     local actor_args learner actor sim lrc src
     read -r -a actor_args <<< "$("$bin/learner-proc" train "${sets[@]}" --print-actor-args)"
-    "$bin/learner-proc" train "${sets[@]}" --run "$run" --run-dir "$work/pipe" --progress-interval-s 1000 \
+    "$bin/learner-proc" train "${sets[@]}" --run "$run" --run-dir "$work/pipe-$1" --progress-interval-s 1000 \
         2> "$work/learner.log" &
     learner=$!
     "$bin/actor-proc" serve --run "$run" "${actor_args[@]}" 2> "$work/actor.log" &
@@ -64,7 +65,7 @@ three_processes() {
 
 serial_all=() piped_all=() change_all=()
 for ((i = 1; i <= repeat; i++)); do
-    read -r serial serial_update <<< "$(in_process)" || exit 1
+    read -r serial serial_update <<< "$(in_process "$i")" || exit 1
     read -r piped piped_update <<< "$(three_processes "$i")" || exit 1
     [[ -n "$serial" && -n "$piped" ]] || { echo "a run printed no updates_per_s" >&2; exit 1; }
     serial_all+=("$serial") piped_all+=("$piped")

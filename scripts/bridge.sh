@@ -13,25 +13,19 @@ cd "$(dirname "$0")/.."
 policy="" run="robot-$$" config="" goal=""
 while [ $# -gt 0 ]; do
     case "$1" in
-        --policy) policy="$2"; shift 2 ;;
-        --run) run="$2"; shift 2 ;;
-        --config) config="$2"; shift 2 ;;
-        --goal) goal="$2"; shift 2 ;;
+        --policy) need_value "a FILE" "$@"; policy="$2"; shift 2 ;;
+        --run) need_value "a NAME" "$@"; run="$2"; shift 2 ;;
+        --config) need_value "a FILE" "$@"; config="$2"; shift 2 ;;
+        --goal) need_value "X,Y" "$@"; goal="$2"; shift 2 ;;
         -h|--help) sed -n '2,8p' "$0"; exit 0 ;;
-        *) echo "bridge.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
+        *) usage_error "unknown argument $1 (see --help)" ;;
     esac
 done
-if [ -z "$policy" ]; then
-    echo "bridge.sh: --policy FILE is required (a policy exported by learner-proc)" >&2
-    exit 2
-fi
-if [ ! -f "$policy" ]; then
-    echo "bridge.sh: policy file $policy not found" >&2
-    exit 2
-fi
+[ -n "$policy" ] || usage_error "--policy FILE is required (a policy exported by learner-proc)"
+[ -f "$policy" ] || usage_error "policy file $policy not found"
 
 build_release
-bin=target/release
+bin=$(release_dir)
 
 bridge_args=(--run "$run")
 [ -n "$config" ] && bridge_args+=(--config "$config")

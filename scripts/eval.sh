@@ -33,24 +33,24 @@ sets=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --settings|--backend)
-            [[ $# -ge 2 ]] || { echo "eval.sh: $1 needs a value (see --help)" >&2; exit 2; }
+            need_value "a value (see --help)" "$@"
             sim_args+=("$1" "$2"); shift 2 ;;
         --steps)
-            [[ $# -ge 2 && "$2" =~ ^[0-9]+$ ]] || { echo "eval.sh: --steps needs a number of env steps" >&2; exit 2; }
+            [[ $# -ge 2 && "$2" =~ ^[0-9]+$ ]] || usage_error "--steps needs a number of env steps"
             sets+=(--set "eval.steps_per_setting=$2"); shift 2 ;;
         --out)
-            [[ $# -ge 2 ]] || { echo "eval.sh: --out needs a DIR" >&2; exit 2; }
+            need_value "a DIR" "$@"
             out="$2"; shift 2 ;;
         --config)
-            [[ $# -ge 2 ]] || { echo "eval.sh: --config needs a FILE" >&2; exit 2; }
+            need_value "a FILE" "$@"
             config="$2"; shift 2 ;;
         --set)
-            [[ $# -ge 2 ]] || { echo "eval.sh: --set needs SECTION.KEY=VALUE" >&2; exit 2; }
+            need_value "SECTION.KEY=VALUE" "$@"
             sets+=(--set "$2"); shift 2 ;;
         -h|--help)
             usage; exit 0 ;;
         *)
-            echo "eval.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
+            usage_error "unknown argument '$1' (see --help)" ;;
     esac
 done
 
@@ -62,7 +62,7 @@ if [[ "$target" == classical ]]; then
     out="${out:-runs/eval-classical-$stamp}"
 elif [[ -d "$target" ]]; then
     policy="$target/policy.safetensors"
-    [[ -f "$policy" ]] || { echo "eval.sh: no policy.safetensors in the run directory $target" >&2; exit 2; }
+    [[ -f "$policy" ]] || usage_error "no policy.safetensors in the run directory $target"
     [[ -z "$config" && -f "$target/config.toml" ]] && config="$target/config.toml"
     [[ -f "$target/training.csv" ]] && training_csv="$target/training.csv"
     controller_args=(--policy "$policy" --deterministic)
@@ -73,16 +73,15 @@ elif [[ -f "$target" ]]; then
     label="policy $target"
     out="${out:-$(dirname "$target")}"
 else
-    echo "eval.sh: '$target' is neither 'classical', a run directory nor a policy file" >&2
-    exit 2
+    usage_error "'$target' is neither 'classical', a run directory nor a policy file"
 fi
-[[ -z "$config" || -f "$config" ]] || { echo "eval.sh: config file '$config' does not exist" >&2; exit 2; }
+[[ -z "$config" || -f "$config" ]] || usage_error "config file '$config' does not exist"
 mkdir -p "$out" || exit 1
 
 echo "eval.sh: building (release)"
 # The same packages as train.sh builds, so that switching between the two scripts does not rebuild.
 build_release || { echo "eval.sh: build failed" >&2; exit 1; }
-bin=target/release
+bin=$(release_dir)
 
 run="eval-$stamp-$$"
 config_args=()
@@ -96,44 +95,40 @@ echo "eval.sh: run $run, $label, config ${config:-<defaults>}, results in $out"
 controller=$!
 # The table goes to stdout; progress and errors to both the terminal and the log. On a terminal the simulator
 # draws its progress bar there itself, with its messages and closing lines, and its stderr goes to the log alone.
-progress=lines
-if [[ -t 2 ]] && { : > /dev/tty; } 2> /dev/null; then progress=bar; fi
+# The filter ignores Ctrl-C and SIGTERM, so that the simulator's last lines still reach the log after one.
+progress=$(progress_mode)
 sim_args+=(--progress "$progress")
 if [[ $progress == bar ]]; then
     "$bin/sim-proc" eval "${sim_args[@]}" "${config_args[@]}" "${sets[@]}" 2>> "$out/eval-sim.log" &
 else
     "$bin/sim-proc" eval "${sim_args[@]}" "${config_args[@]}" "${sets[@]}" \
-        2> >(tee -a "$out/eval-sim.log" | grep --line-buffered -E "^(progress|sim-proc|error)" >&2) &
+        2> >(trap "" INT TERM; tee -a "$out/eval-sim.log" | grep --line-buffered -E "^(progress|sim-proc|error)" >&2) &
 fi
 sim=$!
 
 declare -A name=([$controller]="actor-proc (controller)" [$sim]="sim-proc eval")
 declare -A log=([$controller]="$out/eval-controller.log" [$sim]="$out/eval-sim.log")
 declare -A status=()
-trap '[[ $progress == bar ]] && printf "\r\033[K" >&2; echo "eval.sh: stopping both processes" >&2; for p in "$sim" "$controller"; do [[ -z "${status[$p]+x}" ]] && kill -INT "$p" 2>/dev/null; done' INT TERM
+trap '[[ $progress == bar ]] && printf "\r\033[K" >&2; echo "eval.sh: stopping both processes" >&2; signal_running INT "$sim" "$controller"' INT TERM
 
 # The evaluation ends the run; the controller is then told to stop. A controller that dies first is noticed
 # by the simulator, which fails naming it.
-while [[ ${#status[@]} -lt 2 ]]; do
-    running=()
-    for pid in "$sim" "$controller"; do [[ -z "${status[$pid]+x}" ]] && running+=("$pid"); done
-    wait -n -p done_pid "${running[@]}"
-    rc=$?
-    [[ -z "${done_pid:-}" ]] && continue
-    status[$done_pid]=$rc
+on_exit() {
+    local pid=$1 rc=$2
     if [[ $rc -ne 0 ]]; then
-        echo "eval.sh: ${name[$done_pid]} exited with status $rc; the end of its log ${log[$done_pid]}:" >&2
-        tail -n 3 "${log[$done_pid]}" | sed 's/^/    /' >&2
+        echo "eval.sh: ${name[$pid]} exited with status $rc; the end of its log ${log[$pid]}:" >&2
+        tail -n 3 "${log[$pid]}" | sed 's/^/    /' >&2
     fi
-    if [[ $done_pid == "$sim" && -z "${status[$controller]+x}" ]]; then
+    if [[ $pid == "$sim" ]] && still_running "$controller"; then
         kill -TERM "$controller" 2>/dev/null
-    elif [[ $done_pid == "$controller" && -z "${status[$sim]+x}" ]]; then
+    elif [[ $pid == "$controller" ]] && still_running "$sim"; then
         # Give the simulator its own error (it names the missing controller), then stop it.
         sleep 3
         kill -INT "$sim" 2>/dev/null
     fi
-    unset done_pid
-done
+    return 0
+}
+supervise "$sim" "$controller"
 wait  # the log filter
 
 # Both processes are gone; files of this run's namespace left by a crash are of no use to anyone.

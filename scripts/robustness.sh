@@ -29,18 +29,18 @@ steps=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --steps)
-            [[ $# -ge 2 && "$2" =~ ^[0-9]+$ ]] || { echo "robustness.sh: --steps needs a number of env steps" >&2; exit 2; }
+            [[ $# -ge 2 && "$2" =~ ^[0-9]+$ ]] || usage_error "--steps needs a number of env steps"
             steps=(--steps "$2"); shift 2 ;;
         --out)
-            [[ $# -ge 2 ]] || { echo "robustness.sh: --out needs a DIR" >&2; exit 2; }
+            need_value "a DIR" "$@"
             out="$2"; shift 2 ;;
         --config)
-            [[ $# -ge 2 ]] || { echo "robustness.sh: --config needs a FILE" >&2; exit 2; }
+            need_value "a FILE" "$@"
             config="$2"; shift 2 ;;
         -h|--help)
             usage; exit 0 ;;
         *)
-            echo "robustness.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
+            usage_error "unknown argument '$1' (see --help)" ;;
     esac
 done
 
@@ -49,7 +49,7 @@ done
 if [[ "$target" == classical ]]; then
     out="${out:-runs/robustness-classical-$(date -u +%Y%m%d-%H%M%S)}"
 elif [[ -d "$target" ]]; then
-    [[ -f "$target/policy.safetensors" ]] || { echo "robustness.sh: no policy.safetensors in the run directory $target" >&2; exit 2; }
+    [[ -f "$target/policy.safetensors" ]] || usage_error "no policy.safetensors in the run directory $target"
     [[ -z "$config" && -f "$target/config.toml" ]] && config="$target/config.toml"
     out="${out:-$target}"
 elif [[ -f "$target" ]]; then
@@ -58,7 +58,7 @@ else
     echo "robustness.sh: '$target' is neither 'classical', a run directory nor a policy file" >&2
     exit 2
 fi
-[[ -z "$config" || -f "$config" ]] || { echo "robustness.sh: config file '$config' does not exist" >&2; exit 2; }
+[[ -z "$config" || -f "$config" ]] || usage_error "config file '$config' does not exist"
 config_args=()
 [[ -n "$config" ]] && config_args=(--config "$config")
 mkdir -p "$out" || exit 1
@@ -66,7 +66,8 @@ mkdir -p "$out" || exit 1
 echo "robustness.sh: building (release)"
 # The packages eval.sh and train.sh build, so that eval.sh's own build of each condition finds nothing to do.
 build_release || { echo "robustness.sh: build failed" >&2; exit 1; }
-plan="$(target/release/sim-proc robustness plan "${config_args[@]}")" || {
+bin=$(release_dir)
+plan="$("$bin"/sim-proc robustness plan "${config_args[@]}")" || {
     echo "robustness.sh: sim-proc robustness plan failed (see its error above)" >&2; exit 1; }
 total=$(wc -l <<< "$plan")
 echo "robustness.sh: $target, config ${config:-<defaults>}, nominal backend (the config's physics.backend, a run's training backend) $(head -n 1 <<< "$plan" | cut -f 2), $total conditions, results in $out"
@@ -94,6 +95,6 @@ while IFS=$'\t' read -r name backend overrides; do
     echo "robustness: condition $index/$total $name done: ${last#progress: }"
 done <<< "$plan"
 
-target/release/sim-proc robustness table --dir "$out" "${config_args[@]}" || {
+"$bin"/sim-proc robustness table --dir "$out" "${config_args[@]}" || {
     echo "robustness.sh: sim-proc robustness table failed (see its error above)" >&2; exit 1; }
 echo "robustness.sh: done; $out/robustness.md, $out/robustness.json"

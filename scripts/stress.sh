@@ -1,20 +1,23 @@
 #!/usr/bin/env bash
 # Stress test of the pipeline: several sim-proc processes with several envs each, actor-proc and learner-proc in
-# free-running mode for a bounded time, with SIGKILL and restart of a sim and of the actor at random (seeded)
-# moments; then a report of what each process counted and a check of the invariants.
+# free-running mode for a bounded time, with faults at random (seeded) moments: SIGKILL and restart of a sim and
+# of the actor, SIGSTOP then SIGCONT of any process, and SIGINT of the learner then a resume from its checkpoint;
+# then a report of what each process counted and a check of the invariants.
 #
 #   scripts/stress.sh [--minutes N] [--sims K] [--envs-per-sim E] [--seed S] [--run-dir DIR] [--bin-dir DIR]
 #
 # Defaults: 10 minutes, 2 sims of 4 envs (2 cores: the learner, the actor and two sims share them), seed 1, the
-# config configs/stress.toml (small networks, kinematic physics). About 2 sim kills and 1 actor kill per minute
-# (at least one of each), between 20 % and 85 % of the time, at least 2 s apart. --bin-dir takes the binaries
-# from DIR instead of building them (the test suite does).
+# config configs/stress.toml (small networks, kinematic physics). Per minute about 2 sim kills, 1 actor kill
+# and 1 SIGSTOP of 1-2 s (of a sim, the actor or the learner, then SIGCONT); one learner interrupt and resume
+# per 5 minutes; at least one of each kind. The faults fall between 20 % and 85 % of the time, at least 2 s
+# apart. --bin-dir takes the binaries from DIR instead of building them (the test suite does).
 #
 # The report (stdout and DIR/report.md): transitions sent / received / lost in flight at a kill per sim,
 # duplicates, torn or stale weight reads, observation-to-action latency p50 / p99, peak RSS (VmHWM) of each
 # process kind against its bound. The exit status is 0 only when every invariant held; the report names those
 # that broke. Run directory (default runs/<run>): logs, stats/ (each process's counters), learner_stats.json,
-# processes.tsv (how each process ended and its VmHWM), kills.tsv, script_broken.txt, report.md.
+# processes.tsv (how each process ended and its VmHWM), kills.tsv, faults.tsv (stops and resumes),
+# script_broken.txt, report.md.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
@@ -33,33 +36,32 @@ actor_mib=64
 sim_mib=96
 
 usage() { sed -n '2,17p' "$0"; }
-need() { [[ $# -ge 2 ]] || { echo "stress.sh: $1 needs a value (see --help)" >&2; exit 2; }; }
 while [[ $# -gt 0 ]]; do
     case "$1" in
-        --minutes) need "$@"; minutes="$2"; shift 2 ;;
-        --sims) need "$@"; sims="$2"; shift 2 ;;
-        --envs-per-sim) need "$@"; envs="$2"; shift 2 ;;
-        --seed) need "$@"; seed="$2"; shift 2 ;;
-        --run-dir) need "$@"; run_dir="$2"; shift 2 ;;
-        --bin-dir) need "$@"; bin_dir="$2"; shift 2 ;;
+        --minutes) need_value "a value (see --help)" "$@"; minutes="$2"; shift 2 ;;
+        --sims) need_value "a value (see --help)" "$@"; sims="$2"; shift 2 ;;
+        --envs-per-sim) need_value "a value (see --help)" "$@"; envs="$2"; shift 2 ;;
+        --seed) need_value "a value (see --help)" "$@"; seed="$2"; shift 2 ;;
+        --run-dir) need_value "a value (see --help)" "$@"; run_dir="$2"; shift 2 ;;
+        --bin-dir) need_value "a value (see --help)" "$@"; bin_dir="$2"; shift 2 ;;
         -h|--help) usage; exit 0 ;;
-        *) echo "stress.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
+        *) usage_error "unknown argument '$1' (see --help)" ;;
     esac
 done
 [[ "$minutes" =~ ^[0-9]+([.][0-9]+)?$ ]] && awk "BEGIN{exit !($minutes > 0)}" \
-    || { echo "stress.sh: --minutes $minutes is not a positive number" >&2; exit 2; }
+    || usage_error "--minutes $minutes is not a positive number"
 # Each sim's services hold its ports, a dead predecessor's and its successor's: 8 ports per service allow 6 sims.
-[[ "$sims" =~ ^[1-6]$ ]] || { echo "stress.sh: --sims $sims must be 1 to 6" >&2; exit 2; }
-[[ "$envs" =~ ^[1-9][0-9]*$ ]] || { echo "stress.sh: --envs-per-sim $envs must be a positive integer" >&2; exit 2; }
-[[ "$seed" =~ ^[0-9]+$ ]] || { echo "stress.sh: --seed $seed must be a non-negative integer" >&2; exit 2; }
+[[ "$sims" =~ ^[1-6]$ ]] || usage_error "--sims $sims must be 1 to 6"
+[[ "$envs" =~ ^[1-9][0-9]*$ ]] || usage_error "--envs-per-sim $envs must be a positive integer"
+[[ "$seed" =~ ^[0-9]+$ ]] || usage_error "--seed $seed must be a non-negative integer"
 
 if [[ -z "$bin_dir" ]]; then
     echo "stress.sh: building (release)"
     build_release || { echo "stress.sh: build failed" >&2; exit 1; }
-    bin_dir=target/release
+    bin_dir=$(release_dir)
 fi
 for b in sim-proc actor-proc learner-proc stress-report; do
-    [[ -x "$bin_dir/$b" ]] || { echo "stress.sh: $bin_dir/$b is missing: build the workspace's binaries" >&2; exit 2; }
+    [[ -x "$bin_dir/$b" ]] || usage_error "$bin_dir/$b is missing: build the workspace's binaries"
 done
 
 run="stress-$(date -u +%Y%m%d-%H%M%S)-$$"
@@ -67,11 +69,12 @@ run_dir="${run_dir:-runs/$run}"
 mkdir -p "$run_dir/stats" || exit 1
 : > "$run_dir/processes.tsv"
 : > "$run_dir/kills.tsv"
+: > "$run_dir/faults.tsv"
 config=configs/stress.toml
 config_args=(--config "$config" --set "pipeline.num_sims=$sims" --set "pipeline.num_envs=$envs"
              --set "task.seed=$seed" --set "learner.seed=$seed")
 read -r -a actor_args <<< "$("$bin_dir/learner-proc" train "${config_args[@]}" --print-actor-args)" \
-    || { echo "stress.sh: the config is refused (see above)" >&2; exit 2; }
+    || usage_error "the config is refused (see above)"
 
 now_ms() { local t=${EPOCHREALTIME/./}; echo $(( t / 1000 )); }
 duration_ms=$(awk "BEGIN{printf \"%d\", $minutes * 60000}")
@@ -80,12 +83,21 @@ duration_ms=$(awk "BEGIN{printf \"%d\", $minutes * 60000}")
 RANDOM=$seed
 n_sim_kills=$(awk "BEGIN{n = int($minutes * 2 + 0.5); print (n < 1 ? 1 : n)}")
 n_actor_kills=$(awk "BEGIN{n = int($minutes + 0.5); print (n < 1 ? 1 : n)}")
+n_stops=$n_actor_kills
+n_resumes=$(awk "BEGIN{n = int($minutes / 5 + 0.5); print (n < 1 ? 1 : n)}")
+stop_targets=(actor learner)
+for ((i = 0; i < sims; i++)); do stop_targets+=("sim:$i"); done
 lo=$(( duration_ms / 5 ))
 hi=$(( duration_ms * 85 / 100 ))
 plan=()
-for ((i = 0; i < n_sim_kills + n_actor_kills; i++)); do
+for ((i = 0; i < n_sim_kills + n_actor_kills + n_stops + n_resumes; i++)); do
     t=$(( lo + (RANDOM * 32768 + RANDOM) % (hi - lo) ))
-    if (( i < n_sim_kills )); then target="sim:$(( RANDOM % sims ))"; else target=actor; fi
+    if (( i < n_sim_kills )); then target="sim:$(( RANDOM % sims ))"
+    elif (( i < n_sim_kills + n_actor_kills )); then target=actor
+    elif (( i < n_sim_kills + n_actor_kills + n_stops )); then
+        target="stop:${stop_targets[$(( RANDOM % ${#stop_targets[@]} ))]}:$(( 1000 + RANDOM % 1000 ))"
+    else target=resume
+    fi
     plan+=("$t $target")
 done
 mapfile -t plan < <(printf '%s\n' "${plan[@]}" | sort -n)
@@ -102,6 +114,7 @@ declare -a sim_pid=() sim_n=()
 actor_pid=""
 actor_n=0
 learner_pid=""
+learner_n=0
 
 sample_mem() {
     local pid v
@@ -123,6 +136,15 @@ start_sim() {
     sim_pid[$i]=$!
     label_of[$!]=$label
 }
+# The learner; `start_learner --resume DIR` continues from the checkpoint in DIR. Its log filter ignores Ctrl-C
+# and SIGTERM, so that the learner's last lines still reach learner.log after one.
+start_learner() {
+    learner_n=$(( learner_n + 1 ))
+    "$bin_dir/learner-proc" train "${config_args[@]}" --run "$run" --run-dir "$run_dir" --progress-interval-s 30 "$@" \
+        2> >(trap "" INT TERM; tee -a "$run_dir/learner.log" | grep --line-buffered -E "^(progress|learner-proc: (dead|simulator gone|stopped|run|resumed))" >&2) &
+    learner_pid=$!
+    label_of[$learner_pid]="learner-$learner_n"
+}
 start_actor() {
     actor_n=$(( actor_n + 1 ))
     "$bin_dir/actor-proc" serve --run "$run" "${actor_args[@]}" \
@@ -139,7 +161,30 @@ kill_now() {
     printf '%s\t%s\t%s\n' "$(( $(now_ms) - t0 ))" "${label_of[$pid]}" "$pid" >> "$run_dir/kills.tsv"
     echo "stress.sh: $(( ($(now_ms) - t0) / 1000 )) s: SIGKILL ${label_of[$pid]} (pid $pid), restarting it"
 }
-# Waits up to $2 s for $1 to exit, sampling its memory; records how it ended.
+# `stop_for PID MS`: SIGSTOP, MS milliseconds, SIGCONT (as Ctrl-Z and `fg` do to one process).
+stop_for() {
+    local pid=$1 ms=$2
+    kill -STOP "$pid" 2>/dev/null
+    echo "stress.sh: $(( ($(now_ms) - t0) / 1000 )) s: SIGSTOP ${label_of[$pid]} (pid $pid) for $ms ms, then SIGCONT"
+    sleep "$(awk "BEGIN{print $ms / 1000}")"
+    kill -CONT "$pid" 2>/dev/null
+    printf '%s\t%s\t%s\tstop %s ms\n' "$(( $(now_ms) - t0 ))" "${label_of[$pid]}" "$pid" "$ms" >> "$run_dir/faults.tsv"
+}
+# SIGINT to the learner, which stops the sims and writes its checkpoint; then a new learner resumes from it and
+# new sims continue where the learner says. The actor stays. Each life's stats are kept for the report.
+interrupt_and_resume() {
+    echo "stress.sh: $(( ($(now_ms) - t0) / 1000 )) s: SIGINT ${label_of[$learner_pid]} (pid $learner_pid), then --resume"
+    printf '%s\t%s\t%s\tinterrupt and resume\n' "$(( $(now_ms) - t0 ))" "${label_of[$learner_pid]}" "$learner_pid" >> "$run_dir/faults.tsv"
+    kill -INT "$learner_pid" 2>/dev/null
+    finish "$learner_pid" 120 130
+    for i in "${!sim_pid[@]}"; do finish "${sim_pid[$i]}" 30; done
+    mv "$run_dir/learner_stats.json" "$run_dir/stats/learner-$learner_n.json" \
+        || { failed="the interrupted learner wrote no learner_stats.json"; return; }
+    start_learner --resume "$run_dir"
+    for ((i = 0; i < sims; i++)); do start_sim "$i"; done
+}
+# Waits up to $2 s for $1 to exit, sampling its memory; records how it ended, status $3 (when given) as the
+# clean end it was asked for.
 finish() {
     local pid=$1 deadline=$(( $(now_ms) + $2 * 1000 )) status
     while kill -0 "$pid" 2>/dev/null && (( $(now_ms) < deadline )); do
@@ -155,15 +200,13 @@ finish() {
     fi
     wait "$pid"
     status=$?
+    [[ -n "${3:-}" && $status -eq $3 ]] && status=0
     record_end "$pid" "exit=$status"
 }
 
 echo "stress.sh: run $run, run dir $run_dir, $minutes min, $sims sims x $envs envs, seed $seed, config $config"
 echo "stress.sh: kill plan (ms after the start): ${plan[*]}"
-"$bin_dir/learner-proc" train "${config_args[@]}" --run "$run" --run-dir "$run_dir" --progress-interval-s 30 \
-    2> >(tee -a "$run_dir/learner.log" | grep --line-buffered -E "^(progress|learner-proc: (dead|simulator gone|stopped|run))" >&2) &
-learner_pid=$!
-label_of[$learner_pid]=learner
+start_learner
 start_actor
 for ((i = 0; i < sims; i++)); do start_sim "$i"; done
 t0=$(now_ms)
@@ -201,6 +244,15 @@ while (( $(now_ms) - t0 < duration_ms )) && [[ -z "$failed" && -z "$interrupted"
         if [[ $target == actor ]]; then
             kill_now "$actor_pid"
             start_actor
+        elif [[ $target == resume ]]; then
+            interrupt_and_resume
+        elif [[ $target == stop:* ]]; then
+            read -r who ms <<< "$(echo "${target#stop:}" | sed 's/:\([0-9]*\)$/ \1/')"
+            case "$who" in
+                actor) stop_for "$actor_pid" "$ms" ;;
+                learner) stop_for "$learner_pid" "$ms" ;;
+                sim:*) stop_for "${sim_pid[${who#sim:}]}" "$ms" ;;
+            esac
         else
             i=${target#sim:}
             kill_now "${sim_pid[$i]}"
@@ -216,7 +268,8 @@ done
 sample_mem $(live_pids)
 if [[ -n "$learner_pid" ]]; then
     kill -INT "$learner_pid" 2>/dev/null
-    finish "$learner_pid" 120
+    # Stopped before its total_steps, with its checkpoint and policy written, the learner exits 130.
+    finish "$learner_pid" 120 130
 fi
 for pid in "${sim_pid[@]}"; do
     # Without a learner to stop them (it failed), the sims are told directly.
@@ -234,7 +287,8 @@ command="scripts/stress.sh --minutes $minutes --sims $sims --envs-per-sim $envs 
     echo
     echo "\`$command\`: $sims sims x $envs envs, the actor and the learner free-running for $minutes min on"
     echo "$(nproc) cores, config \`$config\` (actor 2 x 32, critics 2 x 256, kinematic physics, max_lead_steps 400);"
-    echo "$(wc -l < "$run_dir/kills.tsv") SIGKILLs with restart (kills.tsv)."
+    echo "$(wc -l < "$run_dir/kills.tsv") SIGKILLs with restart (kills.tsv); $(grep -c $'\tstop' "$run_dir/faults.tsv")"\
+         "SIGSTOP / SIGCONT and $(grep -c $'\tinterrupt' "$run_dir/faults.tsv") learner SIGINT and resume (faults.tsv)."
     echo
 } > "$run_dir/report.head"
 # What only the script sees, for the report to name with the rest.

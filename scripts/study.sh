@@ -28,21 +28,21 @@ out="runs/study"
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --steps)
-            [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "study.sh: --steps needs a number of env steps" >&2; exit 2; }
+            [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || usage_error "--steps needs a number of env steps"
             steps="$2"; shift 2 ;;
         --eval-steps)
-            [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "study.sh: --eval-steps needs a number of env steps" >&2; exit 2; }
+            [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || usage_error "--eval-steps needs a number of env steps"
             eval_steps=(--steps "$2"); shift 2 ;;
         --jobs)
-            [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "study.sh: --jobs needs a positive number" >&2; exit 2; }
+            [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || usage_error "--jobs needs a positive number"
             jobs="$2"; shift 2 ;;
         --out)
-            [[ $# -ge 2 ]] || { echo "study.sh: --out needs a DIR" >&2; exit 2; }
+            need_value "a DIR" "$@"
             out="$2"; shift 2 ;;
         -h|--help)
             usage; exit 0 ;;
         *)
-            echo "study.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
+            usage_error "unknown argument '$1' (see --help)" ;;
     esac
 done
 mkdir -p "$out" || exit 1
@@ -50,7 +50,8 @@ mkdir -p "$out" || exit 1
 echo "study.sh: building (release)"
 # The packages eval.sh and train.sh build, so that eval.sh's own build finds nothing to do.
 build_release || { echo "study.sh: build failed" >&2; exit 1; }
-plan="$(target/release/sim-proc study plan)" || { echo "study.sh: sim-proc study plan failed" >&2; exit 1; }
+bin=$(release_dir)
+plan="$("$bin"/sim-proc study plan)" || { echo "study.sh: sim-proc study plan failed" >&2; exit 1; }
 total=$(wc -l <<< "$plan")
 step_set=()
 [[ -n "$steps" ]] && step_set=(--set "learner.total_steps=$steps")
@@ -103,7 +104,7 @@ while IFS=$'\t' read -r name overrides; do
     for o in $overrides; do sets+=(--set "$o"); done
     rm -rf "$dir"; mkdir -p "$dir" || exit 1
     echo "study: training $name (${overrides:-quick preset as is}); log $dir/train.log"
-    RAYON_NUM_THREADS=1 target/release/learner-proc train --in-process --config configs/quick.toml \
+    RAYON_NUM_THREADS=1 "$bin"/learner-proc train --in-process --config configs/quick.toml \
         "${step_set[@]}" "${sets[@]}" --run-dir "$dir" --progress-interval-s 30 \
         > "$dir/train.log" 2>&1 < /dev/null &
     pids+=($!); names+=("$name")
@@ -140,5 +141,5 @@ done <<< "$plan"
 evaluate "the classical controller, table-II benchmark on rapier" classical "$out/classical/eval-benchmark" \
     --settings benchmark --backend rapier --config configs/quick.toml || exit 1
 
-target/release/sim-proc study table --dir "$out" || { echo "study.sh: sim-proc study table failed (see its error above)" >&2; exit 1; }
+"$bin"/sim-proc study table --dir "$out" || { echo "study.sh: sim-proc study table failed (see its error above)" >&2; exit 1; }
 echo "study.sh: done; $out/study.md, $out/study.json"

@@ -6,18 +6,18 @@
 //! for the whole round trip, once per `--busy-processes` entry: with that many processes spinning beside it, so
 //! the idle machine and a busy one are measured in the same run. Idle cores of a virtual machine wake slowly,
 //! and on busy cores the default scheduler puts milliseconds into the tail; `--realtime-priority` runs both
-//! sides as `pipeline.realtime_priority` does (see `shared::latency`).
+//! sides as `pipeline.realtime_priority` does (see `protocol::process`).
 
 use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use shared::policy::PolicyLayout;
-use shared::protocol::{
-    ActionInlet, ActionRecord, BatchHeader, OBSERVATION_LEN, ObservationOutlet, ObservationRecord,
-    ProtocolConfig, Role, RunName, RunNode, Stream, WeightsHeader, WeightsOutlet,
+use protocol::{
+    ActionInlet, ActionRecord, BatchHeader, ObservationOutlet, ObservationRecord, ProtocolConfig,
+    Role, RunName, RunNode, StepPorts, Stream, WeightsHeader, WeightsOutlet,
 };
+use shared::policy::PolicyLayout;
 
 use crate::brain::Brain;
 use crate::cli::BenchArgs;
@@ -29,7 +29,7 @@ const ANSWER_TIMEOUT: Duration = Duration::from_secs(5);
 const WEIGHTS_PICKUP_BATCHES: u64 = 1_000;
 
 pub fn run(args: BenchArgs) -> Result<()> {
-    shared::latency::request_realtime_priority(args.realtime_priority)
+    protocol::process::request_realtime_priority(args.realtime_priority)
         .map_err(anyhow::Error::msg)?;
     let run = RunName::new(&format!("bench-{}", std::process::id()))?;
     let protocol = ProtocolConfig {
@@ -38,8 +38,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
     };
     let layout = args.net.layout()?;
     let node = RunNode::open(&run, Role::Sim, &protocol)?;
-    let observations: ObservationOutlet = node.outlet(Stream::Observations, args.num_envs)?;
-    let actions: ActionInlet = node.inlet(Stream::Actions)?;
+    let StepPorts {
+        observations,
+        actions,
+    } = StepPorts::open(&node)?;
     let weights: WeightsOutlet = node.outlet(Stream::Weights, layout.len)?;
     // History 1 keeps these for the actor, which attaches later.
     weights.send_copy(
@@ -47,7 +49,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         &synthetic_params(&layout),
     )?;
 
-    let inference = measure_inference(&layout, &args)?;
+    let inference = measure_inference(&layout, &protocol, &args)?;
     let what = format!(
         "{} env(s), actor {:?} batch_norm={}",
         args.num_envs, layout.arch.hidden, layout.arch.batch_norm
@@ -58,7 +60,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     );
     println!(
         "the sim's side (this process) and the actor: {}",
-        shared::latency::describe(args.realtime_priority)
+        protocol::process::describe(args.realtime_priority)
     );
     let mut actor = spawn_actor(&run, &args)?;
     let result: Result<()> = args.busy_processes.iter().try_for_each(|&busy| {
@@ -67,7 +69,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         drop(load);
         println!(
             "round trip obs -> action through iceoryx2, event-driven, {what}, {busy} busy process(es), load {}: {}",
-            shared::latency::load_average().map_or("?".into(), |l| l.to_string()),
+            protocol::process::load_average().map_or("?".into(), |l| l.to_string()),
             summary(rtt?)
         );
         Ok(())
@@ -150,25 +152,32 @@ fn summary(mut samples: Vec<Duration>) -> String {
 }
 
 /// The policy's forward pass alone, with the same weights and batch, to separate inference from transport.
-fn measure_inference(layout: &PolicyLayout, args: &BenchArgs) -> Result<Vec<Duration>> {
-    let mut brain = Brain::new(layout.clone(), args.num_envs, 0, false)?;
+fn measure_inference(
+    layout: &PolicyLayout,
+    protocol: &ProtocolConfig,
+    args: &BenchArgs,
+) -> Result<Vec<Duration>> {
+    let observation_len = protocol.observation_len;
+    let mut brain = Brain::new(layout.clone(), args.num_envs, observation_len, 0, false)?;
     let params = synthetic_params(layout);
     // Sealed as an outlet seals what it sends, or the brain refuses the weights as torn.
     let mut header = WeightsHeader::new(layout.hash, 1, 0);
-    shared::protocol::Seal::seal(&mut header, &params);
+    protocol::Seal::seal(&mut header, &params);
     brain.load_weights(&header, &params)?;
-    let observations: Vec<ObservationRecord> = (0..args.num_envs)
+    let records: Vec<ObservationRecord> = (0..args.num_envs)
         .map(|i| ObservationRecord {
             env_id: i as u32,
-            observation: [0.1; OBSERVATION_LEN],
-            ..Default::default()
+            step: 0,
+            observation: vec![0.1; observation_len],
         })
         .collect();
+    let words = protocol.shape().encode_observations(&records);
+    let observations = protocol.shape().observations(&words);
     let mut actions = vec![ActionRecord::default(); args.num_envs];
     let mut samples = Vec::with_capacity(args.iterations);
     for i in 0..args.warmup + args.iterations {
         let t0 = Instant::now();
-        brain.act(&observations, false, &mut actions)?;
+        brain.act(observations, false, &mut actions)?;
         if i >= args.warmup {
             samples.push(t0.elapsed());
         }
@@ -222,6 +231,9 @@ fn measure(
         }
     }
     weights.deliver_history()?;
+    let observation_len = observations.shape().observation_len();
+    // Filled and copied per record, as the sim writes the observation its env produced.
+    let mut observation = vec![0.0; observation_len];
     let mut rtt = Vec::with_capacity(args.iterations);
     let mut seq = 0u64;
     let mut measured_from = None;
@@ -230,14 +242,11 @@ fn measure(
             weights.deliver_history()?;
         }
         let t0 = Instant::now();
-        observations.send_with(args.num_envs, BatchHeader::new(seq), |records| {
-            for (i, r) in records.iter_mut().enumerate() {
-                r.env_id = i as u32;
-                r.step = seq;
-                for (k, v) in r.observation.iter_mut().enumerate() {
-                    *v = ((seq as usize + k + i) % OBSERVATION_LEN) as f32 * 0.1 - 0.5;
-                }
+        observations.send_observations(args.num_envs, BatchHeader::new(seq), |i, mut r| {
+            for (k, v) in observation.iter_mut().enumerate() {
+                *v = ((seq as usize + k + i) % observation_len) as f32 * 0.1 - 0.5;
             }
+            r.write(i as u32, seq, &observation);
         })?;
         let Some(sample) = actions.receive_within(ANSWER_TIMEOUT)? else {
             bail!("no answer to batch {seq} within {ANSWER_TIMEOUT:?}");

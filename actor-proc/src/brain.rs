@@ -5,12 +5,10 @@
 //! ones, so a learner with another network is refused by name and never half-used.
 
 use anyhow::{Context, Result, bail};
+use protocol::{ACTION_LEN, ActionRecord, ObservationBatch, WeightsHeader};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shared::policy::{Policy, PolicyLayout, fill_standard_normal};
-use shared::protocol::{
-    ACTION_LEN, ActionRecord, OBSERVATION_LEN, ObservationRecord, WeightsHeader,
-};
 
 /// Where the current parameters came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -37,19 +35,21 @@ pub struct Brain {
 }
 
 impl Brain {
-    /// `max_rows`: the most envs one batch may hold.
+    /// `max_rows`: the most envs one batch may hold; `observation_len`: the run's (`ProtocolConfig`).
     pub fn new(
         layout: PolicyLayout,
         max_rows: usize,
+        observation_len: usize,
         seed: u64,
         deterministic: bool,
     ) -> Result<Self> {
-        if layout.input_len() != OBSERVATION_LEN || layout.arch.action_dim != ACTION_LEN {
+        if layout.input_len() != observation_len || layout.arch.action_dim != ACTION_LEN {
             bail!(
-                "policy takes {} observation values and gives {} actions, the protocol carries {} and {}",
+                "policy takes {} observation values and gives {} actions, the run's observations have {} and the \
+                 protocol carries {} actions",
                 layout.input_len(),
                 layout.arch.action_dim,
-                OBSERVATION_LEN,
+                observation_len,
                 ACTION_LEN
             );
         }
@@ -60,7 +60,7 @@ impl Brain {
             origin: ParamsOrigin::None,
             rng: ChaCha8Rng::seed_from_u64(seed),
             deterministic,
-            obs: Vec::with_capacity(max_rows * OBSERVATION_LEN),
+            obs: Vec::with_capacity(max_rows * observation_len),
             noise: Vec::with_capacity(max_rows * ACTION_LEN),
             actions: Vec::with_capacity(max_rows * ACTION_LEN),
         })
@@ -111,7 +111,7 @@ impl Brain {
     /// Fills `out` (same length as `observations`) with the action for each observation, echoing env id and step.
     pub fn act(
         &mut self,
-        observations: &[ObservationRecord],
+        observations: ObservationBatch<'_>,
         deterministic_requested: bool,
         out: &mut [ActionRecord],
     ) -> Result<()> {
@@ -137,8 +137,8 @@ impl Brain {
             }
         } else {
             self.obs.clear();
-            for record in observations {
-                self.obs.extend_from_slice(&record.observation);
+            for record in observations.iter() {
+                self.obs.extend(record.observation());
             }
             let noise = if self.deterministic || deterministic_requested {
                 None
@@ -154,11 +154,11 @@ impl Brain {
         }
         for ((slot, record), action) in out
             .iter_mut()
-            .zip(observations)
+            .zip(observations.iter())
             .zip(self.actions.chunks_exact(ACTION_LEN))
         {
-            slot.env_id = record.env_id;
-            slot.step = record.step;
+            slot.env_id = record.env_id();
+            slot.step = record.step();
             slot.action.copy_from_slice(action);
         }
         Ok(())
@@ -168,11 +168,16 @@ impl Brain {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use protocol::{ObservationRecord, RecordShape};
     use shared::policy::PolicyArch;
+    const OBS_DIM: usize = 14;
+
+    const SHAPE: RecordShape = RecordShape::new(OBS_DIM);
 
     fn layout() -> PolicyLayout {
         PolicyLayout::new(PolicyArch {
-            obs_dim: OBSERVATION_LEN,
+            obs_dim: OBS_DIM,
+            observation: Some(shared::observation::ObservationLayout::paper()),
             features: shared::features::InputFeatures::Raw,
             action_dim: ACTION_LEN,
             hidden: vec![8, 8],
@@ -184,15 +189,19 @@ mod tests {
         .unwrap()
     }
 
-    fn observations(n: usize) -> Vec<ObservationRecord> {
+    fn records(n: usize) -> Vec<ObservationRecord> {
         (0..n)
             .map(|i| ObservationRecord {
                 env_id: i as u32,
                 step: 10 + i as u64,
-                observation: [0.1 * i as f32; OBSERVATION_LEN],
-                ..Default::default()
+                observation: vec![0.1 * i as f32; OBS_DIM],
             })
             .collect()
+    }
+
+    /// The words of an observation batch of `n` envs, as a sim sends them.
+    fn observations(n: usize) -> Vec<u32> {
+        SHAPE.encode_observations(&records(n))
     }
 
     fn params(layout: &PolicyLayout) -> Vec<f32> {
@@ -210,7 +219,7 @@ mod tests {
     /// A header as the learner's outlet sends it: with the parameters' checksum.
     fn sealed(hash: u64, version: u64, step: u64, params: &[f32]) -> WeightsHeader {
         let mut header = WeightsHeader::new(hash, version, step);
-        shared::protocol::Seal::seal(&mut header, params);
+        protocol::Seal::seal(&mut header, params);
         header
     }
 
@@ -218,7 +227,7 @@ mod tests {
     fn torn_weights_are_refused_and_the_old_ones_kept() {
         let layout = layout();
         let params = params(&layout);
-        let mut brain = Brain::new(layout.clone(), 4, 1, false).unwrap();
+        let mut brain = Brain::new(layout.clone(), 4, OBS_DIM, 1, false).unwrap();
         brain
             .load_weights(&sealed(layout.hash, 1, 0, &params), &params)
             .unwrap();
@@ -228,8 +237,8 @@ mod tests {
         let err = brain.load_weights(&header, &torn).unwrap_err();
         assert!(
             matches!(
-                err.downcast_ref::<shared::protocol::ProtocolError>(),
-                Some(shared::protocol::ProtocolError::WeightsTorn { .. })
+                err.downcast_ref::<protocol::ProtocolError>(),
+                Some(protocol::ProtocolError::WeightsTorn { .. })
             ),
             "{err:#}"
         );
@@ -239,18 +248,19 @@ mod tests {
     #[test]
     fn random_actions_are_seeded_in_range_and_echo_ids() {
         let obs = observations(3);
-        let mut a = Brain::new(layout(), 4, 7, false).unwrap();
-        let mut b = Brain::new(layout(), 4, 7, false).unwrap();
+        let obs = SHAPE.observations(&obs);
+        let mut a = Brain::new(layout(), 4, OBS_DIM, 7, false).unwrap();
+        let mut b = Brain::new(layout(), 4, OBS_DIM, 7, false).unwrap();
         let mut out_a = vec![ActionRecord::default(); 3];
         let mut out_b = vec![ActionRecord::default(); 3];
-        a.act(&obs, false, &mut out_a).unwrap();
-        b.act(&obs, false, &mut out_b).unwrap();
+        a.act(obs, false, &mut out_a).unwrap();
+        b.act(obs, false, &mut out_b).unwrap();
         assert_eq!(out_a, out_b);
-        for (o, r) in out_a.iter().zip(&obs) {
+        for (o, r) in out_a.iter().zip(&records(3)) {
             assert_eq!((o.env_id, o.step), (r.env_id, r.step));
             assert!(o.action.iter().all(|v| (-1.0..=1.0).contains(v)));
         }
-        a.act(&obs, false, &mut out_b).unwrap();
+        a.act(obs, false, &mut out_b).unwrap();
         assert_ne!(out_a, out_b, "the random stream advances");
     }
 
@@ -258,25 +268,26 @@ mod tests {
     fn deterministic_actions_repeat_and_stochastic_ones_do_not() {
         let layout = layout();
         let params = params(&layout);
-        let mut brain = Brain::new(layout.clone(), 4, 1, false).unwrap();
+        let mut brain = Brain::new(layout.clone(), 4, OBS_DIM, 1, false).unwrap();
         brain
             .load_weights(&sealed(layout.hash, 5, 99, &params), &params)
             .unwrap();
         assert_eq!(brain.weights_version(), 5);
         let obs = observations(2);
+        let obs = SHAPE.observations(&obs);
         let mut first = vec![ActionRecord::default(); 2];
         let mut second = vec![ActionRecord::default(); 2];
-        brain.act(&obs, true, &mut first).unwrap();
-        brain.act(&obs, true, &mut second).unwrap();
+        brain.act(obs, true, &mut first).unwrap();
+        brain.act(obs, true, &mut second).unwrap();
         assert_eq!(first, second);
-        brain.act(&obs, false, &mut second).unwrap();
+        brain.act(obs, false, &mut second).unwrap();
         assert_ne!(first, second);
     }
 
     #[test]
     fn foreign_weights_are_refused_and_the_old_ones_kept() {
         let layout = layout();
-        let mut brain = Brain::new(layout.clone(), 4, 1, false).unwrap();
+        let mut brain = Brain::new(layout.clone(), 4, OBS_DIM, 1, false).unwrap();
         let err = brain
             .load_weights(
                 &sealed(layout.hash ^ 1, 1, 0, &params(&layout)),
@@ -296,26 +307,38 @@ mod tests {
     #[test]
     fn non_finite_observations_are_refused() {
         let layout = layout();
-        let mut brain = Brain::new(layout.clone(), 4, 1, true).unwrap();
+        let mut brain = Brain::new(layout.clone(), 4, OBS_DIM, 1, true).unwrap();
         brain
             .load_weights(
                 &sealed(layout.hash, 1, 0, &params(&layout)),
                 &params(&layout),
             )
             .unwrap();
-        let mut obs = observations(1);
+        let mut obs = records(1);
         obs[0].observation[4] = f32::INFINITY;
+        let obs = SHAPE.encode_observations(&obs);
         let mut out = vec![ActionRecord::default(); 1];
-        let err = brain.act(&obs, false, &mut out).unwrap_err();
+        let err = brain
+            .act(SHAPE.observations(&obs), false, &mut out)
+            .unwrap_err();
         assert!(format!("{err:#}").contains("index 4"), "{err:#}");
     }
 
     #[test]
+    fn a_policy_of_another_observation_length_is_refused_naming_both() {
+        let err = Brain::new(layout(), 1, 9, 1, false)
+            .err()
+            .expect("14 inputs against 9 values")
+            .to_string();
+        assert!(err.contains("takes 14") && err.contains("have 9"), "{err}");
+    }
+
+    #[test]
     fn a_batch_larger_than_the_run_is_refused() {
-        let mut brain = Brain::new(layout(), 2, 1, false).unwrap();
+        let mut brain = Brain::new(layout(), 2, OBS_DIM, 1, false).unwrap();
         let mut out = vec![ActionRecord::default(); 3];
         let err = brain
-            .act(&observations(3), false, &mut out)
+            .act(SHAPE.observations(&observations(3)), false, &mut out)
             .unwrap_err()
             .to_string();
         assert!(

@@ -2,19 +2,21 @@
 //! `actor-proc serve --classical`: the baseline then runs on the same observation / action services as a
 //! policy, against the evaluating simulator or the robot bridge alike.
 //!
-//! It works from the 14-value observation alone (robot x, y, goal x, y, steering angles, yaw, ...). Nobody tells
+//! It works from the observation alone (robot x, y, goal x, y, steering angles, yaw, in the run's layout). Nobody tells
 //! it that a goal ended, so each env's controller replans from scratch when the goal in its observation changes
 //! ([`ResetOnNewGoal`]), as the in-process runner's reset at every new goal does. One controller per env id, so
 //! a batch of several envs keeps each env's plan apart.
 
 use anyhow::{Context, Result, bail};
+use protocol::{ActionRecord, ObservationBatch};
 use shared::classical::ClassicalController;
 use shared::config::Config;
 use shared::evaluation::ResetOnNewGoal;
-use shared::protocol::{ActionRecord, ObservationRecord};
 
 pub struct ClassicalDriver {
     envs: Vec<ResetOnNewGoal<ClassicalController>>,
+    /// One observation of the run's layout, read out of a record.
+    observation: Vec<f32>,
 }
 
 impl ClassicalDriver {
@@ -24,8 +26,9 @@ impl ClassicalDriver {
             .context("the classical controller's config")?;
         Ok(Self {
             envs: (0..envs)
-                .map(|_| ResetOnNewGoal::new(controller.clone()))
+                .map(|_| ResetOnNewGoal::new(controller.clone(), &config.task.observation))
                 .collect(),
+            observation: vec![0.0; config.task.observation.len()],
         })
     }
 
@@ -45,7 +48,7 @@ impl ClassicalDriver {
     /// step.
     pub fn act(
         &mut self,
-        observations: &[ObservationRecord],
+        observations: ObservationBatch<'_>,
         out: &mut [ActionRecord],
     ) -> Result<()> {
         debug_assert_eq!(
@@ -53,19 +56,29 @@ impl ClassicalDriver {
             observations.len(),
             "one action slot per observation"
         );
+        let observation_len = observations.shape().observation_len();
+        if observation_len != self.observation.len() {
+            bail!(
+                "the classical controller reads the config's {}-value observation (task.observation), the \
+                 run's has {observation_len} values",
+                self.observation.len()
+            );
+        }
         let envs = self.envs.len();
-        for (slot, record) in out.iter_mut().zip(observations) {
-            let Some(controller) = self.envs.get_mut(record.env_id as usize) else {
+        let observation = &mut self.observation;
+        for (slot, record) in out.iter_mut().zip(observations.iter()) {
+            let (env_id, step) = (record.env_id(), record.step());
+            let Some(controller) = self.envs.get_mut(env_id as usize) else {
                 bail!(
-                    "observation of env {}, but the run has {envs} envs (pipeline.num_envs / --num-envs)",
-                    record.env_id
+                    "observation of env {env_id}, but the run has {envs} envs (pipeline.num_envs / --num-envs)"
                 );
             };
-            slot.env_id = record.env_id;
-            slot.step = record.step;
+            slot.env_id = env_id;
+            slot.step = step;
+            record.read_observation(observation);
             slot.action = controller
-                .act(&record.observation)
-                .with_context(|| format!("env {} step {}", record.env_id, record.step))?;
+                .act(observation)
+                .with_context(|| format!("env {env_id} step {step}"))?;
         }
         Ok(())
     }
@@ -74,25 +87,30 @@ impl ClassicalDriver {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use protocol::{ObservationRecord, RecordShape};
+
+    const OBS_DIM: usize = 14;
+
+    const SHAPE: RecordShape = RecordShape::new(OBS_DIM);
 
     fn observation(env_id: u32, goal: [f32; 2]) -> ObservationRecord {
-        let mut observation = [0f32; 14];
+        let mut observation = vec![0f32; OBS_DIM];
         observation[2] = goal[0];
         observation[3] = goal[1];
         ObservationRecord {
             env_id,
             step: 3,
             observation,
-            ..ObservationRecord::default()
         }
     }
 
     #[test]
     fn each_env_follows_its_own_goal() {
         let mut driver = ClassicalDriver::new(&Config::default(), 2).unwrap();
-        let obs = [observation(0, [1.0, 0.0]), observation(1, [-1.0, 0.0])];
+        let obs =
+            SHAPE.encode_observations(&[observation(0, [1.0, 0.0]), observation(1, [-1.0, 0.0])]);
         let mut out = [ActionRecord::default(); 2];
-        driver.act(&obs, &mut out).unwrap();
+        driver.act(SHAPE.observations(&obs), &mut out).unwrap();
         assert!(out[0].action[0] > 0.0, "goal ahead: forward {:?}", out[0]);
         assert!(out[1].action[0] < 0.0, "goal behind: reverse {:?}", out[1]);
         assert_eq!((out[1].env_id, out[1].step), (1, 3));
@@ -104,7 +122,10 @@ mod tests {
         let mut driver = ClassicalDriver::new(&Config::default(), 1).unwrap();
         let mut out = [ActionRecord::default(); 1];
         let err = driver
-            .act(&[observation(3, [1.0, 0.0])], &mut out)
+            .act(
+                SHAPE.observations(&SHAPE.encode_observations(&[observation(3, [1.0, 0.0])])),
+                &mut out,
+            )
             .unwrap_err()
             .to_string();
         assert!(err.contains("env 3") && err.contains("1 envs"), "{err}");

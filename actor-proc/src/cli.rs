@@ -6,11 +6,12 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use clap::{Args, Parser, Subcommand};
-use shared::config::{Algo, Config};
+use clap::{ArgGroup, Args, Parser, Subcommand};
+use protocol::{ACTION_LEN, ProtocolConfig};
+use shared::config::{Config, ConfigArgs};
 use shared::features::InputFeatures;
+use shared::observation::ObservationLayout;
 use shared::policy::{PolicyArch, PolicyLayout};
-use shared::protocol::{ACTION_LEN, ProtocolConfig};
 
 /// SPEC §4: actor 2 x 256.
 pub const DEFAULT_HIDDEN: &str = "256,256";
@@ -43,7 +44,8 @@ pub enum Command {
     BusyLoop,
 }
 
-/// The policy network the actor runs (ignored with --policy: the file says).
+/// The policy network the actor runs over the paper's observation (ignored with --policy: the file says; with
+/// --config the run's config says).
 #[derive(Args, Debug, Clone)]
 pub struct NetArgs {
     /// Hidden widths of the actor, comma separated.
@@ -59,19 +61,16 @@ pub struct NetArgs {
     #[arg(long, default_value_t = DEFAULT_LOG_STD_MAX, allow_hyphen_values = true)]
     pub log_std_max: f32,
     /// What the network sees of an observation: raw (the paper) or egocentric (`learner.input_features`).
-    #[arg(long, default_value = "raw", value_parser = parse_features)]
+    #[arg(long, default_value = "raw", value_enum)]
     pub features: InputFeatures,
-}
-
-fn parse_features(name: &str) -> Result<InputFeatures, String> {
-    InputFeatures::from_name(name)
-        .ok_or_else(|| format!("unknown input features `{name}`: expected raw or egocentric"))
 }
 
 impl NetArgs {
     pub fn layout(&self) -> Result<PolicyLayout> {
+        let observation = ObservationLayout::paper();
         Ok(PolicyLayout::new(PolicyArch {
-            obs_dim: self.features.dim(),
+            obs_dim: self.features.dim(&observation),
+            observation: Some(observation),
             features: self.features,
             action_dim: ACTION_LEN,
             hidden: self.hidden.clone(),
@@ -133,21 +132,22 @@ impl RunArgs {
 }
 
 #[derive(Args, Debug)]
+#[command(group(
+    ArgGroup::new("set_by_the_config")
+        .multiple(true)
+        .args(["hidden", "no_batch_norm", "bn_eps", "log_std_min", "log_std_max", "num_envs", "seed"])
+        .conflicts_with("config")
+))]
 pub struct ServeArgs {
     #[command(flatten)]
     pub run: RunArgs,
     #[command(flatten)]
     pub net: NetArgs,
-    /// The run's TOML config: the actor network (learner.algo and its actor_width / actor_layers / brn_eps,
+    /// The run's config: the actor network (learner.algo and its actor_width / actor_layers / brn_eps,
     /// learner.log_std_*), pipeline.num_envs, pipeline.service_root and learner.seed come from it, so they match
-    /// the learner's and the simulator's. The flags that set the same values are then refused.
-    #[arg(long, value_name = "FILE", conflicts_with_all = [
-        "hidden", "no_batch_norm", "bn_eps", "log_std_min", "log_std_max", "num_envs", "seed"
-    ])]
-    pub config: Option<PathBuf>,
-    /// Overrides of the config, `section.key=value` (with --config or alone).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub set: Vec<String>,
+    /// the learner's and the simulator's; the flags that set the same values are refused with `--config`.
+    #[command(flatten)]
+    pub config: ConfigArgs,
     /// Always act with tanh(mean) (evaluation); otherwise only batches flagged deterministic are.
     #[arg(long)]
     pub deterministic: bool,
@@ -167,7 +167,7 @@ pub struct ServeArgs {
     #[arg(long, value_name = "FILE")]
     pub stats: Option<PathBuf>,
     /// Run under SCHED_FIFO at this priority (1-49; 0: the default scheduler), as `pipeline.realtime_priority`
-    /// of the config does; needs CAP_SYS_NICE or an rtprio limit (see `shared::latency`).
+    /// of the config does; needs CAP_SYS_NICE or an rtprio limit (see `protocol::process`).
     #[arg(long, value_name = "N")]
     pub realtime_priority: Option<u8>,
 }
@@ -184,11 +184,11 @@ pub struct Resolved {
 impl ServeArgs {
     /// The run's config (defaults, the file, the overrides): what the classical controller is built from.
     pub fn load_config(&self) -> Result<Config> {
-        Ok(Config::load(self.config.as_deref(), &self.set)?)
+        Ok(self.config.load()?)
     }
 
     pub fn resolve(&self) -> Result<Resolved> {
-        if self.config.is_none() && self.set.is_empty() {
+        if self.config.is_empty() {
             return Ok(Resolved {
                 protocol: self.run.protocol(),
                 arch: self.net.layout()?.arch,
@@ -198,33 +198,15 @@ impl ServeArgs {
         }
         let config = self.load_config()?;
         let learner = &config.learner;
-        let (hidden, batch_norm, bn_eps) = match learner.algo {
-            Algo::CrossQ => {
-                let c = &learner.crossq;
-                (vec![c.actor_width; c.actor_layers], true, c.brn_eps as f32)
-            }
-            // Unused without normalisation, but part of the layout hash: the learner uses the same default.
-            Algo::Sac => {
-                let s = &learner.sac;
-                (vec![s.actor_width; s.actor_layers], false, DEFAULT_BN_EPS)
-            }
-        };
         Ok(Resolved {
             protocol: ProtocolConfig {
                 num_envs: config.pipeline.num_envs,
+                observation_len: config.task.observation.len(),
                 service_root: config.pipeline.service_root.clone(),
+                config_hash: Some(config.hash()),
                 ..self.run.protocol()
             },
-            arch: PolicyArch {
-                obs_dim: learner.input_features.dim(),
-                features: learner.input_features,
-                action_dim: ACTION_LEN,
-                hidden,
-                batch_norm,
-                bn_eps,
-                log_std_min: learner.log_std_min as f32,
-                log_std_max: learner.log_std_max as f32,
-            },
+            arch: PolicyArch::from_config(&config),
             seed: learner.seed,
             realtime_priority: self
                 .realtime_priority

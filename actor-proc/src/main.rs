@@ -12,6 +12,7 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
+    protocol::signals::install();
     let cli = cli::Cli::parse();
     let result = match cli.command {
         cli::Command::Serve(args) => serve::run(args),
@@ -20,6 +21,14 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        // What a stop signal interrupted (the opening of a service, say) is no failure: it was told to stop.
+        Err(e) if protocol::signals::stop_requested().is_some() => {
+            eprintln!(
+                "actor-proc: stopped by {} while: {e:#}",
+                protocol::signals::stop_requested().map_or("a signal", |s| s.name())
+            );
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("actor-proc: error: {e:#}");
             ExitCode::FAILURE

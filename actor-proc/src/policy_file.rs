@@ -22,6 +22,7 @@ mod tests {
     fn file(dir: &Path) -> (std::path::PathBuf, PolicyLayout, Vec<f32>) {
         let layout = PolicyLayout::new(PolicyArch {
             obs_dim: 14,
+            observation: Some(shared::observation::ObservationLayout::paper()),
             features: shared::features::InputFeatures::Raw,
             action_dim: 2,
             hidden: vec![4],

@@ -16,9 +16,8 @@ use std::collections::VecDeque;
 
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
-use shared::protocol::{
-    ActionOutlets, ActionRecord, ActorPorts, BatchHeader, ObservationInlet, ObservationRecord,
+use protocol::{
+    ActionOutlets, ActionRecord, ActorPorts, BatchHeader, ObservationBatch, ObservationInlet,
     PROTOCOL_VERSION, ProtocolError, Role, RunName, RunNode, StreamEvents, WeightsInlet,
 };
 use shared::run_stats::{ActorStats, StatsSink};
@@ -48,7 +47,7 @@ impl Driver {
 
     fn act(
         &mut self,
-        records: &[ObservationRecord],
+        records: ObservationBatch<'_>,
         deterministic: bool,
         out: &mut [ActionRecord],
     ) -> Result<()> {
@@ -63,7 +62,7 @@ impl Driver {
 pub fn run(args: ServeArgs) -> Result<()> {
     let run = RunName::new(&args.run.run)?;
     let resolved = args.resolve()?;
-    let protocol = resolved.protocol;
+    let mut protocol = resolved.protocol;
     let log = Log {
         run: run.as_str().to_string(),
     };
@@ -78,11 +77,21 @@ pub fn run(args: ServeArgs) -> Result<()> {
         let (layout, file_params) = match &args.policy {
             Some(path) => {
                 let (layout, params) = policy_file::load(path)?;
+                if args.config.is_empty() {
+                    // The file names what the policy observes; with a config, the run's layout must be it.
+                    protocol.observation_len = layout.input_len();
+                }
                 (layout, Some(params))
             }
             None => (PolicyLayout::new(resolved.arch)?, None),
         };
-        let mut brain = Brain::new(layout, protocol.num_envs, resolved.seed, args.deterministic)?;
+        let mut brain = Brain::new(
+            layout,
+            protocol.num_envs,
+            protocol.observation_len,
+            resolved.seed,
+            args.deterministic,
+        )?;
         let listen_to_learner = file_params.is_none();
         if let Some(params) = file_params {
             brain.load_file_params(params)?;
@@ -112,11 +121,15 @@ pub fn run(args: ServeArgs) -> Result<()> {
             ..ActorStats::default()
         },
     )?;
-    shared::latency::request_realtime_priority(resolved.realtime_priority)
+    protocol::process::request_realtime_priority(resolved.realtime_priority)
         .map_err(anyhow::Error::msg)?;
     log.say(&format!(
-        "serving (protocol version {PROTOCOL_VERSION}, {origin}, {})",
-        shared::latency::describe(resolved.realtime_priority)
+        "serving (protocol version {PROTOCOL_VERSION}, {origin}, {}, config hash {})",
+        protocol::process::describe(resolved.realtime_priority),
+        node.config()
+            .config_hash
+            .as_deref()
+            .unwrap_or("- (no config)")
     ));
     let stop = serve(
         &node,
@@ -134,14 +147,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
             classical.goals()
         ));
     }
-    log.say(&format!(
-        "stopping on {}",
-        match stop {
-            WaitSetRunResult::TerminationRequest => "SIGTERM",
-            WaitSetRunResult::Interrupt => "a signal",
-            _ => "request",
-        }
-    ));
+    log.say(&format!("stopping on {}", stop.name()));
     Ok(())
 }
 
@@ -156,10 +162,10 @@ impl Log {
     }
 }
 
-/// An observation batch kept until the weights it asks for arrive.
+/// An observation batch kept until the weights it asks for arrive (its words, as sent).
 struct Pending {
     header: BatchHeader,
-    records: Vec<ObservationRecord>,
+    words: Vec<u32>,
 }
 
 /// Whether a simulator is feeding the actor, to report changes once.
@@ -175,7 +181,7 @@ fn serve(
     listen_to_learner: bool,
     log: &Log,
     stats: &mut Stats,
-) -> Result<WaitSetRunResult> {
+) -> Result<protocol::signals::StopSignal> {
     let ActorPorts {
         observations,
         actions,
@@ -201,8 +207,14 @@ fn serve(
     let mut answered: u64 = 0;
     let mut pending: VecDeque<Pending> = VecDeque::new();
     loop {
+        // Only SIGINT and SIGTERM stop; whatever else wakes the wait (a SIGCONT after a SIGSTOP or Ctrl-Z)
+        // is waited through (see `protocol::signals`).
+        if let Some(signal) = protocol::signals::stop_requested() {
+            log.say(&format!("answered {answered} observation batches"));
+            return Ok(signal);
+        }
         let (mut obs_woke, mut weights_woke, mut missed) = (false, false, false);
-        let result = waitset
+        waitset
             .wait_and_process_once(|id| {
                 if id.has_event_from(&obs_guard) {
                     obs_woke = true;
@@ -216,12 +228,8 @@ fn serve(
                 CallbackProgression::Continue
             })
             .context("waiting for observations")?;
-        if matches!(
-            result,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
-            log.say(&format!("answered {answered} observation batches"));
-            return Ok(result);
+        if protocol::signals::stop_requested().is_some() {
+            continue;
         }
         if weights_woke {
             weights.take_events()?;
@@ -239,7 +247,8 @@ fn serve(
                 break;
             }
             let first = pending.pop_front().expect("a front exists");
-            answer(node, actions, driver, &first.header, &first.records)?;
+            let records = observations.shape().observations(&first.words);
+            answer(node, actions, driver, &first.header, records)?;
             answered += 1;
         }
         // Also after a deadline: a batch sent before our listener existed woke nobody.
@@ -254,7 +263,8 @@ fn serve(
             }
             let header = *sample.user_header();
             if pending.is_empty() && weights_ready(driver, listen_to_learner, &header) {
-                answer(node, actions, driver, &header, sample.payload())?;
+                let records = observations.shape().observations(sample.payload());
+                answer(node, actions, driver, &header, records)?;
                 answered += 1;
             } else {
                 if pending.is_empty() {
@@ -265,7 +275,7 @@ fn serve(
                 }
                 pending.push_back(Pending {
                     header,
-                    records: sample.payload().to_vec(),
+                    words: sample.payload().to_vec(),
                 });
             }
         }
@@ -335,7 +345,7 @@ fn answer(
     actions: &mut ActionOutlets,
     driver: &mut Driver,
     obs_header: &BatchHeader,
-    records: &[ObservationRecord],
+    records: ObservationBatch<'_>,
 ) -> Result<()> {
     let header = BatchHeader {
         protocol_version: PROTOCOL_VERSION,
@@ -378,13 +388,12 @@ fn check_for_dead_peers(
     driver: &Driver,
     log: &Log,
 ) {
-    let dead = node.dead_peers();
-    let cleaned = node.cleanup_dead_peers();
-    if cleaned > 0 {
+    let dead = node.reap_dead_peers();
+    if dead.cleaned > 0 {
         log.say(&format!(
             "dead peer detected: {} node(s) {:?} cleaned up; state kept (weights version {})",
-            cleaned,
-            dead,
+            dead.cleaned,
+            dead.names,
             driver.weights_version()
         ));
     }

@@ -8,8 +8,8 @@
 use std::path::Path;
 use std::time::Duration;
 
+use protocol::ProtocolConfig;
 use serde::{Deserialize, Serialize};
-use shared::protocol::ProtocolConfig;
 use shared::robot::RobotParams;
 use shared::task::TaskConfig;
 
@@ -200,6 +200,21 @@ impl BridgeConfig {
             shared::Error::Config { key, message } => ConfigError::new(key, message),
             other => ConfigError::new("(robot/task)", other.to_string()),
         })?;
+        if let Some(field) = self
+            .task
+            .observation
+            .fields()
+            .iter()
+            .find(|&&f| !crate::robot_state::observed(f))
+        {
+            return Err(ConfigError::new(
+                "task.observation",
+                format!(
+                    "lists `{}`, which a ROS robot does not publish to the bridge (it observes the fields of \"paper\")",
+                    field.name(),
+                ),
+            ));
+        }
         self.protocol
             .validate()
             .map_err(|e| ConfigError::new("protocol", e.to_string()))?;
@@ -325,6 +340,11 @@ mod tests {
             ),
             ("[task]\nd_th = -1.0\n", "task.d_th"),
             ("[robot]\ndt = 0.0\n", "robot.dt"),
+            // The rear joints are not published to the bridge.
+            (
+                "[task]\nobservation = [\"robot_position\", \"goal_position\", \"yaw\", \"rear_steering_angles\"]\n",
+                "task.observation",
+            ),
         ];
         for (text, key) in cases {
             let err = BridgeConfig::from_toml_str(text).unwrap_err();

@@ -14,15 +14,13 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use shared::protocol::{
-    ActionInlet, BatchHeader, ObservationOutlet, ObservationRecord, Role, RunName, RunNode, Stream,
-};
+use protocol::{ActionInlet, BatchHeader, ObservationOutlet, Role, RunName, RunNode, StepPorts};
 use shared::robot::{ActionPipeline, RobotState};
 use shared::task::{is_success, outside_workspace};
 
 use crate::command::RobotCommand;
 use crate::config::BridgeConfig;
-use crate::pacing::ControlClock;
+use crate::pacing::{ControlClock, Pace};
 use crate::robot_state::{Episode, FrontJoints, Odometry, robot_state};
 use crate::ros_link::{GoalInput, RobotInput, RosLink};
 use crate::safety::{Fault, Limits, Safety, Transition, Verdict};
@@ -84,9 +82,12 @@ pub fn run(config: BridgeConfig, run: RunName, goal: Option<[f64; 2]>) -> Result
     // A stalled actor must never block the loop: a send that cannot be delivered within one period fails.
     let mut protocol = config.protocol.clone();
     protocol.send_timeout_ms = (config.robot.dt * 1e3).ceil().max(1.0) as u64;
+    protocol.observation_len = config.task.observation.len();
     let node = RunNode::open(&run, Role::Bridge, &protocol)?;
-    let observations = node.outlet(Stream::Observations, protocol.num_envs)?;
-    let actions = node.inlet(Stream::Actions)?;
+    let StepPorts {
+        observations,
+        actions,
+    } = StepPorts::open(&node)?;
     let actor = ActorSide {
         observations,
         actions,
@@ -157,7 +158,7 @@ impl Bridge {
         inputs: &Receiver<RobotInput>,
     ) -> Result<()> {
         loop {
-            if actor.node.node().wait(Duration::ZERO).is_err() {
+            if protocol::signals::stop_requested().is_some() {
                 self.log
                     .say("stopping on a signal; robot commanded to zero speed");
                 return Ok(());
@@ -185,10 +186,20 @@ impl Bridge {
                 stamp,
                 odometry,
             } => {
-                self.safety.on_odometry(self.since_origin(at));
+                let arrival = self.since_origin(at);
+                self.safety.on_odometry(arrival);
                 self.odometry = Some(odometry);
                 self.start_pending_goal();
-                if self.episode.is_some() && self.clock.is_step(stamp) {
+                let pace = self.clock.pace(stamp, arrival.as_secs_f64());
+                if let Pace::StepAfterJump { jump } = pace {
+                    self.log.say(&format!(
+                        "warning: the odometry clock jumped {} {:.3} s (stamp {stamp:.3} s); control steps \
+                         restarted from this message",
+                        if jump < 0.0 { "back" } else { "forward" },
+                        jump.abs()
+                    ));
+                }
+                if self.episode.is_some() && pace.is_step() {
                     self.step(actor, ros)?;
                 }
             }
@@ -202,6 +213,14 @@ impl Bridge {
                 Err(e) => self.log.say(&format!("joint states ignored: {e}")),
             },
             RobotInput::Goal(goal) => self.set_goal(&goal),
+            RobotInput::Master { up: false, detail } => self.log.say(&format!(
+                "warning: {detail}; the robot's topics keep flowing between the nodes already connected, but no \
+                 node can connect to the bridge until the master is back"
+            )),
+            RobotInput::Master { up: true, detail } => self.log.say(&format!(
+                "{detail}; the bridge registered with the master that was lost: restart the bridge for nodes \
+                 started since then to find its topics"
+            )),
             RobotInput::Error(e) => self.log.say(&format!("ROS: {e}")),
         }
         Ok(())
@@ -320,7 +339,7 @@ impl Bridge {
         if let Some(active) = self.episode.as_mut() {
             active.steps += 1;
         }
-        let observation = match episode.observation(&robot) {
+        let observation = match episode.observation(&task.observation, &robot) {
             Ok(o) => {
                 self.safety.on_good_observation();
                 o
@@ -334,14 +353,14 @@ impl Bridge {
         self.steps += 1;
         let mut header = BatchHeader::new(self.seq);
         header.flags |= BatchHeader::DETERMINISTIC;
-        let record = ObservationRecord {
-            env_id: 0,
-            reserved: 0,
-            step: self.steps,
-            observation,
-        };
+        let step = self.steps;
         self.safety.on_observation_sent(self.now());
-        match actor.observations.send_copy(header, &[record]) {
+        let sent = actor
+            .observations
+            .send_observations(1, header, |_, mut record| {
+                record.write(0, step, &observation)
+            });
+        match sent {
             Ok(_) => self.send_failing = false,
             Err(e) => {
                 if !self.send_failing {

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use bridge_proc::config::BridgeConfig;
 use clap::Parser;
-use shared::protocol::RunName;
+use protocol::RunName;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -42,6 +42,7 @@ fn parse_goal(text: &str) -> Result<[f64; 2]> {
 }
 
 fn main() -> Result<()> {
+    protocol::signals::install();
     let cli = Cli::parse();
     let config = BridgeConfig::load(cli.config.as_deref())?;
     if cli.print_config {

@@ -5,8 +5,15 @@
 //! velocity in the world (odometry) frame, so the twist is rotated by the yaw. The episode frame of
 //! `shared::task` (the robot's pose when the goal was set) is then applied by [`Episode`].
 
+use shared::observation::{ObsField, ObservationLayout};
 use shared::robot::{FL, FR, RobotState};
-use shared::task::{OBS_DIM, Pose2, observation};
+use shared::task::Pose2;
+
+/// Whether the bridge can fill `field` from odometry and the front joints: the paper's fields are what a ROS
+/// robot publishes to it; a layout with another (the rear joints) is refused by the bridge's config.
+pub fn observed(field: ObsField) -> bool {
+    ObservationLayout::paper().fields().contains(&field)
+}
 
 /// The fields of a nav_msgs/Odometry the bridge uses.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -168,9 +175,13 @@ impl Episode {
         (self.goal[0] - local.x).hypot(self.goal[1] - local.y)
     }
 
-    /// The 14 observation values of SPEC §2 in the episode frame; a non-finite value is an error naming it.
-    pub fn observation(&self, robot: &RobotState) -> Result<[f32; OBS_DIM], shared::Error> {
-        observation(&self.local_state(robot), self.goal)
+    /// The observation of `layout` in the episode frame; a non-finite value is an error naming it.
+    pub fn observation(
+        &self,
+        layout: &ObservationLayout,
+        robot: &RobotState,
+    ) -> Result<Vec<f32>, shared::Error> {
+        layout.observe(&self.local_state(robot), self.goal)
     }
 }
 
@@ -316,7 +327,9 @@ mod tests {
             vy: 0.4,
             ..at_goal_time
         };
-        let obs = relative.observation(&later).unwrap();
+        let obs = relative
+            .observation(&ObservationLayout::paper(), &later)
+            .unwrap();
         assert!(
             (obs[0] - 0.5).abs() < 1e-6 && obs[1].abs() < 1e-6,
             "{obs:?}"
@@ -337,7 +350,9 @@ mod tests {
             yaw_rate: f64::NAN,
             ..Default::default()
         };
-        let err = e.observation(&bad).unwrap_err();
+        let err = e
+            .observation(&ObservationLayout::paper(), &bad)
+            .unwrap_err();
         assert!(err.to_string().contains("yaw rate"), "{err}");
     }
 }

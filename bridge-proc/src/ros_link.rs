@@ -54,6 +54,9 @@ pub enum RobotInput {
         joints: Result<FrontJoints, JointStateError>,
     },
     Goal(GoalInput),
+    /// The ROS master stopped answering (`up` false) or answers again (`up` true): topics between connected
+    /// nodes survive its loss, so the loop warns and goes on.
+    Master { up: bool, detail: String },
     /// The ROS side failed (lost master, deserialisation errors...): reported, the loop decides.
     Error(String),
 }
@@ -217,6 +220,11 @@ async fn run_node(
         }
     };
 
+    let master_task = tokio::spawn(watch_master(
+        master.clone(),
+        config.node_name.clone(),
+        inputs.clone(),
+    ));
     let odom_inputs = inputs.clone();
     let odom_topic = config.odom_topic.clone();
     let odom_task = tokio::spawn(async move {
@@ -322,6 +330,7 @@ async fn run_node(
             )));
         }
     }
+    master_task.abort();
     odom_task.abort();
     joints_task.abort();
     for t in goal_tasks {
@@ -329,6 +338,52 @@ async fn run_node(
     }
     drop(publisher);
     drop(nh);
+}
+
+/// How often the bridge asks the ROS master whether it is there (also how long it waits for the answer).
+const MASTER_CHECK: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// Asks the master for its URI every [`MASTER_CHECK`] and reports each change between answering and not.
+async fn watch_master(master: String, node_name: String, inputs: mpsc::Sender<RobotInput>) {
+    // The caller URI is only a label for getUri; this client registers nothing.
+    let client = match roslibrust::ros1::MasterClient::new(
+        master.clone(),
+        "http://127.0.0.1:0",
+        format!("/{}", node_name.trim_start_matches('/')),
+    )
+    .await
+    {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = inputs.send(RobotInput::Error(format!(
+                "cannot watch the ROS master at {master}: {e}"
+            )));
+            return;
+        }
+    };
+    let mut up = true;
+    let mut ticks = tokio::time::interval(MASTER_CHECK);
+    loop {
+        ticks.tick().await;
+        let answer = tokio::time::timeout(MASTER_CHECK, client.get_uri()).await;
+        let (now_up, detail) = match answer {
+            Ok(Ok(_)) => (true, format!("the ROS master at {master} answers again")),
+            Ok(Err(e)) => (false, format!("the ROS master at {master} is lost: {e}")),
+            Err(_) => (
+                false,
+                format!(
+                    "the ROS master at {master} is lost: no answer within {} ms",
+                    MASTER_CHECK.as_millis()
+                ),
+            ),
+        };
+        if now_up != up {
+            up = now_up;
+            if inputs.send(RobotInput::Master { up, detail }).is_err() {
+                return;
+            }
+        }
+    }
 }
 
 enum CommandPublisher {

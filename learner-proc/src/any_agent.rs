@@ -9,13 +9,12 @@
 use rand_chacha::ChaCha8Rng;
 use shared::config::{Algo, Config};
 use shared::features::InputFeatures;
+use shared::observation::ObservationLayout;
 use shared::policy::{PolicyArch, PolicyLayout};
-use shared::task::OBS_DIM;
 
 use crate::agent::{Agent, AgentError, BatchRef, StateVisitor, UpdateStats};
-use crate::crossq::{CrossQ, CrossQParams};
-use crate::replay::ACTION_DIM;
-use crate::sac::{Sac, SacParams};
+use crate::sac::{CrossQ, CrossQParams, Sac, SacParams};
+use shared::robot::ACTION_DIM;
 
 enum Algorithm {
     CrossQ(Box<CrossQ>),
@@ -26,7 +25,10 @@ enum Algorithm {
 pub struct AnyAgent {
     algorithm: Algorithm,
     features: InputFeatures,
-    /// The inner agent's layout with the features named (a different hash when they are not raw).
+    /// What the env observes: the run's `task.observation`.
+    observation: ObservationLayout,
+    /// The inner agent's layout with the observation and the features named (a different hash when they are
+    /// not the paper's and raw).
     layout: PolicyLayout,
     obs: Vec<f32>,
     next_obs: Vec<f32>,
@@ -34,33 +36,46 @@ pub struct AnyAgent {
 }
 
 impl AnyAgent {
+    /// The agent of a config, which is checked first: the hyper-parameters are trusted from then on.
     pub fn from_config(config: &Config) -> Result<Self, AgentError> {
+        config.validate()?;
         let features = config.learner.input_features;
-        let input = features.dim();
-        let algorithm =
-            match config.learner.algo {
-                Algo::CrossQ => Algorithm::CrossQ(Box::new(CrossQ::new(
-                    CrossQParams::from_config(&config.learner, input, ACTION_DIM),
-                )?)),
-                Algo::Sac => Algorithm::Sac(Box::new(Sac::new(SacParams::from_config(
-                    &config.learner,
-                    input,
-                    ACTION_DIM,
-                ))?)),
-            };
+        let observation = config.task.observation.clone();
+        let input = features.dim(&observation);
+        let algorithm = match config.learner.algo {
+            Algo::CrossQ => Algorithm::CrossQ(Box::new(CrossQ::new(CrossQParams::from_config(
+                &config.learner,
+                input,
+                ACTION_DIM,
+            )))),
+            Algo::Sac => Algorithm::Sac(Box::new(Sac::new(SacParams::from_config(
+                &config.learner,
+                input,
+                ACTION_DIM,
+            )))),
+        };
         let inner = match &algorithm {
             Algorithm::CrossQ(a) => a.policy_layout(),
             Algorithm::Sac(a) => a.policy_layout(),
         };
-        let layout = PolicyLayout::new(PolicyArch {
-            features,
-            ..inner.arch.clone()
-        })
-        .expect("the networks' input width is the features' by construction");
+        let arch = PolicyArch::from_config(config);
+        // The inner actor is the same network over its input width: one architecture, derived once.
+        assert_eq!(
+            PolicyArch {
+                observation: None,
+                features: InputFeatures::Raw,
+                ..arch.clone()
+            },
+            inner.arch,
+            "the learner's actor is the config's policy"
+        );
+        let layout =
+            PolicyLayout::new(arch).expect("the networks' input width is the features' by construction");
         let batch = config.learner.batch_size;
         Ok(Self {
             algorithm,
             features,
+            observation,
             layout,
             obs: vec![0.0; batch * input],
             next_obs: vec![0.0; batch * input],
@@ -97,13 +112,13 @@ impl Algorithm {
     }
 }
 
-/// Checks that `data` holds `size` observations before they are transformed.
-fn check_obs(field: &'static str, data: &[f32], size: usize) -> Result<(), AgentError> {
-    if data.len() != size * OBS_DIM {
+/// Checks that `data` holds `size` observations of `len` values before they are transformed.
+fn check_obs(field: &'static str, data: &[f32], size: usize, len: usize) -> Result<(), AgentError> {
+    if data.len() != size * len {
         return Err(AgentError::BatchShape {
             field,
             got: data.len(),
-            expected: size * OBS_DIM,
+            expected: size * len,
             size,
         });
     }
@@ -121,13 +136,13 @@ impl Agent for AnyAgent {
         if self.features == InputFeatures::Raw {
             return self.get_mut().act(obs, out, deterministic, rng);
         }
-        if obs.len() != OBS_DIM {
+        if obs.len() != self.observation.len() {
             return Err(AgentError::ObsShape {
                 got: obs.len(),
-                expected: OBS_DIM,
+                expected: self.observation.len(),
             });
         }
-        self.features.row(obs, &mut self.act_obs);
+        self.features.row(&self.observation, obs, &mut self.act_obs);
         self.algorithm
             .get_mut()
             .act(&self.act_obs, out, deterministic, rng)
@@ -137,13 +152,14 @@ impl Agent for AnyAgent {
         if self.features == InputFeatures::Raw {
             return self.get_mut().update(batch);
         }
-        check_obs("obs", batch.obs, batch.size)?;
-        check_obs("next_obs", batch.next_obs, batch.size)?;
-        let dim = self.features.dim();
+        let len = self.observation.len();
+        check_obs("obs", batch.obs, batch.size, len)?;
+        check_obs("next_obs", batch.next_obs, batch.size, len)?;
+        let dim = self.features.dim(&self.observation);
         self.obs.resize(batch.size * dim, 0.0);
         self.next_obs.resize(batch.size * dim, 0.0);
-        self.features.rows(batch.obs, &mut self.obs);
-        self.features.rows(batch.next_obs, &mut self.next_obs);
+        self.features.rows(&self.observation, batch.obs, &mut self.obs);
+        self.features.rows(&self.observation, batch.next_obs, &mut self.next_obs);
         self.algorithm.get_mut().update(&BatchRef {
             obs: &self.obs,
             next_obs: &self.next_obs,
@@ -177,6 +193,8 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
+    const OBS_DIM: usize = 14;
+
     fn config(features: &str) -> Config {
         Config::from_toml_str(&format!(
             "[learner]\ninput_features = \"{features}\"\nbatch_size = 4\n\
@@ -192,7 +210,7 @@ mod tests {
         assert_eq!(raw.policy_layout().arch.obs_dim, OBS_DIM);
         assert_eq!(
             ego.policy_layout().arch.obs_dim,
-            shared::features::EGOCENTRIC_DIM
+            InputFeatures::Egocentric.dim(&ObservationLayout::paper())
         );
         assert_eq!(ego.policy_layout().input_len(), OBS_DIM);
         assert_ne!(raw.policy_layout().hash, ego.policy_layout().hash);

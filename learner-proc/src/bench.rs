@@ -9,7 +9,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::agent::{Agent, BatchRef};
-use crate::crossq::{CrossQ, CrossQParams};
+use crate::sac::{CrossQ, CrossQParams};
 use crate::nn::matmul::MatMulBackend;
 use crate::nn::profile::{self, PHASES, Phase};
 
@@ -45,7 +45,7 @@ impl BenchArgs {
     pub fn backend(&self) -> anyhow::Result<MatMulBackend> {
         match self.matmul {
             Some(b) => Ok(b),
-            None => Ok(MatMulBackend::from_env()
+            None => Ok(crate::nn::matmul::backend_from_env()
                 .map_err(anyhow::Error::msg)?
                 .unwrap_or_default()),
         }
@@ -128,7 +128,7 @@ pub fn gemm_layouts(args: &BenchArgs) {
         "m x n x k",
         "f32 (gemm crate)",
         "bf16 products, f32 sums",
-        MatMulBackend::Bf16.effective_name()
+        crate::nn::matmul::effective_name(MatMulBackend::Bf16)
     );
     for (name, a, b) in cases {
         let reps = 40;
@@ -272,6 +272,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         "--updates {} must be at least 1",
         args.updates
     );
+    anyhow::ensure!(args.batch >= 1, "--batch {} must be at least 1", args.batch);
     anyhow::ensure!(
         args.critic_width >= 1,
         "--critic-width {} must be at least 1",
@@ -287,7 +288,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     params.parallel_critics = !args.serial_critics;
     let (obs_dim, action_dim) = (params.obs_dim, params.action_dim);
     let params_backend = params.matmul.backend;
-    let mut agent = CrossQ::new(params)?;
+    let mut agent = CrossQ::new(params);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let batches: Vec<SyntheticBatch> = (0..4)
         .map(|_| SyntheticBatch::new(args.batch, obs_dim, action_dim, &mut rng))
@@ -298,7 +299,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         agent.update(&batches[i % batches.len()].view())?;
     }
     profile::reset();
-    let load_before = shared::latency::load_average();
+    let load_before = protocol::process::load_average();
     let cpu_start = process_cpu_seconds();
     let start = Instant::now();
     for i in 0..args.updates {
@@ -325,7 +326,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         cpu_seconds,
         load_before,
         backend: params_backend,
-        backend_used: params_backend.effective_name(),
+        backend_used: crate::nn::matmul::effective_name(params_backend),
     })
 }
 

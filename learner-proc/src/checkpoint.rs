@@ -6,27 +6,36 @@
 //! named by prefix (`agent/`, `replay/`, `loop/`), so one file holds the agent, the replay buffer (optional) and
 //! the training loop's own state.
 //!
-//! Files are written atomically: to a temporary file beside the target, flushed to disk, then renamed over it,
-//! so a crash leaves either the old checkpoint or the new one, never half of one. Loading checks the format,
-//! the version, the config and every tensor's name, dtype and size, and names the first thing that does not
-//! match instead of loading a state that would silently differ.
+//! Files are written atomically and streamed by `shared::policy_file::write_safetensors_atomic`: to a
+//! temporary file of a name unique to the writer beside the target, flushed to disk, then renamed over it, so a
+//! crash leaves either the old checkpoint or the new one, never half of one, and a failed write (a full disk)
+//! removes its temporary file and keeps the old checkpoint. Loading checks the format, the version, every
+//! tensor's checksum (`tensor_crc32` in the metadata, as in policy files), the config and every tensor's name,
+//! dtype and size, refuses non-finite weights and replay data, and names the first thing that does not match
+//! instead of loading a state that would silently differ.
+//!
+//! The replay buffer is stored as the filled part of every env's ring only (format version 2), so a checkpoint
+//! of an almost empty large buffer is small; restoring it into the buffer the config allocates gives the same
+//! buffer. Version 1 checkpoints (the whole capacity, no checksums) are still read, with a warning.
 
-use std::borrow::Cow;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fs;
-use std::io::Write;
+use std::io::Read;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use rand_chacha::ChaCha8Rng;
-use safetensors::{Dtype, View};
+use safetensors::Dtype;
+use shared::policy_file::{TensorBytes, verify_integrity, write_safetensors_atomic};
 
 use crate::agent::{Agent, StateVisitor};
 use crate::replay::{EnvRing, ReplayBuffer};
 
 /// Written into every checkpoint; a reader refuses other formats.
 pub const FORMAT_NAME: &str = "maneuvernet-checkpoint";
-/// Bumped whenever the set or meaning of the stored tensors changes.
-pub const FORMAT_VERSION: u32 = 1;
+/// Bumped whenever the set or meaning of the stored tensors changes: 2 stores the filled part of the replay
+/// rings and checksums; 1 (the whole capacity, no checksums) is still read.
+pub const FORMAT_VERSION: u32 = 2;
 
 const META_FORMAT: &str = "format";
 const META_VERSION: &str = "format_version";
@@ -46,6 +55,12 @@ pub enum CheckpointError {
         key: &'static str,
         got: String,
         expected: String,
+    },
+    #[error("checkpoint {path}: {what} {why}; resume from an intact checkpoint (a copy), or start the run again")]
+    Damaged {
+        path: PathBuf,
+        what: String,
+        why: String,
     },
     #[error("checkpoint has no tensor `{0}`")]
     Missing(String),
@@ -78,6 +93,15 @@ pub enum CheckpointError {
         why: &'static str,
     },
     #[error(
+        "checkpoint tensor `{name}` holds {value} at index {index}: a checkpoint of a diverged or damaged run, \
+         which cannot be resumed; resume from an earlier copy of the checkpoint, or start the run again"
+    )]
+    NonFinite {
+        name: String,
+        index: usize,
+        value: f32,
+    },
+    #[error(
         "checkpoint replay buffer has capacity {saved} in {saved_envs} env rings, the configured buffer \
          {current} in {current_envs}"
     )]
@@ -89,6 +113,11 @@ pub enum CheckpointError {
     },
     #[error("could not encode checkpoint: {0}")]
     Encode(String),
+    #[error(
+        "cannot hold the checkpoint in memory ({0}); the previous checkpoint is kept: free memory or lower \
+         learner.buffer_size"
+    )]
+    Unheld(String),
 }
 
 /// One stored tensor: dtype, shape and little-endian bytes.
@@ -99,26 +128,41 @@ struct Entry {
     bytes: Vec<u8>,
 }
 
-impl View for &Entry {
-    fn dtype(&self) -> Dtype {
-        self.dtype
-    }
-    fn shape(&self) -> &[usize] {
-        &self.shape
-    }
-    fn data(&self) -> Cow<'_, [u8]> {
-        Cow::Borrowed(&self.bytes)
-    }
-    fn data_len(&self) -> usize {
-        self.bytes.len()
-    }
+/// A value stored little-endian.
+trait LeValue: Copy {
+    const DTYPE: Dtype;
+    const SIZE: usize;
+    fn extend_le(&self, out: &mut Vec<u8>);
+    fn from_le(bytes: &[u8]) -> Self;
 }
+
+macro_rules! le_value {
+    ($t:ty, $dtype:expr) => {
+        impl LeValue for $t {
+            const DTYPE: Dtype = $dtype;
+            const SIZE: usize = size_of::<$t>();
+            fn extend_le(&self, out: &mut Vec<u8>) {
+                out.extend_from_slice(&self.to_le_bytes());
+            }
+            fn from_le(bytes: &[u8]) -> Self {
+                <$t>::from_le_bytes(bytes.try_into().expect("a chunk of the value's size"))
+            }
+        }
+    };
+}
+le_value!(f32, Dtype::F32);
+le_value!(u64, Dtype::U64);
+le_value!(u32, Dtype::U32);
+le_value!(u8, Dtype::U8);
 
 /// An in-memory checkpoint: build it section by section, write it; or read it and take the sections back.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Checkpoint {
     entries: BTreeMap<String, Entry>,
     metadata: BTreeMap<String, String>,
+    /// The first tensor whose copy could not be allocated: writing then fails with it, instead of the
+    /// process aborting mid-checkpoint (the previous checkpoint stays as it was).
+    unheld: Option<String>,
 }
 
 impl Checkpoint {
@@ -133,6 +177,7 @@ impl Checkpoint {
         Ok(Self {
             entries: BTreeMap::new(),
             metadata,
+            unheld: None,
         })
     }
 
@@ -176,22 +221,36 @@ impl Checkpoint {
     }
 
     pub fn put_f32(&mut self, name: &str, data: &[f32]) {
-        let bytes = data.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.insert(name, Dtype::F32, data.len(), bytes);
+        self.put_rows(name, data, 1, &[0..data.len()]);
     }
 
     pub fn put_u64(&mut self, name: &str, data: &[u64]) {
-        let bytes = data.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.insert(name, Dtype::U64, data.len(), bytes);
+        self.put_rows(name, data, 1, &[0..data.len()]);
     }
 
     pub fn put_u32(&mut self, name: &str, data: &[u32]) {
-        let bytes = data.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.insert(name, Dtype::U32, data.len(), bytes);
+        self.put_rows(name, data, 1, &[0..data.len()]);
     }
 
     pub fn put_u8(&mut self, name: &str, data: &[u8]) {
-        self.insert(name, Dtype::U8, data.len(), data.to_vec());
+        self.put_rows(name, data, 1, &[0..data.len()]);
+    }
+
+    /// Stores rows `ranges` (of `width` values each) of `data`, one after the other.
+    fn put_rows<T: LeValue>(&mut self, name: &str, data: &[T], width: usize, ranges: &[Range<usize>]) {
+        let len: usize = ranges.iter().map(|r| r.len() * width).sum();
+        let mut bytes = Vec::new();
+        if let Err(e) = bytes.try_reserve_exact(len.saturating_mul(T::SIZE)) {
+            self.unheld
+                .get_or_insert_with(|| format!("tensor `{name}` of {len} values: {e}"));
+            return;
+        }
+        for r in ranges {
+            for v in &data[r.start * width..r.end * width] {
+                v.extend_le(&mut bytes);
+            }
+        }
+        self.insert(name, T::DTYPE, len, bytes);
     }
 
     fn insert(&mut self, name: &str, dtype: Dtype, len: usize, bytes: Vec<u8>) {
@@ -203,6 +262,25 @@ impl Checkpoint {
                 bytes,
             },
         );
+    }
+
+    /// Reads what [`Checkpoint::put_rows`] stored back into rows `ranges` of `out`.
+    fn get_rows_into<T: LeValue>(
+        &self,
+        name: &str,
+        out: &mut [T],
+        width: usize,
+        ranges: &[Range<usize>],
+    ) -> Result<(), CheckpointError> {
+        let len: usize = ranges.iter().map(|r| r.len() * width).sum();
+        let entry = self.entry(name, T::DTYPE, len)?;
+        let mut chunks = entry.bytes.chunks_exact(T::SIZE);
+        for r in ranges {
+            for (o, chunk) in out[r.start * width..r.end * width].iter_mut().zip(&mut chunks) {
+                *o = T::from_le(chunk);
+            }
+        }
+        Ok(())
     }
 
     fn entry(
@@ -234,33 +312,28 @@ impl Checkpoint {
     }
 
     pub fn get_f32_into(&self, name: &str, out: &mut [f32]) -> Result<(), CheckpointError> {
-        let entry = self.entry(name, Dtype::F32, out.len())?;
-        for (o, chunk) in out.iter_mut().zip(entry.bytes.chunks_exact(4)) {
-            *o = f32::from_le_bytes(chunk.try_into().expect("4-byte chunk"));
-        }
-        Ok(())
+        let n = out.len();
+        self.get_rows_into(name, out, 1, &[0..n])
     }
 
     pub fn get_u64_into(&self, name: &str, out: &mut [u64]) -> Result<(), CheckpointError> {
-        let entry = self.entry(name, Dtype::U64, out.len())?;
-        for (o, chunk) in out.iter_mut().zip(entry.bytes.chunks_exact(8)) {
-            *o = u64::from_le_bytes(chunk.try_into().expect("8-byte chunk"));
-        }
-        Ok(())
+        let n = out.len();
+        self.get_rows_into(name, out, 1, &[0..n])
     }
 
     pub fn get_u32_into(&self, name: &str, out: &mut [u32]) -> Result<(), CheckpointError> {
-        let entry = self.entry(name, Dtype::U32, out.len())?;
-        for (o, chunk) in out.iter_mut().zip(entry.bytes.chunks_exact(4)) {
-            *o = u32::from_le_bytes(chunk.try_into().expect("4-byte chunk"));
-        }
-        Ok(())
+        let n = out.len();
+        self.get_rows_into(name, out, 1, &[0..n])
     }
 
     pub fn get_u8_into(&self, name: &str, out: &mut [u8]) -> Result<(), CheckpointError> {
-        let entry = self.entry(name, Dtype::U8, out.len())?;
-        out.copy_from_slice(&entry.bytes);
-        Ok(())
+        let n = out.len();
+        self.get_rows_into(name, out, 1, &[0..n])
+    }
+
+    /// The format version the checkpoint was written in.
+    pub fn version(&self) -> u32 {
+        self.meta(META_VERSION).and_then(|v| v.parse().ok()).unwrap_or(FORMAT_VERSION)
     }
 
     pub fn get_u64(&self, name: &str) -> Result<u64, CheckpointError> {
@@ -274,43 +347,51 @@ impl Checkpoint {
         self.entries.get(name).map(|e| e.shape.iter().product())
     }
 
-    /// Encodes the checkpoint as safetensors bytes.
-    pub fn to_bytes(&self) -> Result<Vec<u8>, CheckpointError> {
-        let metadata: HashMap<String, String> = self.metadata.clone().into_iter().collect();
-        safetensors::serialize(
-            self.entries.iter().map(|(k, v)| (k.as_str(), v)),
-            Some(metadata),
-        )
-        .map_err(|e| CheckpointError::Encode(e.to_string()))
+    fn tensor_bytes(&self) -> Vec<TensorBytes<'_>> {
+        self.entries
+            .iter()
+            .map(|(name, e)| TensorBytes {
+                name,
+                dtype: e.dtype,
+                shape: &e.shape,
+                bytes: &e.bytes,
+            })
+            .collect()
     }
 
-    /// Decodes safetensors bytes and checks the format name and version. `origin` names the source in errors.
+    fn check_held(&self) -> Result<(), CheckpointError> {
+        match &self.unheld {
+            Some(why) => Err(CheckpointError::Unheld(why.clone())),
+            None => Ok(()),
+        }
+    }
+
+    /// Encodes the checkpoint as safetensors bytes, with the tensors' checksums.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, CheckpointError> {
+        self.check_held()?;
+        let metadata: HashMap<String, String> = self.metadata.clone().into_iter().collect();
+        shared::policy_file::safetensors_bytes(&self.tensor_bytes(), metadata).map_err(CheckpointError::Encode)
+    }
+
+    /// Decodes safetensors bytes, checks the format name and version and every tensor's checksum. `origin`
+    /// names the source in errors.
     pub fn from_bytes(bytes: &[u8], origin: &Path) -> Result<Self, CheckpointError> {
         let corrupt = |why: String| CheckpointError::Corrupt {
             path: origin.to_path_buf(),
             why,
         };
         let (tensors, metadata) = shared::policy_file::read_safetensors(bytes).map_err(corrupt)?;
-        let found = |key: &'static str| {
-            metadata
-                .get(key)
-                .cloned()
-                .unwrap_or_else(|| "<absent>".into())
-        };
-        if found(META_FORMAT) != FORMAT_NAME {
-            return Err(CheckpointError::Format {
-                key: META_FORMAT,
-                got: found(META_FORMAT),
-                expected: FORMAT_NAME.into(),
-            });
-        }
-        if found(META_VERSION) != FORMAT_VERSION.to_string() {
-            return Err(CheckpointError::Format {
-                key: META_VERSION,
-                got: found(META_VERSION),
-                expected: FORMAT_VERSION.to_string(),
-            });
-        }
+        let version = check_format(&metadata)?;
+        verify_integrity(&tensors, &metadata, &version, "checkpoint", origin, FORMAT_VERSION).map_err(
+            |(what, why)| CheckpointError::Damaged {
+                path: origin.to_path_buf(),
+                what,
+                why,
+            },
+        )?;
+        // The checksums describe the file, not the state: a checkpoint written again gets its own.
+        let mut metadata = metadata;
+        metadata.remove(shared::policy_file::META_CHECKSUMS);
         let mut entries = BTreeMap::new();
         for (name, view) in tensors.iter() {
             entries.insert(
@@ -322,28 +403,61 @@ impl Checkpoint {
                 },
             );
         }
-        Ok(Self { entries, metadata })
+        Ok(Self {
+            entries,
+            metadata,
+            unheld: None,
+        })
     }
 
-    /// Writes atomically: temporary file beside `path`, fsync, rename.
+    /// Writes atomically, streamed: a temporary file unique to this writer beside `path`, fsync, rename; on a
+    /// failure the temporary file is removed and the previous checkpoint stays as it was.
     pub fn write_atomic(&self, path: &Path) -> Result<(), CheckpointError> {
-        let bytes = self.to_bytes()?;
+        self.check_held()?;
+        let metadata: HashMap<String, String> = self.metadata.clone().into_iter().collect();
+        write_safetensors_atomic(path, &self.tensor_bytes(), metadata).map_err(|source| {
+            CheckpointError::Io {
+                path: path.to_path_buf(),
+                source,
+            }
+        })
+    }
+
+    /// The metadata alone (format, version, the run's config), from the file's header without its tensors: what
+    /// a resume is checked against ([`Checkpoint::check_config`]) before anything is loaded or written.
+    pub fn read_metadata(path: &Path) -> Result<Self, CheckpointError> {
         let io = |source| CheckpointError::Io {
             path: path.to_path_buf(),
             source,
         };
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            fs::create_dir_all(dir).map_err(io)?;
+        let corrupt = |why: String| CheckpointError::Corrupt {
+            path: path.to_path_buf(),
+            why,
+        };
+        let mut file = fs::File::open(path).map_err(io)?;
+        let mut len = [0u8; 8];
+        file.read_exact(&mut len).map_err(io)?;
+        let (len, size) = (u64::from_le_bytes(len), file.metadata().map_err(io)?.len());
+        if len > size.saturating_sub(8) {
+            return Err(corrupt(format!(
+                "a header of {len} bytes in a file of {size}"
+            )));
         }
-        let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
-        tmp_name.push(".tmp");
-        let tmp = path.with_file_name(tmp_name);
-        let mut file = fs::File::create(&tmp).map_err(io)?;
-        file.write_all(&bytes).map_err(io)?;
-        file.sync_all().map_err(io)?;
-        drop(file);
-        fs::rename(&tmp, path).map_err(io)?;
-        Ok(())
+        let mut header = vec![0u8; len as usize];
+        file.read_exact(&mut header).map_err(io)?;
+        #[derive(serde::Deserialize)]
+        struct Header {
+            #[serde(rename = "__metadata__", default)]
+            metadata: BTreeMap<String, String>,
+        }
+        let header: Header = serde_json::from_slice(&header)
+            .map_err(|e| corrupt(format!("unreadable header ({e})")))?;
+        check_format(&header.metadata)?;
+        Ok(Self {
+            entries: BTreeMap::new(),
+            metadata: header.metadata,
+            unheld: None,
+        })
     }
 
     pub fn read(path: &Path) -> Result<Self, CheckpointError> {
@@ -362,6 +476,34 @@ impl Checkpoint {
             .cloned()
             .collect()
     }
+}
+
+/// Refuses another format name or version than this build's, naming the key and both values.
+/// Checks the format name and version; returns the version (1, before checksums and filled-part rings, is
+/// still read).
+fn check_format(metadata: &BTreeMap<String, String>) -> Result<String, CheckpointError> {
+    let found = |key: &'static str| {
+        metadata
+            .get(key)
+            .cloned()
+            .unwrap_or_else(|| "<absent>".into())
+    };
+    if found(META_FORMAT) != FORMAT_NAME {
+        return Err(CheckpointError::Format {
+            key: META_FORMAT,
+            got: found(META_FORMAT),
+            expected: FORMAT_NAME.into(),
+        });
+    }
+    let version = found(META_VERSION);
+    if version != "1" && version != FORMAT_VERSION.to_string() {
+        return Err(CheckpointError::Format {
+            key: META_VERSION,
+            got: version,
+            expected: format!("1 or {FORMAT_VERSION}"),
+        });
+    }
+    Ok(version)
 }
 
 /// Config keys a resumed run may change: how long it runs, how often it saves, and how its processes are
@@ -452,8 +594,8 @@ pub fn save_agent(checkpoint: &mut Checkpoint, agent: &mut dyn Agent) {
     agent.visit_state(&mut Saver(checkpoint));
 }
 
-/// Restores the agent's state from `agent/`. Every visited name must exist with the right size, and every
-/// stored `agent/` tensor must be visited. On error the agent may be partly overwritten: discard it.
+/// Restores the agent's state from `agent/`. Every visited name must exist with the right size and finite
+/// values, and every stored `agent/` tensor must be visited. On error the agent may be partly overwritten: discard it.
 pub fn restore_agent(
     checkpoint: &Checkpoint,
     agent: &mut dyn Agent,
@@ -466,10 +608,19 @@ pub fn restore_agent(
     impl StateVisitor for Loader<'_> {
         fn tensor(&mut self, name: &str, data: &mut [f32]) {
             let key = format!("{AGENT}{name}");
-            if self.error.is_none()
-                && let Err(e) = self.checkpoint.get_f32_into(&key, data)
-            {
-                self.error = Some(e);
+            if self.error.is_none() {
+                match self.checkpoint.get_f32_into(&key, data) {
+                    Err(e) => self.error = Some(e),
+                    Ok(()) => {
+                        if let Some(index) = data.iter().position(|v| !v.is_finite()) {
+                            self.error = Some(CheckpointError::NonFinite {
+                                name: key.clone(),
+                                index,
+                                value: data[index],
+                            });
+                        }
+                    }
+                }
             }
             self.used.insert(key);
         }
@@ -502,7 +653,19 @@ pub fn restore_agent(
 
 const REPLAY: &str = "replay/";
 
-/// Stores the whole replay buffer under `replay/` (about 142 B per slot of capacity).
+/// The slots of every env's ring a checkpoint stores: the filled part (version 2; a ring fills its partition
+/// from its start), or every slot (version 1).
+fn stored_ranges(buffer: &ReplayBuffer, rings: &[EnvRing], whole: bool) -> Vec<Range<usize>> {
+    let part = buffer.partition();
+    rings
+        .iter()
+        .enumerate()
+        .map(|(env, r)| env * part..env * part + if whole { part } else { r.len })
+        .collect()
+}
+
+/// Stores the filled part of the replay buffer under `replay/` (about 142 B per stored transition): an
+/// almost empty buffer makes a small checkpoint whatever its capacity.
 pub fn save_replay(checkpoint: &mut Checkpoint, buffer: &ReplayBuffer) {
     let (rings, next_seq, valid) = buffer.cursor();
     checkpoint.put_u64(
@@ -514,20 +677,22 @@ pub fn save_replay(checkpoint: &mut Checkpoint, buffer: &ReplayBuffer) {
             valid as u64,
         ],
     );
-    let rings: Vec<u64> = rings
+    let words: Vec<u64> = rings
         .iter()
         .flat_map(|r| [r.pos as u64, r.len as u64, r.current_ep_start as u64])
         .collect();
-    checkpoint.put_u64(&format!("{REPLAY}rings"), &rings);
-    checkpoint.put_f32(&format!("{REPLAY}obs"), &buffer.obs);
-    checkpoint.put_f32(&format!("{REPLAY}actions"), &buffer.actions);
-    checkpoint.put_f32(&format!("{REPLAY}rewards"), &buffer.rewards);
-    checkpoint.put_f32(&format!("{REPLAY}next_obs"), &buffer.next_obs);
-    checkpoint.put_u8(&format!("{REPLAY}terminated"), &buffer.terminated);
-    checkpoint.put_u8(&format!("{REPLAY}truncated"), &buffer.truncated);
-    checkpoint.put_u32(&format!("{REPLAY}ep_start"), &buffer.ep_start);
-    checkpoint.put_u32(&format!("{REPLAY}ep_length"), &buffer.ep_length);
-    checkpoint.put_u64(&format!("{REPLAY}seq"), &buffer.seq);
+    checkpoint.put_u64(&format!("{REPLAY}rings"), &words);
+    let ranges = stored_ranges(buffer, rings, false);
+    let (d, a) = (buffer.obs_dim(), crate::replay::ACTION_DIM);
+    checkpoint.put_rows(&format!("{REPLAY}obs"), &buffer.obs, d, &ranges);
+    checkpoint.put_rows(&format!("{REPLAY}actions"), &buffer.actions, a, &ranges);
+    checkpoint.put_rows(&format!("{REPLAY}rewards"), &buffer.rewards, 1, &ranges);
+    checkpoint.put_rows(&format!("{REPLAY}next_obs"), &buffer.next_obs, d, &ranges);
+    checkpoint.put_rows(&format!("{REPLAY}terminated"), &buffer.terminated, 1, &ranges);
+    checkpoint.put_rows(&format!("{REPLAY}truncated"), &buffer.truncated, 1, &ranges);
+    checkpoint.put_rows(&format!("{REPLAY}ep_start"), &buffer.ep_start, 1, &ranges);
+    checkpoint.put_rows(&format!("{REPLAY}ep_length"), &buffer.ep_length, 1, &ranges);
+    checkpoint.put_rows(&format!("{REPLAY}seq"), &buffer.seq, 1, &ranges);
 }
 
 /// True when the checkpoint carries a replay buffer.
@@ -535,7 +700,8 @@ pub fn has_replay(checkpoint: &Checkpoint) -> bool {
     checkpoint.len_of(&format!("{REPLAY}cursor")).is_some()
 }
 
-/// Restores a replay buffer of the same capacity and env count as `buffer` from `replay/`.
+/// Restores a replay buffer of the same capacity and env count as `buffer` from `replay/`: the same buffer
+/// as the one saved, slot for slot. Non-finite transition values are refused (a buffer never stores one).
 pub fn restore_replay(
     checkpoint: &Checkpoint,
     buffer: &mut ReplayBuffer,
@@ -580,15 +746,32 @@ pub fn restore_replay(
     if valid > capacity {
         return Err(bad(format!("{REPLAY}valid"), valid));
     }
-    checkpoint.get_f32_into(&format!("{REPLAY}obs"), &mut buffer.obs)?;
-    checkpoint.get_f32_into(&format!("{REPLAY}actions"), &mut buffer.actions)?;
-    checkpoint.get_f32_into(&format!("{REPLAY}rewards"), &mut buffer.rewards)?;
-    checkpoint.get_f32_into(&format!("{REPLAY}next_obs"), &mut buffer.next_obs)?;
-    checkpoint.get_u8_into(&format!("{REPLAY}terminated"), &mut buffer.terminated)?;
-    checkpoint.get_u8_into(&format!("{REPLAY}truncated"), &mut buffer.truncated)?;
-    checkpoint.get_u32_into(&format!("{REPLAY}ep_start"), &mut buffer.ep_start)?;
-    checkpoint.get_u32_into(&format!("{REPLAY}ep_length"), &mut buffer.ep_length)?;
-    checkpoint.get_u64_into(&format!("{REPLAY}seq"), &mut buffer.seq)?;
+    let ranges = stored_ranges(buffer, &rings, checkpoint.version() == 1);
+    let (d, a) = (buffer.obs_dim(), crate::replay::ACTION_DIM);
+    for (field, data, width) in [
+        ("obs", &mut buffer.obs, d),
+        ("actions", &mut buffer.actions, a),
+        ("rewards", &mut buffer.rewards, 1),
+        ("next_obs", &mut buffer.next_obs, d),
+    ] {
+        let name = format!("{REPLAY}{field}");
+        checkpoint.get_rows_into(&name, data, width, &ranges)?;
+        for r in &ranges {
+            let rows = &data[r.start * width..r.end * width];
+            if let Some(i) = rows.iter().position(|v| !v.is_finite()) {
+                return Err(CheckpointError::NonFinite {
+                    name,
+                    index: r.start * width + i,
+                    value: rows[i],
+                });
+            }
+        }
+    }
+    checkpoint.get_rows_into(&format!("{REPLAY}terminated"), &mut buffer.terminated, 1, &ranges)?;
+    checkpoint.get_rows_into(&format!("{REPLAY}truncated"), &mut buffer.truncated, 1, &ranges)?;
+    checkpoint.get_rows_into(&format!("{REPLAY}ep_start"), &mut buffer.ep_start, 1, &ranges)?;
+    checkpoint.get_rows_into(&format!("{REPLAY}ep_length"), &mut buffer.ep_length, 1, &ranges)?;
+    checkpoint.get_rows_into(&format!("{REPLAY}seq"), &mut buffer.seq, 1, &ranges)?;
     buffer.set_cursor(&rings, next_seq, valid as usize);
     Ok(())
 }
@@ -626,7 +809,8 @@ pub fn get_rng(checkpoint: &Checkpoint, name: &str) -> Result<ChaCha8Rng, Checkp
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::replay::{OBS_DIM, Transition};
+    use crate::replay::Transition;
+    const OBS_DIM: usize = 14;
     use rand::{Rng, SeedableRng};
 
     #[derive(serde::Serialize)]
@@ -659,10 +843,24 @@ mod tests {
         ck.put_u32("d", &[42]);
         let path = tmp_path("round");
         ck.write_atomic(&path).unwrap();
-        assert!(!path.with_file_name("state.safetensors.tmp").exists());
+        let names: Vec<_> = fs::read_dir(path.parent().unwrap())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, ["state.safetensors"], "no temporary file is left");
         let back = Checkpoint::read(&path).unwrap();
         assert_eq!(back, ck);
         back.check_config(&config).unwrap();
+        // The header alone gives the same config check, without the tensors.
+        let header_only = Checkpoint::read_metadata(&path).unwrap();
+        assert_eq!(header_only.tensor_names().count(), 0);
+        header_only.check_config(&config).unwrap();
+        let other = Config {
+            lr: 2e-3,
+            critic: Net { width: 1024 },
+        };
+        let err = header_only.check_config(&other).unwrap_err().to_string();
+        assert!(err.contains("`lr`"), "{err}");
         let mut a = [0.0f32; 3];
         back.get_f32_into("a", &mut a).unwrap();
         assert_eq!(a, [1.5, -2.25, f32::MIN_POSITIVE]);
@@ -732,21 +930,21 @@ mod tests {
         let err = Checkpoint::from_bytes(&foreign.to_bytes().unwrap(), origin).unwrap_err();
         assert_eq!(
             err.to_string(),
-            "checkpoint metadata `format_version` is \"0\", expected \"1\""
+            "checkpoint metadata `format_version` is \"0\", expected \"1 or 2\""
         );
     }
 
     #[test]
     fn multi_env_replay_round_trips_and_refuses_another_split() {
-        let mut buffer = ReplayBuffer::with_envs(12, 3).unwrap();
+        let mut buffer = ReplayBuffer::with_envs(12, 3, OBS_DIM).unwrap();
         for step in 0..10 {
             let mut obs = [0.0; OBS_DIM];
             obs[0] = step as f32;
             let t = Transition {
-                obs,
+                obs: obs.to_vec(),
                 action: [0.0, 0.0],
                 reward: 0.0,
-                next_obs: obs,
+                next_obs: obs.to_vec(),
                 terminated: false,
                 truncated: step % 3 == 2,
             };
@@ -754,15 +952,142 @@ mod tests {
         }
         let mut ck = Checkpoint::new(&()).unwrap();
         save_replay(&mut ck, &buffer);
-        let mut back = ReplayBuffer::with_envs(12, 3).unwrap();
+        let mut back = ReplayBuffer::with_envs(12, 3, OBS_DIM).unwrap();
         restore_replay(&ck, &mut back).unwrap();
         assert_eq!(back.cursor(), buffer.cursor());
         assert_eq!(
             (back.len(), back.valid_len()),
             (buffer.len(), buffer.valid_len())
         );
-        let err = restore_replay(&ck, &mut ReplayBuffer::with_envs(12, 2).unwrap()).unwrap_err();
+        let err = restore_replay(&ck, &mut ReplayBuffer::with_envs(12, 2, OBS_DIM).unwrap()).unwrap_err();
         assert!(err.to_string().contains("12 in 3 env rings"), "{err}");
+    }
+
+    fn step(step: usize, ends: bool) -> Transition {
+        let mut obs = [0.0; OBS_DIM];
+        obs[0] = step as f32 + 1.0;
+        Transition {
+            obs: obs.to_vec(),
+            action: [0.5, -0.5],
+            reward: -(step as f32),
+            next_obs: obs.to_vec(),
+            terminated: false,
+            truncated: ends,
+        }
+    }
+
+    fn assert_same_buffer(a: &ReplayBuffer, b: &ReplayBuffer) {
+        assert_eq!(a.cursor(), b.cursor());
+        assert!(a.obs == b.obs && a.next_obs == b.next_obs && a.actions == b.actions);
+        assert!(a.rewards == b.rewards && a.terminated == b.terminated && a.truncated == b.truncated);
+        assert!(a.ep_start == b.ep_start && a.ep_length == b.ep_length && a.seq == b.seq);
+    }
+
+    #[test]
+    fn a_checkpoint_holds_the_filled_part_of_a_large_buffer_and_restores_it_whole() {
+        let mut buffer = ReplayBuffer::with_envs(1_000_000, 2, OBS_DIM).unwrap();
+        for i in 0..30 {
+            buffer.push_env(i % 2, &step(i, i % 10 == 9)).unwrap();
+        }
+        let mut ck = Checkpoint::new(&()).unwrap();
+        save_replay(&mut ck, &buffer);
+        let bytes = ck.to_bytes().unwrap();
+        // 30 transitions of 142 B, the cursor and the header: a few kB, not 142 MB.
+        assert!(bytes.len() < 30 * 142 + 4096, "{} bytes", bytes.len());
+        assert_restores(&Checkpoint::from_bytes(&bytes, Path::new("ck")).unwrap(), &buffer);
+    }
+
+    /// `ck` restored into a buffer of `buffer`'s shape is `buffer`, slot for slot.
+    fn assert_restores(ck: &Checkpoint, buffer: &ReplayBuffer) {
+        let mut restored = ReplayBuffer::with_envs(buffer.capacity(), buffer.n_envs(), OBS_DIM).unwrap();
+        restore_replay(ck, &mut restored).unwrap();
+        assert_same_buffer(&restored, buffer);
+    }
+
+    #[test]
+    fn wrapped_rings_round_trip_slot_for_slot() {
+        let mut buffer = ReplayBuffer::with_envs(20, 2, OBS_DIM).unwrap();
+        for i in 0..57 {
+            buffer.push_env(i % 3 % 2, &step(i, i % 7 == 6)).unwrap();
+        }
+        let mut ck = Checkpoint::new(&()).unwrap();
+        save_replay(&mut ck, &buffer);
+        assert_restores(&ck, &buffer);
+    }
+
+    #[test]
+    fn a_version_1_checkpoint_of_the_whole_capacity_still_restores() {
+        let mut buffer = ReplayBuffer::with_envs(12, 2, OBS_DIM).unwrap();
+        for i in 0..7 {
+            buffer.push_env(i % 2, &step(i, i == 4)).unwrap();
+        }
+        let mut ck = Checkpoint::new(&()).unwrap();
+        save_replay(&mut ck, &buffer);
+        ck.set_meta(META_VERSION, "1".into());
+        ck.put_f32("replay/obs", &buffer.obs);
+        ck.put_f32("replay/actions", &buffer.actions);
+        ck.put_f32("replay/rewards", &buffer.rewards);
+        ck.put_f32("replay/next_obs", &buffer.next_obs);
+        ck.put_u8("replay/terminated", &buffer.terminated);
+        ck.put_u8("replay/truncated", &buffer.truncated);
+        ck.put_u32("replay/ep_start", &buffer.ep_start);
+        ck.put_u32("replay/ep_length", &buffer.ep_length);
+        ck.put_u64("replay/seq", &buffer.seq);
+        assert_restores(&ck, &buffer);
+    }
+
+    #[test]
+    fn nan_replay_data_damaged_bytes_and_nan_weights_are_refused_by_name() {
+        let mut buffer = ReplayBuffer::new(8, OBS_DIM).unwrap();
+        for i in 0..5 {
+            buffer.push(&step(i, false)).unwrap();
+        }
+        let mut ck = Checkpoint::new(&()).unwrap();
+        save_replay(&mut ck, &buffer);
+        let mut rewards = vec![0.0f32; 5];
+        ck.get_f32_into("replay/rewards", &mut rewards).unwrap();
+        rewards[3] = f32::NAN;
+        ck.put_f32("replay/rewards", &rewards);
+        let back = Checkpoint::from_bytes(&ck.to_bytes().unwrap(), Path::new("ck")).unwrap();
+        let e = restore_replay(&back, &mut ReplayBuffer::new(8, OBS_DIM).unwrap()).unwrap_err();
+        assert!(e.to_string().starts_with("checkpoint tensor `replay/rewards` holds NaN at index 3"), "{e}");
+
+        let mut bytes = ck.to_bytes().unwrap();
+        let n = bytes.len();
+        bytes[n - 40..n - 8].fill(0xff);
+        let e = Checkpoint::from_bytes(&bytes, Path::new("ck")).unwrap_err().to_string();
+        assert!(e.starts_with("checkpoint ck: tensor `replay/") && e.contains("does not match its checksum"), "{e}");
+
+        let mut c = shared::config::Config::default();
+        c.learner.batch_size = 8;
+        c.learner.crossq.actor_width = 8;
+        c.learner.crossq.critic_width = 256;
+        let mut agent = crate::any_agent::AnyAgent::from_config(&c).unwrap();
+        let mut ck = Checkpoint::new(&c).unwrap();
+        save_agent(&mut ck, &mut agent);
+        restore_agent(&ck, &mut crate::any_agent::AnyAgent::from_config(&c).unwrap()).unwrap();
+        let name = ck.tensor_names().find(|n| n.contains("weight")).unwrap().to_string();
+        let mut w = vec![0.0f32; ck.len_of(&name).unwrap()];
+        ck.get_f32_into(&name, &mut w).unwrap();
+        w[1] = f32::NAN;
+        ck.put_f32(&name, &w);
+        let e = restore_agent(&ck, &mut agent).unwrap_err().to_string();
+        assert!(e.starts_with(&format!("checkpoint tensor `{name}` holds NaN at index 1")), "{e}");
+    }
+
+    #[test]
+    fn a_tensor_that_cannot_be_held_fails_the_write_and_leaves_the_previous_file() {
+        let path = tmp_path("unheld");
+        let mut ck = Checkpoint::new(&()).unwrap();
+        ck.put_f32("w", &[1.0; 4]);
+        ck.write_atomic(&path).unwrap();
+        let before = fs::read(&path).unwrap();
+        // More values than any machine holds: the copy's allocation fails, and is reported rather than fatal.
+        ck.put_rows::<f32>("replay/obs", &[], 1, &[0..isize::MAX as usize / 2]);
+        let e = ck.write_atomic(&path).unwrap_err().to_string();
+        assert!(e.starts_with("cannot hold the checkpoint in memory (tensor `replay/obs` of"), "{e}");
+        assert_eq!(fs::read(&path).unwrap(), before);
+        fs::remove_dir_all(path.parent().unwrap()).unwrap();
     }
 
     #[test]
@@ -781,16 +1106,16 @@ mod tests {
 
     #[test]
     fn replay_buffer_round_trips() {
-        let mut buffer = ReplayBuffer::new(8).unwrap();
+        let mut buffer = ReplayBuffer::new(8, OBS_DIM).unwrap();
         for step in 0..13 {
             let mut obs = [0.0; OBS_DIM];
             obs[0] = step as f32;
             buffer
                 .push(&Transition {
-                    obs,
+                    obs: obs.to_vec(),
                     action: [0.5, -0.5],
                     reward: step as f32,
-                    next_obs: obs,
+                    next_obs: obs.to_vec(),
                     terminated: step == 4,
                     truncated: step == 10,
                 })
@@ -798,12 +1123,12 @@ mod tests {
         }
         let mut ck = Checkpoint::new(&()).unwrap();
         save_replay(&mut ck, &buffer);
-        let mut back = ReplayBuffer::new(8).unwrap();
+        let mut back = ReplayBuffer::new(8, OBS_DIM).unwrap();
         restore_replay(&ck, &mut back).unwrap();
         assert_eq!(back.cursor(), buffer.cursor());
         assert_eq!(back.obs, buffer.obs);
         assert_eq!(back.ep_length, buffer.ep_length);
-        let mut smaller = ReplayBuffer::new(4).unwrap();
+        let mut smaller = ReplayBuffer::new(4, OBS_DIM).unwrap();
         let err = restore_replay(&ck, &mut smaller).unwrap_err();
         assert_eq!(
             err.to_string(),

@@ -22,11 +22,11 @@
 
 use rand_chacha::ChaCha8Rng;
 
-use crate::replay::{Batch, OBS_DIM, ReplayBuffer, ReplayError, check_batch, uniform_below};
+use crate::replay::{Batch, ReplayBuffer, ReplayError, check_batch, uniform_below};
 
 use shared::config::HerRelabel;
 use shared::rewards::{Reward, RewardConfig, sparse as sparse_reward};
-use shared::task::{ACHIEVED_GOAL as ACHIEVED, DESIRED_GOAL as DESIRED, Pose2, YAW, is_success};
+use shared::task::{Pose2, is_success};
 
 /// How a relabelled row's reward and termination are recomputed.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -45,6 +45,33 @@ pub struct HerConfig {
     /// Success distance of the sparse reward (m): training d_th.
     pub d_th: f64,
     pub relabel: Relabel,
+    /// Where the goals sit in an observation.
+    pub goals: GoalLayout,
+}
+
+/// Where HER reads the achieved goal and writes the desired one in an observation, and the robot's yaw the
+/// task reward needs: values, so that an observation layout chosen at run time needs no change here.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GoalLayout {
+    pub achieved: std::ops::Range<usize>,
+    pub desired: std::ops::Range<usize>,
+    pub yaw: usize,
+}
+
+impl GoalLayout {
+    /// The goals' places in observations of `layout` (the run's `task.observation`).
+    pub fn of(layout: &shared::observation::ObservationLayout) -> Self {
+        Self {
+            achieved: layout.achieved_goal(),
+            desired: layout.desired_goal(),
+            yaw: layout.yaw(),
+        }
+    }
+
+    /// The paper's observation.
+    pub fn paper() -> Self {
+        Self::of(&shared::observation::ObservationLayout::paper())
+    }
 }
 
 impl HerConfig {
@@ -57,6 +84,7 @@ impl HerConfig {
                 HerRelabel::Sparse => Relabel::Sparse,
                 HerRelabel::Task => Relabel::Task(config.reward.clone()),
             },
+            goals: GoalLayout::of(&config.task.observation),
         }
     }
 
@@ -86,10 +114,7 @@ impl HerSampler {
         }
         let task_reward = match &config.relabel {
             Relabel::Sparse => None,
-            Relabel::Task(reward) => Some(
-                Reward::new(reward)
-                    .map_err(|e| ReplayError::BadHerConfig(format!("relabel reward: {e}")))?,
-            ),
+            Relabel::Task(reward) => Some(Reward::new(reward)),
         };
         Ok(Self {
             config,
@@ -124,7 +149,7 @@ impl HerSampler {
                     goal_slot,
                     batch,
                     row,
-                    self.config.d_th,
+                    &self.config,
                     self.task_reward.as_ref(),
                 );
             }
@@ -152,26 +177,28 @@ fn relabel(
     goal_slot: usize,
     batch: &mut Batch,
     row: usize,
-    d_th: f64,
+    config: &HerConfig,
     task_reward: Option<&Reward>,
 ) {
-    let base = goal_slot * OBS_DIM;
+    let (d_th, GoalLayout { achieved, desired, yaw }) = (config.d_th, &config.goals);
+    let d = buffer.obs_dim();
+    let base = goal_slot * d;
     let goal = [
-        buffer.next_obs[base + ACHIEVED.start],
-        buffer.next_obs[base + ACHIEVED.start + 1],
+        buffer.next_obs[base + achieved.start],
+        buffer.next_obs[base + achieved.start + 1],
     ];
-    let obs = &mut batch.obs[row * OBS_DIM..(row + 1) * OBS_DIM];
-    obs[DESIRED].copy_from_slice(&goal);
-    let next_obs = &mut batch.next_obs[row * OBS_DIM..(row + 1) * OBS_DIM];
-    next_obs[DESIRED].copy_from_slice(&goal);
-    let achieved = [next_obs[ACHIEVED.start], next_obs[ACHIEVED.start + 1]];
+    let obs = &mut batch.obs[row * d..(row + 1) * d];
+    obs[desired.clone()].copy_from_slice(&goal);
+    let next_obs = &mut batch.next_obs[row * d..(row + 1) * d];
+    next_obs[desired.clone()].copy_from_slice(&goal);
+    let achieved = [next_obs[achieved.start], next_obs[achieved.start + 1]];
     match task_reward {
         None => batch.rewards[row] = sparse_reward(achieved, goal, d_th),
         Some(reward) => {
             let pose = Pose2 {
                 x: achieved[0] as f64,
                 y: achieved[1] as f64,
-                yaw: next_obs[YAW] as f64,
+                yaw: next_obs[*yaw] as f64,
             };
             let [dx, dy] = pose.point_to_local([goal[0] as f64, goal[1] as f64]);
             batch.rewards[row] = reward.position_part(dx, dy, d_th) as f32;
@@ -186,31 +213,24 @@ fn relabel(
 mod tests {
     use super::*;
     use crate::replay::{ACTION_DIM, Transition};
+    const OBS_DIM: usize = 14;
     use rand::SeedableRng;
 
     /// An episode of `len` steps along x at 0.1 m per step, goal far away at (10, 10), ending with truncation;
     /// obs[4] carries the step index so a batch row can be traced back to its transition.
     fn push_episode(buffer: &mut ReplayBuffer, len: usize, episode: f32) {
-        for step in 0..len {
-            let mut obs = [0.0; OBS_DIM];
-            obs[0] = step as f32 * 0.1;
-            obs[1] = episode;
-            obs[2] = 10.0;
-            obs[3] = 10.0;
-            obs[4] = step as f32;
-            let mut next_obs = obs;
-            next_obs[0] = (step + 1) as f32 * 0.1;
-            buffer
-                .push(&Transition {
-                    obs,
-                    action: [0.0; ACTION_DIM],
-                    reward: -1.0,
-                    next_obs,
-                    terminated: false,
-                    truncated: step + 1 == len,
-                })
-                .unwrap();
-        }
+        push_steps(buffer, 0..len, episode, len);
+    }
+
+    /// SB3's HER on the sparse reward with success distance `d_th`, 4 goals per real transition.
+    fn sparse_sampler(d_th: f64) -> HerSampler {
+        HerSampler::new(HerConfig {
+            n_sampled_goal: 4,
+            d_th,
+            relabel: Relabel::Sparse,
+            goals: GoalLayout::paper(),
+        })
+        .unwrap()
     }
 
     #[test]
@@ -223,6 +243,7 @@ mod tests {
                 n_sampled_goal: 0,
                 d_th: 0.15,
                 relabel: Relabel::Sparse,
+                goals: GoalLayout::paper(),
             }
             .virtual_rows(256),
             0
@@ -231,7 +252,7 @@ mod tests {
 
     #[test]
     fn future_goals_are_inclusive_and_never_before_the_current_step() {
-        let mut buffer = ReplayBuffer::new(100).unwrap();
+        let mut buffer = ReplayBuffer::new(100, OBS_DIM).unwrap();
         push_episode(&mut buffer, 5, 0.0);
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for slot in 0..5 {
@@ -256,7 +277,7 @@ mod tests {
 
     #[test]
     fn future_goals_wrap_around_the_ring() {
-        let mut buffer = ReplayBuffer::new(10).unwrap();
+        let mut buffer = ReplayBuffer::new(10, OBS_DIM).unwrap();
         push_episode(&mut buffer, 7, 0.0);
         // Second episode occupies slots 7, 8, 9, 0, 1 (first episode invalidated when slot 0 is rewritten).
         push_episode(&mut buffer, 5, 1.0);
@@ -272,16 +293,16 @@ mod tests {
 
     #[test]
     fn future_goals_stay_in_the_env_and_episode_of_the_transition() {
-        let mut buffer = ReplayBuffer::with_envs(40, 2).unwrap();
+        let mut buffer = ReplayBuffer::with_envs(40, 2, OBS_DIM).unwrap();
         for step in 0..12 {
             let t = |env: f32, len: usize| {
                 let mut obs = [0.0; OBS_DIM];
                 obs[1] = env;
                 Transition {
-                    obs,
+                    obs: obs.to_vec(),
                     action: [0.0; ACTION_DIM],
                     reward: -1.0,
-                    next_obs: obs,
+                    next_obs: obs.to_vec(),
                     terminated: false,
                     truncated: (step + 1) % len == 0,
                 }
@@ -303,28 +324,28 @@ mod tests {
     fn task_relabel_recomputes_the_reward_in_the_robot_frame_and_terminates_at_the_goal() {
         // The robot drives along world x while facing +y (yaw pi/2): a goal ahead in the world is to its right,
         // dy = -(j - i) * 0.1 in its own frame, where the hourglass (c = 2) gives -4 |dy|.
-        let mut buffer = ReplayBuffer::new(1000).unwrap();
+        let mut buffer = ReplayBuffer::new(1000, OBS_DIM).unwrap();
         for step in 0..20 {
             let mut obs = [0.0; OBS_DIM];
             obs[0] = step as f32 * 0.1;
             obs[2] = 10.0;
             obs[3] = 10.0;
             obs[4] = step as f32;
-            obs[YAW] = std::f32::consts::FRAC_PI_2;
+            obs[GoalLayout::paper().yaw] = std::f32::consts::FRAC_PI_2;
             let mut next_obs = obs;
             next_obs[0] = (step + 1) as f32 * 0.1;
             let transition = Transition {
-                obs,
+                obs: obs.to_vec(),
                 action: [0.0; ACTION_DIM],
                 reward: -1.0,
-                next_obs,
+                next_obs: next_obs.to_vec(),
                 terminated: false,
                 truncated: step == 19,
             };
             buffer.push(&transition).unwrap();
         }
         let reward = RewardConfig {
-            name: "hs".into(),
+            name: shared::rewards::RewardKind::Hs,
             ..RewardConfig::default()
         };
         assert_eq!(reward.hs_c, 2.0);
@@ -332,10 +353,11 @@ mod tests {
             n_sampled_goal: 4,
             d_th: 0.05,
             relabel: Relabel::Task(reward),
+            goals: GoalLayout::paper(),
         })
         .unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let mut batch = crate::replay::Batch::new(250);
+        let mut batch = crate::replay::Batch::new(250, OBS_DIM);
         sampler.sample(&buffer, &mut rng, &mut batch).unwrap();
         let (mut reached, mut not_reached) = (0, 0);
         for row in 0..200 {
@@ -364,18 +386,13 @@ mod tests {
 
     #[test]
     fn relabelled_rows_get_a_reached_goal_and_the_sparse_reward() {
-        let mut buffer = ReplayBuffer::new(1000).unwrap();
+        let mut buffer = ReplayBuffer::new(1000, OBS_DIM).unwrap();
         push_episode(&mut buffer, 20, 0.0);
         push_episode(&mut buffer, 20, 1.0);
         // d_th below the 0.1 m step length: only the current step's own goal (j == i) counts as reached.
-        let mut sampler = HerSampler::new(HerConfig {
-            n_sampled_goal: 4,
-            d_th: 0.05,
-            relabel: Relabel::Sparse,
-        })
-        .unwrap();
+        let mut sampler = sparse_sampler(0.05);
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let mut batch = crate::replay::Batch::new(250);
+        let mut batch = crate::replay::Batch::new(250, OBS_DIM);
         sampler.sample(&buffer, &mut rng, &mut batch).unwrap();
         let n_virtual = 200;
         let mut reached = 0;
@@ -405,6 +422,68 @@ mod tests {
         assert!(reached > 0 && reached < n_virtual, "reached {reached}");
     }
 
+    /// Steps `steps` of an episode of `last` steps tagged `episode` (obs[1], so the achieved goal's y), as
+    /// [`push_episode`] lays them out.
+    fn push_steps(buffer: &mut ReplayBuffer, steps: std::ops::Range<usize>, episode: f32, last: usize) {
+        for step in steps {
+            let mut obs = [0.0; OBS_DIM];
+            obs[0] = step as f32 * 0.1;
+            obs[1] = episode;
+            obs[2] = 10.0;
+            obs[3] = 10.0;
+            obs[4] = step as f32;
+            let mut next_obs = obs;
+            next_obs[0] = (step + 1) as f32 * 0.1;
+            let t = Transition {
+                obs: obs.to_vec(),
+                action: [0.0; ACTION_DIM],
+                reward: -1.0,
+                next_obs: next_obs.to_vec(),
+                terminated: false,
+                truncated: step + 1 == last,
+            };
+            buffer.push(&t).unwrap();
+        }
+    }
+
+    #[test]
+    fn no_episode_and_no_relabelling_spans_a_resume() {
+        // Episodes of at most 40 steps (task.max_episode_steps); the checkpoint is taken 30 steps into the
+        // second one, and the resumed simulator starts a new episode, as sim-proc does when it joins.
+        let max_episode_steps = 40;
+        let mut buffer = ReplayBuffer::new(1000, OBS_DIM).unwrap();
+        push_steps(&mut buffer, 0..40, 1.0, 40);
+        push_steps(&mut buffer, 0..30, 2.0, 40);
+        let mut ck = crate::checkpoint::Checkpoint::new(&()).unwrap();
+        crate::checkpoint::save_replay(&mut ck, &buffer);
+        let mut resumed = ReplayBuffer::new(1000, OBS_DIM).unwrap();
+        // What `LearnerCore::restore` does.
+        crate::checkpoint::restore_replay(&ck, &mut resumed).unwrap();
+        assert_eq!(resumed.truncate_open_episodes(), 1);
+        push_steps(&mut resumed, 0..40, 3.0, 40);
+
+        assert_eq!(resumed.episode_at(45), (40, 30), "the episode in flight, closed at the checkpoint");
+        assert_eq!(resumed.episode_at(75), (70, 40), "the resumed run's first episode");
+        assert!(
+            (0..resumed.len()).all(|slot| resumed.episode_at(slot).1 <= max_episode_steps),
+            "an episode longer than the time limit"
+        );
+        let mut sampler = sparse_sampler(0.05);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut batch = crate::replay::Batch::new(500, OBS_DIM);
+        let mut from_the_cut_episode = 0;
+        for _ in 0..20 {
+            sampler.sample(&resumed, &mut rng, &mut batch).unwrap();
+            for row in 0..400 {
+                let obs = &batch.obs[row * OBS_DIM..(row + 1) * OBS_DIM];
+                // The goal's y is the episode tag of the transition it was taken from.
+                assert_eq!(obs[3], obs[1], "row {row} relabelled with another episode's goal");
+                from_the_cut_episode += (obs[1] == 2.0) as usize;
+            }
+        }
+        assert!(from_the_cut_episode > 0, "the cut episode is sampled (it is finished, as truncated)");
+    }
+
     #[test]
     fn sparse_reward_counts_goals_within_d_th_as_reached() {
         assert_eq!(sparse_reward([0.0, 0.0], [0.1, 0.0], 0.15), 0.0);
@@ -414,14 +493,14 @@ mod tests {
     #[test]
     fn eighty_percent_of_rows_carry_a_hindsight_goal() {
         // Over many batches, the share of rows whose goal differs from the stored one is 4/5.
-        let mut buffer = ReplayBuffer::new(10_000).unwrap();
+        let mut buffer = ReplayBuffer::new(10_000, OBS_DIM).unwrap();
         for e in 0..30 {
             push_episode(&mut buffer, 40, e as f32);
         }
         let mut sampler =
             HerSampler::new(HerConfig::from_config(&shared::config::Config::default())).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let mut batch = crate::replay::Batch::new(256);
+        let mut batch = crate::replay::Batch::new(256, OBS_DIM);
         let mut relabelled = 0usize;
         let rounds = 50;
         for _ in 0..rounds {
@@ -436,7 +515,7 @@ mod tests {
 
     #[test]
     fn unfinished_episodes_are_never_sampled() {
-        let mut buffer = ReplayBuffer::new(1000).unwrap();
+        let mut buffer = ReplayBuffer::new(1000, OBS_DIM).unwrap();
         push_episode(&mut buffer, 10, 0.0);
         // An episode under way: 30 steps, not finished.
         for step in 0..30 {
@@ -445,10 +524,10 @@ mod tests {
             obs[4] = step as f32;
             buffer
                 .push(&Transition {
-                    obs,
+                    obs: obs.to_vec(),
                     action: [0.0; 2],
                     reward: -1.0,
-                    next_obs: obs,
+                    next_obs: obs.to_vec(),
                     terminated: false,
                     truncated: false,
                 })
@@ -457,18 +536,18 @@ mod tests {
         let mut sampler =
             HerSampler::new(HerConfig::from_config(&shared::config::Config::default())).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(6);
-        let mut batch = crate::replay::Batch::new(512);
+        let mut batch = crate::replay::Batch::new(512, OBS_DIM);
         sampler.sample(&buffer, &mut rng, &mut batch).unwrap();
         assert!((0..512).all(|r| batch.obs[r * OBS_DIM + 1] == 0.0));
     }
 
     #[test]
     fn sampling_before_any_finished_episode_is_a_clear_error() {
-        let buffer = ReplayBuffer::new(10).unwrap();
+        let buffer = ReplayBuffer::new(10, OBS_DIM).unwrap();
         let mut sampler =
             HerSampler::new(HerConfig::from_config(&shared::config::Config::default())).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let mut batch = crate::replay::Batch::new(4);
+        let mut batch = crate::replay::Batch::new(4, OBS_DIM);
         assert_eq!(
             sampler.sample(&buffer, &mut rng, &mut batch).unwrap_err(),
             ReplayError::NoFinishedEpisode
@@ -478,6 +557,7 @@ mod tests {
                 n_sampled_goal: 4,
                 d_th: f64::NAN,
                 relabel: Relabel::Sparse,
+                goals: GoalLayout::paper(),
             })
             .is_err()
         );

@@ -1,24 +1,37 @@
-//! The learner: networks with explicit backpropagation, their optimiser, and the CrossQ and SAC agents that
-//! train the RR100's policy, plus the throughput benchmark of one gradient step.
+//! The learner: networks with explicit backpropagation, their optimiser, the SAC family (CrossQ and SAC) that
+//! trains the RR100's policy, and the two drivers that feed it, plus the throughput benchmark of one gradient
+//! step.
 //!
-//! - [`nn`]: layers with hand-written forward and backward passes over preallocated buffers, Adam, init.
-//! - [`agent`]: the interface the training loop and checkpoints use, whatever the algorithm;
+//! Layers, each using only those above it in this list:
+//! - [`nn`]: layers with hand-written forward and backward passes over preallocated buffers, Adam, init, and
+//!   the [`nn::state::StateVisitor`] every piece of state is saved and restored through.
+//! - [`batch`]: the minibatch replay sampling fills and every update reads.
+//! - [`agent`]: the interface the drivers and checkpoints use, whatever the algorithm.
+//! - [`sac`]: the SAC family: the shared step (actor, temperature, policy delay, hyper-parameters) in
+//!   `sac/mod.rs`, CrossQ's critic update in `sac/crossq.rs`, SAC's (target critics) in `sac/sac.rs`;
 //!   [`any_agent`]: the algorithm a config names, behind its input features.
-//! - [`crossq`]: CrossQ (batch-renormalised critics, joint forward pass, no target networks).
-//! - [`sac`]: Soft Actor-Critic with Polyak-averaged target critics, the "standard DRL" baseline.
+//! - [`replay`], [`her`]: the replay buffer and hindsight relabelling; [`checkpoint`], [`export`]: the run's
+//!   state and its policy file; [`run_dir`]: one run per run directory, its lock and its config.
+//! - [`core`]: what both drivers share: replay, HER, sampling, the gradient step and the learner's part of a
+//!   checkpoint.
+//! - [`train_loop`]: the in-process driver (one env stepped serially); [`serve`]: the pipeline's driver
+//!   (`learner-proc train`), fed by the simulator process; [`tensorboard`]: the training curves.
 //! - [`bench`]: gradient steps per second on synthetic batches.
-//! - [`replay`], [`her`]: the replay buffer and hindsight relabelling.
-//! - [`tensorboard`]: the training curves as TensorBoard event files in the run directory.
+//! - [`memory`]: what a run's buffer, networks and checkpoints need, checked against the machine's memory
+//!   before anything large is allocated.
 
 pub mod agent;
 pub mod any_agent;
+pub mod batch;
 pub mod bench;
 pub mod checkpoint;
-pub mod crossq;
+pub mod core;
 pub mod export;
 pub mod her;
+pub mod memory;
 pub mod nn;
 pub mod replay;
+pub mod run_dir;
 pub mod sac;
 pub mod serve;
 pub mod tensorboard;

@@ -15,6 +15,10 @@
 //! With several envs (a sim process stepping N envs) each env owns a partition of the slots and its own ring,
 //! so every episode stays contiguous, as HER's index arithmetic needs.
 //!
+//! The storage is allocated at full capacity when the buffer is made, fallibly: a buffer the machine cannot hold
+//! is an error naming `learner.buffer_size` (the learner's memory plan, `crate::memory`, refuses most such
+//! configs before this point). A checkpoint stores the filled part of each ring only (`crate::checkpoint`).
+//!
 //! Sampling is uniform with replacement from a ChaCha8 stream seeded by the caller; indices are drawn with an
 //! explicit integer method ([`uniform_below`]) so the same seed gives the same indices on every machine.
 
@@ -22,19 +26,18 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use thiserror::Error;
 
-/// Observation width (SPEC §2: robot x, y; goal x, y; wheel speeds FL, FR; steering FL, FR; steering rates
-/// FL, FR; vx, vy; yaw; yaw rate).
-pub const OBS_DIM: usize = shared::task::OBS_DIM;
-/// Action width (SPEC §1: a0 scales omega_c, a1 scales phi_c).
-pub const ACTION_DIM: usize = shared::robot::ACTION_NAMES.len();
+pub use shared::robot::ACTION_DIM;
+
+pub use crate::batch::Batch;
 
 /// One transition as the learner receives it from the simulator.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Transition {
-    pub obs: [f32; OBS_DIM],
+    /// The observation at s, of the buffer's width.
+    pub obs: Vec<f32>,
     pub action: [f32; ACTION_DIM],
     pub reward: f32,
-    pub next_obs: [f32; OBS_DIM],
+    pub next_obs: Vec<f32>,
     /// The episode ended in a terminal state (success): no bootstrap.
     pub terminated: bool,
     /// The episode was cut (time limit, left the workspace): bootstrap from next_obs.
@@ -48,56 +51,14 @@ impl Transition {
     }
 }
 
-/// A minibatch in row-major layout, preallocated once per batch size and refilled in place by sampling.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Batch {
-    pub size: usize,
-    /// size * OBS_DIM
-    pub obs: Vec<f32>,
-    /// size * ACTION_DIM
-    pub actions: Vec<f32>,
-    pub rewards: Vec<f32>,
-    /// size * OBS_DIM
-    pub next_obs: Vec<f32>,
-    /// 1.0 where the transition terminated (no bootstrap), else 0.0. Truncation is not termination.
-    pub terminated: Vec<f32>,
-}
-
-impl Batch {
-    pub fn new(size: usize) -> Self {
+impl From<protocol::TransitionRecordRef<'_>> for Transition {
+    /// A transition as the simulator publishes it, read in place. Any non-zero flag counts as set.
+    fn from(t: protocol::TransitionRecordRef<'_>) -> Self {
         Self {
-            size,
-            obs: vec![0.0; size * OBS_DIM],
-            actions: vec![0.0; size * ACTION_DIM],
-            rewards: vec![0.0; size],
-            next_obs: vec![0.0; size * OBS_DIM],
-            terminated: vec![0.0; size],
-        }
-    }
-}
-
-impl Batch {
-    /// The borrowed view the agents' `update` takes.
-    pub fn view(&self) -> crate::agent::BatchRef<'_> {
-        crate::agent::BatchRef {
-            size: self.size,
-            obs: &self.obs,
-            actions: &self.actions,
-            rewards: &self.rewards,
-            next_obs: &self.next_obs,
-            terminated: &self.terminated,
-        }
-    }
-}
-
-impl From<&shared::protocol::Transition> for Transition {
-    /// A transition as the simulator publishes it. Any non-zero flag byte counts as set.
-    fn from(t: &shared::protocol::Transition) -> Self {
-        Self {
-            obs: t.observation,
-            action: t.action,
-            reward: t.reward,
-            next_obs: t.next_observation,
+            obs: t.observation().collect(),
+            action: t.action(),
+            reward: t.reward(),
+            next_obs: t.next_observation().collect(),
             terminated: t.is_terminated(),
             truncated: t.is_truncated(),
         }
@@ -108,12 +69,23 @@ impl From<&shared::protocol::Transition> for Transition {
 pub enum ReplayError {
     #[error("replay capacity must be at least 1 and below 2^32, got {0}")]
     BadCapacity(usize),
+    #[error("transition `{field}` has {got} observation values, the buffer's rows hold {expected} (task.observation)")]
+    ObsWidth {
+        field: &'static str,
+        got: usize,
+        expected: usize,
+    },
     #[error(
         "replay capacity {capacity} cannot be split among {n_envs} envs (need 1 <= n_envs <= capacity)"
     )]
     BadEnvCount { n_envs: usize, capacity: usize },
     #[error("transition from env {env}, but the replay buffer has {n_envs} env rings")]
     UnknownEnv { env: usize, n_envs: usize },
+    #[error(
+        "config key `learner.buffer_size` = {capacity}: cannot allocate the replay buffer's {bytes} B ({why}); \
+         lower learner.buffer_size"
+    )]
+    OutOfMemory { capacity: usize, bytes: u64, why: String },
     #[error("batch size must be at least 1, got {0}")]
     EmptyBatch(usize),
     #[error("cannot sample from an empty replay buffer")]
@@ -149,6 +121,9 @@ pub(crate) struct EnvRing {
 /// same reason). With one env the buffer is a single ring over all slots.
 #[derive(Clone, Debug)]
 pub struct ReplayBuffer {
+    /// Values per observation: a value rather than the task's constant, so that the layout can become run-time
+    /// data (transitions still carry the task's `OBS_DIM` for now).
+    obs_dim: usize,
     /// Slots per env partition; env `e` owns slots `e * part .. (e + 1) * part`.
     part: usize,
     rings: Vec<EnvRing>,
@@ -172,13 +147,13 @@ pub struct ReplayBuffer {
 }
 
 impl ReplayBuffer {
-    /// A buffer for one env.
-    pub fn new(capacity: usize) -> Result<Self, ReplayError> {
-        Self::with_envs(capacity, 1)
+    /// A buffer for one env, of observations of `obs_dim` values.
+    pub fn new(capacity: usize, obs_dim: usize) -> Result<Self, ReplayError> {
+        Self::with_envs(capacity, 1, obs_dim)
     }
 
-    /// A buffer for `n_envs` envs, each with `capacity / n_envs` slots.
-    pub fn with_envs(capacity: usize, n_envs: usize) -> Result<Self, ReplayError> {
+    /// A buffer for `n_envs` envs, each with `capacity / n_envs` slots, of observations of `obs_dim` values.
+    pub fn with_envs(capacity: usize, n_envs: usize, obs_dim: usize) -> Result<Self, ReplayError> {
         if capacity == 0 || capacity >= u32::MAX as usize {
             return Err(ReplayError::BadCapacity(capacity));
         }
@@ -187,22 +162,67 @@ impl ReplayBuffer {
         }
         let part = capacity / n_envs;
         let capacity = part * n_envs;
+        // Fallible: a buffer the machine cannot hold is an error naming the key, not an abort.
+        let floats = |width: usize| {
+            capacity
+                .checked_mul(width)
+                .ok_or_else(|| ReplayError::OutOfMemory {
+                    capacity,
+                    bytes: (capacity as u64).saturating_mul(crate::memory::replay_slot_bytes(obs_dim)),
+                    why: "larger than any address space".into(),
+                })
+                .and_then(|n| zeroed(n, capacity, obs_dim))
+        };
         Ok(Self {
+            obs_dim,
             part,
             rings: vec![EnvRing::default(); n_envs],
             len: 0,
             next_seq: 0,
             valid: 0,
-            obs: vec![0.0; capacity * OBS_DIM],
-            actions: vec![0.0; capacity * ACTION_DIM],
-            rewards: vec![0.0; capacity],
-            next_obs: vec![0.0; capacity * OBS_DIM],
-            terminated: vec![0; capacity],
-            truncated: vec![0; capacity],
-            ep_start: vec![0; capacity],
-            ep_length: vec![0; capacity],
-            seq: vec![0; capacity],
+            obs: floats(obs_dim)?,
+            actions: floats(ACTION_DIM)?,
+            rewards: zeroed(capacity, capacity, obs_dim)?,
+            next_obs: floats(obs_dim)?,
+            terminated: zeroed(capacity, capacity, obs_dim)?,
+            truncated: zeroed(capacity, capacity, obs_dim)?,
+            ep_start: zeroed(capacity, capacity, obs_dim)?,
+            ep_length: zeroed(capacity, capacity, obs_dim)?,
+            seq: zeroed(capacity, capacity, obs_dim)?,
         })
+    }
+
+    /// Closes every env's episode under way as truncated at its last stored transition (bootstrapped, not
+    /// terminal). A resumed run calls it: its simulator starts new episodes, and without the cut the first of
+    /// them would continue the old one in the ring, one episode across a reset that HER would relabel across.
+    /// Returns how many episodes it closed.
+    pub fn truncate_open_episodes(&mut self) -> usize {
+        self.truncate_open_episodes_of(0..self.rings.len())
+    }
+
+    /// [`ReplayBuffer::truncate_open_episodes`] for the env rings `envs` only: those of a simulator replaced by
+    /// a successor, which resets its envs when it joins.
+    pub fn truncate_open_episodes_of(&mut self, envs: std::ops::Range<usize>) -> usize {
+        let mut closed = 0;
+        for env in envs.start..envs.end.min(self.rings.len()) {
+            let ring = self.rings[env];
+            if ring.len == 0 {
+                continue;
+            }
+            let last = env * self.part + (ring.pos + self.part - 1) % self.part;
+            if self.terminated[last] != 0 || self.truncated[last] != 0 {
+                continue;
+            }
+            self.truncated[last] = 1;
+            self.close_episode(env);
+            closed += 1;
+        }
+        closed
+    }
+
+    /// Values per observation.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
     }
 
     /// Total slots (a multiple of the env count).
@@ -266,6 +286,15 @@ impl ReplayBuffer {
                 n_envs: self.rings.len(),
             });
         }
+        for (field, row) in [("obs", &t.obs), ("next_obs", &t.next_obs)] {
+            if row.len() != self.obs_dim {
+                return Err(ReplayError::ObsWidth {
+                    field,
+                    got: row.len(),
+                    expected: self.obs_dim,
+                });
+            }
+        }
         check_finite("obs", &t.obs)?;
         check_finite("action", &t.action)?;
         check_finite("reward", &[t.reward])?;
@@ -276,10 +305,11 @@ impl ReplayBuffer {
         let slot = base + ring.pos;
         self.invalidate_episode_at(slot);
 
-        self.obs[slot * OBS_DIM..(slot + 1) * OBS_DIM].copy_from_slice(&t.obs);
+        let d = self.obs_dim;
+        self.obs[slot * d..(slot + 1) * d].copy_from_slice(&t.obs);
         self.actions[slot * ACTION_DIM..(slot + 1) * ACTION_DIM].copy_from_slice(&t.action);
         self.rewards[slot] = t.reward;
-        self.next_obs[slot * OBS_DIM..(slot + 1) * OBS_DIM].copy_from_slice(&t.next_obs);
+        self.next_obs[slot * d..(slot + 1) * d].copy_from_slice(&t.next_obs);
         self.terminated[slot] = t.terminated as u8;
         self.truncated[slot] = t.truncated as u8;
         self.ep_start[slot] = (base + ring.current_ep_start) as u32;
@@ -351,13 +381,13 @@ impl ReplayBuffer {
 
     /// Copies slot `slot` into row `row` of `batch` as stored.
     pub(crate) fn copy_into(&self, slot: usize, batch: &mut Batch, row: usize) {
-        batch.obs[row * OBS_DIM..(row + 1) * OBS_DIM]
-            .copy_from_slice(&self.obs[slot * OBS_DIM..(slot + 1) * OBS_DIM]);
+        let d = self.obs_dim;
+        batch.obs[row * d..(row + 1) * d].copy_from_slice(&self.obs[slot * d..(slot + 1) * d]);
         batch.actions[row * ACTION_DIM..(row + 1) * ACTION_DIM]
             .copy_from_slice(&self.actions[slot * ACTION_DIM..(slot + 1) * ACTION_DIM]);
         batch.rewards[row] = self.rewards[slot];
-        batch.next_obs[row * OBS_DIM..(row + 1) * OBS_DIM]
-            .copy_from_slice(&self.next_obs[slot * OBS_DIM..(slot + 1) * OBS_DIM]);
+        batch.next_obs[row * d..(row + 1) * d]
+            .copy_from_slice(&self.next_obs[slot * d..(slot + 1) * d]);
         batch.terminated[row] = self.terminated[slot] as f32;
     }
 
@@ -447,6 +477,15 @@ pub(crate) fn check_batch(batch: &Batch) -> Result<(), ReplayError> {
     Ok(())
 }
 
+/// `len` zeros, or the error of a buffer of `capacity` slots that does not fit.
+fn zeroed<T: Clone + Default>(len: usize, capacity: usize, obs_dim: usize) -> Result<Vec<T>, ReplayError> {
+    crate::memory::try_zeroed(len).map_err(|e| ReplayError::OutOfMemory {
+        capacity,
+        bytes: capacity as u64 * crate::memory::replay_slot_bytes(obs_dim),
+        why: e.to_string(),
+    })
+}
+
 fn check_finite(field: &'static str, values: &[f32]) -> Result<(), ReplayError> {
     match values.iter().position(|v| !v.is_finite()) {
         Some(index) => Err(ReplayError::NonFinite {
@@ -473,6 +512,7 @@ pub fn uniform_below(rng: &mut ChaCha8Rng, n: u64) -> u64 {
 
 #[cfg(test)]
 mod tests {
+    const OBS_DIM: usize = 14;
     use super::*;
     use rand::SeedableRng;
 
@@ -482,10 +522,10 @@ mod tests {
         let mut next_obs = obs;
         next_obs[0] = step as f32 + 1.0;
         Transition {
-            obs,
+            obs: obs.to_vec(),
             action: [0.1, -0.1],
             reward: -(step as f32),
-            next_obs,
+            next_obs: next_obs.to_vec(),
             terminated: false,
             truncated: ends,
         }
@@ -493,13 +533,13 @@ mod tests {
 
     #[test]
     fn same_seed_gives_same_batch_and_different_seed_differs() {
-        let mut buffer = ReplayBuffer::new(1000).unwrap();
+        let mut buffer = ReplayBuffer::new(1000, OBS_DIM).unwrap();
         for step in 0..700 {
             buffer.push(&transition(step, step % 50 == 49)).unwrap();
         }
         let draw = |seed: u64| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let mut batch = Batch::new(64);
+            let mut batch = Batch::new(64, OBS_DIM);
             buffer.sample_uniform(&mut rng, &mut batch).unwrap();
             batch
         };
@@ -529,7 +569,7 @@ mod tests {
 
     #[test]
     fn ring_overwrites_oldest_and_keeps_sequence_numbers() {
-        let mut buffer = ReplayBuffer::new(10).unwrap();
+        let mut buffer = ReplayBuffer::new(10, OBS_DIM).unwrap();
         for step in 0..25 {
             buffer.push(&transition(step, false)).unwrap();
         }
@@ -543,7 +583,7 @@ mod tests {
 
     #[test]
     fn episodes_get_lengths_when_finished_and_lose_them_when_overwritten() {
-        let mut buffer = ReplayBuffer::new(10).unwrap();
+        let mut buffer = ReplayBuffer::new(10, OBS_DIM).unwrap();
         for step in 0..4 {
             buffer.push(&transition(step, step == 3)).unwrap();
         }
@@ -568,15 +608,40 @@ mod tests {
 
     #[test]
     fn memory_for_a_million_transitions_stays_under_200_mb() {
-        let buffer = ReplayBuffer::new(1_000_000).unwrap();
+        let buffer = ReplayBuffer::new(1_000_000, OBS_DIM).unwrap();
         let bytes = buffer.memory_bytes();
         assert_eq!(bytes, 1_000_000 * 142 + size_of::<EnvRing>());
         assert!(bytes < 200_000_000);
     }
 
     #[test]
+    fn a_buffer_that_cannot_be_allocated_is_an_error_naming_the_key() {
+        let err = ReplayBuffer::new(4_000_000_000, 1 << 40).unwrap_err().to_string();
+        assert!(err.starts_with("config key `learner.buffer_size` = 4000000000: cannot allocate"), "{err}");
+    }
+
+    #[test]
+    fn an_episode_open_at_a_checkpoint_is_closed_as_truncated_and_only_that_one() {
+        let mut buffer = ReplayBuffer::with_envs(20, 2, OBS_DIM).unwrap();
+        for step in 0..3 {
+            buffer.push_env(0, &transition(step, step == 2)).unwrap();
+        }
+        for step in 0..4 {
+            buffer.push_env(1, &transition(step, false)).unwrap();
+        }
+        assert_eq!(buffer.valid_len(), 3);
+        assert_eq!(buffer.truncate_open_episodes_of(0..1), 0, "env 0's episode is finished");
+        assert_eq!(buffer.truncated[13], 0, "env 1 is not among those closed");
+        assert_eq!(buffer.truncate_open_episodes(), 1);
+        assert_eq!(buffer.episode_at(13), (10, 4));
+        assert_eq!(buffer.truncated[13], 1);
+        assert_eq!(buffer.valid_len(), 7);
+        assert_eq!(buffer.truncate_open_episodes(), 0, "nothing left open");
+    }
+
+    #[test]
     fn non_finite_input_is_refused_with_its_field() {
-        let mut buffer = ReplayBuffer::new(4).unwrap();
+        let mut buffer = ReplayBuffer::new(4, OBS_DIM).unwrap();
         let mut t = transition(0, false);
         t.next_obs[3] = f32::NAN;
         let err = buffer.push(&t).unwrap_err();
@@ -596,16 +661,22 @@ mod tests {
 
     #[test]
     fn a_published_transition_converts_field_by_field() {
-        let mut t = shared::protocol::Transition {
-            terminated: 1,
-            truncated: 0,
+        let mut t = protocol::TransitionRecord {
+            terminated: true,
+            truncated: false,
             reward: -0.5,
             action: [0.25, -1.0],
+            observation: vec![0.0; OBS_DIM],
+            next_observation: vec![0.0; OBS_DIM],
             ..Default::default()
         };
         t.observation[3] = 2.0;
         t.next_observation[13] = -3.0;
-        let r = Transition::from(&t);
+        let shape = protocol::RecordShape::new(OBS_DIM);
+        let mut words = vec![0; shape.transition_words()];
+        let mut view = shape.transitions_mut(&mut words).next().unwrap();
+        t.write_to(&mut view);
+        let r = Transition::from(shape.transitions(&words).next().unwrap());
         assert!(r.terminated && !r.truncated);
         assert_eq!(
             (r.reward, r.action, r.obs[3], r.next_obs[13]),
@@ -615,7 +686,7 @@ mod tests {
 
     #[test]
     fn interleaved_envs_keep_their_episodes_apart() {
-        let mut buffer = ReplayBuffer::with_envs(20, 2).unwrap();
+        let mut buffer = ReplayBuffer::with_envs(20, 2, OBS_DIM).unwrap();
         assert_eq!((buffer.capacity(), buffer.partition()), (20, 10));
         // Env 0 runs 3-step episodes, env 1 a 4-step one, pushed alternately.
         for step in 0..4 {
@@ -657,7 +728,7 @@ mod tests {
             ReplayError::UnknownEnv { env: 2, n_envs: 2 }
         );
         assert!(matches!(
-            ReplayBuffer::with_envs(3, 4),
+            ReplayBuffer::with_envs(3, 4, OBS_DIM),
             Err(ReplayError::BadEnvCount { .. })
         ));
     }
@@ -665,12 +736,12 @@ mod tests {
     #[test]
     fn empty_buffer_and_bad_capacity_are_errors() {
         assert_eq!(
-            ReplayBuffer::new(0).unwrap_err(),
+            ReplayBuffer::new(0, OBS_DIM).unwrap_err(),
             ReplayError::BadCapacity(0)
         );
-        let buffer = ReplayBuffer::new(4).unwrap();
+        let buffer = ReplayBuffer::new(4, OBS_DIM).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let mut batch = Batch::new(2);
+        let mut batch = Batch::new(2, OBS_DIM);
         assert_eq!(
             buffer.sample_uniform(&mut rng, &mut batch).unwrap_err(),
             ReplayError::Empty

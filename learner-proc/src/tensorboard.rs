@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use crate::agent::UpdateStats;
-use crate::serve::training_log::WindowFigures;
+use crate::core::WindowFigures;
 
 /// The version record TensorBoard expects first in a file (it enables restart handling by `SessionLog`).
 pub const FILE_VERSION: &str = "brain.Event:2";

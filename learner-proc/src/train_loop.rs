@@ -14,40 +14,27 @@
 //! goal; [`TrainLoop::resume`] rebuilds the env's goal sequence by replaying its resets (the env's generator is
 //! private to it, and a reset costs microseconds).
 
-use std::collections::VecDeque;
 use std::path::Path;
 
-use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use shared::config::Config;
 use shared::env::Env;
 use shared::robot::Plant;
-use shared::task::{EpisodeMode, OBS_DIM, unit_interval};
+use shared::task::{EpisodeMode, unit_interval};
 
-use crate::agent::{Agent, AgentError, UpdateStats};
-use crate::checkpoint::{self, Checkpoint, CheckpointError};
-use crate::her::{HerConfig, HerSampler};
-use crate::replay::{ACTION_DIM, Batch, ReplayBuffer, ReplayError, Transition};
+use crate::agent::{Agent, UpdateStats};
+use crate::checkpoint::{self, Checkpoint};
+pub use crate::core::TrainError;
+pub use crate::core::WindowFigures;
+use crate::core::{Episode, EpisodeSummary, EpisodeWindow, LearnerCore, load_window, stream};
+use crate::her::HerConfig;
+use crate::replay::{ReplayBuffer, ReplayError, Transition};
+use shared::robot::ACTION_DIM;
 
 /// RNG streams of the loop, all keyed by the learner seed: distinct streams, so adding draws to one never
-/// shifts another.
+/// shifts another (the batches' is the core's, [`crate::core::SAMPLE_STREAM`]).
 const ACTION_STREAM: u64 = 1;
-const SAMPLE_STREAM: u64 = 2;
 const GOAL_STREAM: u64 = 3;
-
-#[derive(Debug, thiserror::Error)]
-pub enum TrainError {
-    #[error(transparent)]
-    Agent(#[from] AgentError),
-    #[error(transparent)]
-    Replay(#[from] ReplayError),
-    #[error("env: {0}")]
-    Env(#[from] shared::error::Error),
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-    #[error("{0}")]
-    State(String),
-}
 
 /// Where the goal of each episode comes from.
 #[derive(Clone, Debug, PartialEq)]
@@ -72,13 +59,12 @@ pub struct EpisodeRecord {
     pub final_distance: f64,
 }
 
-/// Sliding-window figures over the last episodes.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct WindowSummary {
-    pub episodes: usize,
-    pub success_rate: f64,
-    pub mean_return: f64,
-    pub mean_length: f64,
+impl Episode for EpisodeRecord {
+    fn summary(&self) -> EpisodeSummary {
+        let (episode_return, success) = (self.episode_return, self.success);
+        let (steps, final_distance) = (u64::from(self.length), self.final_distance);
+        EpisodeSummary { episode_return, success, steps, final_distance }
+    }
 }
 
 /// The loop's settings, resolved from the run config.
@@ -120,32 +106,20 @@ pub struct StepReport {
 
 pub struct TrainLoop<P: Plant, A: Agent> {
     env: Env<P>,
-    agent: A,
-    replay: ReplayBuffer,
-    her: Option<HerSampler>,
-    batch: Batch,
+    core: LearnerCore<A>,
     settings: LoopSettings,
     goal_source: GoalSource,
     action_rng: ChaCha8Rng,
-    sample_rng: ChaCha8Rng,
     goal_rng: ChaCha8Rng,
-    obs: [f32; OBS_DIM],
+    obs: Vec<f32>,
     goal: [f64; 2],
     steps: u64,
     episodes: u64,
     episode_return: f64,
     episode_length: u32,
-    window: VecDeque<EpisodeRecord>,
-    /// Time spent sampling and updating (the pipeline benchmark compares it with the learner process's).
-    update_time: std::time::Duration,
+    window: EpisodeWindow<EpisodeRecord>,
     /// Print a window summary to stderr every `log_interval_episodes` episodes.
     pub verbose: bool,
-}
-
-fn stream(seed: u64, stream: u64) -> ChaCha8Rng {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(stream);
-    rng
 }
 
 impl<P: Plant, A: Agent> TrainLoop<P, A> {
@@ -166,26 +140,27 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
                 "goal box x {x:?}, y {y:?} must be finite with min <= max"
             )));
         }
-        let her = settings.her.clone().map(HerSampler::new).transpose()?;
+        let core = LearnerCore::new(
+            agent,
+            ReplayBuffer::new(settings.buffer_size, env.layout().len())?,
+            settings.her.clone(),
+            settings.batch_size,
+            settings.seed,
+        )?;
         let mut this = Self {
             env,
-            agent,
-            replay: ReplayBuffer::new(settings.buffer_size)?,
-            her,
-            batch: Batch::new(settings.batch_size),
+            core,
             goal_source,
             action_rng: stream(settings.seed, ACTION_STREAM),
-            sample_rng: stream(settings.seed, SAMPLE_STREAM),
             goal_rng: stream(settings.seed, GOAL_STREAM),
+            window: EpisodeWindow::new(settings.log_window_episodes as usize),
             settings,
-            obs: [0.0; OBS_DIM],
+            obs: Vec::new(),
             goal: [0.0; 2],
             steps: 0,
             episodes: 0,
             episode_return: 0.0,
             episode_length: 0,
-            window: VecDeque::new(),
-            update_time: std::time::Duration::ZERO,
             verbose: false,
         };
         this.start_episode()?;
@@ -210,19 +185,20 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
     }
 
     pub fn agent(&self) -> &A {
-        &self.agent
+        &self.core.agent
     }
 
     pub fn agent_mut(&mut self) -> &mut A {
-        &mut self.agent
+        &mut self.core.agent
     }
 
     pub fn replay(&self) -> &ReplayBuffer {
-        &self.replay
+        &self.core.replay
     }
 
-    pub fn env_mut(&mut self) -> &mut Env<P> {
-        &mut self.env
+    /// The learner's core, for the updates-per-second figure and timing.
+    pub fn core(&self) -> &LearnerCore<A> {
+        &self.core
     }
 
     /// Env steps taken.
@@ -245,8 +221,8 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
         self.window.iter()
     }
 
-    pub fn summary(&self) -> WindowSummary {
-        summarise(self.window.iter())
+    pub fn summary(&self) -> WindowFigures {
+        self.window.figures()
     }
 
     /// One env step, then the updates owed.
@@ -257,15 +233,16 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
                 *a = (2.0 * unit_interval(rand::Rng::next_u64(&mut self.action_rng)) - 1.0) as f32;
             }
         } else {
-            self.agent
+            self.core
+                .agent
                 .act(&self.obs, &mut action, false, &mut self.action_rng)?;
         }
         let outcome = self.env.step(action)?;
-        self.replay.push(&Transition {
-            obs: self.obs,
+        self.core.replay.push(&Transition {
+            obs: self.obs.clone(),
             action,
             reward: outcome.reward,
-            next_obs: outcome.obs,
+            next_obs: outcome.obs.clone(),
             terminated: outcome.terminated,
             truncated: outcome.truncated,
         })?;
@@ -291,18 +268,10 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
         }
 
         let mut update = None;
-        if self.steps > self.settings.learning_starts && self.can_sample() {
-            let started = std::time::Instant::now();
+        if self.steps > self.settings.learning_starts && self.core.can_sample() {
             for _ in 0..self.settings.utd {
-                match &mut self.her {
-                    Some(her) => her.sample(&self.replay, &mut self.sample_rng, &mut self.batch)?,
-                    None => self
-                        .replay
-                        .sample_uniform(&mut self.sample_rng, &mut self.batch)?,
-                }
-                update = Some(self.agent.update(&self.batch.view())?);
+                update = Some(self.core.update()?);
             }
-            self.update_time += started.elapsed();
         }
         Ok(StepReport {
             episode_finished: finished,
@@ -310,25 +279,9 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
         })
     }
 
-    /// Time spent in sampling and updates so far.
-    pub fn update_time(&self) -> std::time::Duration {
-        self.update_time
-    }
-
-    fn can_sample(&self) -> bool {
-        if self.her.is_some() {
-            self.replay.valid_len() > 0
-        } else {
-            !self.replay.is_empty()
-        }
-    }
-
     fn record(&mut self, record: EpisodeRecord) {
         self.episodes += 1;
-        self.window.push_back(record);
-        while self.window.len() > self.settings.log_window_episodes as usize {
-            self.window.pop_front();
-        }
+        self.window.push(record);
         let interval = self.settings.log_interval_episodes.max(1) as u64;
         if self.verbose && self.episodes.is_multiple_of(interval) {
             let s = self.summary();
@@ -364,7 +317,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
         goals: &GoalSource,
         episodes: u32,
         goal_seed: u64,
-    ) -> Result<WindowSummary, TrainError> {
+    ) -> Result<WindowFigures, TrainError> {
         let mut goal_rng = stream(goal_seed, GOAL_STREAM);
         let mut unused_rng = stream(goal_seed, ACTION_STREAM);
         let mut records = Vec::with_capacity(episodes as usize);
@@ -382,7 +335,9 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
             let (mut ret, mut length) = (0.0, 0u32);
             loop {
                 let mut action = [0.0f32; ACTION_DIM];
-                self.agent.act(&obs, &mut action, true, &mut unused_rng)?;
+                self.core
+                    .agent
+                    .act(&obs, &mut action, true, &mut unused_rng)?;
                 let o = env.step(action)?;
                 ret += o.reward as f64;
                 length += 1;
@@ -400,7 +355,9 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
                 }
             }
         }
-        Ok(summarise(records.iter()))
+        let mut window = EpisodeWindow::new(records.len());
+        window.restore(records);
+        Ok(window.figures())
     }
 
     /// Writes a checkpoint between episodes. `config` is stored and compared on resume; `with_replay` adds the
@@ -423,12 +380,8 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
             ));
         }
         let mut ck = Checkpoint::new(config)?;
-        checkpoint::save_agent(&mut ck, &mut self.agent);
-        if with_replay {
-            checkpoint::save_replay(&mut ck, &self.replay);
-        }
+        self.core.save(&mut ck, "loop/sample_rng", with_replay);
         checkpoint::put_rng(&mut ck, "loop/action_rng", &self.action_rng);
-        checkpoint::put_rng(&mut ck, "loop/sample_rng", &self.sample_rng);
         checkpoint::put_rng(&mut ck, "loop/goal_rng", &self.goal_rng);
         ck.put_u64("loop/counters", &[self.steps, self.episodes]);
         ck.put_u64(
@@ -445,26 +398,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
             "loop/window/end_step",
             &w.iter().map(|r| r.end_step).collect::<Vec<_>>(),
         );
-        ck.put_u64(
-            "loop/window/length",
-            &w.iter().map(|r| r.length as u64).collect::<Vec<_>>(),
-        );
-        ck.put_u64(
-            "loop/window/return",
-            &w.iter()
-                .map(|r| r.episode_return.to_bits())
-                .collect::<Vec<_>>(),
-        );
-        ck.put_u8(
-            "loop/window/success",
-            &w.iter().map(|r| r.success as u8).collect::<Vec<_>>(),
-        );
-        ck.put_u64(
-            "loop/window/final_distance",
-            &w.iter()
-                .map(|r| r.final_distance.to_bits())
-                .collect::<Vec<_>>(),
-        );
+        w.save(&mut ck, "loop/window/", "length");
         ck.set_meta("steps", self.steps.to_string());
         ck.set_meta("episodes", self.episodes.to_string());
         ck.write_atomic(path)?;
@@ -484,12 +418,8 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
         ck.check_config(config)?;
         let settings = LoopSettings::from_config(config);
         let mut this = Self::new(env, agent, settings, goal_source)?;
-        checkpoint::restore_agent(&ck, &mut this.agent)?;
-        if checkpoint::has_replay(&ck) {
-            checkpoint::restore_replay(&ck, &mut this.replay)?;
-        }
+        this.core.restore(&ck, "loop/sample_rng", false)?;
         this.action_rng = checkpoint::get_rng(&ck, "loop/action_rng")?;
-        this.sample_rng = checkpoint::get_rng(&ck, "loop/sample_rng")?;
         let mut counters = [0u64; 2];
         ck.get_u64_into("loop/counters", &mut counters)?;
         [this.steps, this.episodes] = counters;
@@ -510,7 +440,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
             }
         }
         this.goal_rng = checkpoint::get_rng(&ck, "loop/goal_rng")?;
-        let mut saved_obs = [0.0f32; OBS_DIM];
+        let mut saved_obs = vec![0.0f32; this.env.layout().len()];
         ck.get_f32_into("loop/obs", &mut saved_obs)?;
         if this.goal != saved_goal || this.obs != saved_obs {
             return Err(TrainError::State(format!(
@@ -520,54 +450,29 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
             )));
         }
 
-        let n = ck.len_of("loop/window/episode").unwrap_or(0);
-        let mut episode = vec![0u64; n];
-        let mut end_step = vec![0u64; n];
-        let mut length = vec![0u64; n];
-        let mut ret = vec![0u64; n];
-        let mut success = vec![0u8; n];
-        let mut dist = vec![0u64; n];
+        let saved = load_window(&ck, "loop/window/", "length")?;
+        let n = saved.len();
+        let (mut episode, mut end_step) = (vec![0u64; n], vec![0u64; n]);
         ck.get_u64_into("loop/window/episode", &mut episode)?;
         ck.get_u64_into("loop/window/end_step", &mut end_step)?;
-        ck.get_u64_into("loop/window/length", &mut length)?;
-        ck.get_u64_into("loop/window/return", &mut ret)?;
-        ck.get_u8_into("loop/window/success", &mut success)?;
-        ck.get_u64_into("loop/window/final_distance", &mut dist)?;
-        this.window = (0..n)
-            .map(|i| EpisodeRecord {
-                episode: episode[i],
-                end_step: end_step[i],
-                length: length[i] as u32,
-                episode_return: f64::from_bits(ret[i]),
-                success: success[i] != 0,
-                final_distance: f64::from_bits(dist[i]),
-            })
-            .collect();
+        this.window.restore(saved.iter().enumerate().map(|(i, e)| EpisodeRecord {
+            episode: episode[i],
+            end_step: end_step[i],
+            length: e.steps as u32,
+            episode_return: e.episode_return,
+            success: e.success,
+            final_distance: e.final_distance,
+        }));
         Ok(this)
     }
 }
 
-fn summarise<'a>(records: impl Iterator<Item = &'a EpisodeRecord>) -> WindowSummary {
-    let mut s = WindowSummary::default();
-    for r in records {
-        s.episodes += 1;
-        s.success_rate += r.success as u8 as f64;
-        s.mean_return += r.episode_return;
-        s.mean_length += r.length as f64;
-    }
-    if s.episodes > 0 {
-        let n = s.episodes as f64;
-        s.success_rate /= n;
-        s.mean_return /= n;
-        s.mean_length /= n;
-    }
-    s
-}
 
 #[cfg(test)]
 mod tests {
+    const OBS_DIM: usize = 14;
     use super::*;
-    use crate::agent::{BatchRef, StateVisitor};
+    use crate::agent::{AgentError, BatchRef, StateVisitor};
     use shared::policy::{PolicyArch, PolicyLayout};
     use shared::robot::KinematicPlant;
 
@@ -584,6 +489,7 @@ mod tests {
         fn new() -> Self {
             let layout = PolicyLayout::new(PolicyArch {
                 obs_dim: OBS_DIM,
+                observation: Some(shared::observation::ObservationLayout::paper()),
                 features: shared::features::InputFeatures::Raw,
                 action_dim: ACTION_DIM,
                 hidden: vec![1],
@@ -759,7 +665,7 @@ mod tests {
     #[test]
     fn her_runs_on_the_sparse_reward_and_waits_for_a_finished_episode() {
         let mut c = config();
-        c.reward.name = "sparse".into();
+        c.reward.name = shared::rewards::RewardKind::Sparse;
         c.learner.her.enabled = true;
         c.learner.learning_starts = 10;
         let mut l = train_loop(&c, GoalSource::Env);
@@ -775,7 +681,7 @@ mod tests {
         l.run_until(120).unwrap();
         assert_eq!(l.agent().n_updates(), 81);
         // Relabelled rows carry reached goals: some rewards are 0 although no stored transition succeeded.
-        let b = &l.batch;
+        let b = l.core().last_batch();
         assert!(b.rewards.iter().all(|&r| r == 0.0 || r == -1.0));
         assert!(b.rewards.contains(&0.0));
         assert!(l.window().all(|r| !r.success));

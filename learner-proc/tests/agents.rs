@@ -2,9 +2,9 @@
 //! actor's equivalence with `shared::policy`, complete state for checkpoints, refusal of bad batches, and
 //! a small learning problem both must solve.
 
-use learner_proc::agent::{Agent, AgentError, BatchRef, StateVisitor};
-use learner_proc::crossq::{CrossQ, CrossQParams};
-use learner_proc::sac::{Sac, SacParams};
+use learner_proc::agent::{Agent, AgentError, StateVisitor};
+use learner_proc::batch::Batch;
+use learner_proc::sac::{CrossQ, CrossQParams, Sac, SacParams};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use shared::policy::Policy;
@@ -20,7 +20,6 @@ fn small_crossq(batch: usize, seed: u64) -> CrossQ {
         seed,
         ..CrossQParams::default()
     })
-    .unwrap()
 }
 
 fn small_sac(batch: usize, seed: u64) -> Sac {
@@ -31,49 +30,27 @@ fn small_sac(batch: usize, seed: u64) -> Sac {
         seed,
         ..SacParams::default()
     })
-    .unwrap()
 }
 
-struct OwnedBatch {
-    size: usize,
-    obs: Vec<f32>,
-    actions: Vec<f32>,
-    rewards: Vec<f32>,
-    next_obs: Vec<f32>,
-    terminated: Vec<f32>,
-}
-
-impl OwnedBatch {
-    fn random(size: usize, rng: &mut ChaCha8Rng) -> Self {
-        let mut v = |n: usize| {
-            let mut x = vec![0.0; n];
-            shared::policy::fill_standard_normal(rng, &mut x);
-            x
-        };
-        let obs = v(size * OBS);
-        let actions: Vec<f32> = v(size * ACT).iter().map(|a| a.tanh()).collect();
-        let rewards = v(size);
-        let next_obs = v(size * OBS);
-        let terminated = (0..size).map(|i| (i % 5 == 0) as u8 as f32).collect();
-        Self {
-            size,
-            obs,
-            actions,
-            rewards,
-            next_obs,
-            terminated,
-        }
-    }
-
-    fn view(&self) -> BatchRef<'_> {
-        BatchRef {
-            size: self.size,
-            obs: &self.obs,
-            actions: &self.actions,
-            rewards: &self.rewards,
-            next_obs: &self.next_obs,
-            terminated: &self.terminated,
-        }
+/// A batch of standard normal observations, rewards and squashed actions, every fifth row terminal.
+fn random_batch(size: usize, rng: &mut ChaCha8Rng) -> Batch {
+    let mut v = |n: usize| {
+        let mut x = vec![0.0; n];
+        shared::policy::fill_standard_normal(rng, &mut x);
+        x
+    };
+    let obs = v(size * OBS);
+    let actions: Vec<f32> = v(size * ACT).iter().map(|a| a.tanh()).collect();
+    let rewards = v(size);
+    let next_obs = v(size * OBS);
+    let terminated = (0..size).map(|i| (i % 5 == 0) as u8 as f32).collect();
+    Batch {
+        size,
+        obs,
+        actions,
+        rewards,
+        next_obs,
+        terminated,
     }
 }
 
@@ -85,7 +62,7 @@ fn actor_and_temperature_update_on_every_third_update_as_sbx() {
     let mut alphas = Vec::new();
     let mut first_entropy = None;
     for _ in 0..9 {
-        let b = OwnedBatch::random(8, &mut rng);
+        let b = random_batch(8, &mut rng);
         let s = agent.update(&b.view()).unwrap();
         updated.push(s.actor_updated);
         alphas.push(agent.temperature.alpha());
@@ -137,7 +114,7 @@ fn updates_said_to_leave_the_actor_leave_its_published_parameters() {
             );
             agent.write_actor_params(&mut before);
             agent
-                .update(&OwnedBatch::random(8, &mut rng).view())
+                .update(&random_batch(8, &mut rng).view())
                 .unwrap();
             agent.write_actor_params(&mut after);
             let differs = before
@@ -169,7 +146,7 @@ fn learner_actor_and_shared_policy_agree() {
         &mut small_sac(8, 3),
     ] {
         for _ in 0..6 {
-            let b = OwnedBatch::random(8, &mut rng);
+            let b = random_batch(8, &mut rng);
             agent.update(&b.view()).unwrap();
         }
         let layout = agent.policy_layout().clone();
@@ -250,7 +227,7 @@ impl StateVisitor for Load<'_> {
 #[test]
 fn restored_state_continues_bit_for_bit() {
     let mut rng = ChaCha8Rng::seed_from_u64(9);
-    let batches: Vec<OwnedBatch> = (0..8).map(|_| OwnedBatch::random(8, &mut rng)).collect();
+    let batches: Vec<Batch> = (0..8).map(|_| random_batch(8, &mut rng)).collect();
     let mut a = small_crossq(8, 1);
     for b in &batches[..4] {
         a.update(&b.view()).unwrap();
@@ -310,7 +287,7 @@ fn restored_state_continues_bit_for_bit() {
 fn bad_batches_are_refused_by_field() {
     let mut agent = small_crossq(8, 1);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let mut b = OwnedBatch::random(8, &mut rng);
+    let mut b = random_batch(8, &mut rng);
     b.rewards[3] = f32::NAN;
     match agent.update(&b.view()) {
         Err(AgentError::NonFinite {
@@ -326,7 +303,7 @@ fn bad_batches_are_refused_by_field() {
         agent.update(&b.view()),
         Err(AgentError::BatchShape { field: "obs", .. })
     ));
-    let small = OwnedBatch::random(4, &mut rng);
+    let small = random_batch(4, &mut rng);
     assert!(matches!(
         agent.update(&small.view()),
         Err(AgentError::BatchSize {
@@ -335,12 +312,12 @@ fn bad_batches_are_refused_by_field() {
         })
     ));
     assert_eq!(agent.n_updates(), 0);
-    let err = CrossQ::new(CrossQParams {
-        policy_delay: 0,
-        ..CrossQParams::default()
-    })
-    .err()
-    .unwrap();
+    // The one check of the hyper-parameters is the config's, under its names.
+    let mut config = shared::config::Config::default();
+    config.learner.crossq.policy_delay = 0;
+    let err = learner_proc::any_agent::AnyAgent::from_config(&config)
+        .err()
+        .unwrap();
     assert!(err.to_string().contains("policy_delay"), "{err}");
 }
 
@@ -350,7 +327,7 @@ fn bad_batches_are_refused_by_field() {
 fn learn_bandit(agent: &mut dyn Agent, updates: usize, batch: usize) -> [f32; ACT] {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     for _ in 0..updates {
-        let mut b = OwnedBatch::random(batch, &mut rng);
+        let mut b = random_batch(batch, &mut rng);
         for r in 0..batch {
             let a = &mut b.actions[r * ACT..(r + 1) * ACT];
             for v in a.iter_mut() {
@@ -381,8 +358,7 @@ fn both_agents_solve_a_one_step_bandit() {
     let mut crossq = CrossQ::new(CrossQParams {
         alpha_init: 0.05,
         ..small_crossq(64, 2).params
-    })
-    .unwrap();
+    });
     let a = learn_bandit(&mut crossq, 3000, 64);
     eprintln!("CrossQ action {a:?}");
     assert!(
@@ -392,8 +368,7 @@ fn both_agents_solve_a_one_step_bandit() {
     let mut sac = Sac::new(SacParams {
         alpha_init: 0.05,
         ..small_sac(64, 2).params
-    })
-    .unwrap();
+    });
     let a = learn_bandit(&mut sac, 3000, 64);
     assert!(
         (a[0] - 0.5).abs() < 0.15 && (a[1] + 0.3).abs() < 0.15,
@@ -413,12 +388,11 @@ fn critics_per_core_and_threaded_products_give_the_same_updates() {
             parallel_critics,
             ..CrossQParams::default()
         })
-        .unwrap()
     };
     let (mut a, mut b) = (make(true), make(false));
     let mut rng = ChaCha8Rng::seed_from_u64(6);
     for _ in 0..4 {
-        let batch = OwnedBatch::random(8, &mut rng);
+        let batch = random_batch(8, &mut rng);
         let (sa, sb) = (
             a.update(&batch.view()).unwrap(),
             b.update(&batch.view()).unwrap(),

@@ -6,7 +6,7 @@
 use learner_proc::nn::bf16::kernel::{Bf16Cpu, bf16_bits, bf16_to_f32};
 use learner_proc::nn::bf16::{self, KC, MC};
 use learner_proc::nn::matmul::{
-    MatMulBackend, MatMulConfig, MatRef, bf16_cpu, matmul, matmul_faer,
+    MatMulBackend, MatMulConfig, MatRef, bf16_cpu, matmul, matmul_faer, uses_bf16,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -274,11 +274,11 @@ fn threaded_products_equal_the_single_threaded_one() {
 #[test]
 fn backend_switch_and_fallback() {
     let cpu = bf16_cpu();
-    assert_eq!(MatMulBackend::F32.uses_bf16(cpu), None);
-    assert_eq!(MatMulBackend::Auto.uses_bf16(None), None);
-    assert_eq!(MatMulBackend::Bf16.uses_bf16(None), None);
-    assert_eq!(MatMulBackend::Bf16.uses_bf16(cpu), cpu);
-    assert_eq!(MatMulBackend::Auto.uses_bf16(cpu), cpu);
+    assert_eq!(uses_bf16(MatMulBackend::F32, cpu), None);
+    assert_eq!(uses_bf16(MatMulBackend::Auto, None), None);
+    assert_eq!(uses_bf16(MatMulBackend::Bf16, None), None);
+    assert_eq!(uses_bf16(MatMulBackend::Bf16, cpu), cpu);
+    assert_eq!(uses_bf16(MatMulBackend::Auto, cpu), cpu);
     assert_eq!(MatMulConfig::default().backend, MatMulBackend::Auto);
 
     let mut rng = ChaCha8Rng::seed_from_u64(7);

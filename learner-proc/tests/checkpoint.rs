@@ -5,13 +5,14 @@
 use std::path::PathBuf;
 
 use learner_proc::agent::{Agent, StateVisitor};
-use learner_proc::crossq::{CrossQ, CrossQParams};
+use learner_proc::sac::{CrossQ, CrossQParams};
 use learner_proc::replay::ACTION_DIM;
 use learner_proc::train_loop::{GoalSource, LoopSettings, TrainError, TrainLoop};
 use shared::config::Config;
 use shared::env::Env;
 use shared::robot::KinematicPlant;
-use shared::task::OBS_DIM;
+/// The paper's observation.
+const OBS_DIM: usize = 14;
 
 /// Small nets and short episodes so the test takes well under a second; the BatchRenorm warm-up is shortened so
 /// the resume point falls inside the renormalisation phase, whose counters must survive too.
@@ -28,7 +29,7 @@ fn config() -> Config {
 }
 
 fn agent(c: &Config) -> CrossQ {
-    CrossQ::new(CrossQParams::from_config(&c.learner, OBS_DIM, ACTION_DIM)).unwrap()
+    CrossQ::new(CrossQParams::from_config(&c.learner, OBS_DIM, ACTION_DIM))
 }
 
 fn env(c: &Config) -> Env<KinematicPlant> {
@@ -66,7 +67,27 @@ fn tmp(name: &str) -> PathBuf {
 
 #[test]
 fn resumed_crossq_run_is_bitwise_the_uninterrupted_one() {
-    let c = config();
+    resume_is_bitwise("bitwise", &config());
+}
+
+/// A buffer of a million slots holding a few hundred transitions: its checkpoint stores those (a few hundred
+/// kB besides the networks, not the 142 MB of the capacity), and resuming from it is still the same run.
+#[test]
+fn an_almost_empty_large_buffer_checkpoints_small_and_resumes_bitwise() {
+    let mut c = config();
+    c.learner.buffer_size = 1_000_000;
+    let (bytes, transitions) = resume_is_bitwise("large", &c);
+    let networks = resume_is_bitwise("small", &config()).0 - 142 * transitions;
+    assert!(
+        bytes <= networks + 142 * transitions + 4096,
+        "{bytes} B for {transitions} transitions and {networks} B of networks"
+    );
+}
+
+/// Runs `c` 3 episodes, checkpoints, runs 4 more; resumes the checkpoint for the same 4 and compares every
+/// tensor of the agents. Returns the checkpoint's size and the transitions it holds.
+fn resume_is_bitwise(name: &str, c: &Config) -> (u64, u64) {
+    let c = c.clone();
     let goals = GoalSource::Env;
     let mut straight = TrainLoop::new(
         env(&c),
@@ -77,8 +98,9 @@ fn resumed_crossq_run_is_bitwise_the_uninterrupted_one() {
     .unwrap();
     straight.run_episodes(3).unwrap();
     let at_save = straight.steps();
-    let path = tmp("bitwise");
+    let path = tmp(name);
     straight.save_checkpoint(&path, &c, true).unwrap();
+    let bytes = std::fs::metadata(&path).unwrap().len();
     straight.run_episodes(4).unwrap();
     let updates_after_save = straight.agent().n_updates() - (at_save - c.learner.learning_starts);
     assert!(
@@ -105,6 +127,7 @@ fn resumed_crossq_run_is_bitwise_the_uninterrupted_one() {
     // A fresh agent differs from the trained one: the comparison is not vacuous.
     assert_ne!(snapshot(&mut agent(&c)).0, b.0);
     std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
+    (bytes, at_save)
 }
 
 #[test]

@@ -7,15 +7,19 @@
 //! CrossQ settings otherwise (lr 1e-3, beta1 0.5, policy delay 3, BatchRenorm). The second test trains on the
 //! sparse reward -[d > d_th] with HER (SB3 "future", 4 sampled goals) on the same goals.
 
-use learner_proc::crossq::{CrossQ, CrossQParams};
+use learner_proc::sac::{CrossQ, CrossQParams};
 use learner_proc::replay::ACTION_DIM;
 use learner_proc::train_loop::{GoalSource, LoopSettings, TrainLoop};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shared::config::Config;
 use shared::env::Env;
+use shared::rewards::RewardKind;
 use shared::robot::KinematicPlant;
-use shared::task::{OBS_DIM, unit_interval};
+use shared::task::unit_interval;
+
+/// The paper's observation.
+const OBS_DIM: usize = 14;
 
 const TRAIN_STEPS: u64 = 12_000;
 const EVAL_EPISODES: u32 = 50;
@@ -32,7 +36,7 @@ fn config() -> Config {
     let mut c = Config::default();
     c.task.d_th = 0.2;
     c.task.max_episode_steps = 150;
-    c.reward.name = "euclid".into();
+    c.reward.name = RewardKind::Euclid;
     c.learner.learning_starts = 500;
     c.learner.batch_size = 128;
     c.learner.buffer_size = TRAIN_STEPS as usize;
@@ -76,7 +80,7 @@ fn crossq_learns_to_reach_goals_ahead() {
     let random = random_policy_success(&c);
 
     let env = Env::new(KinematicPlant::new(c.robot), &c, c.learner.seed).unwrap();
-    let agent = CrossQ::new(CrossQParams::from_config(&c.learner, OBS_DIM, ACTION_DIM)).unwrap();
+    let agent = CrossQ::new(CrossQParams::from_config(&c.learner, OBS_DIM, ACTION_DIM));
     let mut run = TrainLoop::new(env, agent, LoopSettings::from_config(&c), goals()).unwrap();
     run.verbose = std::env::var_os("MANEUVERNET_VERBOSE").is_some();
     let start = std::time::Instant::now();
@@ -111,11 +115,11 @@ fn crossq_learns_to_reach_goals_ahead() {
 #[test]
 fn crossq_with_her_learns_from_the_sparse_reward() {
     let mut c = config();
-    c.reward.name = "sparse".into();
+    c.reward.name = RewardKind::Sparse;
     c.learner.her.enabled = true;
     let random = random_policy_success(&c);
     let env = Env::new(KinematicPlant::new(c.robot), &c, c.learner.seed).unwrap();
-    let agent = CrossQ::new(CrossQParams::from_config(&c.learner, OBS_DIM, ACTION_DIM)).unwrap();
+    let agent = CrossQ::new(CrossQParams::from_config(&c.learner, OBS_DIM, ACTION_DIM));
     let mut run = TrainLoop::new(env, agent, LoopSettings::from_config(&c), goals()).unwrap();
     run.verbose = std::env::var_os("MANEUVERNET_VERBOSE").is_some();
     let start = std::time::Instant::now();

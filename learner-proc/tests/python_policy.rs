@@ -1,8 +1,8 @@
 //! The Python reader of policy files (`python/maneuvernet_policy.py`) against the Rust forward pass: policies of
 //! both algorithms, both input-feature modes and several widths, built by the learner's agents and written by the
 //! project's exporter, run by `shared::policy::Policy` (what the actor process runs) on a few thousand
-//! observations spanning the observation's ranges and beyond; the Python module must give the same actions
-//! within 1e-6 (`python/tests/compare_policy.py` prints each stage's difference and bitwise count).
+//! observations spanning the observation's ranges and beyond (the paper's layout, and one of another size); the
+//! Python module must give the same actions within 1e-6 (`python/tests/compare_policy.py` prints each stage's difference and bitwise count).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -12,10 +12,9 @@ use learner_proc::any_agent::AnyAgent;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shared::config::Config;
-use shared::features::InputFeatures;
 use shared::policy::{Policy, PolicyLayout, fill_standard_normal};
 use shared::robot::RobotParams;
-use shared::task::OBS_DIM;
+use shared::observation::ObservationLayout;
 
 const ROWS: usize = 3000;
 const TOL: f64 = 1e-6;
@@ -78,38 +77,35 @@ fn perturb(layout: &PolicyLayout, params: &mut [f32], rng: &mut ChaCha8Rng) {
     }
 }
 
-/// Observations over the ranges the robot meets (positions in the 8 x 8 m workspace, any yaw, the joints'
-/// speeds and angles), one row in ten five times wider, and the edge cases: all zeros, the goal on the robot,
-/// yaw at +-pi.
-fn observations(rng: &mut ChaCha8Rng) -> Vec<f32> {
-    const HALF: [f32; OBS_DIM] = [
-        4.0,
-        4.0,
-        4.0,
-        4.0,
-        4.0,
-        4.0,
-        0.6,
-        0.6,
-        2.0,
-        2.0,
-        1.0,
-        1.0,
-        std::f32::consts::PI,
-        2.0,
-    ];
-    let mut obs = Vec::with_capacity(ROWS * OBS_DIM);
+/// Observations of `layout` over the ranges the robot meets (positions in the 8 x 8 m workspace, any yaw, the
+/// joints' speeds and angles), one row in ten five times wider, and the edge cases: all zeros, the goal on the
+/// robot, yaw at +-pi.
+fn observations(layout: &ObservationLayout, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    let half: Vec<f32> = layout
+        .value_names()
+        .iter()
+        .map(|name| match *name {
+            n if n.starts_with("steering angle") => 0.6,
+            n if n.starts_with("steering rate") || n == "yaw rate" => 2.0,
+            "centre vx" | "centre vy" => 1.0,
+            "yaw" => std::f32::consts::PI,
+            _ => 4.0,
+        })
+        .collect();
+    let len = layout.len();
+    let mut obs = Vec::with_capacity(ROWS * len);
     for r in 0..ROWS {
         let wide = if r % 10 == 9 { 5.0 } else { 1.0 };
-        for h in HALF {
+        for &h in &half {
             obs.push(rng.random_range(-h * wide..=h * wide));
         }
     }
-    obs[..OBS_DIM].fill(0.0);
-    let row = &mut obs[OBS_DIM..2 * OBS_DIM];
-    (row[2], row[3]) = (row[0], row[1]);
-    obs[2 * OBS_DIM + 12] = std::f32::consts::PI;
-    obs[3 * OBS_DIM + 12] = -std::f32::consts::PI;
+    obs[..len].fill(0.0);
+    let (robot, goal) = (layout.achieved_goal(), layout.desired_goal());
+    let row = &mut obs[len..2 * len];
+    (row[goal.start], row[goal.start + 1]) = (row[robot.start], row[robot.start + 1]);
+    obs[2 * len + layout.yaw()] = std::f32::consts::PI;
+    obs[3 * len + layout.yaw()] = -std::f32::consts::PI;
     obs
 }
 
@@ -131,7 +127,7 @@ fn case(name: &str, toml: &str, seed: u64) -> PathBuf {
     assert_eq!(file.layout, layout);
     let (layout, params) = (file.layout, file.params);
 
-    let obs = observations(&mut rng);
+    let obs = observations(&config.task.observation, &mut rng);
     let k = layout.arch.action_dim;
     let mut noise = vec![0f32; ROWS * k];
     fill_standard_normal(&mut rng, &mut noise);
@@ -139,10 +135,10 @@ fn case(name: &str, toml: &str, seed: u64) -> PathBuf {
         *n *= 4.0;
     }
     let mut features = vec![0f32; ROWS * layout.arch.obs_dim];
-    match layout.arch.features {
-        InputFeatures::Raw => features.copy_from_slice(&obs),
-        f => f.rows(&obs, &mut features),
-    }
+    layout
+        .arch
+        .features
+        .rows(&config.task.observation, &obs, &mut features);
     let mut policy = Policy::new(layout, ROWS);
     let head = policy.forward(&params, &obs, ROWS).unwrap().to_vec();
     let mut det = vec![0f32; ROWS * k];
@@ -195,6 +191,14 @@ fn python_policy_gives_the_rust_actions() {
              [learner.crossq]\nactor_width = 64\nactor_layers = 3\ncritic_width = 256\nbrn_eps = 0.01\n",
         ),
         (
+            "crossq-egocentric-rear-angles",
+            "[task]\nobservation = [\"robot_position\", \"goal_position\", \"wheel_speeds\", \
+             \"steering_angles\", \"steering_rates\", \"rear_steering_angles\", \"centre_velocity\", \"yaw\", \
+             \"yaw_rate\"]\n\
+             [learner]\nalgo = \"crossq\"\ninput_features = \"egocentric\"\n\
+             [learner.crossq]\nactor_width = 32\nactor_layers = 2\ncritic_width = 256\n",
+        ),
+        (
             "sac-egocentric-32",
             "[learner]\nalgo = \"sac\"\ninput_features = \"egocentric\"\n\
              log_std_min = -1.0\nlog_std_max = 0.3\n\
@@ -228,11 +232,14 @@ fn python_policy_gives_the_rust_actions() {
     let row = 5;
     let obs = read_f32(&dirs[2].join("obs.f32"));
     let det = read_f32(&dirs[2].join("det.f32"));
+    // Case 2 has the 16-value layout: the command line takes its values.
+    let width = obs.len() / ROWS;
+    assert_eq!(width, 16);
     let out = Command::new("python3")
         .arg(repo_root().join("python/maneuvernet_policy.py"))
         .arg(dirs[2].join("policy.safetensors"))
         .args(
-            obs[row * OBS_DIM..(row + 1) * OBS_DIM]
+            obs[row * width..(row + 1) * width]
                 .iter()
                 .map(f32::to_string),
         )

@@ -1,14 +1,12 @@
 //! The TensorBoard event files, read back with TensorBoard's own Python reader (`pip install tensorboard`):
 //! the writer's records, a resumed session's, and the curves of a short in-process training run.
-//! (`pipeline_processes.rs` reads those of a run through the three processes.)
-
-mod tfevents;
+//! (`tests/tests/pipeline_processes.rs` reads those of a run through the three processes.)
 
 use std::path::PathBuf;
 use std::process::Command;
 
 use learner_proc::tensorboard::{EventWriter, FILE_VERSION};
-use tfevents::{TAGS, points, read_back};
+use pipeline_tests::tfevents::{TAGS, points, read_back};
 
 fn temp_dir(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("mnv-tb-{tag}-{}", std::process::id()));

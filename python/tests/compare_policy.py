@@ -16,6 +16,7 @@ decides). Prints `refusals: N checks passed` in the second mode.
 import json
 import os
 import sys
+import zlib
 
 import numpy as np
 
@@ -100,10 +101,26 @@ def refusals(path):
     policy = Policy.from_bytes(write_safetensors(tensors, meta))
     arch = json.loads(meta["arch"])
 
-    def forged(change):
+    def forged(change, checksums=True):
+        """A file changed by `change`; with `checksums`, a consistent one (its checksums of what it holds)."""
         t, m = dict(tensors), dict(meta)
         change(t, m)
+        if checksums and "tensor_crc32" in m:
+            m["tensor_crc32"] = json.dumps({n: f"{zlib.crc32(v[2]) & 0xFFFFFFFF:08x}" for n, v in t.items()})
         return write_safetensors(t, m)
+
+    def set_values(name, fill):
+        def change(t, m):
+            dtype, shape, data = t[name]
+            values = np.frombuffer(data, dtype="<f4").copy()
+            fill(values)
+            t[name] = (dtype, shape, values.astype("<f4").tobytes())
+
+        return change
+
+    def overwrite_32_bytes(t, m):
+        dtype, shape, data = t["fc1.weight"]
+        t["fc1.weight"] = (dtype, shape, data[:8] + b"\x7f" * 32 + data[40:])
 
     def with_arch(**kw):
         return lambda t, m: m.__setitem__("arch", json.dumps({**arch, **kw}))
@@ -131,6 +148,14 @@ def refusals(path):
         ),
         ("tensor `fc1.weight` holds a non-finite value", lambda: Policy.from_bytes(forged(nan_in("fc1.weight")))),
         (
+            "tensor `fc1.weight` does not match its checksum",
+            lambda: Policy.from_bytes(forged(overwrite_32_bytes, checksums=False)),
+        ),
+        (
+            "above 1e6 in magnitude",
+            lambda: Policy.from_bytes(forged(set_values("head.weight", lambda v: v.fill(3.4e38)))),
+        ),
+        (
             "metadata `observation`",
             lambda: Policy.from_bytes(forged(lambda t, m: m.__setitem__("observation", "[]"))),
         ),
@@ -140,6 +165,15 @@ def refusals(path):
         ("at row 2 index 5", lambda: policy.act(bad_obs)),
         ("must be 1-D (one) or 2-D", lambda: policy.act(np.zeros((2, 2, policy.input_len)))),
     ]
+    if "bn1.var" in tensors:
+
+        def negative(v):
+            v[1] = -0.5
+
+        cases.append(
+            ("tensor `bn1.var` holds -0.5 at index 1: not a positive running variance",
+             lambda: Policy.from_bytes(forged(set_values("bn1.var", negative)))),
+        )
     failed = 0
     for expected, run in cases:
         try:

@@ -19,7 +19,8 @@ use crate::error::Error;
 use crate::evaluation::Controller;
 use crate::reeds_shepp::{RsPath, Segment, shortest_path_unit};
 use crate::robot::RobotParams;
-use crate::task::{OBS_DIM, Pose2, wrap_angle};
+use crate::observation::{ObsField, ObservationLayout};
+use crate::task::{Pose2, wrap_angle};
 
 /// Golden-section iterations refining the best final headings of the grid.
 const HEADING_REFINE_ITERATIONS: usize = 30;
@@ -211,6 +212,9 @@ pub struct ReplanCounts {
 #[derive(Clone, Debug)]
 pub struct ClassicalController {
     robot: RobotParams,
+    /// Where the pose, the goal and the front steering angles sit in an observation.
+    layout: ObservationLayout,
+    steering: usize,
     settings: ClassicalConfig,
     radius: f64,
     goal: [f64; 2],
@@ -223,24 +227,50 @@ pub struct ClassicalController {
 
 impl ClassicalController {
     /// A controller for the robot `robot` with the settings `settings` (both validated by
-    /// [`crate::config::Config::validate`]).
-    pub fn new(robot: RobotParams, settings: ClassicalConfig) -> Self {
-        Self {
+    /// [`crate::config::Config::validate`]), reading observations of `layout`, which must hold the front
+    /// steering angles (the tracker slows down while they lag).
+    pub fn new(
+        robot: RobotParams,
+        settings: ClassicalConfig,
+        layout: &ObservationLayout,
+    ) -> Result<Self, Error> {
+        let steering = layout.range(ObsField::SteeringAngles).ok_or_else(|| {
+            Error::config(
+                "task.observation",
+                format!(
+                    "the classical controller reads `{}`, which the layout {} does not hold",
+                    ObsField::SteeringAngles.name(),
+                    layout.describe()
+                ),
+            )
+        })?;
+        Ok(Self {
             radius: settings.turning_radius_factor * robot.min_turning_radius(),
             robot,
+            layout: layout.clone(),
+            steering: steering.start,
             settings,
             goal: [0.0; 2],
             legs: Vec::new(),
             progress: 0,
             steps_since_replan: 0,
             replans: ReplanCounts::default(),
-        }
+        })
     }
 
     /// A controller from a whole config, checked first.
     pub fn from_config(config: &crate::config::Config) -> Result<Self, Error> {
         config.validate()?;
-        Ok(Self::new(config.robot, config.classical.clone()))
+        Self::new(config.robot, config.classical.clone(), &config.task.observation)
+    }
+
+    fn pose_of(&self, obs: &[f32]) -> Pose2 {
+        let [x, y] = self.layout.robot_position(obs);
+        Pose2 {
+            x: x as f64,
+            y: y as f64,
+            yaw: obs[self.layout.yaw()] as f64,
+        }
     }
 
     /// The planning turning radius (m).
@@ -337,20 +367,21 @@ impl ClassicalController {
 }
 
 impl Controller for ClassicalController {
-    fn reset(&mut self, obs: &[f32; OBS_DIM]) {
-        self.goal = [obs[2] as f64, obs[3] as f64];
+    fn reset(&mut self, obs: &[f32]) {
+        let [gx, gy] = self.layout.goal_position(obs);
+        self.goal = [gx as f64, gy as f64];
         self.replans.goals += 1;
-        self.replan(pose_of(obs));
+        self.replan(self.pose_of(obs));
     }
 
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error> {
+    fn act(&mut self, obs: &[f32]) -> Result<[f32; 2], Error> {
         if let Some((index, v)) = obs.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(Error::invalid(
                 "classical controller observation",
                 format!("value {index} is not finite: {v}"),
             ));
         }
-        let pose = pose_of(obs);
+        let pose = self.pose_of(obs);
         let p = [pose.x, pose.y];
         self.steps_since_replan += 1;
         if self.legs.is_empty() {
@@ -392,7 +423,7 @@ impl Controller for ClassicalController {
         let phi_c = (2.0 * target[1] * self.robot.l / ld2).atan();
         let phi_c = phi_c.clamp(-self.robot.max_phi_c, self.robot.max_phi_c);
         // Slow down while the steering is far from where it must be: the rate limit makes it lag.
-        let phi_now = centre_steering(obs[6] as f64, obs[7] as f64);
+        let phi_now = centre_steering(obs[self.steering] as f64, obs[self.steering + 1] as f64);
         let lag = ((phi_c - phi_now).abs() / self.robot.max_phi_c).min(1.0);
         let speed = speed * (1.0 - 0.5 * lag);
         let omega_c = direction * speed / (self.robot.r * phi_c.cos());
@@ -400,14 +431,6 @@ impl Controller for ClassicalController {
             (omega_c / self.robot.max_omega_c).clamp(-1.0, 1.0) as f32,
             (phi_c / self.robot.max_phi_c).clamp(-1.0, 1.0) as f32,
         ])
-    }
-}
-
-fn pose_of(obs: &[f32; OBS_DIM]) -> Pose2 {
-    Pose2 {
-        x: obs[0] as f64,
-        y: obs[1] as f64,
-        yaw: obs[12] as f64,
     }
 }
 
@@ -480,8 +503,11 @@ mod tests {
 
     #[test]
     fn goal_behind_is_reached_in_reverse() {
-        let mut c = ClassicalController::new(RobotParams::default(), ClassicalConfig::default());
-        let mut obs = [0f32; OBS_DIM];
+        let layout = ObservationLayout::paper();
+        let mut c =
+            ClassicalController::new(RobotParams::default(), ClassicalConfig::default(), &layout)
+                .unwrap();
+        let mut obs = vec![0f32; layout.len()];
         obs[2] = -1.0;
         c.reset(&obs);
         assert_eq!(c.legs().len(), 1);
@@ -492,8 +518,11 @@ mod tests {
 
     #[test]
     fn non_finite_observation_and_bad_settings_are_errors_naming_them() {
-        let mut c = ClassicalController::new(RobotParams::default(), ClassicalConfig::default());
-        let mut obs = [0f32; OBS_DIM];
+        let layout = ObservationLayout::paper();
+        let mut c =
+            ClassicalController::new(RobotParams::default(), ClassicalConfig::default(), &layout)
+                .unwrap();
+        let mut obs = vec![0f32; layout.len()];
         obs[2] = 1.0;
         c.reset(&obs);
         obs[12] = f32::NAN;

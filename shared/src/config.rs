@@ -1,11 +1,12 @@
 //! The run configuration: one TOML file with every constant of SPEC as its default, overridable from the command
 //! line with `--set section.key=value`, checked once, and written back into the run directory.
 //!
-//! Every process parses its configuration through [`Config::load`], so a file, an override and a default are
-//! checked the same way everywhere. Errors name the key path (`task.d_th`) and say what is allowed: an unknown key
+//! Every process parses its configuration through [`Config::load`], and takes it from the command line with
+//! [`ConfigArgs`] (`--config FILE`, `--set section.key=value`), so a file, an override and a default are given
+//! and checked the same way everywhere. Errors name the key path (`task.d_th`) and say what is allowed: an unknown key
 //! and a wrong type are reported by the parser with their path, a value out of range by [`Config::validate`].
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
@@ -102,8 +103,8 @@ impl Default for PhysicsConfig {
     }
 }
 
-/// Which plant moves the robot (`physics.backend`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// Which plant moves the robot (`physics.backend`, and `--backend` of the simulator's subcommands).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
     /// rapier3d rigid-body physics.
@@ -232,6 +233,32 @@ pub enum MatMul {
     /// bf16 operands with f32 accumulation (falls back to f32 on a CPU without AVX512-BF16).
     #[serde(rename = "bf16")]
     Bf16,
+}
+
+impl MatMul {
+    /// The name the config and the learner's command line use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::F32 => "f32",
+            Self::Bf16 => "bf16",
+        }
+    }
+}
+
+impl std::str::FromStr for MatMul {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "f32" => Ok(Self::F32),
+            "bf16" => Ok(Self::Bf16),
+            other => Err(format!(
+                "matmul backend {other:?} is not one of \"auto\", \"f32\", \"bf16\""
+            )),
+        }
+    }
 }
 
 /// Which learning algorithm.
@@ -444,6 +471,10 @@ pub enum TimingMode {
     RealTime,
 }
 
+/// The largest `pipeline.realtime_priority` accepted (SCHED_FIFO's range is 1..=99; above 50 are the kernel's
+/// own threads).
+pub const MAX_REALTIME_PRIORITY: u8 = 49;
+
 /// The multi-process pipeline.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -466,7 +497,7 @@ pub struct PipelineConfig {
     pub max_lead_steps: u64,
     /// SCHED_FIFO priority of `sim-proc train` and the actor (1-49), for a short round-trip tail on a busy machine or
     /// the robot; 0: the default scheduler. Lockstep only. Needs CAP_SYS_NICE or an rtprio limit (see
-    /// `shared::latency`).
+    /// `protocol::process`).
     pub realtime_priority: u8,
 }
 
@@ -573,6 +604,29 @@ impl Default for ClassicalConfig {
     }
 }
 
+/// How every process gets its configuration from the command line: defaults, then a TOML file, then `--set`
+/// overrides ([`Config::load`]). Each process flattens it into its own flags.
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct ConfigArgs {
+    /// TOML configuration file; missing keys take their defaults.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override one key, e.g. `--set task.d_th=0.1` (repeatable; applied after the file).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+impl ConfigArgs {
+    pub fn load(&self) -> Result<Config, Error> {
+        Config::load(self.config.as_deref(), &self.set)
+    }
+
+    /// Neither a file nor an override: the process may take its settings from its own flags.
+    pub fn is_empty(&self) -> bool {
+        self.config.is_none() && self.set.is_empty()
+    }
+}
+
 /// Allowed critic widths.
 pub const CRITIC_WIDTHS: [usize; 4] = [256, 512, 1024, 2048];
 
@@ -612,6 +666,13 @@ impl Config {
     /// The resolved configuration as TOML, to be written into the run directory; parsing it gives `self` back.
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("every config field is representable in TOML")
+    }
+
+    /// The config's hash, 16 hex digits of FNV-1a 64 over [`Config::to_toml`]: what every process of a run logs
+    /// and the pipeline compares, so that two processes are told apart when they resolved different configs,
+    /// whatever file or overrides each was given.
+    pub fn hash(&self) -> String {
+        format!("{:016x}", crate::policy::fnv1a64(self.to_toml().as_bytes()))
     }
 
     /// Checks every value against its allowed range, and the cross-section consistency rules.
@@ -707,7 +768,6 @@ impl Config {
 
     fn validate_reward(&self) -> Result<(), Error> {
         let r = &self.reward;
-        RewardKind::from_name(&r.name).map_err(|e| Error::config("reward.name", e.to_string()))?;
         for (key, v) in [
             ("reward.hs_c", r.hs_c),
             ("reward.es_c", r.es_c),
@@ -846,11 +906,29 @@ impl Config {
             l.buffer_size as f64,
             l.batch_size as f64,
         )?;
+        // The replay buffer's episode bookkeeping holds slots as u32. Whether a buffer fits the machine's memory
+        // is the learner's check at start (`learner_proc::memory`), which knows the networks and the machine.
+        in_closed(
+            "learner.buffer_size",
+            l.buffer_size as f64,
+            l.batch_size as f64,
+            MAX_BUFFER_SIZE as f64,
+        )?;
         at_least("learner.utd", l.utd as f64, 1.0)?;
         finite("learner.target_entropy", l.target_entropy)?;
         positive("learner.initial_alpha", l.initial_alpha)?;
         finite("learner.log_std_min", l.log_std_min)?;
         finite("learner.log_std_max", l.log_std_max)?;
+        if l.learning_starts >= l.total_steps {
+            return Err(Error::config(
+                "learner.learning_starts",
+                format!(
+                    "{} must be below learner.total_steps = {}: updates begin after learning_starts env \
+                     steps, so this run would train nothing",
+                    l.learning_starts, l.total_steps
+                ),
+            ));
+        }
         if l.log_std_min >= l.log_std_max {
             return Err(Error::config(
                 "learner.log_std_min",
@@ -886,17 +964,17 @@ impl Config {
         at_least("learner.sac.policy_delay", s.policy_delay as f64, 1.0)?;
         let h = &l.her;
         at_least("learner.her.n_sampled_goal", h.n_sampled_goal as f64, 1.0)?;
-        if h.enabled && h.relabel == HerRelabel::Sparse && self.reward.name != "sparse" {
+        if h.enabled && h.relabel == HerRelabel::Sparse && self.reward.name != RewardKind::Sparse {
             return Err(Error::config(
                 "learner.her.enabled",
                 format!(
                     "HER with relabel = \"sparse\" needs reward.name = \"sparse\", got \"{}\"; set \
                      learner.her.relabel = \"task\" to relabel with the run's own reward",
-                    self.reward.name
+                    self.reward.name.name()
                 ),
             ));
         }
-        if h.enabled && h.relabel == HerRelabel::Task && self.reward.name == "fastrlap" {
+        if h.enabled && h.relabel == HerRelabel::Task && self.reward.name == RewardKind::FastRlap {
             return Err(Error::config(
                 "learner.her.relabel",
                 "\"task\" cannot recompute the fastrlap reward: it depends on the motion history, not on the \
@@ -939,7 +1017,7 @@ impl Config {
             "pipeline.realtime_priority",
             f64::from(p.realtime_priority),
             0.0,
-            f64::from(crate::latency::MAX_REALTIME_PRIORITY),
+            f64::from(MAX_REALTIME_PRIORITY),
         )?;
         if p.realtime_priority > 0 && p.timing == TimingMode::FreeRunning {
             return Err(Error::config(
@@ -1077,6 +1155,9 @@ fn positive(key: &str, v: f64) -> Result<(), Error> {
     }
 }
 
+/// The largest replay buffer: its slots are indexed by u32.
+pub const MAX_BUFFER_SIZE: usize = u32::MAX as usize - 1;
+
 fn at_least(key: &str, v: f64, lo: f64) -> Result<(), Error> {
     if v >= lo && v.is_finite() {
         Ok(())
@@ -1205,6 +1286,20 @@ mod tests {
     }
 
     #[test]
+    fn learning_starts_must_leave_steps_to_train() {
+        let e = err_set(&["learner.total_steps=1000", "learner.learning_starts=1000"]);
+        assert!(
+            e.contains("learner.learning_starts") && e.contains("train nothing"),
+            "{e}"
+        );
+        Config::load(
+            None,
+            &["learner.total_steps=1000".into(), "learner.learning_starts=999".into()],
+        )
+        .unwrap();
+    }
+
+    #[test]
     fn to_toml_round_trips() {
         let mut c = Config::default();
         c.task.d_th = 0.1;
@@ -1216,6 +1311,18 @@ mod tests {
             "{text}"
         );
         assert_eq!(Config::from_toml_str(&text).unwrap(), c);
+    }
+
+    #[test]
+    fn the_hash_is_the_resolved_configs() {
+        let mut c = Config::default();
+        let hash = c.hash();
+        assert_eq!(hash.len(), 16, "{hash}");
+        // The same config however it was given: its TOML read back, or a file with the defaults left out.
+        assert_eq!(Config::from_toml_str(&c.to_toml()).unwrap().hash(), hash);
+        assert_eq!(Config::from_toml_str("[task]\n").unwrap().hash(), hash);
+        c.task.d_th = 0.1;
+        assert_ne!(c.hash(), hash);
     }
 
     #[test]
@@ -1275,6 +1382,8 @@ mod tests {
         assert!(e.contains("task.d_th"), "{e}");
         let e = err("[learner]\nbatch_size = 2.5\n");
         assert!(e.contains("learner.batch_size"), "{e}");
+        let e = err("[learner]\nbuffer_size = 5000000000\n");
+        assert!(e.starts_with("config key `learner.buffer_size`") && e.contains("4294967294]"), "{e}");
         let e = err("[task]\nmode = \"sometimes\"\n");
         assert!(e.contains("task.mode") && e.contains("continual"), "{e}");
         let e = err("task = 3\n");
@@ -1379,7 +1488,7 @@ mod tests {
         .map(String::from);
         let c = Config::load(None, &sets).unwrap();
         assert_eq!(c.task.d_th, 0.1);
-        assert_eq!(c.reward.name, "es");
+        assert_eq!(c.reward.name, RewardKind::Es);
         assert_eq!(c.learner.crossq.critic_width, 2048);
         assert_eq!(c.pipeline.timing, TimingMode::RealTime);
         let e = err_set(&["task.d_th=0"]);

@@ -17,14 +17,15 @@
 //! terminal to draw on (no `/dev/tty`) falls back to `lines`.
 //!
 //! One console per process ([`init`]); the functions below are callable from anywhere (messages from deep
-//! inside the learner clear the bar first). The bar's width is the terminal's (`TIOCGWINSZ`), else `$COLUMNS`,
-//! else 80 columns, asked at every redraw so that a resized terminal is followed.
+//! inside the learner clear the bar first). The bar's width is the terminal's, else `$COLUMNS`, else 80
+//! columns, asked at every redraw so that a resized terminal is followed. Asking the terminal takes a system
+//! call this crate leaves to the process ([`TerminalWidth`], given to [`init`]).
 
 use std::collections::VecDeque;
 use std::fmt;
 use std::fs::File;
-use std::io::Write;
-use std::os::fd::AsRawFd;
+use std::io::{IsTerminal, Write};
+use std::os::fd::{AsFd, BorrowedFd};
 use std::str::FromStr;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -91,8 +92,12 @@ impl Term {
         };
     }
 
-    fn fd(&self) -> i32 {
-        self.tty.as_ref().map_or(2, |f| f.as_raw_fd())
+    /// The columns of the terminal the bar is drawn on, when it says.
+    fn columns(&self, terminal_width: TerminalWidth) -> Option<usize> {
+        match &self.tty {
+            Some(f) => terminal_width(f.as_fd()),
+            None => terminal_width(std::io::stderr().as_fd()),
+        }
     }
 
     fn clear(&mut self) {
@@ -102,31 +107,33 @@ impl Term {
     }
 }
 
+/// The columns of the terminal on a descriptor, None when it does not say.
+pub type TerminalWidth = fn(BorrowedFd<'_>) -> Option<usize>;
+
 struct Console {
     /// The periodic lines go to stderr (false only when the bar is drawn on stderr).
     lines_on_stderr: bool,
     term: Option<Term>,
+    terminal_width: TerminalWidth,
 }
 
 static CONSOLE: Mutex<Console> = Mutex::new(Console {
     lines_on_stderr: true,
     term: None,
+    terminal_width: |_| None,
 });
 
 fn console() -> std::sync::MutexGuard<'static, Console> {
     CONSOLE.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-fn stderr_is_terminal() -> bool {
-    // SAFETY: isatty only reads the descriptor's state.
-    unsafe { libc::isatty(2) == 1 }
-}
-
-/// Sets how this process shows progress; returns what it resolved to (`Lines` or `Bar`).
-pub fn init(mode: ProgressMode) -> ProgressMode {
+/// Sets how this process shows progress, and how it asks a terminal its width; returns what the mode resolved
+/// to (`Lines` or `Bar`).
+pub fn init(mode: ProgressMode, terminal_width: TerminalWidth) -> ProgressMode {
     let mut c = console();
     c.term = None;
     c.lines_on_stderr = true;
+    c.terminal_width = terminal_width;
     let on_stderr = Term {
         tty: None,
         shown: None,
@@ -134,7 +141,7 @@ pub fn init(mode: ProgressMode) -> ProgressMode {
     };
     match mode {
         ProgressMode::Lines => {}
-        ProgressMode::Auto | ProgressMode::Bar if stderr_is_terminal() => {
+        ProgressMode::Auto | ProgressMode::Bar if std::io::stderr().is_terminal() => {
             c.term = Some(on_stderr);
             c.lines_on_stderr = false;
         }
@@ -171,20 +178,28 @@ pub fn bar(fraction: Option<f64>, text: &str) {
         return;
     }
     let mut c = console();
+    let terminal_width = c.terminal_width;
     let Some(term) = c.term.as_mut() else {
         return;
     };
-    let line = render(fraction, text, width(term.fd()));
+    let line = render(fraction, text, width(term.columns(terminal_width)));
     term.write(&format!("\r{line}\x1b[K"));
     term.shown = Some(line);
     term.last_draw = Some(Instant::now());
+}
+
+/// One line on stderr. A failed write is dropped: a process must not die of its diagnostics (a reader of its
+/// stderr, such as a log filter, may be gone), and it would lose the checkpoint it was about to write.
+fn to_stderr(text: &str) {
+    let mut e = std::io::stderr().lock();
+    let _ = writeln!(e, "{text}");
 }
 
 /// A periodic progress line: on stderr as always, except when the bar is drawn there instead.
 pub fn line(text: &str) {
     let c = console();
     if c.lines_on_stderr {
-        eprintln!("{text}");
+        to_stderr(text);
     }
 }
 
@@ -193,14 +208,14 @@ pub fn line(text: &str) {
 pub fn message(text: &str) {
     let mut c = console();
     match c.term.as_mut() {
-        None => eprintln!("{text}"),
+        None => to_stderr(text),
         Some(term) => {
             let shown = term.shown.take();
             if shown.is_some() {
                 term.write("\r\x1b[K");
             }
             if term.tty.is_some() {
-                eprintln!("{text}");
+                to_stderr(text);
             }
             term.write(&format!("{text}\n"));
             if let Some(line) = shown {
@@ -211,6 +226,22 @@ pub fn message(text: &str) {
     }
 }
 
+/// Whether an error is, or was caused by, a write to a closed pipe (`sim-proc reward-grid | head`): a command
+/// then ends quietly with exit 0, as ripgrep does, since whoever read its output has all it wanted.
+pub fn is_broken_pipe(error: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cause = Some(error);
+    while let Some(e) = cause {
+        if e
+            .downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+        {
+            return true;
+        }
+        cause = e.source();
+    }
+    false
+}
+
 /// Clears the bar (at the end, before the closing lines); a later [`bar`] draws it again.
 pub fn clear() {
     if let Some(term) = console().term.as_mut() {
@@ -219,18 +250,10 @@ pub fn clear() {
     }
 }
 
-/// The terminal's columns: `TIOCGWINSZ` on `fd`, else `$COLUMNS`, else [`DEFAULT_WIDTH`].
-fn width(fd: i32) -> usize {
-    let mut size = libc::winsize {
-        ws_row: 0,
-        ws_col: 0,
-        ws_xpixel: 0,
-        ws_ypixel: 0,
-    };
-    // SAFETY: TIOCGWINSZ writes one winsize into the struct passed.
-    let ok = unsafe { libc::ioctl(fd, libc::TIOCGWINSZ, &mut size) } == 0;
-    if ok && size.ws_col > 0 {
-        return size.ws_col as usize;
+/// The terminal's columns when it says, else `$COLUMNS`, else [`DEFAULT_WIDTH`].
+fn width(terminal: Option<usize>) -> usize {
+    if let Some(columns) = terminal {
+        return columns;
     }
     std::env::var("COLUMNS")
         .ok()

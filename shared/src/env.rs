@@ -22,8 +22,8 @@ use crate::robot::{
     ActionPipeline, CentreCommand, Plant, RobotParams, RobotState, double_ackermann,
 };
 use crate::task::{
-    EpisodeMode, GoalSampler, OBS_DIM, Pose2, TaskConfig, goal_in_robot_frame, is_success,
-    observation, outside_workspace,
+    EpisodeMode, GoalSampler, Pose2, TaskConfig, goal_in_robot_frame, is_success,
+    outside_workspace,
 };
 
 /// The action applied in place of a rejected one: zero speed and zero steering targets, still rate limited,
@@ -47,9 +47,10 @@ pub struct EpisodeInfo {
 }
 
 /// The result of one step.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct StepOutcome {
-    pub obs: [f32; OBS_DIM],
+    /// The observation after the step, in the task's layout.
+    pub obs: Vec<f32>,
     pub reward: f32,
     /// Success: the episode ended in a terminal state (no bootstrapping).
     pub terminated: bool,
@@ -91,7 +92,7 @@ impl<P: Plant> Env<P> {
             plant,
             config.robot,
             config.task.clone(),
-            Reward::new(&config.reward)?,
+            Reward::new(&config.reward),
             seed,
         )
     }
@@ -119,7 +120,7 @@ impl<P: Plant> Env<P> {
     }
 
     /// Starts the next episode with a freshly drawn goal and returns its first observation.
-    pub fn reset(&mut self) -> [f32; OBS_DIM] {
+    pub fn reset(&mut self) -> Vec<f32> {
         self.begin_episode();
         let mut goal = self.goals.next_goal();
         if self.task.mode == EpisodeMode::Continual {
@@ -146,7 +147,7 @@ impl<P: Plant> Env<P> {
 
     /// Starts the next episode with a given goal (episode frame, i.e. relative to the robot's pose now), e.g. a
     /// goal sent by an operator. A goal outside the workspace or not finite is an error, and nothing changes.
-    pub fn reset_with_goal(&mut self, goal: [f64; 2]) -> Result<[f32; OBS_DIM], Error> {
+    pub fn reset_with_goal(&mut self, goal: [f64; 2]) -> Result<Vec<f32>, Error> {
         let world_goal = self.anchor_of_next_episode().point_to_outer(goal);
         if !(goal[0].is_finite() && goal[1].is_finite())
             || outside_workspace(world_goal, self.task.workspace_half_size)
@@ -202,7 +203,7 @@ impl<P: Plant> Env<P> {
         self.anchor = Pose2::of(&self.plant.state());
     }
 
-    fn set_goal_unchecked(&mut self, goal: [f64; 2]) -> [f32; OBS_DIM] {
+    fn set_goal_unchecked(&mut self, goal: [f64; 2]) -> Vec<f32> {
         self.episode = EpisodeInfo {
             start_pose: self.anchor,
             goal,
@@ -213,7 +214,10 @@ impl<P: Plant> Env<P> {
         let local = self.local_state();
         self.position = [local.x, local.y];
         // After a reset the state is the plant's rest state re-expressed in its own frame: finite.
-        observation(&local, goal).expect("a freshly anchored state is finite")
+        self.task
+            .observation
+            .observe(&local, goal)
+            .expect("a freshly anchored state is finite")
     }
 
     /// The centre in the plant's world frame, where the workspace square (and the simulator's walls) stand.
@@ -238,8 +242,11 @@ impl<P: Plant> Env<P> {
         let targets = double_ackermann(self.pipeline.params(), &command);
         self.plant.step(&command, &targets);
         let state = self.local_state();
-        let obs =
-            observation(&state, self.episode.goal).inspect_err(|_| self.episode_over = true)?;
+        let obs = self
+            .task
+            .observation
+            .observe(&state, self.episode.goal)
+            .inspect_err(|_| self.episode_over = true)?;
 
         let position = [state.x, state.y];
         self.episode.path_length +=
@@ -301,16 +308,17 @@ impl<P: Plant> Env<P> {
         self.episode_over
     }
 
+    /// What the robot observes: the task's observation layout.
+    pub fn layout(&self) -> &crate::observation::ObservationLayout {
+        &self.task.observation
+    }
+
     pub fn task(&self) -> &TaskConfig {
         &self.task
     }
 
     pub fn plant(&self) -> &P {
         &self.plant
-    }
-
-    pub fn plant_mut(&mut self) -> &mut P {
-        &mut self.plant
     }
 }
 
@@ -321,8 +329,8 @@ fn pose_is_finite(s: &RobotState) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rewards::RewardKind;
     use crate::robot::KinematicPlant;
-    use crate::task::{achieved_goal, desired_goal};
 
     fn config_with(f: impl FnOnce(&mut Config)) -> Config {
         let mut c = Config::default();
@@ -354,8 +362,9 @@ mod tests {
         let mut last = None;
         for _ in 0..200 {
             let o = e.step([1.0, 0.0]).unwrap();
+            let over = o.terminated || o.truncated;
             last = Some(o);
-            if o.terminated || o.truncated {
+            if over {
                 break;
             }
         }
@@ -522,7 +531,7 @@ mod tests {
 
     #[test]
     fn fastrlap_stuck_truncates_a_robot_that_stays_put() {
-        let c = config_with(|c| c.reward.name = "fastrlap".into());
+        let c = config_with(|c| c.reward.name = RewardKind::FastRlap);
         let mut e = env(&c, 7);
         e.reset_with_goal([2.0, 0.0]).unwrap();
         for k in 1..=101 {
@@ -537,14 +546,18 @@ mod tests {
 
     #[test]
     fn sparse_reward_is_what_her_recomputes_from_the_observation() {
-        let c = config_with(|c| c.reward.name = "sparse".into());
+        let c = config_with(|c| c.reward.name = RewardKind::Sparse);
         let mut e = env(&c, 11);
         e.reset_with_goal([0.6, 0.0]).unwrap();
         let mut rewards = Vec::new();
         loop {
             let o = e.step([0.5, 0.0]).unwrap();
-            let her =
-                crate::rewards::sparse(achieved_goal(&o.obs), desired_goal(&o.obs), c.task.d_th);
+            let layout = e.layout();
+            let her = crate::rewards::sparse(
+                layout.robot_position(&o.obs),
+                layout.goal_position(&o.obs),
+                c.task.d_th,
+            );
             assert_eq!(o.reward, her);
             rewards.push(o.reward);
             if o.terminated || o.truncated {

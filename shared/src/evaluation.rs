@@ -32,22 +32,24 @@ use crate::error::Error;
 use crate::metrics::{EpisodeRecord, Summary, summarise};
 use crate::policy::Policy;
 use crate::robot::Plant;
-use crate::task::{EpisodeMode, OBS_DIM};
+use crate::observation::ObservationLayout;
+use crate::task::EpisodeMode;
 
 /// Anything that drives the robot from observations: a learned policy or the classical controller.
 pub trait Controller {
     /// Called before the first step of every goal, with the episode's first observation. In continual mode the
     /// robot may still be moving.
-    fn reset(&mut self, obs: &[f32; OBS_DIM]);
+    fn reset(&mut self, obs: &[f32]);
     /// The normalised action (a0, a1) in [-1, 1]^2 for an observation.
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error>;
+    fn act(&mut self, obs: &[f32]) -> Result<[f32; 2], Error>;
 }
 
 /// A controller that learns of a new goal only from the observations: it resets the inner controller whenever
-/// the goal (observation values 2 and 3, fixed in the episode frame for the whole episode) changes. In reset
+/// the goal (the layout's goal position, fixed in the episode frame for the whole episode) changes. In reset
 /// and continual mode alike every goal is a new draw, so its coordinates differ from the previous goal's.
 pub struct ResetOnNewGoal<C> {
     inner: C,
+    layout: ObservationLayout,
     goal: Option<[f32; 2]>,
     goals: u64,
 }
@@ -57,9 +59,11 @@ pub struct ResetOnNewGoal<C> {
 const SAME_GOAL: f32 = 1e-4;
 
 impl<C: Controller> ResetOnNewGoal<C> {
-    pub fn new(inner: C) -> Self {
+    /// Watches the goal of observations of `layout`.
+    pub fn new(inner: C, layout: &ObservationLayout) -> Self {
         Self {
             inner,
+            layout: layout.clone(),
             goal: None,
             goals: 0,
         }
@@ -75,8 +79,8 @@ impl<C: Controller> ResetOnNewGoal<C> {
     }
 
     /// The action for `obs`, after a reset of the inner controller when `obs` carries a new goal.
-    pub fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error> {
-        let goal = [obs[2], obs[3]];
+    pub fn act(&mut self, obs: &[f32]) -> Result<[f32; 2], Error> {
+        let goal = self.layout.goal_position(obs);
         let new_goal = self.goal.is_none_or(|g| {
             (g[0] - goal[0]).abs() > SAME_GOAL || (g[1] - goal[1]).abs() > SAME_GOAL
         });
@@ -108,9 +112,9 @@ impl DeterministicPolicy {
 }
 
 impl Controller for DeterministicPolicy {
-    fn reset(&mut self, _obs: &[f32; OBS_DIM]) {}
+    fn reset(&mut self, _obs: &[f32]) {}
 
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error> {
+    fn act(&mut self, obs: &[f32]) -> Result<[f32; 2], Error> {
         let mut action = [0f32; 2];
         self.policy
             .act(&self.params, obs, 1, None, &mut action)
@@ -406,9 +410,11 @@ pub fn run_one_with_progress<P: Plant, C: Controller + ?Sized>(
                 )
             })?;
             steps_done += 1;
-            obs = outcome.obs;
+            obs.clone_from(&outcome.obs);
             if let Some(p) = poses.as_mut() {
-                p.push([obs[0] as f64, obs[1] as f64, obs[12] as f64]);
+                let layout = env.layout();
+                let [x, y] = layout.robot_position(&obs);
+                p.push([x as f64, y as f64, obs[layout.yaw()] as f64]);
             }
             if outcome.terminated || outcome.truncated {
                 finished = Some(outcome);
@@ -698,22 +704,26 @@ mod tests {
     }
 
     impl Controller for Echo {
-        fn reset(&mut self, obs: &[f32; OBS_DIM]) {
+        fn reset(&mut self, obs: &[f32]) {
             self.resets += 1;
             self.goal = [obs[2], obs[3]];
         }
-        fn act(&mut self, _obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error> {
+        fn act(&mut self, _obs: &[f32]) -> Result<[f32; 2], Error> {
             Ok(self.goal)
         }
     }
 
     #[test]
     fn a_new_goal_in_the_observation_resets_the_controller_once() {
-        let mut c = ResetOnNewGoal::new(Echo {
-            resets: 0,
-            goal: [0.0; 2],
-        });
-        let mut obs = [0f32; OBS_DIM];
+        let layout = ObservationLayout::paper();
+        let mut c = ResetOnNewGoal::new(
+            Echo {
+                resets: 0,
+                goal: [0.0; 2],
+            },
+            &layout,
+        );
+        let mut obs = vec![0f32; layout.len()];
         obs[2] = 0.5;
         obs[3] = -1.0;
         for step in 0..3 {

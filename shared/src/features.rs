@@ -1,39 +1,42 @@
 //! What the networks see of an observation: the input features of actor and critics.
 //!
-//! The env, the wire protocol, the replay buffer and HER all keep the SPEC's 14-value observation, in the
-//! episode frame. The networks may see it through a fixed, parameter-free transform applied to each row before
-//! their first layer. It exists because the task is invariant to where the robot stands and which way it faces,
-//! while the paper's observation is not: goal and robot positions are in the episode frame, so a network must
-//! learn to rotate `goal - robot` by the yaw before it knows whether the goal is ahead or beside it. The rewards
-//! themselves are written in the robot's frame (SPEC section 3).
+//! The env, the wire protocol, the replay buffer and HER all keep the observation of the run's layout
+//! ([`crate::observation`]), in the episode frame. The networks may see it through a fixed, parameter-free
+//! transform applied to each row before their first layer. It exists because the task is invariant to where the
+//! robot stands and which way it faces, while the paper's observation is not: goal and robot positions are in the
+//! episode frame, so a network must learn to rotate `goal - robot` by the yaw before it knows whether the goal is
+//! ahead or beside it. The rewards themselves are written in the robot's frame (SPEC section 3).
 //!
 //! - [`InputFeatures::Raw`]: the observation itself (the paper).
-//! - [`InputFeatures::Egocentric`]: the goal in the robot's frame and its distance, the velocity in the robot's
-//!   frame, the heading as cos/sin, plus the robot's position (the walls are fixed in the episode frame) and the
-//!   joint states unchanged. 16 values, all continuous (no angle wrap).
+//! - [`InputFeatures::Egocentric`]: first the goal in the robot's frame and its distance, the robot's position
+//!   (the walls are fixed in the episode frame) and the heading as cos/sin; then every other field of the layout
+//!   in its order, the centre velocity turned into the robot's frame (forward, lateral), the rest unchanged.
+//!   Two values more than the layout (16 for the paper's 14), all continuous (no angle wrap).
 //!
 //! The transform is a pure function of one row, so relabelling a goal in the replay buffer (HER) needs no change:
 //! the features of the relabelled row are computed when the batch is drawn. The policy file names the transform,
 //! and the deployed actor applies the same code.
 
+use std::ops::Range;
+
 use serde::{Deserialize, Serialize};
 
-use crate::task::{DESIRED_GOAL, OBS_DIM, YAW};
+use crate::observation::{ObsField, ObservationLayout};
 
-/// Which input transform the networks use.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// Which input transform the networks use (`learner.input_features`, and `--features` of the actor).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 pub enum InputFeatures {
-    /// The 14-value observation as the env gives it (SPEC section 2; the paper).
+    /// The observation as the env gives it (SPEC section 2; the paper).
     #[default]
     #[serde(rename = "raw")]
     Raw,
-    /// 16 values: the goal in the robot's frame, its distance, the pose, the joints and the robot-frame velocity.
+    /// The goal in the robot's frame, its distance, the pose, the joints and the robot-frame velocity.
     #[serde(rename = "egocentric")]
     Egocentric,
 }
 
-/// Names of the egocentric features, in order.
-pub const EGOCENTRIC_NAMES: [&str; EGOCENTRIC_DIM] = [
+/// Egocentric values that replace the goal position, the robot position and the yaw, in order.
+const EGOCENTRIC_HEAD: [&str; 7] = [
     "goal forward (robot frame)",
     "goal left (robot frame)",
     "goal distance",
@@ -41,26 +44,33 @@ pub const EGOCENTRIC_NAMES: [&str; EGOCENTRIC_DIM] = [
     "robot y",
     "cos yaw",
     "sin yaw",
-    "wheel speed FL",
-    "wheel speed FR",
-    "steering angle FL",
-    "steering angle FR",
-    "steering rate FL",
-    "steering rate FR",
-    "forward speed",
-    "lateral speed",
-    "yaw rate",
 ];
 
-/// Number of egocentric features.
-pub const EGOCENTRIC_DIM: usize = 16;
-
 impl InputFeatures {
-    /// Values per row that the networks receive.
-    pub fn dim(self) -> usize {
+    /// Values per row that the networks receive from observations of `layout`.
+    pub fn dim(self, layout: &ObservationLayout) -> usize {
         match self {
-            InputFeatures::Raw => OBS_DIM,
-            InputFeatures::Egocentric => EGOCENTRIC_DIM,
+            InputFeatures::Raw => layout.len(),
+            // (x, y, gx, gy, yaw) become the seven values of the head.
+            InputFeatures::Egocentric => layout.len() + EGOCENTRIC_HEAD.len() - 5,
+        }
+    }
+
+    /// The names of the features, in order.
+    pub fn names(self, layout: &ObservationLayout) -> Vec<&'static str> {
+        match self {
+            InputFeatures::Raw => layout.value_names(),
+            InputFeatures::Egocentric => {
+                let mut names = EGOCENTRIC_HEAD.to_vec();
+                for &field in layout.fields() {
+                    match field {
+                        ObsField::RobotPosition | ObsField::GoalPosition | ObsField::Yaw => {}
+                        ObsField::CentreVelocity => names.extend(["forward speed", "lateral speed"]),
+                        other => names.extend(other.value_names()),
+                    }
+                }
+                names
+            }
         }
     }
 
@@ -81,51 +91,95 @@ impl InputFeatures {
         }
     }
 
-    /// Writes the features of one observation into `out` (`self.dim()` values).
-    pub fn row(self, obs: &[f32], out: &mut [f32]) {
-        debug_assert_eq!(obs.len(), OBS_DIM);
-        debug_assert_eq!(out.len(), self.dim());
-        match self {
-            InputFeatures::Raw => out.copy_from_slice(obs),
-            InputFeatures::Egocentric => egocentric(obs, out),
-        }
+    /// Writes the features of one observation of `layout` into `out` (`self.dim(layout)` values).
+    pub fn row(self, layout: &ObservationLayout, obs: &[f32], out: &mut [f32]) {
+        self.rows(layout, obs, out);
     }
 
-    /// Transforms `rows` observations (`rows * OBS_DIM` values, row-major) into `out` (`rows * self.dim()`).
-    pub fn rows(self, obs: &[f32], out: &mut [f32]) {
-        let dim = self.dim();
-        debug_assert_eq!(obs.len() % OBS_DIM, 0);
-        debug_assert_eq!(out.len(), obs.len() / OBS_DIM * dim);
-        for (o, f) in obs.chunks_exact(OBS_DIM).zip(out.chunks_exact_mut(dim)) {
-            self.row(o, f);
+    /// Transforms `rows` observations (`rows * layout.len()` values, row-major) into `out`
+    /// (`rows * self.dim(layout)`).
+    pub fn rows(self, layout: &ObservationLayout, obs: &[f32], out: &mut [f32]) {
+        let (len, dim) = (layout.len(), self.dim(layout));
+        debug_assert_eq!(obs.len() % len, 0);
+        debug_assert_eq!(out.len(), obs.len() / len * dim);
+        match self {
+            InputFeatures::Raw => out.copy_from_slice(obs),
+            InputFeatures::Egocentric => {
+                let plan = EgocentricPlan::of(layout);
+                for (o, f) in obs.chunks_exact(len).zip(out.chunks_exact_mut(dim)) {
+                    plan.row(o, f);
+                }
+            }
         }
     }
 }
 
-fn egocentric(obs: &[f32], out: &mut [f32]) {
-    let (x, y) = (obs[0] as f64, obs[1] as f64);
-    let (gx, gy) = (
-        obs[DESIRED_GOAL.start] as f64,
-        obs[DESIRED_GOAL.start + 1] as f64,
-    );
-    let (s, c) = (obs[YAW] as f64).sin_cos();
-    let (dx, dy) = (gx - x, gy - y);
-    let (vx, vy) = (obs[10] as f64, obs[11] as f64);
-    let values = [c * dx + s * dy, -s * dx + c * dy, dx.hypot(dy), x, y, c, s];
-    for (o, v) in out.iter_mut().zip(values) {
-        *o = v as f32;
+/// Where the egocentric transform reads and writes, worked out once per batch from the layout.
+struct EgocentricPlan {
+    robot: usize,
+    goal: usize,
+    yaw: usize,
+    /// The other fields: (source range, rotate as a velocity?), in layout order.
+    rest: Vec<(Range<usize>, bool)>,
+}
+
+impl EgocentricPlan {
+    fn of(layout: &ObservationLayout) -> Self {
+        let rest = layout
+            .fields()
+            .iter()
+            .filter(|f| !matches!(f, ObsField::RobotPosition | ObsField::GoalPosition | ObsField::Yaw))
+            .map(|&f| {
+                let range = layout.range(f).expect("a field of the layout has a range");
+                (range, f == ObsField::CentreVelocity)
+            })
+            .collect();
+        Self {
+            robot: layout.achieved_goal().start,
+            goal: layout.desired_goal().start,
+            yaw: layout.yaw(),
+            rest,
+        }
     }
-    out[7..13].copy_from_slice(&obs[4..10]);
-    out[13] = (c * vx + s * vy) as f32;
-    out[14] = (-s * vx + c * vy) as f32;
-    out[15] = obs[13];
+
+    fn row(&self, obs: &[f32], out: &mut [f32]) {
+        let (x, y) = (obs[self.robot] as f64, obs[self.robot + 1] as f64);
+        let (gx, gy) = (obs[self.goal] as f64, obs[self.goal + 1] as f64);
+        let (s, c) = (obs[self.yaw] as f64).sin_cos();
+        let (dx, dy) = (gx - x, gy - y);
+        let head = [c * dx + s * dy, -s * dx + c * dy, dx.hypot(dy), x, y, c, s];
+        for (o, v) in out.iter_mut().zip(head) {
+            *o = v as f32;
+        }
+        let mut k = head.len();
+        for (range, is_velocity) in &self.rest {
+            if *is_velocity {
+                let (vx, vy) = (obs[range.start] as f64, obs[range.start + 1] as f64);
+                out[k] = (c * vx + s * vy) as f32;
+                out[k + 1] = (-s * vx + c * vy) as f32;
+            } else {
+                out[k..k + range.len()].copy_from_slice(&obs[range.clone()]);
+            }
+            k += range.len();
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::robot::RobotState;
-    use crate::task::{goal_in_robot_frame, observation};
+    use crate::task::goal_in_robot_frame;
+
+    const EGOCENTRIC_DIM: usize = 16;
+
+    fn paper() -> ObservationLayout {
+        ObservationLayout::paper()
+    }
+
+    fn observation(s: &RobotState, goal: [f64; 2]) -> Result<Vec<f32>, crate::Error> {
+        paper().observe(s, goal)
+    }
 
     fn state(x: f64, y: f64, yaw: f64, vx: f64, vy: f64) -> RobotState {
         RobotState {
@@ -150,7 +204,7 @@ mod tests {
             let goal = [0.7, -1.3];
             let obs = observation(&s, goal).unwrap();
             let mut f = [0f32; EGOCENTRIC_DIM];
-            InputFeatures::Egocentric.row(&obs, &mut f);
+            InputFeatures::Egocentric.row(&paper(), &obs, &mut f);
             let want = goal_in_robot_frame(&s, goal);
             assert!((f[0] as f64 - want[0]).abs() < 1e-5 && (f[1] as f64 - want[1]).abs() < 1e-5);
             assert!((f[2] as f64 - want[0].hypot(want[1])).abs() < 1e-5);
@@ -167,7 +221,7 @@ mod tests {
         )
         .unwrap();
         let mut f = [0f32; EGOCENTRIC_DIM];
-        InputFeatures::Egocentric.row(&obs, &mut f);
+        InputFeatures::Egocentric.row(&paper(), &obs, &mut f);
         assert!((f[13] - 0.5).abs() < 1e-6 && f[14].abs() < 1e-6, "{f:?}");
         assert!(f[5].abs() < 1e-6 && (f[6] - 1.0).abs() < 1e-6);
     }
@@ -181,28 +235,86 @@ mod tests {
         let goal = [px + c * 1.0 - s * 0.5, py + s * 1.0 + c * 0.5];
         let b = observation(&state(px, py, yaw, 0.3 * c, 0.3 * s), goal).unwrap();
         let (mut fa, mut fb) = ([0f32; EGOCENTRIC_DIM], [0f32; EGOCENTRIC_DIM]);
-        InputFeatures::Egocentric.row(&a, &mut fa);
-        InputFeatures::Egocentric.row(&b, &mut fb);
+        InputFeatures::Egocentric.row(&paper(), &a, &mut fa);
+        InputFeatures::Egocentric.row(&paper(), &b, &mut fb);
         for i in [0, 1, 2, 13, 14] {
             assert!(
                 (fa[i] - fb[i]).abs() < 1e-5,
                 "feature {i} ({}): {fa:?} vs {fb:?}",
-                EGOCENTRIC_NAMES[i]
+                InputFeatures::Egocentric.names(&paper())[i]
             );
         }
     }
 
     #[test]
     fn raw_is_the_identity_and_rows_transform_each_row() {
-        let obs: Vec<f32> = (0..2 * OBS_DIM).map(|i| i as f32 * 0.1).collect();
-        let mut raw = vec![0f32; 2 * OBS_DIM];
-        InputFeatures::Raw.rows(&obs, &mut raw);
+        let p = paper();
+        let obs: Vec<f32> = (0..2 * p.len()).map(|i| i as f32 * 0.1).collect();
+        let mut raw = vec![0f32; 2 * p.len()];
+        InputFeatures::Raw.rows(&p, &obs, &mut raw);
         assert_eq!(raw, obs);
         let mut ego = vec![0f32; 2 * EGOCENTRIC_DIM];
-        InputFeatures::Egocentric.rows(&obs, &mut ego);
+        InputFeatures::Egocentric.rows(&p, &obs, &mut ego);
         let mut second = [0f32; EGOCENTRIC_DIM];
-        InputFeatures::Egocentric.row(&obs[OBS_DIM..], &mut second);
+        InputFeatures::Egocentric.row(&p, &obs[p.len()..], &mut second);
         assert_eq!(&ego[EGOCENTRIC_DIM..], &second);
+    }
+
+    /// The paper's egocentric features, as they were written before layouts existed: the general transform must
+    /// give the same values, bit for bit, in the same order.
+    fn paper_egocentric(obs: &[f32]) -> [f32; 16] {
+        let mut out = [0f32; 16];
+        let (x, y) = (obs[0] as f64, obs[1] as f64);
+        let (gx, gy) = (obs[2] as f64, obs[3] as f64);
+        let (s, c) = (obs[12] as f64).sin_cos();
+        let (dx, dy) = (gx - x, gy - y);
+        let (vx, vy) = (obs[10] as f64, obs[11] as f64);
+        let values = [c * dx + s * dy, -s * dx + c * dy, dx.hypot(dy), x, y, c, s];
+        for (o, v) in out.iter_mut().zip(values) {
+            *o = v as f32;
+        }
+        out[7..13].copy_from_slice(&obs[4..10]);
+        out[13] = (c * vx + s * vy) as f32;
+        out[14] = (-s * vx + c * vy) as f32;
+        out[15] = obs[13];
+        out
+    }
+
+    #[test]
+    fn the_general_transform_is_the_papers_on_the_paper_layout() {
+        let p = paper();
+        assert_eq!(InputFeatures::Egocentric.dim(&p), 16);
+        let names = InputFeatures::Egocentric.names(&p);
+        assert_eq!(names.len(), 16);
+        assert_eq!((names[7], names[13], names[15]), ("wheel speed FL", "forward speed", "yaw rate"));
+        let obs: Vec<f32> = (0..14).map(|i| (i as f32 * 0.37).sin() * 1.7).collect();
+        let mut f = [0f32; 16];
+        InputFeatures::Egocentric.row(&p, &obs, &mut f);
+        assert_eq!(f.map(f32::to_bits), paper_egocentric(&obs).map(f32::to_bits));
+    }
+
+    #[test]
+    fn egocentric_features_of_another_layout_keep_its_extra_fields() {
+        use crate::observation::ObsField::*;
+        let layout = ObservationLayout::from_fields(vec![
+            CentreVelocity, RobotPosition, RearSteeringAngles, GoalPosition, Yaw,
+        ])
+        .unwrap();
+        assert_eq!(InputFeatures::Egocentric.dim(&layout), 11);
+        let s = RobotState {
+            yaw: std::f64::consts::FRAC_PI_2,
+            vy: 0.5,
+            steer: [0.0, 0.0, 0.1, -0.1],
+            ..RobotState::default()
+        };
+        let obs = layout.observe(&s, [0.0, 2.0]).unwrap();
+        let mut f = vec![0f32; 11];
+        InputFeatures::Egocentric.row(&layout, &obs, &mut f);
+        // The goal is 2 m ahead; the robot drives forward at 0.5 m/s; the rear angles pass through.
+        assert!((f[0] - 2.0).abs() < 1e-6 && f[1].abs() < 1e-6, "{f:?}");
+        assert!((f[7] - 0.5).abs() < 1e-6 && f[8].abs() < 1e-6, "{f:?}");
+        assert_eq!((f[9], f[10]), (0.1, -0.1));
+        assert_eq!(InputFeatures::Egocentric.names(&layout)[9], "steering angle RL");
     }
 
     #[test]

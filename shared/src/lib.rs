@@ -5,7 +5,8 @@
 //!
 //! - [`robot`]: the RR100's parameters, the action pipeline (clip, scale, rate limit, double-Ackermann mapping)
 //!   and the kinematic model of the robot.
-//! - [`task`]: goals, the 14-value observation, frames, success, termination and truncation.
+//! - [`task`]: goals, frames, success, termination and truncation.
+//! - [`observation`]: the observation as data: the layout a run's task names (the paper's 14 values first).
 //! - [`features`]: what the networks see of an observation (the paper's values, or egocentric features).
 //! - [`env`](mod@env): a plant wrapped with the action pipeline, the task and a reward: what learners and sims step.
 //! - [`rewards`]: the nine reward functions of the paper and its baselines.
@@ -13,12 +14,14 @@
 //! - [`reeds_shepp`]: shortest Reeds-Shepp paths (OMPL's 48 words), also to a point with free final heading.
 //! - [`evaluation`]: the paper's evaluation protocol, its runner over any controller and env, its reports.
 //! - [`classical`]: the classical reference controller (Reeds-Shepp path, pure-pursuit tracking).
+//! - [`atomic_file`]: files written whole or not at all (a unique temporary name, fsync, rename).
 //! - [`config`]: the run's TOML configuration with every constant of the paper as a default.
 //! - [`error`]: the domain's error type; every variant names the offending value or key.
 //! - [`console`]: the progress a process shows: its `progress:` lines, or a bar redrawn in place on a terminal.
-//! - [`latency`]: opt-in real-time scheduling for the processes that answer within a control step.
-//! - [`protocol`]: the IPC protocol of the pipeline; [`run_stats`]: the counters its processes write for reports.
+//! - [`run_stats`]: the counters the pipeline's processes write for reports (the IPC protocol itself is the
+//!   `protocol` crate).
 
+pub mod atomic_file;
 pub mod classical;
 pub mod config;
 pub mod console;
@@ -26,9 +29,8 @@ pub mod env;
 pub mod error;
 pub mod evaluation;
 pub mod features;
-pub mod latency;
 pub mod metrics;
-pub mod protocol;
+pub mod observation;
 pub mod reeds_shepp;
 pub mod rewards;
 pub mod robot;

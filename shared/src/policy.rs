@@ -15,14 +15,17 @@
 use rand::Rng;
 
 use crate::features::InputFeatures;
-use crate::task::OBS_DIM;
+use crate::observation::ObservationLayout;
 
 /// The architecture of a policy network: enough to derive its layout.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolicyArch {
     /// Width of the network's input: the observation's length when `features` is raw, else the features'.
     pub obs_dim: usize,
-    /// The transform from an observation (SPEC section 2) to the network's input (`crate::features`).
+    /// What the policy observes: the task's layout, which `obs_dim` must then fit. `None` is a bare network
+    /// over `obs_dim` raw values (the learner's inner networks, tests); a policy file always names its layout.
+    pub observation: Option<ObservationLayout>,
+    /// The transform from an observation to the network's input (`crate::features`).
     pub features: InputFeatures,
     pub action_dim: usize,
     pub hidden: Vec<usize>,
@@ -33,6 +36,40 @@ pub struct PolicyArch {
     pub log_std_min: f32,
     pub log_std_max: f32,
 }
+
+impl PolicyArch {
+    /// The actor a run's config trains and deploys: `learner.algo`'s actor widths and normalisation,
+    /// `learner.log_std_*`, `learner.input_features` over `task.observation`. The learner and the actor process
+    /// both derive the policy from here, so they cannot disagree.
+    pub fn from_config(config: &crate::config::Config) -> Self {
+        let learner = &config.learner;
+        let (hidden, batch_norm, bn_eps) = match learner.algo {
+            crate::config::Algo::CrossQ => {
+                let c = &learner.crossq;
+                (vec![c.actor_width; c.actor_layers], true, c.brn_eps as f32)
+            }
+            crate::config::Algo::Sac => {
+                let s = &learner.sac;
+                (vec![s.actor_width; s.actor_layers], false, UNUSED_BN_EPS)
+            }
+        };
+        let observation = config.task.observation.clone();
+        Self {
+            obs_dim: learner.input_features.dim(&observation),
+            observation: Some(observation),
+            features: learner.input_features,
+            action_dim: crate::robot::ACTION_DIM,
+            hidden,
+            batch_norm,
+            bn_eps,
+            log_std_min: learner.log_std_min as f32,
+            log_std_max: learner.log_std_max as f32,
+        }
+    }
+}
+
+/// The `bn_eps` of a network without normalisation: unused by inference, but part of the layout's hash.
+pub const UNUSED_BN_EPS: f32 = 1e-3;
 
 /// Where one tensor sits in the flat parameter vector.
 #[derive(Clone, Debug, PartialEq)]
@@ -101,14 +138,25 @@ impl PolicyLayout {
                 arch.obs_dim, arch.action_dim, arch.hidden
             )));
         }
-        if arch.features != InputFeatures::Raw && arch.obs_dim != arch.features.dim() {
-            return Err(PolicyError::Arch(format!(
-                "obs_dim {} does not match the {} input features, which have {} values",
-                arch.obs_dim,
-                arch.features.name(),
-                arch.features.dim()
-            )));
+        match &arch.observation {
+            Some(layout) if arch.obs_dim != arch.features.dim(layout) => {
+                return Err(PolicyError::Arch(format!(
+                    "obs_dim {} does not match the {} input features of the observation {}, which have {} values",
+                    arch.obs_dim,
+                    arch.features.name(),
+                    layout.describe(),
+                    arch.features.dim(layout)
+                )));
+            }
+            None if arch.features != InputFeatures::Raw => {
+                return Err(PolicyError::Arch(format!(
+                    "the {} input features need the observation's layout",
+                    arch.features.name()
+                )));
+            }
+            _ => {}
         }
+        let input_dim = arch.obs_dim;
         // Written so that NaN fails every check.
         let ordered = |a: f32, b: f32| a.partial_cmp(&b) == Some(std::cmp::Ordering::Less);
         if !ordered(0.0, arch.bn_eps) || !ordered(arch.log_std_min, arch.log_std_max) {
@@ -134,9 +182,9 @@ impl PolicyLayout {
             }
         };
         if arch.batch_norm {
-            push_bn(&mut push, 0, arch.obs_dim);
+            push_bn(&mut push, 0, input_dim);
         }
-        let mut fan_in = arch.obs_dim;
+        let mut fan_in = input_dim;
         for (i, &width) in arch.hidden.iter().enumerate() {
             let k = i + 1;
             push(format!("fc{k}.weight"), vec![fan_in, width]);
@@ -164,6 +212,10 @@ impl PolicyLayout {
             // Appended only when not raw, so the hashes of existing raw policies stay what they were.
             canonical.push_str(&format!(";features={}", arch.features.name()));
         }
+        if let Some(layout) = arch.observation.as_ref().filter(|l| !l.is_paper()) {
+            // Appended only for other layouts, so the hashes of the paper's policies stay what they were.
+            canonical.push_str(&format!(";observation={}", layout.describe()));
+        }
         let hash = fnv1a64(canonical.as_bytes());
         Ok(Self {
             arch,
@@ -175,10 +227,10 @@ impl PolicyLayout {
 
     /// Values per row that [`Policy::forward`] takes: the observation's length (before the features).
     pub fn input_len(&self) -> usize {
-        match self.arch.features {
-            InputFeatures::Raw => self.arch.obs_dim,
-            _ => OBS_DIM,
-        }
+        self.arch
+            .observation
+            .as_ref()
+            .map_or(self.arch.obs_dim, ObservationLayout::len)
     }
 
     pub fn tensor(&self, name: &str) -> Option<&TensorSpec> {
@@ -224,7 +276,8 @@ impl PolicyLayout {
     }
 }
 
-fn fnv1a64(bytes: &[u8]) -> u64 {
+/// FNV-1a, 64 bits: a stable hash (the same in every process and build) of a short canonical text.
+pub(crate) fn fnv1a64(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for &b in bytes {
         h ^= u64::from(b);
@@ -350,9 +403,9 @@ impl Policy {
         }
         let (a, b) = (&mut self.buf_a, &mut self.buf_b);
         let mut width = arch.obs_dim;
-        match arch.features {
-            InputFeatures::Raw => a[..rows * width].copy_from_slice(obs),
-            features => features.rows(obs, &mut a[..rows * width]),
+        match &arch.observation {
+            Some(layout) => arch.features.rows(layout, obs, &mut a[..rows * width]),
+            None => a[..rows * width].copy_from_slice(obs),
         }
         if arch.batch_norm {
             let mul = &mut self.bn_mul[..width];
@@ -510,6 +563,7 @@ mod tests {
     fn arch(batch_norm: bool) -> PolicyArch {
         PolicyArch {
             obs_dim: 3,
+            observation: None,
             features: crate::features::InputFeatures::Raw,
             action_dim: 2,
             hidden: vec![4, 5],
@@ -536,6 +590,18 @@ mod tests {
         let mut wider = arch(true);
         wider.hidden = vec![4, 6];
         assert_ne!(PolicyLayout::new(wider).unwrap().hash, l.hash);
+        // Naming the paper's layout keeps the hash; another layout changes it; a width it does not fit is refused.
+        let mut paper = arch(true);
+        paper.obs_dim = 14;
+        let bare = PolicyLayout::new(paper.clone()).unwrap().hash;
+        paper.observation = Some(ObservationLayout::paper());
+        assert_eq!(PolicyLayout::new(paper.clone()).unwrap().hash, bare);
+        use crate::observation::ObsField::*;
+        let small = ObservationLayout::from_fields(vec![RobotPosition, GoalPosition, Yaw]).unwrap();
+        paper.observation = Some(small.clone());
+        assert!(PolicyLayout::new(paper.clone()).is_err());
+        paper.obs_dim = 5;
+        assert_ne!(PolicyLayout::new(paper).unwrap().hash, bare);
     }
 
     #[test]

@@ -11,8 +11,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::Error;
 
-/// Which reward function an env computes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Which reward function an env computes: `reward.name` of the config, and a command-line value (by the same
+/// names, in configs, policy files and on the command line alike).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum RewardKind {
     Hs,
     Es,
@@ -21,6 +22,7 @@ pub enum RewardKind {
     Euclid,
     Exp,
     Car,
+    #[value(name = "fastrlap")]
     FastRlap,
     Sparse,
 }
@@ -62,12 +64,27 @@ impl RewardKind {
     }
 }
 
+// By name, and through [`RewardKind::from_name`] so that a config with an unknown name gets its error (with
+// the valid names) rather than serde's.
+impl Serialize for RewardKind {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for RewardKind {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(deserializer)?;
+        Self::from_name(&name).map_err(serde::de::Error::custom)
+    }
+}
+
 /// Constants of the rewards (SPEC section 3), with the name of the one in use.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
-    /// One of [`RewardKind::NAMES`].
-    pub name: String,
+    /// Which of the nine (by one of [`RewardKind::NAMES`] in TOML).
+    pub name: RewardKind,
     /// c of HS (fig. 3 of the paper; the authors' code ran 1).
     pub hs_c: f64,
     /// c of ES.
@@ -99,7 +116,7 @@ pub struct RewardConfig {
 impl Default for RewardConfig {
     fn default() -> Self {
         Self {
-            name: "hs".to_string(),
+            name: RewardKind::Hs,
             hs_c: 2.0,
             es_c: 4.0,
             cl_c: 3.0,
@@ -273,14 +290,13 @@ pub struct Reward {
 }
 
 impl Reward {
-    pub fn new(config: &RewardConfig) -> Result<Self, Error> {
-        let kind = RewardKind::from_name(&config.name)?;
+    pub fn new(config: &RewardConfig) -> Self {
         let fastrlap = FastRlapState::new(config.fastrlap_stuck_window, config.fastrlap_stuck_norm);
-        Ok(Self {
-            kind,
+        Self {
+            kind: config.name,
             config: config.clone(),
             fastrlap,
-        })
+        }
     }
 
     pub fn kind(&self) -> RewardKind {
@@ -366,11 +382,10 @@ mod tests {
                 && e.contains("hs, es, ch, cl, euclid, exp, car, fastrlap, sparse"),
             "{e}"
         );
-        let bad = RewardConfig {
-            name: "HS".into(),
-            ..Default::default()
-        };
-        assert!(Reward::new(&bad).is_err(), "names are case-sensitive");
+        assert!(
+            RewardKind::from_name("HS").is_err(),
+            "names are case-sensitive"
+        );
     }
 
     #[test]
@@ -470,10 +485,10 @@ mod tests {
             0.0
         ));
         let config = RewardConfig {
-            name: "fastrlap".into(),
+            name: RewardKind::FastRlap,
             ..Default::default()
         };
-        let mut reward = Reward::new(&config).unwrap();
+        let mut reward = Reward::new(&config);
         let input = |x: f64, success| RewardInput {
             position: [x, 0.0],
             velocity: [0.1, 0.0],
@@ -521,10 +536,9 @@ mod tests {
     fn every_reward_is_finite_on_a_grid_including_the_goal() {
         for name in RewardKind::NAMES {
             let r = Reward::new(&RewardConfig {
-                name: name.into(),
+                name: RewardKind::from_name(name).unwrap(),
                 ..Default::default()
-            })
-            .unwrap();
+            });
             for i in -4..=4 {
                 for j in -4..=4 {
                     let v = r.position_part(i as f64 * 0.5, j as f64 * 0.5, 0.15);

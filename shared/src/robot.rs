@@ -130,6 +130,8 @@ pub trait Plant {
 
 /// Names of the action components, used in error messages.
 pub const ACTION_NAMES: [&str; 2] = ["a0 (omega_c)", "a1 (phi_c)"];
+/// Action width (a0 scales omega_c, a1 scales phi_c).
+pub const ACTION_DIM: usize = ACTION_NAMES.len();
 
 /// Relative slack when a rate-limited command reaches its target, so that accumulated rounding of
 /// `n * max_step` does not cost one extra step.

@@ -18,46 +18,8 @@ use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::error::Error;
-use crate::robot::{FL, FR, RobotState};
-
-/// Number of values in an observation.
-pub const OBS_DIM: usize = 14;
-
-/// Observation layout, SPEC section 2. Every value is in the episode frame, not normalised; yaw is wrapped to
-/// (-pi, pi].
-pub const OBS_NAMES: [&str; OBS_DIM] = [
-    "robot x",
-    "robot y",
-    "goal x",
-    "goal y",
-    "wheel speed FL",
-    "wheel speed FR",
-    "steering angle FL",
-    "steering angle FR",
-    "steering rate FL",
-    "steering rate FR",
-    "centre vx",
-    "centre vy",
-    "yaw",
-    "yaw rate",
-];
-
-/// Where the achieved goal (the robot's position) sits in an observation.
-pub const ACHIEVED_GOAL: std::ops::Range<usize> = 0..2;
-/// Where the desired goal sits in an observation.
-pub const DESIRED_GOAL: std::ops::Range<usize> = 2..4;
-/// Where the robot's yaw sits in an observation.
-pub const YAW: usize = 12;
-
-/// The achieved goal of HER: the robot's position, obs[0..2].
-pub fn achieved_goal(obs: &[f32; OBS_DIM]) -> [f32; 2] {
-    [obs[ACHIEVED_GOAL.start], obs[ACHIEVED_GOAL.start + 1]]
-}
-
-/// The desired goal of HER: the goal position, obs[2..4].
-pub fn desired_goal(obs: &[f32; OBS_DIM]) -> [f32; 2] {
-    [obs[DESIRED_GOAL.start], obs[DESIRED_GOAL.start + 1]]
-}
+use crate::observation::ObservationLayout;
+use crate::robot::RobotState;
 
 /// How episodes follow each other.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -88,6 +50,9 @@ pub struct TaskConfig {
     pub mode: EpisodeMode,
     /// Seed of the goal sequence.
     pub seed: u64,
+    /// What the robot observes: the paper's 14 values (`"paper"`) or a list of fields (see
+    /// [`crate::observation`]).
+    pub observation: ObservationLayout,
 }
 
 impl Default for TaskConfig {
@@ -100,6 +65,7 @@ impl Default for TaskConfig {
             max_episode_steps: 800,
             mode: EpisodeMode::Reset,
             seed: 9527,
+            observation: ObservationLayout::paper(),
         }
     }
 }
@@ -230,39 +196,6 @@ pub fn goal_in_robot_frame(state: &RobotState, goal: [f64; 2]) -> [f64; 2] {
     Pose2::of(state).point_to_local(goal)
 }
 
-/// The observation of SPEC section 2 from a state and a goal, both in the episode frame.
-/// A non-finite value is an error naming it, so a diverged plant never reaches a network.
-pub fn observation(state: &RobotState, goal: [f64; 2]) -> Result<[f32; OBS_DIM], Error> {
-    let values = [
-        state.x,
-        state.y,
-        goal[0],
-        goal[1],
-        state.wheel_speed[FL],
-        state.wheel_speed[FR],
-        state.steer[FL],
-        state.steer[FR],
-        state.steer_rate[FL],
-        state.steer_rate[FR],
-        state.vx,
-        state.vy,
-        state.yaw,
-        state.yaw_rate,
-    ];
-    let mut obs = [0f32; OBS_DIM];
-    for (index, (&v, o)) in values.iter().zip(obs.iter_mut()).enumerate() {
-        if !v.is_finite() || !(v as f32).is_finite() {
-            return Err(Error::NonFiniteObservation {
-                index,
-                name: OBS_NAMES[index],
-                value: v,
-            });
-        }
-        *o = v as f32;
-    }
-    Ok(obs)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -348,7 +281,7 @@ mod tests {
     }
 
     #[test]
-    fn observation_order_and_non_finite_rejection() {
+    fn the_paper_observation_keeps_its_order_and_refuses_non_finite_values() {
         let s = RobotState {
             x: 1.0,
             y: 2.0,
@@ -360,17 +293,16 @@ mod tests {
             steer: [7.0, 8.0, -1.0, -1.0],
             steer_rate: [9.0, 10.0, -1.0, -1.0],
         };
-        let obs = observation(&s, [3.0, 4.0]).unwrap();
+        let layout = ObservationLayout::paper();
+        let obs = layout.observe(&s, [3.0, 4.0]).unwrap();
         let want: Vec<f32> = (1..=14).map(|v| v as f32).collect();
-        assert_eq!(obs.to_vec(), want);
-        assert_eq!(achieved_goal(&obs), [1.0, 2.0]);
-        assert_eq!(desired_goal(&obs), [3.0, 4.0]);
+        assert_eq!(obs, want);
         let bad = RobotState { vy: f64::NAN, ..s };
-        let e = observation(&bad, [3.0, 4.0]).unwrap_err();
+        let e = layout.observe(&bad, [3.0, 4.0]).unwrap_err();
         assert!(e.to_string().contains("centre vy"), "{e}");
         let huge = RobotState { x: 1e300, ..s };
         assert!(
-            observation(&huge, [0.0, 0.0]).is_err(),
+            layout.observe(&huge, [0.0, 0.0]).is_err(),
             "f32 overflow is non-finite too"
         );
     }

@@ -5,13 +5,15 @@ use shared::config::Config;
 use shared::env::{Env, StepOutcome};
 use shared::metrics::{EpisodeRecord, spl_term, summarise};
 use shared::robot::KinematicPlant;
-use shared::task::{EpisodeMode, desired_goal};
+use shared::observation::ObservationLayout;
+use shared::task::EpisodeMode;
 
 /// Drive toward the goal: forward and steer toward it when it is ahead, reverse and counter-steer when it is
 /// behind (the obs is in the episode frame; the goal is re-expressed in the robot frame here).
-fn controller(obs: &[f32; 14]) -> [f32; 2] {
-    let (x, y, yaw) = (obs[0] as f64, obs[1] as f64, obs[12] as f64);
-    let [gx, gy] = desired_goal(obs).map(|v| v as f64);
+fn controller(layout: &ObservationLayout, obs: &[f32]) -> [f32; 2] {
+    let [x, y] = layout.robot_position(obs).map(|v| v as f64);
+    let yaw = obs[layout.yaw()] as f64;
+    let [gx, gy] = layout.goal_position(obs).map(|v| v as f64);
     let (s, c) = yaw.sin_cos();
     let dx = c * (gx - x) + s * (gy - y);
     let dy = -s * (gx - x) + c * (gy - y);
@@ -31,8 +33,8 @@ fn run(config: &Config, goals: usize) -> Vec<EpisodeRecord> {
     for _ in 0..goals {
         let mut obs = env.reset();
         let last: StepOutcome = loop {
-            let o = env.step(controller(&obs)).unwrap();
-            obs = o.obs;
+            let o = env.step(controller(env.layout(), &obs)).unwrap();
+            obs.clone_from(&o.obs);
             if o.terminated || o.truncated {
                 break o;
             }

@@ -10,16 +10,16 @@ use shared::evaluation::{
 use shared::metrics::{EpisodeRecord, summarise};
 use shared::policy::{Policy, PolicyArch, PolicyLayout};
 use shared::robot::KinematicPlant;
-use shared::task::OBS_DIM;
 
 /// Heads for the goal, forward only, steering toward it: reaches goals ahead, misses goals beside it, so the
 /// aggregates are neither all ones nor all zeros.
 struct HeadForGoal;
 
 impl Controller for HeadForGoal {
-    fn reset(&mut self, _obs: &[f32; OBS_DIM]) {}
+    fn reset(&mut self, _obs: &[f32]) {}
 
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error> {
+    // The paper's layout: robot (0, 1), goal (2, 3), yaw 12.
+    fn act(&mut self, obs: &[f32]) -> Result<[f32; 2], Error> {
         let (dx, dy) = (obs[2] - obs[0], obs[3] - obs[1]);
         let bearing = dy.atan2(dx) - obs[12];
         let bearing = bearing.sin().atan2(bearing.cos());
@@ -151,7 +151,8 @@ fn json_records_recompute_exactly_the_table_numbers() {
 #[test]
 fn a_deterministic_policy_drives_the_runner() {
     let layout = PolicyLayout::new(PolicyArch {
-        obs_dim: OBS_DIM,
+        obs_dim: 14,
+        observation: Some(shared::observation::ObservationLayout::paper()),
         features: shared::features::InputFeatures::Raw,
         action_dim: 2,
         hidden: vec![8, 8],

@@ -8,10 +8,11 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Parser;
 use shared::classical::ClassicalController;
+use shared::config::Backend;
 use shared::evaluation::{evaluate, protocol, write_report};
 use sim_proc::backend::AnyPlant;
 use sim_proc::figures::write_trajectory_figures;
-use sim_proc::sim_config::{Backend, SimConfig};
+use sim_proc::sim_config::SimConfig;
 
 #[derive(Parser)]
 struct Args {

@@ -1,11 +1,12 @@
 //! The plant a run selects with `physics.backend`: rapier3d physics or `shared`'s kinematic model, behind one
 //! concrete type so that envs, replay and the benchmark are written once for both.
 
+use shared::config::Backend;
 use shared::robot::{CentreCommand, KinematicPlant, Plant, RobotState, WheelTargets};
 
 use crate::physics_params::BadParam;
 use crate::rapier_plant::RapierPlant;
-use crate::sim_config::{Backend, SimConfig};
+use crate::sim_config::SimConfig;
 
 /// Either backend. An enum rather than a trait object: the step is dispatched by a match the compiler can
 /// see through. The physics plant (two whole rapier worlds: live and reset template) sits behind a box; the
@@ -32,14 +33,6 @@ impl AnyPlant {
         match self {
             AnyPlant::Rapier(_) => Backend::Rapier,
             AnyPlant::Kinematic(_) => Backend::Kinematic,
-        }
-    }
-
-    /// The physics plant, when this is one (for diagnostics such as the chassis' tilt).
-    pub fn as_rapier(&self) -> Option<&RapierPlant> {
-        match self {
-            AnyPlant::Rapier(plant) => Some(plant),
-            AnyPlant::Kinematic(_) => None,
         }
     }
 }

@@ -11,13 +11,13 @@ use std::time::Instant;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shared::Error;
-use shared::task::OBS_DIM;
+use shared::config::Backend;
 
 use shared::robot::{CentreCommand, Plant, WheelTargets};
 
 use crate::backend::AnyPlant;
 use crate::env_pool::EnvPool;
-use crate::sim_config::{Backend, SimConfig};
+use crate::sim_config::SimConfig;
 
 /// What to measure.
 #[derive(Clone, Debug)]
@@ -135,7 +135,7 @@ fn run_case(
     let actions: Vec<[f32; 2]> = (0..plan.steps * envs)
         .map(|_| [rng.random_range(-1.0..=1.0), rng.random_range(-1.0..=1.0)])
         .collect();
-    let mut obs = vec![[0.0f32; OBS_DIM]; envs];
+    let mut obs = vec![Vec::new(); envs];
     let mut out = Vec::with_capacity(envs);
     let mut runs = Vec::with_capacity(plan.repeats);
     for _ in 0..plan.repeats {

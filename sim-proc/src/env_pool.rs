@@ -6,12 +6,12 @@
 //! the next episode comes beside it.
 
 use shared::Error;
+use shared::config::Backend;
 use shared::env::{Env, StepOutcome};
 use shared::robot::{Plant, RobotState};
-use shared::task::OBS_DIM;
 
 use crate::backend::AnyPlant;
-use crate::sim_config::{Backend, SimConfig};
+use crate::sim_config::SimConfig;
 
 /// What one env did in one pool step.
 #[derive(Clone, Debug, PartialEq)]
@@ -20,7 +20,7 @@ pub struct PoolStep {
     /// The full robot state after the step, in the episode's frame (before any automatic reset), for records.
     pub state: RobotState,
     /// The first observation of the next episode, when this step ended one.
-    pub next_obs: Option<[f32; OBS_DIM]>,
+    pub next_obs: Option<Vec<f32>>,
     /// Why the given action was replaced by a zero action, when it was.
     pub rejected: Option<Error>,
 }
@@ -76,8 +76,9 @@ impl EnvPool {
         self.envs.is_empty()
     }
 
-    /// Starts an episode in every env and writes the first observations into `obs` (one per env).
-    pub fn reset(&mut self, obs: &mut [[f32; OBS_DIM]]) {
+    /// Starts an episode in every env and writes the first observations into `obs` (one per env, in the task's
+    /// layout).
+    pub fn reset(&mut self, obs: &mut [Vec<f32>]) {
         assert_eq!(obs.len(), self.envs.len(), "one observation slot per env");
         for (env, o) in self.envs.iter_mut().zip(obs) {
             *o = env.reset();
@@ -118,10 +119,6 @@ impl EnvPool {
     pub fn envs(&self) -> &[Env<AnyPlant>] {
         &self.envs
     }
-
-    pub fn envs_mut(&mut self) -> &mut [Env<AnyPlant>] {
-        &mut self.envs
-    }
 }
 
 #[cfg(test)]
@@ -132,7 +129,7 @@ mod tests {
     fn envs_have_their_own_goals_and_step_together() {
         let sim = SimConfig::default();
         let mut pool = EnvPool::new(&sim, Backend::Kinematic, 3).unwrap();
-        let mut obs = vec![[0.0; OBS_DIM]; 3];
+        let mut obs = vec![Vec::new(); 3];
         pool.reset(&mut obs);
         assert_ne!(
             obs[0][2..4],
@@ -161,7 +158,7 @@ mod tests {
             sim.config.task.seed,
         )
         .unwrap();
-        let mut obs = vec![[0.0; OBS_DIM]; 1];
+        let mut obs = vec![Vec::new(); 1];
         pool.reset(&mut obs);
         assert_eq!(obs[0], single.reset());
         let mut out = Vec::new();
@@ -175,7 +172,7 @@ mod tests {
     fn a_non_finite_action_is_rejected_and_replaced_by_zero() {
         let sim = SimConfig::default();
         let mut pool = EnvPool::new(&sim, Backend::Rapier, 2).unwrap();
-        let mut obs = vec![[0.0; OBS_DIM]; 2];
+        let mut obs = vec![Vec::new(); 2];
         pool.reset(&mut obs);
         let mut out = Vec::new();
         for _ in 0..10 {

@@ -15,15 +15,16 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
+use protocol::{ProtocolConfig, Role, RunName, RunNode, StepPorts};
+use shared::config::Backend;
 use shared::console::{self, EvalStatus, ProgressMode};
 use shared::evaluation::{
     EvalRun, Progress, Setting, evaluate_with_progress, protocol, select, write_report,
 };
-use shared::protocol::{ProtocolConfig, Role, RunName, RunNode};
 use sim_proc::backend::AnyPlant;
 use sim_proc::figures::{write_training_curves, write_trajectory_figures};
-use sim_proc::remote_controller::{Deadlines, EvalPorts, RemoteController};
-use sim_proc::sim_config::{Backend, SimConfig};
+use sim_proc::remote_controller::{Deadlines, RemoteController};
+use sim_proc::sim_config::SimConfig;
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
@@ -82,7 +83,7 @@ fn runs_of(sim: &SimConfig, settings: &[String]) -> Result<Vec<EvalRun>> {
 }
 
 pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
-    console::init(args.progress);
+    console::init(args.progress, protocol::process::terminal_width);
     let run = RunName::new(&args.run)?;
     let backend = args.backend.unwrap_or(sim.backend);
     let runs = runs_of(sim, &args.settings)?;
@@ -94,11 +95,12 @@ pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
     // One env: the protocol's runs are sequential and each goal's record is the runner's.
     let protocol_config = ProtocolConfig {
         num_envs: 1,
+        observation_len: sim.config.task.observation.len(),
         service_root: sim.config.pipeline.service_root.clone(),
         ..ProtocolConfig::default()
     };
     let node = RunNode::open(&run, Role::Sim, &protocol_config)?;
-    let ports = EvalPorts::open(&node)?;
+    let ports = StepPorts::open(&node)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .context("cannot create the WaitSet")?;

@@ -19,7 +19,7 @@ use anyhow::{Context, Result, bail};
 use plotters::prelude::*;
 use shared::config::Config;
 use shared::evaluation::{EvaluationReport, RunResult};
-use shared::rewards::{Reward, RewardConfig};
+use shared::rewards::{Reward, RewardConfig, RewardKind};
 use shared::task::Pose2;
 
 /// Columns the training-curve figure needs.
@@ -474,9 +474,9 @@ pub fn reward_grid(config: &Config, name: &str, half_size: f64, step: f64) -> Re
         bail!("reward grid: half_size {half_size} and step {step} must be finite and > 0");
     }
     let reward = Reward::new(&RewardConfig {
-        name: name.to_string(),
+        name: RewardKind::from_name(name)?,
         ..config.reward.clone()
-    })?;
+    });
     let n = (2.0 * half_size / step + 1e-9).floor() as usize + 1;
     let axis: Vec<f64> = (0..n).map(|i| -half_size + i as f64 * step).collect();
     let mut values = Vec::with_capacity(n * n);

@@ -9,11 +9,11 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use shared::config::Config;
+use shared::config::{Backend, ConfigArgs};
 use sim_proc::backend::AnyPlant;
 use sim_proc::bench::{self, BenchPlan};
 use sim_proc::recorder::Recorder;
-use sim_proc::sim_config::{Backend, SimConfig};
+use sim_proc::sim_config::SimConfig;
 use sim_proc::{action_file, replay, robustness, study};
 
 #[derive(Debug, Parser)]
@@ -25,28 +25,6 @@ use sim_proc::{action_file, replay, robustness, study};
 struct Cli {
     #[command(subcommand)]
     command: Command,
-}
-
-/// How every subcommand gets its configuration: defaults, then a TOML file, then `--set` overrides.
-#[derive(Debug, Clone, clap::Args)]
-struct ConfigArgs {
-    /// TOML configuration file; missing keys take their defaults.
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    /// Override one key, e.g. `--set task.d_th=0.1` (repeatable; applied after the file).
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-    set: Vec<String>,
-}
-
-impl ConfigArgs {
-    fn load(&self) -> Result<Config> {
-        Ok(Config::load(self.config.as_deref(), &self.set)?)
-    }
-
-    /// The configuration with the simulator's own keys (`physics.backend`, `[physics.rapier]`).
-    fn load_sim(&self) -> Result<SimConfig> {
-        Ok(SimConfig::load(self.config.as_deref(), &self.set)?)
-    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -181,8 +159,8 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Replay(args) => run_replay(&args),
         Command::Bench(args) => run_bench(&args),
-        Command::Train { train, config } => train::run(&config.load_sim()?, &train),
-        Command::Eval { eval, config } => eval::run(&config.load_sim()?, &eval),
+        Command::Train { train, config } => train::run(&SimConfig::from_args(&config)?, &train),
+        Command::Eval { eval, config } => eval::run(&SimConfig::from_args(&config)?, &eval),
         Command::Robustness { step } => run_robustness(step),
         Command::Study { step } => run_study(step),
     }
@@ -190,11 +168,11 @@ fn run(cli: Cli) -> Result<()> {
 
 fn run_study(step: StudyStep) -> Result<()> {
     match step {
-        StudyStep::Plan => print!("{}", study::plan_lines(&study::rows())),
+        StudyStep::Plan => print_out(&study::plan_lines(&study::rows()))?,
         StudyStep::Table { dir } => {
             let report = study::assemble(&dir)?;
             let (md, json) = study::write(&report, &dir)?;
-            print!("{}", study::markdown(&report));
+            print_out(&study::markdown(&report))?;
             eprintln!("sim-proc: wrote {} and {}", md.display(), json.display());
         }
     }
@@ -204,16 +182,13 @@ fn run_study(step: StudyStep) -> Result<()> {
 fn run_robustness(step: RobustnessStep) -> Result<()> {
     match step {
         RobustnessStep::Plan { config } => {
-            let config = config.load_sim()?.config;
-            print!(
-                "{}",
-                robustness::plan_lines(&robustness::conditions(&config))
-            );
+            let config = SimConfig::from_args(&config)?.config;
+            print_out(&robustness::plan_lines(&robustness::conditions(&config)))?;
         }
         RobustnessStep::Table { dir, config } => {
-            let report = robustness::assemble(&config.load_sim()?.config, &dir)?;
+            let report = robustness::assemble(&SimConfig::from_args(&config)?.config, &dir)?;
             let (md, json) = robustness::write(&report, &dir)?;
-            print!("{}", robustness::markdown(&report));
+            print_out(&robustness::markdown(&report))?;
             eprintln!("sim-proc: wrote {} and {}", md.display(), json.display());
         }
     }
@@ -221,7 +196,7 @@ fn run_robustness(step: RobustnessStep) -> Result<()> {
 }
 
 fn run_replay(args: &ReplayArgs) -> Result<()> {
-    let sim = args.config.load_sim()?;
+    let sim = SimConfig::from_args(&args.config)?;
     let backend = args.backend.unwrap_or(sim.backend);
     let actions = action_file::read_actions(&args.actions)?;
     let goal = match args.goal {
@@ -253,7 +228,7 @@ fn run_replay(args: &ReplayArgs) -> Result<()> {
 }
 
 fn run_bench(args: &BenchArgs) -> Result<()> {
-    let sim = args.config.load_sim()?;
+    let sim = SimConfig::from_args(&args.config)?;
     let many = args.envs.unwrap_or(match sim.config.pipeline.num_envs {
         n if n > 1 => n,
         _ => 4,
@@ -271,13 +246,40 @@ fn run_bench(args: &BenchArgs) -> Result<()> {
         repeats: args.repeats,
         seed: args.seed,
     };
-    bench::run(&sim, &plan, |line| println!("{line}"))?;
+    // The first failed write (a closed pipe) ends the output; it is the command's result.
+    let mut written = Ok(());
+    bench::run(&sim, &plan, |line| {
+        if written.is_ok() {
+            written = print_out(&format!("{line}\n"));
+        }
+    })?;
+    written
+}
+
+/// Standard output that reports a closed pipe as an error instead of panicking as `print!` does.
+fn print_out(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes())?;
+    out.flush()?;
     Ok(())
 }
 
 fn main() -> ExitCode {
+    protocol::signals::install();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if shared::console::is_broken_pipe(e.as_ref()) => ExitCode::SUCCESS,
+        // What a stop signal interrupted (the opening of a service, say) is no failure: the process was told
+        // to stop, and it did.
+        Err(e) if protocol::signals::stop_requested().is_some() => {
+            shared::console::clear();
+            shared::console::message(&format!(
+                "sim-proc: stopped by {} while: {e:#}",
+                protocol::signals::stop_requested().map_or("a signal", |s| s.name())
+            ));
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             // On the terminal of a progress bar too (`sim-proc eval --progress bar`).
             shared::console::clear();

@@ -5,11 +5,11 @@
 //! wheels on revolute joints about the knuckles' lateral axis, on a flat ground with thin walls around the
 //! arena. World z is up; the robot faces +x at reset.
 //!
-//! Joints are *impulse* joints, not reduced-coordinate multibody joints: an impulse-joint car steps at about
-//! 50 000 physics steps/s and a multibody one at about 7 000, and at 6 physics steps per action only the
-//! impulse version reaches thousands of actions per second on one core. The price is a little joint
-//! compliance between the 120 kg chassis and the light wheels; the tests bound its effect on what the task
-//! sees (top speed, turning radius, drift at rest, agreement with the kinematic model).
+//! Joints are *impulse* joints, not reduced-coordinate multibody joints: an impulse-joint car steps several
+//! times faster than a multibody one, and at 6 physics steps per action only the impulse version reaches
+//! thousands of actions per second on one core (the measured figures: README, "Simulator throughput"). The
+//! price is a little joint compliance between the 120 kg chassis and the light wheels; the tests bound its
+//! effect on what the task sees (top speed, turning radius, drift at rest, agreement with the kinematic model).
 //!
 //! Why two chassis halves: rapier solves joints by Gauss-Seidel sweeps in a fixed order, and with 2 solver
 //! iterations the 5 kg knuckles' joints to the 120 kg chassis do not converge, so whichever joint is solved
@@ -249,7 +249,7 @@ impl Plant for RapierPlant {
         let mut state = RobotState {
             x: cos0 * dx + sin0 * dy,
             y: -sin0 * dx + cos0 * dy,
-            yaw: wrap_angle(raw_yaw - frame.yaw),
+            yaw: wrap_angle_rem_euclid(raw_yaw - frame.yaw),
             vx: cos0 * vx + sin0 * vy,
             vy: -sin0 * vx + cos0 * vy,
             yaw_rate: angvel.dot(up) as f64,
@@ -532,11 +532,13 @@ fn clone_world(world: &PhysicsWorld) -> PhysicsWorld {
 
 /// Rotation angle about z of a rotation that is (nearly) a pure z rotation: its twist component.
 fn twist_about_z(rotation: Rotation) -> f64 {
-    wrap_angle(2.0 * (rotation.z as f64).atan2(rotation.w as f64))
+    wrap_angle_rem_euclid(2.0 * (rotation.z as f64).atan2(rotation.w as f64))
 }
 
-/// Wraps an angle to (-pi, pi].
-fn wrap_angle(angle: f64) -> f64 {
+/// An angle mapped to (-pi, pi] through [0, 2 pi). Not `shared::task::wrap_angle`: a small negative angle comes
+/// back here rounded through 2 pi - |a| (-0.3 gives -0.2999999999999998) where shared's returns it unchanged,
+/// and the plant's states, hence every training run on rapier, depend on these bits.
+fn wrap_angle_rem_euclid(angle: f64) -> f64 {
     let wrapped = angle.rem_euclid(std::f64::consts::TAU);
     if wrapped > std::f64::consts::PI {
         wrapped - std::f64::consts::TAU
@@ -551,9 +553,12 @@ mod tests {
 
     #[test]
     fn wrap_angle_keeps_angles_in_range() {
-        assert!((wrap_angle(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
-        assert!((wrap_angle(-0.5) + 0.5).abs() < 1e-12);
-        assert!((wrap_angle(std::f64::consts::TAU + 0.25) - 0.25).abs() < 1e-12);
+        assert!(
+            (wrap_angle_rem_euclid(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs()
+                < 1e-12
+        );
+        assert!((wrap_angle_rem_euclid(-0.5) + 0.5).abs() < 1e-12);
+        assert!((wrap_angle_rem_euclid(std::f64::consts::TAU + 0.25) - 0.25).abs() < 1e-12);
     }
 
     #[test]

@@ -19,13 +19,10 @@
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::{WaitSet, WaitSetRunResult};
+use iceoryx2::waitset::WaitSet;
+use protocol::{BatchHeader, RunNode, StepPorts};
 use shared::error::Error;
 use shared::evaluation::Controller;
-use shared::protocol::{
-    ActionInlet, BatchHeader, ObservationOutlet, ObservationRecord, ProtocolError, RunNode, Stream,
-};
-use shared::task::OBS_DIM;
 
 /// How long the evaluation waits for its controller.
 #[derive(Clone, Copy, Debug)]
@@ -36,25 +33,10 @@ pub struct Deadlines {
     pub answer: Duration,
 }
 
-/// The simulator's end of the observation / action services, and nothing else: evaluation needs no learner.
-pub struct EvalPorts {
-    pub observations: ObservationOutlet,
-    pub actions: ActionInlet,
-}
-
-impl EvalPorts {
-    pub fn open(node: &RunNode) -> Result<Self, ProtocolError> {
-        Ok(Self {
-            actions: node.inlet(Stream::Actions)?,
-            observations: node.outlet(Stream::Observations, 1)?,
-        })
-    }
-}
-
 /// The controller process behind the run's services.
 pub struct RemoteController<'a> {
     node: &'a RunNode,
-    ports: &'a EvalPorts,
+    ports: &'a StepPorts,
     waitset: &'a WaitSet<ipc::Service>,
     deadlines: Deadlines,
     /// Sequence number of the next observation batch.
@@ -77,7 +59,7 @@ impl<'a> RemoteController<'a> {
     /// action inlet attached, so that answers wake it.
     pub fn connect(
         node: &'a RunNode,
-        ports: &'a EvalPorts,
+        ports: &'a StepPorts,
         waitset: &'a WaitSet<ipc::Service>,
         deadlines: Deadlines,
     ) -> Result<Self, Error> {
@@ -131,14 +113,11 @@ impl<'a> RemoteController<'a> {
 
     /// Sleeps in the WaitSet up to `timeout`; a signal is an error (and marks the controller interrupted).
     fn wait(&mut self, timeout: Duration) -> Result<(), Error> {
-        let result = self
-            .waitset
+        self.waitset
             .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
             .map_err(|e| self.error(format!("waiting on the action service failed: {e:?}")))?;
-        if matches!(
-            result,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        // A wake-up by another signal (a SIGCONT after a stop) is no interruption (see `protocol::signals`).
+        if protocol::signals::stop_requested().is_some() {
             self.interrupted = true;
             return Err(self.error(format!(
                 "interrupted by a signal at step {}; no report written",
@@ -155,9 +134,8 @@ impl<'a> RemoteController<'a> {
 
     /// An error when the controller is gone: its node died or it detached from the observations.
     fn check_alive(&self, waiting_for: &str) -> Result<(), Error> {
-        let dead = self.node.dead_peers();
+        let dead = self.node.reap_dead_peers().names;
         if !dead.is_empty() {
-            self.node.cleanup_dead_peers();
             return Err(self.error(format!(
                 "the controller process died while {waiting_for} (dead node(s) {dead:?}, cleaned up); see its log"
             )));
@@ -174,24 +152,18 @@ impl<'a> RemoteController<'a> {
 }
 
 impl Controller for RemoteController<'_> {
-    fn reset(&mut self, _obs: &[f32; OBS_DIM]) {}
+    fn reset(&mut self, _obs: &[f32]) {}
 
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; 2], Error> {
+    fn act(&mut self, obs: &[f32]) -> Result<[f32; 2], Error> {
         let seq = self.seq;
         let header = BatchHeader {
             flags: BatchHeader::DETERMINISTIC,
             ..BatchHeader::new(seq)
         };
-        let record = ObservationRecord {
-            env_id: 0,
-            step: seq,
-            observation: *obs,
-            ..ObservationRecord::default()
-        };
         let sent_at = Instant::now();
         self.ports
             .observations
-            .send_copy(header, &[record])
+            .send_observations(1, header, |_, mut record| record.write(0, seq, obs))
             .map_err(|e| self.error(format!("cannot send observation {seq}: {e}")))?;
         let waiting_for = format!("waiting for the answer to observation {seq}");
         let peer_timeout = self.node.config().peer_timeout();

@@ -32,7 +32,7 @@ pub fn replay<P: Plant>(
     goal: [f64; 2],
 ) -> Result<Vec<StepRecord>, Error> {
     let mut pipeline = ActionPipeline::new(config.robot);
-    let mut reward = Reward::new(&config.reward)?;
+    let mut reward = Reward::new(&config.reward);
     let d_th = config.task.d_th;
     plant.reset();
     let mut records = Vec::with_capacity(actions.len() + 1);

@@ -9,17 +9,17 @@ use std::io::Write;
 
 use anyhow::{Context, Result, bail};
 use shared::config::Config;
-use shared::rewards::{Reward, RewardConfig};
+use shared::rewards::{Reward, RewardConfig, RewardKind};
 
 /// Most grid points accepted, so that a tiny step is an error rather than a runaway output.
 pub const MAX_POINTS: usize = 10_000_000;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RewardGridArgs {
-    /// Reward name: hs, es, ch, cl, euclid, exp, car, fastrlap, sparse. For fastrlap only the
-    /// position-dependent part (success bonus when d < d_th) is printed; its velocity and stuck terms need motion.
-    #[arg(long)]
-    pub reward: String,
+    /// The reward. For fastrlap only the position-dependent part (success bonus when d < d_th) is printed; its
+    /// velocity and stuck terms need motion.
+    #[arg(long, value_enum)]
+    pub reward: RewardKind,
     /// The grid covers [-H, H]^2 (m).
     #[arg(long = "half-size", value_name = "H", allow_negative_numbers = true)]
     pub half_size: f64,
@@ -49,9 +49,9 @@ fn points_per_axis(half_size: f64, step: f64) -> Result<usize> {
 pub fn write_grid(config: &Config, args: &RewardGridArgs, out: &mut impl Write) -> Result<()> {
     let n = points_per_axis(args.half_size, args.step)?;
     let reward = Reward::new(&RewardConfig {
-        name: args.reward.clone(),
+        name: args.reward,
         ..config.reward.clone()
-    })?;
+    });
     let d_th = config.task.d_th;
     writeln!(out, "dx,dy,reward")?;
     for i in 0..n {
@@ -71,7 +71,7 @@ mod tests {
 
     fn args(reward: &str, half_size: f64, step: f64) -> RewardGridArgs {
         RewardGridArgs {
-            reward: reward.into(),
+            reward: RewardKind::from_name(reward).unwrap(),
             half_size,
             step,
         }
@@ -123,7 +123,22 @@ mod tests {
         assert!(e.contains("--half-size"), "{e}");
         let e = grid(&args("euclid", 100.0, 1e-4)).unwrap_err().to_string();
         assert!(e.contains("more than"), "{e}");
-        let e = grid(&args("hourglass", 1.0, 0.5)).unwrap_err().to_string();
+        #[derive(Debug, clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            grid: RewardGridArgs,
+        }
+        let e = <Cli as clap::Parser>::try_parse_from([
+            "reward-grid",
+            "--reward",
+            "hourglass",
+            "--half-size",
+            "1",
+            "--step",
+            "0.5",
+        ])
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("hourglass") && e.contains("hs, es"), "{e}");
     }
 }

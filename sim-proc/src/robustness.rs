@@ -209,7 +209,7 @@ pub fn assemble(config: &Config, dir: &Path) -> Result<RobustnessReport> {
                 config_path.display()
             )
         })?;
-        if Backend::from(used.backend) != condition.backend {
+        if used.backend != condition.backend {
             bail!(
                 "condition {}: evaluated on {} ({}), planned on {}; rerun scripts/robustness.sh",
                 condition.name,
@@ -312,7 +312,7 @@ mod tests {
         assert_eq!(list[1].backend, Backend::Kinematic);
         for c in &list {
             let sim = SimConfig::load(None, &c.overrides).unwrap();
-            assert_eq!(Backend::from(sim.backend), c.backend, "{}", c.name);
+            assert_eq!(sim.backend, c.backend, "{}", c.name);
             // The controller's and the action pipeline's model stay nominal.
             assert_eq!(sim.config.robot, base.robot, "{}", c.name);
             assert!(!c.name.contains(char::is_whitespace));

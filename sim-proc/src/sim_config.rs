@@ -5,42 +5,9 @@
 use std::path::Path;
 
 use shared::Error;
-use shared::config::Config;
+use shared::config::{Backend, Config, ConfigArgs};
 
 use crate::physics_params::{RapierParams, RapierTuning};
-
-/// Which plant moves the robot: `physics.backend` of the config, as a command-line value too.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Backend {
-    /// rapier3d rigid-body physics.
-    Rapier,
-    /// `shared`'s ideal kinematic model.
-    Kinematic,
-}
-
-impl Backend {
-    pub fn name(self) -> &'static str {
-        shared::config::Backend::from(self).name()
-    }
-}
-
-impl From<shared::config::Backend> for Backend {
-    fn from(b: shared::config::Backend) -> Self {
-        match b {
-            shared::config::Backend::Rapier => Backend::Rapier,
-            shared::config::Backend::Kinematic => Backend::Kinematic,
-        }
-    }
-}
-
-impl From<Backend> for shared::config::Backend {
-    fn from(b: Backend) -> Self {
-        match b {
-            Backend::Rapier => shared::config::Backend::Rapier,
-            Backend::Kinematic => shared::config::Backend::Kinematic,
-        }
-    }
-}
 
 /// The simulator's resolved configuration. `backend` and `rapier` are `config.physics.backend` and
 /// `config.physics.rapier`, copied out because every simulator module reads them.
@@ -65,6 +32,11 @@ impl SimConfig {
         Self::from_config(Config::load(path, overrides)?)
     }
 
+    /// The configuration the command line's `--config` and `--set` give.
+    pub fn from_args(args: &ConfigArgs) -> Result<Self, Error> {
+        Self::load(args.config.as_deref(), &args.set)
+    }
+
     /// Parses TOML text and applies overrides.
     pub fn from_toml_str(text: &str, overrides: &[String]) -> Result<Self, Error> {
         let mut config = Config::from_toml_str(text)?;
@@ -75,7 +47,7 @@ impl SimConfig {
     /// Takes a validated config and checks the rapier world it resolves to.
     pub fn from_config(config: Config) -> Result<Self, Error> {
         let sim = Self {
-            backend: config.physics.backend.into(),
+            backend: config.physics.backend,
             rapier: config.physics.rapier.clone(),
             config,
         };

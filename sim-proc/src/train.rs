@@ -9,10 +9,12 @@
 //! that joins at pool step `k > 0` seeds env `i` with `task.seed + k * N + i` so it does not replay the first
 //! session's goals. In lockstep it also reads the newest weights header before each step and refuses actions
 //! chosen with any other version: that is the version the learner published before granting the step (the
-//! whole protocol, who waits for what, is in the module doc of `learner_proc::serve`).
+//! whole protocol, who waits for what, is the crate doc of `protocol`).
 //!
 //! A peer silent for `peer_timeout_ms` triggers a dead-node check and a report; the sim keeps its envs and
 //! waits, and resends the pending observations when a new actor attaches. SIGINT / SIGTERM stop it cleanly.
+//! It logs its config's hash and, before its first step, refuses a learner or actor whose config hash differs
+//! (`protocol::RunNode::refuse_other_configs`).
 //!
 //! Several sims (free-running, `pipeline.num_sims`): each runs with its own `--sim-id s`, stamps `s` and its
 //! process id on every batch, reads its own record of each control sample, takes its actions from its own
@@ -21,20 +23,21 @@
 //! is the single-sim rule for `S = 1`. `--stats FILE` keeps the sim's counters and its observation-to-action
 //! latencies in a file rewritten around every send (see `shared::run_stats`), so they survive a SIGKILL.
 
+use std::fs::File;
+use std::io::BufWriter;
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2::waitset::WaitSetGuard;
+use protocol::{
+    BatchHeader, ControlInlet, ControlKind, DeadPeers, FinishedEpisodeRecord, ObservationOutlet,
+    ProtocolConfig, ReceiverWatch, Role, RunName, RunNode, SimPorts,
+};
 use shared::config::TimingMode;
 use shared::metrics::EpisodeRecord as EpisodeFacts;
-use shared::protocol::{
-    ActionInlet, BatchHeader, ControlInlet, ControlKind, EpisodeOutlet, EpisodeRecord,
-    ObservationOutlet, ProtocolConfig, ReceiverWatch, Role, RunName, RunNode, Stream, Transition,
-    TransitionOutlet, WeightsInlet,
-};
 use shared::run_stats::{SimStats, StatsSink};
-use shared::task::OBS_DIM;
 use sim_proc::env_pool::{EnvPool, PoolStep};
 use sim_proc::recorder::{Recorder, StepRecord};
 use sim_proc::sim_config::SimConfig;
@@ -53,31 +56,6 @@ pub struct TrainArgs {
     /// Keep this process's counters and latencies in FILE (JSON, rewritten in place as the sim goes).
     #[arg(long, value_name = "FILE")]
     pub stats: Option<std::path::PathBuf>,
-}
-
-/// The sim's ports, opened control first: a learner that sees our transitions sender attach hands its
-/// newest budget to the control subscriber, which must exist by then.
-struct Ports {
-    control: ControlInlet,
-    weights: WeightsInlet,
-    actions: ActionInlet,
-    observations: ObservationOutlet,
-    transitions: TransitionOutlet,
-    episodes: EpisodeOutlet,
-}
-
-impl Ports {
-    fn open(node: &RunNode, sim_id: u32) -> Result<Self> {
-        let n = node.config().num_envs;
-        Ok(Self {
-            control: node.inlet(Stream::Control)?,
-            weights: node.inlet(Stream::Weights)?,
-            actions: node.sim_inlet(Stream::Actions, sim_id)?,
-            observations: node.outlet(Stream::Observations, n)?,
-            transitions: node.outlet(Stream::Transitions, n)?,
-            episodes: node.outlet(Stream::Episodes, n)?,
-        })
-    }
 }
 
 /// What the learner last said.
@@ -115,82 +93,193 @@ struct Tally {
     episodes: u64,
 }
 
+/// Ends a pool step early with the run's end, or gives the value of a stage that went on: the loop body then
+/// reads as its list of stages.
+macro_rules! proceed {
+    ($stage:expr) => {
+        match $stage {
+            ControlFlow::Continue(value) => value,
+            ControlFlow::Break(reason) => return Ok(ControlFlow::Break(reason)),
+        }
+    };
+}
+
+/// A stage's outcome: go on (with a value), or end the run for the reason given.
+type Flow<T = ()> = ControlFlow<&'static str, T>;
+
 pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
-    let run = RunName::new(&args.run)?;
-    let config = &sim.config;
-    if config.pipeline.timing == TimingMode::RealTime {
-        bail!(
-            "pipeline.timing = real-time is the robot bridge's; sim-proc train runs lockstep or free-running"
-        );
-    }
-    let num_envs = config.pipeline.num_envs;
-    let num_sims = config.pipeline.num_sims;
-    let sim_id = args.sim_id;
-    if sim_id as usize >= num_sims {
-        bail!(
-            "--sim-id {sim_id} is not below pipeline.num_sims = {num_sims}: sim ids are 0..{num_sims}"
-        );
-    }
-    shared::latency::request_realtime_priority(config.pipeline.realtime_priority)
-        .map_err(anyhow::Error::msg)?;
-    let incarnation = std::process::id();
-    let protocol = ProtocolConfig {
-        num_envs,
-        ..ProtocolConfig::default()
-    };
-    let node = RunNode::open(&run, Role::Sim, &protocol)?;
-    // A predecessor killed with its ports still registered holds a port slot and a queue the learner and the
-    // actor would fill; clean it up before taking its place.
-    node.cleanup_dead_peers();
-    let ports = Ports::open(&node, sim_id)?;
-    let say = |m: &str| eprintln!("sim-proc [{}] sim {sim_id}: {m}", run.as_str());
-    let mut sink = StatsSink::open(
-        args.stats.as_deref(),
-        SimStats {
-            sim_id,
-            pid: incarnation,
-            ..SimStats::default()
-        },
-    )?;
-    let header_of = |seq: u64| BatchHeader {
-        incarnation,
-        ..BatchHeader::new(seq).from_sim(sim_id)
-    };
-    let env_base = sim_id * num_envs as u32;
-    let lockstep = config.pipeline.timing == TimingMode::Lockstep;
-    let random_pool_steps = config.learner.learning_starts.div_ceil(num_envs as u64);
-
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .context("cannot create the WaitSet")?;
-    let _control_guard = waitset.attach_notification(&ports.control)?;
-    let _actions_guard = waitset.attach_notification(&ports.actions)?;
-    let _weights_guard = waitset.attach_notification(&ports.weights)?;
-    let peer_timeout = node.config().peer_timeout();
+    let link = Link::setup(sim, args)?;
+    let sink = link.open_stats()?;
+    let _attached = link.attach()?;
     let mut pacing = Pacing::default();
-    let mut watch = ReceiverWatch::new();
+    link.say(&format!(
+        "waiting for the learner's first step budget (config hash {})",
+        link.node.config().config_hash.as_deref().unwrap_or("-")
+    ));
+    let Some(start) = link.wait_for_join(&mut pacing)? else {
+        link.say("stopping on a signal before the run started");
+        return Ok(());
+    };
+    let mut rollout = Rollout::reset(&link, sim, args.record.as_deref(), pacing, sink, start)?;
+    let reason = loop {
+        if let ControlFlow::Break(reason) = rollout.pool_step()? {
+            break reason;
+        }
+    };
+    rollout.report(reason)
+}
 
-    // Waits until `ready` holds, reading control and weights on every wake-up; reports silent peers.
-    let wait_until = |pacing: &mut Pacing,
-                      what: &str,
-                      ready: &mut dyn FnMut(&Pacing) -> Result<bool>|
-     -> Result<Wake> {
+/// Setup: what stays fixed for the whole run, the ports to the learner and the actor and the wait on them.
+struct Link {
+    run: RunName,
+    sim_id: u32,
+    num_envs: usize,
+    num_sims: usize,
+    /// This process, stamped on every batch so that answers to a predecessor are told apart.
+    incarnation: u32,
+    /// The learner's id of this sim's first env.
+    env_base: u32,
+    lockstep: bool,
+    /// Pool steps acted with random actions, before any weights exist.
+    random_pool_steps: u64,
+    realtime_priority: u8,
+    timing: TimingMode,
+    stats_path: Option<std::path::PathBuf>,
+    ports: SimPorts,
+    waitset: WaitSet<ipc::Service>,
+    peer_timeout: std::time::Duration,
+    /// After the ports: fields drop in order, and a `RunNode` dropped before its ports still counts as a node of
+    /// the run, so a sim that left last kept the run's node counter file in /dev/shm.
+    node: RunNode,
+}
+
+impl Link {
+    fn setup(sim: &SimConfig, args: &TrainArgs) -> Result<Self> {
+        let run = RunName::new(&args.run)?;
+        let config = &sim.config;
+        if config.pipeline.timing == TimingMode::RealTime {
+            bail!(
+                "pipeline.timing = real-time is the robot bridge's; sim-proc train runs lockstep or free-running"
+            );
+        }
+        let num_envs = config.pipeline.num_envs;
+        let num_sims = config.pipeline.num_sims;
+        let sim_id = args.sim_id;
+        if sim_id as usize >= num_sims {
+            bail!(
+                "--sim-id {sim_id} is not below pipeline.num_sims = {num_sims}: sim ids are 0..{num_sims}"
+            );
+        }
+        protocol::process::request_realtime_priority(config.pipeline.realtime_priority)
+            .map_err(anyhow::Error::msg)?;
+        let protocol = ProtocolConfig {
+            num_envs,
+            observation_len: config.task.observation.len(),
+            config_hash: Some(config.hash()),
+            ..ProtocolConfig::default()
+        };
+        let node = RunNode::open(&run, Role::Sim, &protocol)?;
+        // A predecessor killed with its ports still registered holds a port slot and a queue the learner and
+        // the actor would fill; clean it up before taking its place.
+        node.cleanup_dead_peers();
+        let ports = SimPorts::open(&node, sim_id)?;
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .context("cannot create the WaitSet")?;
+        Ok(Self {
+            sim_id,
+            num_envs,
+            num_sims,
+            incarnation: std::process::id(),
+            env_base: sim_id * num_envs as u32,
+            lockstep: config.pipeline.timing == TimingMode::Lockstep,
+            random_pool_steps: config.learner.learning_starts.div_ceil(num_envs as u64),
+            realtime_priority: config.pipeline.realtime_priority,
+            timing: config.pipeline.timing,
+            stats_path: args.stats.clone(),
+            peer_timeout: node.config().peer_timeout(),
+            run,
+            node,
+            ports,
+            waitset,
+        })
+    }
+
+    /// The sim's counters and latencies, in `--stats FILE` if given, from the start so that even a sim that
+    /// never joined leaves its record.
+    fn open_stats(&self) -> Result<StatsSink<SimStats>> {
+        Ok(StatsSink::open(
+            self.stats_path.as_deref(),
+            SimStats {
+                sim_id: self.sim_id,
+                pid: self.incarnation,
+                ..SimStats::default()
+            },
+        )?)
+    }
+
+    /// The wake-ups of the wait: a control record, actions or weights arrived.
+    fn attach(&self) -> Result<[WaitSetGuard<'_, '_, ipc::Service>; 3]> {
+        Ok([
+            self.waitset.attach_notification(&self.ports.control)?,
+            self.waitset.attach_notification(&self.ports.actions)?,
+            self.waitset.attach_notification(&self.ports.weights)?,
+        ])
+    }
+
+    fn say(&self, m: &str) {
+        eprintln!("sim-proc [{}] sim {}: {m}", self.run.as_str(), self.sim_id);
+    }
+
+    fn header_of(&self, seq: u64) -> BatchHeader {
+        BatchHeader {
+            incarnation: self.incarnation,
+            ..BatchHeader::new(seq).from_sim(self.sim_id)
+        }
+    }
+
+    /// The pool step to join the run at, once the learner granted a budget (`None`: a signal came first).
+    fn wait_for_join(&self, pacing: &mut Pacing) -> Result<Option<u64>> {
+        // Not one step with a learner or actor of another config: the transitions would train the wrong run.
+        let wake = self.wait_until(pacing, "the learner", &mut |p| {
+            self.node.refuse_other_configs()?;
+            Ok(p.join_at.is_some() || p.stop)
+        })?;
+        Ok(match wake {
+            Wake::Ready => Some(pacing.join_at.unwrap_or(0)),
+            Wake::Signal => None,
+        })
+    }
+
+    /// Waits until `ready` holds, reading control and weights on every wake-up; reports silent peers.
+    fn wait_until(
+        &self,
+        pacing: &mut Pacing,
+        what: &str,
+        ready: &mut dyn FnMut(&Pacing) -> Result<bool>,
+    ) -> Result<Wake> {
+        let ports = &self.ports;
         let mut since = Instant::now();
         loop {
-            read_control(&ports.control, sim_id, pacing)?;
+            read_control(&ports.control, self.sim_id, pacing)?;
             if let Some(w) = ports.weights.receive_newest()? {
                 pacing.newest_version = w.user_header().version;
             }
             if ready(pacing)? {
                 return Ok(Wake::Ready);
             }
-            let result = waitset
-                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, peer_timeout)
+            // Only SIGINT and SIGTERM stop; another signal that wakes the wait (a SIGCONT after a stop) is
+            // waited through (see `protocol::signals`).
+            if protocol::signals::stop_requested().is_some() {
+                return Ok(Wake::Signal);
+            }
+            self.waitset
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    self.peer_timeout,
+                )
                 .context("waiting")?;
-            if matches!(
-                result,
-                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-            ) {
+            if protocol::signals::stop_requested().is_some() {
                 return Ok(Wake::Signal);
             }
             for events in [
@@ -199,112 +288,219 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
                 ports.weights.take_events()?,
             ] {
                 if events.peers_died > 0 {
-                    say(&format!(
+                    self.say(&format!(
                         "a dead peer was cleaned up while waiting for {what}; state kept"
                     ));
                 }
             }
-            if since.elapsed() >= peer_timeout {
+            if since.elapsed() >= self.peer_timeout {
                 since = Instant::now();
-                let dead = node.dead_peers();
-                let cleaned = node.cleanup_dead_peers();
+                let DeadPeers { names, cleaned } = self.node.reap_dead_peers();
                 if cleaned > 0 {
-                    say(&format!(
-                        "dead peer detected while waiting for {what}: {cleaned} node(s) {dead:?} cleaned up; state kept"
+                    self.say(&format!(
+                        "dead peer detected while waiting for {what}: {cleaned} node(s) {names:?} cleaned up; state kept"
                     ));
                 }
             }
         }
-    };
-
-    say("waiting for the learner's first step budget");
-    if let Wake::Signal = wait_until(&mut pacing, "the learner", &mut |p| {
-        Ok(p.join_at.is_some() || p.stop)
-    })? {
-        say("stopping on a signal before the run started");
-        return Ok(());
     }
-    let start = pacing.join_at.unwrap_or(0);
-    let mut sim = sim.clone();
-    sim.config.task.seed = sim.config.task.seed.wrapping_add(
-        (start.wrapping_mul(num_sims as u64))
-            .wrapping_add(u64::from(sim_id))
-            .wrapping_mul(num_envs as u64),
-    );
-    let mut pool = EnvPool::from_config(&sim)?;
-    let mut obs = vec![[0.0f32; OBS_DIM]; num_envs];
-    pool.reset(&mut obs);
-    let mut recorder = args
-        .record
-        .as_deref()
-        .map(Recorder::create)
-        .transpose()
-        .context("cannot create the record file")?;
-    let turning_radius = sim.config.robot.min_turning_radius();
-    let mut running = vec![Running::default(); num_envs];
-    let mut actions = vec![[0.0f32; 2]; num_envs];
-    let mut steps: Vec<PoolStep> = Vec::with_capacity(num_envs);
-    let mut finished: Vec<EpisodeRecord> = Vec::with_capacity(num_envs);
-    let mut tally = Tally {
-        next_seq: start * num_envs as u64,
-        ..Tally::default()
-    };
-    sink.stats.first_seq = tally.next_seq;
-    sink.stats.next_seq = tally.next_seq;
-    sink.write()?;
-    say(&format!(
-        "{:?}, {} envs on {}, joining at pool step {start}, {}",
-        config.pipeline.timing,
-        num_envs,
-        sim.backend.name(),
-        shared::latency::describe(config.pipeline.realtime_priority)
-    ));
-    let mut k = start;
-    let reason = loop {
-        let wake = wait_until(&mut pacing, "a step budget", &mut |p| {
-            Ok(p.stop || p.budget > k)
-        })?;
-        if let Wake::Signal = wake {
-            break "a signal";
+}
+
+impl Wake {
+    /// A signal ends the run wherever the sim waits.
+    fn flow(self) -> Flow {
+        match self {
+            Wake::Ready => ControlFlow::Continue(()),
+            Wake::Signal => ControlFlow::Break("a signal"),
         }
-        if pacing.stop {
-            break "the learner's stop";
-        }
-        // Weights exist once learning started; in lockstep the version must be the one published last.
-        if lockstep && k >= random_pool_steps {
-            let wake = wait_until(
-                &mut pacing,
-                "the weights",
-                &mut |p| Ok(p.newest_version > 0),
-            )?;
-            if let Wake::Signal = wake {
-                break "a signal";
-            }
-        }
+    }
+}
+
+/// The envs and what the sim keeps of their episodes.
+struct Envs {
+    pool: EnvPool,
+    obs: Vec<Vec<f32>>,
+    actions: Vec<[f32; 2]>,
+    steps: Vec<PoolStep>,
+    finished: Vec<FinishedEpisodeRecord>,
+    running: Vec<Running>,
+    recorder: Option<Recorder<BufWriter<File>>>,
+    turning_radius: f64,
+}
+
+/// The run under way: the envs, the pacing the learner sets, and the counters.
+struct Rollout<'a> {
+    link: &'a Link,
+    pacing: Pacing,
+    watch: ReceiverWatch,
+    sink: StatsSink<SimStats>,
+    envs: Envs,
+    tally: Tally,
+    /// The pool step due.
+    k: u64,
+}
+
+impl<'a> Rollout<'a> {
+    /// Reset: the envs of a sim joining at pool step `start`, seeded so that it does not replay the goals of
+    /// the steps before, and the counters from there.
+    fn reset(
+        link: &'a Link,
+        sim: &SimConfig,
+        record: Option<&std::path::Path>,
+        pacing: Pacing,
+        mut sink: StatsSink<SimStats>,
+        start: u64,
+    ) -> Result<Self> {
+        let num_envs = link.num_envs;
+        let mut sim = sim.clone();
+        sim.config.task.seed = sim.config.task.seed.wrapping_add(
+            (start.wrapping_mul(link.num_sims as u64))
+                .wrapping_add(u64::from(link.sim_id))
+                .wrapping_mul(num_envs as u64),
+        );
+        let mut pool = EnvPool::from_config(&sim)?;
+        let mut obs = vec![Vec::new(); num_envs];
+        pool.reset(&mut obs);
+        let recorder = record
+            .map(Recorder::create)
+            .transpose()
+            .context("cannot create the record file")?;
+        let envs = Envs {
+            pool,
+            obs,
+            actions: vec![[0.0f32; 2]; num_envs],
+            steps: Vec::with_capacity(num_envs),
+            finished: Vec::with_capacity(num_envs),
+            running: vec![Running::default(); num_envs],
+            recorder,
+            turning_radius: sim.config.robot.min_turning_radius(),
+        };
+        let tally = Tally {
+            next_seq: start * num_envs as u64,
+            ..Tally::default()
+        };
+        sink.stats.first_seq = tally.next_seq;
+        sink.stats.next_seq = tally.next_seq;
+        sink.write()?;
+        link.say(&format!(
+            "{:?}, {} envs on {}, joining at pool step {start}, {}",
+            link.timing,
+            num_envs,
+            sim.backend.name(),
+            protocol::process::describe(link.realtime_priority)
+        ));
+        Ok(Self {
+            link,
+            pacing,
+            watch: ReceiverWatch::new(),
+            sink,
+            envs,
+            tally,
+            k: start,
+        })
+    }
+
+    /// One pool step, stage by stage.
+    fn pool_step(&mut self) -> Result<Flow> {
+        proceed!(self.obey_budget()?);
+        proceed!(self.wait_for_weights()?);
         // The actor must answer with weights at least this new (a restarted actor waits for them).
-        let required = pacing.newest_version.max(tally.max_version);
-        if ports.observations.receivers() == 0 {
-            say("waiting for an actor");
-            if let Wake::Signal = wait_until(&mut pacing, "an actor", &mut |_| {
-                Ok(ports.observations.receivers() > 0)
-            })? {
-                break "a signal";
-            }
+        let required = self.pacing.newest_version.max(self.tally.max_version);
+        proceed!(self.wait_for_actor()?);
+        let (obs_header, obs_sent) = self.observe(required)?;
+        let version = proceed!(self.wait_for_actions(obs_header)?);
+        self.sink.stats.latency.record(obs_sent.elapsed());
+        self.check_version(version, required)?;
+        self.envs
+            .pool
+            .step(&self.envs.actions, &mut self.envs.steps)?;
+        self.send_transitions(version)?;
+        self.close_episodes()?;
+        self.send_episodes()?;
+        self.count_step()?;
+        Ok(ControlFlow::Continue(()))
+    }
+
+    /// Budget and stop: pool step `k` only once the learner granted it.
+    fn obey_budget(&mut self) -> Result<Flow> {
+        let k = self.k;
+        proceed!(
+            self.link
+                .wait_until(&mut self.pacing, "a step budget", &mut |p| {
+                    Ok(p.stop || p.budget > k)
+                })?
+                .flow()
+        );
+        if self.pacing.stop {
+            return Ok(ControlFlow::Break("the learner's stop"));
         }
+        Ok(ControlFlow::Continue(()))
+    }
+
+    /// Weights exist once learning started; in lockstep the version must be the one published last.
+    fn wait_for_weights(&mut self) -> Result<Flow> {
+        if !(self.link.lockstep && self.k >= self.link.random_pool_steps) {
+            return Ok(ControlFlow::Continue(()));
+        }
+        Ok(self
+            .link
+            .wait_until(&mut self.pacing, "the weights", &mut |p| {
+                Ok(p.newest_version > 0)
+            })?
+            .flow())
+    }
+
+    fn wait_for_actor(&mut self) -> Result<Flow> {
+        let observations = &self.link.ports.observations;
+        if observations.receivers() > 0 {
+            return Ok(ControlFlow::Continue(()));
+        }
+        self.link.say("waiting for an actor");
+        Ok(self
+            .link
+            .wait_until(&mut self.pacing, "an actor", &mut |_| {
+                Ok(observations.receivers() > 0)
+            })?
+            .flow())
+    }
+
+    /// Observe: the observations of pool step `k` to the actor; their header and when they went out.
+    fn observe(&mut self, required: u64) -> Result<(BatchHeader, Instant)> {
+        let link = self.link;
         let obs_header = BatchHeader {
             weights_version: required,
-            ..header_of(k)
+            ..link.header_of(self.k)
         };
-        send_observations(&ports.observations, obs_header, env_base, &obs)?;
+        send_observations(
+            &link.ports.observations,
+            obs_header,
+            link.env_base,
+            &self.envs.obs,
+        )?;
         let obs_sent = Instant::now();
         // The receivers that saw this step's observations; a count alone misses a dead actor replaced between
         // two looks, so the watch compares receiver ids.
-        watch.newcomers(&ports.observations);
+        self.watch.newcomers(&link.ports.observations);
+        Ok((obs_header, obs_sent))
+    }
+
+    /// The actions of pool step `k`, and the weights version they were chosen with.
+    fn wait_for_actions(&mut self, obs_header: BatchHeader) -> Result<Flow<u64>> {
+        let Self {
+            link,
+            pacing,
+            watch,
+            sink,
+            envs,
+            k,
+            ..
+        } = self;
+        let (k, ports, num_envs) = (*k, &link.ports, link.num_envs);
         let mut version = 0;
-        let wake = wait_until(&mut pacing, "the actions", &mut |_| {
+        let wake = link.wait_until(pacing, "the actions", &mut |_| {
             while let Some(sample) = ports.actions.receive()? {
                 let header = *sample.user_header();
-                if header.incarnation != incarnation {
+                if header.incarnation != link.incarnation {
                     // The answer to a predecessor's last observations, sent after it died.
                     sink.stats.stale_actions += 1;
                     continue;
@@ -318,7 +514,7 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
                         sample.payload().len()
                     );
                 }
-                for (slot, record) in actions.iter_mut().zip(sample.payload()) {
+                for (slot, record) in envs.actions.iter_mut().zip(sample.payload()) {
                     *slot = record.action;
                 }
                 version = header.weights_version;
@@ -326,15 +522,19 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
             }
             // A new actor took the place of a dead one: it never saw this step's observations.
             if watch.newcomers(&ports.observations) {
-                send_observations(&ports.observations, obs_header, env_base, &obs)?;
+                send_observations(&ports.observations, obs_header, link.env_base, &envs.obs)?;
             }
             Ok(false)
         })?;
-        if let Wake::Signal = wake {
-            break "a signal";
-        }
-        sink.stats.latency.record(obs_sent.elapsed());
-        if lockstep {
+        proceed!(wake.flow());
+        Ok(ControlFlow::Continue(version))
+    }
+
+    /// In lockstep the actions come from exactly the weights required; free-running, never from older ones
+    /// than before.
+    fn check_version(&mut self, version: u64, required: u64) -> Result<()> {
+        let (k, tally) = (self.k, &mut self.tally);
+        if self.link.lockstep {
             if version != required {
                 bail!(
                     "lockstep: the actions of pool step {k} come from weights version {version}, but the learner \
@@ -350,49 +550,58 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
         }
         tally.min_version = Some(tally.min_version.map_or(version, |v: u64| v.min(version)));
         tally.max_version = tally.max_version.max(version);
+        Ok(())
+    }
 
-        pool.step(&actions, &mut steps)?;
-        let first_seq = tally.next_seq;
+    /// The step's transitions to the learner, one sequence number each.
+    fn send_transitions(&mut self, version: u64) -> Result<()> {
+        let (link, k, envs) = (self.link, self.k, &self.envs);
+        let num_envs = link.num_envs;
+        let first_seq = self.tally.next_seq;
         let header = BatchHeader {
             weights_version: version,
-            ..header_of(k)
+            ..link.header_of(k)
         };
         // Counted before the send and confirmed after it: a sim killed in between is known to have been sending.
-        sink.stats.next_seq = first_seq + num_envs as u64;
-        sink.stats.sending = true;
-        sink.write()?;
-        ports.transitions.send_with(num_envs, header, |records| {
-            for (i, (t, step)) in records.iter_mut().zip(&steps).enumerate() {
-                *t = Transition {
-                    seq: first_seq + i as u64,
-                    env_id: env_base + i as u32,
-                    terminated: step.outcome.terminated as u8,
-                    truncated: step.outcome.truncated as u8,
-                    step: k,
-                    observation: obs[i],
-                    action: actions[i],
-                    reward: step.outcome.reward,
-                    next_observation: step.outcome.obs,
-                    ..Transition::default()
-                };
-            }
-        })?;
-        tally.first_seq.get_or_insert(first_seq);
-        tally.next_seq += num_envs as u64;
-        finished.clear();
-        for (i, step) in steps.iter().enumerate() {
-            let r = &mut running[i];
+        self.sink.stats.next_seq = first_seq + num_envs as u64;
+        self.sink.stats.sending = true;
+        self.sink.write()?;
+        link.ports
+            .transitions
+            .send_transitions(num_envs, header, |i, mut t| {
+                let step = &envs.steps[i];
+                t.set_seq(first_seq + i as u64);
+                t.set_env_id(link.env_base + i as u32);
+                t.set_flags(step.outcome.terminated, step.outcome.truncated);
+                t.set_step(k);
+                t.write_observation(&envs.obs[i]);
+                t.set_action(&envs.actions[i]);
+                t.set_reward(step.outcome.reward);
+                t.write_next_observation(&step.outcome.obs);
+            })?;
+        self.tally.first_seq.get_or_insert(first_seq);
+        self.tally.next_seq += num_envs as u64;
+        Ok(())
+    }
+
+    /// Returns, records and the episodes that ended; the next observation of each env.
+    fn close_episodes(&mut self) -> Result<()> {
+        let env_base = self.link.env_base;
+        let envs = &mut self.envs;
+        envs.finished.clear();
+        for (i, step) in envs.steps.iter().enumerate() {
+            let r = &mut envs.running[i];
             r.episode_return += f64::from(step.outcome.reward);
-            if let Some(recorder) = recorder.as_mut() {
+            if let Some(recorder) = envs.recorder.as_mut() {
                 recorder.write(
-                    &StepRecord::of_step(&step.state, actions[i], &step.outcome)
+                    &StepRecord::of_step(&step.state, envs.actions[i], &step.outcome)
                         .in_pool(i, r.episode),
                 )?;
             }
-            match step.next_obs {
+            match &step.next_obs {
                 Some(next) => {
-                    let facts = EpisodeFacts::from_final_step(&step.outcome, turning_radius);
-                    finished.push(EpisodeRecord {
+                    let facts = EpisodeFacts::from_final_step(&step.outcome, envs.turning_radius);
+                    envs.finished.push(FinishedEpisodeRecord {
                         env_id: env_base + i as u32,
                         success: facts.success as u8,
                         episode: r.episode,
@@ -402,46 +611,65 @@ pub fn run(sim: &SimConfig, args: &TrainArgs) -> Result<()> {
                         path_length: facts.path_length,
                         straight_length: facts.straight_distance,
                         reeds_shepp_length: facts.reeds_shepp_distance,
-                        ..EpisodeRecord::default()
+                        ..FinishedEpisodeRecord::default()
                     });
                     *r = Running {
                         episode: r.episode + 1,
                         episode_return: 0.0,
                     };
-                    obs[i] = next;
+                    envs.obs[i].clone_from(next);
                 }
-                None => obs[i] = step.outcome.obs,
+                None => envs.obs[i].clone_from(&step.outcome.obs),
             }
         }
-        if !finished.is_empty() {
-            ports.episodes.send_copy(header_of(k), &finished)?;
-            tally.episodes += finished.len() as u64;
-        }
-        tally.pool_steps += 1;
-        k += 1;
-        sink.stats.sending = false;
-        sink.stats.pool_steps = tally.pool_steps;
-        sink.stats.episodes = tally.episodes;
-        sink.write()?;
-    };
-    sink.stats.clean_exit = true;
-    sink.write()?;
-    if let Some(recorder) = recorder {
-        recorder.finish()?;
+        Ok(())
     }
-    say(&format!(
-        "stopped on {reason}: sent {} transitions (seq {}..{}) in {} pool steps, {} episodes; weights versions \
-         {}..{}; lockstep version checks passed {}",
-        tally.next_seq - tally.first_seq.unwrap_or(tally.next_seq),
-        tally.first_seq.unwrap_or(tally.next_seq),
-        tally.next_seq,
-        tally.pool_steps,
-        tally.episodes,
-        tally.min_version.unwrap_or(0),
-        tally.max_version,
-        tally.versions_checked
-    ));
-    Ok(())
+
+    fn send_episodes(&mut self) -> Result<()> {
+        let finished = &self.envs.finished;
+        if !finished.is_empty() {
+            self.link
+                .ports
+                .episodes
+                .send_copy(self.link.header_of(self.k), finished)?;
+            self.tally.episodes += finished.len() as u64;
+        }
+        Ok(())
+    }
+
+    fn count_step(&mut self) -> Result<()> {
+        self.tally.pool_steps += 1;
+        self.k += 1;
+        let stats = &mut self.sink.stats;
+        stats.sending = false;
+        stats.pool_steps = self.tally.pool_steps;
+        stats.episodes = self.tally.episodes;
+        self.sink.write()?;
+        Ok(())
+    }
+
+    /// Report: the clean exit in the stats, the record file closed, and the summary the tests read.
+    fn report(mut self, reason: &str) -> Result<()> {
+        self.sink.stats.clean_exit = true;
+        self.sink.write()?;
+        if let Some(recorder) = self.envs.recorder {
+            recorder.finish()?;
+        }
+        let tally = &self.tally;
+        self.link.say(&format!(
+            "stopped on {reason}: sent {} transitions (seq {}..{}) in {} pool steps, {} episodes; weights versions \
+             {}..{}; lockstep version checks passed {}",
+            tally.next_seq - tally.first_seq.unwrap_or(tally.next_seq),
+            tally.first_seq.unwrap_or(tally.next_seq),
+            tally.next_seq,
+            tally.pool_steps,
+            tally.episodes,
+            tally.min_version.unwrap_or(0),
+            tally.max_version,
+            tally.versions_checked
+        ));
+        Ok(())
+    }
 }
 
 fn read_control(control: &ControlInlet, sim_id: u32, pacing: &mut Pacing) -> Result<()> {
@@ -463,14 +691,10 @@ fn send_observations(
     outlet: &ObservationOutlet,
     header: BatchHeader,
     env_base: u32,
-    obs: &[[f32; OBS_DIM]],
+    obs: &[Vec<f32>],
 ) -> Result<()> {
-    outlet.send_with(obs.len(), header, |records| {
-        for (i, (r, o)) in records.iter_mut().zip(obs).enumerate() {
-            r.env_id = env_base + i as u32;
-            r.step = header.seq;
-            r.observation = *o;
-        }
+    outlet.send_observations(obs.len(), header, |i, mut r| {
+        r.write(env_base + i as u32, header.seq, &obs[i]);
     })?;
     Ok(())
 }

@@ -204,12 +204,12 @@ fn classical_controller_on_rapier_reaches_the_seen_goals_at_10_cm() {
         config,
         &[run],
         || {
-            sim_proc::backend::AnyPlant::new(sim_proc::sim_config::Backend::Rapier, &sim).map_err(
-                |e| shared::Error::Invalid {
+            sim_proc::backend::AnyPlant::new(shared::config::Backend::Rapier, &sim).map_err(|e| {
+                shared::Error::Invalid {
                     what: "physics".into(),
                     message: e.to_string(),
-                },
-            )
+                }
+            })
         },
         &mut controller,
     )

@@ -7,8 +7,13 @@
 //! This module joins the three: a transition a killed sim sent that the learner never received is *lost in
 //! flight*, which is allowed only for a process that was killed; everything else must add up exactly.
 //!
+//! The learner too may be interrupted (SIGINT) and resumed from its checkpoint: each life's account is kept, and
+//! the lives are joined per sim, where the resumed learner must expect exactly the sequence number after the last
+//! one its predecessor stored (nothing lost, nothing stored twice across the resume).
+//!
 //! Run directory layout (written by the script and the processes):
-//! - `learner_stats.json`: [`LearnerStats`];
+//! - `learner_stats.json`: [`LearnerStats`] of the last learner; `stats/learner-<n>.json`: the n-th life's, of
+//!   each one interrupted and resumed;
 //! - `stats/sim-<id>-<n>.json`, `stats/actor-<n>.json`: [`SimStats`] / [`ActorStats`] of the n-th process;
 //! - `processes.tsv`: `label  pid  end  vm_hwm_kib` per process, `end` being `killed` or `exit=<status>`;
 //! - `script_broken.txt` (optional): invariants only the script can check, one `name: detail` per line.
@@ -68,6 +73,8 @@ pub struct StressReport {
     pub updates: u64,
     pub weights_version: u64,
     pub episodes: u64,
+    /// Learner processes: 1, and one more for each interrupt and resume.
+    pub learner_lives: u32,
     /// Peak VmHWM (KiB) per kind: learner, actor, sim.
     pub peak_kib: BTreeMap<String, u64>,
     /// Each broken invariant, named.
@@ -129,15 +136,16 @@ pub fn read_processes(path: &Path) -> Result<Vec<ProcessEnd>> {
 /// Builds the report from a run directory.
 pub fn analyse(run_dir: &Path, bounds: MemoryBounds) -> Result<StressReport> {
     let ends = read_processes(&run_dir.join("processes.tsv"))?;
-    let learner: LearnerStats = read_stats(&run_dir.join("learner_stats.json"))?;
     let stats_dir = run_dir.join("stats");
+    let mut broken = Vec::new();
+    let LearnerLives { lives, joined: learner } = learner_lives(run_dir, &stats_dir, &mut broken)?;
     let mut report = StressReport {
         updates: learner.updates,
         weights_version: learner.weights_version,
         episodes: learner.episodes,
+        learner_lives: lives,
         ..StressReport::default()
     };
-    let mut broken = Vec::new();
     let by_pid: BTreeMap<u32, &ProcessEnd> = ends.iter().map(|e| (e.pid, e)).collect();
 
     for end in &ends {
@@ -298,6 +306,64 @@ pub fn analyse(run_dir: &Path, bounds: MemoryBounds) -> Result<StressReport> {
     Ok(report)
 }
 
+/// The learner's lives joined into one account.
+struct LearnerLives {
+    lives: u32,
+    joined: LearnerStats,
+}
+
+/// Reads each interrupted learner's `stats/learner-<n>.json` (in order) and the last one's
+/// `learner_stats.json`, and joins them: counters from the last, per sim the incarnations of all and the
+/// sequence range from the first life's start to the last's end. A resumed life that does not start where its
+/// predecessor ended is broken.
+fn learner_lives(run_dir: &Path, stats_dir: &Path, broken: &mut Vec<String>) -> Result<LearnerLives> {
+    let mut earlier: Vec<(u32, PathBuf)> = Vec::new();
+    for path in list(stats_dir, "learner-")? {
+        let name = path.file_stem().map(|n| n.to_string_lossy().into_owned());
+        let n = name
+            .as_deref()
+            .and_then(|n| n.strip_prefix("learner-"))
+            .and_then(|n| n.parse().ok())
+            .with_context(|| format!("{} is not named learner-<n>.json", path.display()))?;
+        earlier.push((n, path));
+    }
+    earlier.sort();
+    let mut lives: Vec<LearnerStats> = Vec::new();
+    for (_, path) in &earlier {
+        lives.push(read_stats(path)?);
+    }
+    lives.push(read_stats(&run_dir.join("learner_stats.json"))?);
+    let mut joined = lives.pop().expect("the last life was just pushed");
+    let clean = lives.iter().all(|l| l.clean_exit) && joined.clean_exit;
+    for (life, previous) in lives.iter().enumerate().rev() {
+        for receipt in &mut joined.sims {
+            let Some(before) = previous.sims.iter().find(|r| r.sim_id == receipt.sim_id) else {
+                continue;
+            };
+            if before.next_seq != receipt.first_seq {
+                broken.push(format!(
+                    "exact resume: learner life {} stored sim {}'s sequence numbers up to {}, the resumed life \
+                     continued at {}",
+                    life + 1,
+                    receipt.sim_id,
+                    before.next_seq,
+                    receipt.first_seq
+                ));
+            }
+            receipt.first_seq = before.first_seq;
+            receipt.pool_steps += before.pool_steps;
+            let mut incarnations = before.incarnations.clone();
+            incarnations.append(&mut receipt.incarnations);
+            receipt.incarnations = incarnations;
+        }
+    }
+    joined.clean_exit = clean;
+    Ok(LearnerLives {
+        lives: lives.len() as u32 + 1,
+        joined,
+    })
+}
+
 fn list(dir: &Path, prefix: &str) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
@@ -363,8 +429,12 @@ impl StressReport {
         );
         let _ = writeln!(
             out,
-            "- learner: {} updates, last weights version {}, {} episodes",
-            self.updates, self.weights_version, self.episodes
+            "- learner: {} processes ({} interrupted and resumed), {} updates, last weights version {}, {} episodes",
+            self.learner_lives,
+            self.learner_lives.saturating_sub(1),
+            self.updates,
+            self.weights_version,
+            self.episodes
         );
         let _ = writeln!(
             out,

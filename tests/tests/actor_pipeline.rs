@@ -3,13 +3,14 @@
 
 use std::time::Duration;
 
-use pipeline_tests::{Proc, unique_run, workspace_binary};
-use shared::policy::{PolicyArch, PolicyLayout};
-use shared::protocol::{
-    ACTION_LEN, ActionInlet, ActionRecord, BatchHeader, OBSERVATION_LEN, ObservationOutlet,
-    PROTOCOL_VERSION, ProtocolConfig, Role, RunName, RunNode, Stream, WeightsHeader, WeightsOutlet,
-    leftover_shm_files,
+use pipeline_tests::{Proc, assert_shm_clean, unique_run, workspace_binary};
+use protocol::{
+    ACTION_LEN, ActionInlet, ActionRecord, BatchHeader, ObservationOutlet, PROTOCOL_VERSION,
+    ProtocolConfig, Role, RunName, RunNode, Stream, WeightsHeader, WeightsOutlet,
 };
+use shared::policy::{PolicyArch, PolicyLayout};
+/// The paper's observation, the default every process of these runs uses.
+const OBS_DIM: usize = 14;
 
 const ENVS: usize = 3;
 const HIDDEN: &str = "32,32";
@@ -36,7 +37,8 @@ fn spawn_actor(run: &RunName, extra: &[&str]) -> Proc {
 
 fn layout() -> PolicyLayout {
     PolicyLayout::new(PolicyArch {
-        obs_dim: OBSERVATION_LEN,
+        obs_dim: OBS_DIM,
+        observation: Some(shared::observation::ObservationLayout::paper()),
         features: shared::features::InputFeatures::Raw,
         action_dim: ACTION_LEN,
         hidden: vec![32, 32],
@@ -75,7 +77,9 @@ impl SimSide {
         };
         let node = RunNode::open(run, Role::Sim, &protocol).unwrap();
         Self {
-            observations: node.outlet(Stream::Observations, ENVS).unwrap(),
+            observations: node
+                .outlet(Stream::Observations, protocol.observation_batch_words())
+                .unwrap(),
             actions: node.inlet(Stream::Actions).unwrap(),
             node,
         }
@@ -96,12 +100,8 @@ impl SimSide {
             ..BatchHeader::new(seq)
         };
         self.observations
-            .send_with(ENVS, header, |records| {
-                for (i, r) in records.iter_mut().enumerate() {
-                    r.env_id = i as u32;
-                    r.step = 1000 + seq;
-                    r.observation = [0.05 * i as f32; OBSERVATION_LEN];
-                }
+            .send_observations(ENVS, header, |i, mut r| {
+                r.write(i as u32, 1000 + seq, &[0.05 * i as f32; OBS_DIM]);
             })
             .unwrap();
     }
@@ -178,11 +178,7 @@ fn the_actor_answers_every_observation_exactly_once_in_order() {
         let answered = format!("answered {} observation batches", 100 + burst);
         assert!(actor.output().contains(&answered), "{}", actor.output());
     }
-    assert_eq!(
-        leftover_shm_files(&run),
-        Vec::<String>::new(),
-        "shared memory left behind"
-    );
+    assert_shm_clean(&run);
 }
 
 #[test]
@@ -240,11 +236,7 @@ fn the_newest_weights_are_used_and_foreign_ones_refused() {
             "the refusal names both hashes:\n{output}"
         );
     }
-    assert_eq!(
-        leftover_shm_files(&run),
-        Vec::<String>::new(),
-        "shared memory left behind"
-    );
+    assert_shm_clean(&run);
 }
 
 #[test]
@@ -257,7 +249,9 @@ fn a_peer_of_another_protocol_version_is_refused_naming_both_versions() {
             ..ProtocolConfig::default()
         };
         let old_sim = RunNode::open_speaking(&run, Role::Sim, &protocol, other).unwrap();
-        let _observations: ObservationOutlet = old_sim.outlet(Stream::Observations, ENVS).unwrap();
+        let _observations: ObservationOutlet = old_sim
+            .outlet(Stream::Observations, protocol.observation_batch_words())
+            .unwrap();
         let mut actor = spawn_actor(&run, &[]);
         let status = actor.wait_exit(EXIT);
         let output = actor.output();
@@ -271,11 +265,7 @@ fn a_peer_of_another_protocol_version_is_refused_naming_both_versions() {
             "the refusal names both versions:\n{output}"
         );
     }
-    assert_eq!(
-        leftover_shm_files(&run),
-        Vec::<String>::new(),
-        "shared memory left behind"
-    );
+    assert_shm_clean(&run);
 }
 
 #[test]
@@ -326,11 +316,7 @@ fn a_killed_simulator_is_detected_cleaned_up_and_replaced() {
     );
 
     assert_clean_stop(&mut actor, false);
-    assert_eq!(
-        leftover_shm_files(&run),
-        Vec::<String>::new(),
-        "shared memory left behind"
-    );
+    assert_shm_clean(&run);
 }
 
 /// Writes `params` as the learner exports a policy (tensors by layout name, arch and layout hash in metadata),
@@ -374,9 +360,7 @@ fn a_policy_file_drives_the_actor_deterministically() {
         let (header, actions) = sim.expect_answer(0);
         assert_eq!(header.weights_version, 0, "no learner weights in file mode");
         let mut policy = shared::policy::Policy::new(layout.clone(), ENVS);
-        let obs: Vec<f32> = (0..ENVS)
-            .flat_map(|i| [0.05 * i as f32; OBSERVATION_LEN])
-            .collect();
+        let obs: Vec<f32> = (0..ENVS).flat_map(|i| [0.05 * i as f32; OBS_DIM]).collect();
         let mut expected = vec![0.0; ENVS * ACTION_LEN];
         policy
             .act(&params, &obs, ENVS, None, &mut expected)
@@ -386,11 +370,7 @@ fn a_policy_file_drives_the_actor_deterministically() {
         assert_clean_stop(&mut actor, false);
     }
     std::fs::remove_file(&path).ok();
-    assert_eq!(
-        leftover_shm_files(&run),
-        Vec::<String>::new(),
-        "shared memory left behind"
-    );
+    assert_shm_clean(&run);
 }
 
 #[test]
@@ -426,11 +406,7 @@ fn a_running_actor_refuses_a_newer_simulator_and_keeps_serving() {
     let mut good = Proc::spawn(sim_double, &common);
     assert!(good.wait_exit(STARTUP).success(), "{}", good.output());
     assert_clean_stop(&mut actor, false);
-    assert_eq!(
-        leftover_shm_files(&run),
-        Vec::<String>::new(),
-        "shared memory left behind"
-    );
+    assert_shm_clean(&run);
 }
 
 /// CPU time (user + system) of a process, in clock ticks, from /proc.
@@ -453,11 +429,7 @@ fn an_idle_actor_sleeps_instead_of_spinning() {
     // A spinning loop would use about 100 ticks (one core for 1 s); waking on 10 deadlines costs almost nothing.
     assert!(used <= 10, "the idle actor used {used} ticks of CPU in 1 s");
     assert_clean_stop(&mut actor, false);
-    assert_eq!(
-        leftover_shm_files(&run),
-        Vec::<String>::new(),
-        "shared memory left behind"
-    );
+    assert_shm_clean(&run);
 }
 
 #[test]
@@ -495,11 +467,7 @@ fn a_restarted_actor_gets_the_pending_batch_and_the_simulator_goes_on() {
     );
     second.wait_for_line("simulator attached", EXIT);
     assert_clean_stop(&mut second, false);
-    assert_eq!(
-        leftover_shm_files(&run),
-        Vec::<String>::new(),
-        "shared memory left behind"
-    );
+    assert_shm_clean(&run);
 }
 
 /// The round-trip benchmark of the README runs end to end: its weights pass the actor's integrity checks, in

@@ -10,11 +10,11 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use pipeline_tests::{Proc, unique_run, workspace_binary};
+use pipeline_tests::{Proc, assert_shm_clean, unique_run, workspace_binary};
+use protocol::RunName;
 use shared::classical::ClassicalController;
 use shared::config::Config;
 use shared::evaluation::{Setting, evaluate, from_json, markdown, protocol, recomputed};
-use shared::protocol::{RunName, leftover_shm_files};
 use shared::robot::KinematicPlant;
 
 /// Env steps per run of the protocol: about 20 goals each, a few seconds for all eleven runs.
@@ -54,14 +54,6 @@ fn spawn_eval(run: &RunName, out: &Path, steps: u64, extra: &[&str]) -> Proc {
     Proc::spawn(workspace_binary("sim-proc"), &args)
 }
 
-fn assert_no_shm(run: &RunName) {
-    assert_eq!(
-        leftover_shm_files(run),
-        Vec::<String>::new(),
-        "shared memory left behind"
-    );
-}
-
 #[test]
 fn evaluation_through_the_processes_reports_exactly_its_records_and_the_classical_controller_succeeds()
  {
@@ -83,7 +75,7 @@ fn evaluation_through_the_processes_reports_exactly_its_records_and_the_classica
         "controller: {status}\n{}",
         controller.output()
     );
-    assert_no_shm(&run);
+    assert_shm_clean(&run);
     let sim_output = sim.output();
     assert!(
         sim_output.contains("progress: run 1/11 (i) seen seed 9527"),
@@ -170,7 +162,7 @@ fn evaluation_without_a_controller_fails_naming_it_within_its_deadline() {
         !out.join("eval.json").exists(),
         "no report without a controller"
     );
-    assert_no_shm(&run);
+    assert_shm_clean(&run);
 }
 
 #[test]
@@ -196,7 +188,7 @@ fn a_controller_killed_mid_evaluation_is_named_by_the_simulator() {
         "noticed after {:?}",
         killed.elapsed()
     );
-    assert_no_shm(&run);
+    assert_shm_clean(&run);
     std::fs::remove_dir_all(&out).ok();
 }
 
@@ -240,7 +232,7 @@ fn a_controller_that_stops_answering_fails_the_evaluation_at_the_answer_deadline
         "{}",
         controller.output()
     );
-    assert_no_shm(&run);
+    assert_shm_clean(&run);
     std::fs::remove_dir_all(&out).ok();
 }
 

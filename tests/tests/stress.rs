@@ -1,6 +1,8 @@
 //! `scripts/stress.sh` bounded to half a minute: two sims of four envs, the actor and the learner free-running,
-//! one sim and one actor SIGKILLed and restarted at seeded moments; the script's report must find every
-//! invariant kept (no duplicates, transitions lost only at a kill, no torn weights, bounded memory, clean exits).
+//! one sim and one actor SIGKILLed and restarted, one process SIGSTOPped then continued, and the learner
+//! interrupted (SIGINT) and resumed from its checkpoint, at seeded moments; the script's report must find every
+//! invariant kept (no duplicates, transitions lost only at a kill, an exact resume, no torn weights, bounded
+//! memory, clean exits).
 //! The full ten-minute run and its figures are in the README.
 
 use std::path::Path;
@@ -36,6 +38,15 @@ fn half_a_minute_of_stress_with_kills_keeps_every_invariant() {
     assert!(
         kills.contains("\tsim-") && kills.contains("\tactor-"),
         "a sim and the actor must have been killed: {kills}"
+    );
+    let faults = std::fs::read_to_string(run_dir.join("faults.tsv")).unwrap();
+    assert!(
+        faults.contains("\tstop ") && faults.contains("\tinterrupt and resume"),
+        "a stop and a learner resume must have happened: {faults}"
+    );
+    assert!(
+        text.contains("learner: 2 processes (1 interrupted and resumed)"),
+        "{text}"
     );
     let all = text
         .lines()

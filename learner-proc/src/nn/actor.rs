@@ -13,7 +13,7 @@ use super::matmul::MatMulConfig;
 use super::mlp::{Mlp, MlpConfig};
 use super::profile::Phase;
 use super::squashed_gaussian::{sample_row, sample_row_backward};
-use crate::agent::StateVisitor;
+use super::state::StateVisitor;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct ActorConfig {
@@ -42,12 +42,16 @@ impl Actor {
     pub fn new<R: Rng + ?Sized>(cfg: ActorConfig, mm: MatMulConfig, rng: &mut R) -> Self {
         let layout = PolicyLayout::new(PolicyArch {
             obs_dim: cfg.obs_dim,
+            // The inner network over its input width; the agent names the observation and its features.
+            observation: None,
             features: shared::features::InputFeatures::Raw,
             action_dim: cfg.action_dim,
             hidden: cfg.hidden.clone(),
             batch_norm: cfg.batch_norm.is_some(),
             // Without normalisation the value is unused by inference but still part of the layout's hash.
-            bn_eps: cfg.batch_norm.map_or(1e-3, |b| b.eps),
+            bn_eps: cfg
+                .batch_norm
+                .map_or(shared::policy::UNUSED_BN_EPS, |b| b.eps),
             log_std_min: cfg.log_std_min,
             log_std_max: cfg.log_std_max,
         })
@@ -85,12 +89,6 @@ impl Actor {
     /// Samples actions for `rows` observations with fresh standard normal noise from `rng`.
     pub fn sample<R: Rng + ?Sized>(&mut self, obs: &[f32], rows: usize, mode: Mode, rng: &mut R) {
         fill_standard_normal(rng, &mut self.eps[..rows * self.cfg.action_dim]);
-        self.sample_with_current_noise(obs, rows, mode);
-    }
-
-    /// Samples with the given standard normal noise (`rows * action_dim` values).
-    pub fn sample_with_noise(&mut self, obs: &[f32], rows: usize, mode: Mode, eps: &[f32]) {
-        self.eps[..rows * self.cfg.action_dim].copy_from_slice(eps);
         self.sample_with_current_noise(obs, rows, mode);
     }
 

@@ -12,7 +12,7 @@
 use super::Mode;
 use super::param::Param;
 use super::simd::vectorized;
-use crate::agent::StateVisitor;
+use super::state::StateVisitor;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BatchRenormConfig {

@@ -13,7 +13,7 @@ use super::batch_renorm::BatchRenormConfig;
 use super::matmul::MatMulConfig;
 use super::mlp::{Mlp, MlpConfig};
 use super::profile::Phase;
-use crate::agent::StateVisitor;
+use super::state::StateVisitor;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct CriticConfig {

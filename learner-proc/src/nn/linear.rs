@@ -2,16 +2,16 @@
 //!
 //! `W` is stored row-major `[fan_in, fan_out]`, the layout of `shared::policy`, so that the forward product
 //! is row-major times row-major and the actor's weights are published without a transpose. The input
-//! gradient `dZ W^T` then multiplies by a transposed view: the `gemm` crate ran that at about 80 % of its
-//! row-major speed and a transposed copy of `W` cost more than it saved (the strided writes of a 1024-wide
-//! transpose alias in the cache), while faer's kernels run the view at full speed
-//! (`learner-proc bench --gemm-layouts`), so wide layers compute the input gradient with faer.
+//! gradient `dZ W^T` then multiplies by a transposed view: the `gemm` crate runs that slower than row-major
+//! and a transposed copy of `W` costs more than it saves (the strided writes of a wide transpose alias in the
+//! cache), while faer's kernels run the view at full speed (`learner-proc bench --gemm-layouts` measures the
+//! three), so wide layers compute the input gradient with faer.
 
 use super::matmul::{MatMulConfig, MatRef, flops, matmul, matmul_faer};
 use super::param::Param;
 use super::profile::{Phase, timed};
 use super::relu::{bias_act_inplace, column_sums};
-use crate::agent::StateVisitor;
+use super::state::StateVisitor;
 
 pub struct Linear {
     pub fan_in: usize,

@@ -9,119 +9,38 @@
 //! the wide products (at least [`MatMulConfig::bf16_min_flops`]) on CPUs with AVX512-BF16; everything else,
 //! and every product on other CPUs, stays on the f32 kernels.
 
-/// A read-only strided view of a matrix: element (i, j) is at `i * row_stride + j * col_stride`.
-#[derive(Clone, Copy)]
-pub struct MatRef<'a> {
-    pub data: &'a [f32],
-    pub rows: usize,
-    pub cols: usize,
-    pub row_stride: isize,
-    pub col_stride: isize,
-}
+pub use super::mat_ref::MatRef;
 
-impl<'a> MatRef<'a> {
-    /// A row-major `[rows, cols]` matrix.
-    pub fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        assert!(
-            data.len() >= rows * cols,
-            "matrix {rows}x{cols} needs {} values, got {}",
-            rows * cols,
-            data.len()
-        );
-        Self {
-            data,
-            rows,
-            cols,
-            row_stride: cols as isize,
-            col_stride: 1,
-        }
-    }
-
-    /// The transpose of this view (no copy).
-    pub fn t(self) -> Self {
-        Self {
-            data: self.data,
-            rows: self.cols,
-            cols: self.rows,
-            row_stride: self.col_stride,
-            col_stride: self.row_stride,
-        }
-    }
-}
-
-/// Which kernels compute the wide products.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum MatMulBackend {
-    /// bf16 where the CPU has AVX512-BF16 (measured faster there, `learner-proc bench --matmul`), else f32.
-    #[default]
-    Auto,
-    /// f32 products everywhere.
-    F32,
-    /// bf16 products with f32 accumulation; on a CPU without AVX512-BF16 this falls back to f32.
-    Bf16,
-}
-
-impl From<shared::config::MatMul> for MatMulBackend {
-    fn from(choice: shared::config::MatMul) -> Self {
-        match choice {
-            shared::config::MatMul::Auto => MatMulBackend::Auto,
-            shared::config::MatMul::F32 => MatMulBackend::F32,
-            shared::config::MatMul::Bf16 => MatMulBackend::Bf16,
-        }
-    }
-}
+/// Which kernels compute the wide products: the config's own choice, so the two cannot drift apart.
+pub use shared::config::MatMul as MatMulBackend;
 
 /// Environment variable overriding the backend of the benchmark (`auto`, `f32` or `bf16`).
 pub const BACKEND_ENV: &str = "MANEUVERNET_MATMUL";
 
-impl MatMulBackend {
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Auto => "auto",
-            Self::F32 => "f32",
-            Self::Bf16 => "bf16",
-        }
-    }
-
-    /// The backend named by [`BACKEND_ENV`], if set.
-    pub fn from_env() -> Result<Option<Self>, String> {
-        match std::env::var(BACKEND_ENV) {
-            Ok(v) => v.parse().map(Some),
-            Err(std::env::VarError::NotPresent) => Ok(None),
-            Err(e) => Err(format!("{BACKEND_ENV}: {e}")),
-        }
-    }
-
-    /// Whether wide products run in bf16 on a CPU that has (`Some`) or lacks (`None`) AVX512-BF16.
-    pub fn uses_bf16(self, cpu: Option<Bf16Cpu>) -> Option<Bf16Cpu> {
-        match self {
-            Self::F32 => None,
-            Self::Auto | Self::Bf16 => cpu,
-        }
-    }
-
-    /// What wide products actually use on this CPU, for reports: `"f32"` or `"bf16"`.
-    pub fn effective_name(self) -> &'static str {
-        if self.uses_bf16(bf16_cpu()).is_some() {
-            "bf16"
-        } else {
-            "f32"
-        }
+/// The backend named by [`BACKEND_ENV`], if set.
+pub fn backend_from_env() -> Result<Option<MatMulBackend>, String> {
+    match std::env::var(BACKEND_ENV) {
+        Ok(v) => v.parse().map(Some),
+        Err(std::env::VarError::NotPresent) => Ok(None),
+        Err(e) => Err(format!("{BACKEND_ENV}: {e}")),
     }
 }
 
-impl std::str::FromStr for MatMulBackend {
-    type Err = String;
+/// Whether wide products run in bf16 under `backend` on a CPU that has (`Some`) or lacks (`None`)
+/// AVX512-BF16.
+pub fn uses_bf16(backend: MatMulBackend, cpu: Option<Bf16Cpu>) -> Option<Bf16Cpu> {
+    match backend {
+        MatMulBackend::F32 => None,
+        MatMulBackend::Auto | MatMulBackend::Bf16 => cpu,
+    }
+}
 
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "auto" => Ok(Self::Auto),
-            "f32" => Ok(Self::F32),
-            "bf16" => Ok(Self::Bf16),
-            other => Err(format!(
-                "matmul backend {other:?} is not one of \"auto\", \"f32\", \"bf16\""
-            )),
-        }
+/// What wide products actually use on this CPU under `backend`, for reports: `"f32"` or `"bf16"`.
+pub fn effective_name(backend: MatMulBackend) -> &'static str {
+    if uses_bf16(backend, bf16_cpu()).is_some() {
+        "bf16"
+    } else {
+        "f32"
     }
 }
 
@@ -174,7 +93,7 @@ impl MatMulConfig {
         if (flops(m, n, k) as f64) < self.bf16_min_flops {
             return None;
         }
-        self.backend.uses_bf16(bf16_cpu())
+        uses_bf16(self.backend, bf16_cpu())
     }
 
     /// Threads a product of `flops` operations runs on.

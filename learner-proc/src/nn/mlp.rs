@@ -8,7 +8,7 @@ use super::linear::Linear;
 use super::matmul::MatMulConfig;
 use super::param::Param;
 use super::profile::{Phase, timed};
-use crate::agent::StateVisitor;
+use super::state::StateVisitor;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct MlpConfig {

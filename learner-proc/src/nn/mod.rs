@@ -13,6 +13,7 @@ pub mod bf16;
 pub mod critic;
 pub mod init;
 pub mod linear;
+pub mod mat_ref;
 pub mod matmul;
 pub mod mlp;
 pub mod mse;
@@ -21,6 +22,7 @@ pub mod profile;
 pub mod relu;
 pub mod simd;
 pub mod squashed_gaussian;
+pub mod state;
 
 /// Whether a network normalises with batch statistics (and updates its running statistics) or with the
 /// running statistics alone.

@@ -1,7 +1,7 @@
 //! A trainable tensor with its gradient and its Adam moments, so that an optimiser and a checkpoint can
 //! reach everything a parameter carries through one type.
 
-use crate::agent::StateVisitor;
+use super::state::StateVisitor;
 
 pub struct Param {
     pub value: Vec<f32>,

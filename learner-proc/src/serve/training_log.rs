@@ -1,28 +1,28 @@
 //! The training log of a pipeline run: finished episodes as the simulator reports them, summarised over a
 //! sliding window and appended to the run directory's CSV every `pipeline.log_interval_episodes` episodes
 //! (SPEC §5: mean return and success rate over the last 100 episodes, every 10 episodes).
+//!
+//! A resumed run continues the file where its checkpoint stood: the rows written after the checkpoint (by a
+//! run killed before its next one) are cut off first, because the resumed run writes those episode numbers
+//! again, with other values. A row belongs to the checkpoint when its episode count is at most the count the
+//! checkpoint saved (`learner/counters`): rows are written in episode order, at the moment that count is
+//! reached, so exactly those rows existed when the checkpoint was taken. A torn last line (a kill during the
+//! write) goes too.
 
-use std::collections::VecDeque;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use shared::protocol::EpisodeRecord;
+use protocol::FinishedEpisodeRecord;
+
+use crate::core::EpisodeWindow;
+pub use crate::core::{EpisodeSummary, WindowFigures};
 
 /// File name of the training log in the run directory.
 pub const CSV_NAME: &str = "training.csv";
 
-/// What the window keeps of one episode.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct EpisodeSummary {
-    pub episode_return: f64,
-    pub success: bool,
-    pub steps: u64,
-    pub final_distance: f64,
-}
-
-impl From<&EpisodeRecord> for EpisodeSummary {
-    fn from(r: &EpisodeRecord) -> Self {
+impl From<&FinishedEpisodeRecord> for EpisodeSummary {
+    fn from(r: &FinishedEpisodeRecord) -> Self {
         Self {
             episode_return: r.episode_return,
             success: r.is_success(),
@@ -32,21 +32,10 @@ impl From<&EpisodeRecord> for EpisodeSummary {
     }
 }
 
-/// Figures over the window.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct WindowFigures {
-    pub episodes: usize,
-    pub success_rate: f64,
-    pub mean_return: f64,
-    pub mean_length: f64,
-    pub mean_final_distance: f64,
-}
-
 /// The sliding window and the CSV it feeds.
 pub struct TrainingLog {
     path: PathBuf,
-    window: VecDeque<EpisodeSummary>,
-    window_len: usize,
+    window: EpisodeWindow<EpisodeSummary>,
     interval: u64,
     /// Episodes finished in the whole run.
     pub episodes: u64,
@@ -69,8 +58,7 @@ impl TrainingLog {
         }
         Ok(Self {
             path,
-            window: VecDeque::new(),
-            window_len: window_len.max(1) as usize,
+            window: EpisodeWindow::new(window_len.max(1) as usize),
             interval: interval.max(1) as u64,
             episodes: 0,
         })
@@ -85,10 +73,7 @@ impl TrainingLog {
         wall_s: f64,
     ) -> Result<()> {
         self.episodes += 1;
-        self.window.push_back(episode);
-        while self.window.len() > self.window_len {
-            self.window.pop_front();
-        }
+        self.window.push(episode);
         if self.episodes.is_multiple_of(self.interval) {
             let f = self.figures();
             let mut file = std::fs::OpenOptions::new()
@@ -113,37 +98,57 @@ impl TrainingLog {
     }
 
     pub fn figures(&self) -> WindowFigures {
-        let mut f = WindowFigures::default();
-        for e in &self.window {
-            f.episodes += 1;
-            f.success_rate += e.success as u8 as f64;
-            f.mean_return += e.episode_return;
-            f.mean_length += e.steps as f64;
-            f.mean_final_distance += e.final_distance;
-        }
-        if f.episodes > 0 {
-            let n = f.episodes as f64;
-            f.success_rate /= n;
-            f.mean_return /= n;
-            f.mean_length /= n;
-            f.mean_final_distance /= n;
-        }
-        f
+        self.window.figures()
     }
 
     /// The window, oldest first (for checkpoints).
-    pub fn window(&self) -> impl Iterator<Item = &EpisodeSummary> {
-        self.window.iter()
+    pub fn window(&self) -> &EpisodeWindow<EpisodeSummary> {
+        &self.window
     }
 
-    /// Puts back a saved window and episode count (resume).
-    pub fn restore(&mut self, episodes: u64, window: Vec<EpisodeSummary>) {
+    /// Puts back a saved window and episode count (resume), and cuts the CSV back to the rows of the first
+    /// `episodes` episodes (see the module doc).
+    pub fn restore(&mut self, episodes: u64, window: Vec<EpisodeSummary>) -> Result<()> {
+        let dropped = cut_back(&self.path, episodes)?;
+        if dropped > 0 {
+            shared::console::message(&format!(
+                "learner-proc: {} cut back to episode {episodes}, the checkpoint's: {dropped} row(s) written after \
+                 it removed (the resumed run writes them again)",
+                self.path.display()
+            ));
+        }
         self.episodes = episodes;
-        self.window = window.into();
-        while self.window.len() > self.window_len {
-            self.window.pop_front();
+        self.window.restore(window);
+        Ok(())
+    }
+}
+
+/// Truncates the CSV at `path` after its last complete row of episode `episodes` or earlier; returns the rows
+/// (or torn line) removed.
+fn cut_back(path: &Path, episodes: u64) -> Result<usize> {
+    let text = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let header_end = text.iter().position(|&b| b == b'\n').map_or(text.len(), |i| i + 1);
+    let mut keep = header_end;
+    let mut dropped = 0;
+    for line in text[header_end..].split_inclusive(|&b| b == b'\n') {
+        let complete = line.ends_with(b"\n");
+        let episode = std::str::from_utf8(line)
+            .ok()
+            .and_then(|l| l.split(',').next())
+            .and_then(|e| e.trim().parse::<u64>().ok());
+        match episode {
+            Some(e) if complete && e <= episodes && dropped == 0 => keep += line.len(),
+            _ => dropped += 1,
         }
     }
+    if keep < text.len() {
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .and_then(|f| f.set_len(keep as u64).and_then(|()| f.sync_all()));
+        file.with_context(|| format!("cannot cut {} back to the checkpoint", path.display()))?;
+    }
+    Ok(dropped)
 }
 
 #[cfg(test)]
@@ -181,6 +186,29 @@ mod tests {
         let f = log.figures();
         assert_eq!(f.episodes, 3);
         assert!((f.mean_return + 3.0).abs() < 1e-12);
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn a_resume_cuts_the_rows_after_its_checkpoint_and_a_torn_line() {
+        let dir = std::env::temp_dir().join(format!("mnv-trainlog-cut-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(CSV_NAME);
+        let header = "episode,env_steps,x\n";
+        std::fs::write(&path, format!("{header}10,100,a\n20,200,b\n30,300,c\n40,4")).unwrap();
+        let mut log = TrainingLog::open(&dir, 100, 10).unwrap();
+        log.restore(25, Vec::new()).unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), format!("{header}10,100,a\n20,200,b\n"));
+        // The resumed run's next row follows the checkpoint's.
+        for _ in 0..5 {
+            log.record(EpisodeSummary { episode_return: 0.0, success: false, steps: 1, final_distance: 0.0 }, 7, 0, 0.0)
+                .unwrap();
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains("20,200,b\n30,7,0.0000,") && text.ends_with('\n'), "{text}");
+        // Nothing to cut: the file stays as it is.
+        assert_eq!(cut_back(&path, 30).unwrap(), 0);
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

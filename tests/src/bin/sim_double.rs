@@ -8,9 +8,9 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use shared::protocol::{
+use protocol::{
     ActionInlet, BatchHeader, ObservationOutlet, PROTOCOL_VERSION, ProtocolConfig, ReceiverWatch,
-    Role, RunName, RunNode, Stream,
+    Role, RunName, RunNode, StepPorts,
 };
 
 const ATTACH_TIMEOUT: Duration = Duration::from_secs(20);
@@ -79,9 +79,13 @@ fn main() -> Result<()> {
         ..ProtocolConfig::default()
     };
     let node = RunNode::open_speaking(&run, Role::Sim, &protocol, args.protocol_version)?;
+    let StepPorts {
+        observations,
+        actions,
+    } = StepPorts::open(&node)?;
     let mut sim = SimDouble {
-        observations: node.outlet(Stream::Observations, args.num_envs)?,
-        actions: node.inlet(Stream::Actions)?,
+        observations,
+        actions,
         watch: ReceiverWatch::new(),
         num_envs: args.num_envs,
         node,
@@ -113,13 +117,11 @@ struct SimDouble {
 
 impl SimDouble {
     fn send(&self, seq: u64) -> Result<()> {
+        let mut observation = vec![0.0; self.observations.shape().observation_len()];
+        observation[0] = seq as f32 * 1e-3;
         self.observations
-            .send_with(self.num_envs, BatchHeader::new(seq), |records| {
-                for (i, r) in records.iter_mut().enumerate() {
-                    r.env_id = i as u32;
-                    r.step = seq;
-                    r.observation[0] = seq as f32 * 1e-3;
-                }
+            .send_observations(self.num_envs, BatchHeader::new(seq), |i, mut r| {
+                r.write(i as u32, seq, &observation)
             })?;
         Ok(())
     }

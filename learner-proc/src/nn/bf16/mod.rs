@@ -18,7 +18,7 @@ use std::cell::RefCell;
 
 use rayon::prelude::*;
 
-use super::matmul::MatRef;
+use super::mat_ref::MatRef;
 use kernel::{Bf16Cpu, MR, NR};
 
 /// K steps per block: the whole K of a 1024-wide layer, so each tile of C is loaded and stored once. Measured

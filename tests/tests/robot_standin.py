@@ -122,12 +122,17 @@ def main():
         goal_pub.publish(m)
 
     paused_until = [0.0]
+    # Added to every stamp from a "clock_shift S" on: the robot's clock set back or forward.
+    clock_shift = [0.0]
 
     def read_stdin():
         for line in sys.stdin:
             parts = line.split()
             if parts[:1] == ["pause"]:
                 paused_until[0] = time.time() + float(parts[1])
+            elif parts[:1] == ["clock_shift"]:
+                clock_shift[0] += float(parts[1])
+                out("clock_shifted %.6f %.3f" % (time.time(), clock_shift[0]))
             elif parts[:1] == ["goal"]:
                 publish_goal(float(parts[1]), float(parts[2]))
             elif parts[:1] == ["quit"]:
@@ -144,7 +149,7 @@ def main():
         if paused != was_paused:
             out("%s %.6f" % ("paused" if paused else "unpaused", time.time()))
             was_paused = paused
-        now = rospy.Time.now()
+        now = rospy.Time.now() + rospy.Duration.from_sec(clock_shift[0])
         js = JointState()
         js.header.stamp = now
         js.name = ["front_left_wheel", "front_right_wheel", "front_left_steering_joint", "front_right_steering_joint"]

@@ -1,4 +1,4 @@
-//! An agent that acts exactly as `actor-proc` does, so the serial in-process loop can be compared bit for bit
+//! For `pipeline_processes`: an agent that acts exactly as `actor-proc` does, so the serial in-process loop can be compared bit for bit
 //! with the three-process pipeline.
 //!
 //! `actor-proc` runs `shared::policy` on the published eval-mode parameters and draws its noise with
@@ -12,7 +12,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use shared::policy::{Policy, PolicyLayout, fill_standard_normal};
 
-use crate::agent::{Agent, AgentError, BatchRef, StateVisitor, UpdateStats};
+use learner_proc::agent::{Agent, AgentError, BatchRef, StateVisitor, UpdateStats};
 
 pub struct ActorMirror<A: Agent> {
     inner: A,
@@ -36,10 +36,6 @@ impl<A: Agent> ActorMirror<A> {
             rng: ChaCha8Rng::seed_from_u64(actor_seed),
             noise: vec![0.0; action_dim],
         }
-    }
-
-    pub fn inner(&self) -> &A {
-        &self.inner
     }
 }
 

@@ -12,160 +12,34 @@
 //!
 //! The binaries are taken from the test executable's profile directory (`scripts/test.sh` builds them first).
 
-mod tfevents;
-
-use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use learner_proc::checkpoint::{self, Checkpoint};
-use learner_proc::serve::actor_mirror::ActorMirror;
 use learner_proc::serve::{self, AnyAgent, CHECKPOINT_NAME};
 use learner_proc::train_loop::{GoalSource, LoopSettings, TrainLoop};
+use pipeline_tests::{
+    Proc, ScratchDir, assert_shm_clean, number_after, tfevents, unique_run, workspace_binary,
+};
+use protocol::RunName;
 use shared::config::Config;
 use shared::env::Env;
-use shared::protocol::{RunName, leftover_shm_files};
+
+#[path = "support/actor_mirror.rs"]
+mod actor_mirror;
+use actor_mirror::ActorMirror;
 use shared::robot::KinematicPlant;
 
 const RUN_TIMEOUT: Duration = Duration::from_secs(150);
 
-fn binary(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(|d| d.parent()).unwrap();
-    let path = dir.join(name);
-    assert!(
-        path.exists(),
-        "{} not found: build the binaries first (`cargo build --release --workspace --bins`, as scripts/test.sh does)",
-        path.display()
-    );
-    path
-}
-
-struct Proc {
-    name: String,
-    child: Child,
-    lines: Receiver<String>,
-    seen: Vec<String>,
-}
-
-impl Proc {
-    fn spawn(name: &str, args: &[String]) -> Self {
-        let mut child = Command::new(binary(name))
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot spawn {name}: {e}"));
-        let (tx, lines) = channel();
-        let out: Box<dyn std::io::Read + Send> = Box::new(child.stdout.take().unwrap());
-        let err: Box<dyn std::io::Read + Send> = Box::new(child.stderr.take().unwrap());
-        for stream in [out, err] {
-            let tx = tx.clone();
-            std::thread::spawn(move || {
-                for line in BufReader::new(stream).lines().map_while(Result::ok) {
-                    if tx.send(line).is_err() {
-                        break;
-                    }
-                }
-            });
-        }
-        Self {
-            name: name.into(),
-            child,
-            lines,
-            seen: Vec::new(),
-        }
-    }
-
-    /// The first line (already seen or coming) for which `accept` holds.
-    fn wait_for(&mut self, what: &str, timeout: Duration, accept: impl Fn(&str) -> bool) -> String {
-        if let Some(line) = self.seen.iter().find(|l| accept(l)) {
-            return line.clone();
-        }
-        let deadline = Instant::now() + timeout;
-        loop {
-            match self
-                .lines
-                .recv_timeout(deadline.saturating_duration_since(Instant::now()))
-            {
-                Ok(line) => {
-                    self.seen.push(line.clone());
-                    if accept(&line) {
-                        return line;
-                    }
-                }
-                Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => {
-                    let output = self.output();
-                    panic!(
-                        "{} printed no line with {what} within {timeout:?}; it printed:\n{output}",
-                        self.name
-                    )
-                }
-            }
-        }
-    }
-
-    fn output(&mut self) -> String {
-        while let Ok(line) = self.lines.try_recv() {
-            self.seen.push(line);
-        }
-        self.seen.join("\n")
-    }
-
-    fn signal(&self, which: &str) {
-        let ok = Command::new("kill")
-            .args([which, &self.child.id().to_string()])
-            .status()
-            .unwrap()
-            .success();
-        assert!(ok, "kill {which} failed");
-    }
-
-    fn wait_exit(&mut self, timeout: Duration) -> ExitStatus {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                std::thread::sleep(Duration::from_millis(50));
-                self.output();
-                return status;
-            }
-            if Instant::now() > deadline {
-                let _ = self.child.kill();
-                let output = self.output();
-                panic!(
-                    "{} did not exit within {timeout:?}; it printed:\n{output}",
-                    self.name
-                );
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    fn assert_success(&mut self, timeout: Duration) {
-        let status = self.wait_exit(timeout);
-        let output = self.output();
-        assert!(
-            status.success(),
-            "{} exited with {status}; it printed:\n{output}",
-            self.name
-        );
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
+fn spawn(name: &str, args: &[String]) -> Proc {
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    Proc::spawn(workspace_binary(name), &args)
 }
 
 struct Run {
     name: RunName,
+    _scratch: ScratchDir,
     dir: PathBuf,
     config_path: PathBuf,
     config: Config,
@@ -173,16 +47,15 @@ struct Run {
 
 impl Run {
     fn new(tag: &str, toml: &str) -> Self {
-        let name = RunName::new(&format!("tp-{tag}-{}", std::process::id())).unwrap();
-        let dir = std::env::temp_dir().join(format!("mnv-pipeline-{}", name.as_str()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let config_path = dir.join("test.toml");
+        let name = unique_run(tag);
+        let scratch = ScratchDir::new(&name);
+        let config_path = scratch.path().join("test.toml");
         std::fs::write(&config_path, toml).unwrap();
         let config = Config::load(Some(&config_path), &[]).unwrap();
         Self {
+            dir: scratch.path().join("run"),
             name,
-            dir: dir.join("run"),
+            _scratch: scratch,
             config_path,
             config,
         }
@@ -206,13 +79,13 @@ impl Run {
             "--progress-interval-s".into(),
             "0.2".into(),
         ]);
-        Proc::spawn("learner-proc", &args)
+        spawn("learner-proc", &args)
     }
 
     fn sim(&self) -> Proc {
         let mut args = vec!["train".to_string()];
         args.extend(self.common());
-        Proc::spawn("sim-proc", &args)
+        spawn("sim-proc", &args)
     }
 
     /// The three processes of a run that must end on its own: learner, then sim, then the actor on SIGTERM.
@@ -222,7 +95,7 @@ impl Run {
         let mut sim = self.sim();
         learner.assert_success(RUN_TIMEOUT);
         sim.assert_success(Duration::from_secs(10));
-        actor.signal("-TERM");
+        actor.terminate();
         actor.assert_success(Duration::from_secs(10));
         (learner, actor, sim)
     }
@@ -234,38 +107,30 @@ impl Run {
             self.name.as_str().into(),
         ];
         args.extend(serve::actor_args(&self.config));
-        Proc::spawn("actor-proc", &args)
+        spawn("actor-proc", &args)
     }
 
     fn assert_no_shm_left(&self) {
-        let left = leftover_shm_files(&self.name);
-        assert!(
-            left.is_empty(),
-            "files of the run left in /dev/shm: {left:?}"
-        );
+        assert_shm_clean(&self.name);
     }
 }
 
-impl Drop for Run {
-    fn drop(&mut self) {
-        if let Some(parent) = self.dir.parent() {
-            let _ = std::fs::remove_dir_all(parent);
-        }
-    }
-}
-
-/// The number after `key` in `line` (`key` followed by a space or `=`).
-fn number_after(line: &str, key: &str) -> u64 {
-    let at = line
-        .find(key)
-        .unwrap_or_else(|| panic!("no {key:?} in {line:?}"));
-    line[at + key.len()..]
-        .trim_start_matches([' ', '='])
-        .chars()
-        .take_while(|c| c.is_ascii_digit())
-        .collect::<String>()
-        .parse()
-        .unwrap_or_else(|_| panic!("no number after {key:?} in {line:?}"))
+/// The learner's summary, once it says every transition of `0..total` arrived once and `updates` were made.
+fn assert_every_transition_once(learner: &mut Proc, total: u64, updates: u64) -> String {
+    let done = learner.wait_for("the run summary", Duration::ZERO, |l| {
+        l.contains("run complete")
+    });
+    assert!(
+        done.contains(&format!(
+            "received {total} transitions exactly once (seq 0..{total}), 0 skipped"
+        )),
+        "{done}"
+    );
+    assert_eq!(
+        number_after(&done, "skipped from a restarted simulator,"),
+        updates
+    );
+    done
 }
 
 fn tiny_config(total_steps: u64, learning_starts: u64) -> String {
@@ -282,28 +147,10 @@ fn tiny_config(total_steps: u64, learning_starts: u64) -> String {
 fn a_lockstep_run_delivers_every_transition_once_with_the_required_weights() {
     let (total, starts) = (3000u64, 200u64);
     let run = Run::new("once", &tiny_config(total, starts));
-    let mut learner = run.learner();
-    let mut actor = run.actor();
-    let mut sim = run.sim();
-    learner.assert_success(RUN_TIMEOUT);
-    sim.assert_success(Duration::from_secs(10));
-    actor.signal("-TERM");
-    actor.assert_success(Duration::from_secs(10));
+    let (mut learner, mut actor, mut sim) = run.run_to_the_end();
 
     let updates = total - starts;
-    let done = learner.wait_for("the run summary", Duration::ZERO, |l| {
-        l.contains("run complete")
-    });
-    assert!(
-        done.contains(&format!(
-            "received {total} transitions exactly once (seq 0..{total}), 0 skipped"
-        )),
-        "{done}"
-    );
-    assert_eq!(
-        number_after(&done, "skipped from a restarted simulator,"),
-        updates
-    );
+    let done = assert_every_transition_once(&mut learner, total, updates);
     // Weights go out only when the actor changed: after every policy-delay-th update (the default delay, 3),
     // and once when learning starts (version 1, before any update). Version `n + 1` follows update `n`.
     let delay = 3u64;
@@ -434,13 +281,7 @@ fn lockstep_equals_the_loop(tag: &str, features: &str) {
     );
     let run = Run::new(tag, &toml);
     assert_eq!(run.config.learner.input_features.name(), features);
-    let mut learner = run.learner();
-    let mut actor = run.actor();
-    let mut sim = run.sim();
-    learner.assert_success(RUN_TIMEOUT);
-    sim.assert_success(Duration::from_secs(10));
-    actor.signal("-TERM");
-    actor.assert_success(Duration::from_secs(10));
+    run.run_to_the_end();
 
     let c = &run.config;
     let pipeline = Checkpoint::read(&run.dir.join(CHECKPOINT_NAME)).unwrap();
@@ -501,8 +342,7 @@ fn a_killed_simulator_is_reported_and_a_restarted_one_finishes_the_run() {
     learner.wait_for("progress past 600 steps", RUN_TIMEOUT, |l| {
         l.starts_with("progress:") && number_after(l, "env_steps") >= 600
     });
-    sim.child.kill().unwrap();
-    sim.child.wait().unwrap();
+    sim.kill();
 
     let report = learner.wait_for("a dead-simulator report", Duration::from_secs(20), |l| {
         l.contains("simulator gone")
@@ -525,7 +365,7 @@ fn a_killed_simulator_is_reported_and_a_restarted_one_finishes_the_run() {
     assert!(at >= 600 && at < total, "{joined}");
     learner.assert_success(RUN_TIMEOUT);
     successor.assert_success(Duration::from_secs(10));
-    actor.signal("-TERM");
+    actor.terminate();
     actor.assert_success(Duration::from_secs(10));
     let done = learner.wait_for("the run summary", Duration::ZERO, |l| {
         l.contains("run complete")
@@ -546,19 +386,7 @@ fn free_running_makes_every_update_owed_with_bounded_staleness() {
     let run = Run::new("free", &toml);
     let (mut learner, _actor, mut sim) = run.run_to_the_end();
     let updates = total - starts;
-    let done = learner.wait_for("the run summary", Duration::ZERO, |l| {
-        l.contains("run complete")
-    });
-    assert!(
-        done.contains(&format!(
-            "received {total} transitions exactly once (seq 0..{total}), 0 skipped"
-        )),
-        "{done}"
-    );
-    assert_eq!(
-        number_after(&done, "skipped from a restarted simulator,"),
-        updates
-    );
+    assert_every_transition_once(&mut learner, total, updates);
     let sent = sim.wait_for("the sim summary", Duration::ZERO, |l| {
         l.contains("stopped on")
     });

@@ -1,5 +1,6 @@
 //! Reads a directory's TensorBoard event files back with TensorBoard's own Python readers
-//! (`read_tfevents.py` beside this file): the test fails, saying so, when the `tensorboard` package is missing.
+//! (`read_tfevents.py` beside this file), for the learner's tests and the pipeline's: the test fails, saying so,
+//! when the `tensorboard` package is missing.
 
 use std::path::Path;
 use std::process::Command;
@@ -22,7 +23,7 @@ pub const TAGS: [&str; 10] = [
 /// What `read_tfevents.py` printed: `files` (per file: `name`, `records`, `file_version`, `session_starts`),
 /// `file_version` and `scalars` (tag -> `[[step, value, wall_time], ...]`).
 pub fn read_back(dir: &Path) -> serde_json::Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tfevents/read_tfevents.py");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("src/read_tfevents.py");
     let out = Command::new("python3")
         .arg(&script)
         .arg(dir)

@@ -1,16 +1,18 @@
-//! Real-time scheduling for the processes that answer within a control step (the sim and the actor).
+//! The operating-system plumbing of a pipeline process, kept out of the domain crate: real-time scheduling for
+//! the processes that answer within a control step, and the width of the terminal a progress bar is drawn on.
 //!
-//! A process woken by an iceoryx2 event waits for a core until the scheduler preempts what runs there. On a
-//! busy machine the default scheduler (EEVDF, fair to everyone) often lets the running task finish its slice,
-//! which puts milliseconds into the tail of an observation-to-action round trip (`actor-proc bench-roundtrip`
-//! measures it beside busy processes). `SCHED_FIFO` preempts at once. It is what robots' control stacks use,
-//! and it needs a privilege (CAP_SYS_NICE, or an `rtprio` limit such as `ulimit -r 10`), so it is opt-in:
-//! `pipeline.realtime_priority` (0, the default: off). In lockstep the sim and the actor block while the learner
-//! updates, so a real-time priority cannot starve it; free-running they would step flat out, so the config refuses
-//! the key there. The learner, which computes all the time, never asks for one.
+//! Real-time scheduling. A process woken by an iceoryx2 event waits for a core until the scheduler preempts what
+//! runs there. On a busy machine the default scheduler (EEVDF, fair to everyone) often lets the running task
+//! finish its slice, which puts milliseconds into the tail of an observation-to-action round trip (`actor-proc
+//! bench-roundtrip` measures it beside busy processes). `SCHED_FIFO` preempts at once. It is what robots'
+//! control stacks use, and it needs a privilege (CAP_SYS_NICE, or an `rtprio` limit such as `ulimit -r 10`), so
+//! it is opt-in: `pipeline.realtime_priority` (0, the default: off). In lockstep the sim and the actor block while
+//! the learner updates, so a real-time priority cannot starve it; free-running they would step flat out, so the
+//! config refuses the key there. The learner, which computes all the time, never asks for one.
 
-/// The largest priority accepted (SCHED_FIFO's range is 1..=99; above 50 are the kernel's own threads).
-pub const MAX_REALTIME_PRIORITY: u8 = 49;
+use std::os::fd::{AsRawFd, BorrowedFd};
+
+use shared::config::MAX_REALTIME_PRIORITY;
 
 /// Runs the calling thread (and the threads it starts afterwards, not its child processes) under SCHED_FIFO
 /// at `priority`; 0 does nothing. The error says what to change when the system refuses.
@@ -43,6 +45,20 @@ pub fn describe(priority: u8) -> String {
     } else {
         format!("SCHED_FIFO priority {priority}")
     }
+}
+
+/// The columns of the terminal on `fd` (`TIOCGWINSZ`), None when `fd` is no terminal or does not say; what
+/// `shared::console` asks at every redraw of its bar, so that a resized terminal is followed.
+pub fn terminal_width(fd: BorrowedFd<'_>) -> Option<usize> {
+    let mut size = libc::winsize {
+        ws_row: 0,
+        ws_col: 0,
+        ws_xpixel: 0,
+        ws_ypixel: 0,
+    };
+    // SAFETY: TIOCGWINSZ writes one winsize into the struct passed.
+    let ok = unsafe { libc::ioctl(fd.as_raw_fd(), libc::TIOCGWINSZ, &mut size) } == 0;
+    (ok && size.ws_col > 0).then_some(size.ws_col as usize)
 }
 
 #[cfg(target_os = "linux")]

@@ -1,0 +1,440 @@
+//! The observation as data: a run's task names its layout, and that one description sizes everything else.
+//!
+//! An observation is a row of `f32` values built from named fields of the robot state and the goal, in the order
+//! the layout lists them. The payloads between the processes, the replay buffer, the networks' first layer, HER's
+//! achieved and desired goals, the input features and the policy file's metadata all take their sizes and
+//! offsets from the [`ObservationLayout`] of the run, so a new task is a new list of fields in a config, not an
+//! edit of every process.
+//!
+//! The paper's observation (SPEC section 2) is the first layout, [`ObservationLayout::paper`]: 14 values, in the
+//! episode frame, not normalised, yaw wrapped to (-pi, pi]. It is the default of `task.observation` and stays
+//! exactly what it was. A config may name it (`observation = "paper"`) or list fields
+//! (`observation = ["robot_position", "goal_position", "yaw"]`); every layout holds the robot's position, the
+//! goal's position and the yaw, which the task's success test, HER and the input features need.
+
+use std::fmt;
+use std::ops::Range;
+
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+use crate::error::Error;
+use crate::robot::{FL, FR, RL, RR, RobotState};
+
+/// One named group of observation values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObsField {
+    /// The robot centre (x, y) in the episode frame: HER's achieved goal.
+    RobotPosition,
+    /// The goal (x, y) in the episode frame: HER's desired goal.
+    GoalPosition,
+    /// Front wheel speeds (FL, FR), rad/s.
+    WheelSpeeds,
+    /// Front steering angles (FL, FR), rad.
+    SteeringAngles,
+    /// Front steering rates (FL, FR), rad/s.
+    SteeringRates,
+    /// Rear wheel speeds (RL, RR), rad/s.
+    RearWheelSpeeds,
+    /// Rear steering angles (RL, RR), rad.
+    RearSteeringAngles,
+    /// Rear steering rates (RL, RR), rad/s.
+    RearSteeringRates,
+    /// Velocity of the centre (vx, vy) in the episode frame, m/s.
+    CentreVelocity,
+    /// Heading in the episode frame, wrapped to (-pi, pi].
+    Yaw,
+    /// Yaw rate, rad/s.
+    YawRate,
+}
+
+impl ObsField {
+    /// Every field, for error messages.
+    pub const ALL: [ObsField; 11] = [
+        ObsField::RobotPosition,
+        ObsField::GoalPosition,
+        ObsField::WheelSpeeds,
+        ObsField::SteeringAngles,
+        ObsField::SteeringRates,
+        ObsField::RearWheelSpeeds,
+        ObsField::RearSteeringAngles,
+        ObsField::RearSteeringRates,
+        ObsField::CentreVelocity,
+        ObsField::Yaw,
+        ObsField::YawRate,
+    ];
+
+    /// The names of the field's values, in order (the policy file lists them).
+    pub fn value_names(self) -> &'static [&'static str] {
+        match self {
+            ObsField::RobotPosition => &["robot x", "robot y"],
+            ObsField::GoalPosition => &["goal x", "goal y"],
+            ObsField::WheelSpeeds => &["wheel speed FL", "wheel speed FR"],
+            ObsField::SteeringAngles => &["steering angle FL", "steering angle FR"],
+            ObsField::SteeringRates => &["steering rate FL", "steering rate FR"],
+            ObsField::RearWheelSpeeds => &["wheel speed RL", "wheel speed RR"],
+            ObsField::RearSteeringAngles => &["steering angle RL", "steering angle RR"],
+            ObsField::RearSteeringRates => &["steering rate RL", "steering rate RR"],
+            ObsField::CentreVelocity => &["centre vx", "centre vy"],
+            ObsField::Yaw => &["yaw"],
+            ObsField::YawRate => &["yaw rate"],
+        }
+    }
+
+    pub fn len(self) -> usize {
+        self.value_names().len()
+    }
+
+    /// The name used in configs and policy files.
+    pub fn name(self) -> &'static str {
+        match self {
+            ObsField::RobotPosition => "robot_position",
+            ObsField::GoalPosition => "goal_position",
+            ObsField::WheelSpeeds => "wheel_speeds",
+            ObsField::SteeringAngles => "steering_angles",
+            ObsField::SteeringRates => "steering_rates",
+            ObsField::RearWheelSpeeds => "rear_wheel_speeds",
+            ObsField::RearSteeringAngles => "rear_steering_angles",
+            ObsField::RearSteeringRates => "rear_steering_rates",
+            ObsField::CentreVelocity => "centre_velocity",
+            ObsField::Yaw => "yaw",
+            ObsField::YawRate => "yaw_rate",
+        }
+    }
+
+    /// The field's values of a state and goal, both in the episode frame (f64, before the f32 cast).
+    fn values(self, state: &RobotState, goal: [f64; 2]) -> [f64; 2] {
+        match self {
+            ObsField::RobotPosition => [state.x, state.y],
+            ObsField::GoalPosition => goal,
+            ObsField::WheelSpeeds => [state.wheel_speed[FL], state.wheel_speed[FR]],
+            ObsField::SteeringAngles => [state.steer[FL], state.steer[FR]],
+            ObsField::SteeringRates => [state.steer_rate[FL], state.steer_rate[FR]],
+            ObsField::RearWheelSpeeds => [state.wheel_speed[RL], state.wheel_speed[RR]],
+            ObsField::RearSteeringAngles => [state.steer[RL], state.steer[RR]],
+            ObsField::RearSteeringRates => [state.steer_rate[RL], state.steer_rate[RR]],
+            ObsField::CentreVelocity => [state.vx, state.vy],
+            ObsField::Yaw => [state.yaw, 0.0],
+            ObsField::YawRate => [state.yaw_rate, 0.0],
+        }
+    }
+}
+
+/// The fields of an observation, in order, with their offsets.
+#[derive(Clone, PartialEq, Eq)]
+pub struct ObservationLayout {
+    /// The preset's name when the layout is one (`paper`), so configs and files say it the short way.
+    preset: Option<&'static str>,
+    fields: Vec<ObsField>,
+    offsets: Vec<usize>,
+    len: usize,
+}
+
+/// The paper's observation, SPEC section 2.
+const PAPER_FIELDS: [ObsField; 8] = [
+    ObsField::RobotPosition,
+    ObsField::GoalPosition,
+    ObsField::WheelSpeeds,
+    ObsField::SteeringAngles,
+    ObsField::SteeringRates,
+    ObsField::CentreVelocity,
+    ObsField::Yaw,
+    ObsField::YawRate,
+];
+
+/// Fields every layout must hold: the task's success test, HER and the input features read them.
+const REQUIRED_FIELDS: [ObsField; 3] = [
+    ObsField::RobotPosition,
+    ObsField::GoalPosition,
+    ObsField::Yaw,
+];
+
+impl ObservationLayout {
+    /// The paper's 14-value observation (SPEC section 2), the default.
+    pub fn paper() -> Self {
+        let mut layout = Self::from_fields(PAPER_FIELDS.to_vec()).expect("the paper's layout is valid");
+        layout.preset = Some("paper");
+        layout
+    }
+
+    /// The preset named `name`, or `None`.
+    pub fn preset(name: &str) -> Option<Self> {
+        (name == "paper").then(Self::paper)
+    }
+
+    /// A layout of `fields`, in order. Each field at most once; the required ones present.
+    pub fn from_fields(fields: Vec<ObsField>) -> Result<Self, Error> {
+        for (i, f) in fields.iter().enumerate() {
+            if fields[..i].contains(f) {
+                return Err(Error::config(
+                    "task.observation",
+                    format!("lists `{}` twice", f.name()),
+                ));
+            }
+        }
+        if let Some(missing) = REQUIRED_FIELDS.iter().find(|f| !fields.contains(f)) {
+            return Err(Error::config(
+                "task.observation",
+                format!(
+                    "must list `{}`: every layout needs {} (the success test, HER and the input features read them)",
+                    missing.name(),
+                    REQUIRED_FIELDS.map(ObsField::name).join(", ")
+                ),
+            ));
+        }
+        let mut offsets = Vec::with_capacity(fields.len());
+        let mut len = 0;
+        for f in &fields {
+            offsets.push(len);
+            len += f.len();
+        }
+        let paper = fields == PAPER_FIELDS;
+        Ok(Self {
+            preset: paper.then_some("paper"),
+            fields,
+            offsets,
+            len,
+        })
+    }
+
+    /// Values per observation.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn fields(&self) -> &[ObsField] {
+        &self.fields
+    }
+
+    /// Whether this is the paper's layout.
+    pub fn is_paper(&self) -> bool {
+        self.preset == Some("paper")
+    }
+
+    /// Where `field`'s values sit in an observation, if the layout has it.
+    pub fn range(&self, field: ObsField) -> Option<Range<usize>> {
+        let i = self.fields.iter().position(|&f| f == field)?;
+        Some(self.offsets[i]..self.offsets[i] + field.len())
+    }
+
+    fn required(&self, field: ObsField) -> Range<usize> {
+        self.range(field)
+            .expect("a layout holds its required fields (checked when it was built)")
+    }
+
+    /// Where the achieved goal of HER (the robot's position) sits.
+    pub fn achieved_goal(&self) -> Range<usize> {
+        self.required(ObsField::RobotPosition)
+    }
+
+    /// Where the desired goal of HER (the goal's position) sits.
+    pub fn desired_goal(&self) -> Range<usize> {
+        self.required(ObsField::GoalPosition)
+    }
+
+    /// Where the yaw sits.
+    pub fn yaw(&self) -> usize {
+        self.required(ObsField::Yaw).start
+    }
+
+    /// The names of every value, in order.
+    pub fn value_names(&self) -> Vec<&'static str> {
+        self.fields
+            .iter()
+            .flat_map(|f| f.value_names().iter().copied())
+            .collect()
+    }
+
+    /// The config's and policy file's spelling: the preset's name, or the list of field names.
+    pub fn describe(&self) -> String {
+        match self.preset {
+            Some(name) => name.to_string(),
+            None => format!(
+                "[{}]",
+                self.fields.iter().map(|f| f.name()).collect::<Vec<_>>().join(", ")
+            ),
+        }
+    }
+
+    /// The observation of a state and a goal, both in the episode frame, into `out` (`self.len()` values).
+    /// A non-finite value is an error naming it, so a diverged plant never reaches a network.
+    pub fn write(&self, state: &RobotState, goal: [f64; 2], out: &mut [f32]) -> Result<(), Error> {
+        assert_eq!(out.len(), self.len, "observation buffer of the wrong length");
+        let mut index = 0;
+        for &field in &self.fields {
+            let values = field.values(state, goal);
+            for (&v, &name) in values.iter().zip(field.value_names()) {
+                if !v.is_finite() || !(v as f32).is_finite() {
+                    return Err(Error::NonFiniteObservation { index, name, value: v });
+                }
+                out[index] = v as f32;
+                index += 1;
+            }
+        }
+        Ok(())
+    }
+
+    /// The observation of a state and a goal as a new row.
+    pub fn observe(&self, state: &RobotState, goal: [f64; 2]) -> Result<Vec<f32>, Error> {
+        let mut out = vec![0f32; self.len];
+        self.write(state, goal, &mut out)?;
+        Ok(out)
+    }
+
+    /// The robot's position of an observation (HER's achieved goal).
+    pub fn robot_position(&self, obs: &[f32]) -> [f32; 2] {
+        let r = self.achieved_goal();
+        [obs[r.start], obs[r.start + 1]]
+    }
+
+    /// The goal of an observation (HER's desired goal).
+    pub fn goal_position(&self, obs: &[f32]) -> [f32; 2] {
+        let r = self.desired_goal();
+        [obs[r.start], obs[r.start + 1]]
+    }
+
+    /// Checks that a row has this layout's length, naming what carried it.
+    pub fn check_len(&self, what: &str, len: usize) -> Result<(), Error> {
+        if len == self.len {
+            Ok(())
+        } else {
+            Err(Error::invalid(
+                what,
+                format!(
+                    "has {len} observation values, but the layout {} has {}",
+                    self.describe(),
+                    self.len
+                ),
+            ))
+        }
+    }
+}
+
+impl Default for ObservationLayout {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl fmt::Debug for ObservationLayout {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "ObservationLayout({}, {} values)", self.describe(), self.len)
+    }
+}
+
+/// The TOML and JSON spelling: a preset's name, or a list of field names.
+#[derive(Serialize, Deserialize)]
+#[serde(untagged)]
+enum LayoutSpelling {
+    Preset(String),
+    Fields(Vec<ObsField>),
+}
+
+impl Serialize for ObservationLayout {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self.preset {
+            Some(name) => LayoutSpelling::Preset(name.to_string()),
+            None => LayoutSpelling::Fields(self.fields.clone()),
+        }
+        .serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for ObservationLayout {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error as _;
+        let known = || ObsField::ALL.map(ObsField::name).join(", ");
+        match LayoutSpelling::deserialize(d).map_err(|_| {
+            D::Error::custom(format!(
+                "an observation layout is \"paper\" or a list of fields among: {}",
+                known()
+            ))
+        })? {
+            LayoutSpelling::Preset(name) => Self::preset(&name).ok_or_else(|| {
+                D::Error::custom(format!(
+                    "no observation layout preset `{name}` (known: paper; or list fields among: {})",
+                    known()
+                ))
+            }),
+            LayoutSpelling::Fields(fields) => {
+                Self::from_fields(fields).map_err(|e| D::Error::custom(e.to_string()))
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_paper_layout_is_spec_section_2() {
+        let p = ObservationLayout::paper();
+        assert_eq!(p.len(), 14);
+        assert_eq!(p.achieved_goal(), 0..2);
+        assert_eq!(p.desired_goal(), 2..4);
+        assert_eq!(p.yaw(), 12);
+        assert_eq!(p.range(ObsField::CentreVelocity), Some(10..12));
+        assert_eq!(p.range(ObsField::RearSteeringAngles), None);
+        assert_eq!(p.value_names()[13], "yaw rate");
+        assert!(p.is_paper());
+        // A list of the paper's fields is the paper's layout.
+        assert_eq!(ObservationLayout::from_fields(PAPER_FIELDS.to_vec()).unwrap(), p);
+    }
+
+    #[test]
+    fn a_layout_writes_its_fields_in_order_and_refuses_non_finite_values() {
+        let layout = ObservationLayout::from_fields(vec![
+            ObsField::Yaw,
+            ObsField::GoalPosition,
+            ObsField::RearSteeringAngles,
+            ObsField::RobotPosition,
+        ])
+        .unwrap();
+        assert_eq!(layout.len(), 7);
+        let s = RobotState {
+            x: 1.0,
+            y: 2.0,
+            yaw: 0.5,
+            steer: [0.0, 0.0, 0.25, -0.25],
+            ..RobotState::default()
+        };
+        let obs = layout.observe(&s, [3.0, 4.0]).unwrap();
+        assert_eq!(obs, vec![0.5, 3.0, 4.0, 0.25, -0.25, 1.0, 2.0]);
+        assert_eq!(layout.robot_position(&obs), [1.0, 2.0]);
+        assert_eq!(layout.goal_position(&obs), [3.0, 4.0]);
+        let bad = RobotState { steer: [0.0, 0.0, f64::NAN, 0.0], ..s };
+        let e = layout.observe(&bad, [3.0, 4.0]).unwrap_err().to_string();
+        assert!(e.contains("steering angle RL"), "{e}");
+    }
+
+    #[test]
+    fn layouts_read_from_toml_as_a_preset_or_a_list_and_bad_ones_name_the_problem() {
+        #[derive(Deserialize, Serialize)]
+        struct T {
+            observation: ObservationLayout,
+        }
+        let t: T = toml::from_str("observation = \"paper\"").unwrap();
+        assert!(t.observation.is_paper());
+        let t: T = toml::from_str("observation = [\"robot_position\", \"goal_position\", \"yaw\"]").unwrap();
+        assert_eq!(t.observation.len(), 5);
+        let back: T = toml::from_str(&toml::to_string(&t).unwrap()).unwrap();
+        assert_eq!(back.observation, t.observation);
+        for (text, needle) in [
+            ("observation = \"pose\"", "no observation layout preset `pose`"),
+            ("observation = [\"robot_position\", \"yaw\"]", "must list `goal_position`"),
+            (
+                "observation = [\"robot_position\", \"goal_position\", \"yaw\", \"yaw\"]",
+                "lists `yaw` twice",
+            ),
+            ("observation = [\"robot_position\", \"heading\"]", "rear_steering_rates"),
+        ] {
+            let e = toml::from_str::<T>(text).err().unwrap().to_string();
+            assert!(e.contains(needle), "{text}: {e}");
+        }
+    }
+}
