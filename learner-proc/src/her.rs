@@ -19,22 +19,26 @@
 //! it, and is terminated when the new goal was reached, because the env would have ended the episode there.
 //! Every relabelled success then teaches the critics what the end of an episode is worth, which a dense
 //! reward alone rarely shows early in training.
+//!
+//! Pose goals relabel the achieved pose: the robot's position and yaw after step `j` become the goal position
+//! and goal heading. A relabelled row is terminated only where the env would have ended the episode from the
+//! pose alone, so not when the task also asks for a stop or a hold (`terminates_at_goal`).
 
 use rand_chacha::ChaCha8Rng;
 
 use crate::replay::{Batch, ReplayBuffer, ReplayError, check_batch, uniform_below};
 
 use shared::config::HerRelabel;
-use shared::rewards::{Reward, RewardConfig, sparse as sparse_reward};
-use shared::task::{Pose2, is_success};
+use shared::rewards::{GoalContext, Reward, RewardConfig, sparse as sparse_reward, sparse_pose};
+use shared::task::{GoalError, GoalKind, Pose2};
 
 /// How a relabelled row's reward and termination are recomputed.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Relabel {
     /// SB3: the sparse reward, the stored done flag.
     Sparse,
-    /// The run's reward (its constants here), terminated at a reached goal.
-    Task(RewardConfig),
+    /// The run's reward (its constants and task here), terminated at a reached goal.
+    Task(RewardConfig, GoalContext),
 }
 
 /// HER settings (SPEC §4).
@@ -44,6 +48,10 @@ pub struct HerConfig {
     pub n_sampled_goal: usize,
     /// Success distance of the sparse reward (m): training d_th.
     pub d_th: f64,
+    /// Pose goals: the heading threshold of the sparse reward (rad), `None` for position goals.
+    pub heading_th: Option<f64>,
+    /// Whether reaching the relabelled goal ends the episode (no stop or hold asked).
+    pub terminates_at_goal: bool,
     pub relabel: Relabel,
     /// Where the goals sit in an observation.
     pub goals: GoalLayout,
@@ -56,6 +64,8 @@ pub struct GoalLayout {
     pub achieved: std::ops::Range<usize>,
     pub desired: std::ops::Range<usize>,
     pub yaw: usize,
+    /// The goal heading, for pose goals.
+    pub goal_heading: Option<usize>,
 }
 
 impl GoalLayout {
@@ -65,6 +75,7 @@ impl GoalLayout {
             achieved: layout.achieved_goal(),
             desired: layout.desired_goal(),
             yaw: layout.yaw(),
+            goal_heading: layout.goal_heading(),
         }
     }
 
@@ -80,9 +91,11 @@ impl HerConfig {
         Self {
             n_sampled_goal: config.learner.her.n_sampled_goal as usize,
             d_th: config.task.d_th,
+            heading_th: (config.task.goal == GoalKind::Pose).then_some(config.task.heading_th),
+            terminates_at_goal: config.task.hold_steps == 1 && !config.task.require_stop,
             relabel: match config.learner.her.relabel {
                 HerRelabel::Sparse => Relabel::Sparse,
-                HerRelabel::Task => Relabel::Task(config.reward.clone()),
+                HerRelabel::Task => Relabel::Task(config.reward.clone(), GoalContext::of(config)),
             },
             goals: GoalLayout::of(&config.task.observation),
         }
@@ -114,7 +127,7 @@ impl HerSampler {
         }
         let task_reward = match &config.relabel {
             Relabel::Sparse => None,
-            Relabel::Task(reward) => Some(Reward::new(reward)),
+            Relabel::Task(reward, context) => Some(Reward::with_context(reward, *context)),
         };
         Ok(Self {
             config,
@@ -170,8 +183,8 @@ pub fn future_goal_slot(buffer: &ReplayBuffer, slot: usize, rng: &mut ChaCha8Rng
     base + (ep_start - base + future) % part
 }
 
-/// Replaces the desired goal of row `row` by the achieved position after `goal_slot`, and its reward (and, with
-/// the task reward, its termination).
+/// Replaces the desired goal of row `row` by the achieved position (and, for pose goals, heading) after
+/// `goal_slot`, and its reward (and, with the task reward, its termination).
 fn relabel(
     buffer: &ReplayBuffer,
     goal_slot: usize,
@@ -180,29 +193,39 @@ fn relabel(
     config: &HerConfig,
     task_reward: Option<&Reward>,
 ) {
-    let (d_th, GoalLayout { achieved, desired, yaw }) = (config.d_th, &config.goals);
+    let goals = &config.goals;
     let d = buffer.obs_dim();
-    let base = goal_slot * d;
-    let goal = [
-        buffer.next_obs[base + achieved.start],
-        buffer.next_obs[base + achieved.start + 1],
-    ];
-    let obs = &mut batch.obs[row * d..(row + 1) * d];
-    obs[desired.clone()].copy_from_slice(&goal);
-    let next_obs = &mut batch.next_obs[row * d..(row + 1) * d];
-    next_obs[desired.clone()].copy_from_slice(&goal);
-    let achieved = [next_obs[achieved.start], next_obs[achieved.start + 1]];
+    let reached = &buffer.next_obs[goal_slot * d..(goal_slot + 1) * d];
+    let goal = [reached[goals.achieved.start], reached[goals.achieved.start + 1], reached[goals.yaw]];
+    for row_obs in [
+        &mut batch.obs[row * d..(row + 1) * d],
+        &mut batch.next_obs[row * d..(row + 1) * d],
+    ] {
+        row_obs[goals.desired.clone()].copy_from_slice(&goal[..2]);
+        if let Some(heading) = goals.goal_heading {
+            row_obs[heading] = goal[2];
+        }
+    }
+    let pose_of = |obs: &[f32]| [obs[goals.achieved.start], obs[goals.achieved.start + 1], obs[goals.yaw]];
+    let before = pose_of(&batch.obs[row * d..(row + 1) * d]);
+    let after = pose_of(&batch.next_obs[row * d..(row + 1) * d]);
     match task_reward {
-        None => batch.rewards[row] = sparse_reward(achieved, goal, d_th),
+        None => {
+            batch.rewards[row] = match config.heading_th {
+                None => sparse_reward([after[0], after[1]], [goal[0], goal[1]], config.d_th),
+                Some(heading_th) => sparse_pose(after, goal, config.d_th, heading_th),
+            }
+        }
         Some(reward) => {
-            let pose = Pose2 {
-                x: achieved[0] as f64,
-                y: achieved[1] as f64,
-                yaw: next_obs[*yaw] as f64,
+            let pose = |p: [f32; 3]| Pose2 { x: p[0] as f64, y: p[1] as f64, yaw: p[2] as f64 };
+            let goal_pose = match config.heading_th {
+                None => Pose2::at([goal[0] as f64, goal[1] as f64]),
+                Some(_) => pose(goal),
             };
-            let [dx, dy] = pose.point_to_local([goal[0] as f64, goal[1] as f64]);
-            batch.rewards[row] = reward.position_part(dx, dy, d_th) as f32;
-            if is_success(dx.hypot(dy), d_th) {
+            batch.rewards[row] = reward.goal_part(pose(before), pose(after), goal_pose) as f32;
+            let context = reward.context();
+            let error = GoalError::between(pose(after), goal_pose, context.kind);
+            if config.terminates_at_goal && context.at_goal(&error) {
                 batch.terminated[row] = 1.0;
             }
         }
@@ -227,6 +250,8 @@ mod tests {
         HerSampler::new(HerConfig {
             n_sampled_goal: 4,
             d_th,
+            heading_th: None,
+            terminates_at_goal: true,
             relabel: Relabel::Sparse,
             goals: GoalLayout::paper(),
         })
@@ -242,6 +267,8 @@ mod tests {
             HerConfig {
                 n_sampled_goal: 0,
                 d_th: 0.15,
+                heading_th: None,
+                terminates_at_goal: true,
                 relabel: Relabel::Sparse,
                 goals: GoalLayout::paper(),
             }
@@ -352,7 +379,15 @@ mod tests {
         let mut sampler = HerSampler::new(HerConfig {
             n_sampled_goal: 4,
             d_th: 0.05,
-            relabel: Relabel::Task(reward),
+            heading_th: None,
+            terminates_at_goal: true,
+            relabel: Relabel::Task(
+                reward,
+                GoalContext {
+                    d_th: 0.05,
+                    ..GoalContext::default()
+                },
+            ),
             goals: GoalLayout::paper(),
         })
         .unwrap();
@@ -420,6 +455,64 @@ mod tests {
         }
         // j == i has probability 1 / (20 - i): some rows, not all.
         assert!(reached > 0 && reached < n_virtual, "reached {reached}");
+    }
+
+    #[test]
+    fn pose_goals_relabel_the_achieved_heading_too() {
+        // The pose layout: yaw at 12, goal heading at 14. The robot drives along x and turns 0.1 rad per step.
+        let layout = shared::observation::ObservationLayout::pose();
+        let goals = GoalLayout::of(&layout);
+        assert_eq!((goals.yaw, goals.goal_heading), (12, Some(14)));
+        let d = layout.len();
+        let mut buffer = ReplayBuffer::new(1000, d).unwrap();
+        for step in 0..20 {
+            let mut obs = vec![0.0; d];
+            obs[0] = step as f32 * 0.1;
+            obs[2] = 10.0;
+            obs[4] = step as f32;
+            obs[12] = step as f32 * 0.1;
+            obs[14] = 3.0;
+            let mut next_obs = obs.clone();
+            next_obs[0] = (step + 1) as f32 * 0.1;
+            next_obs[12] = (step + 1) as f32 * 0.1;
+            buffer
+                .push(&Transition {
+                    obs,
+                    action: [0.0; ACTION_DIM],
+                    reward: -1.0,
+                    next_obs,
+                    terminated: false,
+                    truncated: step == 19,
+                })
+                .unwrap();
+        }
+        let mut sampler = HerSampler::new(HerConfig {
+            n_sampled_goal: 4,
+            d_th: 0.15,
+            heading_th: Some(0.05),
+            terminates_at_goal: true,
+            relabel: Relabel::Sparse,
+            goals,
+        })
+        .unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut batch = crate::replay::Batch::new(250, d);
+        sampler.sample(&buffer, &mut rng, &mut batch).unwrap();
+        let mut reached = 0;
+        for row in 0..200 {
+            let (obs, next_obs) = (&batch.obs[row * d..(row + 1) * d], &batch.next_obs[row * d..(row + 1) * d]);
+            let goal_step = (obs[2] / 0.1).round() - 1.0;
+            assert!((obs[14] - (goal_step + 1.0) * 0.1).abs() < 1e-5, "row {row}: heading {}", obs[14]);
+            assert_eq!(obs[14], next_obs[14]);
+            // Within 0.15 m of the goal a step later is not enough: the heading differs by 0.1 rad > 0.05.
+            let expected = if goal_step == obs[4] { 0.0 } else { -1.0 };
+            assert_eq!(batch.rewards[row], expected, "row {row}");
+            reached += (expected == 0.0) as usize;
+        }
+        assert!(reached > 0 && reached < 200, "{reached}");
+        for row in 200..250 {
+            assert_eq!(batch.obs[row * d + 14], 3.0, "real rows keep their goal");
+        }
     }
 
     /// Steps `steps` of an episode of `last` steps tagged `episode` (obs[1], so the achieved goal's y), as
@@ -556,6 +649,8 @@ mod tests {
             HerSampler::new(HerConfig {
                 n_sampled_goal: 4,
                 d_th: f64::NAN,
+                heading_th: None,
+                terminates_at_goal: true,
                 relabel: Relabel::Sparse,
                 goals: GoalLayout::paper(),
             })

@@ -14,7 +14,7 @@ use crate::error::Error;
 use crate::features::InputFeatures;
 use crate::rewards::{RewardConfig, RewardKind};
 use crate::robot::{CentreCommand, RobotParams, double_ackermann};
-use crate::task::TaskConfig;
+use crate::task::{GoalKind, TaskConfig};
 
 /// The whole configuration of a run.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -763,7 +763,29 @@ impl Config {
                 ),
             ));
         }
-        at_least("task.max_episode_steps", t.max_episode_steps as f64, 1.0)
+        at_least("task.max_episode_steps", t.max_episode_steps as f64, 1.0)?;
+        if !(t.heading_th > 0.0 && t.heading_th <= std::f64::consts::PI) {
+            return Err(out_of_range("task.heading_th", t.heading_th, "in (0, pi]"));
+        }
+        positive("task.stop_speed", t.stop_speed)?;
+        at_least("task.hold_steps", t.hold_steps as f64, 1.0)?;
+        let has_heading = t.observation.goal_heading().is_some();
+        match t.goal {
+            GoalKind::Pose if !has_heading => Err(Error::config(
+                "task.observation",
+                format!(
+                    "{} has no `goal_heading`, which a pose goal (task.goal = \"pose\") needs: use \"pose\" or \
+                     list the field",
+                    t.observation.describe()
+                ),
+            )),
+            GoalKind::Position if has_heading => Err(Error::config(
+                "task.observation",
+                "lists `goal_heading`, but task.goal = \"position\" has no heading: set task.goal = \"pose\" \
+                 or drop the field",
+            )),
+            _ => Ok(()),
+        }
     }
 
     fn validate_reward(&self) -> Result<(), Error> {
@@ -775,8 +797,20 @@ impl Config {
             ("reward.exp_k", r.exp_k),
             ("reward.car_scale", r.car_scale),
             ("reward.fastrlap_stuck_norm", r.fastrlap_stuck_norm),
+            ("reward.rs_scale", r.rs_scale),
         ] {
             positive(key, v)?;
+        }
+        at_least("reward.hs_heading_w", r.hs_heading_w, 0.0)?;
+        if r.name.needs_pose() && self.task.goal != GoalKind::Pose {
+            return Err(Error::config(
+                "reward.name",
+                format!(
+                    "\"{}\" rewards a goal heading, but task.goal = \"position\" has none: set task.goal = \"pose\" \
+                     (and task.observation = \"pose\")",
+                    r.name.name()
+                ),
+            ));
         }
         for (key, v) in [
             ("reward.exp_lambda_d", r.exp_lambda_d),
@@ -1388,6 +1422,26 @@ mod tests {
         assert!(e.contains("task.mode") && e.contains("continual"), "{e}");
         let e = err("task = 3\n");
         assert!(e.contains("task"), "{e}");
+    }
+
+    #[test]
+    fn pose_settings_are_checked_against_each_other() {
+        let pose = "[task]\ngoal = \"pose\"\nobservation = \"pose\"\n";
+        let c = Config::from_toml_str(&format!("{pose}[reward]\nname = \"rs_potential\"\n")).unwrap();
+        assert_eq!(c.task.goal, GoalKind::Pose);
+        assert_eq!(c.task.observation.len(), 15);
+        for (text, needle) in [
+            ("[task]\ngoal = \"pose\"\n", "has no `goal_heading`"),
+            ("[task]\nobservation = \"pose\"\n", "task.goal = \"position\" has no heading"),
+            ("[reward]\nname = \"hs_pose\"\n", "rewards a goal heading"),
+            (&format!("{pose}heading_th = 0.0\n"), "task.heading_th"),
+            (&format!("{pose}hold_steps = 0\n"), "task.hold_steps"),
+            (&format!("{pose}stop_speed = -1\n"), "task.stop_speed"),
+            ("[task]\ngoal = \"heading\"\n", "goal"),
+        ] {
+            let e = Config::from_toml_str(text).unwrap_err().to_string();
+            assert!(e.contains(needle), "{text}: {e}");
+        }
     }
 
     #[test]

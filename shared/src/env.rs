@@ -11,7 +11,8 @@
 //! - [`Env::step`] applies one action. A non-finite action is an error and changes nothing; the caller may then
 //!   apply a zero action, which [`Env::step_or_zero`] does for it. A non-finite plant state is an error too: the
 //!   episode is then poisoned and the caller must reset.
-//! - Success (d < d_th) terminates. The time limit, leaving the workspace (a square fixed in the plant's world
+//! - Success (d < d_th; for a pose goal also the heading within `heading_th`; with `require_stop` a stopped
+//!   robot; held `hold_steps` steps) terminates. The time limit, leaving the workspace (a square fixed in the plant's world
 //!   frame, where the simulator's walls stand) and FastRLap's stuck rule truncate.
 //!   After either, `step` refuses until `reset` is called.
 
@@ -22,7 +23,7 @@ use crate::robot::{
     ActionPipeline, CentreCommand, Plant, RobotParams, RobotState, double_ackermann,
 };
 use crate::task::{
-    EpisodeMode, GoalSampler, Pose2, TaskConfig, goal_in_robot_frame, is_success,
+    EpisodeMode, GoalError, GoalKind, GoalSampler, Pose2, SuccessTest, TaskConfig,
     outside_workspace,
 };
 
@@ -36,8 +37,10 @@ pub struct EpisodeInfo {
     /// The episode frame's origin in the plant's world frame (the robot's pose when the goal was drawn).
     /// In the episode frame the start pose is always (0, 0, 0).
     pub start_pose: Pose2,
-    /// The goal in the episode frame.
+    /// The goal position in the episode frame.
     pub goal: [f64; 2],
+    /// The goal heading in the episode frame, for a pose goal.
+    pub goal_heading: Option<f64>,
     /// Straight-line distance from the start position to the goal (m).
     pub straight_distance: f64,
     /// Length of the path the centre drove so far, forward and reverse (m).
@@ -59,6 +62,10 @@ pub struct StepOutcome {
     pub success: bool,
     /// Distance from the robot centre to the goal after the step (m).
     pub distance: f64,
+    /// The goal heading minus the robot's after the step, in (-pi, pi] (0 for a position goal).
+    pub heading_error: f64,
+    /// The centre's speed after the step (m/s).
+    pub speed: f64,
     /// The centre command actually applied.
     pub command: CentreCommand,
     pub episode: EpisodeInfo,
@@ -73,11 +80,16 @@ pub struct Env<P: Plant> {
     task: TaskConfig,
     pipeline: ActionPipeline,
     goals: GoalSampler,
+    success: SuccessTest,
     reward: Reward,
     /// The episode frame in the plant's world frame.
     anchor: Pose2,
-    /// Position of the centre in the episode frame after the last step or reset.
-    position: [f64; 2],
+    /// Pose of the centre in the episode frame after the last step or reset.
+    pose: Pose2,
+    /// The goal pose in the episode frame (heading 0 for a position goal).
+    goal: Pose2,
+    /// Consecutive steps at the goal so far (`task.hold_steps`).
+    held: u32,
     episode: EpisodeInfo,
     plant_was_reset: bool,
     episode_over: bool,
@@ -92,7 +104,7 @@ impl<P: Plant> Env<P> {
             plant,
             config.robot,
             config.task.clone(),
-            Reward::new(&config.reward),
+            Reward::for_run(config),
             seed,
         )
     }
@@ -107,12 +119,15 @@ impl<P: Plant> Env<P> {
         let goals = GoalSampler::new(seed, task.goal_half_size, task.d_th)?;
         Ok(Self {
             plant,
+            success: SuccessTest::of(&task),
             task,
             pipeline: ActionPipeline::new(robot),
             goals,
             reward,
             anchor: Pose2::default(),
-            position: [0.0; 2],
+            pose: Pose2::default(),
+            goal: Pose2::default(),
+            held: 0,
             episode: EpisodeInfo::default(),
             plant_was_reset: false,
             episode_over: true,
@@ -122,16 +137,16 @@ impl<P: Plant> Env<P> {
     /// Starts the next episode with a freshly drawn goal and returns its first observation.
     pub fn reset(&mut self) -> Vec<f32> {
         self.begin_episode();
-        let mut goal = self.goals.next_goal();
+        let mut goal = self.goals.next(self.task.goal);
         if self.task.mode == EpisodeMode::Continual {
             let mut draws = 1;
-            while !self.reachable_in_world(goal) {
+            while !self.reachable_in_world(goal.position()) {
                 if draws == MAX_CONTINUAL_GOAL_DRAWS {
                     // The robot stands where hardly any goal of its frame is inside the walls: start over.
                     self.restart_from_rest();
                     draws = 0;
                 }
-                goal = self.goals.next_goal();
+                goal = self.goals.next(self.task.goal);
                 draws += 1;
             }
         }
@@ -145,24 +160,45 @@ impl<P: Plant> Env<P> {
         world[0].abs() <= inner && world[1].abs() <= inner
     }
 
-    /// Starts the next episode with a given goal (episode frame, i.e. relative to the robot's pose now), e.g. a
-    /// goal sent by an operator. A goal outside the workspace or not finite is an error, and nothing changes.
+    /// Starts the next episode with a given goal position (episode frame, i.e. relative to the robot's pose
+    /// now), e.g. a goal sent by an operator. A goal outside the workspace or not finite is an error, and nothing
+    /// changes. A pose task needs a heading too: [`Env::reset_with_pose`].
     pub fn reset_with_goal(&mut self, goal: [f64; 2]) -> Result<Vec<f32>, Error> {
-        let world_goal = self.anchor_of_next_episode().point_to_outer(goal);
-        if !(goal[0].is_finite() && goal[1].is_finite())
+        if self.task.goal == GoalKind::Pose {
+            return Err(Error::invalid(
+                "goal",
+                format!(
+                    "({}, {}) is a position, but this task's goals are poses (task.goal = \"pose\"): give a heading",
+                    goal[0], goal[1]
+                ),
+            ));
+        }
+        self.reset_with_pose(Pose2::at(goal))
+    }
+
+    /// Starts the next episode with a given goal pose (episode frame). A position task ignores the heading.
+    pub fn reset_with_pose(&mut self, goal: Pose2) -> Result<Vec<f32>, Error> {
+        let world_goal = self.anchor_of_next_episode().point_to_outer(goal.position());
+        if !(goal.x.is_finite() && goal.y.is_finite() && goal.yaw.is_finite())
             || outside_workspace(world_goal, self.task.workspace_half_size)
         {
             return Err(Error::invalid(
                 "goal",
                 format!(
-                    "({}, {}) is not inside the workspace [-{h}, {h}]^2 (task.workspace_half_size)",
-                    goal[0],
-                    goal[1],
+                    "({}, {}, heading {}) is not finite or not inside the workspace [-{h}, {h}]^2 \
+                     (task.workspace_half_size)",
+                    goal.x,
+                    goal.y,
+                    goal.yaw,
                     h = self.task.workspace_half_size
                 ),
             ));
         }
         self.begin_episode();
+        let goal = match self.task.goal {
+            GoalKind::Position => Pose2::at(goal.position()),
+            GoalKind::Pose => Pose2 { yaw: crate::task::wrap_angle(goal.yaw), ..goal },
+        };
         Ok(self.set_goal_unchecked(goal))
     }
 
@@ -191,7 +227,8 @@ impl<P: Plant> Env<P> {
             self.restart_from_rest();
         }
         self.anchor = Pose2::of(&self.plant.state());
-        self.position = [0.0; 2];
+        self.pose = Pose2::default();
+        self.held = 0;
         self.reward.reset();
         self.episode_over = false;
     }
@@ -203,16 +240,18 @@ impl<P: Plant> Env<P> {
         self.anchor = Pose2::of(&self.plant.state());
     }
 
-    fn set_goal_unchecked(&mut self, goal: [f64; 2]) -> Vec<f32> {
+    fn set_goal_unchecked(&mut self, goal: Pose2) -> Vec<f32> {
+        self.goal = goal;
         self.episode = EpisodeInfo {
             start_pose: self.anchor,
-            goal,
-            straight_distance: goal[0].hypot(goal[1]),
+            goal: goal.position(),
+            goal_heading: (self.task.goal == GoalKind::Pose).then_some(goal.yaw),
+            straight_distance: goal.x.hypot(goal.y),
             path_length: 0.0,
             steps: 0,
         };
         let local = self.local_state();
-        self.position = [local.x, local.y];
+        self.pose = Pose2::of(&local);
         // After a reset the state is the plant's rest state re-expressed in its own frame: finite.
         self.task
             .observation
@@ -245,26 +284,30 @@ impl<P: Plant> Env<P> {
         let obs = self
             .task
             .observation
-            .observe(&state, self.episode.goal)
+            .observe(&state, self.goal)
             .inspect_err(|_| self.episode_over = true)?;
 
-        let position = [state.x, state.y];
-        self.episode.path_length +=
-            (position[0] - self.position[0]).hypot(position[1] - self.position[1]);
+        let previous = self.pose;
+        let pose = Pose2::of(&state);
+        self.episode.path_length += (pose.x - previous.x).hypot(pose.y - previous.y);
         self.episode.steps += 1;
-        self.position = position;
+        self.pose = pose;
 
-        let [dx, dy] = goal_in_robot_frame(&state, self.episode.goal);
-        let distance = dx.hypot(dy);
-        let success = is_success(distance, self.task.d_th);
+        let error = GoalError::between(pose, self.goal, self.task.goal);
+        let speed = state.vx.hypot(state.vy);
+        self.held = if self.success.reached(&error, speed) { self.held + 1 } else { 0 };
+        let success = self.held >= self.task.hold_steps;
         let judged = self.reward.evaluate(&RewardInput {
-            dx,
-            dy,
+            dx: error.dx,
+            dy: error.dy,
             d_th: self.task.d_th,
-            position,
+            position: pose.position(),
             velocity: [state.vx, state.vy],
-            goal: self.episode.goal,
+            goal: self.goal.position(),
             success,
+            previous,
+            pose,
+            goal_pose: self.goal,
         });
         let terminated = success;
         let truncated = !terminated
@@ -278,7 +321,9 @@ impl<P: Plant> Env<P> {
             terminated,
             truncated,
             success,
-            distance,
+            distance: error.distance,
+            heading_error: error.heading,
+            speed,
             command,
             episode: self.episode,
         })
@@ -378,6 +423,57 @@ mod tests {
             e.step([1.0, 0.0]).is_err(),
             "stepping a finished episode is refused"
         );
+    }
+
+    fn pose_config(f: impl FnOnce(&mut TaskConfig)) -> Config {
+        config_with(|c| {
+            c.task.goal = GoalKind::Pose;
+            c.task.observation = crate::observation::ObservationLayout::pose();
+            c.task.d_th = 0.1;
+            c.task.max_episode_steps = 400;
+            f(&mut c.task);
+        })
+    }
+
+    /// Drives straight ahead to a goal 1 m away with `goal_yaw` until the episode ends: the last outcome.
+    fn drive_to(e: &mut Env<KinematicPlant>, goal_yaw: f64) -> StepOutcome {
+        e.reset_with_pose(Pose2 { x: 1.0, y: 0.0, yaw: goal_yaw }).unwrap();
+        loop {
+            let o = e.step([0.5, 0.0]).unwrap();
+            if o.terminated || o.truncated {
+                return o;
+            }
+        }
+    }
+
+    #[test]
+    fn a_pose_goal_needs_the_heading_and_observes_it() {
+        let c = pose_config(|_| {});
+        let mut e = env(&c, 1);
+        let obs = e.reset();
+        assert_eq!(obs.len(), 15);
+        assert_eq!(e.episode().goal_heading.map(|h| h as f32), Some(obs[14]));
+        // Straight at the right heading: reached. At a heading 1 rad off: driven through, never reached.
+        let o = drive_to(&mut e, 0.1);
+        assert!(o.success && o.terminated && o.heading_error.abs() < 0.2, "{o:?}");
+        let o = drive_to(&mut e, 1.0);
+        assert!(!o.success && o.truncated, "{o:?}");
+        let e2 = e.reset_with_goal([1.0, 0.0]).unwrap_err().to_string();
+        assert!(e2.contains("give a heading"), "{e2}");
+    }
+
+    #[test]
+    fn a_pose_goal_with_a_hold_or_a_stop_ends_only_when_they_are_met() {
+        // Driving through at half speed stays about 10 steps within 0.1 m: a hold of 5 is met, 50 is not.
+        for (hold, reached) in [(5, true), (50, false)] {
+            let mut e = env(&pose_config(|t| t.hold_steps = hold), 1);
+            let o = drive_to(&mut e, 0.0);
+            assert_eq!(o.success, reached, "hold {hold}: {o:?}");
+        }
+        // Driving through never stops: with require_stop it is not a success.
+        let mut e = env(&pose_config(|t| t.require_stop = true), 1);
+        let o = drive_to(&mut e, 0.0);
+        assert!(!o.success && o.speed > 0.05, "{o:?}");
     }
 
     #[test]

@@ -11,7 +11,8 @@
 //! - [`InputFeatures::Egocentric`]: first the goal in the robot's frame and its distance, the robot's position
 //!   (the walls are fixed in the episode frame) and the heading as cos/sin; then every other field of the layout
 //!   in its order, the centre velocity turned into the robot's frame (forward, lateral), the rest unchanged.
-//!   Two values more than the layout (16 for the paper's 14), all continuous (no angle wrap).
+//!   Two values more than the layout (16 for the paper's 14), all continuous (no angle wrap). A pose layout's
+//!   goal heading becomes the heading still to turn, as cos/sin of (goal heading - yaw): one more (18 for 15).
 //!
 //! The transform is a pure function of one row, so relabelling a goal in the replay buffer (HER) needs no change:
 //! the features of the relabelled row are computed when the batch is drawn. The policy file names the transform,
@@ -52,7 +53,9 @@ impl InputFeatures {
         match self {
             InputFeatures::Raw => layout.len(),
             // (x, y, gx, gy, yaw) become the seven values of the head.
-            InputFeatures::Egocentric => layout.len() + EGOCENTRIC_HEAD.len() - 5,
+            InputFeatures::Egocentric => {
+                layout.len() + EGOCENTRIC_HEAD.len() - 5 + layout.goal_heading().map_or(0, |_| 1)
+            }
         }
     }
 
@@ -66,6 +69,9 @@ impl InputFeatures {
                     match field {
                         ObsField::RobotPosition | ObsField::GoalPosition | ObsField::Yaw => {}
                         ObsField::CentreVelocity => names.extend(["forward speed", "lateral speed"]),
+                        ObsField::GoalHeading => {
+                            names.extend(["cos heading to turn", "sin heading to turn"])
+                        }
                         other => names.extend(other.value_names()),
                     }
                 }
@@ -119,8 +125,18 @@ struct EgocentricPlan {
     robot: usize,
     goal: usize,
     yaw: usize,
-    /// The other fields: (source range, rotate as a velocity?), in layout order.
-    rest: Vec<(Range<usize>, bool)>,
+    /// The other fields: (source range, how), in layout order.
+    rest: Vec<(Range<usize>, Rest)>,
+}
+
+/// How the egocentric transform passes on a field that is not in its head.
+#[derive(Clone, Copy, PartialEq)]
+enum Rest {
+    Copy,
+    /// A velocity of the episode frame, turned into the robot's.
+    Rotate,
+    /// The goal heading, as cos/sin of the heading still to turn.
+    HeadingToTurn,
 }
 
 impl EgocentricPlan {
@@ -131,7 +147,12 @@ impl EgocentricPlan {
             .filter(|f| !matches!(f, ObsField::RobotPosition | ObsField::GoalPosition | ObsField::Yaw))
             .map(|&f| {
                 let range = layout.range(f).expect("a field of the layout has a range");
-                (range, f == ObsField::CentreVelocity)
+                let how = match f {
+                    ObsField::CentreVelocity => Rest::Rotate,
+                    ObsField::GoalHeading => Rest::HeadingToTurn,
+                    _ => Rest::Copy,
+                };
+                (range, how)
             })
             .collect();
         Self {
@@ -145,22 +166,33 @@ impl EgocentricPlan {
     fn row(&self, obs: &[f32], out: &mut [f32]) {
         let (x, y) = (obs[self.robot] as f64, obs[self.robot + 1] as f64);
         let (gx, gy) = (obs[self.goal] as f64, obs[self.goal + 1] as f64);
-        let (s, c) = (obs[self.yaw] as f64).sin_cos();
+        let yaw = obs[self.yaw] as f64;
+        let (s, c) = yaw.sin_cos();
         let (dx, dy) = (gx - x, gy - y);
         let head = [c * dx + s * dy, -s * dx + c * dy, dx.hypot(dy), x, y, c, s];
         for (o, v) in out.iter_mut().zip(head) {
             *o = v as f32;
         }
         let mut k = head.len();
-        for (range, is_velocity) in &self.rest {
-            if *is_velocity {
-                let (vx, vy) = (obs[range.start] as f64, obs[range.start + 1] as f64);
-                out[k] = (c * vx + s * vy) as f32;
-                out[k + 1] = (-s * vx + c * vy) as f32;
-            } else {
-                out[k..k + range.len()].copy_from_slice(&obs[range.clone()]);
+        for (range, how) in &self.rest {
+            match how {
+                Rest::Rotate => {
+                    let (vx, vy) = (obs[range.start] as f64, obs[range.start + 1] as f64);
+                    out[k] = (c * vx + s * vy) as f32;
+                    out[k + 1] = (-s * vx + c * vy) as f32;
+                    k += 2;
+                }
+                Rest::HeadingToTurn => {
+                    let (s_turn, c_turn) = (obs[range.start] as f64 - yaw).sin_cos();
+                    out[k] = c_turn as f32;
+                    out[k + 1] = s_turn as f32;
+                    k += 2;
+                }
+                Rest::Copy => {
+                    out[k..k + range.len()].copy_from_slice(&obs[range.clone()]);
+                    k += range.len();
+                }
             }
-            k += range.len();
         }
     }
 }
@@ -190,6 +222,23 @@ mod tests {
             vy,
             ..RobotState::default()
         }
+    }
+
+    #[test]
+    fn a_pose_layout_gives_the_heading_to_turn_as_cos_and_sin() {
+        let layout = ObservationLayout::pose();
+        let f = InputFeatures::Egocentric;
+        assert_eq!(f.dim(&layout), 18);
+        assert_eq!(f.names(&layout).len(), 18);
+        let goal = crate::task::Pose2 { x: 1.0, y: 0.5, yaw: 2.0 };
+        let obs = layout.observe(&state(0.2, -0.1, -1.0, 0.0, 0.0), goal).unwrap();
+        let mut out = vec![0.0; 18];
+        f.row(&layout, &obs, &mut out);
+        let names = f.names(&layout);
+        let at = |n: &str| out[names.iter().position(|m| *m == n).unwrap()];
+        assert!((at("cos heading to turn") - 3f32.cos()).abs() < 1e-6);
+        assert!((at("sin heading to turn") - 3f32.sin()).abs() < 1e-6);
+        assert_eq!(at("yaw rate"), 0.0);
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //!
 //! The paper's observation (SPEC section 2) is the first layout, [`ObservationLayout::paper`]: 14 values, in the
 //! episode frame, not normalised, yaw wrapped to (-pi, pi]. It is the default of `task.observation` and stays
-//! exactly what it was. A config may name it (`observation = "paper"`) or list fields
+//! exactly what it was. The pose task's, [`ObservationLayout::pose`], adds the goal heading (15 values). A config may name it (`observation = "paper"`) or list fields
 //! (`observation = ["robot_position", "goal_position", "yaw"]`); every layout holds the robot's position, the
 //! goal's position and the yaw, which the task's success test, HER and the input features need.
 
@@ -19,6 +19,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::error::Error;
 use crate::robot::{FL, FR, RL, RR, RobotState};
+use crate::task::{Pose2, wrap_angle};
 
 /// One named group of observation values.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -46,11 +47,13 @@ pub enum ObsField {
     Yaw,
     /// Yaw rate, rad/s.
     YawRate,
+    /// The goal's heading in the episode frame, wrapped to (-pi, pi]: pose goals only.
+    GoalHeading,
 }
 
 impl ObsField {
     /// Every field, for error messages.
-    pub const ALL: [ObsField; 11] = [
+    pub const ALL: [ObsField; 12] = [
         ObsField::RobotPosition,
         ObsField::GoalPosition,
         ObsField::WheelSpeeds,
@@ -62,6 +65,7 @@ impl ObsField {
         ObsField::CentreVelocity,
         ObsField::Yaw,
         ObsField::YawRate,
+        ObsField::GoalHeading,
     ];
 
     /// The names of the field's values, in order (the policy file lists them).
@@ -78,6 +82,7 @@ impl ObsField {
             ObsField::CentreVelocity => &["centre vx", "centre vy"],
             ObsField::Yaw => &["yaw"],
             ObsField::YawRate => &["yaw rate"],
+            ObsField::GoalHeading => &["goal heading"],
         }
     }
 
@@ -99,14 +104,15 @@ impl ObsField {
             ObsField::CentreVelocity => "centre_velocity",
             ObsField::Yaw => "yaw",
             ObsField::YawRate => "yaw_rate",
+            ObsField::GoalHeading => "goal_heading",
         }
     }
 
     /// The field's values of a state and goal, both in the episode frame (f64, before the f32 cast).
-    fn values(self, state: &RobotState, goal: [f64; 2]) -> [f64; 2] {
+    fn values(self, state: &RobotState, goal: &Pose2) -> [f64; 2] {
         match self {
             ObsField::RobotPosition => [state.x, state.y],
-            ObsField::GoalPosition => goal,
+            ObsField::GoalPosition => goal.position(),
             ObsField::WheelSpeeds => [state.wheel_speed[FL], state.wheel_speed[FR]],
             ObsField::SteeringAngles => [state.steer[FL], state.steer[FR]],
             ObsField::SteeringRates => [state.steer_rate[FL], state.steer_rate[FR]],
@@ -116,6 +122,7 @@ impl ObsField {
             ObsField::CentreVelocity => [state.vx, state.vy],
             ObsField::Yaw => [state.yaw, 0.0],
             ObsField::YawRate => [state.yaw_rate, 0.0],
+            ObsField::GoalHeading => [wrap_angle(goal.yaw), 0.0],
         }
     }
 }
@@ -142,6 +149,17 @@ const PAPER_FIELDS: [ObsField; 8] = [
     ObsField::YawRate,
 ];
 
+/// The preset layouts by name: the paper's, and the pose task's (the paper's, then the goal heading).
+const PRESET_NAMES: [&str; 2] = ["paper", "pose"];
+
+fn preset_fields(name: &str) -> Option<Vec<ObsField>> {
+    match name {
+        "paper" => Some(PAPER_FIELDS.to_vec()),
+        "pose" => Some([&PAPER_FIELDS[..], &[ObsField::GoalHeading]].concat()),
+        _ => None,
+    }
+}
+
 /// Fields every layout must hold: the task's success test, HER and the input features read them.
 const REQUIRED_FIELDS: [ObsField; 3] = [
     ObsField::RobotPosition,
@@ -152,14 +170,17 @@ const REQUIRED_FIELDS: [ObsField; 3] = [
 impl ObservationLayout {
     /// The paper's 14-value observation (SPEC section 2), the default.
     pub fn paper() -> Self {
-        let mut layout = Self::from_fields(PAPER_FIELDS.to_vec()).expect("the paper's layout is valid");
-        layout.preset = Some("paper");
-        layout
+        Self::preset("paper").expect("the paper's layout is a preset")
+    }
+
+    /// The pose task's 15 values: the paper's and the goal heading.
+    pub fn pose() -> Self {
+        Self::preset("pose").expect("the pose layout is a preset")
     }
 
     /// The preset named `name`, or `None`.
     pub fn preset(name: &str) -> Option<Self> {
-        (name == "paper").then(Self::paper)
+        Some(Self::from_fields(preset_fields(name)?).expect("a preset layout is valid"))
     }
 
     /// A layout of `fields`, in order. Each field at most once; the required ones present.
@@ -188,9 +209,11 @@ impl ObservationLayout {
             offsets.push(len);
             len += f.len();
         }
-        let paper = fields == PAPER_FIELDS;
+        let preset = PRESET_NAMES
+            .into_iter()
+            .find(|name| preset_fields(name).as_deref() == Some(fields.as_slice()));
         Ok(Self {
-            preset: paper.then_some("paper"),
+            preset,
             fields,
             offsets,
             len,
@@ -241,6 +264,11 @@ impl ObservationLayout {
         self.required(ObsField::Yaw).start
     }
 
+    /// Where the goal heading sits, when the layout has it (pose goals).
+    pub fn goal_heading(&self) -> Option<usize> {
+        self.range(ObsField::GoalHeading).map(|r| r.start)
+    }
+
     /// The names of every value, in order.
     pub fn value_names(&self) -> Vec<&'static str> {
         self.fields
@@ -260,13 +288,20 @@ impl ObservationLayout {
         }
     }
 
-    /// The observation of a state and a goal, both in the episode frame, into `out` (`self.len()` values).
-    /// A non-finite value is an error naming it, so a diverged plant never reaches a network.
-    pub fn write(&self, state: &RobotState, goal: [f64; 2], out: &mut [f32]) -> Result<(), Error> {
+    /// The observation of a state and a goal (a position, or a pose), both in the episode frame, into `out`
+    /// (`self.len()` values). A non-finite value is an error naming it, so a diverged plant never reaches a
+    /// network.
+    pub fn write(
+        &self,
+        state: &RobotState,
+        goal: impl Into<Pose2>,
+        out: &mut [f32],
+    ) -> Result<(), Error> {
         assert_eq!(out.len(), self.len, "observation buffer of the wrong length");
+        let goal = goal.into();
         let mut index = 0;
         for &field in &self.fields {
-            let values = field.values(state, goal);
+            let values = field.values(state, &goal);
             for (&v, &name) in values.iter().zip(field.value_names()) {
                 if !v.is_finite() || !(v as f32).is_finite() {
                     return Err(Error::NonFiniteObservation { index, name, value: v });
@@ -279,7 +314,7 @@ impl ObservationLayout {
     }
 
     /// The observation of a state and a goal as a new row.
-    pub fn observe(&self, state: &RobotState, goal: [f64; 2]) -> Result<Vec<f32>, Error> {
+    pub fn observe(&self, state: &RobotState, goal: impl Into<Pose2>) -> Result<Vec<f32>, Error> {
         let mut out = vec![0f32; self.len];
         self.write(state, goal, &mut out)?;
         Ok(out)
@@ -350,13 +385,13 @@ impl<'de> Deserialize<'de> for ObservationLayout {
         let known = || ObsField::ALL.map(ObsField::name).join(", ");
         match LayoutSpelling::deserialize(d).map_err(|_| {
             D::Error::custom(format!(
-                "an observation layout is \"paper\" or a list of fields among: {}",
+                "an observation layout is \"paper\", \"pose\" or a list of fields among: {}",
                 known()
             ))
         })? {
             LayoutSpelling::Preset(name) => Self::preset(&name).ok_or_else(|| {
                 D::Error::custom(format!(
-                    "no observation layout preset `{name}` (known: paper; or list fields among: {})",
+                    "no observation layout preset `{name}` (known: paper, pose; or list fields among: {})",
                     known()
                 ))
             }),
@@ -384,6 +419,20 @@ mod tests {
         assert!(p.is_paper());
         // A list of the paper's fields is the paper's layout.
         assert_eq!(ObservationLayout::from_fields(PAPER_FIELDS.to_vec()).unwrap(), p);
+    }
+
+    #[test]
+    fn the_pose_layout_is_the_papers_and_the_wrapped_goal_heading() {
+        let p = ObservationLayout::pose();
+        assert_eq!(p.len(), 15);
+        assert_eq!(p.describe(), "pose");
+        assert_eq!(p.goal_heading(), Some(14));
+        assert_eq!(ObservationLayout::paper().goal_heading(), None);
+        let goal = Pose2 { x: 1.0, y: -1.0, yaw: 3.0 * std::f64::consts::PI / 2.0 };
+        let obs = p.observe(&RobotState::default(), goal).unwrap();
+        assert_eq!(&obs[2..4], &[1.0, -1.0]);
+        assert!((obs[14] + std::f32::consts::FRAC_PI_2).abs() < 1e-6, "{}", obs[14]);
+        assert_eq!(ObservationLayout::preset("pose").unwrap(), p);
     }
 
     #[test]
@@ -425,7 +474,7 @@ mod tests {
         let back: T = toml::from_str(&toml::to_string(&t).unwrap()).unwrap();
         assert_eq!(back.observation, t.observation);
         for (text, needle) in [
-            ("observation = \"pose\"", "no observation layout preset `pose`"),
+            ("observation = \"docking\"", "no observation layout preset `docking`"),
             ("observation = [\"robot_position\", \"yaw\"]", "must list `goal_position`"),
             (
                 "observation = [\"robot_position\", \"goal_position\", \"yaw\", \"yaw\"]",

@@ -1,15 +1,20 @@
-//! The nine reward functions of the paper and its baselines (SPEC section 3), chosen by name.
+//! The nine reward functions of the paper and its baselines (SPEC section 3), and two for pose goals, chosen by
+//! name.
 //!
 //! Each is a pure function of the goal offset in the robot's current frame (dx, dy = goal minus robot centre,
 //! d = |(dx, dy)|, theta = atan2(dy, dx)) and its constants, except FastRLap, which also needs the velocity and a
-//! short history of positions: [`FastRlapState`] holds that history. [`Reward`] binds a chosen function to its
-//! constants and state for an env.
+//! short history of positions: [`FastRlapState`] holds that history. The pose rewards also read the heading
+//! error, and the Reeds-Shepp potential the robot's pose before and after the step, so every reward but
+//! FastRLap can be recomputed from a stored (observation, next observation) pair, which HER needs. [`Reward`]
+//! binds a chosen function to its constants, the run's [`GoalContext`] and its state for an env.
 
 use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::Error;
+use crate::reeds_shepp;
+use crate::task::{GoalError, GoalKind, Pose2, SuccessTest, TaskConfig};
 
 /// Which reward function an env computes: `reward.name` of the config, and a command-line value (by the same
 /// names, in configs, policy files and on the command line alike).
@@ -25,14 +30,20 @@ pub enum RewardKind {
     #[value(name = "fastrlap")]
     FastRlap,
     Sparse,
+    /// HS with a heading term, for pose goals.
+    #[value(name = "hs_pose")]
+    HsPose,
+    /// A step penalty shaped by the Reeds-Shepp distance to the goal pose (potential-based).
+    #[value(name = "rs_potential")]
+    RsPotential,
 }
 
 impl RewardKind {
-    /// Every valid name, in the order of SPEC section 3.
-    pub const NAMES: [&'static str; 9] = [
-        "hs", "es", "ch", "cl", "euclid", "exp", "car", "fastrlap", "sparse",
+    /// Every valid name, in the order of SPEC section 3, then the pose rewards.
+    pub const NAMES: [&'static str; 11] = [
+        "hs", "es", "ch", "cl", "euclid", "exp", "car", "fastrlap", "sparse", "hs_pose", "rs_potential",
     ];
-    const ALL: [RewardKind; 9] = [
+    const ALL: [RewardKind; 11] = [
         RewardKind::Hs,
         RewardKind::Es,
         RewardKind::Ch,
@@ -42,7 +53,14 @@ impl RewardKind {
         RewardKind::Car,
         RewardKind::FastRlap,
         RewardKind::Sparse,
+        RewardKind::HsPose,
+        RewardKind::RsPotential,
     ];
+
+    /// Whether the reward reads the goal heading (and so needs a pose task).
+    pub fn needs_pose(self) -> bool {
+        matches!(self, RewardKind::HsPose | RewardKind::RsPotential)
+    }
 
     /// The reward of a name; an unknown name is an error listing the valid ones.
     pub fn from_name(name: &str) -> Result<Self, Error> {
@@ -111,6 +129,10 @@ pub struct RewardConfig {
     pub fastrlap_stuck_window: usize,
     /// Stuck when the Frobenius norm of (p - past positions) is below this (m).
     pub fastrlap_stuck_norm: f64,
+    /// Weight of the heading error in `hs_pose` (per rad).
+    pub hs_heading_w: f64,
+    /// Scale of the Reeds-Shepp potential of `rs_potential` (per m of path).
+    pub rs_scale: f64,
 }
 
 impl Default for RewardConfig {
@@ -130,8 +152,95 @@ impl Default for RewardConfig {
             fastrlap_stuck_penalty: 100.0,
             fastrlap_stuck_window: 100,
             fastrlap_stuck_norm: 1.0,
+            hs_heading_w: 1.0,
+            rs_scale: 10.0,
         }
     }
+}
+
+/// What the pose rewards need of the run beyond their constants: the success test, the discount the shaping
+/// must use to keep the optimal policy, and the robot's turning radius for Reeds-Shepp lengths.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GoalContext {
+    pub kind: GoalKind,
+    pub d_th: f64,
+    pub heading_th: f64,
+    /// learner.gamma.
+    pub gamma: f64,
+    /// The centre's minimum turning radius (m).
+    pub turning_radius: f64,
+}
+
+impl GoalContext {
+    /// The context of a run.
+    pub fn of(config: &crate::config::Config) -> Self {
+        Self::new(&config.task, config.learner.gamma, config.robot.min_turning_radius())
+    }
+
+    pub fn new(task: &TaskConfig, gamma: f64, turning_radius: f64) -> Self {
+        Self {
+            kind: task.goal,
+            d_th: task.d_th,
+            heading_th: task.heading_th,
+            gamma,
+            turning_radius,
+        }
+    }
+
+    /// The pose test without stop or hold: what a reward can see of one step.
+    pub fn at_goal(&self, e: &GoalError) -> bool {
+        SuccessTest {
+            kind: self.kind,
+            d_th: self.d_th,
+            heading_th: self.heading_th,
+            stop_speed: None,
+        }
+        .at_goal(e)
+    }
+}
+
+impl Default for GoalContext {
+    /// The paper's position task with the default robot.
+    fn default() -> Self {
+        Self::new(
+            &TaskConfig::default(),
+            0.99,
+            crate::robot::RobotParams::default().min_turning_radius(),
+        )
+    }
+}
+
+/// HS-pose: `hourglass(dx, dy, c) - w * |e_psi|`, e_psi the goal heading minus the robot's in (-pi, pi].
+///
+/// HS keeps its shape for the position; the heading term pays for every radian still to turn, everywhere, so a
+/// policy that arrives at the right heading earns more on the way.
+pub fn hourglass_pose(dx: f64, dy: f64, heading_error: f64, c: f64, w: f64) -> f64 {
+    hourglass(dx, dy, c) - w * heading_error.abs()
+}
+
+/// The Reeds-Shepp potential `Phi(s) = -scale * L_RS(s, goal)`: minus the length (m) of the shortest path of
+/// the turning radius from the robot's pose to the goal pose, both in one frame.
+pub fn rs_potential(robot: Pose2, goal: Pose2, turning_radius: f64, scale: f64) -> f64 {
+    let local = robot.point_to_local(goal.position());
+    let heading = crate::task::wrap_angle(goal.yaw - robot.yaw);
+    -scale * reeds_shepp::shortest_length(local[0], local[1], heading, turning_radius)
+}
+
+/// RS-potential: `-[not at the goal pose] + gamma * Phi(s') - Phi(s)`, the sparse step penalty with
+/// potential-based shaping (Ng et al. 1999: the shaping term keeps the optimal policy). A step that shortens the
+/// Reeds-Shepp path by dL earns about `scale * dL`.
+pub fn rs_potential_reward(
+    previous: Pose2,
+    pose: Pose2,
+    goal: Pose2,
+    at_goal: bool,
+    gamma: f64,
+    turning_radius: f64,
+    scale: f64,
+) -> f64 {
+    let step = if at_goal { 0.0 } else { -1.0 };
+    step + gamma * rs_potential(pose, goal, turning_radius, scale)
+        - rs_potential(previous, goal, turning_radius, scale)
 }
 
 /// HS, hourglass (paper table I, the ManeuverNet reward):
@@ -206,6 +315,14 @@ pub fn sparse(achieved: [f32; 2], desired: [f32; 2], d_th: f64) -> f32 {
     if d > d_th { -1.0 } else { 0.0 }
 }
 
+/// Sparse for pose goals (for HER): `-[not (d <= d_th and |e_psi| <= heading_th)]`, from the achieved and
+/// desired (x, y, heading) as observations hold them.
+pub fn sparse_pose(achieved: [f32; 3], desired: [f32; 3], d_th: f64, heading_th: f64) -> f32 {
+    let position = sparse([achieved[0], achieved[1]], [desired[0], desired[1]], d_th);
+    let heading = crate::task::wrap_angle(desired[2] as f64 - achieved[2] as f64);
+    if position == 0.0 && heading.abs() <= heading_th { 0.0 } else { -1.0 }
+}
+
 /// FastRLap's velocity term (Stachowicz et al. 2023, as ported): `v . unit(goal - p)`, in one common frame.
 /// Zero when the robot is on the goal.
 pub fn fastrlap_progress(velocity: [f64; 2], position: [f64; 2], goal: [f64; 2]) -> f64 {
@@ -271,6 +388,10 @@ pub struct RewardInput {
     pub velocity: [f64; 2],
     pub goal: [f64; 2],
     pub success: bool,
+    /// The robot's pose before and after the step, and the goal pose (episode frame): the pose rewards.
+    pub previous: Pose2,
+    pub pose: Pose2,
+    pub goal_pose: Pose2,
 }
 
 /// What a reward says about a step.
@@ -286,17 +407,33 @@ pub struct RewardOutcome {
 pub struct Reward {
     kind: RewardKind,
     config: RewardConfig,
+    context: GoalContext,
     fastrlap: FastRlapState,
 }
 
 impl Reward {
+    /// The reward of `config` for the paper's position task ([`GoalContext::default`]): figures and tests.
     pub fn new(config: &RewardConfig) -> Self {
+        Self::with_context(config, GoalContext::default())
+    }
+
+    /// The reward of a run: its constants and its task.
+    pub fn for_run(config: &crate::config::Config) -> Self {
+        Self::with_context(&config.reward, GoalContext::of(config))
+    }
+
+    pub fn with_context(config: &RewardConfig, context: GoalContext) -> Self {
         let fastrlap = FastRlapState::new(config.fastrlap_stuck_window, config.fastrlap_stuck_norm);
         Self {
             kind: config.name,
             config: config.clone(),
+            context,
             fastrlap,
         }
+    }
+
+    pub fn context(&self) -> &GoalContext {
+        &self.context
     }
 
     pub fn kind(&self) -> RewardKind {
@@ -325,16 +462,59 @@ impl Reward {
         if self.kind == RewardKind::Sparse {
             // From the f32 position and goal, as an observation holds them, so that HER's recomputation from
             // the stored observation is bit-identical.
-            let achieved = input.position.map(|v| v as f32);
-            let desired = input.goal.map(|v| v as f32);
+            let reward = match self.context.kind {
+                GoalKind::Position => sparse(
+                    input.position.map(|v| v as f32),
+                    input.goal.map(|v| v as f32),
+                    input.d_th,
+                ),
+                GoalKind::Pose => sparse_pose(
+                    pose_f32(input.pose),
+                    pose_f32(input.goal_pose),
+                    input.d_th,
+                    self.context.heading_th,
+                ),
+            };
             return RewardOutcome {
-                reward: sparse(achieved, desired, input.d_th) as f64,
+                reward: reward as f64,
                 stuck: false,
             };
         }
+        let reward = if self.kind.needs_pose() {
+            self.goal_part(input.previous, input.pose, input.goal_pose)
+        } else {
+            self.position_part(input.dx, input.dy, input.d_th)
+        };
         RewardOutcome {
-            reward: self.position_part(input.dx, input.dy, input.d_th),
+            reward,
             stuck: false,
+        }
+    }
+
+    /// The reward of a step from the robot's pose before and after it to a goal pose, all in one frame: every
+    /// reward but FastRLap's motion terms. HER recomputes relabelled rows with it.
+    pub fn goal_part(&self, previous: Pose2, pose: Pose2, goal: Pose2) -> f64 {
+        let e = GoalError::between(pose, goal, self.context.kind);
+        let c = &self.config;
+        match self.kind {
+            RewardKind::HsPose => hourglass_pose(e.dx, e.dy, e.heading, c.hs_c, c.hs_heading_w),
+            RewardKind::RsPotential => rs_potential_reward(
+                previous,
+                pose,
+                goal,
+                self.context.at_goal(&e),
+                self.context.gamma,
+                self.context.turning_radius,
+                c.rs_scale,
+            ),
+            RewardKind::Sparse => match self.context.kind {
+                GoalKind::Position => self.position_part(e.dx, e.dy, self.context.d_th),
+                GoalKind::Pose => {
+                    sparse_pose(pose_f32(pose), pose_f32(goal), self.context.d_th, self.context.heading_th)
+                        as f64
+                }
+            },
+            _ => self.position_part(e.dx, e.dy, self.context.d_th),
         }
     }
 
@@ -358,8 +538,20 @@ impl Reward {
                 }
             }
             RewardKind::Sparse => sparse([0.0, 0.0], [dx as f32, dy as f32], d_th) as f64,
+            // The pose rewards at the goal heading.
+            RewardKind::HsPose => hourglass(dx, dy, c.hs_c),
+            RewardKind::RsPotential => {
+                let goal = Pose2::at([dx, dy]);
+                let at = if dx.hypot(dy) < d_th { 0.0 } else { -1.0 };
+                at - (1.0 - self.context.gamma) * rs_potential(Pose2::default(), goal, self.context.turning_radius, c.rs_scale)
+            }
         }
     }
+}
+
+/// A pose as an observation holds it: (x, y, heading) in f32.
+fn pose_f32(p: Pose2) -> [f32; 3] {
+    [p.x as f32, p.y as f32, p.yaw as f32]
 }
 
 #[cfg(test)]
@@ -530,6 +722,61 @@ mod tests {
         assert!(!s.observe([0.5, 0.0]));
         // Now history [0, 0, 0, 0.5]; p = 0.45: rows 0.45 x3 and 0.05: norm^2 = 0.61: stuck.
         assert!(s.observe([0.45, 0.0]));
+    }
+
+    #[test]
+    fn pose_rewards_at_known_points() {
+        // HS-pose: HS of (3, 1) with c = 2 is -sqrt(13); a heading error of -0.5 at w = 1 costs 0.5 more.
+        assert!(close(hourglass_pose(3.0, 1.0, -0.5, 2.0, 1.0), -(13f64).sqrt() - 0.5));
+        assert!(close(hourglass_pose(3.0, 1.0, 0.0, 2.0, 1.0), hourglass(3.0, 1.0, 2.0)));
+        // A goal straight ahead with the robot's heading: the shortest path is the straight line.
+        let r = 0.69;
+        let ahead = Pose2 { x: 1.5, y: 0.0, yaw: 0.0 };
+        assert!(close(rs_potential(Pose2::default(), ahead, r, 10.0), -15.0));
+        // Behind the robot, same heading: straight back.
+        let behind = Pose2 { x: -0.7, y: 0.0, yaw: 0.0 };
+        assert!(close(rs_potential(Pose2::default(), behind, r, 1.0), -0.7));
+        // Beside the robot, same heading: longer than the lateral distance.
+        let beside = Pose2 { x: 0.0, y: 0.5, yaw: 0.0 };
+        assert!(-rs_potential(Pose2::default(), beside, r, 1.0) > 1.0);
+        // One step of 0.1 m straight towards it: -1 + gamma * (-14) + 15.
+        let step = Pose2 { x: 0.1, y: 0.0, yaw: 0.0 };
+        let f = rs_potential_reward(Pose2::default(), step, ahead, false, 0.99, r, 10.0);
+        assert!((f - (-1.0 + 0.99 * -14.0 + 15.0)).abs() < 1e-9, "{f}");
+        // At the goal the step penalty is 0.
+        let f = rs_potential_reward(ahead, ahead, ahead, true, 1.0, r, 10.0);
+        assert!(close(f, 0.0));
+        // Sparse for poses: inside both thresholds (inclusive, as the position's), else -1.
+        assert_eq!(sparse_pose([0.0, 0.0, 3.1], [0.05, 0.0, -3.1], 0.1, 0.2), 0.0);
+        assert_eq!(sparse_pose([0.0, 0.0, 0.0], [0.05, 0.0, 0.3], 0.1, 0.2), -1.0);
+        assert_eq!(sparse_pose([0.0, 0.0, 0.0], [0.2, 0.0, 0.0], 0.1, 0.2), -1.0);
+    }
+
+    #[test]
+    fn a_pose_reward_of_a_step_is_what_goal_part_recomputes() {
+        let task = TaskConfig { goal: GoalKind::Pose, ..TaskConfig::default() };
+        let context = GoalContext::new(&task, 0.99, 0.69);
+        for name in [RewardKind::HsPose, RewardKind::RsPotential, RewardKind::Sparse] {
+            let mut reward = Reward::with_context(&RewardConfig { name, ..Default::default() }, context);
+            let previous = Pose2 { x: 0.2, y: -0.1, yaw: 0.4 };
+            let pose = Pose2 { x: 0.21, y: -0.095, yaw: 0.41 };
+            let goal_pose = Pose2 { x: 1.0, y: 0.5, yaw: -2.0 };
+            let e = GoalError::between(pose, goal_pose, GoalKind::Pose);
+            let input = RewardInput {
+                dx: e.dx,
+                dy: e.dy,
+                d_th: task.d_th,
+                position: pose.position(),
+                goal: goal_pose.position(),
+                previous,
+                pose,
+                goal_pose,
+                ..Default::default()
+            };
+            let stepped = reward.evaluate(&input).reward;
+            assert_eq!(stepped, reward.goal_part(previous, pose, goal_pose), "{name:?}");
+            assert!(stepped < 0.0, "{name:?}");
+        }
     }
 
     #[test]

@@ -1,5 +1,10 @@
 //! The reaching task: where goals come from, what the robot observes, and when an episode ends.
 //!
+//! A goal is a position (the paper: reached "regardless of orientation") or a pose, position and heading
+//! (`task.goal = "pose"`, the paper's future work: docking at a charger). A pose is reached when the position
+//! error is below `d_th` and the heading error below `heading_th`; `require_stop` also asks for a stopped robot
+//! and `hold_steps` for the pose to be held that many consecutive steps ([`SuccessTest`]).
+//!
 //! Everything here is pure and frame-explicit so that the env, the replay relabelling (HER) and the evaluation
 //! agree. Two frames exist:
 //!
@@ -31,7 +36,18 @@ pub enum EpisodeMode {
     Continual,
 }
 
-/// The task's constants (SPEC section 2).
+/// What a goal is.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GoalKind {
+    /// A position, reached with any heading (the paper).
+    #[default]
+    Position,
+    /// A position and a heading (docking, parking).
+    Pose,
+}
+
+/// The task's constants (SPEC section 2; pose goals SPEC section 8).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TaskConfig {
@@ -50,9 +66,19 @@ pub struct TaskConfig {
     pub mode: EpisodeMode,
     /// Seed of the goal sequence.
     pub seed: u64,
-    /// What the robot observes: the paper's 14 values (`"paper"`) or a list of fields (see
-    /// [`crate::observation`]).
+    /// What the robot observes: the paper's 14 values (`"paper"`), the pose task's 15 (`"pose"`) or a list of
+    /// fields (see [`crate::observation`]).
     pub observation: ObservationLayout,
+    /// A position goal (the paper) or a pose goal, whose heading is uniform in (-pi, pi].
+    pub goal: GoalKind,
+    /// Pose goals: the heading error must be below this (rad) for success.
+    pub heading_th: f64,
+    /// Pose goals: success also needs the centre's speed below `stop_speed`.
+    pub require_stop: bool,
+    /// The speed (m/s) under which the robot counts as stopped.
+    pub stop_speed: f64,
+    /// Success needs the goal held this many consecutive steps (1: reached once).
+    pub hold_steps: u32,
 }
 
 impl Default for TaskConfig {
@@ -66,6 +92,11 @@ impl Default for TaskConfig {
             mode: EpisodeMode::Reset,
             seed: 9527,
             observation: ObservationLayout::paper(),
+            goal: GoalKind::Position,
+            heading_th: 0.2,
+            require_stop: false,
+            stop_speed: 0.05,
+            hold_steps: 1,
         }
     }
 }
@@ -79,6 +110,19 @@ pub struct Pose2 {
 }
 
 impl Pose2 {
+    /// A position goal: the heading is not part of it and is 0.
+    pub fn at(p: [f64; 2]) -> Self {
+        Self {
+            x: p[0],
+            y: p[1],
+            yaw: 0.0,
+        }
+    }
+
+    pub fn position(&self) -> [f64; 2] {
+        [self.x, self.y]
+    }
+
     pub fn of(state: &RobotState) -> Self {
         Self {
             x: state.x,
@@ -117,6 +161,13 @@ impl Pose2 {
             vy,
             ..*state
         }
+    }
+}
+
+impl From<[f64; 2]> for Pose2 {
+    /// A position goal (heading 0).
+    fn from(p: [f64; 2]) -> Self {
+        Self::at(p)
     }
 }
 
@@ -168,7 +219,22 @@ impl GoalSampler {
         })
     }
 
-    /// The next goal, in the frame of the robot when it is drawn.
+    /// The next goal of a task of `kind`, in the frame of the robot when it is drawn. A pose's heading is drawn
+    /// after its position from the same stream, so a position task's sequence is unchanged.
+    pub fn next(&mut self, kind: GoalKind) -> Pose2 {
+        let p = self.next_goal();
+        match kind {
+            GoalKind::Position => Pose2::at(p),
+            GoalKind::Pose => Pose2 {
+                x: p[0],
+                y: p[1],
+                // pi - 2 pi u for u in [0, 1) is in (-pi, pi].
+                yaw: std::f64::consts::PI - std::f64::consts::TAU * unit_interval(self.rng.next_u64()),
+            },
+        }
+    }
+
+    /// The next goal position, in the frame of the robot when it is drawn.
     pub fn next_goal(&mut self) -> [f64; 2] {
         loop {
             let x = self.goal_half_size * (2.0 * unit_interval(self.rng.next_u64()) - 1.0);
@@ -183,6 +249,67 @@ impl GoalSampler {
 /// Success: the centre is strictly closer than `d_th` to the goal, whatever the heading.
 pub fn is_success(distance: f64, d_th: f64) -> bool {
     distance < d_th
+}
+
+/// How far a robot is from its goal: what the success test and the pose rewards read.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct GoalError {
+    /// The goal minus the robot centre, in the robot's frame (m).
+    pub dx: f64,
+    pub dy: f64,
+    /// |(dx, dy)| (m).
+    pub distance: f64,
+    /// The goal heading minus the robot's, wrapped to (-pi, pi] (rad); 0 for a position goal.
+    pub heading: f64,
+}
+
+impl GoalError {
+    /// The error of a robot at `robot` towards `goal` (same frame); the heading counts only for pose goals.
+    pub fn between(robot: Pose2, goal: Pose2, kind: GoalKind) -> Self {
+        let [dx, dy] = robot.point_to_local(goal.position());
+        Self {
+            dx,
+            dy,
+            distance: dx.hypot(dy),
+            heading: match kind {
+                GoalKind::Position => 0.0,
+                GoalKind::Pose => wrap_angle(goal.yaw - robot.yaw),
+            },
+        }
+    }
+}
+
+/// The task's success test, without the hold: position within `d_th`, for pose goals the heading within
+/// `heading_th`, and with `require_stop` a speed below `stop_speed`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SuccessTest {
+    pub kind: GoalKind,
+    pub d_th: f64,
+    pub heading_th: f64,
+    /// The speed limit when the robot must be stopped.
+    pub stop_speed: Option<f64>,
+}
+
+impl SuccessTest {
+    pub fn of(task: &TaskConfig) -> Self {
+        Self {
+            kind: task.goal,
+            d_th: task.d_th,
+            heading_th: task.heading_th,
+            stop_speed: task.require_stop.then_some(task.stop_speed),
+        }
+    }
+
+    /// Whether the goal is at hand in this step: the pose test alone, without speed.
+    pub fn at_goal(&self, e: &GoalError) -> bool {
+        is_success(e.distance, self.d_th)
+            && (self.kind == GoalKind::Position || e.heading.abs() < self.heading_th)
+    }
+
+    /// Whether this step counts towards success: at the goal, and stopped if that is required.
+    pub fn reached(&self, e: &GoalError, speed: f64) -> bool {
+        self.at_goal(e) && self.stop_speed.is_none_or(|limit| speed < limit)
+    }
 }
 
 /// Whether a point of the episode frame lies outside the workspace square.
@@ -305,6 +432,52 @@ mod tests {
             layout.observe(&huge, [0.0, 0.0]).is_err(),
             "f32 overflow is non-finite too"
         );
+    }
+
+    #[test]
+    fn pose_goals_keep_the_position_sequence_and_draw_headings_in_the_half_open_circle() {
+        let mut positions = GoalSampler::new(9527, 2.0, 0.15).unwrap();
+        let mut poses = GoalSampler::new(9527, 2.0, 0.15).unwrap();
+        let first = poses.next(GoalKind::Pose);
+        assert_eq!(first.position(), positions.next_goal());
+        assert_eq!(positions.next(GoalKind::Position).yaw, 0.0);
+        let (mut low, mut high) = (0, 0);
+        for _ in 0..20_000 {
+            let g = poses.next(GoalKind::Pose);
+            assert!(g.yaw > -std::f64::consts::PI && g.yaw <= std::f64::consts::PI, "{}", g.yaw);
+            low += (g.yaw < -2.0) as u32;
+            high += (g.yaw > 2.0) as u32;
+        }
+        // P(yaw < -2) = P(yaw > 2) = (pi - 2) / (2 pi) = 0.18.
+        for n in [low, high] {
+            assert!((3300..4000).contains(&n), "{low} {high}");
+        }
+    }
+
+    #[test]
+    fn the_pose_test_needs_position_and_heading_and_a_stop_when_asked() {
+        let task = TaskConfig {
+            goal: GoalKind::Pose,
+            d_th: 0.1,
+            heading_th: 0.2,
+            ..TaskConfig::default()
+        };
+        let robot = Pose2 { x: 1.0, y: 0.0, yaw: 3.0 };
+        let at = |dx: f64, yaw: f64| GoalError::between(robot, Pose2 { x: 1.0 + dx, y: 0.0, yaw }, task.goal);
+        let test = SuccessTest::of(&task);
+        // Across the wrap: 3.0 to -3.1 is a turn of 0.18 rad, not 6.1.
+        let e = at(0.05, -3.1);
+        assert!((e.heading - (2.0 * std::f64::consts::PI - 6.1)).abs() < 1e-12, "{}", e.heading);
+        assert!(test.reached(&e, 1.0));
+        assert!(!test.reached(&at(0.05, 2.75), 0.0), "0.25 rad off");
+        assert!(!test.reached(&at(0.1, 3.0), 0.0), "d = d_th is not success");
+        let stop = SuccessTest::of(&TaskConfig { require_stop: true, ..task.clone() });
+        assert!(stop.reached(&e, 0.049) && !stop.reached(&e, 0.05));
+        // A position task ignores the heading.
+        let position = SuccessTest::of(&TaskConfig { goal: GoalKind::Position, ..task });
+        let e = GoalError::between(robot, Pose2 { x: 1.05, y: 0.0, yaw: 0.0 }, GoalKind::Position);
+        assert_eq!(e.heading, 0.0);
+        assert!(position.reached(&e, 1.0));
     }
 
     #[test]

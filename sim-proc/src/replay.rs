@@ -8,7 +8,7 @@ use shared::Error;
 use shared::config::Config;
 use shared::rewards::{Reward, RewardInput};
 use shared::robot::{ActionPipeline, CentreCommand, Plant, double_ackermann};
-use shared::task::{GoalSampler, goal_in_robot_frame, is_success};
+use shared::task::{GoalSampler, Pose2, goal_in_robot_frame, is_success};
 
 use crate::recorder::StepRecord;
 
@@ -32,7 +32,7 @@ pub fn replay<P: Plant>(
     goal: [f64; 2],
 ) -> Result<Vec<StepRecord>, Error> {
     let mut pipeline = ActionPipeline::new(config.robot);
-    let mut reward = Reward::new(&config.reward);
+    let mut reward = Reward::for_run(config);
     let d_th = config.task.d_th;
     plant.reset();
     let mut records = Vec::with_capacity(actions.len() + 1);
@@ -52,6 +52,7 @@ pub fn replay<P: Plant>(
             what: format!("action {}", k + 1),
             message: e.to_string(),
         })?;
+        let previous = Pose2::of(&plant.state());
         plant.step(&command, &double_ackermann(pipeline.params(), &command));
         let state = plant.state();
         let [dx, dy] = goal_in_robot_frame(&state, goal);
@@ -64,6 +65,9 @@ pub fn replay<P: Plant>(
             velocity: [state.vx, state.vy],
             goal,
             success: is_success(distance, d_th),
+            previous,
+            pose: Pose2::of(&state),
+            goal_pose: Pose2::at(goal),
         });
         let t = (k + 1) as u32;
         records.push(StepRecord::new(
