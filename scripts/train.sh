@@ -3,7 +3,7 @@
 # run namespace, and shows the learner's progress: a bar redrawn in place when stderr is a terminal, its progress
 # lines otherwise (learner.log has the lines either way).
 #
-#   scripts/train.sh [--preset quick|paper] [--config FILE] [--set SECTION.KEY=VALUE ...]
+#   scripts/train.sh [--preset quick|paper|pose] [--config FILE] [--set SECTION.KEY=VALUE ...]
 #                    [--run-dir DIR] [--resume DIR] [--check-steps N] [--bin-dir DIR]
 #
 # --preset takes configs/<preset>.toml (default: quick); --config a file of your own (the later one wins). --resume DIR continues

@@ -101,7 +101,7 @@ impl<'de> Deserialize<'de> for RewardKind {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
-    /// Which of the nine (by one of [`RewardKind::NAMES`] in TOML).
+    /// Which of the eleven (by one of [`RewardKind::NAMES`] in TOML).
     pub name: RewardKind,
     /// c of HS (fig. 3 of the paper; the authors' code ran 1).
     pub hs_c: f64,

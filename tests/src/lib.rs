@@ -23,6 +23,47 @@ use std::time::{Duration, Instant};
 
 use protocol::{RunName, leftover_shm_files};
 
+/// A tiny training run on the kinematic backend (actor 16 wide, 100-step episodes unless set), as the tests of
+/// whole runs write it into their config file: a few thousand steps train in seconds.
+#[derive(Clone, Copy, Debug)]
+pub struct TinyRun {
+    pub total_steps: u64,
+    pub buffer_size: usize,
+    pub critic_width: usize,
+    pub max_episode_steps: u32,
+    pub checkpoint_interval: u64,
+    /// A training.csv row per episode (`pipeline.log_interval_episodes = 1`).
+    pub log_every_episode: bool,
+}
+
+impl TinyRun {
+    pub fn new(total_steps: u64) -> Self {
+        Self {
+            total_steps,
+            buffer_size: 10_000,
+            critic_width: 256,
+            max_episode_steps: 100,
+            checkpoint_interval: 1000,
+            log_every_episode: false,
+        }
+    }
+
+    pub fn toml(&self) -> String {
+        let mut text = format!(
+            "[physics]\nbackend = \"kinematic\"\n\
+             [task]\nmax_episode_steps = {}\n\
+             [learner]\ntotal_steps = {}\nlearning_starts = 200\nbatch_size = 32\nbuffer_size = {}\n\
+             [learner.crossq]\nactor_width = 16\ncritic_width = {}\n\
+             [pipeline]\ncheckpoint_interval = {}\n",
+            self.max_episode_steps, self.total_steps, self.buffer_size, self.critic_width, self.checkpoint_interval
+        );
+        if self.log_every_episode {
+            text.push_str("log_interval_episodes = 1\n");
+        }
+        text
+    }
+}
+
 /// How many of a process's last lines a failure report shows: enough for the cause, not a whole run.
 const REPORT_LINES: usize = 200;
 

@@ -17,23 +17,13 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use pipeline_tests::{
-    Proc, ScratchDir, assert_shm_clean, number_after, unique_run, workspace_binary,
+    Proc, ScratchDir, TinyRun, assert_shm_clean, number_after, unique_run, workspace_binary,
 };
 use protocol::RunName;
 use shared::config::Config;
 
 const RUN_TIMEOUT: Duration = Duration::from_secs(60);
 const EXIT: Duration = Duration::from_secs(10);
-
-fn tiny_config(total_steps: u64) -> String {
-    format!(
-        "[physics]\nbackend = \"kinematic\"\n\
-         [task]\nmax_episode_steps = 100\n\
-         [learner]\ntotal_steps = {total_steps}\nlearning_starts = 200\nbatch_size = 32\nbuffer_size = 10000\n\
-         [learner.crossq]\nactor_width = 16\ncritic_width = 256\n\
-         [pipeline]\ncheckpoint_interval = 500\n"
-    )
-}
 
 fn spawn(binary: &str, args: &[&str]) -> Proc {
     Proc::spawn(workspace_binary(binary), args)
@@ -51,7 +41,11 @@ impl Setup {
         let run = unique_run(tag);
         let scratch = ScratchDir::new(&run);
         let config = scratch.path().join("test.toml");
-        std::fs::write(&config, tiny_config(total_steps)).unwrap();
+        std::fs::write(
+            &config,
+            TinyRun { checkpoint_interval: 500, ..TinyRun::new(total_steps) }.toml(),
+        )
+        .unwrap();
         Self {
             run,
             scratch,

@@ -20,7 +20,7 @@ use std::time::Duration;
 use learner_proc::checkpoint::Checkpoint;
 use learner_proc::serve::{self, CHECKPOINT_NAME, POLICY_NAME};
 use pipeline_tests::{
-    Proc, ScratchDir, assert_shm_clean, number_after, unique_run, workspace_binary,
+    Proc, ScratchDir, TinyRun, assert_shm_clean, number_after, unique_run, workspace_binary,
 };
 use protocol::RunName;
 use shared::config::Config;
@@ -48,12 +48,14 @@ impl RunFiles {
     /// The same with critics of `critic_width`.
     fn with_critics(tag: &str, total: u64, buffer_size: usize, critic_width: usize) -> Self {
         let scratch = ScratchDir::new(&unique_run(tag));
-        let toml = format!(
-            "[physics]\nbackend = \"kinematic\"\n[task]\nmax_episode_steps = {MAX_EPISODE_STEPS}\n\
-             [learner]\ntotal_steps = {total}\nlearning_starts = 200\nbatch_size = 32\nbuffer_size = {buffer_size}\n\
-             [learner.crossq]\nactor_width = 16\ncritic_width = {critic_width}\n\
-             [pipeline]\ncheckpoint_interval = 1000\nlog_interval_episodes = 1\n"
-        );
+        let toml = TinyRun {
+            buffer_size,
+            critic_width,
+            max_episode_steps: MAX_EPISODE_STEPS,
+            log_every_episode: true,
+            ..TinyRun::new(total)
+        }
+        .toml();
         let config_path = scratch.path().join("test.toml");
         std::fs::write(&config_path, toml).unwrap();
         Self {

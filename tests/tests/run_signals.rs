@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use pipeline_tests::{
-    Proc, ScratchDir, assert_shm_clean, group_members, number_after, process_state, train_script,
+    Proc, ScratchDir, TinyRun, assert_shm_clean, group_members, number_after, process_state, train_script,
     unique_run,
 };
 use protocol::RunName;
@@ -30,16 +30,6 @@ const RUN_TIMEOUT: Duration = Duration::from_secs(60);
 /// A stopped or failed run ends within this.
 const STOP_TIMEOUT: Duration = Duration::from_secs(20);
 
-fn tiny_config() -> String {
-    format!(
-        "[physics]\nbackend = \"kinematic\"\n\
-         [task]\nmax_episode_steps = 100\n\
-         [learner]\ntotal_steps = {TOTAL}\nlearning_starts = 200\nbatch_size = 32\nbuffer_size = 10000\n\
-         [learner.crossq]\nactor_width = 16\ncritic_width = 256\n\
-         [pipeline]\ncheckpoint_interval = 1000\n"
-    )
-}
-
 /// A scratch directory with the tiny config; runs go to `<scratch>/run`.
 struct Setup {
     scratch: ScratchDir,
@@ -50,7 +40,7 @@ impl Setup {
     fn new(tag: &str) -> Self {
         let scratch = ScratchDir::new(&unique_run(tag));
         let config = scratch.path().join("tiny.toml");
-        std::fs::write(&config, tiny_config()).unwrap();
+        std::fs::write(&config, TinyRun::new(TOTAL).toml()).unwrap();
         Self { scratch, config }
     }
 
