@@ -540,6 +540,9 @@ pub struct EvalConfig {
     pub benchmark_seed: u64,
     /// Trajectories kept per evaluated seed and setting, for the figures (the first goals of each).
     pub trajectories_per_run: usize,
+    /// Pose goals: the heading thresholds (rad) of the ladder on which settings i-iii run, besides position
+    /// only; the first is also that of the continual setting and the benchmark.
+    pub heading_th_values: Vec<f64>,
 }
 
 impl Default for EvalConfig {
@@ -554,6 +557,7 @@ impl Default for EvalConfig {
             table_unseen_seeds: vec![52, 1234],
             benchmark_seed: 10,
             trajectories_per_run: 6,
+            heading_th_values: vec![0.2, 5f64.to_radians()],
         }
     }
 }
@@ -1089,6 +1093,14 @@ impl Config {
                     *d,
                     "below task.goal_half_size",
                 ));
+            }
+        }
+        if e.heading_th_values.is_empty() {
+            return Err(Error::config("eval.heading_th_values", "needs at least one heading threshold"));
+        }
+        for (i, h) in e.heading_th_values.iter().enumerate() {
+            if !(*h > 0.0 && *h <= std::f64::consts::PI) {
+                return Err(out_of_range(&format!("eval.heading_th_values[{i}]"), *h, "in (0, pi]"));
             }
         }
         at_least("eval.max_episode_steps", e.max_episode_steps as f64, 1.0)?;

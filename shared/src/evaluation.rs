@@ -14,6 +14,12 @@
 //!   500-step limit, on the seen and table III unseen seeds at d_th = 0.15 m;
 //! - the table II benchmark: unseen seed 10, continual, d_th = 0.15 m, 500-step limit.
 //!
+//! Pose goals (`task.goal = "pose"`, SPEC section 8) run settings i-iii once per rung of the heading ladder:
+//! each of `eval.heading_th_values` (0.2 rad, the authors'; 0.087 rad, 5 degrees, parking practice) and
+//! position only (any heading; the paper's test), so each d_th of the protocol has all three. The continual
+//! setting and the benchmark use the first rung. A rung is a run of its own: the episode ends when the pose is
+//! reached at that rung's threshold, as it would in a task of that threshold.
+//!
 //! Each (setting, seed) pair is one [`EvalRun`] of `eval.steps_per_setting` env steps (100 000 in the paper).
 //! A new goal is drawn after a success or a truncation. The goal in progress when the step budget runs out is
 //! not counted: only finished goals have a success, a final distance and a path length.
@@ -33,7 +39,7 @@ use crate::metrics::{EpisodeRecord, Summary, summarise};
 use crate::policy::Policy;
 use crate::robot::Plant;
 use crate::observation::ObservationLayout;
-use crate::task::EpisodeMode;
+use crate::task::{EpisodeMode, GoalKind};
 
 /// Anything that drives the robot from observations: a learned policy or the classical controller.
 pub trait Controller {
@@ -195,6 +201,21 @@ pub struct EvalRun {
     /// Stop after this many finished goals, even with steps left (reduced runs in tests).
     #[serde(default)]
     pub max_goals: Option<usize>,
+    /// Pose goals: the heading threshold of this run (rad), `None` for position only (any heading). Always
+    /// `None` for position goals.
+    #[serde(default)]
+    pub heading_th: Option<f64>,
+}
+
+impl EvalRun {
+    /// The heading rung's label: "0.20 rad", "position only", or "" for a position task's run.
+    pub fn heading_label(&self, pose: bool) -> String {
+        match (pose, self.heading_th) {
+            (false, _) => String::new(),
+            (true, Some(h)) => format!("{h:.2} rad"),
+            (true, None) => "position only".to_string(),
+        }
+    }
 }
 
 /// The column of a seed in table III.
@@ -223,6 +244,7 @@ pub fn protocol(config: &Config) -> Vec<EvalRun> {
         max_episode_steps,
         steps,
         max_goals: None,
+        heading_th: None,
     };
     let table_seeds: Vec<u64> = e
         .seen_seeds
@@ -288,7 +310,27 @@ pub fn protocol(config: &Config) -> Vec<EvalRun> {
         EpisodeMode::Continual,
         e.continual_max_episode_steps,
     ));
+    if config.task.goal == GoalKind::Pose {
+        runs = on_the_heading_ladder(runs, &e.heading_th_values);
+    }
     runs
+}
+
+/// A pose task's runs: settings i-iii once per heading rung and position only, the others at the first rung.
+fn on_the_heading_ladder(runs: Vec<EvalRun>, rungs: &[f64]) -> Vec<EvalRun> {
+    let first = rungs.first().copied();
+    runs.into_iter()
+        .flat_map(|run| {
+            let ladder: Vec<Option<f64>> = match run.mode {
+                EpisodeMode::Reset => rungs.iter().copied().map(Some).chain([None]).collect(),
+                EpisodeMode::Continual => vec![first],
+            };
+            ladder.into_iter().map(move |heading_th| EvalRun {
+                heading_th,
+                ..run.clone()
+            })
+        })
+        .collect()
 }
 
 /// One goal of a run.
@@ -312,6 +354,9 @@ pub struct Trajectory {
     /// Index of the goal within its run.
     pub index: usize,
     pub goal: [f64; 2],
+    /// A pose goal's heading (rad, episode frame).
+    #[serde(default)]
+    pub goal_heading: Option<f64>,
     pub success: bool,
     pub poses: Vec<[f64; 3]>,
 }
@@ -341,6 +386,8 @@ fn run_config(config: &Config, run: &EvalRun) -> Config {
     c.task.mode = run.mode;
     c.task.max_episode_steps = run.max_episode_steps;
     c.task.seed = run.seed;
+    // Position only: every heading error is below pi but the exactly opposite one, a set of measure zero.
+    c.task.heading_th = run.heading_th.unwrap_or(std::f64::consts::PI);
     c
 }
 
@@ -427,6 +474,7 @@ pub fn run_one_with_progress<P: Plant, C: Controller + ?Sized>(
             trajectories.push(Trajectory {
                 index,
                 goal: metrics.goal,
+                goal_heading: metrics.goal_heading,
                 success: metrics.success,
                 poses,
             });
@@ -541,26 +589,28 @@ const CELL_HEADERS: [&str; 4] = ["SR %", "AE (std) m", "SPL", "SPL_RS"];
 pub fn markdown(report: &EvaluationReport) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "# Evaluation of {}\n", report.controller);
+    let pose = report.runs.iter().any(|r| r.run.heading_th.is_some());
     let table: Vec<&RunResult> = report
         .runs
         .iter()
         .filter(|r| r.run.mode == EpisodeMode::Reset && !r.run.column.starts_with("seed"))
         .collect();
     let mut columns: Vec<String> = Vec::new();
-    let mut radii: Vec<f64> = Vec::new();
+    // Rows: (d_th, heading rung), in the order of the runs.
+    let mut rows: Vec<(f64, Option<f64>)> = Vec::new();
     for r in &table {
         if !columns.contains(&r.run.column) {
             columns.push(r.run.column.clone());
         }
-        if !radii.contains(&r.run.d_th) {
-            radii.push(r.run.d_th);
+        if !rows.contains(&(r.run.d_th, r.run.heading_th)) {
+            rows.push((r.run.d_th, r.run.heading_th));
         }
     }
     columns.sort_by_key(|c| (c != "Seen", c.clone()));
     if !table.is_empty() {
         let _ = writeln!(out, "## Table III layout (settings i-iii)\n");
-        let mut header = "| d_th (cm) |".to_string();
-        let mut rule = "|---|".to_string();
+        let mut header = if pose { "| d_th (cm) | heading |" } else { "| d_th (cm) |" }.to_string();
+        let mut rule = if pose { "|---|---|" } else { "|---|" }.to_string();
         for c in &columns {
             for h in CELL_HEADERS {
                 let _ = write!(header, " {c} {h} |");
@@ -568,13 +618,16 @@ pub fn markdown(report: &EvaluationReport) -> String {
             }
         }
         let _ = writeln!(out, "{header}\n{rule}");
-        for d_th in &radii {
+        for &(d_th, heading_th) in &rows {
             let mut line = format!("| {:.0} |", 100.0 * d_th);
+            if pose {
+                let rung = EvalRun { heading_th, ..table[0].run.clone() };
+                let _ = write!(line, " {} |", rung.heading_label(true));
+            }
             for c in &columns {
-                match table
-                    .iter()
-                    .find(|r| &r.run.column == c && r.run.d_th == *d_th)
-                {
+                match table.iter().find(|r| {
+                    &r.run.column == c && r.run.d_th == d_th && r.run.heading_th == heading_th
+                }) {
                     Some(r) => {
                         for cell in format_cells(&r.summary) {
                             let _ = write!(line, " {cell} |");
@@ -588,15 +641,19 @@ pub fn markdown(report: &EvaluationReport) -> String {
         out.push('\n');
     }
     let _ = writeln!(out, "## Every run\n");
+    let (pose_header, pose_rule) = if pose {
+        (" heading | mean abs heading error rad | successes stopped % |", "---|---|---|")
+    } else {
+        ("", "")
+    };
     let _ = writeln!(
         out,
-        "| setting | seed | column | d_th (cm) | mode | limit | steps | goals | SR % | AE (std) m | SPL | SPL_RS |"
+        "| setting | seed | column | d_th (cm) | mode | limit | steps | goals | SR % | AE (std) m | SPL | SPL_RS |{pose_header}"
     );
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|{pose_rule}");
     for r in &report.runs {
         let [sr, ae, spl, spl_rs] = format_cells(&r.summary);
-        let _ = writeln!(
-            out,
+        let mut line = format!(
             "| {} | {} | {} | {:.0} | {:?} | {} | {} | {} | {sr} | {ae} | {spl} | {spl_rs} |",
             r.run.setting.label(),
             r.run.seed,
@@ -607,6 +664,19 @@ pub fn markdown(report: &EvaluationReport) -> String {
             r.run.steps,
             r.summary.goals,
         );
+        if pose {
+            let optional = |v: Option<f64>, scale: f64, digits: usize| {
+                v.map_or("-".to_string(), |v| format!("{:.digits$}", scale * v))
+            };
+            let _ = write!(
+                line,
+                " {} | {} | {} |",
+                r.run.heading_label(true),
+                optional(r.summary.heading_error_mean, 1.0, 3),
+                optional(r.summary.stopped_share, 100.0, 0),
+            );
+        }
+        let _ = writeln!(out, "{line}");
     }
     out
 }
@@ -679,6 +749,60 @@ mod tests {
         assert_eq!((bench[0].seed, bench[0].d_th), (10, 0.15));
         assert_eq!(bench[0].mode, EpisodeMode::Continual);
         assert!(runs.iter().all(|r| r.steps == 100_000));
+    }
+
+    fn pose_config() -> Config {
+        let mut c = Config::default();
+        c.task.goal = GoalKind::Pose;
+        c.task.observation = ObservationLayout::pose();
+        c
+    }
+
+    #[test]
+    fn a_pose_protocol_runs_settings_i_to_iii_on_the_heading_ladder() {
+        let position = protocol(&Config::default());
+        let pose = protocol(&pose_config());
+        assert!(position.iter().all(|r| r.heading_th.is_none()));
+        let reset = position.iter().filter(|r| r.mode == EpisodeMode::Reset).count();
+        let continual = position.len() - reset;
+        assert_eq!(pose.len(), 3 * reset + continual);
+        let five_degrees = 5f64.to_radians();
+        for run in position.iter().filter(|r| r.mode == EpisodeMode::Reset) {
+            let rungs: Vec<Option<f64>> = pose
+                .iter()
+                .filter(|p| p.setting == run.setting && p.seed == run.seed && p.d_th == run.d_th)
+                .map(|p| p.heading_th)
+                .collect();
+            assert_eq!(rungs, vec![Some(0.2), Some(five_degrees), None], "{run:?}");
+        }
+        assert!(pose.iter().filter(|r| r.mode == EpisodeMode::Continual).all(|r| r.heading_th == Some(0.2)));
+    }
+
+    #[test]
+    fn a_stricter_heading_rung_never_reaches_more_goals_and_the_report_shows_the_ladder() {
+        let config = pose_config();
+        let runs: Vec<EvalRun> = protocol(&config)
+            .into_iter()
+            .filter(|r| r.setting == Setting::Seen)
+            .map(|r| EvalRun { max_goals: Some(25), steps: 1_000_000, ..r })
+            .collect();
+        // The classical controller goes for the position with whatever heading its path ends in.
+        let mut classical = crate::classical::ClassicalController::from_config(&config).unwrap();
+        let plant = || Ok(crate::robot::KinematicPlant::new(config.robot));
+        let report = evaluate("classical", &config, &runs, plant, &mut classical).unwrap();
+        let rates: Vec<f64> = report.runs.iter().map(|r| r.summary.success_rate).collect();
+        assert!(rates[0] >= rates[1] && rates[2] >= rates[0], "{rates:?}");
+        assert!(rates[2] > 0.9 && rates[0] < 0.5, "{rates:?}");
+        for r in &report.runs {
+            assert!(r.records.iter().all(|g| g.metrics.goal_heading.is_some()));
+            assert!(r.summary.heading_error_mean.is_some());
+        }
+        let md = markdown(&report);
+        for needle in ["| heading |", "0.20 rad", "0.09 rad", "position only", "successes stopped %"] {
+            assert!(md.contains(needle), "{needle}: {md}");
+        }
+        let round_trip = from_json(&to_json(&report)).unwrap();
+        assert_eq!(markdown(&recomputed(&round_trip).unwrap()), md);
     }
 
     #[test]

@@ -1,12 +1,16 @@
 //! Evaluation metrics of the paper (SPEC section 5): per-goal records and their aggregates SR, AE (mean and
 //! standard deviation), SPL with the straight-line shortest path (what the authors logged) and SPL_RS with the
-//! Reeds-Shepp shortest path to the goal position (free final heading, turning radius R_min).
+//! Reeds-Shepp shortest path to the goal position (free final heading, turning radius R_min), or to the goal pose
+//! for pose goals. Pose goals also report the final heading error and the share of successes that ended stopped.
 
 use serde::{Deserialize, Serialize};
 
 use crate::env::StepOutcome;
 use crate::error::Error;
-use crate::reeds_shepp::shortest_length_to_point;
+use crate::reeds_shepp::{shortest_length, shortest_length_to_point};
+
+/// A robot slower than this (m/s) at the end of a goal counts as stopped (SPEC section 8).
+pub const STOPPED_SPEED: f64 = 0.05;
 
 /// What one goal of an evaluation produced. Positions are in the episode frame, where the robot starts at the
 /// origin with heading 0.
@@ -19,10 +23,19 @@ pub struct EpisodeRecord {
     pub path_length: f64,
     /// Straight-line start-goal distance l_i (m).
     pub straight_distance: f64,
-    /// Shortest Reeds-Shepp path from the start pose to the goal position, any final heading (m).
+    /// Shortest Reeds-Shepp path from the start pose to the goal position, any final heading (m); to the goal
+    /// pose for a pose goal.
     pub reeds_shepp_distance: f64,
     pub steps: u32,
     pub goal: [f64; 2],
+    /// A pose goal's heading (episode frame) and the heading error when the episode ended (rad).
+    #[serde(default)]
+    pub goal_heading: Option<f64>,
+    #[serde(default)]
+    pub final_heading_error: Option<f64>,
+    /// The centre's speed when the episode ended (m/s).
+    #[serde(default)]
+    pub final_speed: f64,
 }
 
 impl EpisodeRecord {
@@ -43,19 +56,40 @@ impl EpisodeRecord {
             reeds_shepp_distance: shortest_length_to_point(goal[0], goal[1], turning_radius),
             steps,
             goal,
+            goal_heading: None,
+            final_heading_error: None,
+            final_speed: 0.0,
+        }
+    }
+
+    /// This record for a pose goal of `heading` that ended `heading_error` off: the Reeds-Shepp length becomes
+    /// the pose-to-pose one.
+    pub fn with_pose(self, heading: f64, heading_error: f64, turning_radius: f64) -> Self {
+        Self {
+            reeds_shepp_distance: shortest_length(self.goal[0], self.goal[1], heading, turning_radius),
+            goal_heading: Some(heading),
+            final_heading_error: Some(heading_error),
+            ..self
         }
     }
 
     /// The record of the step that ended an episode.
     pub fn from_final_step(last: &StepOutcome, turning_radius: f64) -> Self {
-        Self::new(
-            last.success,
-            last.distance,
-            last.episode.path_length,
-            last.episode.goal,
-            last.episode.steps,
-            turning_radius,
-        )
+        let record = Self {
+            final_speed: last.speed,
+            ..Self::new(
+                last.success,
+                last.distance,
+                last.episode.path_length,
+                last.episode.goal,
+                last.episode.steps,
+                turning_radius,
+            )
+        };
+        match last.episode.goal_heading {
+            Some(heading) => record.with_pose(heading, last.heading_error, turning_radius),
+            None => record,
+        }
     }
 }
 
@@ -86,6 +120,13 @@ pub struct Summary {
     pub spl: f64,
     /// SPL with l_i the Reeds-Shepp distance.
     pub spl_rs: f64,
+    /// Pose goals: the mean absolute final heading error over all goals (rad).
+    #[serde(default)]
+    pub heading_error_mean: Option<f64>,
+    /// The share of successes that ended with the robot stopped (|v| < [`STOPPED_SPEED`]); none without a
+    /// success.
+    #[serde(default)]
+    pub stopped_share: Option<f64>,
 }
 
 /// The aggregates of a non-empty list of records.
@@ -107,6 +148,18 @@ pub fn summarise(records: &[EpisodeRecord]) -> Result<Summary, Error> {
         ae_std: ae_var.sqrt(),
         spl: mean(&|r| spl_term(r.success, r.straight_distance, r.path_length)),
         spl_rs: mean(&|r| spl_term(r.success, r.reeds_shepp_distance, r.path_length)),
+        heading_error_mean: records
+            .iter()
+            .map(|r| r.final_heading_error.map(f64::abs))
+            .sum::<Option<f64>>()
+            .map(|sum| sum / n),
+        stopped_share: {
+            let successes = records.iter().filter(|r| r.success);
+            let (count, stopped) = successes.fold((0usize, 0usize), |(c, s), r| {
+                (c + 1, s + (r.final_speed < STOPPED_SPEED) as usize)
+            });
+            (count > 0).then(|| stopped as f64 / count as f64)
+        },
     })
 }
 
@@ -133,7 +186,28 @@ mod tests {
             reeds_shepp_distance: rs,
             steps: 1,
             goal: [straight, 0.0],
+            goal_heading: None,
+            final_heading_error: None,
+            final_speed: 0.0,
         }
+    }
+
+    #[test]
+    fn pose_records_measure_the_pose_path_and_summaries_the_heading_and_the_stops() {
+        // A goal 1 m ahead, turned half a circle: the pose path is longer than the point path (1 m).
+        let point = EpisodeRecord::new(true, 0.05, 3.0, [1.0, 0.0], 100, r_min());
+        assert!((point.reeds_shepp_distance - 1.0).abs() < 1e-6);
+        let pose = point.with_pose(std::f64::consts::PI, -0.1, r_min());
+        assert!(pose.reeds_shepp_distance > 2.0, "{}", pose.reeds_shepp_distance);
+        let stopped = EpisodeRecord { final_speed: 0.01, ..pose };
+        let moving = EpisodeRecord { final_speed: 0.2, final_heading_error: Some(0.3), ..pose };
+        let failed = EpisodeRecord { success: false, final_speed: 0.0, final_heading_error: Some(-1.1), ..pose };
+        let s = summarise(&[stopped, moving, failed]).unwrap();
+        assert!((s.heading_error_mean.unwrap() - 0.5).abs() < 1e-12);
+        assert_eq!(s.stopped_share, Some(0.5), "one of the two successes stopped");
+        let s = summarise(&[point]).unwrap();
+        assert_eq!(s.heading_error_mean, None, "a position goal has no heading error");
+        assert_eq!(summarise(&[failed]).unwrap().stopped_share, None);
     }
 
     #[test]

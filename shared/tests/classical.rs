@@ -20,6 +20,7 @@ fn seen_at(d_th: f64, config: &Config) -> EvalRun {
         max_episode_steps: config.eval.max_episode_steps,
         steps: u64::MAX,
         max_goals: Some(REDUCED_GOALS),
+        heading_th: None,
     }
 }
 
@@ -79,6 +80,7 @@ fn continual_goals_are_reached_from_a_moving_start() {
         max_episode_steps: config.eval.continual_max_episode_steps,
         steps: u64::MAX,
         max_goals: Some(50),
+        heading_th: None,
     };
     let result = run_one(
         KinematicPlant::new(config.robot),

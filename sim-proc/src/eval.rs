@@ -142,12 +142,16 @@ pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
         }
         let rate = p.steps_done as f64 / run_started.elapsed().as_secs_f64().max(1e-9);
         let line = format!(
-            "progress: run {}/{} {} seed {} d_th {:.2}: goals {} SR {:.1} % steps {}/{} ({:.0} steps/s)",
+            "progress: run {}/{} {} seed {} d_th {:.2}{}: goals {} SR {:.1} % steps {}/{} ({:.0} steps/s)",
             p.run_index + 1,
             p.runs,
             p.run.setting.label(),
             p.run.seed,
             p.run.d_th,
+            match p.run.heading_th {
+                Some(h) => format!(" heading {h:.2}"),
+                None => String::new(),
+            },
             p.records.len(),
             100.0 * p.success_rate(),
             p.steps_done,

@@ -230,8 +230,23 @@ struct DrawnGoal {
     start: Pose2,
     path: Vec<(f64, f64)>,
     goal: [f64; 2],
+    /// A pose goal's heading in the world frame.
+    goal_yaw: Option<f64>,
     success: bool,
     index: usize,
+}
+
+/// An arrow of `length` along a pose's heading: the shaft and the head.
+fn heading_arrow(pose: Pose2, length: f64) -> [Vec<(f64, f64)>; 2] {
+    let point = |p: [f64; 2]| {
+        let q = pose.point_to_outer(p);
+        (q[0], q[1])
+    };
+    let tip = point([length, 0.0]);
+    [
+        vec![(pose.x, pose.y), tip],
+        vec![point([0.6 * length, 0.24 * length]), tip, point([0.6 * length, -0.24 * length])],
+    ]
 }
 
 /// The kept trajectories of one run as SVG, in the world frame of the plant: each goal with its success circle
@@ -267,6 +282,7 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
             start,
             path,
             goal: start.point_to_outer(t.goal),
+            goal_yaw: t.goal_heading.map(|h| start.yaw + h),
             success: t.success,
             index: t.index,
         });
@@ -291,10 +307,15 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
     let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
     let success_count = run.records.iter().filter(|r| r.metrics.success).count();
     let title = format!(
-        "{} seed {} (d_th {:.2} m, {:?}): {} of {} goals shown, SR {:.0} %",
+        "{} seed {} (d_th {:.2} m{}, {:?}): {} of {} goals shown, SR {:.0} %",
         run.run.setting.label(),
         run.run.seed,
         d_th,
+        match run.run.heading_th {
+            Some(h) => format!(", heading {h:.2} rad"),
+            None if drawn.iter().any(|g| g.goal_yaw.is_some()) => ", position only".to_string(),
+            None => String::new(),
+        },
         run.run.mode,
         drawn.len(),
         run.records.len(),
@@ -329,6 +350,7 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
                 start,
                 path,
                 goal,
+                goal_yaw,
                 success,
                 index,
             },
@@ -359,21 +381,20 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
                     colour.stroke_width(2),
                 )))
                 .map_err(draw_error)?;
-            let tip = start.point_to_outer([HEADING_ARROW, 0.0]);
-            let left = start.point_to_outer([0.6 * HEADING_ARROW, 0.12 * HEADING_ARROW * 2.0]);
-            let right = start.point_to_outer([0.6 * HEADING_ARROW, -0.12 * HEADING_ARROW * 2.0]);
             chart
-                .draw_series([
-                    PathElement::new(
-                        vec![(start.x, start.y), (tip[0], tip[1])],
-                        BLACK.stroke_width(2),
-                    ),
-                    PathElement::new(
-                        vec![(left[0], left[1]), (tip[0], tip[1]), (right[0], right[1])],
-                        BLACK.stroke_width(2),
-                    ),
-                ])
+                .draw_series(
+                    heading_arrow(*start, HEADING_ARROW).map(|p| PathElement::new(p, BLACK.stroke_width(2))),
+                )
                 .map_err(draw_error)?;
+            if let Some(yaw) = goal_yaw {
+                let goal_pose = Pose2 { x: goal[0], y: goal[1], yaw: *yaw };
+                chart
+                    .draw_series(
+                        heading_arrow(goal_pose, HEADING_ARROW)
+                            .map(|p| PathElement::new(p, colour.stroke_width(2))),
+                    )
+                    .map_err(draw_error)?;
+            }
             chart
                 .draw_series(std::iter::once(Circle::new(
                     (start.x, start.y),
@@ -391,7 +412,11 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
         chart
             .draw_series(std::iter::empty::<Cross<(f64, f64), i32>>())
             .map_err(draw_error)?
-            .label(format!("goal, circle: d_th = {d_th:.2} m"))
+            .label(if drawn.iter().any(|g| g.goal_yaw.is_some()) {
+                format!("goal, circle: d_th = {d_th:.2} m, arrow: goal heading")
+            } else {
+                format!("goal, circle: d_th = {d_th:.2} m")
+            })
             .legend(|(x, y)| Cross::new((x + 10, y), 6, BLACK.stroke_width(2)));
         chart
             .configure_series_labels()

@@ -431,6 +431,8 @@ mod tests {
                             ae_std: 0.01,
                             spl: 0.8,
                             spl_rs: 0.9,
+                            heading_error_mean: None,
+                            stopped_share: None,
                         },
                         records: vec![],
                         trajectories: vec![],

@@ -87,6 +87,7 @@ fn trajectory_figures_draw_every_kept_goal() {
         max_episode_steps,
         steps: u64::MAX,
         max_goals: Some(8),
+        heading_th: None,
     })
     .collect();
     let mut controller = ClassicalController::from_config(&config).unwrap();
@@ -181,6 +182,40 @@ fn reward_heat_maps_from_the_rewards_and_from_a_csv() {
     );
 }
 
+#[test]
+fn a_pose_run_draws_the_goal_heading() {
+    let mut config = Config::default();
+    config.task.goal = shared::task::GoalKind::Pose;
+    config.task.observation = shared::observation::ObservationLayout::pose();
+    config.eval.trajectories_per_run = 3;
+    let run = EvalRun {
+        setting: Setting::Seen,
+        column: "Seen".into(),
+        seed: 9527,
+        d_th: 0.15,
+        mode: EpisodeMode::Reset,
+        max_episode_steps: 300,
+        steps: u64::MAX,
+        max_goals: Some(3),
+        heading_th: Some(0.2),
+    };
+    let mut controller = ClassicalController::from_config(&config).unwrap();
+    let report = evaluate(
+        "classical",
+        &config,
+        &[run],
+        || Ok(KinematicPlant::new(config.robot)),
+        &mut controller,
+    )
+    .unwrap();
+    let svg = trajectories_svg(&report.runs[0]).unwrap();
+    for text in ["arrow: goal heading", "heading 0.20 rad"] {
+        assert!(svg.contains(text), "missing {text:?}");
+    }
+    // Per goal: the path, the circle, the cross (2), the start arrow (2) and the goal arrow (2).
+    assert!(svg.matches("<polyline").count() >= 3 * 6, "{}", svg.matches("<polyline").count());
+}
+
 /// The classical controller on the rapier3d robot, a reduced setting (i) at the tight radius: 40 goals of the
 /// seen seed at d_th = 0.10 m (the full protocol is the `classical_rapier` example). It also checks the physics
 /// plant through the evaluation runner, and leaves a trajectory figure to look at.
@@ -197,6 +232,7 @@ fn classical_controller_on_rapier_reaches_the_seen_goals_at_10_cm() {
         max_episode_steps: config.eval.max_episode_steps,
         steps: u64::MAX,
         max_goals: Some(40),
+        heading_th: None,
     };
     let mut controller = ClassicalController::from_config(config).unwrap();
     let report = evaluate(
