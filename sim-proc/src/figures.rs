@@ -456,10 +456,17 @@ fn trajectory_plot_aspect(title: &str, size: (u32, u32)) -> Result<f64> {
     Ok(w as f64 / h.max(1) as f64)
 }
 
-/// File stem of a run's trajectory figure, e.g. `trajectories_unseen_52_d15`.
+/// File stem of a run's trajectory figure, e.g. `trajectories_unseen_52_d15`; a pose run's ends in its heading
+/// rung in degrees or `_anyheading`, e.g. `trajectories_seen_9527_d15_h11deg`.
 pub fn trajectory_file_stem(run: &RunResult) -> String {
+    let pose = run.records.iter().any(|r| r.metrics.goal_heading.is_some());
+    let rung = match (pose, run.run.heading_th) {
+        (false, _) => String::new(),
+        (true, Some(h)) => format!("_h{:.0}deg", h.to_degrees()),
+        (true, None) => "_anyheading".to_string(),
+    };
     format!(
-        "trajectories_{}_{}_d{:.0}",
+        "trajectories_{}_{}_d{:.0}{rung}",
         serde_json::to_value(run.run.setting)
             .ok()
             .and_then(|v| v.as_str().map(str::to_string))

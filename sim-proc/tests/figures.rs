@@ -10,7 +10,7 @@ use shared::robot::KinematicPlant;
 use shared::task::EpisodeMode;
 use sim_proc::figures::{
     FIG3_REWARDS, read_reward_grid_csv, read_training_csv, reward_grid, reward_heatmaps_svg,
-    training_curves_svg, trajectories_svg, write_reward_heatmaps, write_training_curves,
+    training_curves_svg, trajectory_file_stem, trajectories_svg, write_reward_heatmaps, write_training_curves,
     write_trajectory_figures,
 };
 
@@ -214,6 +214,7 @@ fn a_pose_run_draws_the_goal_heading() {
     }
     // Per goal: the path, the circle, the cross (2), the start arrow (2) and the goal arrow (2).
     assert!(svg.matches("<polyline").count() >= 3 * 6, "{}", svg.matches("<polyline").count());
+    assert_eq!(trajectory_file_stem(&report.runs[0]), "trajectories_seen_9527_d15_h11deg");
 }
 
 /// The classical controller on the rapier3d robot, a reduced setting (i) at the tight radius: 40 goals of the
