@@ -1,6 +1,8 @@
 //! The classical reference controller, in place of the paper's TEB planner: the Reeds-Shepp shortest path to
 //! the goal position (free final heading), tracked by pure pursuit leg by leg (forward or reverse), with
-//! replanning at every cusp and whenever the robot strays from the path or passes the goal.
+//! replanning at every cusp and whenever the robot strays from the path or passes the goal. For a pose goal (a
+//! layout with `goal_heading`) the path ends in the goal heading ([`plan_to_pose`]), and pure pursuit, which
+//! aims past the end of the last leg along its final direction, arrives along it.
 //!
 //! Why this design: Reeds-Shepp paths are the shortest paths of a car that may reverse, so the controller's SPL_RS
 //! shows how much the action pipeline's rate limits and the tracker cost against the kinematic optimum. The
@@ -17,7 +19,7 @@ use std::f64::consts::{PI, TAU};
 use crate::config::ClassicalConfig;
 use crate::error::Error;
 use crate::evaluation::Controller;
-use crate::reeds_shepp::{RsPath, Segment, shortest_path_unit};
+use crate::reeds_shepp::{RsPath, Segment, for_each_candidate, shortest_path_unit};
 use crate::robot::RobotParams;
 use crate::observation::{ObsField, ObservationLayout};
 use crate::task::{Pose2, wrap_angle};
@@ -111,6 +113,25 @@ pub fn plan_to_point(
     PointPlan {
         path: best_path,
         final_yaw: wrap_angle(best_yaw),
+        radius,
+    }
+}
+
+/// The Reeds-Shepp path from the origin (heading 0) to the pose (`goal`, `goal_yaw`) (m, rad) with the lowest
+/// `length + cusp_penalty * cusps`: a pose goal fixes the final heading, so every candidate word is tried.
+pub fn plan_to_pose(goal: [f64; 2], goal_yaw: f64, radius: f64, cusp_penalty: f64) -> PointPlan {
+    let (x, y) = (goal[0] / radius, goal[1] / radius);
+    let penalty = cusp_penalty / radius;
+    let mut best: Option<(f64, RsPath)> = None;
+    for_each_candidate(x, y, goal_yaw, |path| {
+        let cost = path.length() + penalty * cusps(&path) as f64;
+        if best.is_none_or(|(c, _)| cost < c) {
+            best = Some((cost, path));
+        }
+    });
+    PointPlan {
+        path: best.map_or_else(|| shortest_path_unit(x, y, goal_yaw), |(_, p)| p),
+        final_yaw: wrap_angle(goal_yaw),
         radius,
     }
 }
@@ -218,6 +239,8 @@ pub struct ClassicalController {
     settings: ClassicalConfig,
     radius: f64,
     goal: [f64; 2],
+    /// A pose goal's heading (episode frame): the plan then ends in it.
+    goal_heading: Option<f64>,
     legs: Vec<Leg>,
     /// Index of the closest pose of the current leg found so far (progress only moves forward).
     progress: usize,
@@ -251,6 +274,7 @@ impl ClassicalController {
             steering: steering.start,
             settings,
             goal: [0.0; 2],
+            goal_heading: None,
             legs: Vec::new(),
             progress: 0,
             steps_since_replan: 0,
@@ -290,12 +314,20 @@ impl ClassicalController {
 
     fn replan(&mut self, pose: Pose2) {
         let local_goal = pose.point_to_local(self.goal);
-        let plan = plan_to_point(
-            local_goal,
-            self.radius,
-            self.settings.heading_grid,
-            self.settings.cusp_penalty,
-        );
+        let plan = match self.goal_heading {
+            Some(heading) => plan_to_pose(
+                local_goal,
+                wrap_angle(heading - pose.yaw),
+                self.radius,
+                self.settings.cusp_penalty,
+            ),
+            None => plan_to_point(
+                local_goal,
+                self.radius,
+                self.settings.heading_grid,
+                self.settings.cusp_penalty,
+            ),
+        };
         let mut legs = sample_legs(&plan, pose, self.settings.path_resolution);
         // A leading leg shorter than the cusp tolerance is already done: replanning there again would loop.
         if legs.len() > 1 && legs[0].length() < self.settings.cusp_tolerance {
@@ -370,6 +402,7 @@ impl Controller for ClassicalController {
     fn reset(&mut self, obs: &[f32]) {
         let [gx, gy] = self.layout.goal_position(obs);
         self.goal = [gx as f64, gy as f64];
+        self.goal_heading = self.layout.goal_heading().map(|i| obs[i] as f64);
         self.replans.goals += 1;
         self.replan(self.pose_of(obs));
     }

@@ -543,6 +543,9 @@ pub struct EvalConfig {
     /// Pose goals: the heading thresholds (rad) of the ladder on which settings i-iii run, besides position
     /// only; the first is also that of the continual setting and the benchmark.
     pub heading_th_values: Vec<f64>,
+    /// Pose goals: the time limit of every setting (steps). A Reeds-Shepp path to a pose is longer than to a
+    /// point and has more cusps: the classical controller needs up to about 20 s for the goals of the seen seed.
+    pub pose_max_episode_steps: u32,
 }
 
 impl Default for EvalConfig {
@@ -558,6 +561,7 @@ impl Default for EvalConfig {
             benchmark_seed: 10,
             trajectories_per_run: 6,
             heading_th_values: vec![0.2, 5f64.to_radians()],
+            pose_max_episode_steps: 800,
         }
     }
 }
@@ -1104,6 +1108,7 @@ impl Config {
             }
         }
         at_least("eval.max_episode_steps", e.max_episode_steps as f64, 1.0)?;
+        at_least("eval.pose_max_episode_steps", e.pose_max_episode_steps as f64, 1.0)?;
         at_least(
             "eval.continual_max_episode_steps",
             e.continual_max_episode_steps as f64,

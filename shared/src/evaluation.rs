@@ -17,7 +17,8 @@
 //! Pose goals (`task.goal = "pose"`, SPEC section 8) run settings i-iii once per rung of the heading ladder:
 //! each of `eval.heading_th_values` (0.2 rad, the authors'; 0.087 rad, 5 degrees, parking practice) and
 //! position only (any heading; the paper's test), so each d_th of the protocol has all three. The continual
-//! setting and the benchmark use the first rung. A rung is a run of its own: the episode ends when the pose is
+//! setting and the benchmark use the first rung, and every setting has the time limit
+//! `eval.pose_max_episode_steps` (800 steps, 20 s). A rung is a run of its own: the episode ends when the pose is
 //! reached at that rung's threshold, as it would in a task of that threshold.
 //!
 //! Each (setting, seed) pair is one [`EvalRun`] of `eval.steps_per_setting` env steps (100 000 in the paper).
@@ -312,6 +313,9 @@ pub fn protocol(config: &Config) -> Vec<EvalRun> {
     ));
     if config.task.goal == GoalKind::Pose {
         runs = on_the_heading_ladder(runs, &e.heading_th_values);
+        for run in &mut runs {
+            run.max_episode_steps = e.pose_max_episode_steps;
+        }
     }
     runs
 }
@@ -776,6 +780,7 @@ mod tests {
             assert_eq!(rungs, vec![Some(0.2), Some(five_degrees), None], "{run:?}");
         }
         assert!(pose.iter().filter(|r| r.mode == EpisodeMode::Continual).all(|r| r.heading_th == Some(0.2)));
+        assert!(pose.iter().all(|r| r.max_episode_steps == 800));
     }
 
     #[test]
@@ -786,8 +791,11 @@ mod tests {
             .filter(|r| r.setting == Setting::Seen)
             .map(|r| EvalRun { max_goals: Some(25), steps: 1_000_000, ..r })
             .collect();
-        // The classical controller goes for the position with whatever heading its path ends in.
-        let mut classical = crate::classical::ClassicalController::from_config(&config).unwrap();
+        // The classical controller reading the paper's layout (the pose layout's first 14 values) goes for the
+        // position with whatever heading its path ends in.
+        let mut classical =
+            crate::classical::ClassicalController::new(config.robot, config.classical.clone(), &ObservationLayout::paper())
+                .unwrap();
         let plant = || Ok(crate::robot::KinematicPlant::new(config.robot));
         let report = evaluate("classical", &config, &runs, plant, &mut classical).unwrap();
         let rates: Vec<f64> = report.runs.iter().map(|r| r.summary.success_rate).collect();

@@ -25,6 +25,33 @@ fn seen_at(d_th: f64, config: &Config) -> EvalRun {
 }
 
 #[test]
+fn reaches_goal_poses_on_the_kinematic_robot() {
+    let mut config = Config::default();
+    config.task.goal = shared::task::GoalKind::Pose;
+    config.task.observation = shared::observation::ObservationLayout::pose();
+    let mut controller = ClassicalController::from_config(&config).unwrap();
+    let run = EvalRun {
+        heading_th: Some(0.2),
+        max_goals: Some(100),
+        max_episode_steps: config.eval.pose_max_episode_steps,
+        ..seen_at(0.10, &config)
+    };
+    let result = run_one(KinematicPlant::new(config.robot), &config, &run, &mut controller).unwrap();
+    let s = result.summary;
+    let failures: Vec<_> = result
+        .records
+        .iter()
+        .filter(|r| !r.metrics.success)
+        .map(|r| (r.index, r.metrics.final_distance, r.metrics.final_heading_error, r.metrics.steps))
+        .collect();
+    eprintln!("{s:?}\nreplans {:?}\nfailures {failures:?}", controller.replans());
+    assert_eq!(s.goals, 100);
+    assert!(s.success_rate >= 0.95, "SR {}", s.success_rate);
+    assert!(s.heading_error_mean.unwrap() < 0.2, "{s:?}");
+    assert!(s.spl_rs > 0.7, "SPL_RS against the pose paths {}", s.spl_rs);
+}
+
+#[test]
 fn reaches_99_percent_of_seen_goals_at_10_cm_on_the_kinematic_robot() {
     let config = Config::default();
     let mut controller = ClassicalController::from_config(&config).unwrap();
