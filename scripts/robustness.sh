@@ -2,7 +2,9 @@
 # The robustness table: one controller under the paper's setting (i) (seen seed, the first success radius,
 # reset before every goal) on its nominal plant, on the other backend, and on perturbed rapier physics
 # (effective wheel-ground friction 0.4 / 0.7 / 1.0 / 1.5, chassis mass -30 % / +30 %, physical wheel radius
-# -5 % / +5 %; the controller and the action pipeline keep the nominal robot).
+# -5 % / +5 %; the controller and the action pipeline keep the nominal robot), and under actuation faults on
+# the nominal plant (steering-servo lag 0.05 / 0.1 / 0.3 s, command delay 1 / 3 steps, steering offset
+# -0.02 / +0.02 rad, wheel-speed gain -10 % / +10 %). A pose run's rows are at its first heading rung (0.2 rad).
 #
 #   scripts/robustness.sh POLICY_OR_RUN_DIR|classical [--steps N] [--out DIR] [--config FILE]
 #
@@ -18,7 +20,7 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
 
-usage() { sed -n '2,17p' "$0"; }
+usage() { sed -n '2,19p' "$0"; }
 [[ $# -ge 1 ]] || { usage >&2; exit 2; }
 target="$1"; shift
 case "$target" in -h|--help) usage; exit 0 ;; esac

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::actuation::ActuationConfig;
 use crate::error::Error;
 use crate::features::InputFeatures;
 use crate::rewards::{RewardConfig, RewardKind};
@@ -28,6 +29,7 @@ pub struct Config {
     pub pipeline: PipelineConfig,
     pub eval: EvalConfig,
     pub classical: ClassicalConfig,
+    pub actuation: ActuationConfig,
 }
 
 /// The physics backend's model of the RR100 (SPEC section 1, the authors' URDF and PyBullet settings).
@@ -692,6 +694,7 @@ impl Config {
         self.validate_learner()?;
         self.validate_pipeline()?;
         self.validate_eval()?;
+        self.actuation.validate()?;
         self.validate_classical()
     }
 

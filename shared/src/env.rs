@@ -16,6 +16,7 @@
 //!   frame, where the simulator's walls stand) and FastRLap's stuck rule truncate.
 //!   After either, `step` refuses until `reset` is called.
 
+use crate::actuation::Actuation;
 use crate::config::Config;
 use crate::error::Error;
 use crate::rewards::{Reward, RewardInput};
@@ -79,6 +80,7 @@ pub struct Env<P: Plant> {
     plant: P,
     task: TaskConfig,
     pipeline: ActionPipeline,
+    actuation: Actuation,
     goals: GoalSampler,
     success: SuccessTest,
     reward: Reward,
@@ -105,6 +107,7 @@ impl<P: Plant> Env<P> {
             config.robot,
             config.task.clone(),
             Reward::for_run(config),
+            Actuation::new(&config.actuation, config.robot.dt, seed),
             seed,
         )
     }
@@ -114,6 +117,7 @@ impl<P: Plant> Env<P> {
         robot: RobotParams,
         task: TaskConfig,
         reward: Reward,
+        actuation: Actuation,
         seed: u64,
     ) -> Result<Self, Error> {
         let goals = GoalSampler::new(seed, task.goal_half_size, task.d_th)?;
@@ -122,6 +126,7 @@ impl<P: Plant> Env<P> {
             success: SuccessTest::of(&task),
             task,
             pipeline: ActionPipeline::new(robot),
+            actuation,
             goals,
             reward,
             anchor: Pose2::default(),
@@ -230,12 +235,14 @@ impl<P: Plant> Env<P> {
         self.pose = Pose2::default();
         self.held = 0;
         self.reward.reset();
+        self.actuation.begin_episode();
         self.episode_over = false;
     }
 
     fn restart_from_rest(&mut self) {
         self.plant.reset();
         self.pipeline.reset();
+        self.actuation.rest();
         self.plant_was_reset = true;
         self.anchor = Pose2::of(&self.plant.state());
     }
@@ -278,8 +285,9 @@ impl<P: Plant> Env<P> {
             ));
         }
         let command = self.pipeline.apply(action)?;
-        let targets = double_ackermann(self.pipeline.params(), &command);
-        self.plant.step(&command, &targets);
+        let actuated = self.actuation.apply(command);
+        let targets = double_ackermann(self.pipeline.params(), &actuated);
+        self.plant.step(&actuated, &targets);
         let state = self.local_state();
         let obs = self
             .task
@@ -474,6 +482,23 @@ mod tests {
         let mut e = env(&pose_config(|t| t.require_stop = true), 1);
         let o = drive_to(&mut e, 0.0);
         assert!(!o.success && o.speed > 0.05, "{o:?}");
+    }
+
+    #[test]
+    fn actuation_faults_reach_the_plant_and_a_reset_clears_them() {
+        let delayed = config_with(|c| c.actuation.command_delay = 3);
+        let mut e = env(&delayed, 1);
+        e.reset_with_goal([1.0, 0.0]).unwrap();
+        let moved: Vec<bool> = (0..5).map(|_| e.step([1.0, 0.0]).unwrap().speed > 0.0).collect();
+        assert_eq!(moved, vec![false, false, false, true, true], "the first command arrives 3 steps late");
+        e.reset_with_goal([1.0, 0.0]).unwrap();
+        assert_eq!(e.step([1.0, 0.0]).unwrap().speed, 0.0, "a reset empties the commands in flight");
+        // A steering offset turns a straight command into an arc, to the left for a positive offset.
+        let offset = config_with(|c| c.actuation.steering_offset = 0.02);
+        let mut e = env(&offset, 1);
+        e.reset_with_goal([3.0, 0.0]).unwrap();
+        let last = (0..100).map(|_| e.step([1.0, 0.0]).unwrap()).last().unwrap();
+        assert!(last.obs[1] > 0.05, "y after 100 straight commands: {}", last.obs[1]);
     }
 
     #[test]

@@ -8,6 +8,7 @@
 //! - [`task`]: goals, frames, success, termination and truncation.
 //! - [`observation`]: the observation as data: the layout a run's task names (the paper's 14 values first).
 //! - [`features`]: what the networks see of an observation (the paper's values, or egocentric features).
+//! - [`actuation`]: the actuators between the action pipeline and the plant, ideal or with a real robot's faults.
 //! - [`env`](mod@env): a plant wrapped with the action pipeline, the task and a reward: what learners and sims step.
 //! - [`rewards`]: the nine reward functions of the paper and its baselines, and two for pose goals.
 //! - [`metrics`]: SR, AE, SPL and SPL with Reeds-Shepp path lengths.
@@ -21,6 +22,7 @@
 //! - [`run_stats`]: the counters the pipeline's processes write for reports (the IPC protocol itself is the
 //!   `protocol` crate).
 
+pub mod actuation;
 pub mod atomic_file;
 pub mod classical;
 pub mod config;

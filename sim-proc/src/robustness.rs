@@ -12,7 +12,12 @@
 //! friction through `physics.ground_friction` / `physics.wheel_friction`, mass and wheel radius through the
 //! physics-only factors `physics.rapier.chassis_mass_scale` and `physics.rapier.wheel_radius_scale` (the
 //! action scaling and the double-Ackermann mapping keep `robot.r`). The kinematic model has no friction, mass
-//! or wheel to perturb, so the perturbed conditions run on rapier whatever the training backend.
+//! or wheel to perturb, so those conditions run on rapier whatever the training backend. The actuation faults
+//! (`[actuation]`, [`shared::actuation`]: steering-servo lag, command delay, steering offset, wheel-speed gain,
+//! SPEC section 8) act between the action pipeline and either plant, so they run on the nominal backend.
+//!
+//! A pose task's setting (i) has a run per heading rung; the table reads the first rung's
+//! (`eval.heading_th_values[0]`, the threshold the authors used).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -32,6 +37,14 @@ pub const FRICTION_SWEEP: [f64; 4] = [0.4, 0.7, 1.0, 1.5];
 pub const MASS_SCALES: [f64; 2] = [0.7, 1.3];
 /// Factors on the physical wheel radius (-5 %, +5 %).
 pub const WHEEL_RADIUS_SCALES: [f64; 2] = [0.95, 1.05];
+/// Time constants of the steering servos' lag (s), the ends of SPEC section 8's 0.05-0.3 s and one between.
+pub const SERVO_LAGS: [f64; 3] = [0.05, 0.1, 0.3];
+/// Command delays (control steps).
+pub const COMMAND_DELAYS: [u32; 2] = [1, 3];
+/// Steering offsets (rad).
+pub const STEERING_OFFSETS: [f64; 2] = [-0.02, 0.02];
+/// Wheel-speed gains (-10 %, +10 %).
+pub const WHEEL_SPEED_GAINS: [f64; 2] = [0.9, 1.1];
 
 /// One row of the table: what is changed and on which plant.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -136,6 +149,27 @@ pub fn conditions(config: &Config) -> Vec<Condition> {
             overrides: on(Backend::Rapier, vec![format!("{key}={scale}")]),
         });
     }
+    // The actuation faults: (condition name, key, value as TOML, label).
+    let faults = SERVO_LAGS
+        .map(|lag| ("servo-lag", "servo_lag", lag.to_string(), format!("steering-servo lag {lag} s")))
+        .into_iter()
+        .chain(COMMAND_DELAYS.map(|steps| {
+            ("command-delay", "command_delay", steps.to_string(), format!("command delay {steps} steps"))
+        }))
+        .chain(STEERING_OFFSETS.map(|offset| {
+            ("steering-offset", "steering_offset", offset.to_string(), format!("steering offset {offset:+} rad"))
+        }))
+        .chain(WHEEL_SPEED_GAINS.map(|gain| {
+            ("wheel-gain", "wheel_speed_gain", gain.to_string(), format!("wheel-speed gain {}", signed_percent(gain)))
+        }));
+    for (name, key, value, label) in faults {
+        list.push(Condition {
+            name: format!("{name}-{value}"),
+            label: format!("{label} ({})", nominal.name()),
+            backend: nominal,
+            overrides: on(nominal, vec![format!("actuation.{key}={value}")]),
+        });
+    }
     list
 }
 
@@ -218,12 +252,19 @@ pub fn assemble(config: &Config, dir: &Path) -> Result<RobustnessReport> {
                 condition.backend.name()
             );
         }
-        let [run] = report.runs.as_slice() else {
+        let first_rung = config.eval.heading_th_values.first().copied();
+        let runs: Vec<_> = report
+            .runs
+            .iter()
+            .filter(|r| r.run.heading_th.is_none() || r.run.heading_th == first_rung)
+            .collect();
+        let [run] = runs.as_slice() else {
             bail!(
-                "condition {}: {} holds {} runs, expected the one run of setting (i)",
+                "condition {}: {} holds {} runs, expected the one run of setting (i) (at the first heading rung \
+                 for a pose task)",
                 condition.name,
                 json_path.display(),
-                report.runs.len()
+                runs.len()
             );
         };
         if run.run.setting != Setting::Seen {
@@ -307,7 +348,7 @@ mod tests {
     fn every_condition_resolves_and_only_the_physics_changes() {
         let base = Config::default();
         let list = conditions(&base);
-        assert_eq!(list.len(), 10);
+        assert_eq!(list.len(), 19);
         assert_eq!(list[0].name, "nominal");
         assert_eq!(list[1].backend, Backend::Kinematic);
         for c in &list {
@@ -345,7 +386,13 @@ mod tests {
         let list = conditions(&config);
         assert_eq!(list[0].backend, Backend::Kinematic);
         assert_eq!(list[1].backend, Backend::Rapier);
-        assert!(list[2..].iter().all(|c| c.backend == Backend::Rapier));
+        // The physics faults need rapier; the actuation faults run on the nominal backend.
+        for c in &list[2..] {
+            let actuation = c.overrides.iter().any(|o| o.starts_with("actuation."));
+            let want = if actuation { Backend::Kinematic } else { Backend::Rapier };
+            assert_eq!(c.backend, want, "{}", c.name);
+        }
+        assert_eq!(list.iter().filter(|c| c.overrides.iter().any(|o| o.starts_with("actuation."))).count(), 9);
         let lines = plan_lines(&list);
         assert_eq!(lines.lines().count(), list.len());
         assert!(
