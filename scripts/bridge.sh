@@ -2,7 +2,7 @@
 # Drives a ROS 1 robot with an exported policy: starts actor-proc on the policy file (deterministic, tanh(mean))
 # and bridge-proc on the same run namespace, and stops both (robot commanded to zero speed) on Ctrl-C.
 #
-#   scripts/bridge.sh --policy FILE [--run NAME] [--config BRIDGE.toml] [--goal X,Y]
+#   scripts/bridge.sh --policy FILE [--run NAME] [--config BRIDGE.toml] [--goal X,Y[,HEADING]]
 #
 # The ROS master comes from ROS_MASTER_URI (or [ros] master_uri in the config); goals come from the goal topics
 # of the config (rviz's "2D Nav Goal" and "Publish Point" by default) or from --goal. See docs/bridge.md.
@@ -16,7 +16,7 @@ while [ $# -gt 0 ]; do
         --policy) need_value "a FILE" "$@"; policy="$2"; shift 2 ;;
         --run) need_value "a NAME" "$@"; run="$2"; shift 2 ;;
         --config) need_value "a FILE" "$@"; config="$2"; shift 2 ;;
-        --goal) need_value "X,Y" "$@"; goal="$2"; shift 2 ;;
+        --goal) need_value "X,Y or X,Y,HEADING" "$@"; goal="$2"; shift 2 ;;
         -h|--help) sed -n '2,8p' "$0"; exit 0 ;;
         *) usage_error "unknown argument $1 (see --help)" ;;
     esac

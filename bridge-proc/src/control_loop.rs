@@ -16,12 +16,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use protocol::{ActionInlet, BatchHeader, ObservationOutlet, Role, RunName, RunNode, StepPorts};
 use shared::robot::{ActionPipeline, RobotState};
-use shared::task::{is_success, outside_workspace};
+use shared::task::{GoalKind, SuccessTest, outside_workspace};
 
 use crate::command::RobotCommand;
 use crate::config::BridgeConfig;
 use crate::pacing::{ControlClock, Pace};
-use crate::robot_state::{Episode, FrontJoints, Odometry, robot_state};
+use crate::robot_state::{Episode, FrontJoints, Goal, Odometry, robot_state};
 use crate::ros_link::{GoalInput, RobotInput, RosLink};
 use crate::safety::{Fault, Limits, Safety, Transition, Verdict};
 
@@ -65,7 +65,7 @@ struct Bridge {
     joints: Option<FrontJoints>,
     episode: Option<Episode>,
     /// A goal from the command line, relative to the robot, started once the robot's state is known.
-    pending_goal: Option<[f64; 2]>,
+    pending_goal: Option<Goal>,
     seq: u64,
     steps: u64,
     /// Steering angles last commanded, held by a per-joint stop.
@@ -77,7 +77,7 @@ struct Bridge {
 }
 
 /// Runs the bridge until SIGINT / SIGTERM. `goal`: a goal relative to the robot from the command line.
-pub fn run(config: BridgeConfig, run: RunName, goal: Option<[f64; 2]>) -> Result<()> {
+pub fn run(config: BridgeConfig, run: RunName, goal: Option<Goal>) -> Result<()> {
     let log = Log::new(&run);
     // A stalled actor must never block the loop: a send that cannot be delivered within one period fails.
     let mut protocol = config.protocol.clone();
@@ -238,7 +238,26 @@ impl Bridge {
         }
         if let (Some(goal), Some(robot)) = (self.pending_goal, self.robot()) {
             self.pending_goal = None;
-            self.begin(Episode::relative(&robot, goal), "the command line");
+            if let Some(goal) = self.goal_for_task(goal, "the command line") {
+                self.begin(Episode::relative(&robot, goal), "the command line");
+            }
+        }
+    }
+
+    /// The goal as the task needs it: a pose task refuses a goal without a heading, a position task drops the
+    /// heading. `None` (and a log line) when refused.
+    fn goal_for_task(&self, goal: Goal, source: &str) -> Option<Goal> {
+        match (self.config.task.goal, goal.heading) {
+            (GoalKind::Pose, None) => {
+                self.log.say(&format!(
+                    "goal ({}, {}) from {source} ignored: the policy drives to poses (task.goal = \"pose\") and this \
+                     goal has no heading; send a geometry_msgs/PoseStamped (ros.goal_pose_topic) or --goal x,y,heading",
+                    goal.position[0], goal.position[1]
+                ));
+                None
+            }
+            (GoalKind::Position, Some(_)) => Some(Goal { heading: None, ..goal }),
+            _ => Some(goal),
         }
     }
 
@@ -250,18 +269,25 @@ impl Bridge {
             ));
             return;
         };
-        if !(goal.x.is_finite() && goal.y.is_finite()) {
+        let given = Goal {
+            position: [goal.x, goal.y],
+            heading: goal.heading,
+        };
+        if !given.is_finite() {
             self.log.say(&format!(
-                "goal ({}, {}) on {} ignored: not finite",
-                goal.x, goal.y, goal.topic
+                "goal ({}, {}, heading {:?}) on {} ignored: not finite",
+                goal.x, goal.y, goal.heading, goal.topic
             ));
             return;
         }
+        let Some(given) = self.goal_for_task(given, &goal.topic) else {
+            return;
+        };
         let ros = &self.config.ros;
         let episode = if goal.frame_id.is_empty() || goal.frame_id == ros.base_frame {
-            Episode::relative(&robot, [goal.x, goal.y])
+            Episode::relative(&robot, given)
         } else if goal.frame_id == ros.odom_frame {
-            Episode::world(&robot, [goal.x, goal.y])
+            Episode::world(&robot, given)
         } else {
             self.log.say(&format!(
                 "goal on {} ignored: frame {:?} is neither ros.base_frame {:?} nor ros.odom_frame {:?}",
@@ -282,8 +308,12 @@ impl Bridge {
             ));
             return;
         }
+        let heading = match episode.goal_heading {
+            Some(h) => format!(", heading {h:.3} rad"),
+            None => String::new(),
+        };
         self.log.say(&format!(
-            "new goal from {source}: ({:.3}, {:.3}) m in the robot's frame",
+            "new goal from {source}: ({:.3}, {:.3}) m{heading} in the robot's frame",
             episode.goal[0], episode.goal[1]
         ));
         self.episode = Some(episode);
@@ -305,14 +335,22 @@ impl Bridge {
             return Ok(());
         };
         let task = &self.config.task;
-        let distance = episode.distance(&robot);
+        let error = episode.error(&robot);
+        let distance = error.distance;
         let local = episode.local_state(&robot);
         let steps = episode.steps;
-        if distance.is_finite() && is_success(distance, task.d_th) {
+        let speed = local.vx.hypot(local.vy);
+        let at_goal = distance.is_finite() && SuccessTest::of(task).reached(&error, speed);
+        let held = if at_goal { episode.held + 1 } else { 0 };
+        if held >= task.hold_steps {
+            let heading = match episode.goal_heading {
+                Some(_) => format!(", heading error {:.3} rad < {} rad", error.heading.abs(), task.heading_th),
+                None => String::new(),
+            };
             return self.finish(
                 ros,
                 format!(
-                    "goal reached: d = {distance:.3} m < d_th = {} m after {steps} steps; robot stopped",
+                    "goal reached: d = {distance:.3} m < d_th = {} m{heading} after {steps} steps; robot stopped",
                     task.d_th
                 ),
             );
@@ -338,6 +376,7 @@ impl Bridge {
         }
         if let Some(active) = self.episode.as_mut() {
             active.steps += 1;
+            active.held = held;
         }
         let observation = match episode.observation(&task.observation, &robot) {
             Ok(o) => {

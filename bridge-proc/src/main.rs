@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use bridge_proc::config::BridgeConfig;
+use bridge_proc::robot_state::Goal;
 use clap::Parser;
 use protocol::RunName;
 
@@ -19,7 +20,8 @@ struct Cli {
     /// The bridge's TOML configuration (see docs/bridge.md); defaults: the RR100's ROS interface.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// A goal relative to the robot, "x,y" in metres, driven to once the robot's state is known.
+    /// A goal relative to the robot, "x,y" in metres, or "x,y,heading" (heading in rad) for a pose policy, driven
+    /// to once the robot's state is known.
     #[arg(long, allow_hyphen_values = true)]
     goal: Option<String>,
     /// Print the resolved configuration as TOML and exit.
@@ -27,18 +29,22 @@ struct Cli {
     print_config: bool,
 }
 
-fn parse_goal(text: &str) -> Result<[f64; 2]> {
+fn parse_goal(text: &str) -> Result<Goal> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    let [x, y] = parts[..] else {
-        bail!("--goal {text:?}: expected \"x,y\" in metres");
-    };
     let parse = |v: &str, name: &str| -> Result<f64> {
         match v.parse::<f64>() {
             Ok(f) if f.is_finite() => Ok(f),
             _ => bail!("--goal {text:?}: {name} = {v:?} is not a finite number"),
         }
     };
-    Ok([parse(x, "x")?, parse(y, "y")?])
+    match parts[..] {
+        [x, y] => Ok(Goal { position: [parse(x, "x")?, parse(y, "y")?], heading: None }),
+        [x, y, heading] => Ok(Goal {
+            position: [parse(x, "x")?, parse(y, "y")?],
+            heading: Some(parse(heading, "heading")?),
+        }),
+        _ => bail!("--goal {text:?}: expected \"x,y\" in metres, or \"x,y,heading\" with the heading in rad"),
+    }
 }
 
 fn main() -> Result<()> {

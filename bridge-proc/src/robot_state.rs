@@ -7,7 +7,7 @@
 
 use shared::observation::{ObsField, ObservationLayout};
 use shared::robot::{FL, FR, RobotState};
-use shared::task::Pose2;
+use shared::task::{GoalError, GoalKind, Pose2, wrap_angle};
 
 /// Whether the bridge can fill `field` from odometry and the front joints: the paper's fields are what a ROS
 /// robot publishes to it; a layout with another (the rear joints) is refused by the bridge's config.
@@ -134,34 +134,70 @@ pub fn robot_state(odometry: &Odometry, joints: &FrontJoints) -> RobotState {
     state
 }
 
+/// A goal as an operator gives it: a position, and for a pose goal a heading (m, rad, in the frame it came in).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Goal {
+    pub position: [f64; 2],
+    pub heading: Option<f64>,
+}
+
+impl Goal {
+    pub fn is_finite(&self) -> bool {
+        self.position.iter().chain(self.heading.as_ref()).all(|v| v.is_finite())
+    }
+}
+
 /// One goal being driven to: the episode frame (the robot's pose when the goal was set, in the odometry frame)
 /// and the goal in that frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Episode {
     pub anchor: Pose2,
     pub goal: [f64; 2],
+    /// A pose goal's heading in the episode frame.
+    pub goal_heading: Option<f64>,
     /// Control steps taken toward this goal.
     pub steps: u32,
+    /// Consecutive steps at the goal (`task.hold_steps`).
+    pub held: u32,
 }
 
 impl Episode {
     /// A goal given relative to the robot (body frame) at `robot`'s pose.
-    pub fn relative(robot: &RobotState, goal: [f64; 2]) -> Self {
+    pub fn relative(robot: &RobotState, goal: Goal) -> Self {
         Self {
             anchor: Pose2::of(robot),
-            goal,
+            goal: goal.position,
+            goal_heading: goal.heading.map(wrap_angle),
             steps: 0,
+            held: 0,
         }
     }
 
-    /// A goal given as a point of the odometry frame, anchored at `robot`'s pose.
-    pub fn world(robot: &RobotState, goal: [f64; 2]) -> Self {
+    /// A goal given in the odometry frame, anchored at `robot`'s pose.
+    pub fn world(robot: &RobotState, goal: Goal) -> Self {
         let anchor = Pose2::of(robot);
         Self {
             anchor,
-            goal: anchor.point_to_local(goal),
+            goal: anchor.point_to_local(goal.position),
+            goal_heading: goal.heading.map(|h| wrap_angle(h - anchor.yaw)),
             steps: 0,
+            held: 0,
         }
+    }
+
+    /// The goal pose in the episode frame (heading 0 for a position goal).
+    pub fn goal_pose(&self) -> Pose2 {
+        Pose2 {
+            x: self.goal[0],
+            y: self.goal[1],
+            yaw: self.goal_heading.unwrap_or(0.0),
+        }
+    }
+
+    /// How far the robot is from the goal; the heading counts for a pose goal.
+    pub fn error(&self, robot: &RobotState) -> GoalError {
+        let kind = if self.goal_heading.is_some() { GoalKind::Pose } else { GoalKind::Position };
+        GoalError::between(Pose2::of(&self.local_state(robot)), self.goal_pose(), kind)
     }
 
     /// The robot's state in the episode frame.
@@ -181,7 +217,7 @@ impl Episode {
         layout: &ObservationLayout,
         robot: &RobotState,
     ) -> Result<Vec<f32>, shared::Error> {
-        layout.observe(&self.local_state(robot), self.goal)
+        layout.observe(&self.local_state(robot), self.goal_pose())
     }
 }
 
@@ -317,8 +353,8 @@ mod tests {
             ..Default::default()
         };
         // One metre ahead of a robot facing +y in the odometry frame.
-        let relative = Episode::relative(&at_goal_time, [1.0, 0.0]);
-        let world = Episode::world(&at_goal_time, [2.0, 2.0]);
+        let relative = Episode::relative(&at_goal_time, Goal { position: [1.0, 0.0], heading: None });
+        let world = Episode::world(&at_goal_time, Goal { position: [2.0, 2.0], heading: None });
         assert!((world.goal[0] - 1.0).abs() < 1e-12 && world.goal[1].abs() < 1e-12);
         assert!((relative.distance(&at_goal_time) - 1.0).abs() < 1e-12);
         // The robot then moved half a metre along +y of the world, at 0.4 m/s.
@@ -344,8 +380,24 @@ mod tests {
     }
 
     #[test]
+    fn a_pose_goal_keeps_its_heading_in_the_episode_frame() {
+        let robot = RobotState { x: 2.0, y: 1.0, yaw: 1.0, ..Default::default() };
+        // A heading of 2.5 rad in the odometry frame is 1.5 rad from a robot facing 1 rad; in the body frame
+        // it is as given.
+        let world = Episode::world(&robot, Goal { position: [2.0, 2.0], heading: Some(2.5) });
+        assert!((world.goal_heading.unwrap() - 1.5).abs() < 1e-12);
+        let relative = Episode::relative(&robot, Goal { position: [1.0, 0.0], heading: Some(-3.5) });
+        assert!((relative.goal_heading.unwrap() - (2.0 * std::f64::consts::PI - 3.5)).abs() < 1e-12);
+        let turned = RobotState { yaw: 1.0 + 1.4, ..robot };
+        assert!((world.error(&turned).heading - 0.1).abs() < 1e-12);
+        let obs = world.observation(&ObservationLayout::pose(), &robot).unwrap();
+        assert!((obs[14] - 1.5).abs() < 1e-6, "the goal heading in the observation: {obs:?}");
+        assert_eq!(Episode::relative(&robot, Goal { position: [1.0, 0.0], heading: None }).error(&turned).heading, 0.0);
+    }
+
+    #[test]
     fn a_non_finite_state_gives_an_error_naming_the_value() {
-        let e = Episode::relative(&RobotState::default(), [1.0, 0.0]);
+        let e = Episode::relative(&RobotState::default(), Goal { position: [1.0, 0.0], heading: None });
         let bad = RobotState {
             yaw_rate: f64::NAN,
             ..Default::default()

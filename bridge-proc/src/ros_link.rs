@@ -35,6 +35,8 @@ pub struct GoalInput {
     pub frame_id: String,
     pub x: f64,
     pub y: f64,
+    /// The heading of a `PoseStamped` (the yaw of its orientation); none for a `PointStamped`.
+    pub heading: Option<f64>,
     /// The topic it came on, for the log.
     pub topic: String,
 }
@@ -289,6 +291,12 @@ async fn run_node(
                         frame_id: m.header.frame_id,
                         x: m.pose.position.x,
                         y: m.pose.position.y,
+                        heading: Some(crate::robot_state::yaw_of_quaternion([
+                            m.pose.orientation.x,
+                            m.pose.orientation.y,
+                            m.pose.orientation.z,
+                            m.pose.orientation.w,
+                        ])),
                         topic: topic.clone(),
                     }),
                     Err(e) => RobotInput::Error(format!("{topic}: {e}")),
@@ -309,6 +317,7 @@ async fn run_node(
                         frame_id: m.header.frame_id,
                         x: m.point.x,
                         y: m.point.y,
+                        heading: None,
                         topic: topic.clone(),
                     }),
                     Err(e) => RobotInput::Error(format!("{topic}: {e}")),
