@@ -809,10 +809,12 @@ impl Config {
             ("reward.car_scale", r.car_scale),
             ("reward.fastrlap_stuck_norm", r.fastrlap_stuck_norm),
             ("reward.rs_scale", r.rs_scale),
+            ("reward.parking_p", r.parking_p),
         ] {
             positive(key, v)?;
         }
         at_least("reward.hs_heading_w", r.hs_heading_w, 0.0)?;
+        at_least("reward.parking_heading_w", r.parking_heading_w, 0.0)?;
         if r.name.needs_pose() && self.task.goal != GoalKind::Pose {
             return Err(Error::config(
                 "reward.name",

@@ -17,7 +17,7 @@ pub enum Error {
     /// A configuration value is missing, of the wrong type, unknown or out of range.
     #[error("config key `{key}`: {message}")]
     Config { key: String, message: String },
-    /// A reward name that is not one of the eleven.
+    /// A reward name that is not one of the twelve.
     #[error("unknown reward `{name}`; valid names: {valid}")]
     UnknownReward { name: String, valid: String },
     /// Any other argument out of its domain, e.g. a goal outside the workspace.

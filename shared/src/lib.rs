@@ -10,7 +10,7 @@
 //! - [`features`]: what the networks see of an observation (the paper's values, or egocentric features).
 //! - [`actuation`]: the actuators between the action pipeline and the plant, ideal or with a real robot's faults.
 //! - [`env`](mod@env): a plant wrapped with the action pipeline, the task and a reward: what learners and sims step.
-//! - [`rewards`]: the nine reward functions of the paper and its baselines, and two for pose goals.
+//! - [`rewards`]: the nine reward functions of the paper and its baselines, and three for pose goals.
 //! - [`metrics`]: SR, AE, SPL and SPL with Reeds-Shepp path lengths.
 //! - [`reeds_shepp`]: shortest Reeds-Shepp paths (OMPL's 48 words), also to a point with free final heading.
 //! - [`evaluation`]: the paper's evaluation protocol, its runner over any controller and env, its reports.

@@ -1,4 +1,4 @@
-//! The nine reward functions of the paper and its baselines (SPEC section 3), and two for pose goals, chosen by
+//! The nine reward functions of the paper and its baselines (SPEC section 3), and three for pose goals, chosen by
 //! name.
 //!
 //! Each is a pure function of the goal offset in the robot's current frame (dx, dy = goal minus robot centre,
@@ -36,14 +36,16 @@ pub enum RewardKind {
     /// A step penalty shaped by the Reeds-Shepp distance to the goal pose (potential-based).
     #[value(name = "rs_potential")]
     RsPotential,
+    /// highway-env's parking reward: a weighted L1 pose error to a power below 1.
+    Parking,
 }
 
 impl RewardKind {
     /// Every valid name, in the order of SPEC section 3, then the pose rewards.
-    pub const NAMES: [&'static str; 11] = [
-        "hs", "es", "ch", "cl", "euclid", "exp", "car", "fastrlap", "sparse", "hs_pose", "rs_potential",
+    pub const NAMES: [&'static str; 12] = [
+        "hs", "es", "ch", "cl", "euclid", "exp", "car", "fastrlap", "sparse", "hs_pose", "rs_potential", "parking",
     ];
-    const ALL: [RewardKind; 11] = [
+    const ALL: [RewardKind; 12] = [
         RewardKind::Hs,
         RewardKind::Es,
         RewardKind::Ch,
@@ -55,11 +57,12 @@ impl RewardKind {
         RewardKind::Sparse,
         RewardKind::HsPose,
         RewardKind::RsPotential,
+        RewardKind::Parking,
     ];
 
     /// Whether the reward reads the goal heading (and so needs a pose task).
     pub fn needs_pose(self) -> bool {
-        matches!(self, RewardKind::HsPose | RewardKind::RsPotential)
+        matches!(self, RewardKind::HsPose | RewardKind::RsPotential | RewardKind::Parking)
     }
 
     /// The reward of a name; an unknown name is an error listing the valid ones.
@@ -101,7 +104,7 @@ impl<'de> Deserialize<'de> for RewardKind {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
-    /// Which of the eleven (by one of [`RewardKind::NAMES`] in TOML).
+    /// Which of the twelve (by one of [`RewardKind::NAMES`] in TOML).
     pub name: RewardKind,
     /// c of HS (fig. 3 of the paper; the authors' code ran 1).
     pub hs_c: f64,
@@ -133,6 +136,10 @@ pub struct RewardConfig {
     pub hs_heading_w: f64,
     /// Scale of the Reeds-Shepp potential of `rs_potential` (per m of path).
     pub rs_scale: f64,
+    /// Weight of the heading terms of `parking` (per unit of |1 - cos e| + |sin e|).
+    pub parking_heading_w: f64,
+    /// The power p of `parking`.
+    pub parking_p: f64,
 }
 
 impl Default for RewardConfig {
@@ -154,6 +161,8 @@ impl Default for RewardConfig {
             fastrlap_stuck_norm: 1.0,
             hs_heading_w: 1.0,
             rs_scale: 10.0,
+            parking_heading_w: 0.5,
+            parking_p: 0.5,
         }
     }
 }
@@ -216,6 +225,14 @@ impl Default for GoalContext {
 /// policy that arrives at the right heading earns more on the way.
 pub fn hourglass_pose(dx: f64, dy: f64, heading_error: f64, c: f64, w: f64) -> f64 {
     hourglass(dx, dy, c) - w * heading_error.abs()
+}
+
+/// Parking (highway-env's `ParkingEnv.compute_reward`, Leurent 2018, in the robot's frame):
+/// `-(|dx| + |dy| + w (|1 - cos e_psi| + |sin e_psi|))^p`. A power below 1 makes the reward steepest at the goal,
+/// where a pose must be met precisely.
+pub fn parking(dx: f64, dy: f64, heading_error: f64, w: f64, p: f64) -> f64 {
+    let error = dx.abs() + dy.abs() + w * ((1.0 - heading_error.cos()).abs() + heading_error.sin().abs());
+    -error.powf(p)
 }
 
 /// The Reeds-Shepp potential `Phi(s) = -scale * L_RS(s, goal)`: minus the length (m) of the shortest path of
@@ -498,6 +515,7 @@ impl Reward {
         let c = &self.config;
         match self.kind {
             RewardKind::HsPose => hourglass_pose(e.dx, e.dy, e.heading, c.hs_c, c.hs_heading_w),
+            RewardKind::Parking => parking(e.dx, e.dy, e.heading, c.parking_heading_w, c.parking_p),
             RewardKind::RsPotential => rs_potential_reward(
                 previous,
                 pose,
@@ -540,6 +558,7 @@ impl Reward {
             RewardKind::Sparse => sparse([0.0, 0.0], [dx as f32, dy as f32], d_th) as f64,
             // The pose rewards at the goal heading.
             RewardKind::HsPose => hourglass(dx, dy, c.hs_c),
+            RewardKind::Parking => parking(dx, dy, 0.0, c.parking_heading_w, c.parking_p),
             RewardKind::RsPotential => {
                 let goal = Pose2::at([dx, dy]);
                 let at = if dx.hypot(dy) < d_th { 0.0 } else { -1.0 };
@@ -746,6 +765,9 @@ mod tests {
         // At the goal the step penalty is 0.
         let f = rs_potential_reward(ahead, ahead, ahead, true, 1.0, r, 10.0);
         assert!(close(f, 0.0));
+        // Parking: (3 + 1 + 0.5 (|1 - cos(pi/2)| + |sin(pi/2)|))^0.5 = 5^0.5.
+        assert!(close(parking(3.0, -1.0, std::f64::consts::FRAC_PI_2, 0.5, 0.5), -(5f64).sqrt()));
+        assert!(close(parking(0.0, 0.0, 0.0, 0.5, 0.5), 0.0));
         // Sparse for poses: inside both thresholds (inclusive, as the position's), else -1.
         assert_eq!(sparse_pose([0.0, 0.0, 3.1], [0.05, 0.0, -3.1], 0.1, 0.2), 0.0);
         assert_eq!(sparse_pose([0.0, 0.0, 0.0], [0.05, 0.0, 0.3], 0.1, 0.2), -1.0);
@@ -756,7 +778,7 @@ mod tests {
     fn a_pose_reward_of_a_step_is_what_goal_part_recomputes() {
         let task = TaskConfig { goal: GoalKind::Pose, ..TaskConfig::default() };
         let context = GoalContext::new(&task, 0.99, 0.69);
-        for name in [RewardKind::HsPose, RewardKind::RsPotential, RewardKind::Sparse] {
+        for name in [RewardKind::HsPose, RewardKind::RsPotential, RewardKind::Parking, RewardKind::Sparse] {
             let mut reward = Reward::with_context(&RewardConfig { name, ..Default::default() }, context);
             let previous = Pose2 { x: 0.2, y: -0.1, yaw: 0.4 };
             let pose = Pose2 { x: 0.21, y: -0.095, yaw: 0.41 };
