@@ -90,7 +90,7 @@ pub struct TrainArgs {
     /// How progress is shown: `lines` (the progress lines on stderr), `bar` (also a bar redrawn on the
     /// terminal; scripts/train.sh passes it when its stderr is one) or `auto` (a bar instead of the lines when
     /// stderr is a terminal). See `shared::console`.
-    #[arg(long, default_value = "lines", value_name = "lines|bar|auto")]
+    #[arg(long, value_enum, default_value_t = ProgressMode::Lines)]
     pub progress: ProgressMode,
 }
 

@@ -26,7 +26,6 @@ use std::fmt;
 use std::fs::File;
 use std::io::{IsTerminal, Write};
 use std::os::fd::{AsFd, BorrowedFd};
-use std::str::FromStr;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -39,7 +38,7 @@ const MAX_BAR: usize = 30;
 const MIN_BAR: usize = 8;
 
 /// How progress is shown (`--progress`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum ProgressMode {
     /// The periodic `progress:` lines on stderr, no bar.
     #[default]
@@ -50,25 +49,11 @@ pub enum ProgressMode {
     Auto,
 }
 
-impl FromStr for ProgressMode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "lines" => Ok(Self::Lines),
-            "bar" => Ok(Self::Bar),
-            "auto" => Ok(Self::Auto),
-            other => Err(format!("'{other}': expected lines, bar or auto")),
-        }
-    }
-}
-
 impl fmt::Display for ProgressMode {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Self::Lines => "lines",
-            Self::Bar => "bar",
-            Self::Auto => "auto",
-        })
+        use clap::ValueEnum as _;
+        let value = self.to_possible_value().expect("no mode is skipped");
+        f.write_str(value.get_name())
     }
 }
 
@@ -562,10 +547,12 @@ mod tests {
 
     #[test]
     fn modes_parse_and_print() {
+        use clap::ValueEnum as _;
         for m in [ProgressMode::Lines, ProgressMode::Bar, ProgressMode::Auto] {
-            assert_eq!(m.to_string().parse::<ProgressMode>(), Ok(m));
+            assert_eq!(ProgressMode::from_str(&m.to_string(), false), Ok(m));
         }
-        assert!("tty".parse::<ProgressMode>().is_err());
+        assert_eq!(ProgressMode::Bar.to_string(), "bar");
+        assert!(ProgressMode::from_str("tty", false).is_err());
         assert_eq!(ProgressMode::default(), ProgressMode::Lines);
     }
 }
