@@ -195,10 +195,12 @@ impl Checkpoint {
     }
 
     /// Fails with the first key whose value differs between the saved config and `current`, except the keys
-    /// of [`CHANGEABLE_ON_RESUME`].
-    pub fn check_config<C: serde::Serialize>(&self, current: &C) -> Result<(), CheckpointError> {
-        let mut current =
-            serde_json::to_value(current).map_err(|e| CheckpointError::Encode(e.to_string()))?;
+    /// of [`CHANGEABLE_ON_RESUME`]. A key the saved config lacks (a checkpoint older than the key) counts as
+    /// its default, which is what a config without it resolves to: new keys default to the old behaviour.
+    pub fn check_config<C: serde::Serialize + Default>(&self, current: &C) -> Result<(), CheckpointError> {
+        let encode = |c: &C| serde_json::to_value(c).map_err(|e| CheckpointError::Encode(e.to_string()));
+        let mut current = encode(current)?;
+        let defaults = encode(&C::default())?;
         let saved_text = self.meta(META_CONFIG).unwrap_or("null");
         let mut saved: serde_json::Value =
             serde_json::from_str(saved_text).map_err(|e| CheckpointError::Format {
@@ -206,6 +208,7 @@ impl Checkpoint {
                 got: format!("unparsable JSON ({e})"),
                 expected: "the run's config as JSON".into(),
             })?;
+        fill_absent(&mut saved, &defaults);
         for key in CHANGEABLE_ON_RESUME {
             forget_key(&mut saved, key);
             forget_key(&mut current, key);
@@ -515,6 +518,21 @@ pub const CHANGEABLE_ON_RESUME: [&str; 3] = [
     "pipeline.realtime_priority",
 ];
 
+/// Adds to the object tree `value` every key of `defaults` it lacks, at every depth.
+fn fill_absent(value: &mut serde_json::Value, defaults: &serde_json::Value) {
+    let (Some(object), Some(defaults)) = (value.as_object_mut(), defaults.as_object()) else {
+        return;
+    };
+    for (key, default) in defaults {
+        match object.get_mut(key) {
+            Some(present) => fill_absent(present, default),
+            None => {
+                object.insert(key.clone(), default.clone());
+            }
+        }
+    }
+}
+
 /// Removes the dotted `key` from a JSON object tree, if it is there.
 fn forget_key(value: &mut serde_json::Value, key: &str) {
     let mut node = value;
@@ -813,12 +831,12 @@ mod tests {
     const OBS_DIM: usize = 14;
     use rand::{Rng, SeedableRng};
 
-    #[derive(serde::Serialize)]
+    #[derive(serde::Serialize, Default)]
     struct Config {
         lr: f64,
         critic: Net,
     }
-    #[derive(serde::Serialize)]
+    #[derive(serde::Serialize, Default)]
     struct Net {
         width: usize,
     }
@@ -880,6 +898,24 @@ mod tests {
         other.learner.batch_size = 128;
         let err = ck.check_config(&other).unwrap_err().to_string();
         assert!(err.contains("`learner.batch_size`"), "{err}");
+    }
+
+    #[test]
+    fn a_key_newer_than_the_checkpoint_counts_as_its_default() {
+        // A checkpoint of a version without [actuation] and task.heading_th.
+        let config = shared::config::Config::default();
+        let mut saved = serde_json::to_value(&config).unwrap();
+        let object = saved.as_object_mut().unwrap();
+        object.remove("actuation");
+        object["task"].as_object_mut().unwrap().remove("heading_th");
+        let mut ck = Checkpoint::new(&config).unwrap();
+        ck.metadata.insert(META_CONFIG.to_string(), saved.to_string());
+        ck.check_config(&config).unwrap();
+        // A current value other than the default is a change of the run, and refused.
+        let mut lagging = config.clone();
+        lagging.actuation.servo_lag = 0.1;
+        let err = ck.check_config(&lagging).unwrap_err().to_string();
+        assert!(err.contains("`actuation.servo_lag`"), "{err}");
     }
 
     #[test]
