@@ -352,25 +352,10 @@ mod tests {
         // The robot drives along world x while facing +y (yaw pi/2): a goal ahead in the world is to its right,
         // dy = -(j - i) * 0.1 in its own frame, where the hourglass (c = 2) gives -4 |dy|.
         let mut buffer = ReplayBuffer::new(1000, OBS_DIM).unwrap();
-        for step in 0..20 {
-            let mut obs = [0.0; OBS_DIM];
-            obs[0] = step as f32 * 0.1;
-            obs[2] = 10.0;
-            obs[3] = 10.0;
-            obs[4] = step as f32;
-            obs[GoalLayout::paper().yaw] = std::f32::consts::FRAC_PI_2;
-            let mut next_obs = obs;
-            next_obs[0] = (step + 1) as f32 * 0.1;
-            let transition = Transition {
-                obs: obs.to_vec(),
-                action: [0.0; ACTION_DIM],
-                reward: -1.0,
-                next_obs: next_obs.to_vec(),
-                terminated: false,
-                truncated: step == 19,
-            };
-            buffer.push(&transition).unwrap();
-        }
+        push_drive(&mut buffer, 0..20, 20, |_, row| {
+            row[3] = 10.0;
+            row[GoalLayout::paper().yaw] = std::f32::consts::FRAC_PI_2;
+        });
         let reward = RewardConfig {
             name: shared::rewards::RewardKind::Hs,
             ..RewardConfig::default()
@@ -465,27 +450,10 @@ mod tests {
         assert_eq!((goals.yaw, goals.goal_heading), (12, Some(14)));
         let d = layout.len();
         let mut buffer = ReplayBuffer::new(1000, d).unwrap();
-        for step in 0..20 {
-            let mut obs = vec![0.0; d];
-            obs[0] = step as f32 * 0.1;
-            obs[2] = 10.0;
-            obs[4] = step as f32;
-            obs[12] = step as f32 * 0.1;
-            obs[14] = 3.0;
-            let mut next_obs = obs.clone();
-            next_obs[0] = (step + 1) as f32 * 0.1;
-            next_obs[12] = (step + 1) as f32 * 0.1;
-            buffer
-                .push(&Transition {
-                    obs,
-                    action: [0.0; ACTION_DIM],
-                    reward: -1.0,
-                    next_obs,
-                    terminated: false,
-                    truncated: step == 19,
-                })
-                .unwrap();
-        }
+        push_drive(&mut buffer, 0..20, 20, |k, row| {
+            row[12] = k as f32 * 0.1;
+            row[14] = 3.0;
+        });
         let mut sampler = HerSampler::new(HerConfig {
             n_sampled_goal: 4,
             d_th: 0.15,
@@ -518,20 +486,36 @@ mod tests {
     /// Steps `steps` of an episode of `last` steps tagged `episode` (obs[1], so the achieved goal's y), as
     /// [`push_episode`] lays them out.
     fn push_steps(buffer: &mut ReplayBuffer, steps: std::ops::Range<usize>, episode: f32, last: usize) {
+        push_drive(buffer, steps, last, |_, row| {
+            row[1] = episode;
+            row[3] = 10.0;
+        });
+    }
+
+    /// Steps `steps` of an episode of `last` steps driving along x at 0.1 m per step towards a goal at x = 10,
+    /// with obs[4] the step index; `pose(k, row)` sets the rest of a row whose robot has made `k` steps (k for
+    /// obs, k + 1 for next_obs).
+    fn push_drive(
+        buffer: &mut ReplayBuffer,
+        steps: std::ops::Range<usize>,
+        last: usize,
+        pose: impl Fn(usize, &mut [f32]),
+    ) {
+        let dim = buffer.obs_dim();
+        let row = |k: usize, step: usize| {
+            let mut row = vec![0.0; dim];
+            row[0] = k as f32 * 0.1;
+            row[2] = 10.0;
+            row[4] = step as f32;
+            pose(k, &mut row);
+            row
+        };
         for step in steps {
-            let mut obs = [0.0; OBS_DIM];
-            obs[0] = step as f32 * 0.1;
-            obs[1] = episode;
-            obs[2] = 10.0;
-            obs[3] = 10.0;
-            obs[4] = step as f32;
-            let mut next_obs = obs;
-            next_obs[0] = (step + 1) as f32 * 0.1;
             let t = Transition {
-                obs: obs.to_vec(),
+                obs: row(step, step),
                 action: [0.0; ACTION_DIM],
                 reward: -1.0,
-                next_obs: next_obs.to_vec(),
+                next_obs: row(step + 1, step),
                 terminated: false,
                 truncated: step + 1 == last,
             };
