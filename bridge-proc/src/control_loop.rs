@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use protocol::{ActionInlet, BatchHeader, ObservationOutlet, Role, RunName, RunNode, StepPorts};
 use shared::robot::{ActionPipeline, RobotState};
-use shared::task::{GoalKind, SuccessTest, outside_workspace};
+use shared::task::{SuccessTest, outside_workspace};
 
 use crate::command::RobotCommand;
 use crate::config::BridgeConfig;
@@ -244,21 +244,11 @@ impl Bridge {
         }
     }
 
-    /// The goal as the task needs it: a pose task refuses a goal without a heading, a position task drops the
-    /// heading. `None` (and a log line) when refused.
+    /// The goal as the task needs it ([`Goal::for_task`]); `None`, and a log line, when refused.
     fn goal_for_task(&self, goal: Goal, source: &str) -> Option<Goal> {
-        match (self.config.task.goal, goal.heading) {
-            (GoalKind::Pose, None) => {
-                self.log.say(&format!(
-                    "goal ({}, {}) from {source} ignored: the policy drives to poses (task.goal = \"pose\") and this \
-                     goal has no heading; send a geometry_msgs/PoseStamped (ros.goal_pose_topic) or --goal x,y,heading",
-                    goal.position[0], goal.position[1]
-                ));
-                None
-            }
-            (GoalKind::Position, Some(_)) => Some(Goal { heading: None, ..goal }),
-            _ => Some(goal),
-        }
+        goal.for_task(self.config.task.goal)
+            .map_err(|why| self.log.say(&format!("{why}; ignored (from {source})")))
+            .ok()
     }
 
     fn set_goal(&mut self, goal: &GoalInput) {

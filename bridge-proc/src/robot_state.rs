@@ -145,6 +145,20 @@ impl Goal {
     pub fn is_finite(&self) -> bool {
         self.position.iter().chain(self.heading.as_ref()).all(|v| v.is_finite())
     }
+
+    /// The goal as a policy of the task `kind` needs it: a pose policy refuses a goal without a heading (the
+    /// error says what to send), a position policy drops the heading.
+    pub fn for_task(self, kind: GoalKind) -> Result<Goal, String> {
+        match (kind, self.heading) {
+            (GoalKind::Pose, None) => Err(format!(
+                "goal ({}, {}) has no heading, and the policy drives to poses (task.goal = \"pose\"): send a \
+                 geometry_msgs/PoseStamped (ros.goal_pose_topic) or --goal x,y,heading",
+                self.position[0], self.position[1]
+            )),
+            (GoalKind::Position, Some(_)) => Ok(Goal { heading: None, ..self }),
+            _ => Ok(self),
+        }
+    }
 }
 
 /// One goal being driven to: the episode frame (the robot's pose when the goal was set, in the odometry frame)
@@ -393,6 +407,18 @@ mod tests {
         let obs = world.observation(&ObservationLayout::pose(), &robot).unwrap();
         assert!((obs[14] - 1.5).abs() < 1e-6, "the goal heading in the observation: {obs:?}");
         assert_eq!(Episode::relative(&robot, Goal { position: [1.0, 0.0], heading: None }).error(&turned).heading, 0.0);
+    }
+
+    #[test]
+    fn a_goal_fits_the_task_or_says_what_to_send() {
+        let point = Goal { position: [1.0, 0.5], heading: None };
+        let pose = Goal { heading: Some(0.3), ..point };
+        assert_eq!(pose.for_task(GoalKind::Pose), Ok(pose));
+        assert_eq!(pose.for_task(GoalKind::Position), Ok(point), "a position policy drops the heading");
+        assert_eq!(point.for_task(GoalKind::Position), Ok(point));
+        let e = point.for_task(GoalKind::Pose).unwrap_err();
+        assert!(e.contains("PoseStamped") && e.contains("x,y,heading"), "{e}");
+        assert!(!Goal { heading: Some(f64::NAN), ..point }.is_finite());
     }
 
     #[test]
