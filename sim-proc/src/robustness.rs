@@ -253,10 +253,11 @@ pub fn assemble(config: &Config, dir: &Path) -> Result<RobustnessReport> {
             );
         }
         let first_rung = config.eval.heading_th_values.first().copied();
+        let pose = report.runs.iter().any(|r| r.run.heading_th.is_some());
         let runs: Vec<_> = report
             .runs
             .iter()
-            .filter(|r| r.run.heading_th.is_none() || r.run.heading_th == first_rung)
+            .filter(|r| !pose || r.run.heading_th == first_rung)
             .collect();
         let [run] = runs.as_slice() else {
             bail!(
@@ -406,5 +407,49 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("robustness-missing-{}", std::process::id()));
         let err = assemble(&Config::default(), &dir).unwrap_err();
         assert!(format!("{err:#}").contains("condition nominal"), "{err:#}");
+    }
+
+    #[test]
+    fn a_pose_table_reads_each_condition_at_the_first_heading_rung() {
+        use shared::evaluation::{EvaluationReport, RunResult, protocol, to_json};
+        let mut config = Config::default();
+        config.task.goal = shared::task::GoalKind::Pose;
+        config.task.observation = shared::observation::ObservationLayout::pose();
+        let dir = std::env::temp_dir().join(format!("robustness-pose-{}", std::process::id()));
+        let summary = |sr: f64| Summary {
+            goals: 10,
+            success_rate: sr,
+            ae_mean: 0.1,
+            ae_std: 0.0,
+            spl: 0.5,
+            spl_rs: 0.6,
+            heading_error_mean: Some(0.1),
+            stopped_share: None,
+        };
+        let seen: Vec<_> = protocol(&config).into_iter().filter(|r| r.setting == Setting::Seen).collect();
+        assert_eq!(seen.len(), 3, "a run per heading rung");
+        for condition in conditions(&config) {
+            let cdir = condition_dir(&dir, &condition);
+            std::fs::create_dir_all(&cdir).unwrap();
+            let sim = SimConfig::load(None, &condition.overrides).unwrap();
+            std::fs::write(cdir.join("eval_config.toml"), sim.to_toml()).unwrap();
+            // The rungs 0.2 rad, 5 degrees and position only get SR 0.7, 0.5 and 0.9.
+            let runs = seen
+                .iter()
+                .zip([0.7, 0.5, 0.9])
+                .map(|(run, sr)| RunResult {
+                    run: run.clone(),
+                    summary: summary(sr),
+                    records: vec![],
+                    trajectories: vec![],
+                })
+                .collect();
+            let report = EvaluationReport { controller: "test".into(), runs };
+            std::fs::write(cdir.join("eval.json"), to_json(&report)).unwrap();
+        }
+        let table = assemble(&config, &dir).unwrap();
+        assert_eq!(table.rows.len(), conditions(&config).len());
+        assert!(table.rows.iter().all(|r| r.summary.success_rate == 0.7), "the 0.2 rad rung of every condition");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
