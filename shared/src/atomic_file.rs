@@ -84,6 +84,11 @@ mod tests {
         dir
     }
 
+    /// The names of the files in `dir`: what "no temporary file is left" is checked against.
+    fn names_in(dir: &Path) -> Vec<OsString> {
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name()).collect()
+    }
+
     #[test]
     fn a_write_replaces_the_file_and_leaves_no_temporary_file() {
         let dir = scratch("ok");
@@ -91,11 +96,7 @@ mod tests {
         write(&path, b"first").unwrap();
         write(&path, b"second").unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), b"second");
-        let names: Vec<_> = std::fs::read_dir(&dir)
-            .unwrap()
-            .map(|e| e.unwrap().file_name())
-            .collect();
-        assert_eq!(names, [OsString::from("config.toml")]);
+        assert_eq!(names_in(&dir), [OsString::from("config.toml")]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -120,11 +121,7 @@ mod tests {
         std::fs::create_dir(&path).unwrap();
         std::fs::write(path.join("inside"), b"x").unwrap();
         write(&path, b"text").unwrap_err();
-        let names: Vec<_> = std::fs::read_dir(&dir)
-            .unwrap()
-            .map(|e| e.unwrap().file_name())
-            .collect();
-        assert_eq!(names, [OsString::from("config.toml")]);
+        assert_eq!(names_in(&dir), [OsString::from("config.toml")]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

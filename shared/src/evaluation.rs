@@ -211,11 +211,16 @@ pub struct EvalRun {
 impl EvalRun {
     /// The heading rung's label: "0.20 rad", "position only", or "" for a position task's run.
     pub fn heading_label(&self, pose: bool) -> String {
-        match (pose, self.heading_th) {
-            (false, _) => String::new(),
-            (true, Some(h)) => format!("{h:.2} rad"),
-            (true, None) => "position only".to_string(),
-        }
+        heading_label(pose, self.heading_th)
+    }
+}
+
+/// The label of a heading rung (see [`EvalRun::heading_label`]).
+fn heading_label(pose: bool, heading_th: Option<f64>) -> String {
+    match (pose, heading_th) {
+        (false, _) => String::new(),
+        (true, Some(h)) => format!("{h:.2} rad"),
+        (true, None) => "position only".to_string(),
     }
 }
 
@@ -625,8 +630,7 @@ pub fn markdown(report: &EvaluationReport) -> String {
         for &(d_th, heading_th) in &rows {
             let mut line = format!("| {:.0} |", 100.0 * d_th);
             if pose {
-                let rung = EvalRun { heading_th, ..table[0].run.clone() };
-                let _ = write!(line, " {} |", rung.heading_label(true));
+                let _ = write!(line, " {} |", heading_label(true, heading_th));
             }
             for c in &columns {
                 match table.iter().find(|r| {
