@@ -19,6 +19,8 @@ pub struct UpdateStats {
     /// -mean(log_prob) of the actor's actions in the last actor update.
     pub entropy: f32,
     pub mean_q: f32,
+    /// The critics' learning rate of this step (the configured one times the schedule's factor).
+    pub learning_rate: f32,
     pub actor_updated: bool,
     /// Gradient steps done so far, this one included.
     pub n_updates: u64,
@@ -78,6 +80,9 @@ pub trait Agent {
     fn visit_state(&mut self, visitor: &mut dyn StateVisitor);
     /// Gradient steps done so far.
     fn n_updates(&self) -> u64;
+    /// Scales the configured learning rates of actor and critics by `scale` for the steps that follow (the
+    /// run's schedule, `shared::config::LrSchedule`); the temperature's stays as configured.
+    fn set_lr_scale(&mut self, scale: f32);
     /// Whether any of the next `updates` gradient steps changes what [`Agent::write_actor_params`] writes.
     /// In lockstep the learner grants the next env step before updates that do not: their actions come from
     /// the same parameters either way, so the sim and the actor work while the critics learn. The default, true,

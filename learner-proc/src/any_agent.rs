@@ -183,6 +183,10 @@ impl Agent for AnyAgent {
         self.get().n_updates()
     }
 
+    fn set_lr_scale(&mut self, scale: f32) {
+        self.get_mut().set_lr_scale(scale)
+    }
+
     fn actor_changes_within(&self, updates: u64) -> bool {
         self.get().actor_changes_within(updates)
     }

@@ -509,11 +509,13 @@ fn check_format(metadata: &BTreeMap<String, String>) -> Result<String, Checkpoin
     Ok(version)
 }
 
-/// Config keys a resumed run may change: how long it runs, how often it saves, and how its processes are
-/// scheduled (also absent from checkpoints older than the key). Every other key shapes the state in the
-/// checkpoint or the run's course, so a difference there is refused.
-pub const CHANGEABLE_ON_RESUME: [&str; 3] = [
+/// Config keys a resumed run may change: how long it runs and how its learning rates decay towards the end,
+/// how often it saves, and how its processes are scheduled (also absent from checkpoints older than the key).
+/// Every other key shapes the state in the checkpoint or the run's course, so a difference there is refused.
+pub const CHANGEABLE_ON_RESUME: [&str; 5] = [
     "learner.total_steps",
+    "learner.lr_decay_from",
+    "learner.lr_final_scale",
     "pipeline.checkpoint_interval",
     "pipeline.realtime_priority",
 ];

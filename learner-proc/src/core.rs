@@ -81,9 +81,11 @@ impl<A: Agent> LearnerCore<A> {
         }
     }
 
-    /// One gradient step on a freshly sampled batch.
-    pub fn update(&mut self) -> Result<UpdateStats, TrainError> {
+    /// One gradient step on a freshly sampled batch, with the learning rates scaled by `lr_scale` (the run's
+    /// schedule at this env step, `shared::config::LrSchedule`).
+    pub fn update(&mut self, lr_scale: f64) -> Result<UpdateStats, TrainError> {
         let started = Instant::now();
+        self.agent.set_lr_scale(lr_scale as f32);
         match &mut self.her {
             Some(her) => her.sample(&self.replay, &mut self.sample_rng, &mut self.batch)?,
             None => self

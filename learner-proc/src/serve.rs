@@ -327,7 +327,8 @@ impl Learner {
     }
 
     fn update_once(&mut self) -> Result<()> {
-        let stats = self.core.update()?;
+        let lr_scale = self.config.learner.lr_schedule().scale(self.env_steps());
+        let stats = self.core.update(lr_scale)?;
         self.outputs.add_update(&stats);
         Ok(())
     }

@@ -238,6 +238,7 @@ impl EventWriter {
 pub struct RunScalars {
     critic_loss: f64,
     alpha: f64,
+    learning_rate: f64,
     updates: u64,
     actor_loss: f64,
     entropy: f64,
@@ -249,6 +250,7 @@ impl RunScalars {
     pub fn add(&mut self, stats: &UpdateStats) {
         self.critic_loss += f64::from(stats.critic_loss);
         self.alpha += f64::from(stats.alpha);
+        self.learning_rate = f64::from(stats.learning_rate);
         self.updates += 1;
         if stats.actor_updated {
             self.actor_loss += f64::from(stats.actor_loss);
@@ -265,7 +267,7 @@ impl RunScalars {
         env_steps_per_s: f64,
         updates_per_s: f64,
     ) -> Vec<(&'static str, f64)> {
-        let mut v = Vec::with_capacity(10);
+        let mut v = Vec::with_capacity(11);
         if window.episodes > 0 {
             v.extend([
                 ("rollout/success_rate", window.success_rate),
@@ -279,6 +281,7 @@ impl RunScalars {
             v.extend([
                 ("train/critic_loss", self.critic_loss / n),
                 ("train/ent_coef", self.alpha / n),
+                ("train/learning_rate", self.learning_rate),
             ]);
         }
         if self.actor_updates > 0 {
@@ -396,6 +399,7 @@ mod tests {
                 actor_loss: 7.0,
                 entropy: -2.0,
                 actor_updated: actor,
+                learning_rate: 1e-3 * i,
                 ..UpdateStats::default()
             });
         }
@@ -405,10 +409,12 @@ mod tests {
             ..WindowFigures::default()
         };
         let v = s.take(&window, 5.0, 2.0);
-        assert_eq!(v.len(), 10);
+        assert_eq!(v.len(), 11);
         let get = |tag: &str| v.iter().find(|t| t.0 == tag).unwrap().1;
         assert_eq!(get("train/critic_loss"), 2.0);
         assert_eq!(get("train/ent_coef"), 0.5);
+        let rate = get("train/learning_rate");
+        assert!((rate - 3e-3).abs() < 1e-9, "the rate of the last update: {rate}");
         assert_eq!(get("train/actor_loss"), 7.0);
         assert_eq!(get("train/entropy"), -2.0);
         assert_eq!(get("rollout/success_rate"), 0.5);

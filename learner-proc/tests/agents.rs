@@ -224,6 +224,76 @@ impl StateVisitor for Load<'_> {
     }
 }
 
+/// The learnable tensors of `agent` (no Adam moments, no normalisation statistics).
+fn learnable(agent: &mut dyn Agent) -> Vec<(String, Vec<f32>)> {
+    let mut saved = Saved::default();
+    agent.visit_state(&mut saved);
+    saved
+        .tensors
+        .into_iter()
+        .filter(|(n, _)| !(n.contains("adam") || n.ends_with(".mean") || n.ends_with(".var")))
+        .collect()
+}
+
+/// Per learnable value of the actor or the critics: (name, how far `update` moved it).
+fn moves(agent: &mut dyn Agent, update: impl FnOnce(&mut dyn Agent)) -> Vec<(String, f32)> {
+    let before = learnable(agent);
+    update(agent);
+    let after = learnable(agent);
+    before
+        .iter()
+        .zip(&after)
+        .filter(|((name, _), _)| name.starts_with("actor") || name.starts_with("critic"))
+        .flat_map(|((name, b), (_, a))| b.iter().zip(a).map(|(b, a)| (name.clone(), a - b)))
+        .collect()
+}
+
+#[test]
+fn a_scaled_learning_rate_scales_the_step_of_actor_and_critics() {
+    // Adam's first step moves each value by lr * g / (|g| + eps), +-lr whatever the gradient's size: half the
+    // rate moves every value half as far. The actor's first step comes with the third update, after critic
+    // steps that differ, so only the actor's step sizes compare there.
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let batches: Vec<Batch> = (0..3).map(|_| random_batch(8, &mut rng)).collect();
+    let agents: [fn() -> Box<dyn Agent>; 2] = [
+        || Box::new(small_crossq(8, 1)),
+        || Box::new(small_sac(8, 1)),
+    ];
+    for make in agents {
+        let step = |scale: f32, updates: usize| {
+            let mut agent = make();
+            agent.set_lr_scale(scale);
+            let mut rate = 0.0;
+            let moved = moves(agent.as_mut(), |agent| {
+                for b in &batches[..updates] {
+                    rate = agent.update(&b.view()).unwrap().learning_rate;
+                }
+            });
+            (rate, moved)
+        };
+        let ((rate_full, full), (rate_half, half)) = (step(1.0, 1), step(0.5, 1));
+        assert!(rate_full > 0.0 && rate_half == 0.5 * rate_full, "{rate_half} {rate_full}");
+        let critic_moved = full.iter().filter(|(_, d)| *d != 0.0).count();
+        assert!(critic_moved > 100, "{critic_moved}");
+        for ((name, f), (_, h)) in full.iter().zip(&half) {
+            assert!((h - 0.5 * f).abs() <= 1e-3 * f.abs() + 1e-9, "{name}: {h} against {f}");
+        }
+        let ((_, full), (_, half)) = (step(1.0, 3), step(0.5, 3));
+        let actor: Vec<(f32, f32)> = full
+            .iter()
+            .zip(&half)
+            .filter(|((name, f), _)| name.starts_with("actor") && *f != 0.0)
+            .map(|((_, f), (_, h))| (f.abs(), h.abs()))
+            .collect();
+        assert!(actor.len() > 100, "{}", actor.len());
+        let halved = actor
+            .iter()
+            .filter(|(f, h)| (h - 0.5 * f).abs() <= 1e-2 * f)
+            .count();
+        assert!(halved * 100 >= actor.len() * 90, "{halved} of {} actor steps halved", actor.len());
+    }
+}
+
 #[test]
 fn restored_state_continues_bit_for_bit() {
     let mut rng = ChaCha8Rng::seed_from_u64(9);

@@ -308,6 +308,13 @@ pub struct LearnerConfig {
     pub learning_starts: u64,
     /// Gradient steps per env step (UTD ratio).
     pub utd: u32,
+    /// Where the learning rates of actor and critics start to fall, as a fraction of `total_steps`: from there
+    /// they fall linearly to `lr_final_scale` times their configured value at `total_steps` (see
+    /// [`LrSchedule`]). 1.0, the default, keeps them constant, as the paper and SBX do. The
+    /// temperature's rate stays constant: alpha must keep tracking the target entropy.
+    pub lr_decay_from: f64,
+    /// The learning rates' share of their configured value at `total_steps` when they decay.
+    pub lr_final_scale: f64,
     /// Target entropy H_target of the temperature loss.
     pub target_entropy: f64,
     /// Temperature alpha at the start.
@@ -336,6 +343,8 @@ impl Default for LearnerConfig {
             buffer_size: 1_000_000,
             learning_starts: 100,
             utd: 1,
+            lr_decay_from: 1.0,
+            lr_final_scale: 0.1,
             target_entropy: -2.0,
             initial_alpha: 1.0,
             log_std_min: -20.0,
@@ -347,6 +356,41 @@ impl Default for LearnerConfig {
             sac: SacConfig::default(),
             her: HerConfig::default(),
         }
+    }
+}
+
+impl LearnerConfig {
+    /// The run's learning-rate schedule.
+    pub fn lr_schedule(&self) -> LrSchedule {
+        LrSchedule {
+            total_steps: self.total_steps,
+            decay_from: self.lr_decay_from,
+            final_scale: self.lr_final_scale,
+        }
+    }
+}
+
+/// The factor on the configured learning rates of actor and critics, by env step: 1 up to
+/// `decay_from * total_steps`, then falling linearly to `final_scale` at `total_steps`, and held there beyond.
+/// A late decay keeps the last updates from swinging the policy that is exported.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LrSchedule {
+    pub total_steps: u64,
+    pub decay_from: f64,
+    pub final_scale: f64,
+}
+
+impl LrSchedule {
+    /// The factor after `env_steps` env steps.
+    pub fn scale(&self, env_steps: u64) -> f64 {
+        let total = self.total_steps as f64;
+        let start = self.decay_from * total;
+        let t = env_steps as f64;
+        if self.decay_from >= 1.0 || t <= start {
+            return 1.0;
+        }
+        let progress = ((t - start) / (total - start)).min(1.0);
+        1.0 + progress * (self.final_scale - 1.0)
     }
 }
 
@@ -962,6 +1006,14 @@ impl Config {
             MAX_BUFFER_SIZE as f64,
         )?;
         at_least("learner.utd", l.utd as f64, 1.0)?;
+        in_closed("learner.lr_decay_from", l.lr_decay_from, 0.0, 1.0)?;
+        if !(l.lr_final_scale > 0.0 && l.lr_final_scale <= 1.0) {
+            return Err(out_of_range(
+                "learner.lr_final_scale",
+                l.lr_final_scale,
+                "in (0, 1]: the share of the configured learning rate left at total_steps",
+            ));
+        }
         finite("learner.target_entropy", l.target_entropy)?;
         positive("learner.initial_alpha", l.initial_alpha)?;
         finite("learner.log_std_min", l.log_std_min)?;
@@ -1464,6 +1516,28 @@ mod tests {
             let e = Config::from_toml_str(text).unwrap_err().to_string();
             assert!(e.contains(needle), "{text}: {e}");
         }
+    }
+
+    #[test]
+    fn the_learning_rate_is_constant_by_default_and_decays_linearly_when_asked() {
+        let mut l = LearnerConfig {
+            total_steps: 1000,
+            ..LearnerConfig::default()
+        };
+        assert_eq!(l.lr_schedule().scale(0), 1.0);
+        assert_eq!(l.lr_schedule().scale(1000), 1.0);
+        l.lr_decay_from = 0.6;
+        l.lr_final_scale = 0.2;
+        assert_eq!(l.lr_schedule().scale(600), 1.0);
+        assert!((l.lr_schedule().scale(800) - 0.6).abs() < 1e-12);
+        assert!((l.lr_schedule().scale(1000) - 0.2).abs() < 1e-12);
+        assert!((l.lr_schedule().scale(5000) - 0.2).abs() < 1e-12, "held beyond total_steps");
+        l.lr_decay_from = 0.0;
+        assert!((l.lr_schedule().scale(500) - 0.6).abs() < 1e-12);
+        let e = err_set(&["learner.lr_final_scale=0"]);
+        assert!(e.contains("learner.lr_final_scale") && e.contains("(0, 1]"), "{e}");
+        let e = err_set(&["learner.lr_decay_from=1.5"]);
+        assert!(e.contains("learner.lr_decay_from"), "{e}");
     }
 
     #[test]

@@ -258,6 +258,7 @@ impl<C: CriticUpdate> Agent for SacFamily<C> {
         let mut stats = UpdateStats {
             critic_loss,
             mean_q,
+            learning_rate: self.critic_opt.cfg.lr,
             alpha,
             n_updates: self.n_updates,
             actor_updated: false,
@@ -303,6 +304,11 @@ impl<C: CriticUpdate> Agent for SacFamily<C> {
 
     fn n_updates(&self) -> u64 {
         self.n_updates
+    }
+
+    fn set_lr_scale(&mut self, scale: f32) {
+        self.critic_opt.cfg.lr = self.params.critic_adam.lr * scale;
+        self.actor_opt.cfg.lr = self.params.actor_adam.lr * scale;
     }
 
     /// Critic steps evaluate the actor in eval mode, which leaves its statistics alone: only actor steps change

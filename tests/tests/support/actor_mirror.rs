@@ -72,6 +72,10 @@ impl<A: Agent> Agent for ActorMirror<A> {
         Ok(stats)
     }
 
+    fn set_lr_scale(&mut self, scale: f32) {
+        self.inner.set_lr_scale(scale)
+    }
+
     fn policy_layout(&self) -> &PolicyLayout {
         self.inner.policy_layout()
     }
