@@ -859,6 +859,7 @@ impl Config {
         }
         at_least("reward.hs_heading_w", r.hs_heading_w, 0.0)?;
         at_least("reward.parking_heading_w", r.parking_heading_w, 0.0)?;
+        at_least("reward.pose_step_cost", r.pose_step_cost, 0.0)?;
         if r.name.needs_pose() && self.task.goal != GoalKind::Pose {
             return Err(Error::config(
                 "reward.name",

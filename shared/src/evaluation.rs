@@ -209,7 +209,8 @@ pub struct EvalRun {
 }
 
 impl EvalRun {
-    /// The heading rung's label: "0.20 rad", "position only", or "" for a position task's run.
+    /// The heading rung's label: "0.20 rad (11 deg)", "0.09 rad (5 deg)", "position only", or "" for a position
+    /// task's run.
     pub fn heading_label(&self, pose: bool) -> String {
         heading_label(pose, self.heading_th)
     }
@@ -219,7 +220,7 @@ impl EvalRun {
 fn heading_label(pose: bool, heading_th: Option<f64>) -> String {
     match (pose, heading_th) {
         (false, _) => String::new(),
-        (true, Some(h)) => format!("{h:.2} rad"),
+        (true, Some(h)) => format!("{h:.2} rad ({:.0} deg)", h.to_degrees()),
         (true, None) => "position only".to_string(),
     }
 }
@@ -810,7 +811,7 @@ mod tests {
             assert!(r.summary.heading_error_mean.is_some());
         }
         let md = markdown(&report);
-        for needle in ["| heading |", "0.20 rad", "0.09 rad", "position only", "successes stopped %"] {
+        for needle in ["| heading |", "0.20 rad (11 deg)", "0.09 rad (5 deg)", "position only", "successes stopped %"] {
             assert!(md.contains(needle), "{needle}: {md}");
         }
         let round_trip = from_json(&to_json(&report)).unwrap();

@@ -140,6 +140,10 @@ pub struct RewardConfig {
     pub parking_heading_w: f64,
     /// The power p of `parking`.
     pub parking_p: f64,
+    /// A cost of time for `hs_pose` and `parking`: paid on every step that ends off the goal pose. Without
+    /// it, a robot parked a little off the pose loses only that small offset per step, hardly more than the
+    /// maneuver that would finish costs, and a deterministic policy learns to stop there.
+    pub pose_step_cost: f64,
 }
 
 impl Default for RewardConfig {
@@ -163,6 +167,7 @@ impl Default for RewardConfig {
             rs_scale: 10.0,
             parking_heading_w: 0.5,
             parking_p: 0.5,
+            pose_step_cost: 0.0,
         }
     }
 }
@@ -513,9 +518,20 @@ impl Reward {
     pub fn goal_part(&self, previous: Pose2, pose: Pose2, goal: Pose2) -> f64 {
         let e = GoalError::between(pose, goal, self.context.kind);
         let c = &self.config;
+        let time_cost = || {
+            if self.context.at_goal(&e) {
+                0.0
+            } else {
+                c.pose_step_cost
+            }
+        };
         match self.kind {
-            RewardKind::HsPose => hourglass_pose(e.dx, e.dy, e.heading, c.hs_c, c.hs_heading_w),
-            RewardKind::Parking => parking(e.dx, e.dy, e.heading, c.parking_heading_w, c.parking_p),
+            RewardKind::HsPose => {
+                hourglass_pose(e.dx, e.dy, e.heading, c.hs_c, c.hs_heading_w) - time_cost()
+            }
+            RewardKind::Parking => {
+                parking(e.dx, e.dy, e.heading, c.parking_heading_w, c.parking_p) - time_cost()
+            }
             RewardKind::RsPotential => rs_potential_reward(
                 previous,
                 pose,
@@ -772,6 +788,25 @@ mod tests {
         assert_eq!(sparse_pose([0.0, 0.0, 3.1], [0.05, 0.0, -3.1], 0.1, 0.2), 0.0);
         assert_eq!(sparse_pose([0.0, 0.0, 0.0], [0.05, 0.0, 0.3], 0.1, 0.2), -1.0);
         assert_eq!(sparse_pose([0.0, 0.0, 0.0], [0.2, 0.0, 0.0], 0.1, 0.2), -1.0);
+    }
+
+    #[test]
+    fn the_pose_step_cost_is_paid_off_the_goal_pose_only() {
+        let task = TaskConfig { goal: GoalKind::Pose, d_th: 0.1, heading_th: 0.2, ..TaskConfig::default() };
+        let context = GoalContext::new(&task, 0.99, 0.69);
+        let goal = Pose2 { x: 1.0, y: 0.0, yaw: 0.5 };
+        let near = Pose2 { x: 0.95, y: 0.0, yaw: 0.45 };
+        let off = Pose2 { x: 0.8, y: 0.0, yaw: 0.5 };
+        for name in [RewardKind::HsPose, RewardKind::Parking] {
+            let reward = |cost: f64, pose: Pose2| {
+                let config = RewardConfig { name, pose_step_cost: cost, ..Default::default() };
+                Reward::with_context(&config, context).goal_part(Pose2::default(), pose, goal)
+            };
+            assert!(close(reward(1.5, off), reward(0.0, off) - 1.5), "{name:?} off the pose");
+            assert!(close(reward(1.5, near), reward(0.0, near)), "{name:?} at the pose");
+        }
+        let err = crate::config::Config::load(None, &["reward.pose_step_cost=-1".into()]).unwrap_err();
+        assert!(err.to_string().contains("reward.pose_step_cost"), "{err}");
     }
 
     #[test]
