@@ -351,4 +351,10 @@ mod tests {
             assert!(err.to_string().contains(key), "{text:?}: {err}");
         }
     }
+
+    #[test]
+    fn a_pose_task_is_accepted_its_goal_heading_comes_from_the_goal() {
+        let c = BridgeConfig::from_toml_str("[task]\ngoal = \"pose\"\nobservation = \"pose\"\n").unwrap();
+        assert_eq!(c.task.observation.len(), 15);
+    }
 }

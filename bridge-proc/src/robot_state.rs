@@ -9,10 +9,11 @@ use shared::observation::{ObsField, ObservationLayout};
 use shared::robot::{FL, FR, RobotState};
 use shared::task::{GoalError, GoalKind, Pose2, wrap_angle};
 
-/// Whether the bridge can fill `field` from odometry and the front joints: the paper's fields are what a ROS
-/// robot publishes to it; a layout with another (the rear joints) is refused by the bridge's config.
+/// Whether the bridge can fill `field`: the paper's fields from odometry and the front joints, which is what a
+/// ROS robot publishes to it, and the goal heading from the goal pose it was sent; a layout with another (the
+/// rear joints) is refused by the bridge's config.
 pub fn observed(field: ObsField) -> bool {
-    ObservationLayout::paper().fields().contains(&field)
+    field == ObsField::GoalHeading || ObservationLayout::paper().fields().contains(&field)
 }
 
 /// The fields of a nav_msgs/Odometry the bridge uses.

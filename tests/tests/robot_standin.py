@@ -7,10 +7,11 @@ Each 1/40 s of wall time it integrates the last /cmd_vel command with the exact 
 Ackermann mapping `shared::robot::double_ackermann` sets them) then /odometry/filtered (pose in `odom`, twist in
 `base_link`). The twist command is turned back into the centre command (omega_c, phi_c) it came from.
 
-Test protocol: lines on stdin, `goal X Y` (publish a goal X, Y metres ahead/left of the robot, frame base_link)
+Test protocol: lines on stdin, `goal X Y [HEADING]` (publish a goal pose X, Y metres ahead/left of the robot,
+turned by HEADING rad, default 0, frame base_link), `goal_point X Y` (the same as a PointStamped, no heading),
 `pause S` (publish no joint states for S seconds, as a robot whose joint driver hangs) and `quit`; lines on stdout, `ready`,
 `cmd T V W` for every command (T: wall time of arrival, s), `state T X Y YAW` after every step (T: wall time of
-publication), `goal T GX GY` with the goal in the odom frame, `paused T` and `unpaused T`.
+publication), `goal T GX GY GYAW` with the goal in the odom frame, `paused T` and `unpaused T`.
 
 Robot constants (SPEC section 1) come from the command line: --l --w --r --dt.
 """
@@ -22,7 +23,7 @@ import threading
 import time
 
 import rospy
-from geometry_msgs.msg import PoseStamped, Twist
+from geometry_msgs.msg import PointStamped, PoseStamped, Twist
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
@@ -101,6 +102,7 @@ def main():
     odom_pub = rospy.Publisher("/odometry/filtered", Odometry, queue_size=10)
     joints_pub = rospy.Publisher("/joint_states", JointState, queue_size=10)
     goal_pub = rospy.Publisher("/move_base_simple/goal", PoseStamped, queue_size=4)
+    point_pub = rospy.Publisher("/clicked_point", PointStamped, queue_size=4)
 
     def on_cmd(msg):
         out("cmd %.6f %.9f %.9f" % (time.time(), msg.linear.x, msg.angular.z))
@@ -108,18 +110,30 @@ def main():
 
     rospy.Subscriber("/cmd_vel", Twist, on_cmd, queue_size=100)
 
-    def publish_goal(gx, gy):
+    def wait_for_subscriber(pub):
         deadline = time.time() + 10.0
-        while goal_pub.get_num_connections() == 0 and time.time() < deadline:
+        while pub.get_num_connections() == 0 and time.time() < deadline:
             time.sleep(0.01)
+
+    def publish_goal(gx, gy, heading):
+        wait_for_subscriber(goal_pub)
         c, s = math.cos(robot.yaw), math.sin(robot.yaw)
-        out("goal %.6f %.9f %.9f" % (time.time(), robot.x + c * gx - s * gy, robot.y + s * gx + c * gy))
+        out("goal %.6f %.9f %.9f %.9f" % (
+            time.time(), robot.x + c * gx - s * gy, robot.y + s * gx + c * gy, robot.yaw + heading))
         m = PoseStamped()
         m.header.stamp = rospy.Time.now()
         m.header.frame_id = "base_link"
         m.pose.position.x, m.pose.position.y = gx, gy
-        m.pose.orientation.w = 1.0
+        m.pose.orientation.z, m.pose.orientation.w = math.sin(heading / 2), math.cos(heading / 2)
         goal_pub.publish(m)
+
+    def publish_point(gx, gy):
+        wait_for_subscriber(point_pub)
+        m = PointStamped()
+        m.header.stamp = rospy.Time.now()
+        m.header.frame_id = "base_link"
+        m.point.x, m.point.y = gx, gy
+        point_pub.publish(m)
 
     paused_until = [0.0]
     # Added to every stamp from a "clock_shift S" on: the robot's clock set back or forward.
@@ -134,7 +148,10 @@ def main():
                 clock_shift[0] += float(parts[1])
                 out("clock_shifted %.6f %.3f" % (time.time(), clock_shift[0]))
             elif parts[:1] == ["goal"]:
-                publish_goal(float(parts[1]), float(parts[2]))
+                heading = float(parts[3]) if len(parts) > 3 else 0.0
+                publish_goal(float(parts[1]), float(parts[2]), heading)
+            elif parts[:1] == ["goal_point"]:
+                publish_point(float(parts[1]), float(parts[2]))
             elif parts[:1] == ["quit"]:
                 break
         rospy.signal_shutdown("stdin closed")

@@ -156,6 +156,38 @@ fn ros_env(command: &mut Command, port: u16, home: &Path) {
         .env("ROS_LOG_DIR", home.join("log"));
 }
 
+/// The bridge on `run` with `config`, once it has reached the ROS master.
+fn spawn_bridge(run: &str, config: &Path, port: u16, home: &Path) -> Proc {
+    let mut bridge_cmd = Command::new(workspace_binary("bridge-proc"));
+    bridge_cmd.args(["--run", run, "--config"]).arg(config);
+    ros_env(&mut bridge_cmd, port, home);
+    let mut bridge = Proc::spawn_command("bridge-proc", bridge_cmd);
+    bridge.wait_for_next("connected to the ROS master", Duration::from_secs(20));
+    bridge
+}
+
+/// The rospy stand-in of the robot with `params`, once it is ready.
+fn spawn_standin(params: &RobotParams, port: u16, home: &Path) -> Proc {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/robot_standin.py");
+    let mut standin_cmd = Command::new("/usr/bin/python3");
+    standin_cmd.arg(&script).args([
+        "--l",
+        &params.l.to_string(),
+        "--w",
+        &params.w.to_string(),
+        "--r",
+        &params.r.to_string(),
+        "--dt",
+        &params.dt.to_string(),
+    ]);
+    ros_env(&mut standin_cmd, port, home);
+    // Its state, command and joint lines come at the control rate: a failure shows the others.
+    let mut standin =
+        Proc::spawn_command("robot_standin.py", standin_cmd).hide_in_reports(&["state ", "cmd "]);
+    standin.wait_for_next("ready", Duration::from_secs(20));
+    standin
+}
+
 #[test]
 fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
     if let Err(why) = ros_installed() {
@@ -201,31 +233,8 @@ fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
         ),
     )
     .unwrap();
-    let mut bridge_cmd = Command::new(workspace_binary("bridge-proc"));
-    bridge_cmd
-        .args(["--run", run.as_str(), "--config"])
-        .arg(&config);
-    ros_env(&mut bridge_cmd, port, dir);
-    let mut bridge = Proc::spawn_command("bridge-proc", bridge_cmd);
-    bridge.wait_for_next("connected to the ROS master", Duration::from_secs(20));
-
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/robot_standin.py");
-    let mut standin_cmd = Command::new("/usr/bin/python3");
-    standin_cmd.arg(&script).args([
-        "--l",
-        &params.l.to_string(),
-        "--w",
-        &params.w.to_string(),
-        "--r",
-        &params.r.to_string(),
-        "--dt",
-        &params.dt.to_string(),
-    ]);
-    ros_env(&mut standin_cmd, port, dir);
-    // Its state, command and joint lines come at the control rate: a failure shows the others.
-    let mut standin =
-        Proc::spawn_command("robot_standin.py", standin_cmd).hide_in_reports(&["state ", "cmd "]);
-    standin.wait_for_next("ready", Duration::from_secs(20));
+    let mut bridge = spawn_bridge(run.as_str(), &config, port, dir);
+    let mut standin = spawn_standin(&params, port, dir);
     bridge.wait_for_next("robot state received", Duration::from_secs(20));
 
     // Goals through the whole chain: ROS goal topic -> bridge -> actor -> bridge -> /cmd_vel -> stand-in.
@@ -403,6 +412,84 @@ fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
     // Ctrl-C ends both cleanly, and the run leaves nothing in shared memory (the killed actor was cleaned up).
     bridge.interrupt();
     bridge.wait_for_next("stopping on a signal", Duration::from_secs(5));
+    bridge.wait_exit(Duration::from_secs(5));
+    actor.interrupt();
+    actor.wait_exit(Duration::from_secs(5));
+    assert_shm_clean(&run);
+    standin.say("quit");
+}
+
+/// Pose goals of the docking test, relative to the robot when set: (x, y, heading).
+const POSE_GOALS: [[f64; 3]; 2] = [[1.2, 0.4, 0.7], [-0.9, 0.5, -2.5]];
+/// How long one pose goal may take in wall time (800 steps at 40 Hz is 20 s).
+const POSE_GOAL_WAIT: Duration = Duration::from_secs(30);
+
+#[test]
+fn a_pose_goal_sent_as_a_ros_pose_is_reached_in_position_and_heading() {
+    // The classical controller answers as the actor (`actor-proc serve --classical`): a trained pose policy
+    // takes minutes to learn, and what is tested is the chain's handling of the heading, from the
+    // PoseStamped's orientation to the success test on the robot's own odometry.
+    if let Err(why) = ros_installed() {
+        panic!(
+            "ROS 1 is not installed ({why}): run scripts/install-deps.sh (scripts/test.sh runs it)"
+        );
+    }
+    let run = unique_run("bridgepose");
+    let scratch = ScratchDir::new(&run);
+    let dir = scratch.path();
+    let (d_th, heading_th) = (0.10, 0.2);
+    let task = format!(
+        "[task]\ngoal = \"pose\"\nobservation = \"pose\"\nd_th = {d_th}\nheading_th = {heading_th}\n\
+         max_episode_steps = 800\n"
+    );
+    // The actor reads the run's config; the bridge its own, which has the same [task].
+    let run_config = dir.join("pose.toml");
+    std::fs::write(&run_config, &task).unwrap();
+    let config = dir.join("bridge.toml");
+    std::fs::write(&config, format!("{task}[safety]\nstate_timeout_ms = {STATE_TIMEOUT_MS}\n")).unwrap();
+    let params = RobotParams::default();
+    let port = free_port();
+    let _master = start_master(port, dir);
+    let mut actor_cmd = Command::new(workspace_binary("actor-proc"));
+    actor_cmd
+        .args(["serve", "--run", run.as_str(), "--classical", "--config"])
+        .arg(&run_config);
+    let mut actor = Proc::spawn_command("actor-proc", actor_cmd);
+    actor.wait_for_next("serving", Duration::from_secs(20));
+    let mut bridge = spawn_bridge(run.as_str(), &config, port, dir);
+    let mut standin = spawn_standin(&params, port, dir);
+    bridge.wait_for_next("robot state received", Duration::from_secs(20));
+
+    for goal in POSE_GOALS {
+        standin.say(&format!("goal {} {} {}", goal[0], goal[1], goal[2]));
+        let published = standin.wait_for_next("goal ", Duration::from_secs(15));
+        let world = parse(&published, "goal").unwrap();
+        bridge.wait_for_next("new goal", Duration::from_secs(5));
+        let reached = bridge.wait_for_next("goal ", POSE_GOAL_WAIT);
+        assert!(reached.contains("goal reached"), "pose goal {goal:?}: {reached}");
+        std::thread::sleep(Duration::from_secs_f64(4.0 * params.dt));
+        standin.drain();
+        let state = last_state(&standin);
+        let d = (state[1] - world[1]).hypot(state[2] - world[2]);
+        let e = shared::task::wrap_angle(state[3] - world[3]);
+        eprintln!(
+            "pose goal {goal:?}: {reached}; the stand-in's own errors {d:.3} m and {:.1} deg",
+            e.to_degrees()
+        );
+        // Within one step of the success test: one step turns the robot by at most 0.04 rad.
+        assert!(d < d_th + 0.02, "stand-in at {state:?}, goal {world:?}: d = {d}");
+        assert!(
+            e.abs() < heading_th + 0.05,
+            "stand-in at {state:?}, goal {world:?}: heading error {e}"
+        );
+    }
+
+    // A point goal is refused by a pose task, saying what to send.
+    standin.say("goal_point 0.8 0.1");
+    let refused = bridge.wait_for_next("heading", Duration::from_secs(15));
+    assert!(refused.contains("PoseStamped"), "{refused}");
+
+    bridge.interrupt();
     bridge.wait_exit(Duration::from_secs(5));
     actor.interrupt();
     actor.wait_exit(Duration::from_secs(5));
