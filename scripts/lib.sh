@@ -133,3 +133,14 @@ log_end() {
             for (i = first; i <= n && i < first + 20; i++) print line[i]
         }'
 }
+
+# Runs scripts/eval.sh with the remaining arguments, its table into LOG and its progress lines (SR so far) on
+# stderr under [LABEL]; returns eval.sh's status. The scripts that evaluate many times call it.
+eval_labelled() {
+    local label="$1" log="$2"
+    shift 2
+    scripts/eval.sh "$@" 2>&1 > "$log" < /dev/null \
+        | grep --line-buffered -vE '^ *(Compiling|Finished) |^eval.sh: building' \
+        | sed -u "s/^/  [$label] /" >&2
+    return "${PIPESTATUS[0]}"
+}

@@ -7,6 +7,7 @@
 # -0.02 / +0.02 rad, wheel-speed gain -10 % / +10 %). A pose run's rows are at its first heading rung (0.2 rad).
 #
 #   scripts/robustness.sh POLICY_OR_RUN_DIR|classical [--steps N] [--out DIR] [--config FILE]
+#                         [--set SECTION.KEY=VALUE ...]
 #
 # A run directory gives its policy and config.toml; its physics.backend (the training backend) is the nominal
 # row, the other backend the second. Each condition is one scripts/eval.sh run (--settings i, its own --set
@@ -15,12 +16,14 @@
 # DIR/robustness.md and DIR/robustness.json from their eval.json files.
 # --steps N sets the env steps per condition (default eval.steps_per_setting, 100 000).
 # --out DIR defaults to the run directory, the policy file's directory, or runs/robustness-classical-<time>.
+# --set overrides a key of the config for every condition, e.g. --set 'eval.d_th_values=[0.1]' for the table at
+# 0.10 m (each condition's own overrides come after it).
 # Exits non-zero at the first failed condition; eval.sh's lines above name the process that failed.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
 
-usage() { sed -n '2,19p' "$0"; }
+usage() { sed -n '2,21p' "$0"; }
 [[ $# -ge 1 ]] || { usage >&2; exit 2; }
 target="$1"; shift
 case "$target" in -h|--help) usage; exit 0 ;; esac
@@ -28,6 +31,7 @@ case "$target" in -h|--help) usage; exit 0 ;; esac
 out=""
 config=""
 steps=()
+user_sets=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --steps)
@@ -39,6 +43,9 @@ while [[ $# -gt 0 ]]; do
         --config)
             need_value "a FILE" "$@"
             config="$2"; shift 2 ;;
+        --set)
+            need_value "a SECTION.KEY=VALUE" "$@"
+            user_sets+=(--set "$2"); shift 2 ;;
         -h|--help)
             usage; exit 0 ;;
         *)
@@ -63,6 +70,7 @@ fi
 [[ -z "$config" || -f "$config" ]] || usage_error "config file '$config' does not exist"
 config_args=()
 [[ -n "$config" ]] && config_args=(--config "$config")
+config_args+=("${user_sets[@]}")
 mkdir -p "$out" || exit 1
 
 echo "robustness.sh: building (release)"
@@ -84,11 +92,9 @@ while IFS=$'\t' read -r name backend overrides; do
     mkdir -p "$dir" || exit 1
     echo "robustness: condition $index/$total $name on $backend (${overrides})"
     # eval.sh's progress lines (SR so far) are shown under the condition's name; its table goes to its log.
-    scripts/eval.sh "$target" --settings i "${steps[@]}" --out "$dir" "${config_args[@]}" "${sets[@]}" \
-        2>&1 > "$dir/eval-table.log" < /dev/null \
-        | grep --line-buffered -vE '^ *(Compiling|Finished) |^eval.sh: building' \
-        | sed -u "s/^/  [$name] /" >&2
-    rc=${PIPESTATUS[0]}
+    eval_labelled "$name" "$dir/eval-table.log" "$target" --settings i "${steps[@]}" --out "$dir" \
+        "${config_args[@]}" "${sets[@]}"
+    rc=$?
     if [[ $rc -ne 0 ]]; then
         echo "robustness.sh: condition $name failed (eval.sh status $rc; the lines above name the failed process; logs in $dir)" >&2
         exit 1

@@ -592,6 +592,22 @@ pub struct EvalConfig {
     /// Pose goals: the time limit of every setting (steps). A Reeds-Shepp path to a pose is longer than to a
     /// point and has more cusps: the classical controller needs up to about 20 s for the goals of the seen seed.
     pub pose_max_episode_steps: u32,
+    /// The goal seed on which `scripts/select.sh` compares a run's snapshots. It must be none of the protocol's
+    /// seeds, so that choosing a snapshot does not look at the goals it is then evaluated on; the selection
+    /// checks that (its validation evaluation runs setting (i) with this seed as the seen one).
+    pub validation_seed: u64,
+}
+
+impl EvalConfig {
+    /// Every goal seed the protocol evaluates on.
+    pub fn protocol_seeds(&self) -> impl Iterator<Item = u64> + '_ {
+        self.seen_seeds
+            .iter()
+            .chain(&self.unseen_seeds)
+            .chain(&self.table_unseen_seeds)
+            .copied()
+            .chain(std::iter::once(self.benchmark_seed))
+    }
 }
 
 impl Default for EvalConfig {
@@ -608,6 +624,7 @@ impl Default for EvalConfig {
             trajectories_per_run: 6,
             heading_th_values: vec![0.2, 5f64.to_radians()],
             pose_max_episode_steps: 800,
+            validation_seed: 2718,
         }
     }
 }

@@ -28,5 +28,6 @@ pub mod recorder;
 pub mod remote_controller;
 pub mod replay;
 pub mod robustness;
+pub mod selection;
 pub mod sim_config;
 pub mod study;

@@ -14,7 +14,7 @@ use sim_proc::backend::AnyPlant;
 use sim_proc::bench::{self, BenchPlan};
 use sim_proc::recorder::Recorder;
 use sim_proc::sim_config::SimConfig;
-use sim_proc::{action_file, replay, robustness, study};
+use sim_proc::{action_file, replay, robustness, selection, study};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -114,6 +114,13 @@ enum Command {
         #[command(subcommand)]
         step: RobustnessStep,
     },
+    /// Choosing a run's exported policy among its snapshots on validation goals: the overrides of a
+    /// snapshot's validation evaluation (`plan`) and the comparison, which copies the best snapshot into
+    /// <run>/selected/ (`table`); `scripts/select.sh` evaluates each snapshot between the two.
+    Selection {
+        #[command(subcommand)]
+        step: SelectionStep,
+    },
     /// The rows of the reward and baseline study (`plan`) and their assembly into tables II and III
     /// (`table`); `scripts/study.sh` trains and evaluates each row between the two.
     Study {
@@ -131,6 +138,25 @@ enum StudyStep {
         /// The study directory (scripts/study.sh --out).
         #[arg(long, value_name = "DIR")]
         dir: PathBuf,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum SelectionStep {
+    /// Print the `--set` overrides of a snapshot's validation evaluation, one per line.
+    Plan {
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
+    /// Read RUN/selection/policy-<steps>/eval.json of every snapshot, write RUN/selection.md and .json, and
+    /// copy the best snapshot and the run's config into RUN/selected/.
+    Table {
+        /// The run directory.
+        #[arg(long, value_name = "DIR")]
+        run: PathBuf,
+        /// The run's config (its config.toml).
+        #[command(flatten)]
+        config: ConfigArgs,
     },
 }
 
@@ -162,8 +188,29 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train { train, config } => train::run(&SimConfig::from_args(&config)?, &train),
         Command::Eval { eval, config } => eval::run(&SimConfig::from_args(&config)?, &eval),
         Command::Robustness { step } => run_robustness(step),
+        Command::Selection { step } => run_selection(step),
         Command::Study { step } => run_study(step),
     }
+}
+
+fn run_selection(step: SelectionStep) -> Result<()> {
+    match step {
+        SelectionStep::Plan { config } => {
+            print_out(&(selection::overrides(&config.load()?)?.join("\n") + "\n"))?
+        }
+        SelectionStep::Table { run, config } => {
+            let chosen = selection::assemble(&config.load()?, &run)?;
+            let selected = selection::write(&chosen, &run)?;
+            print_out(&selection::markdown(&chosen))?;
+            eprintln!(
+                "sim-proc: wrote {}/selection.md and .json; the snapshot of {} env steps is {}/policy.safetensors",
+                run.display(),
+                chosen.chosen,
+                selected.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 fn run_study(step: StudyStep) -> Result<()> {
