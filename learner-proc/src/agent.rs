@@ -81,8 +81,10 @@ pub trait Agent {
     /// Gradient steps done so far.
     fn n_updates(&self) -> u64;
     /// Scales the configured learning rates of actor and critics by `scale` for the steps that follow (the
-    /// run's schedule, `shared::config::LrSchedule`); the temperature's stays as configured.
+    /// run's schedule, `shared::config::Schedules`); the temperature's stays as configured.
     fn set_lr_scale(&mut self, scale: f32);
+    /// The temperature's target entropy for the steps that follow (the run's schedule).
+    fn set_target_entropy(&mut self, target: f32);
     /// Whether any of the next `updates` gradient steps changes what [`Agent::write_actor_params`] writes.
     /// In lockstep the learner grants the next env step before updates that do not: their actions come from
     /// the same parameters either way, so the sim and the actor work while the critics learn. The default, true,

@@ -187,6 +187,10 @@ impl Agent for AnyAgent {
         self.get_mut().set_lr_scale(scale)
     }
 
+    fn set_target_entropy(&mut self, target: f32) {
+        self.get_mut().set_target_entropy(target)
+    }
+
     fn actor_changes_within(&self, updates: u64) -> bool {
         self.get().actor_changes_within(updates)
     }

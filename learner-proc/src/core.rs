@@ -11,6 +11,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::agent::{Agent, AgentError, UpdateStats};
+use shared::config::ScheduleAt;
 use crate::checkpoint::{self, Checkpoint, CheckpointError};
 use crate::her::{HerConfig, HerSampler};
 use crate::replay::{Batch, ReplayBuffer, ReplayError};
@@ -81,11 +82,12 @@ impl<A: Agent> LearnerCore<A> {
         }
     }
 
-    /// One gradient step on a freshly sampled batch, with the learning rates scaled by `lr_scale` (the run's
-    /// schedule at this env step, `shared::config::LrSchedule`).
-    pub fn update(&mut self, lr_scale: f64) -> Result<UpdateStats, TrainError> {
+    /// One gradient step on a freshly sampled batch, with the learning rates and target entropy of `at` (the
+    /// run's schedules at this env step, `shared::config::Schedules`).
+    pub fn update(&mut self, at: ScheduleAt) -> Result<UpdateStats, TrainError> {
         let started = Instant::now();
-        self.agent.set_lr_scale(lr_scale as f32);
+        self.agent.set_lr_scale(at.lr_scale as f32);
+        self.agent.set_target_entropy(at.target_entropy as f32);
         match &mut self.her {
             Some(her) => her.sample(&self.replay, &mut self.sample_rng, &mut self.batch)?,
             None => self

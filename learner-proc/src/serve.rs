@@ -327,8 +327,8 @@ impl Learner {
     }
 
     fn update_once(&mut self) -> Result<()> {
-        let lr_scale = self.config.learner.lr_schedule().scale(self.env_steps());
-        let stats = self.core.update(lr_scale)?;
+        let at = self.config.learner.schedules().at(self.env_steps());
+        let stats = self.core.update(at)?;
         self.outputs.add_update(&stats);
         Ok(())
     }

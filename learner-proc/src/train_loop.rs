@@ -17,7 +17,7 @@
 use std::path::Path;
 
 use rand_chacha::ChaCha8Rng;
-use shared::config::{Config, LrSchedule};
+use shared::config::{Config, Schedules};
 use shared::env::Env;
 use shared::robot::Plant;
 use shared::task::{EpisodeMode, unit_interval};
@@ -72,7 +72,7 @@ impl Episode for EpisodeRecord {
 pub struct LoopSettings {
     pub learning_starts: u64,
     pub utd: u32,
-    pub lr_schedule: LrSchedule,
+    pub schedules: Schedules,
     pub batch_size: usize,
     pub buffer_size: usize,
     pub seed: u64,
@@ -87,7 +87,7 @@ impl LoopSettings {
         Self {
             learning_starts: l.learning_starts,
             utd: l.utd,
-            lr_schedule: l.lr_schedule(),
+            schedules: l.schedules(),
             batch_size: l.batch_size,
             buffer_size: l.buffer_size,
             seed: l.seed,
@@ -272,7 +272,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
         let mut update = None;
         if self.steps > self.settings.learning_starts && self.core.can_sample() {
             for _ in 0..self.settings.utd {
-                update = Some(self.core.update(self.settings.lr_schedule.scale(self.steps))?);
+                update = Some(self.core.update(self.settings.schedules.at(self.steps))?);
             }
         }
         Ok(StepReport {
@@ -534,6 +534,7 @@ mod tests {
             Ok(())
         }
         fn set_lr_scale(&mut self, _scale: f32) {}
+        fn set_target_entropy(&mut self, _target: f32) {}
         fn update(&mut self, batch: &BatchRef<'_>) -> Result<UpdateStats, AgentError> {
             batch.validate(OBS_DIM, ACTION_DIM)?;
             let n = batch.size;

@@ -295,6 +295,23 @@ fn a_scaled_learning_rate_scales_the_step_of_actor_and_critics() {
 }
 
 #[test]
+fn the_target_entropy_set_steers_the_temperature() {
+    // The temperature's loss is log_alpha * (entropy - target): a target far below the entropy lowers alpha at
+    // its first step (the third update), one far above raises it.
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let batches: Vec<Batch> = (0..4).map(|_| random_batch(8, &mut rng)).collect();
+    let alpha_after = |target: f32| {
+        let mut agent = small_crossq(8, 1);
+        agent.set_target_entropy(target);
+        let stats: Vec<_> = batches.iter().map(|b| agent.update(&b.view()).unwrap()).collect();
+        (stats[0].alpha, stats[3].alpha)
+    };
+    let (start, low) = alpha_after(-50.0);
+    let (_, high) = alpha_after(50.0);
+    assert!(low < start && start < high, "alpha {start} -> {low} (target -50) and {high} (target 50)");
+}
+
+#[test]
 fn restored_state_continues_bit_for_bit() {
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let batches: Vec<Batch> = (0..8).map(|_| random_batch(8, &mut rng)).collect();

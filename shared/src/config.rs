@@ -310,13 +310,19 @@ pub struct LearnerConfig {
     pub utd: u32,
     /// Where the learning rates of actor and critics start to fall, as a fraction of `total_steps`: from there
     /// they fall linearly to `lr_final_scale` times their configured value at `total_steps` (see
-    /// [`LrSchedule`]). 1.0, the default, keeps them constant, as the paper and SBX do. The
+    /// [`Schedules`]). 1.0, the default, keeps them constant, as the paper and SBX do. The
     /// temperature's rate stays constant: alpha must keep tracking the target entropy.
     pub lr_decay_from: f64,
     /// The learning rates' share of their configured value at `total_steps` when they decay.
     pub lr_final_scale: f64,
     /// Target entropy H_target of the temperature loss.
     pub target_entropy: f64,
+    /// Where the target entropy starts to fall, as a fraction of `total_steps`: from there it falls linearly to
+    /// `target_entropy_final` at `total_steps`. 1.0, the default, keeps it constant. A lower target late in
+    /// training makes the policy's mean action, which the evaluation drives with, do what its noise did.
+    pub entropy_decay_from: f64,
+    /// The target entropy at `total_steps` when it decays.
+    pub target_entropy_final: f64,
     /// Temperature alpha at the start.
     pub initial_alpha: f64,
     /// log_std of the squashed Gaussian is clipped to [log_std_min, log_std_max].
@@ -346,6 +352,8 @@ impl Default for LearnerConfig {
             lr_decay_from: 1.0,
             lr_final_scale: 0.1,
             target_entropy: -2.0,
+            entropy_decay_from: 1.0,
+            target_entropy_final: -6.0,
             initial_alpha: 1.0,
             log_std_min: -20.0,
             log_std_max: 2.0,
@@ -360,37 +368,70 @@ impl Default for LearnerConfig {
 }
 
 impl LearnerConfig {
-    /// The run's learning-rate schedule.
-    pub fn lr_schedule(&self) -> LrSchedule {
-        LrSchedule {
-            total_steps: self.total_steps,
-            decay_from: self.lr_decay_from,
-            final_scale: self.lr_final_scale,
+    /// The run's schedules of learning rate and target entropy.
+    pub fn schedules(&self) -> Schedules {
+        Schedules {
+            lr_scale: LinearDecay {
+                total_steps: self.total_steps,
+                from: self.lr_decay_from,
+                start: 1.0,
+                end: self.lr_final_scale,
+            },
+            target_entropy: LinearDecay {
+                total_steps: self.total_steps,
+                from: self.entropy_decay_from,
+                start: self.target_entropy,
+                end: self.target_entropy_final,
+            },
         }
     }
 }
 
-/// The factor on the configured learning rates of actor and critics, by env step: 1 up to
-/// `decay_from * total_steps`, then falling linearly to `final_scale` at `total_steps`, and held there beyond.
-/// A late decay keeps the last updates from swinging the policy that is exported.
+/// A value by env step: `start` up to `from * total_steps`, then linear to `end` at `total_steps`, and held
+/// there beyond. `from = 1` keeps it at `start`.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LrSchedule {
+pub struct LinearDecay {
     pub total_steps: u64,
-    pub decay_from: f64,
-    pub final_scale: f64,
+    pub from: f64,
+    pub start: f64,
+    pub end: f64,
 }
 
-impl LrSchedule {
-    /// The factor after `env_steps` env steps.
-    pub fn scale(&self, env_steps: u64) -> f64 {
+impl LinearDecay {
+    /// The value after `env_steps` env steps.
+    pub fn at(&self, env_steps: u64) -> f64 {
         let total = self.total_steps as f64;
-        let start = self.decay_from * total;
+        let begin = self.from * total;
         let t = env_steps as f64;
-        if self.decay_from >= 1.0 || t <= start {
-            return 1.0;
+        if self.from >= 1.0 || t <= begin {
+            return self.start;
         }
-        let progress = ((t - start) / (total - start)).min(1.0);
-        1.0 + progress * (self.final_scale - 1.0)
+        let progress = ((t - begin) / (total - begin)).min(1.0);
+        self.start + progress * (self.end - self.start)
+    }
+}
+
+/// What changes over a run: the factor on the configured learning rates of actor and critics (a late decay keeps
+/// the last updates from swinging the exported policy) and the temperature's target entropy.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Schedules {
+    pub lr_scale: LinearDecay,
+    pub target_entropy: LinearDecay,
+}
+
+/// The schedules' values for one update.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScheduleAt {
+    pub lr_scale: f64,
+    pub target_entropy: f64,
+}
+
+impl Schedules {
+    pub fn at(&self, env_steps: u64) -> ScheduleAt {
+        ScheduleAt {
+            lr_scale: self.lr_scale.at(env_steps),
+            target_entropy: self.target_entropy.at(env_steps),
+        }
     }
 }
 
@@ -1025,6 +1066,8 @@ impl Config {
         )?;
         at_least("learner.utd", l.utd as f64, 1.0)?;
         in_closed("learner.lr_decay_from", l.lr_decay_from, 0.0, 1.0)?;
+        in_closed("learner.entropy_decay_from", l.entropy_decay_from, 0.0, 1.0)?;
+        finite("learner.target_entropy_final", l.target_entropy_final)?;
         if !(l.lr_final_scale > 0.0 && l.lr_final_scale <= 1.0) {
             return Err(out_of_range(
                 "learner.lr_final_scale",
@@ -1537,21 +1580,31 @@ mod tests {
     }
 
     #[test]
-    fn the_learning_rate_is_constant_by_default_and_decays_linearly_when_asked() {
+    fn learning_rate_and_target_entropy_are_constant_by_default_and_decay_linearly_when_asked() {
         let mut l = LearnerConfig {
             total_steps: 1000,
             ..LearnerConfig::default()
         };
-        assert_eq!(l.lr_schedule().scale(0), 1.0);
-        assert_eq!(l.lr_schedule().scale(1000), 1.0);
+        assert_eq!(l.schedules().lr_scale.at(0), 1.0);
+        assert_eq!(l.schedules().lr_scale.at(1000), 1.0);
         l.lr_decay_from = 0.6;
         l.lr_final_scale = 0.2;
-        assert_eq!(l.lr_schedule().scale(600), 1.0);
-        assert!((l.lr_schedule().scale(800) - 0.6).abs() < 1e-12);
-        assert!((l.lr_schedule().scale(1000) - 0.2).abs() < 1e-12);
-        assert!((l.lr_schedule().scale(5000) - 0.2).abs() < 1e-12, "held beyond total_steps");
+        assert_eq!(l.schedules().lr_scale.at(600), 1.0);
+        assert!((l.schedules().lr_scale.at(800) - 0.6).abs() < 1e-12);
+        assert!((l.schedules().lr_scale.at(1000) - 0.2).abs() < 1e-12);
+        assert!((l.schedules().lr_scale.at(5000) - 0.2).abs() < 1e-12, "held beyond total_steps");
         l.lr_decay_from = 0.0;
-        assert!((l.lr_schedule().scale(500) - 0.6).abs() < 1e-12);
+        assert!((l.schedules().lr_scale.at(500) - 0.6).abs() < 1e-12);
+        let h = LearnerConfig {
+            total_steps: 1000,
+            entropy_decay_from: 0.5,
+            target_entropy_final: -4.0,
+            ..LearnerConfig::default()
+        }
+        .schedules();
+        assert_eq!(h.at(400).target_entropy, -2.0);
+        assert!((h.at(750).target_entropy + 3.0).abs() < 1e-12);
+        assert_eq!(h.at(1000), ScheduleAt { lr_scale: 1.0, target_entropy: -4.0 });
         let e = err_set(&["learner.lr_final_scale=0"]);
         assert!(e.contains("learner.lr_final_scale") && e.contains("(0, 1]"), "{e}");
         let e = err_set(&["learner.lr_decay_from=1.5"]);

@@ -311,6 +311,10 @@ impl<C: CriticUpdate> Agent for SacFamily<C> {
         self.actor_opt.cfg.lr = self.params.actor_adam.lr * scale;
     }
 
+    fn set_target_entropy(&mut self, target: f32) {
+        self.temperature.target_entropy = target;
+    }
+
     /// Critic steps evaluate the actor in eval mode, which leaves its statistics alone: only actor steps change
     /// what is published.
     fn actor_changes_within(&self, updates: u64) -> bool {

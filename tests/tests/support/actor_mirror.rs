@@ -76,6 +76,10 @@ impl<A: Agent> Agent for ActorMirror<A> {
         self.inner.set_lr_scale(scale)
     }
 
+    fn set_target_entropy(&mut self, target: f32) {
+        self.inner.set_target_entropy(target)
+    }
+
     fn policy_layout(&self) -> &PolicyLayout {
         self.inner.policy_layout()
     }
