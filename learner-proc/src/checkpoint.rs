@@ -509,10 +509,10 @@ fn check_format(metadata: &BTreeMap<String, String>) -> Result<String, Checkpoin
     Ok(version)
 }
 
-/// Config keys a resumed run may change: how long it runs and how its learning rates and target entropy decay
-/// towards the end,
-/// how often it saves, and how its processes are scheduled (also absent from checkpoints older than the key).
-/// Every other key shapes the state in the checkpoint or the run's course, so a difference there is refused.
+/// Config keys a resumed run may change: how long it runs, how its learning rates and target entropy decay
+/// towards the end, how often it saves, and how its processes are scheduled (also absent from checkpoints older
+/// than the key). Every other key shapes the state in the checkpoint or the run's course, so a difference there
+/// is refused.
 pub const CHANGEABLE_ON_RESUME: [&str; 7] = [
     "learner.total_steps",
     "learner.lr_decay_from",
