@@ -80,11 +80,10 @@ pub trait Agent {
     fn visit_state(&mut self, visitor: &mut dyn StateVisitor);
     /// Gradient steps done so far.
     fn n_updates(&self) -> u64;
-    /// Scales the configured learning rates of actor and critics by `scale` for the steps that follow (the
-    /// run's schedule, `shared::config::Schedules`); the temperature's stays as configured.
-    fn set_lr_scale(&mut self, scale: f32);
-    /// The temperature's target entropy for the steps that follow (the run's schedule).
-    fn set_target_entropy(&mut self, target: f32);
+    /// The run's schedules for the steps that follow (`shared::config::Schedules`): the configured learning
+    /// rates of actor and critics scaled by `at.lr_scale` (the temperature's stays as configured), and the
+    /// temperature's target entropy.
+    fn set_schedule(&mut self, at: shared::config::ScheduleAt);
     /// Whether any of the next `updates` gradient steps changes what [`Agent::write_actor_params`] writes.
     /// In lockstep the learner grants the next env step before updates that do not: their actions come from
     /// the same parameters either way, so the sim and the actor work while the critics learn. The default, true,

@@ -183,12 +183,8 @@ impl Agent for AnyAgent {
         self.get().n_updates()
     }
 
-    fn set_lr_scale(&mut self, scale: f32) {
-        self.get_mut().set_lr_scale(scale)
-    }
-
-    fn set_target_entropy(&mut self, target: f32) {
-        self.get_mut().set_target_entropy(target)
+    fn set_schedule(&mut self, at: shared::config::ScheduleAt) {
+        self.get_mut().set_schedule(at)
     }
 
     fn actor_changes_within(&self, updates: u64) -> bool {

@@ -86,8 +86,7 @@ impl<A: Agent> LearnerCore<A> {
     /// run's schedules at this env step, `shared::config::Schedules`).
     pub fn update(&mut self, at: ScheduleAt) -> Result<UpdateStats, TrainError> {
         let started = Instant::now();
-        self.agent.set_lr_scale(at.lr_scale as f32);
-        self.agent.set_target_entropy(at.target_entropy as f32);
+        self.agent.set_schedule(at);
         match &mut self.her {
             Some(her) => her.sample(&self.replay, &mut self.sample_rng, &mut self.batch)?,
             None => self

@@ -288,6 +288,8 @@ pub struct Learner {
     pacing: Pacing,
     progress: Progress,
     outputs: RunOutputs,
+    /// The run's learning-rate and target-entropy schedules, resolved once.
+    schedules: shared::config::Schedules,
 }
 
 impl Learner {
@@ -315,6 +317,7 @@ impl Learner {
             pacing: Pacing::new(config),
             progress,
             outputs,
+            schedules: config.learner.schedules(),
         })
     }
 
@@ -327,7 +330,7 @@ impl Learner {
     }
 
     fn update_once(&mut self) -> Result<()> {
-        let at = self.config.learner.schedules().at(self.env_steps());
+        let at = self.schedules.at(self.env_steps());
         let stats = self.core.update(at)?;
         self.outputs.add_update(&stats);
         Ok(())

@@ -533,8 +533,7 @@ mod tests {
             }
             Ok(())
         }
-        fn set_lr_scale(&mut self, _scale: f32) {}
-        fn set_target_entropy(&mut self, _target: f32) {}
+        fn set_schedule(&mut self, _at: shared::config::ScheduleAt) {}
         fn update(&mut self, batch: &BatchRef<'_>) -> Result<UpdateStats, AgentError> {
             batch.validate(OBS_DIM, ACTION_DIM)?;
             let n = batch.size;

@@ -7,6 +7,7 @@ use learner_proc::batch::Batch;
 use learner_proc::sac::{CrossQ, CrossQParams, Sac, SacParams};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use shared::config::ScheduleAt;
 use shared::policy::Policy;
 
 const OBS: usize = 14;
@@ -262,7 +263,7 @@ fn a_scaled_learning_rate_scales_the_step_of_actor_and_critics() {
     for make in agents {
         let step = |scale: f32, updates: usize| {
             let mut agent = make();
-            agent.set_lr_scale(scale);
+            agent.set_schedule(ScheduleAt { lr_scale: f64::from(scale), target_entropy: -2.0 });
             let mut rate = 0.0;
             let moved = moves(agent.as_mut(), |agent| {
                 for b in &batches[..updates] {
@@ -302,7 +303,7 @@ fn the_target_entropy_set_steers_the_temperature() {
     let batches: Vec<Batch> = (0..4).map(|_| random_batch(8, &mut rng)).collect();
     let alpha_after = |target: f32| {
         let mut agent = small_crossq(8, 1);
-        agent.set_target_entropy(target);
+        agent.set_schedule(ScheduleAt { lr_scale: 1.0, target_entropy: f64::from(target) });
         let stats: Vec<_> = batches.iter().map(|b| agent.update(&b.view()).unwrap()).collect();
         (stats[0].alpha, stats[3].alpha)
     };

@@ -306,13 +306,11 @@ impl<C: CriticUpdate> Agent for SacFamily<C> {
         self.n_updates
     }
 
-    fn set_lr_scale(&mut self, scale: f32) {
+    fn set_schedule(&mut self, at: shared::config::ScheduleAt) {
+        let scale = at.lr_scale as f32;
         self.critic_opt.cfg.lr = self.params.critic_adam.lr * scale;
         self.actor_opt.cfg.lr = self.params.actor_adam.lr * scale;
-    }
-
-    fn set_target_entropy(&mut self, target: f32) {
-        self.temperature.target_entropy = target;
+        self.temperature.target_entropy = at.target_entropy as f32;
     }
 
     /// Critic steps evaluate the actor in eval mode, which leaves its statistics alone: only actor steps change

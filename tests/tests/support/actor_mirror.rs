@@ -72,12 +72,8 @@ impl<A: Agent> Agent for ActorMirror<A> {
         Ok(stats)
     }
 
-    fn set_lr_scale(&mut self, scale: f32) {
-        self.inner.set_lr_scale(scale)
-    }
-
-    fn set_target_entropy(&mut self, target: f32) {
-        self.inner.set_target_entropy(target)
+    fn set_schedule(&mut self, at: shared::config::ScheduleAt) {
+        self.inner.set_schedule(at)
     }
 
     fn policy_layout(&self) -> &PolicyLayout {
