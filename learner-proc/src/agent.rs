@@ -21,6 +21,8 @@ pub struct UpdateStats {
     pub mean_q: f32,
     /// The critics' learning rate of this step (the configured one times the schedule's factor).
     pub learning_rate: f32,
+    /// The temperature's target entropy of this step (the schedule's, when it falls).
+    pub target_entropy: f32,
     pub actor_updated: bool,
     /// Gradient steps done so far, this one included.
     pub n_updates: u64,

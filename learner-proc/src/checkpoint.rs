@@ -510,10 +510,11 @@ fn check_format(metadata: &BTreeMap<String, String>) -> Result<String, Checkpoin
 }
 
 /// Config keys a resumed run may change: how long it runs, how its learning rates and target entropy decay
-/// towards the end, how often it saves, and how its processes are scheduled (also absent from checkpoints older
-/// than the key). Every other key shapes the state in the checkpoint or the run's course, so a difference there
-/// is refused.
-pub const CHANGEABLE_ON_RESUME: [&str; 7] = [
+/// towards the end, how often it saves, how its processes are scheduled, and the actuators' faults of the whole
+/// `[actuation]` section, so that a trained policy can be trained on under faults (also absent from checkpoints
+/// older than the key). Every other key shapes the state in the checkpoint or the run's course, so a difference
+/// there is refused.
+pub const CHANGEABLE_ON_RESUME: [&str; 8] = [
     "learner.total_steps",
     "learner.lr_decay_from",
     "learner.lr_final_scale",
@@ -521,6 +522,7 @@ pub const CHANGEABLE_ON_RESUME: [&str; 7] = [
     "learner.target_entropy_final",
     "pipeline.checkpoint_interval",
     "pipeline.realtime_priority",
+    "actuation",
 ];
 
 /// Adds to the object tree `value` every key of `defaults` it lacks, at every depth.
@@ -891,13 +893,15 @@ mod tests {
     }
 
     #[test]
-    fn a_resumed_run_may_change_its_length_save_interval_and_scheduling_only() {
+    fn a_resumed_run_may_change_its_length_save_interval_scheduling_and_faults_only() {
         let saved = shared::config::Config::default();
         let ck = Checkpoint::new(&saved).unwrap();
         let mut longer = saved.clone();
         longer.learner.total_steps *= 2;
         longer.pipeline.checkpoint_interval += 1;
         longer.pipeline.realtime_priority = 10;
+        longer.actuation.randomise = true;
+        longer.actuation.servo_lag_range = [0.0, 0.1];
         ck.check_config(&longer).unwrap();
         let mut other = saved.clone();
         other.learner.batch_size = 128;
@@ -917,10 +921,10 @@ mod tests {
         ck.metadata.insert(META_CONFIG.to_string(), saved.to_string());
         ck.check_config(&config).unwrap();
         // A current value other than the default is a change of the run, and refused.
-        let mut lagging = config.clone();
-        lagging.actuation.servo_lag = 0.1;
-        let err = ck.check_config(&lagging).unwrap_err().to_string();
-        assert!(err.contains("`actuation.servo_lag`"), "{err}");
+        let mut stricter = config.clone();
+        stricter.task.heading_th = 0.1;
+        let err = ck.check_config(&stricter).unwrap_err().to_string();
+        assert!(err.contains("`task.heading_th`"), "{err}");
     }
 
     #[test]

@@ -239,6 +239,7 @@ pub struct RunScalars {
     critic_loss: f64,
     alpha: f64,
     learning_rate: f64,
+    target_entropy: f64,
     updates: u64,
     actor_loss: f64,
     entropy: f64,
@@ -251,6 +252,7 @@ impl RunScalars {
         self.critic_loss += f64::from(stats.critic_loss);
         self.alpha += f64::from(stats.alpha);
         self.learning_rate = f64::from(stats.learning_rate);
+        self.target_entropy = f64::from(stats.target_entropy);
         self.updates += 1;
         if stats.actor_updated {
             self.actor_loss += f64::from(stats.actor_loss);
@@ -267,7 +269,7 @@ impl RunScalars {
         env_steps_per_s: f64,
         updates_per_s: f64,
     ) -> Vec<(&'static str, f64)> {
-        let mut v = Vec::with_capacity(11);
+        let mut v = Vec::with_capacity(12);
         if window.episodes > 0 {
             v.extend([
                 ("rollout/success_rate", window.success_rate),
@@ -282,6 +284,7 @@ impl RunScalars {
                 ("train/critic_loss", self.critic_loss / n),
                 ("train/ent_coef", self.alpha / n),
                 ("train/learning_rate", self.learning_rate),
+                ("train/target_entropy", self.target_entropy),
             ]);
         }
         if self.actor_updates > 0 {
@@ -400,6 +403,7 @@ mod tests {
                 entropy: -2.0,
                 actor_updated: actor,
                 learning_rate: 1e-3 * i,
+                target_entropy: -2.0 * i,
                 ..UpdateStats::default()
             });
         }
@@ -409,12 +413,13 @@ mod tests {
             ..WindowFigures::default()
         };
         let v = s.take(&window, 5.0, 2.0);
-        assert_eq!(v.len(), 11);
+        assert_eq!(v.len(), 12);
         let get = |tag: &str| v.iter().find(|t| t.0 == tag).unwrap().1;
         assert_eq!(get("train/critic_loss"), 2.0);
         assert_eq!(get("train/ent_coef"), 0.5);
         let rate = get("train/learning_rate");
         assert!((rate - 3e-3).abs() < 1e-9, "the rate of the last update: {rate}");
+        assert_eq!(get("train/target_entropy"), -6.0, "the target of the last update");
         assert_eq!(get("train/actor_loss"), 7.0);
         assert_eq!(get("train/entropy"), -2.0);
         assert_eq!(get("rollout/success_rate"), 0.5);

@@ -259,6 +259,7 @@ impl<C: CriticUpdate> Agent for SacFamily<C> {
             critic_loss,
             mean_q,
             learning_rate: self.critic_opt.cfg.lr,
+            target_entropy: self.temperature.target_entropy,
             alpha,
             n_updates: self.n_updates,
             actor_updated: false,
