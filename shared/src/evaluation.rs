@@ -398,6 +398,9 @@ fn run_config(config: &Config, run: &EvalRun) -> Config {
     c.task.seed = run.seed;
     // Position only: every heading error is below pi but the exactly opposite one, a set of measure zero.
     c.task.heading_th = run.heading_th.unwrap_or(std::f64::consts::PI);
+    // A run measures one actuation, the config's fixed faults: faults drawn anew per episode are for training,
+    // and a run trained with them is evaluated on the nominal actuators (or a robustness condition's).
+    c.actuation.randomise = false;
     c
 }
 
@@ -731,6 +734,17 @@ pub fn write_markdown_and_json(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_run_measures_the_fixed_faults_even_of_a_config_that_trained_over_random_ones() {
+        let mut config = Config::default();
+        config.actuation.randomise = true;
+        config.actuation.servo_lag = 0.1;
+        let run = &protocol(&config)[0];
+        let c = run_config(&config, run);
+        assert!(!c.actuation.randomise);
+        assert_eq!(c.actuation.servo_lag, 0.1);
+    }
 
     #[test]
     fn protocol_of_the_default_config_matches_the_paper() {
