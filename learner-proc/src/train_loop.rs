@@ -239,6 +239,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
                 .agent
                 .act(&self.obs, &mut action, false, &mut self.action_rng)?;
         }
+        self.env.set_run_env_steps(self.steps);
         let outcome = self.env.step(action)?;
         self.core.replay.push(&Transition {
             obs: self.obs.clone(),

@@ -40,6 +40,10 @@ pub struct ActuationConfig {
     /// Draw every fault anew for each episode, uniformly in the ranges below (training; off by default). The
     /// fixed values above are then ignored.
     pub randomise: bool,
+    /// The share of the run (of `learner.total_steps`) after which `randomise` starts: episodes that begin
+    /// before it have the fixed faults above (ideal actuators by default), so a policy first learns the task,
+    /// then to do it under faults. 0: from the first episode.
+    pub randomise_from: f64,
     pub servo_lag_range: [f64; 2],
     pub command_delay_range: [u32; 2],
     pub steering_offset_range: [f64; 2],
@@ -54,6 +58,7 @@ impl Default for ActuationConfig {
             steering_offset: 0.0,
             wheel_speed_gain: 1.0,
             randomise: false,
+            randomise_from: 0.0,
             servo_lag_range: [0.0, 0.3],
             command_delay_range: [0, 3],
             steering_offset_range: [-0.02, 0.02],
@@ -80,6 +85,11 @@ impl ActuationConfig {
         check("command_delay", self.command_delay <= MAX_COMMAND_DELAY, "at most 40 steps")?;
         check("steering_offset", in_range(self.steering_offset, -0.5, 0.5), "in [-0.5, 0.5] rad")?;
         check("wheel_speed_gain", in_range(self.wheel_speed_gain, 0.1, 10.0), "in [0.1, 10]")?;
+        check(
+            "randomise_from",
+            self.randomise_from.is_finite() && (0.0..1.0).contains(&self.randomise_from),
+            "in [0, 1): the share of learner.total_steps after which faults are drawn",
+        )?;
         let ordered = |r: [f64; 2], lo: f64, hi: f64| in_range(r[0], lo, hi) && in_range(r[1], r[0], hi);
         check("servo_lag_range", ordered(self.servo_lag_range, 0.0, 10.0), "[low, high] within [0, 10] s")?;
         check(
@@ -136,6 +146,10 @@ pub struct Actuation {
     faults: Faults,
     /// Seeded from the env's seed, so a randomised run draws the same faults each time.
     rng: ChaCha8Rng,
+    /// The run's env steps from which episodes draw faults (`randomise_from` of the run's length), and the
+    /// run's env steps so far, as the simulator last said.
+    randomise_from_step: u64,
+    run_env_steps: u64,
     in_flight: VecDeque<CentreCommand>,
     /// The lagged centre steering angle (before the offset).
     phi_c: f64,
@@ -143,8 +157,9 @@ pub struct Actuation {
 }
 
 impl Actuation {
-    /// The actuators of `config` for an env of control period `dt` (s) drawing goals from `seed`.
-    pub fn new(config: &ActuationConfig, dt: f64, seed: u64) -> Self {
+    /// The actuators of `config` for an env of control period `dt` (s) drawing goals from `seed`, in a run of
+    /// `total_steps` env steps (which `randomise_from` is a share of).
+    pub fn new(config: &ActuationConfig, dt: f64, seed: u64, total_steps: u64) -> Self {
         let mut key = [0u8; 32];
         key[..8].copy_from_slice(&seed.to_le_bytes());
         // Another stream than the goals' (which use the bare seed).
@@ -153,6 +168,8 @@ impl Actuation {
             config: config.clone(),
             faults: Faults::fixed(config),
             rng: ChaCha8Rng::from_seed(key),
+            randomise_from_step: (config.randomise_from * total_steps as f64).ceil() as u64,
+            run_env_steps: 0,
             in_flight: VecDeque::new(),
             phi_c: 0.0,
             dt,
@@ -165,9 +182,14 @@ impl Actuation {
         self.faults
     }
 
-    /// A new episode: with `randomise`, new faults.
+    /// The run's env steps so far (all envs of all simulators), for `randomise_from`.
+    pub fn set_run_env_steps(&mut self, steps: u64) {
+        self.run_env_steps = steps;
+    }
+
+    /// A new episode: with `randomise`, and once the run is past `randomise_from`, new faults.
     pub fn begin_episode(&mut self) {
-        if self.config.randomise {
+        if self.config.randomise && self.run_env_steps >= self.randomise_from_step {
             let c = &self.config;
             let mut uniform = |r: [f64; 2]| r[0] + (r[1] - r[0]) * unit_interval(self.rng.next_u64());
             let servo_lag = uniform(c.servo_lag_range);
@@ -231,7 +253,7 @@ mod tests {
 
     #[test]
     fn ideal_actuators_pass_every_command_through() {
-        let mut a = Actuation::new(&ActuationConfig::default(), 0.025, 1);
+        let mut a = Actuation::new(&ActuationConfig::default(), 0.025, 1, 1000);
         for c in [cmd(1.0, 0.2), cmd(-3.0, -0.3), cmd(0.0, 0.0)] {
             assert_eq!(a.apply(c), c);
         }
@@ -240,7 +262,7 @@ mod tests {
     #[test]
     fn a_delay_holds_commands_for_its_steps_and_starts_from_zero() {
         let config = ActuationConfig { command_delay: 2, ..Default::default() };
-        let mut a = Actuation::new(&config, 0.025, 1);
+        let mut a = Actuation::new(&config, 0.025, 1, 1000);
         let out: Vec<f64> = (1..=5).map(|k| a.apply(cmd(k as f64, 0.0)).omega_c).collect();
         assert_eq!(out, vec![0.0, 0.0, 1.0, 2.0, 3.0]);
         a.rest();
@@ -255,7 +277,7 @@ mod tests {
             wheel_speed_gain: 0.9,
             ..Default::default()
         };
-        let mut a = Actuation::new(&config, 0.025, 1);
+        let mut a = Actuation::new(&config, 0.025, 1, 1000);
         let mut last = cmd(0.0, 0.0);
         for _ in 0..4 {
             last = a.apply(cmd(2.0, 0.3));
@@ -270,7 +292,7 @@ mod tests {
     fn randomised_faults_stay_in_their_ranges_and_repeat_with_the_seed() {
         let config = ActuationConfig { randomise: true, ..Default::default() };
         let draw = |seed| {
-            let mut a = Actuation::new(&config, 0.025, seed);
+            let mut a = Actuation::new(&config, 0.025, seed, 1000);
             (0..200)
                 .map(|_| {
                     a.begin_episode();
@@ -293,6 +315,18 @@ mod tests {
     }
 
     #[test]
+    fn faults_start_once_the_run_is_past_randomise_from() {
+        let config = ActuationConfig { randomise: true, randomise_from: 0.75, ..Default::default() };
+        let mut a = Actuation::new(&config, 0.025, 3, 1000);
+        a.set_run_env_steps(749);
+        a.begin_episode();
+        assert_eq!(a.faults(), Faults::IDEAL, "before 750 of 1000 steps: ideal actuators");
+        a.set_run_env_steps(750);
+        a.begin_episode();
+        assert_ne!(a.faults(), Faults::IDEAL, "from 750 on: drawn");
+    }
+
+    #[test]
     fn bad_values_name_their_key() {
         for (config, key) in [
             (ActuationConfig { servo_lag: -0.1, ..Default::default() }, "actuation.servo_lag"),
@@ -303,6 +337,7 @@ mod tests {
                 "actuation.steering_offset_range",
             ),
             (ActuationConfig { command_delay_range: [3, 1], ..Default::default() }, "actuation.command_delay_range"),
+            (ActuationConfig { randomise_from: 1.0, ..Default::default() }, "actuation.randomise_from"),
         ] {
             let e = config.validate().unwrap_err().to_string();
             assert!(e.contains(key), "{key}: {e}");

@@ -630,6 +630,9 @@ pub struct EvalConfig {
     /// Pose goals: the heading thresholds (rad) of the ladder on which settings i-iii run, besides position
     /// only; the first is also that of the continual setting and the benchmark.
     pub heading_th_values: Vec<f64>,
+    /// Pose goals: whether settings i-iii also run position only (the paper's success test), after the rungs
+    /// of `heading_th_values`. The robustness table, which reads the first rung, turns it off.
+    pub position_only_rung: bool,
     /// Pose goals: the time limit of every setting (steps). A Reeds-Shepp path to a pose is longer than to a
     /// point and has more cusps: the classical controller needs up to about 20 s for the goals of the seen seed.
     pub pose_max_episode_steps: u32,
@@ -664,6 +667,7 @@ impl Default for EvalConfig {
             benchmark_seed: 10,
             trajectories_per_run: 6,
             heading_th_values: vec![0.2, 5f64.to_radians()],
+            position_only_rung: true,
             pose_max_episode_steps: 800,
             validation_seed: 2718,
         }

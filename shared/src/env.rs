@@ -107,7 +107,7 @@ impl<P: Plant> Env<P> {
             config.robot,
             config.task.clone(),
             Reward::for_run(config),
-            Actuation::new(&config.actuation, config.robot.dt, seed),
+            Actuation::new(&config.actuation, config.robot.dt, seed, config.learner.total_steps),
             seed,
         )
     }
@@ -349,6 +349,17 @@ impl<P: Plant> Env<P> {
             }
             other => other.map(|o| (o, None)),
         }
+    }
+
+    /// Tells the env how many env steps the run has taken (all envs of all simulators): episodes that begin
+    /// past `actuation.randomise_from` of the run draw their faults.
+    pub fn set_run_env_steps(&mut self, steps: u64) {
+        self.actuation.set_run_env_steps(steps);
+    }
+
+    /// The actuation faults in force in this episode.
+    pub fn faults(&self) -> crate::actuation::Faults {
+        self.actuation.faults()
     }
 
     /// The current episode's facts.
@@ -709,5 +720,21 @@ mod tests {
             out
         };
         assert_eq!(run(), run());
+    }
+
+    #[test]
+    fn faults_are_drawn_for_episodes_that_begin_past_randomise_from() {
+        let c = config_with(|c| {
+            c.learner.total_steps = 1000;
+            c.actuation.randomise = true;
+            c.actuation.randomise_from = 0.5;
+        });
+        let mut e = env(&c, 1);
+        e.set_run_env_steps(499);
+        e.reset();
+        assert_eq!(e.faults(), crate::actuation::Faults::IDEAL);
+        e.set_run_env_steps(500);
+        e.reset();
+        assert_ne!(e.faults(), crate::actuation::Faults::IDEAL);
     }
 }

@@ -318,7 +318,7 @@ pub fn protocol(config: &Config) -> Vec<EvalRun> {
         e.continual_max_episode_steps,
     ));
     if config.task.goal == GoalKind::Pose {
-        runs = on_the_heading_ladder(runs, &e.heading_th_values);
+        runs = on_the_heading_ladder(runs, &e.heading_th_values, e.position_only_rung);
         for run in &mut runs {
             run.max_episode_steps = e.pose_max_episode_steps;
         }
@@ -326,13 +326,15 @@ pub fn protocol(config: &Config) -> Vec<EvalRun> {
     runs
 }
 
-/// A pose task's runs: settings i-iii once per heading rung and position only, the others at the first rung.
-fn on_the_heading_ladder(runs: Vec<EvalRun>, rungs: &[f64]) -> Vec<EvalRun> {
+/// A pose task's runs: settings i-iii once per heading rung and (with `position_only`) position only, the
+/// others at the first rung.
+fn on_the_heading_ladder(runs: Vec<EvalRun>, rungs: &[f64], position_only: bool) -> Vec<EvalRun> {
     let first = rungs.first().copied();
+    let position_only = position_only.then_some(None);
     runs.into_iter()
         .flat_map(|run| {
             let ladder: Vec<Option<f64>> = match run.mode {
-                EpisodeMode::Reset => rungs.iter().copied().map(Some).chain([None]).collect(),
+                EpisodeMode::Reset => rungs.iter().copied().map(Some).chain(position_only).collect(),
                 EpisodeMode::Continual => vec![first],
             };
             ladder.into_iter().map(move |heading_th| EvalRun {
@@ -800,6 +802,16 @@ mod tests {
         }
         assert!(pose.iter().filter(|r| r.mode == EpisodeMode::Continual).all(|r| r.heading_th == Some(0.2)));
         assert!(pose.iter().all(|r| r.max_episode_steps == 800));
+    }
+
+    #[test]
+    fn without_the_position_only_rung_a_pose_protocol_runs_only_the_heading_rungs() {
+        let mut config = pose_config();
+        config.eval.heading_th_values = vec![0.2];
+        config.eval.position_only_rung = false;
+        let runs = protocol(&config);
+        assert!(runs.iter().all(|r| r.heading_th == Some(0.2)), "{runs:?}");
+        assert_eq!(runs.iter().filter(|r| r.setting == Setting::Seen).count(), config.eval.seen_seeds.len());
     }
 
     #[test]

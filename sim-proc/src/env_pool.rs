@@ -76,6 +76,13 @@ impl EnvPool {
         self.envs.is_empty()
     }
 
+    /// Tells every env how many env steps the run has taken, for `actuation.randomise_from`.
+    pub fn set_run_env_steps(&mut self, steps: u64) {
+        for env in &mut self.envs {
+            env.set_run_env_steps(steps);
+        }
+    }
+
     /// Starts an episode in every env and writes the first observations into `obs` (one per env, in the task's
     /// layout).
     pub fn reset(&mut self, obs: &mut [Vec<f32>]) {

@@ -27,6 +27,7 @@ use serde::{Deserialize, Serialize};
 use shared::config::{Backend, Config};
 use shared::evaluation::{Setting, format_cells, from_json, write_markdown_and_json};
 use shared::metrics::Summary;
+use shared::task::GoalKind;
 
 use crate::sim_config::SimConfig;
 
@@ -70,8 +71,16 @@ pub fn conditions(config: &Config) -> Vec<Condition> {
         Backend::Rapier => Backend::Kinematic,
         Backend::Kinematic => Backend::Rapier,
     };
+    // A pose task's rows read the first heading rung: the other rungs are not run.
+    let first_rung_only = match (config.task.goal, config.eval.heading_th_values.first()) {
+        (GoalKind::Pose, Some(first)) => {
+            vec![format!("eval.heading_th_values=[{first:?}]"), "eval.position_only_rung=false".to_string()]
+        }
+        _ => vec![],
+    };
     let on = |backend: Backend, extra: Vec<String>| {
         let mut overrides = vec![format!("physics.backend={}", backend.name())];
+        overrides.extend(first_rung_only.iter().cloned());
         overrides.extend(extra);
         overrides
     };
@@ -407,6 +416,23 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("robustness-missing-{}", std::process::id()));
         let err = assemble(&Config::default(), &dir).unwrap_err();
         assert!(format!("{err:#}").contains("condition nominal"), "{err:#}");
+    }
+
+    #[test]
+    fn a_pose_condition_runs_setting_i_once_at_the_first_heading_rung() {
+        let mut config = Config::default();
+        config.task.goal = GoalKind::Pose;
+        config.task.observation = shared::observation::ObservationLayout::pose();
+        for condition in conditions(&config) {
+            let mut c = config.clone();
+            c.apply_overrides(&condition.overrides).unwrap();
+            let runs: Vec<_> = shared::evaluation::protocol(&c)
+                .into_iter()
+                .filter(|r| r.setting == Setting::Seen)
+                .collect();
+            assert_eq!(runs.len(), 1, "{}: {runs:?}", condition.name);
+            assert_eq!(runs[0].heading_th, Some(0.2), "{}", condition.name);
+        }
     }
 
     #[test]

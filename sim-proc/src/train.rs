@@ -227,6 +227,11 @@ impl Link {
         ])
     }
 
+    /// The run's env steps before pool step `k`: every sim steps its envs once per pool step.
+    fn run_env_steps(&self, k: u64) -> u64 {
+        k * (self.num_envs * self.num_sims) as u64
+    }
+
     fn say(&self, m: &str) {
         eprintln!("sim-proc [{}] sim {}: {m}", self.run.as_str(), self.sim_id);
     }
@@ -359,6 +364,7 @@ impl<'a> Rollout<'a> {
                 .wrapping_mul(num_envs as u64),
         );
         let mut pool = EnvPool::from_config(&sim)?;
+        pool.set_run_env_steps(link.run_env_steps(start));
         let mut obs = vec![Vec::new(); num_envs];
         pool.reset(&mut obs);
         let recorder = record
@@ -411,6 +417,7 @@ impl<'a> Rollout<'a> {
         let version = proceed!(self.wait_for_actions(obs_header)?);
         self.sink.stats.latency.record(obs_sent.elapsed());
         self.check_version(version, required)?;
+        self.envs.pool.set_run_env_steps(self.link.run_env_steps(self.k));
         self.envs
             .pool
             .step(&self.envs.actions, &mut self.envs.steps)?;
