@@ -1,16 +1,17 @@
 #!/usr/bin/env bash
-# Chooses a run's policy among the snapshots its learner exported (RUN_DIR/policies/policy-<steps>.safetensors),
-# as SB3's EvalCallback keeps its best model: each of the last K snapshots is evaluated on setting (i) with the
-# goals of eval.validation_seed (a seed none of the protocol's settings uses) at the run's own success test
-# (task.d_th, and task.heading_th for poses); the one with the highest SR (the later one of equal SRs) is copied
-# with the run's config.toml into RUN_DIR/selected/, which scripts/eval.sh and scripts/robustness.sh take as a
-# run directory.
+# Chooses a run's policy among the last snapshots its learner exported (RUN_DIR/policies/policy-<steps>.safetensors)
+# and their average, as SB3's EvalCallback keeps its best model: each of the last K snapshots and their
+# element-wise mean (stochastic weight averaging, written as RUN_DIR/policies/average-<steps>-....safetensors)
+# is evaluated on setting (i) with the goals of eval.validation_seed (a seed none of the protocol's settings
+# uses) at the run's own success test (task.d_th, and task.heading_th for poses); the one with the highest SR
+# (of equal SRs the later, then the average) is copied with the run's config.toml into RUN_DIR/selected/, which
+# scripts/eval.sh and scripts/robustness.sh take as a run directory.
 #
 #   scripts/select.sh RUN_DIR [--last K] [--steps N]
 #
-# --last K: the K latest snapshots (default 4). --steps N: env steps of each validation evaluation (default
-# 20 000). Writes RUN_DIR/selection/policy-<steps>/ (each evaluation), RUN_DIR/selection.md and .json, and
-# RUN_DIR/selected/. Exits non-zero at the first failed evaluation.
+# --last K: the K latest snapshots (default 3; the average needs 2 or more). --steps N: env steps of each
+# validation evaluation (default 50 000). Writes RUN_DIR/selection/<candidate>/ (each evaluation),
+# RUN_DIR/selection.md and .json, and RUN_DIR/selected/. Exits non-zero at the first failed evaluation.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
@@ -20,8 +21,8 @@ usage() { sed -n '2,13p' "$0"; }
 run="$1"; shift
 case "$run" in -h|--help) usage; exit 0 ;; esac
 
-last=4
-steps=20000
+last=3
+steps=50000
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --last)
@@ -50,15 +51,22 @@ sets=()
 while read -r o; do sets+=(--set "$o"); done <<< "$overrides"
 echo "select.sh: $run, snapshots ${snapshots[*]}, validation: $(tr '\n' ' ' <<< "$overrides")"
 
-for s in "${snapshots[@]}"; do
-    dir="$run/selection/policy-$s"
-    rm -rf "$dir"  # a stale eval.json must not stand in for this evaluation
+candidates=()
+for s in "${snapshots[@]}"; do candidates+=("policy-$s"); done
+if [[ ${#snapshots[@]} -ge 2 ]]; then
+    average="$("$bin"/sim-proc selection average --run "$run" --snapshots "$(IFS=,; echo "${snapshots[*]}")")" || {
+        echo "select.sh: sim-proc selection average failed (see its error above)" >&2; exit 1; }
+    candidates+=("$average")
+fi
+rm -rf "$run/selection"  # candidates of an earlier selection must not stand beside these
+for name in "${candidates[@]}"; do
+    dir="$run/selection/$name"
     mkdir -p "$dir" || exit 1
-    eval_labelled "policy-$s" "$dir/eval-table.log" "$run/policies/policy-$s.safetensors" \
+    eval_labelled "$name" "$dir/eval-table.log" "$run/policies/$name.safetensors" \
         --config "$run/config.toml" --settings i --steps "$steps" --out "$dir" "${sets[@]}"
     rc=$?
     if [[ $rc -ne 0 ]]; then
-        echo "select.sh: the evaluation of policy-$s failed (eval.sh status $rc; logs in $dir)" >&2
+        echo "select.sh: the evaluation of $name failed (eval.sh status $rc; logs in $dir)" >&2
         exit 1
     fi
 done

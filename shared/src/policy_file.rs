@@ -85,6 +85,8 @@ pub enum ExportError {
     Policy(#[from] PolicyError),
     #[error("could not encode policy file: {0}")]
     Encode(String),
+    #[error("cannot average policies of different networks or robots: {0}")]
+    Mismatch(String),
 }
 
 /// The architecture as written in the metadata (mirror of [`PolicyArch`], which is not serialisable).
@@ -180,7 +182,7 @@ pub fn policy_to_bytes(
     params: &[f32],
     robot: &RobotParams,
 ) -> Result<Vec<u8>, ExportError> {
-    let (metadata, bytes) = policy_parts(layout, params, robot)?;
+    let (metadata, bytes) = policy_parts(layout, params, &action_scales(robot))?;
     safetensors_bytes(&tensor_refs(&bytes), metadata).map_err(ExportError::Encode)
 }
 
@@ -189,7 +191,7 @@ pub fn policy_to_bytes(
 fn policy_parts(
     layout: &PolicyLayout,
     params: &[f32],
-    robot: &RobotParams,
+    action: &[ActionScale],
 ) -> Result<(HashMap<String, String>, Vec<(String, Vec<usize>, Vec<u8>)>), ExportError> {
     layout.check_params(params)?;
     let encode = |e: serde_json::Error| ExportError::Encode(e.to_string());
@@ -210,7 +212,7 @@ fn policy_parts(
     );
     metadata.insert(
         "action".to_string(),
-        serde_json::to_string(&action_scales(robot)).map_err(encode)?,
+        serde_json::to_string(action).map_err(encode)?,
     );
     metadata.insert("inference".to_string(), INFERENCE.to_string());
 
@@ -236,10 +238,62 @@ pub fn export_policy(
     params: &[f32],
     robot: &RobotParams,
 ) -> Result<(), ExportError> {
-    let (metadata, bytes) = policy_parts(layout, params, robot)?;
+    write_policy(
+        path,
+        &ExportedPolicy {
+            layout: layout.clone(),
+            params: params.to_vec(),
+            observation: Vec::new(),
+            action: action_scales(robot),
+        },
+    )
+}
+
+/// Writes a loaded (or averaged) policy atomically, with its own action scaling.
+pub fn write_policy(path: &Path, policy: &ExportedPolicy) -> Result<(), ExportError> {
+    let (metadata, bytes) = policy_parts(&policy.layout, &policy.params, &policy.action)?;
     write_safetensors_atomic(path, &tensor_refs(&bytes), metadata).map_err(|source| ExportError::Io {
         path: path.to_path_buf(),
         source,
+    })
+}
+
+/// The element-wise mean of the parameters of `policies`, snapshots of one run (stochastic weight averaging,
+/// Izmailov et al. 2018): the mean of late iterates is a better deterministic policy than any one of them,
+/// whose mean action swings between snapshots (`docs/RESULTS.md`). The batch-norm statistics are averaged
+/// like the weights. Refuses an empty list and policies of different layouts or action scales.
+pub fn average(policies: &[ExportedPolicy]) -> Result<ExportedPolicy, ExportError> {
+    let Some(first) = policies.first() else {
+        return Err(ExportError::Mismatch("no policies given".into()));
+    };
+    let mut sum = vec![0f64; first.params.len()];
+    for (i, p) in policies.iter().enumerate() {
+        if p.layout.hash != first.layout.hash || p.params.len() != first.params.len() {
+            return Err(ExportError::Mismatch(format!(
+                "policy {} has layout {:#018x} ({} values), the first {:#018x} ({} values)",
+                i + 1,
+                p.layout.hash,
+                p.params.len(),
+                first.layout.hash,
+                first.params.len()
+            )));
+        }
+        if p.action != first.action {
+            return Err(ExportError::Mismatch(format!(
+                "policy {} scales its actions as {:?}, the first as {:?}",
+                i + 1,
+                p.action,
+                first.action
+            )));
+        }
+        for (s, v) in sum.iter_mut().zip(&p.params) {
+            *s += f64::from(*v);
+        }
+    }
+    let n = policies.len() as f64;
+    Ok(ExportedPolicy {
+        params: sum.iter().map(|s| (s / n) as f32).collect(),
+        ..first.clone()
     })
 }
 
@@ -702,6 +756,40 @@ mod tests {
         let file = SafeTensors::deserialize(&bytes).unwrap();
         assert_eq!(file.tensor("fc1.weight").unwrap().shape(), &[OBS_DIM, 8]);
         std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn the_average_of_snapshots_is_their_elementwise_mean_and_survives_the_file() {
+        let layout = PolicyLayout::new(arch()).unwrap();
+        let a = some_params(&layout);
+        let b: Vec<f32> = a.iter().map(|v| 3.0 * v.abs() + 0.25).collect();
+        let file = |params: &[f32]| {
+            policy_from_bytes(&policy_to_bytes(&layout, params, &RobotParams::default()).unwrap(), Path::new("p"))
+                .unwrap()
+        };
+        let mean = average(&[file(&a), file(&b)]).unwrap();
+        for ((m, x), y) in mean.params.iter().zip(&a).zip(&b) {
+            assert!((m - (x + y) / 2.0).abs() < 1e-6, "{m} {x} {y}");
+        }
+        let dir = std::env::temp_dir().join(format!("maneuvernet-average-{}", std::process::id()));
+        let path = dir.join("average.safetensors");
+        write_policy(&path, &mean).unwrap();
+        assert_eq!(load_policy(&path).unwrap(), file(&mean.params));
+        std::fs::remove_dir_all(dir).unwrap();
+
+        let other = PolicyLayout::new(PolicyArch { hidden: vec![8, 8], ..arch() }).unwrap();
+        let wider = policy_from_bytes(
+            &policy_to_bytes(&other, &some_params(&other), &RobotParams::default()).unwrap(),
+            Path::new("q"),
+        )
+        .unwrap();
+        let err = average(&[file(&a), wider]).unwrap_err().to_string();
+        assert!(err.contains("policy 2 has layout"), "{err}");
+        let mut slower = file(&a);
+        slower.action[0].scale = 1.0;
+        let err = average(&[file(&a), slower]).unwrap_err().to_string();
+        assert!(err.contains("scales its actions"), "{err}");
+        assert!(average(&[]).is_err());
     }
 
     #[test]

@@ -114,9 +114,10 @@ enum Command {
         #[command(subcommand)]
         step: RobustnessStep,
     },
-    /// Choosing a run's exported policy among its snapshots on validation goals: the overrides of a
-    /// snapshot's validation evaluation (`plan`) and the comparison, which copies the best snapshot into
-    /// <run>/selected/ (`table`); `scripts/select.sh` evaluates each snapshot between the two.
+    /// Choosing a run's exported policy among its last snapshots and their average on validation goals: the
+    /// overrides of a candidate's validation evaluation (`plan`), the average of snapshots (`average`) and the
+    /// comparison, which copies the best candidate into <run>/selected/ (`table`); `scripts/select.sh`
+    /// evaluates each candidate between them.
     Selection {
         #[command(subcommand)]
         step: SelectionStep,
@@ -148,8 +149,18 @@ enum SelectionStep {
         #[command(flatten)]
         config: ConfigArgs,
     },
-    /// Read RUN/selection/policy-<steps>/eval.json of every snapshot, write RUN/selection.md and .json, and
-    /// copy the best snapshot and the run's config into RUN/selected/.
+    /// Write the element-wise mean of snapshots as RUN/policies/average-<steps>-....safetensors and print
+    /// its candidate name.
+    Average {
+        /// The run directory.
+        #[arg(long, value_name = "DIR")]
+        run: PathBuf,
+        /// The snapshots' env steps, comma separated (RUN/policies/policy-<steps>.safetensors).
+        #[arg(long, value_delimiter = ',', required = true)]
+        snapshots: Vec<u64>,
+    },
+    /// Read RUN/selection/<candidate>/eval.json of every candidate, write RUN/selection.md and .json, and
+    /// copy the best candidate and the run's config into RUN/selected/.
     Table {
         /// The run directory.
         #[arg(long, value_name = "DIR")]
@@ -198,12 +209,15 @@ fn run_selection(step: SelectionStep) -> Result<()> {
         SelectionStep::Plan { config } => {
             print_out(&(selection::overrides(&config.load()?)?.join("\n") + "\n"))?
         }
+        SelectionStep::Average { run, snapshots } => {
+            print_out(&(selection::write_average(&run, &snapshots)? + "\n"))?
+        }
         SelectionStep::Table { run, config } => {
             let chosen = selection::assemble(&config.load()?, &run)?;
             let selected = selection::write(&chosen, &run)?;
             print_out(&selection::markdown(&chosen))?;
             eprintln!(
-                "sim-proc: wrote {}/selection.md and .json; the snapshot of {} env steps is {}/policy.safetensors",
+                "sim-proc: wrote {}/selection.md and .json; the candidate {} is {}/policy.safetensors",
                 run.display(),
                 chosen.chosen,
                 selected.display()
