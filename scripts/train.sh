@@ -4,7 +4,7 @@
 # lines otherwise (learner.log has the lines either way).
 #
 #   scripts/train.sh [--preset quick|paper|pose] [--config FILE] [--set SECTION.KEY=VALUE ...]
-#                    [--run-dir DIR] [--resume DIR] [--check-steps N] [--bin-dir DIR]
+#                    [--run-dir DIR] [--resume DIR] [--check-steps N] [--select] [--bin-dir DIR]
 #
 # --preset takes configs/<preset>.toml (default: quick); --config a file of your own (the later one wins). --resume DIR continues
 # the run in DIR from its checkpoint, with DIR's resolved config.toml unless a config is given. The run
@@ -12,7 +12,9 @@
 # all three, training.csv, TensorBoard events, checkpoint.safetensors, policy.safetensors and one log per process;
 # nothing in it is ever removed, and a directory in use or holding another run is refused before anything is
 # written. At the end the deterministic policy is evaluated on setting (i) for --check-steps env steps (default
-# 20000; 0 skips it) and its SR printed. --bin-dir DIR takes the binaries from DIR instead of building them.
+# 20000; 0 skips it) and its SR printed. --select then chooses the run's policy with scripts/select.sh (the last
+# three snapshots and their mean, on validation goals) into DIR/selected/, the policy to evaluate and deploy (the
+# pose preset's). --bin-dir DIR takes the binaries from DIR instead of building them.
 #
 # Ctrl-C, or SIGTERM (`timeout`), to the script, its whole process group or one of the three stops the run: the
 # learner writes its checkpoint and policy, every process ends, and the script exits 130 (SIGINT) or 143
@@ -28,6 +30,7 @@ run_dir=""
 resume=""
 check_steps=20000
 bin_dir=""
+select=""
 sets=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
@@ -54,8 +57,10 @@ while [[ $# -gt 0 ]]; do
         --bin-dir)
             need_value "a DIR" "$@"
             bin_dir="$2"; shift 2 ;;
+        --select)
+            select=1; shift ;;
         -h|--help)
-            sed -n '2,21p' "$0"; exit 0 ;;
+            sed -n '2,23p' "$0"; exit 0 ;;
         *)
             usage_error "unknown argument '$1' (see --help)" ;;
     esac
@@ -235,4 +240,13 @@ if [[ "$check_steps" -gt 0 ]]; then
     scripts/eval.sh "$run_dir" --settings i --steps "$check_steps" --out "$run_dir/check" > "$run_dir/check.log" 2>&1 \
         || { echo "train.sh: the check failed; see $run_dir/check.log" >&2; exit 1; }
     report_check "$run_dir/check"
+fi
+
+if [[ -n "$select" ]]; then
+    echo "train.sh: choosing the policy: scripts/select.sh $run_dir (the last snapshots and their mean on validation goals)"
+    scripts/select.sh "$run_dir" > "$run_dir/select.log" 2>&1 \
+        || { echo "train.sh: the selection failed; see $run_dir/select.log" >&2; exit 1; }
+    sed -n '/^| candidate/,/^[^|]/{/^|/p}' "$run_dir/select.log"
+    sed -n 's/^sim-proc: wrote .*; \(the candidate .*\)$/train.sh: \1/p' "$run_dir/select.log"
+    echo "train.sh: evaluate it with scripts/eval.sh $run_dir/selected"
 fi
