@@ -1487,6 +1487,25 @@ mod tests {
     }
 
     #[test]
+    fn every_preset_loads_and_the_pose_preset_is_its_measured_recipe() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let mut presets = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                Config::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                presets += 1;
+            }
+        }
+        assert!(presets >= 4, "{presets} presets in {}", dir.display());
+        let pose = Config::load(Some(&dir.join("pose.toml")), &[]).unwrap();
+        assert_eq!(pose.task.goal, crate::task::GoalKind::Pose);
+        assert_eq!((pose.task.d_th, pose.task.heading_th), (0.10, 0.2));
+        assert_eq!((pose.learner.entropy_decay_from, pose.learner.target_entropy_final), (0.7, -4.0));
+        assert!(!pose.actuation.randomise);
+    }
+
+    #[test]
     fn the_hash_is_the_resolved_configs() {
         let mut c = Config::default();
         let hash = c.hash();
