@@ -71,6 +71,11 @@ impl Default for ActuationConfig {
 pub const MAX_COMMAND_DELAY: u32 = 40;
 
 impl ActuationConfig {
+    /// The run's env step from which episodes draw faults, in a run of `total_steps`.
+    pub fn randomise_from_step(&self, total_steps: u64) -> u64 {
+        (self.randomise_from * total_steps as f64).ceil() as u64
+    }
+
     /// Checks every value, naming the key.
     pub fn validate(&self) -> Result<(), Error> {
         let check = |key: &str, ok: bool, allowed: &str| {
@@ -168,7 +173,7 @@ impl Actuation {
             config: config.clone(),
             faults: Faults::fixed(config),
             rng: ChaCha8Rng::from_seed(key),
-            randomise_from_step: (config.randomise_from * total_steps as f64).ceil() as u64,
+            randomise_from_step: config.randomise_from_step(total_steps),
             run_env_steps: 0,
             in_flight: VecDeque::new(),
             phi_c: 0.0,

@@ -395,6 +395,20 @@ impl<'a> Rollout<'a> {
             sim.backend.name(),
             protocol::process::describe(link.realtime_priority)
         ));
+        let a = &sim.config.actuation;
+        if a.randomise {
+            let from = a.randomise_from_step(sim.config.learner.total_steps);
+            link.say(&format!(
+                "actuation faults drawn for every episode that begins from run env step {from} on \
+                 (actuation.randomise_from = {}): servo lag {:?} s, command delay {:?} steps, steering offset \
+                 {:?} rad, wheel-speed gain {:?}",
+                a.randomise_from,
+                a.servo_lag_range,
+                a.command_delay_range,
+                a.steering_offset_range,
+                a.wheel_speed_gain_range
+            ));
+        }
         Ok(Self {
             link,
             pacing,
