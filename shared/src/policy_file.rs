@@ -85,7 +85,7 @@ pub enum ExportError {
     Policy(#[from] PolicyError),
     #[error("could not encode policy file: {0}")]
     Encode(String),
-    #[error("cannot average policies of different networks or robots: {0}")]
+    #[error("cannot average the policies: {0}")]
     Mismatch(String),
 }
 
@@ -238,20 +238,16 @@ pub fn export_policy(
     params: &[f32],
     robot: &RobotParams,
 ) -> Result<(), ExportError> {
-    write_policy(
-        path,
-        &ExportedPolicy {
-            layout: layout.clone(),
-            params: params.to_vec(),
-            observation: Vec::new(),
-            action: action_scales(robot),
-        },
-    )
+    write_parts(path, layout, params, &action_scales(robot))
 }
 
 /// Writes a loaded (or averaged) policy atomically, with its own action scaling.
 pub fn write_policy(path: &Path, policy: &ExportedPolicy) -> Result<(), ExportError> {
-    let (metadata, bytes) = policy_parts(&policy.layout, &policy.params, &policy.action)?;
+    write_parts(path, &policy.layout, &policy.params, &policy.action)
+}
+
+fn write_parts(path: &Path, layout: &PolicyLayout, params: &[f32], action: &[ActionScale]) -> Result<(), ExportError> {
+    let (metadata, bytes) = policy_parts(layout, params, action)?;
     write_safetensors_atomic(path, &tensor_refs(&bytes), metadata).map_err(|source| ExportError::Io {
         path: path.to_path_buf(),
         source,
@@ -292,8 +288,10 @@ pub fn average(policies: &[ExportedPolicy]) -> Result<ExportedPolicy, ExportErro
     }
     let n = policies.len() as f64;
     Ok(ExportedPolicy {
+        layout: first.layout.clone(),
         params: sum.iter().map(|s| (s / n) as f32).collect(),
-        ..first.clone()
+        observation: first.observation.clone(),
+        action: first.action.clone(),
     })
 }
 
