@@ -415,6 +415,20 @@ impl Proc {
         }
     }
 
+    /// [`Proc::wait_exit`], and when it times out the output of `peers` too, before its panic: why a process did
+    /// not end is often in another's log.
+    pub fn wait_exit_reporting(&mut self, timeout: Duration, peers: &mut [&mut Proc]) -> ExitStatus {
+        let waited =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.wait_exit(timeout)));
+        waited.unwrap_or_else(|panic| {
+            for peer in peers {
+                let output = peer.output();
+                eprintln!("{} printed:\n{output}", peer.name);
+            }
+            std::panic::resume_unwind(panic)
+        })
+    }
+
     /// Waits for the exit and panics unless it is a success, with the output either way.
     pub fn assert_success(&mut self, timeout: Duration) {
         let status = self.wait_exit(timeout);

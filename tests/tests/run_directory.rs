@@ -543,7 +543,11 @@ fn an_actor_of_another_config_joining_a_run_ends_it_with_a_checkpoint_that_resum
     let dir_s = dir.to_str().unwrap();
     let (mut learner, mut actor, mut sim) = setup.start_until_a_checkpoint(&dir);
     let mut rogue = setup.actor(&["learner.seed=7"]);
-    assert!(!learner.wait_exit(RUN_TIMEOUT).success());
+    assert!(
+        !learner
+            .wait_exit_reporting(RUN_TIMEOUT, &mut [&mut sim, &mut actor, &mut rogue])
+            .success()
+    );
     let refused = last_line_with(&learner.output(), "runs config");
     assert!(
         refused.contains(&format!("node actor-{}-", rogue.pid())),

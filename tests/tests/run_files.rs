@@ -110,7 +110,7 @@ impl RunFiles {
     fn run_to_the_end(&self, run: &RunName, extra: &[&str]) -> Proc {
         let mut learner = self.learner(run, extra);
         let (mut actor, mut sim) = self.peers(run);
-        let status = exit_or_report(&mut learner, &mut [&mut actor, &mut sim]);
+        let status = learner.wait_exit_reporting(RUN_TIMEOUT, &mut [&mut actor, &mut sim]);
         assert!(status.success(), "learner: {status}\n{}", learner.output());
         sim.assert_success(EXIT);
         stop(&mut actor);
@@ -132,21 +132,6 @@ impl RunFiles {
         std::fs::write(&self.config_path, text).unwrap();
         self.config = Config::load(Some(&self.config_path), &[]).unwrap();
     }
-}
-
-/// The learner's exit status within [`RUN_TIMEOUT`]; when it does not exit, the failure shows what its peers
-/// printed too (where a run waits for them).
-fn exit_or_report(learner: &mut Proc, peers: &mut [&mut Proc]) -> std::process::ExitStatus {
-    let waited = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        learner.wait_exit(RUN_TIMEOUT)
-    }));
-    waited.unwrap_or_else(|panic| {
-        for peer in peers {
-            let output = peer.output();
-            eprintln!("{} printed:\n{output}", peer.name);
-        }
-        std::panic::resume_unwind(panic)
-    })
 }
 
 fn stop(process: &mut Proc) {
@@ -370,7 +355,7 @@ fn a_replaced_simulator_leaves_no_episode_across_its_seam() {
         l.contains("joining at pool step")
     });
     let at = number_after(&joined, "joining at pool step");
-    let status = exit_or_report(&mut learner, &mut [&mut actor, &mut successor]);
+    let status = learner.wait_exit_reporting(RUN_TIMEOUT, &mut [&mut actor, &mut successor]);
     assert!(status.success(), "learner: {status}\n{}", learner.output());
     successor.assert_success(EXIT);
     stop(&mut actor);
@@ -522,7 +507,7 @@ fn a_checkpoint_that_cannot_be_written_keeps_the_previous_one_and_leaves_no_temp
     let script = limited(&format!("ulimit -f {limit_kb} && trap '' XFSZ"), &args);
     let mut learner = Proc::spawn(PathBuf::from("bash"), &["-c", &script]);
     let (mut actor, mut sim) = files.peers(&run);
-    let status = exit_or_report(&mut learner, &mut [&mut actor, &mut sim]);
+    let status = learner.wait_exit_reporting(RUN_TIMEOUT, &mut [&mut actor, &mut sim]);
     let output = learner.output();
     assert_eq!(status.code(), Some(1), "{output}");
     let checkpoint = files.checkpoint().display().to_string();
