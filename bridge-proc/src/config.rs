@@ -356,5 +356,8 @@ mod tests {
     fn a_pose_task_is_accepted_its_goal_heading_comes_from_the_goal() {
         let c = BridgeConfig::from_toml_str("[task]\ngoal = \"pose\"\nobservation = \"pose\"\n").unwrap();
         assert_eq!(c.task.observation.len(), 15);
+        // The bridge knows the command it sent: the layout that carries it is accepted too.
+        let c = BridgeConfig::from_toml_str("[task]\ngoal = \"pose\"\nobservation = \"pose_command\"\n");
+        assert_eq!(c.unwrap().task.observation.len(), 17);
     }
 }

@@ -368,7 +368,8 @@ impl Bridge {
             active.steps += 1;
             active.held = held;
         }
-        let observation = match episode.observation(&task.observation, &robot) {
+        let previous_command = self.pipeline.previous();
+        let observation = match episode.observation(&task.observation, &robot, &previous_command) {
             Ok(o) => {
                 self.safety.on_good_observation();
                 o

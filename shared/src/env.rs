@@ -262,7 +262,7 @@ impl<P: Plant> Env<P> {
         // After a reset the state is the plant's rest state re-expressed in its own frame: finite.
         self.task
             .observation
-            .observe(&local, goal)
+            .observe(&local, goal, &self.pipeline.previous())
             .expect("a freshly anchored state is finite")
     }
 
@@ -292,7 +292,7 @@ impl<P: Plant> Env<P> {
         let obs = self
             .task
             .observation
-            .observe(&state, self.goal)
+            .observe(&state, self.goal, &command)
             .inspect_err(|_| self.episode_over = true)?;
 
         let previous = self.pose;
@@ -393,6 +393,7 @@ fn pose_is_finite(s: &RobotState) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::observation::{ObsField, ObservationLayout};
     use crate::rewards::RewardKind;
     use crate::robot::KinematicPlant;
 
@@ -479,6 +480,32 @@ mod tests {
         assert!(!o.success && o.truncated, "{o:?}");
         let e2 = e.reset_with_goal([1.0, 0.0]).unwrap_err().to_string();
         assert!(e2.contains("give a heading"), "{e2}");
+    }
+
+    #[test]
+    fn the_previous_command_is_observed_after_the_rate_limits_and_before_the_faults() {
+        let c = config_with(|c| {
+            c.task.goal = GoalKind::Pose;
+            c.task.observation = ObservationLayout::preset("pose_command").unwrap();
+            c.actuation.servo_lag = 0.3;
+        });
+        let mut e = env(&c, 1);
+        let obs = e.reset();
+        assert_eq!(obs.len(), 17);
+        assert_eq!(&obs[15..], &[0.0, 0.0], "nothing was commanded after a reset");
+        let steer_fl = c.task.observation.range(ObsField::SteeringAngles).unwrap().start;
+        let mut seen = Vec::new();
+        for _ in 0..3 {
+            let o = e.step([1.0, 1.0]).unwrap();
+            let command = [o.command.omega_c as f32, o.command.phi_c as f32];
+            assert_eq!(o.obs[15..], command, "the command the pipeline applied");
+            seen.push(o);
+        }
+        // The rate limits raise the command step by step; the lagging servo keeps the wheels behind it.
+        assert!(seen[0].command.phi_c > 0.0 && seen[1].command.phi_c > seen[0].command.phi_c);
+        let (steered, commanded) = (seen[2].obs[steer_fl] as f64, seen[2].command.phi_c);
+        assert!(steered < commanded, "a 0.3 s lag leaves the wheels behind: {steered} vs {commanded}");
+        assert_eq!(&e.reset()[15..], &[0.0, 0.0], "a reset forgets the command");
     }
 
     #[test]

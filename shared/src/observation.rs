@@ -8,7 +8,9 @@
 //!
 //! The paper's observation (SPEC section 2) is the first layout, [`ObservationLayout::paper`]: 14 values, in the
 //! episode frame, not normalised, yaw wrapped to (-pi, pi]. It is the default of `task.observation` and stays
-//! exactly what it was. The pose task's, [`ObservationLayout::pose`], adds the goal heading (15 values). A config may name it (`observation = "paper"`) or list fields
+//! exactly what it was. The pose task's, [`ObservationLayout::pose`], adds the goal heading (15 values);
+//! `pose_command` adds the previous centre command to that (17 values), so that a policy can see a lagging servo.
+//! A config may name a preset (`observation = "paper"`) or list fields
 //! (`observation = ["robot_position", "goal_position", "yaw"]`); every layout holds the robot's position, the
 //! goal's position and the yaw, which the task's success test, HER and the input features need.
 
@@ -18,7 +20,7 @@ use std::ops::Range;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::error::Error;
-use crate::robot::{FL, FR, RL, RR, RobotState};
+use crate::robot::{CentreCommand, FL, FR, RL, RR, RobotState};
 use crate::task::{Pose2, wrap_angle};
 
 /// One named group of observation values.
@@ -49,11 +51,15 @@ pub enum ObsField {
     YawRate,
     /// The goal's heading in the episode frame, wrapped to (-pi, pi]: pose goals only.
     GoalHeading,
+    /// The centre command (omega_c rad/s, phi_c rad) applied at the previous step, after clipping, scaling and
+    /// the rate limits (zero after a reset). With it a policy can tell a lagging or offset servo from one that
+    /// follows: the steering angles show where the wheels are, this where they were told to go.
+    PreviousCommand,
 }
 
 impl ObsField {
     /// Every field, for error messages.
-    pub const ALL: [ObsField; 12] = [
+    pub const ALL: [ObsField; 13] = [
         ObsField::RobotPosition,
         ObsField::GoalPosition,
         ObsField::WheelSpeeds,
@@ -66,6 +72,7 @@ impl ObsField {
         ObsField::Yaw,
         ObsField::YawRate,
         ObsField::GoalHeading,
+        ObsField::PreviousCommand,
     ];
 
     /// The names of the field's values, in order (the policy file lists them).
@@ -83,6 +90,7 @@ impl ObsField {
             ObsField::Yaw => &["yaw"],
             ObsField::YawRate => &["yaw rate"],
             ObsField::GoalHeading => &["goal heading"],
+            ObsField::PreviousCommand => &["previous omega_c", "previous phi_c"],
         }
     }
 
@@ -105,11 +113,13 @@ impl ObsField {
             ObsField::Yaw => "yaw",
             ObsField::YawRate => "yaw_rate",
             ObsField::GoalHeading => "goal_heading",
+            ObsField::PreviousCommand => "previous_command",
         }
     }
 
-    /// The field's values of a state and goal, both in the episode frame (f64, before the f32 cast).
-    fn values(self, state: &RobotState, goal: &Pose2) -> [f64; 2] {
+    /// The field's values of a state, a goal (both in the episode frame) and the previous command (f64, before
+    /// the f32 cast).
+    fn values(self, state: &RobotState, goal: &Pose2, command: &CentreCommand) -> [f64; 2] {
         match self {
             ObsField::RobotPosition => [state.x, state.y],
             ObsField::GoalPosition => goal.position(),
@@ -123,6 +133,7 @@ impl ObsField {
             ObsField::Yaw => [state.yaw, 0.0],
             ObsField::YawRate => [state.yaw_rate, 0.0],
             ObsField::GoalHeading => [wrap_angle(goal.yaw), 0.0],
+            ObsField::PreviousCommand => [command.omega_c, command.phi_c],
         }
     }
 }
@@ -149,13 +160,17 @@ const PAPER_FIELDS: [ObsField; 8] = [
     ObsField::YawRate,
 ];
 
-/// The preset layouts by name: the paper's, and the pose task's (the paper's, then the goal heading).
-const PRESET_NAMES: [&str; 2] = ["paper", "pose"];
+/// The preset layouts by name: the paper's, the pose task's (the paper's, then the goal heading), and the pose
+/// task's with the previous command (for actuation that lags or is offset).
+const PRESET_NAMES: [&str; 3] = ["paper", "pose", "pose_command"];
 
 fn preset_fields(name: &str) -> Option<Vec<ObsField>> {
     match name {
         "paper" => Some(PAPER_FIELDS.to_vec()),
         "pose" => Some([&PAPER_FIELDS[..], &[ObsField::GoalHeading]].concat()),
+        "pose_command" => Some(
+            [&PAPER_FIELDS[..], &[ObsField::GoalHeading, ObsField::PreviousCommand]].concat(),
+        ),
         _ => None,
     }
 }
@@ -288,20 +303,22 @@ impl ObservationLayout {
         }
     }
 
-    /// The observation of a state and a goal (a position, or a pose), both in the episode frame, into `out`
+    /// The observation of a state and a goal (a position, or a pose), both in the episode frame, and of the
+    /// command applied at the previous step (read only by [`ObsField::PreviousCommand`]), into `out`
     /// (`self.len()` values). A non-finite value is an error naming it, so a diverged plant never reaches a
     /// network.
     pub fn write(
         &self,
         state: &RobotState,
         goal: impl Into<Pose2>,
+        command: &CentreCommand,
         out: &mut [f32],
     ) -> Result<(), Error> {
         assert_eq!(out.len(), self.len, "observation buffer of the wrong length");
         let goal = goal.into();
         let mut index = 0;
         for &field in &self.fields {
-            let values = field.values(state, &goal);
+            let values = field.values(state, &goal, command);
             for (&v, &name) in values.iter().zip(field.value_names()) {
                 if !v.is_finite() || !(v as f32).is_finite() {
                     return Err(Error::NonFiniteObservation { index, name, value: v });
@@ -313,10 +330,15 @@ impl ObservationLayout {
         Ok(())
     }
 
-    /// The observation of a state and a goal as a new row.
-    pub fn observe(&self, state: &RobotState, goal: impl Into<Pose2>) -> Result<Vec<f32>, Error> {
+    /// The observation of a state, a goal and the previous command as a new row.
+    pub fn observe(
+        &self,
+        state: &RobotState,
+        goal: impl Into<Pose2>,
+        command: &CentreCommand,
+    ) -> Result<Vec<f32>, Error> {
         let mut out = vec![0f32; self.len];
-        self.write(state, goal, &mut out)?;
+        self.write(state, goal, command, &mut out)?;
         Ok(out)
     }
 
@@ -385,13 +407,14 @@ impl<'de> Deserialize<'de> for ObservationLayout {
         let known = || ObsField::ALL.map(ObsField::name).join(", ");
         match LayoutSpelling::deserialize(d).map_err(|_| {
             D::Error::custom(format!(
-                "an observation layout is \"paper\", \"pose\" or a list of fields among: {}",
+                "an observation layout is \"paper\", \"pose\", \"pose_command\" or a list of fields among: {}",
                 known()
             ))
         })? {
             LayoutSpelling::Preset(name) => Self::preset(&name).ok_or_else(|| {
                 D::Error::custom(format!(
-                    "no observation layout preset `{name}` (known: paper, pose; or list fields among: {})",
+                    "no observation layout preset `{name}` (known: {}; or list fields among: {})",
+                    PRESET_NAMES.join(", "),
                     known()
                 ))
             }),
@@ -429,10 +452,27 @@ mod tests {
         assert_eq!(p.goal_heading(), Some(14));
         assert_eq!(ObservationLayout::paper().goal_heading(), None);
         let goal = Pose2 { x: 1.0, y: -1.0, yaw: 3.0 * std::f64::consts::PI / 2.0 };
-        let obs = p.observe(&RobotState::default(), goal).unwrap();
+        let obs = p.observe(&RobotState::default(), goal, &CentreCommand::default()).unwrap();
         assert_eq!(&obs[2..4], &[1.0, -1.0]);
         assert!((obs[14] + std::f32::consts::FRAC_PI_2).abs() < 1e-6, "{}", obs[14]);
         assert_eq!(ObservationLayout::preset("pose").unwrap(), p);
+    }
+
+    #[test]
+    fn the_pose_command_layout_is_the_pose_layout_and_the_previous_command() {
+        let p = ObservationLayout::preset("pose_command").unwrap();
+        assert_eq!(p.len(), 17);
+        assert_eq!(p.describe(), "pose_command");
+        assert_eq!(&p.fields()[..9], ObservationLayout::pose().fields());
+        assert_eq!(p.range(ObsField::PreviousCommand), Some(15..17));
+        assert_eq!(&p.value_names()[15..], &["previous omega_c", "previous phi_c"]);
+        let at_rest = RobotState::default();
+        let command = CentreCommand { omega_c: 4.5, phi_c: -0.25 };
+        let obs = p.observe(&at_rest, Pose2::default(), &command).unwrap();
+        assert_eq!(&obs[15..], &[4.5, -0.25]);
+        let bad = CentreCommand { omega_c: f64::NAN, phi_c: 0.0 };
+        let e = p.observe(&at_rest, Pose2::default(), &bad).unwrap_err().to_string();
+        assert!(e.contains("previous omega_c"), "{e}");
     }
 
     #[test]
@@ -452,12 +492,12 @@ mod tests {
             steer: [0.0, 0.0, 0.25, -0.25],
             ..RobotState::default()
         };
-        let obs = layout.observe(&s, [3.0, 4.0]).unwrap();
+        let obs = layout.observe(&s, [3.0, 4.0], &CentreCommand::default()).unwrap();
         assert_eq!(obs, vec![0.5, 3.0, 4.0, 0.25, -0.25, 1.0, 2.0]);
         assert_eq!(layout.robot_position(&obs), [1.0, 2.0]);
         assert_eq!(layout.goal_position(&obs), [3.0, 4.0]);
         let bad = RobotState { steer: [0.0, 0.0, f64::NAN, 0.0], ..s };
-        let e = layout.observe(&bad, [3.0, 4.0]).unwrap_err().to_string();
+        let e = layout.observe(&bad, [3.0, 4.0], &CentreCommand::default()).unwrap_err().to_string();
         assert!(e.contains("steering angle RL"), "{e}");
     }
 
