@@ -1,0 +1,364 @@
+//! Static obstacles, the robot's footprint among them, and the range scan that sees them.
+//!
+//! A field robot knows its obstacles through its LiDAR, and it is judged by whether its body touched one. This
+//! module holds both sides as plain 2-D data, the same for every backend: a [`Scene`] is a list of
+//! [`Obstacle`]s in the world frame (the workspace square's, where the robot starts an episode at the origin),
+//! [`Footprint`] is the chassis and the four wheels in the robot's frame (the wheels turn with their steering
+//! angles), [`Scene::clearance`] is the smallest distance between them (0 on contact) and [`Scene::scan`] casts the
+//! beams of a planar scan from the robot's pose. The kinematic backend uses them as they are; the rapier backend
+//! builds its colliders from the same obstacles, so what the policy sees and what it hits cannot disagree.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::Error;
+use crate::geometry::{Point, Polygon, ellipse_polygon, ray_ellipse, transform};
+use crate::robot::{FL, FR, RL, RR, RobotState};
+
+/// One static obstacle, in the world frame (`[scene] obstacles = [{ shape = "circle", at = [1, 0.5], ... }]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "shape", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Obstacle {
+    /// A circle (a post, a tree trunk) of `radius` centred at `at`.
+    Circle { at: Point, radius: f64 },
+    /// An ellipse of semi-axes `radii` (along its own x and y) centred at `at`, turned by `yaw` (rad).
+    Ellipse {
+        at: Point,
+        radii: [f64; 2],
+        #[serde(default)]
+        yaw: f64,
+    },
+    /// A box of `size` (length along its own x, width along y) centred at `at`, turned by `yaw` (rad).
+    Box {
+        at: Point,
+        size: [f64; 2],
+        #[serde(default)]
+        yaw: f64,
+    },
+    /// A wall from `from` to `to`, `thickness` thick (0.05 m by default), centred on that line.
+    Wall {
+        from: Point,
+        to: Point,
+        #[serde(default = "default_wall_thickness")]
+        thickness: f64,
+    },
+}
+
+fn default_wall_thickness() -> f64 {
+    0.05
+}
+
+impl Obstacle {
+    /// The obstacle as a convex polygon for distances (an ellipse or a circle as its circumscribing polygon).
+    pub fn polygon(&self) -> Polygon {
+        match *self {
+            Obstacle::Circle { at, radius } => ellipse_polygon(at, 0.0, [radius, radius]),
+            Obstacle::Ellipse { at, radii, yaw } => ellipse_polygon(at, yaw, radii),
+            Obstacle::Box { at, size, yaw } => Polygon::rectangle(at, yaw, size),
+            Obstacle::Wall { .. } => {
+                let (centre, yaw, size) = self.as_box().expect("a wall is a box");
+                Polygon::rectangle(centre, yaw, size)
+            }
+        }
+    }
+
+    /// A box or a wall as (centre, yaw, size), the form a physics engine's cuboid takes.
+    pub fn as_box(&self) -> Option<(Point, f64, [f64; 2])> {
+        match *self {
+            Obstacle::Box { at, size, yaw } => Some((at, yaw, size)),
+            Obstacle::Wall { from, to, thickness } => {
+                let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
+                let centre = [(from[0] + to[0]) / 2.0, (from[1] + to[1]) / 2.0];
+                Some((centre, dy.atan2(dx), [dx.hypot(dy), thickness]))
+            }
+            _ => None,
+        }
+    }
+
+    /// Distance from the convex polygon `body` to the obstacle (0 on contact).
+    pub fn distance(&self, body: &Polygon) -> f64 {
+        match *self {
+            // A circle's distance is exact: the body's distance to its centre, less the radius.
+            Obstacle::Circle { at, radius } => (body.distance_to_point(at) - radius).max(0.0),
+            _ => body.distance(&self.polygon()),
+        }
+    }
+
+    /// The length of a ray from `origin` along the unit vector `dir` to the obstacle, or `None`.
+    pub fn ray_cast(&self, origin: Point, dir: Point) -> Option<f64> {
+        match *self {
+            Obstacle::Circle { at, radius } => ray_ellipse(origin, dir, at, 0.0, [radius, radius]),
+            Obstacle::Ellipse { at, radii, yaw } => ray_ellipse(origin, dir, at, yaw, radii),
+            _ => self.polygon().ray_cast(origin, dir),
+        }
+    }
+
+    /// Checks the sizes, naming `key` (the obstacle's place in the config).
+    pub fn validate(&self, key: &str) -> Result<(), Error> {
+        let positive = |what: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::config(key, format!("{what} must be a positive number of metres, got {v}")))
+            }
+        };
+        let finite = |what: &str, v: &[f64]| {
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                Err(Error::config(key, format!("{what} must be finite, got {v:?}")))
+            }
+        };
+        match self {
+            Obstacle::Circle { at, radius } => {
+                finite("at", at)?;
+                positive("radius", *radius)
+            }
+            Obstacle::Ellipse { at, radii, yaw } => {
+                finite("at and yaw", &[at[0], at[1], *yaw])?;
+                positive("radii[0]", radii[0])?;
+                positive("radii[1]", radii[1])
+            }
+            Obstacle::Box { at, size, yaw } => {
+                finite("at and yaw", &[at[0], at[1], *yaw])?;
+                positive("size[0]", size[0])?;
+                positive("size[1]", size[1])
+            }
+            Obstacle::Wall { from, to, thickness } => {
+                finite("from and to", &[from[0], from[1], to[0], to[1]])?;
+                positive("the wall's length", (to[0] - from[0]).hypot(to[1] - from[1]))?;
+                positive("thickness", *thickness)
+            }
+        }
+    }
+}
+
+/// The robot's outline in its own frame: the chassis and the four wheels, each a box (SPEC section 9: the
+/// chassis is 0.90 x 0.65 m; the front wheels reach past it).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Footprint {
+    /// Chassis length and width (m), centred on the robot's centre.
+    pub chassis: [f64; 2],
+    /// A wheel's outline from above: its diameter and its width (m).
+    pub wheel: [f64; 2],
+    /// Wheel centres ahead of the robot's centre (front axle, rear axle; m).
+    pub axles: [f64; 2],
+    /// Distance between the left and right wheel centres (m).
+    pub track: f64,
+}
+
+impl Default for Footprint {
+    fn default() -> Self {
+        Self {
+            chassis: [0.90, 0.65],
+            wheel: [0.42, 0.10],
+            axles: [0.30, -0.25],
+            track: 0.558,
+        }
+    }
+}
+
+impl Footprint {
+    /// The chassis and the four wheels of a robot in `state` (world frame), wheels turned by their steering.
+    pub fn bodies(&self, state: &RobotState) -> [Polygon; 5] {
+        let centre = [state.x, state.y];
+        let wheel = |i: usize, ahead: f64, left: f64| {
+            let at = transform([ahead, left], state.yaw, centre);
+            Polygon::rectangle(at, state.yaw + state.steer[i], self.wheel)
+        };
+        let half = self.track / 2.0;
+        [
+            Polygon::rectangle(centre, state.yaw, self.chassis),
+            wheel(FL, self.axles[0], half),
+            wheel(FR, self.axles[0], -half),
+            wheel(RL, self.axles[1], half),
+            wheel(RR, self.axles[1], -half),
+        ]
+    }
+}
+
+/// A planar range scan: `beams` rays over `fov` (rad) centred on the robot's heading, from the robot's centre.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScanConfig {
+    pub beams: usize,
+    /// Field of view (deg); 360 spreads the beams evenly around the robot.
+    pub fov_deg: f64,
+    /// A beam that meets nothing within `max_range` (m) reads `max_range`.
+    pub max_range: f64,
+    /// Standard deviation of Gaussian range noise (m), clipped to [0, max_range]; 0: none.
+    pub noise: f64,
+}
+
+impl Default for ScanConfig {
+    fn default() -> Self {
+        Self {
+            beams: 36,
+            fov_deg: 360.0,
+            max_range: 4.5,
+            noise: 0.0,
+        }
+    }
+}
+
+/// The most beams a scan may have.
+pub const MAX_BEAMS: usize = 720;
+
+impl ScanConfig {
+    /// Each beam's angle from the robot's heading (rad), in order from the right (clockwise edge) to the left.
+    pub fn angles(&self) -> Vec<f64> {
+        let fov = self.fov_deg.to_radians();
+        let full = (self.fov_deg - 360.0).abs() < 1e-9;
+        // A full circle spaces n beams by fov / n (the last is not the first again); an arc puts beams on its ends.
+        let spacing = if full || self.beams == 1 { fov / self.beams as f64 } else { fov / (self.beams - 1) as f64 };
+        let first = if full { -std::f64::consts::PI } else if self.beams == 1 { 0.0 } else { -fov / 2.0 };
+        (0..self.beams).map(|k| first + k as f64 * spacing).collect()
+    }
+
+    pub fn validate(&self) -> Result<(), Error> {
+        if self.beams == 0 || self.beams > MAX_BEAMS {
+            return Err(Error::config("scan.beams", format!("must be 1..={MAX_BEAMS}, got {}", self.beams)));
+        }
+        if !(self.fov_deg > 0.0 && self.fov_deg <= 360.0) {
+            return Err(Error::config("scan.fov_deg", format!("must be in (0, 360], got {}", self.fov_deg)));
+        }
+        if !(self.max_range.is_finite() && self.max_range > 0.0) {
+            let got = self.max_range;
+            return Err(Error::config("scan.max_range", format!("must be a positive number of metres, got {got}")));
+        }
+        if !(self.noise.is_finite() && self.noise >= 0.0) {
+            return Err(Error::config("scan.noise", format!("must be 0 or more metres, got {}", self.noise)));
+        }
+        Ok(())
+    }
+}
+
+/// The obstacles of an episode, in the world frame.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Scene {
+    pub obstacles: Vec<Obstacle>,
+}
+
+impl Scene {
+    /// The smallest distance between the robot's footprint in `state` (world frame) and any obstacle: 0 on
+    /// contact, infinite without obstacles.
+    pub fn clearance(&self, footprint: &Footprint, state: &RobotState) -> f64 {
+        if self.obstacles.is_empty() {
+            return f64::INFINITY;
+        }
+        let bodies = footprint.bodies(state);
+        let mut best = f64::INFINITY;
+        for obstacle in &self.obstacles {
+            for body in &bodies {
+                best = best.min(obstacle.distance(body));
+            }
+        }
+        best
+    }
+
+    /// The noiseless ranges of `scan` from the robot in `state` (world frame) into `out` (one per beam).
+    pub fn scan(&self, scan: &ScanConfig, state: &RobotState, out: &mut [f64]) {
+        assert_eq!(out.len(), scan.beams, "a range buffer of the wrong length");
+        let origin = [state.x, state.y];
+        for (range, angle) in out.iter_mut().zip(scan.angles()) {
+            let (s, c) = (state.yaw + angle).sin_cos();
+            *range = self
+                .obstacles
+                .iter()
+                .filter_map(|o| o.ray_cast(origin, [c, s]))
+                .fold(scan.max_range, f64::min);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(x: f64, y: f64, yaw: f64) -> RobotState {
+        RobotState { x, y, yaw, ..RobotState::default() }
+    }
+
+    #[test]
+    fn obstacles_read_from_toml_and_bad_ones_name_the_problem() {
+        #[derive(Debug, Deserialize)]
+        struct T {
+            obstacles: Vec<Obstacle>,
+        }
+        let t: T = toml::from_str(
+            r#"obstacles = [
+                { shape = "circle", at = [1.0, 0.5], radius = 0.2 },
+                { shape = "ellipse", at = [0.0, 2.0], radii = [0.4, 0.2], yaw = 0.5 },
+                { shape = "box", at = [-1.0, 0.0], size = [0.5, 0.3] },
+                { shape = "wall", from = [0.0, -1.0], to = [2.0, -1.0] },
+            ]"#,
+        )
+        .unwrap();
+        assert_eq!(t.obstacles[3], Obstacle::Wall { from: [0.0, -1.0], to: [2.0, -1.0], thickness: 0.05 });
+        assert_eq!(t.obstacles[2].as_box(), Some(([-1.0, 0.0], 0.0, [0.5, 0.3])));
+        let with_height = r#"obstacles = [{ shape = "circle", at = [0.0, 0.0], radius = 1.0, height = 2.0 }]"#;
+        let unknown = toml::from_str::<T>(with_height);
+        assert!(unknown.unwrap_err().to_string().contains("height"));
+        let e = Obstacle::Circle { at: [0.0, 0.0], radius: -1.0 }.validate("scene.obstacles[0]").unwrap_err();
+        assert!(e.to_string().contains("scene.obstacles[0]") && e.to_string().contains("radius"), "{e}");
+        let flat = Obstacle::Wall { from: [1.0, 1.0], to: [1.0, 1.0], thickness: 0.05 };
+        assert!(flat.validate("w").unwrap_err().to_string().contains("length"));
+    }
+
+    #[test]
+    fn a_wall_is_a_box_along_its_line() {
+        let wall = Obstacle::Wall { from: [0.0, 0.0], to: [0.0, 2.0], thickness: 0.1 };
+        let (centre, yaw, size) = wall.as_box().unwrap();
+        assert_eq!(centre, [0.0, 1.0]);
+        assert!((yaw - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert_eq!(size, [2.0, 0.1]);
+    }
+
+    #[test]
+    fn clearance_is_the_gap_between_the_footprint_and_the_nearest_obstacle() {
+        let f = Footprint::default();
+        // A post 1 m ahead of the robot's centre: the front wheels (to 0.30 + 0.21 = 0.51 m) are nearest.
+        let post = Scene { obstacles: vec![Obstacle::Circle { at: [1.0, 0.0], radius: 0.1 }] };
+        let robot = at(0.0, 0.0, 0.0);
+        // The front-left wheel's outer front corner, (0.30 + 0.21, 0.279 - 0.05), is nearer than the chassis
+        // front at 0.45 m (0.45 m gap).
+        let corner: f64 = (1.0f64 - 0.51).hypot(0.229);
+        assert!((post.clearance(&f, &robot) - (corner - 0.1)).abs() < 1e-12);
+        // A wall 0.5 m left of the centre, its near face at 0.475 m: the wheels' outer faces at 0.279 + 0.05 m
+        // stand 4 mm outside the chassis side (0.325 m), so the gap is 0.146 m.
+        let wall = Scene { obstacles: vec![Obstacle::Wall { from: [-2.0, 0.5], to: [2.0, 0.5], thickness: 0.05 }] };
+        assert!((wall.clearance(&f, &robot) - 0.146).abs() < 1e-12, "{}", wall.clearance(&f, &robot));
+        // Turned 90 deg towards it, the robot's front wheels reach past the wall: contact.
+        assert_eq!(wall.clearance(&f, &at(0.0, 0.0, std::f64::consts::FRAC_PI_2)), 0.0);
+        assert_eq!(Scene::default().clearance(&f, &robot), f64::INFINITY);
+    }
+
+    #[test]
+    fn a_scan_reads_each_obstacle_where_its_beam_meets_it() {
+        let scan = ScanConfig { beams: 4, ..ScanConfig::default() };
+        // Beams at -180, -90, 0 and 90 deg from the heading.
+        let angles = scan.angles();
+        assert!((angles[0] + std::f64::consts::PI).abs() < 1e-12 && angles[2].abs() < 1e-12);
+        let scene = Scene {
+            obstacles: vec![
+                Obstacle::Circle { at: [2.0, 0.0], radius: 0.5 },
+                Obstacle::Box { at: [0.0, -3.0], size: [1.0, 1.0], yaw: 0.0 },
+            ],
+        };
+        let mut ranges = [0.0; 4];
+        scene.scan(&scan, &at(0.0, 0.0, 0.0), &mut ranges);
+        assert!((ranges[2] - 1.5).abs() < 1e-12, "ahead: {ranges:?}");
+        assert!((ranges[1] - 2.5).abs() < 1e-12, "right: {ranges:?}");
+        assert_eq!(ranges[0], scan.max_range, "behind: nothing");
+        assert_eq!(ranges[3], scan.max_range, "left: nothing");
+        // Turned to face the box, the beam ahead reads it.
+        scene.scan(&scan, &at(0.0, 0.0, -std::f64::consts::FRAC_PI_2), &mut ranges);
+        assert!((ranges[2] - 2.5).abs() < 1e-12, "{ranges:?}");
+        // An arc of 3 beams over 90 deg has its ends on the arc's edges.
+        let arc = ScanConfig { beams: 3, fov_deg: 90.0, ..ScanConfig::default() }.angles();
+        let quarter = std::f64::consts::FRAC_PI_4;
+        assert!((arc[0] + quarter).abs() < 1e-12 && (arc[2] - quarter).abs() < 1e-12);
+        let none = ScanConfig { beams: 0, ..ScanConfig::default() }.validate().unwrap_err();
+        assert!(none.to_string().contains("scan.beams"), "{none}");
+    }
+}
