@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use protocol::{ActionInlet, BatchHeader, ObservationOutlet, Role, RunName, RunNode, StepPorts};
+use shared::observation::Readings;
 use shared::robot::{ActionPipeline, RobotState};
 use shared::task::{SuccessTest, outside_workspace};
 
@@ -368,8 +369,11 @@ impl Bridge {
             active.steps += 1;
             active.held = held;
         }
-        let previous_command = self.pipeline.previous();
-        let observation = match episode.observation(&task.observation, &robot, &previous_command) {
+        let readings = Readings {
+            previous_command: self.pipeline.previous(),
+            ranges: &[],
+        };
+        let observation = match episode.observation(&task.observation, &robot, &readings) {
             Ok(o) => {
                 self.safety.on_good_observation();
                 o

@@ -6,7 +6,8 @@
 //! `shared::task` (the robot's pose when the goal was set) is then applied by [`Episode`].
 
 use shared::observation::{ObsField, ObservationLayout};
-use shared::robot::{CentreCommand, FL, FR, RobotState};
+use shared::observation::Readings;
+use shared::robot::{FL, FR, RobotState};
 use shared::task::{GoalError, GoalKind, Pose2, wrap_angle};
 
 /// Whether the bridge can fill `field`: the paper's fields from odometry and the front joints, which is what a
@@ -227,15 +228,15 @@ impl Episode {
         (self.goal[0] - local.x).hypot(self.goal[1] - local.y)
     }
 
-    /// The observation of `layout` in the episode frame, with the centre command sent at the previous step; a
-    /// non-finite value is an error naming it.
+    /// The observation of `layout` in the episode frame, with the bridge's other `readings` (the centre command
+    /// it sent at the previous step); a non-finite value is an error naming it.
     pub fn observation(
         &self,
         layout: &ObservationLayout,
         robot: &RobotState,
-        previous_command: &CentreCommand,
+        readings: &Readings,
     ) -> Result<Vec<f32>, shared::Error> {
-        layout.observe(&self.local_state(robot), self.goal_pose(), previous_command)
+        layout.observe(&self.local_state(robot), self.goal_pose(), readings)
     }
 }
 
@@ -382,7 +383,7 @@ mod tests {
             ..at_goal_time
         };
         let obs = relative
-            .observation(&ObservationLayout::paper(), &later, &CentreCommand::default())
+            .observation(&ObservationLayout::paper(), &later, &Readings::default())
             .unwrap();
         assert!(
             (obs[0] - 0.5).abs() < 1e-6 && obs[1].abs() < 1e-6,
@@ -408,7 +409,7 @@ mod tests {
         assert!((relative.goal_heading.unwrap() - (2.0 * std::f64::consts::PI - 3.5)).abs() < 1e-12);
         let turned = RobotState { yaw: 1.0 + 1.4, ..robot };
         assert!((world.error(&turned).heading - 0.1).abs() < 1e-12);
-        let obs = world.observation(&ObservationLayout::pose(), &robot, &CentreCommand::default()).unwrap();
+        let obs = world.observation(&ObservationLayout::pose(), &robot, &Readings::default()).unwrap();
         assert!((obs[14] - 1.5).abs() < 1e-6, "the goal heading in the observation: {obs:?}");
         assert_eq!(Episode::relative(&robot, Goal { position: [1.0, 0.0], heading: None }).error(&turned).heading, 0.0);
     }
@@ -433,7 +434,7 @@ mod tests {
             ..Default::default()
         };
         let err = e
-            .observation(&ObservationLayout::paper(), &bad, &CentreCommand::default())
+            .observation(&ObservationLayout::paper(), &bad, &Readings::default())
             .unwrap_err();
         assert!(err.to_string().contains("yaw rate"), "{err}");
     }

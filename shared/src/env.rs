@@ -19,6 +19,7 @@
 use crate::actuation::Actuation;
 use crate::config::Config;
 use crate::error::Error;
+use crate::observation::Readings;
 use crate::rewards::{Reward, RewardInput};
 use crate::robot::{
     ActionPipeline, CentreCommand, Plant, RobotParams, RobotState, double_ackermann,
@@ -262,7 +263,7 @@ impl<P: Plant> Env<P> {
         // After a reset the state is the plant's rest state re-expressed in its own frame: finite.
         self.task
             .observation
-            .observe(&local, goal, &self.pipeline.previous())
+            .observe(&local, goal, &Readings { previous_command: self.pipeline.previous(), ranges: &[] })
             .expect("a freshly anchored state is finite")
     }
 
@@ -292,7 +293,7 @@ impl<P: Plant> Env<P> {
         let obs = self
             .task
             .observation
-            .observe(&state, self.goal, &command)
+            .observe(&state, self.goal, &Readings { previous_command: command, ranges: &[] })
             .inspect_err(|_| self.episode_over = true)?;
 
         let previous = self.pose;

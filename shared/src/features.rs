@@ -72,7 +72,7 @@ impl InputFeatures {
                         ObsField::GoalHeading => {
                             names.extend(["cos heading to turn", "sin heading to turn"])
                         }
-                        other => names.extend(other.value_names()),
+                        other => names.extend(layout.field_names(other)),
                     }
                 }
                 names
@@ -200,7 +200,8 @@ impl EgocentricPlan {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::{CentreCommand, RobotState};
+    use crate::observation::Readings;
+    use crate::robot::RobotState;
     use crate::task::goal_in_robot_frame;
 
     const EGOCENTRIC_DIM: usize = 16;
@@ -210,7 +211,7 @@ mod tests {
     }
 
     fn observation(s: &RobotState, goal: [f64; 2]) -> Result<Vec<f32>, crate::Error> {
-        paper().observe(s, goal, &CentreCommand::default())
+        paper().observe(s, goal, &Readings::default())
     }
 
     fn state(x: f64, y: f64, yaw: f64, vx: f64, vy: f64) -> RobotState {
@@ -231,7 +232,7 @@ mod tests {
         assert_eq!(f.dim(&layout), 18);
         assert_eq!(f.names(&layout).len(), 18);
         let goal = crate::task::Pose2 { x: 1.0, y: 0.5, yaw: 2.0 };
-        let obs = layout.observe(&state(0.2, -0.1, -1.0, 0.0, 0.0), goal, &CentreCommand::default()).unwrap();
+        let obs = layout.observe(&state(0.2, -0.1, -1.0, 0.0, 0.0), goal, &Readings::default()).unwrap();
         let mut out = vec![0.0; 18];
         f.row(&layout, &obs, &mut out);
         let names = f.names(&layout);
@@ -356,7 +357,7 @@ mod tests {
             steer: [0.0, 0.0, 0.1, -0.1],
             ..RobotState::default()
         };
-        let obs = layout.observe(&s, [0.0, 2.0], &CentreCommand::default()).unwrap();
+        let obs = layout.observe(&s, [0.0, 2.0], &Readings::default()).unwrap();
         let mut f = vec![0f32; 11];
         InputFeatures::Egocentric.row(&layout, &obs, &mut f);
         // The goal is 2 m ahead; the robot drives forward at 0.5 m/s; the rear angles pass through.

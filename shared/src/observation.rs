@@ -12,15 +12,19 @@
 //! `pose_command` adds the previous centre command to that (17 values), so that a policy can see a lagging servo.
 //! A config may name a preset (`observation = "paper"`) or list fields
 //! (`observation = ["robot_position", "goal_position", "yaw"]`); every layout holds the robot's position, the
-//! goal's position and the yaw, which the task's success test, HER and the input features need.
+//! goal's position and the yaw, which the task's success test, HER and the input features need. A range scan
+//! is a field whose width is its own: `{ range_scan = { beams = 36, fov_deg = 360.0, max_range = 4.5 } }`
+//! (`"range_scan"` alone takes those), its geometry part of the layout, so a policy file says what its scan was.
 
 use std::fmt;
 use std::ops::Range;
+use std::sync::OnceLock;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::error::Error;
 use crate::robot::{CentreCommand, FL, FR, RL, RR, RobotState};
+use crate::scene::{MAX_BEAMS, ScanGeometry};
 use crate::task::{Pose2, wrap_angle};
 
 /// One named group of observation values.
@@ -55,11 +59,14 @@ pub enum ObsField {
     /// the rate limits (zero after a reset). With it a policy can tell a lagging or offset servo from one that
     /// follows: the steering angles show where the wheels are, this where they were told to go.
     PreviousCommand,
+    /// The ranges of a planar scan from the robot's centre (m), one per beam in the layout's
+    /// [`ScanGeometry`] order, `max_range` where a beam meets nothing.
+    RangeScan,
 }
 
 impl ObsField {
     /// Every field, for error messages.
-    pub const ALL: [ObsField; 13] = [
+    pub const ALL: [ObsField; 14] = [
         ObsField::RobotPosition,
         ObsField::GoalPosition,
         ObsField::WheelSpeeds,
@@ -73,10 +80,12 @@ impl ObsField {
         ObsField::YawRate,
         ObsField::GoalHeading,
         ObsField::PreviousCommand,
+        ObsField::RangeScan,
     ];
 
-    /// The names of the field's values, in order (the policy file lists them).
-    pub fn value_names(self) -> &'static [&'static str] {
+    /// The names of the field's values, in order (the policy file lists them); a scan's are the layout's
+    /// ([`ObservationLayout::field_names`]).
+    fn fixed_value_names(self) -> &'static [&'static str] {
         match self {
             ObsField::RobotPosition => &["robot x", "robot y"],
             ObsField::GoalPosition => &["goal x", "goal y"],
@@ -91,11 +100,8 @@ impl ObsField {
             ObsField::YawRate => &["yaw rate"],
             ObsField::GoalHeading => &["goal heading"],
             ObsField::PreviousCommand => &["previous omega_c", "previous phi_c"],
+            ObsField::RangeScan => &[],
         }
-    }
-
-    pub fn len(self) -> usize {
-        self.value_names().len()
     }
 
     /// The name used in configs and policy files.
@@ -114,6 +120,7 @@ impl ObsField {
             ObsField::YawRate => "yaw_rate",
             ObsField::GoalHeading => "goal_heading",
             ObsField::PreviousCommand => "previous_command",
+            ObsField::RangeScan => "range_scan",
         }
     }
 
@@ -134,8 +141,23 @@ impl ObsField {
             ObsField::YawRate => [state.yaw_rate, 0.0],
             ObsField::GoalHeading => [wrap_angle(goal.yaw), 0.0],
             ObsField::PreviousCommand => [command.omega_c, command.phi_c],
+            ObsField::RangeScan => unreachable!("a scan's values are the ranges, written by the layout"),
         }
     }
+}
+
+/// The names of a scan's ranges, "range 0" to "range {MAX_BEAMS - 1}", made once.
+fn range_names() -> &'static [&'static str] {
+    static NAMES: OnceLock<Vec<&'static str>> = OnceLock::new();
+    NAMES.get_or_init(|| (0..MAX_BEAMS).map(|k| &*format!("range {k}").leak()).collect())
+}
+
+/// What the robot's side knows at a step besides the state and the goal: the command it sent at the previous
+/// step ([`ObsField::PreviousCommand`]) and the ranges its scan reads ([`ObsField::RangeScan`]; empty without).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Readings<'a> {
+    pub previous_command: CentreCommand,
+    pub ranges: &'a [f64],
 }
 
 /// The fields of an observation, in order, with their offsets.
@@ -146,6 +168,8 @@ pub struct ObservationLayout {
     fields: Vec<ObsField>,
     offsets: Vec<usize>,
     len: usize,
+    /// The scan's geometry when the layout has [`ObsField::RangeScan`].
+    scan: Option<ScanGeometry>,
 }
 
 /// The paper's observation, SPEC section 2.
@@ -198,8 +222,25 @@ impl ObservationLayout {
         Some(Self::from_fields(preset_fields(name)?).expect("a preset layout is valid"))
     }
 
-    /// A layout of `fields`, in order. Each field at most once; the required ones present.
+    /// A layout of `fields`, in order. Each field at most once; the required ones present. A range scan has the
+    /// default [`ScanGeometry`].
     pub fn from_fields(fields: Vec<ObsField>) -> Result<Self, Error> {
+        let scan = fields.contains(&ObsField::RangeScan).then(ScanGeometry::default);
+        Self::with_scan(fields, scan)
+    }
+
+    /// A layout of `fields` whose range scan, if it lists one, has the geometry `scan`.
+    pub fn with_scan(fields: Vec<ObsField>, scan: Option<ScanGeometry>) -> Result<Self, Error> {
+        match (fields.contains(&ObsField::RangeScan), scan) {
+            (true, Some(geometry)) => geometry.validate("task.observation (range_scan)")?,
+            (true, None) => {
+                return Err(Error::config("task.observation", "lists `range_scan` without its geometry"));
+            }
+            (false, Some(_)) => {
+                return Err(Error::config("task.observation", "has a scan geometry but no `range_scan` field"));
+            }
+            (false, None) => {}
+        }
         for (i, f) in fields.iter().enumerate() {
             if fields[..i].contains(f) {
                 return Err(Error::config(
@@ -218,11 +259,15 @@ impl ObservationLayout {
                 ),
             ));
         }
+        let field_len = |f: &ObsField| match f {
+            ObsField::RangeScan => scan.map_or(0, |g| g.beams),
+            other => other.fixed_value_names().len(),
+        };
         let mut offsets = Vec::with_capacity(fields.len());
         let mut len = 0;
         for f in &fields {
             offsets.push(len);
-            len += f.len();
+            len += field_len(f);
         }
         let preset = PRESET_NAMES
             .into_iter()
@@ -232,7 +277,22 @@ impl ObservationLayout {
             fields,
             offsets,
             len,
+            scan,
         })
+    }
+
+    /// The scan's geometry, when the layout has a range scan.
+    pub fn scan(&self) -> Option<&ScanGeometry> {
+        self.scan.as_ref()
+    }
+
+    /// The names of `field`'s values in this layout (none when the layout lacks it).
+    pub fn field_names(&self, field: ObsField) -> &'static [&'static str] {
+        match (field, self.scan) {
+            (ObsField::RangeScan, Some(g)) => &range_names()[..g.beams],
+            (ObsField::RangeScan, None) => &[],
+            (other, _) => other.fixed_value_names(),
+        }
     }
 
     /// Values per observation.
@@ -256,7 +316,7 @@ impl ObservationLayout {
     /// Where `field`'s values sit in an observation, if the layout has it.
     pub fn range(&self, field: ObsField) -> Option<Range<usize>> {
         let i = self.fields.iter().position(|&f| f == field)?;
-        Some(self.offsets[i]..self.offsets[i] + field.len())
+        Some(self.offsets[i]..self.offsets[i] + self.field_names(field).len())
     }
 
     fn required(&self, field: ObsField) -> Range<usize> {
@@ -288,38 +348,53 @@ impl ObservationLayout {
     pub fn value_names(&self) -> Vec<&'static str> {
         self.fields
             .iter()
-            .flat_map(|f| f.value_names().iter().copied())
+            .flat_map(|&f| self.field_names(f).iter().copied())
             .collect()
     }
 
     /// The config's and policy file's spelling: the preset's name, or the list of field names.
     pub fn describe(&self) -> String {
+        let name = |f: &ObsField| match (f, self.scan) {
+            (ObsField::RangeScan, Some(g)) => {
+                format!("range_scan ({} beams over {} deg to {} m)", g.beams, g.fov_deg, g.max_range)
+            }
+            _ => f.name().to_string(),
+        };
         match self.preset {
             Some(name) => name.to_string(),
-            None => format!(
-                "[{}]",
-                self.fields.iter().map(|f| f.name()).collect::<Vec<_>>().join(", ")
-            ),
+            None => format!("[{}]", self.fields.iter().map(name).collect::<Vec<_>>().join(", ")),
         }
     }
 
     /// The observation of a state and a goal (a position, or a pose), both in the episode frame, and of the
-    /// command applied at the previous step (read only by [`ObsField::PreviousCommand`]), into `out`
-    /// (`self.len()` values). A non-finite value is an error naming it, so a diverged plant never reaches a
-    /// network.
+    /// robot side's other `readings`, into `out` (`self.len()` values). A non-finite value is an error naming
+    /// it, so a diverged plant never reaches a network; so is a scan of the wrong length.
     pub fn write(
         &self,
         state: &RobotState,
         goal: impl Into<Pose2>,
-        command: &CentreCommand,
+        readings: &Readings,
         out: &mut [f32],
     ) -> Result<(), Error> {
         assert_eq!(out.len(), self.len, "observation buffer of the wrong length");
         let goal = goal.into();
         let mut index = 0;
         for &field in &self.fields {
-            let values = field.values(state, &goal, command);
-            for (&v, &name) in values.iter().zip(field.value_names()) {
+            let names = self.field_names(field);
+            let fixed;
+            let values: &[f64] = if field == ObsField::RangeScan {
+                if readings.ranges.len() != names.len() {
+                    return Err(Error::invalid(
+                        "range scan",
+                        format!("has {} ranges, the layout {} beams", readings.ranges.len(), names.len()),
+                    ));
+                }
+                readings.ranges
+            } else {
+                fixed = field.values(state, &goal, &readings.previous_command);
+                &fixed[..names.len()]
+            };
+            for (&v, &name) in values.iter().zip(names) {
                 if !v.is_finite() || !(v as f32).is_finite() {
                     return Err(Error::NonFiniteObservation { index, name, value: v });
                 }
@@ -330,15 +405,15 @@ impl ObservationLayout {
         Ok(())
     }
 
-    /// The observation of a state, a goal and the previous command as a new row.
+    /// The observation of a state, a goal and the other readings as a new row.
     pub fn observe(
         &self,
         state: &RobotState,
         goal: impl Into<Pose2>,
-        command: &CentreCommand,
+        readings: &Readings,
     ) -> Result<Vec<f32>, Error> {
         let mut out = vec![0f32; self.len];
-        self.write(state, goal, command, &mut out)?;
+        self.write(state, goal, readings, &mut out)?;
         Ok(out)
     }
 
@@ -383,19 +458,31 @@ impl fmt::Debug for ObservationLayout {
     }
 }
 
-/// The TOML and JSON spelling: a preset's name, or a list of field names.
+/// The TOML and JSON spelling: a preset's name, or a list of fields, each a name or, for a scan with its
+/// geometry, `{ range_scan = { beams = 36, fov_deg = 360.0, max_range = 4.5 } }` (`"range_scan"` alone: those).
 #[derive(Serialize, Deserialize)]
 #[serde(untagged)]
 enum LayoutSpelling {
     Preset(String),
-    Fields(Vec<ObsField>),
+    Fields(Vec<FieldSpelling>),
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(untagged)]
+enum FieldSpelling {
+    Name(ObsField),
+    Scan { range_scan: ScanGeometry },
 }
 
 impl Serialize for ObservationLayout {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let spell = |&f: &ObsField| match (f, self.scan) {
+            (ObsField::RangeScan, Some(range_scan)) => FieldSpelling::Scan { range_scan },
+            _ => FieldSpelling::Name(f),
+        };
         match self.preset {
             Some(name) => LayoutSpelling::Preset(name.to_string()),
-            None => LayoutSpelling::Fields(self.fields.clone()),
+            None => LayoutSpelling::Fields(self.fields.iter().map(spell).collect()),
         }
         .serialize(s)
     }
@@ -407,7 +494,9 @@ impl<'de> Deserialize<'de> for ObservationLayout {
         let known = || ObsField::ALL.map(ObsField::name).join(", ");
         match LayoutSpelling::deserialize(d).map_err(|_| {
             D::Error::custom(format!(
-                "an observation layout is \"paper\", \"pose\", \"pose_command\" or a list of fields among: {}",
+                "an observation layout is one of the presets {} or a list of fields among: {} (a scan with \
+                 its geometry: {{ range_scan = {{ beams = 36, fov_deg = 360.0, max_range = 4.5 }} }})",
+                PRESET_NAMES.join(", "),
                 known()
             ))
         })? {
@@ -418,8 +507,23 @@ impl<'de> Deserialize<'de> for ObservationLayout {
                     known()
                 ))
             }),
-            LayoutSpelling::Fields(fields) => {
-                Self::from_fields(fields).map_err(|e| D::Error::custom(e.to_string()))
+            LayoutSpelling::Fields(spelled) => {
+                let mut scan = None;
+                let fields = spelled
+                    .into_iter()
+                    .map(|f| match f {
+                        FieldSpelling::Name(ObsField::RangeScan) => {
+                            scan = Some(ScanGeometry::default());
+                            ObsField::RangeScan
+                        }
+                        FieldSpelling::Name(other) => other,
+                        FieldSpelling::Scan { range_scan } => {
+                            scan = Some(range_scan);
+                            ObsField::RangeScan
+                        }
+                    })
+                    .collect();
+                Self::with_scan(fields, scan).map_err(|e| D::Error::custom(e.to_string()))
             }
         }
     }
@@ -452,7 +556,7 @@ mod tests {
         assert_eq!(p.goal_heading(), Some(14));
         assert_eq!(ObservationLayout::paper().goal_heading(), None);
         let goal = Pose2 { x: 1.0, y: -1.0, yaw: 3.0 * std::f64::consts::PI / 2.0 };
-        let obs = p.observe(&RobotState::default(), goal, &CentreCommand::default()).unwrap();
+        let obs = p.observe(&RobotState::default(), goal, &Readings::default()).unwrap();
         assert_eq!(&obs[2..4], &[1.0, -1.0]);
         assert!((obs[14] + std::f32::consts::FRAC_PI_2).abs() < 1e-6, "{}", obs[14]);
         assert_eq!(ObservationLayout::preset("pose").unwrap(), p);
@@ -467,12 +571,48 @@ mod tests {
         assert_eq!(p.range(ObsField::PreviousCommand), Some(15..17));
         assert_eq!(&p.value_names()[15..], &["previous omega_c", "previous phi_c"]);
         let at_rest = RobotState::default();
-        let command = CentreCommand { omega_c: 4.5, phi_c: -0.25 };
-        let obs = p.observe(&at_rest, Pose2::default(), &command).unwrap();
+        let sent = |omega_c, phi_c| Readings { previous_command: CentreCommand { omega_c, phi_c }, ranges: &[] };
+        let obs = p.observe(&at_rest, Pose2::default(), &sent(4.5, -0.25)).unwrap();
         assert_eq!(&obs[15..], &[4.5, -0.25]);
-        let bad = CentreCommand { omega_c: f64::NAN, phi_c: 0.0 };
-        let e = p.observe(&at_rest, Pose2::default(), &bad).unwrap_err().to_string();
+        let e = p.observe(&at_rest, Pose2::default(), &sent(f64::NAN, 0.0)).unwrap_err().to_string();
         assert!(e.contains("previous omega_c"), "{e}");
+    }
+
+    #[test]
+    fn a_range_scan_is_a_field_of_its_geometrys_width_spelled_with_that_geometry() {
+        #[derive(Debug, Deserialize, Serialize)]
+        struct T {
+            observation: ObservationLayout,
+        }
+        let with = |scan: &str| format!(r#"observation = ["robot_position", "goal_position", "yaw", {scan}]"#);
+        let t: T = toml::from_str(&with("{ range_scan = { beams = 4, max_range = 3.0 } }")).unwrap();
+        let layout = &t.observation;
+        assert_eq!(layout.len(), 9);
+        assert_eq!(layout.range(ObsField::RangeScan), Some(5..9));
+        assert_eq!(layout.scan(), Some(&ScanGeometry { beams: 4, fov_deg: 360.0, max_range: 3.0 }));
+        assert_eq!(&layout.value_names()[5..], &["range 0", "range 1", "range 2", "range 3"]);
+        assert!(layout.describe().contains("range_scan (4 beams over 360 deg to 3 m)"), "{}", layout.describe());
+        // The geometry survives a round trip (the policy file and the run's config.toml write it so).
+        let back: T = toml::from_str(&toml::to_string(&t).unwrap()).unwrap();
+        assert_eq!(&back.observation, layout);
+        // A bare name takes the default geometry.
+        let plain: T = toml::from_str(&with(r#""range_scan""#)).unwrap();
+        assert_eq!(plain.observation.scan(), Some(&ScanGeometry::default()));
+        assert_eq!(plain.observation.len(), 5 + 36);
+
+        let ranges = [1.0, 2.0, 4.5, 0.5];
+        let readings = Readings { ranges: &ranges, ..Readings::default() };
+        let obs = layout.observe(&RobotState::default(), [1.0, 1.0], &readings).unwrap();
+        assert_eq!(&obs[5..], &[1.0, 2.0, 4.5, 0.5]);
+        let short = Readings { ranges: &ranges[..3], ..Readings::default() };
+        let e = layout.observe(&RobotState::default(), [1.0, 1.0], &short).unwrap_err().to_string();
+        assert!(e.contains("3 ranges") && e.contains("4 beams"), "{e}");
+        let nan = [1.0, f64::NAN, 1.0, 1.0];
+        let e = layout.observe(&RobotState::default(), [1.0, 1.0], &Readings { ranges: &nan, ..readings });
+        assert!(e.unwrap_err().to_string().contains("range 1"));
+
+        let bad = toml::from_str::<T>(&with("{ range_scan = { beams = 0 } }"));
+        assert!(bad.unwrap_err().to_string().contains("beams"));
     }
 
     #[test]
@@ -492,12 +632,12 @@ mod tests {
             steer: [0.0, 0.0, 0.25, -0.25],
             ..RobotState::default()
         };
-        let obs = layout.observe(&s, [3.0, 4.0], &CentreCommand::default()).unwrap();
+        let obs = layout.observe(&s, [3.0, 4.0], &Readings::default()).unwrap();
         assert_eq!(obs, vec![0.5, 3.0, 4.0, 0.25, -0.25, 1.0, 2.0]);
         assert_eq!(layout.robot_position(&obs), [1.0, 2.0]);
         assert_eq!(layout.goal_position(&obs), [3.0, 4.0]);
         let bad = RobotState { steer: [0.0, 0.0, f64::NAN, 0.0], ..s };
-        let e = layout.observe(&bad, [3.0, 4.0], &CentreCommand::default()).unwrap_err().to_string();
+        let e = layout.observe(&bad, [3.0, 4.0], &Readings::default()).unwrap_err().to_string();
         assert!(e.contains("steering angle RL"), "{e}");
     }
 

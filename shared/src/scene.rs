@@ -10,6 +10,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::config::Config;
 use crate::error::Error;
 use crate::geometry::{Point, Polygon, ellipse_polygon, ray_ellipse, transform};
 use crate::robot::{FL, FR, RL, RR, RobotState};
@@ -132,33 +133,39 @@ impl Obstacle {
     }
 }
 
-/// The robot's outline in its own frame: the chassis and the four wheels, each a box (SPEC section 9: the
-/// chassis is 0.90 x 0.65 m; the front wheels reach past it).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+/// The robot's outline in its own frame: the chassis and the four wheels, each a box, about the chassis origin
+/// (the position both backends report). The front wheels reach past the chassis.
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Footprint {
-    /// Chassis length and width (m), centred on the robot's centre.
+    /// Chassis length and width (m).
     pub chassis: [f64; 2],
     /// A wheel's outline from above: its diameter and its width (m).
     pub wheel: [f64; 2],
-    /// Wheel centres ahead of the robot's centre (front axle, rear axle; m).
+    /// Wheel centres ahead of the chassis origin (front axle, rear axle; m).
     pub axles: [f64; 2],
     /// Distance between the left and right wheel centres (m).
     pub track: f64,
 }
 
 impl Default for Footprint {
+    /// The RR100's (SPEC section 1): the physics config's chassis, axles and wheels.
     fn default() -> Self {
-        Self {
-            chassis: [0.90, 0.65],
-            wheel: [0.42, 0.10],
-            axles: [0.30, -0.25],
-            track: 0.558,
-        }
+        Self::of(&Config::default())
     }
 }
 
 impl Footprint {
+    /// The robot's outline as the config's physics section builds its body.
+    pub fn of(config: &Config) -> Self {
+        let p = &config.physics;
+        Self {
+            chassis: [p.chassis_size[0], p.chassis_size[1]],
+            wheel: [2.0 * config.robot.r, p.rapier.wheel_width],
+            axles: [p.front_axle_x, p.rear_axle_x],
+            track: p.track,
+        }
+    }
+
     /// The chassis and the four wheels of a robot in `state` (world frame), wheels turned by their steering.
     pub fn bodies(&self, state: &RobotState) -> [Polygon; 5] {
         let centre = [state.x, state.y];
@@ -177,26 +184,28 @@ impl Footprint {
     }
 }
 
-/// A planar range scan: `beams` rays over `fov` (rad) centred on the robot's heading, from the robot's centre.
+/// The geometry of a planar range scan: `beams` rays over `fov_deg` centred on the robot's heading, from the
+/// robot's centre. It is part of the observation layout (`{ range_scan = { beams = 36 } }`), since a policy's
+/// inputs mean nothing under another geometry.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct ScanConfig {
+pub struct ScanGeometry {
     pub beams: usize,
     /// Field of view (deg); 360 spreads the beams evenly around the robot.
     pub fov_deg: f64,
     /// A beam that meets nothing within `max_range` (m) reads `max_range`.
     pub max_range: f64,
-    /// Standard deviation of Gaussian range noise (m), clipped to [0, max_range]; 0: none.
-    pub noise: f64,
 }
 
-impl Default for ScanConfig {
+/// Validated finite, so equality is an equivalence.
+impl Eq for ScanGeometry {}
+
+impl Default for ScanGeometry {
     fn default() -> Self {
         Self {
             beams: 36,
             fov_deg: 360.0,
             max_range: 4.5,
-            noise: 0.0,
         }
     }
 }
@@ -204,7 +213,7 @@ impl Default for ScanConfig {
 /// The most beams a scan may have.
 pub const MAX_BEAMS: usize = 720;
 
-impl ScanConfig {
+impl ScanGeometry {
     /// Each beam's angle from the robot's heading (rad), in order from the right (clockwise edge) to the left.
     pub fn angles(&self) -> Vec<f64> {
         let fov = self.fov_deg.to_radians();
@@ -215,21 +224,46 @@ impl ScanConfig {
         (0..self.beams).map(|k| first + k as f64 * spacing).collect()
     }
 
-    pub fn validate(&self) -> Result<(), Error> {
+    /// Checks every value, naming `key` (where the geometry stands in the config).
+    pub fn validate(&self, key: &str) -> Result<(), Error> {
         if self.beams == 0 || self.beams > MAX_BEAMS {
-            return Err(Error::config("scan.beams", format!("must be 1..={MAX_BEAMS}, got {}", self.beams)));
+            return Err(Error::config(key, format!("beams must be 1..={MAX_BEAMS}, got {}", self.beams)));
         }
         if !(self.fov_deg > 0.0 && self.fov_deg <= 360.0) {
-            return Err(Error::config("scan.fov_deg", format!("must be in (0, 360], got {}", self.fov_deg)));
+            return Err(Error::config(key, format!("fov_deg must be in (0, 360], got {}", self.fov_deg)));
         }
         if !(self.max_range.is_finite() && self.max_range > 0.0) {
             let got = self.max_range;
-            return Err(Error::config("scan.max_range", format!("must be a positive number of metres, got {got}")));
-        }
-        if !(self.noise.is_finite() && self.noise >= 0.0) {
-            return Err(Error::config("scan.noise", format!("must be 0 or more metres, got {}", self.noise)));
+            return Err(Error::config(key, format!("max_range must be a positive number of metres, got {got}")));
         }
         Ok(())
+    }
+}
+
+/// `[scene]`: the static obstacles of every episode and the noise of the range scan that sees them.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SceneConfig {
+    /// Obstacles in the world frame (the robot starts an episode at the origin, facing +x).
+    pub obstacles: Vec<Obstacle>,
+    /// Standard deviation of Gaussian noise on each range (m), clipped to [0, max_range]; 0: none.
+    pub scan_noise: f64,
+}
+
+impl SceneConfig {
+    pub fn validate(&self) -> Result<(), Error> {
+        for (i, o) in self.obstacles.iter().enumerate() {
+            o.validate(&format!("scene.obstacles[{i}]"))?;
+        }
+        if !(self.scan_noise.is_finite() && self.scan_noise >= 0.0) {
+            let got = self.scan_noise;
+            return Err(Error::config("scene.scan_noise", format!("must be 0 or more metres, got {got}")));
+        }
+        Ok(())
+    }
+
+    pub fn scene(&self) -> Scene {
+        Scene { obstacles: self.obstacles.clone() }
     }
 }
 
@@ -257,7 +291,7 @@ impl Scene {
     }
 
     /// The noiseless ranges of `scan` from the robot in `state` (world frame) into `out` (one per beam).
-    pub fn scan(&self, scan: &ScanConfig, state: &RobotState, out: &mut [f64]) {
+    pub fn scan(&self, scan: &ScanGeometry, state: &RobotState, out: &mut [f64]) {
         assert_eq!(out.len(), scan.beams, "a range buffer of the wrong length");
         let origin = [state.x, state.y];
         for (range, angle) in out.iter_mut().zip(scan.angles()) {
@@ -335,7 +369,7 @@ mod tests {
 
     #[test]
     fn a_scan_reads_each_obstacle_where_its_beam_meets_it() {
-        let scan = ScanConfig { beams: 4, ..ScanConfig::default() };
+        let scan = ScanGeometry { beams: 4, ..ScanGeometry::default() };
         // Beams at -180, -90, 0 and 90 deg from the heading.
         let angles = scan.angles();
         assert!((angles[0] + std::f64::consts::PI).abs() < 1e-12 && angles[2].abs() < 1e-12);
@@ -355,10 +389,10 @@ mod tests {
         scene.scan(&scan, &at(0.0, 0.0, -std::f64::consts::FRAC_PI_2), &mut ranges);
         assert!((ranges[2] - 2.5).abs() < 1e-12, "{ranges:?}");
         // An arc of 3 beams over 90 deg has its ends on the arc's edges.
-        let arc = ScanConfig { beams: 3, fov_deg: 90.0, ..ScanConfig::default() }.angles();
+        let arc = ScanGeometry { beams: 3, fov_deg: 90.0, ..ScanGeometry::default() }.angles();
         let quarter = std::f64::consts::FRAC_PI_4;
         assert!((arc[0] + quarter).abs() < 1e-12 && (arc[2] - quarter).abs() < 1e-12);
-        let none = ScanConfig { beams: 0, ..ScanConfig::default() }.validate().unwrap_err();
-        assert!(none.to_string().contains("scan.beams"), "{none}");
+        let none = ScanGeometry { beams: 0, ..ScanGeometry::default() }.validate("task.observation").unwrap_err();
+        assert!(none.to_string().contains("beams"), "{none}");
     }
 }

@@ -326,7 +326,7 @@ pub fn goal_in_robot_frame(state: &RobotState, goal: [f64; 2]) -> [f64; 2] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::CentreCommand;
+    use crate::observation::Readings;
 
     /// The first goals of seed 9527 with the default goal space and d_th = 0.15. A change of RNG, seeding or
     /// mapping changes these and fails here.
@@ -422,15 +422,15 @@ mod tests {
             steer_rate: [9.0, 10.0, -1.0, -1.0],
         };
         let layout = ObservationLayout::paper();
-        let obs = layout.observe(&s, [3.0, 4.0], &CentreCommand::default()).unwrap();
+        let obs = layout.observe(&s, [3.0, 4.0], &Readings::default()).unwrap();
         let want: Vec<f32> = (1..=14).map(|v| v as f32).collect();
         assert_eq!(obs, want);
         let bad = RobotState { vy: f64::NAN, ..s };
-        let e = layout.observe(&bad, [3.0, 4.0], &CentreCommand::default()).unwrap_err();
+        let e = layout.observe(&bad, [3.0, 4.0], &Readings::default()).unwrap_err();
         assert!(e.to_string().contains("centre vy"), "{e}");
         let huge = RobotState { x: 1e300, ..s };
         assert!(
-            layout.observe(&huge, [0.0, 0.0], &CentreCommand::default()).is_err(),
+            layout.observe(&huge, [0.0, 0.0], &Readings::default()).is_err(),
             "f32 overflow is non-finite too"
         );
     }
