@@ -15,6 +15,7 @@ use crate::error::Error;
 use crate::features::InputFeatures;
 use crate::rewards::{RewardConfig, RewardKind};
 use crate::robot::{CentreCommand, RobotParams, double_ackermann};
+use crate::scene::SceneConfig;
 use crate::task::{GoalKind, TaskConfig};
 
 /// The whole configuration of a run.
@@ -30,6 +31,7 @@ pub struct Config {
     pub eval: EvalConfig,
     pub classical: ClassicalConfig,
     pub actuation: ActuationConfig,
+    pub scene: SceneConfig,
 }
 
 /// The physics backend's model of the RR100 (SPEC section 1, the authors' URDF and PyBullet settings).
@@ -801,6 +803,7 @@ impl Config {
         self.validate_pipeline()?;
         self.validate_eval()?;
         self.actuation.validate()?;
+        self.scene.validate()?;
         self.validate_classical()
     }
 

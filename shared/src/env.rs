@@ -21,6 +21,7 @@ use crate::config::Config;
 use crate::error::Error;
 use crate::observation::Readings;
 use crate::rewards::{Reward, RewardInput};
+use crate::scene::Sensors;
 use crate::robot::{
     ActionPipeline, CentreCommand, Plant, RobotParams, RobotState, double_ackermann,
 };
@@ -85,6 +86,7 @@ pub struct Env<P: Plant> {
     goals: GoalSampler,
     success: SuccessTest,
     reward: Reward,
+    sensors: Sensors,
     /// The episode frame in the plant's world frame.
     anchor: Pose2,
     /// Pose of the centre in the episode frame after the last step or reset.
@@ -109,6 +111,7 @@ impl<P: Plant> Env<P> {
             config.task.clone(),
             Reward::for_run(config),
             Actuation::new(&config.actuation, config.robot.dt, seed, config.learner.total_steps),
+            Sensors::new(config, seed),
             seed,
         )
     }
@@ -119,6 +122,7 @@ impl<P: Plant> Env<P> {
         task: TaskConfig,
         reward: Reward,
         actuation: Actuation,
+        sensors: Sensors,
         seed: u64,
     ) -> Result<Self, Error> {
         let goals = GoalSampler::new(seed, task.goal_half_size, task.d_th)?;
@@ -130,6 +134,7 @@ impl<P: Plant> Env<P> {
             actuation,
             goals,
             reward,
+            sensors,
             anchor: Pose2::default(),
             pose: Pose2::default(),
             goal: Pose2::default(),
@@ -260,10 +265,14 @@ impl<P: Plant> Env<P> {
         };
         let local = self.local_state();
         self.pose = Pose2::of(&local);
+        let readings = Readings {
+            previous_command: self.pipeline.previous(),
+            ranges: self.sensors.read(&self.plant.state()),
+        };
         // After a reset the state is the plant's rest state re-expressed in its own frame: finite.
         self.task
             .observation
-            .observe(&local, goal, &Readings { previous_command: self.pipeline.previous(), ranges: &[] })
+            .observe(&local, goal, &readings)
             .expect("a freshly anchored state is finite")
     }
 
@@ -290,10 +299,14 @@ impl<P: Plant> Env<P> {
         let targets = double_ackermann(self.pipeline.params(), &actuated);
         self.plant.step(&actuated, &targets);
         let state = self.local_state();
+        let readings = Readings {
+            previous_command: command,
+            ranges: self.sensors.read(&self.plant.state()),
+        };
         let obs = self
             .task
             .observation
-            .observe(&state, self.goal, &Readings { previous_command: command, ranges: &[] })
+            .observe(&state, self.goal, &readings)
             .inspect_err(|_| self.episode_over = true)?;
 
         let previous = self.pose;
@@ -507,6 +520,28 @@ mod tests {
         let (steered, commanded) = (seen[2].obs[steer_fl] as f64, seen[2].command.phi_c);
         assert!(steered < commanded, "a 0.3 s lag leaves the wheels behind: {steered} vs {commanded}");
         assert_eq!(&e.reset()[15..], &[0.0, 0.0], "a reset forgets the command");
+    }
+
+    #[test]
+    fn a_range_scan_in_the_layout_reads_the_scene_as_the_robot_drives() {
+        use crate::scene::{Obstacle, ScanGeometry};
+        let c = config_with(|c| {
+            let fields = vec![ObsField::RobotPosition, ObsField::GoalPosition, ObsField::Yaw, ObsField::RangeScan];
+            let geometry = ScanGeometry { beams: 4, ..ScanGeometry::default() };
+            c.task.observation = ObservationLayout::with_scan(fields, Some(geometry)).unwrap();
+            c.scene.obstacles = vec![Obstacle::Circle { at: [2.5, 0.0], radius: 0.5 }];
+        });
+        let ahead = c.task.observation.range(ObsField::RangeScan).unwrap().start + 2;
+        let mut e = env(&c, 1);
+        let obs = e.reset_with_goal([1.0, 0.0]).unwrap();
+        assert_eq!(obs.len(), 5 + 4);
+        assert_eq!(obs[ahead], 2.0, "the post's face 2 m ahead");
+        let mut last = obs;
+        for _ in 0..20 {
+            last = e.step([1.0, 0.0]).unwrap().obs;
+        }
+        let driven = last[0];
+        assert!(driven > 0.05 && (last[ahead] - (2.0 - driven)).abs() < 1e-5, "{last:?}");
     }
 
     #[test]

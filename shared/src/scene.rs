@@ -8,12 +8,15 @@
 //! beams of a planar scan from the robot's pose. The kinematic backend uses them as they are; the rapier backend
 //! builds its colliders from the same obstacles, so what the policy sees and what it hits cannot disagree.
 
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
 use crate::error::Error;
 use crate::geometry::{Point, Polygon, ellipse_polygon, ray_ellipse, transform};
 use crate::robot::{FL, FR, RL, RR, RobotState};
+use crate::task::unit_interval;
 
 /// One static obstacle, in the world frame (`[scene] obstacles = [{ shape = "circle", at = [1, 0.5], ... }]`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -133,15 +136,17 @@ impl Obstacle {
     }
 }
 
-/// The robot's outline in its own frame: the chassis and the four wheels, each a box, about the chassis origin
-/// (the position both backends report). The front wheels reach past the chassis.
+/// The robot's outline in its own frame: the chassis and the four wheels, each a box, about the robot's centre
+/// (midway between the axles: the position both backends report). The front wheels reach past the chassis.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Footprint {
     /// Chassis length and width (m).
     pub chassis: [f64; 2],
+    /// The chassis box's centre ahead of the robot's centre (m; the URDF's axles are not centred on it).
+    pub chassis_ahead: f64,
     /// A wheel's outline from above: its diameter and its width (m).
     pub wheel: [f64; 2],
-    /// Wheel centres ahead of the chassis origin (front axle, rear axle; m).
+    /// Wheel centres ahead of the robot's centre (front axle, rear axle; m).
     pub axles: [f64; 2],
     /// Distance between the left and right wheel centres (m).
     pub track: f64,
@@ -158,10 +163,12 @@ impl Footprint {
     /// The robot's outline as the config's physics section builds its body.
     pub fn of(config: &Config) -> Self {
         let p = &config.physics;
+        let centre = (p.front_axle_x + p.rear_axle_x) / 2.0;
         Self {
             chassis: [p.chassis_size[0], p.chassis_size[1]],
+            chassis_ahead: -centre,
             wheel: [2.0 * config.robot.r, p.rapier.wheel_width],
-            axles: [p.front_axle_x, p.rear_axle_x],
+            axles: [p.front_axle_x - centre, p.rear_axle_x - centre],
             track: p.track,
         }
     }
@@ -175,7 +182,7 @@ impl Footprint {
         };
         let half = self.track / 2.0;
         [
-            Polygon::rectangle(centre, state.yaw, self.chassis),
+            Polygon::rectangle(transform([self.chassis_ahead, 0.0], state.yaw, centre), state.yaw, self.chassis),
             wheel(FL, self.axles[0], half),
             wheel(FR, self.axles[0], -half),
             wheel(RL, self.axles[1], half),
@@ -305,9 +312,81 @@ impl Scene {
     }
 }
 
+/// The obstacles of a run's world: `[scene] obstacles` and the four walls at the workspace border (where the
+/// rapier backend stands its walls, `physics.rapier.wall_thickness` thick), which a scan sees too.
+pub fn world_scene(config: &Config) -> Scene {
+    let (d, t) = (config.task.workspace_half_size, config.physics.rapier.wall_thickness);
+    let long = 2.0 * (d + 2.0 * t);
+    let mut obstacles = config.scene.obstacles.clone();
+    for (at, size) in [
+        ([d + t / 2.0, 0.0], [t, long]),
+        ([-d - t / 2.0, 0.0], [t, long]),
+        ([0.0, d + t / 2.0], [long, t]),
+        ([0.0, -d - t / 2.0], [long, t]),
+    ] {
+        obstacles.push(Obstacle::Box { at, size, yaw: 0.0 });
+    }
+    Scene { obstacles }
+}
+
+/// What an env senses of its world besides the robot's state: the range scan of its layout, with noise drawn
+/// from the env's seed.
+#[derive(Clone, Debug)]
+pub struct Sensors {
+    scene: Scene,
+    scan: Option<ScanGeometry>,
+    noise: f64,
+    rng: ChaCha8Rng,
+    ranges: Vec<f64>,
+}
+
+impl Sensors {
+    /// The sensors of `config`'s layout in its world, for an env drawing goals from `seed`.
+    pub fn new(config: &Config, seed: u64) -> Self {
+        let mut key = [0u8; 32];
+        key[..8].copy_from_slice(&seed.to_le_bytes());
+        // Another stream than the goals' and the actuators'.
+        key[8..16].copy_from_slice(b"scanner!");
+        let scan = config.task.observation.scan().copied();
+        Self {
+            scene: world_scene(config),
+            scan,
+            noise: config.scene.scan_noise,
+            rng: ChaCha8Rng::from_seed(key),
+            ranges: vec![0.0; scan.map_or(0, |g| g.beams)],
+        }
+    }
+
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// The scan from the robot in `state` (world frame); empty when the layout has none.
+    pub fn read(&mut self, state: &RobotState) -> &[f64] {
+        if let Some(geometry) = &self.scan {
+            self.scene.scan(geometry, state, &mut self.ranges);
+            if self.noise > 0.0 {
+                for range in &mut self.ranges {
+                    let noisy = *range + self.noise * standard_normal(&mut self.rng);
+                    *range = noisy.clamp(0.0, geometry.max_range);
+                }
+            }
+        }
+        &self.ranges
+    }
+}
+
+/// One draw of N(0, 1) (Box-Muller).
+fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
+    let u1 = 1.0 - unit_interval(rng.next_u64()); // (0, 1]: the logarithm stays finite
+    let u2 = unit_interval(rng.next_u64());
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::observation::{ObsField, ObservationLayout};
 
     fn at(x: f64, y: f64, yaw: f64) -> RobotState {
         RobotState { x, y, yaw, ..RobotState::default() }
@@ -340,6 +419,28 @@ mod tests {
     }
 
     #[test]
+    fn an_envs_scan_sees_the_obstacles_and_the_workspace_walls_with_seeded_noise() {
+        let mut config = Config::default();
+        let fields = vec![ObsField::RobotPosition, ObsField::GoalPosition, ObsField::Yaw, ObsField::RangeScan];
+        let four_beams = ScanGeometry { beams: 4, ..ScanGeometry::default() };
+        config.task.observation = ObservationLayout::with_scan(fields, Some(four_beams)).unwrap();
+        config.scene.obstacles = vec![Obstacle::Circle { at: [1.0, 0.0], radius: 0.25 }];
+        let d = config.task.workspace_half_size;
+        let max = ScanGeometry::default().max_range;
+        let mut sensors = Sensors::new(&config, 7);
+        let ranges = sensors.read(&at(0.0, 0.0, 0.0)).to_vec();
+        // Behind, right, ahead, left: the post ahead at 0.75 m; the walls 4 m away on the other sides.
+        assert_eq!(ranges, vec![d, d, 0.75, d].into_iter().map(|r: f64| r.min(max)).collect::<Vec<_>>());
+        config.scene.scan_noise = 0.05;
+        let noisy = |seed| Sensors::new(&config, seed).read(&at(0.0, 0.0, 0.0)).to_vec();
+        assert_eq!(noisy(7), noisy(7), "the same seed, the same noise");
+        assert_ne!(noisy(7), noisy(8));
+        assert!(noisy(7).iter().zip(&ranges).all(|(n, r)| (n - r).abs() < 0.3 && *n <= max));
+        // Without a scan in the layout nothing is read.
+        assert!(Sensors::new(&Config::default(), 7).read(&at(0.0, 0.0, 0.0)).is_empty());
+    }
+
+    #[test]
     fn a_wall_is_a_box_along_its_line() {
         let wall = Obstacle::Wall { from: [0.0, 0.0], to: [0.0, 2.0], thickness: 0.1 };
         let (centre, yaw, size) = wall.as_box().unwrap();
@@ -351,13 +452,16 @@ mod tests {
     #[test]
     fn clearance_is_the_gap_between_the_footprint_and_the_nearest_obstacle() {
         let f = Footprint::default();
-        // A post 1 m ahead of the robot's centre: the front wheels (to 0.30 + 0.21 = 0.51 m) are nearest.
+        // A post 1 m ahead of the robot's centre.
         let post = Scene { obstacles: vec![Obstacle::Circle { at: [1.0, 0.0], radius: 0.1 }] };
         let robot = at(0.0, 0.0, 0.0);
-        // The front-left wheel's outer front corner, (0.30 + 0.21, 0.279 - 0.05), is nearer than the chassis
-        // front at 0.45 m (0.45 m gap).
-        let corner: f64 = (1.0f64 - 0.51).hypot(0.229);
-        assert!((post.clearance(&f, &robot) - (corner - 0.1)).abs() < 1e-12);
+        // The axles stand 0.275 m either side of the centre, the chassis 0.025 m behind it. The front-left
+        // wheel's front inner corner, (0.275 + 0.21, 0.279 - 0.05), is nearer than the chassis front at 0.425 m.
+        let near = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(near(f.axles[0], 0.275) && near(f.axles[1], -0.275) && near(f.chassis_ahead, -0.025), "{f:?}");
+        let corner = (1.0f64 - 0.485).hypot(0.229);
+        let gap = post.clearance(&f, &robot);
+        assert!((gap - (corner - 0.1)).abs() < 1e-12 && gap < 1.0 - 0.1 - 0.425, "{gap}");
         // A wall 0.5 m left of the centre, its near face at 0.475 m: the wheels' outer faces at 0.279 + 0.05 m
         // stand 4 mm outside the chassis side (0.325 m), so the gap is 0.146 m.
         let wall = Scene { obstacles: vec![Obstacle::Wall { from: [-2.0, 0.5], to: [2.0, 0.5], thickness: 0.05 }] };

@@ -9,6 +9,7 @@
 //! [`RapierParams`] is the flat result the plant reads. Its default is the default config resolved.
 
 use shared::config::Config;
+use shared::scene::Obstacle;
 
 /// The tuning lives in `shared`'s config (`[physics.rapier]`), so every process parses the same file.
 pub use shared::config::{RapierTuning, WheelShape};
@@ -46,6 +47,9 @@ pub struct RapierParams {
     pub wheel_friction: f64,
     /// Distance of each wall from the start position (m): the workspace border.
     pub wall_distance: f64,
+    /// The static obstacles of `[scene]`, in the frame the plant reports (its origin is the resting robot's
+    /// centre, `centre_x` ahead of the chassis origin).
+    pub obstacles: Vec<Obstacle>,
     pub tuning: RapierTuning,
 }
 
@@ -88,6 +92,7 @@ impl RapierParams {
             ground_friction: p.ground_friction,
             wheel_friction: p.wheel_friction,
             wall_distance: config.task.workspace_half_size,
+            obstacles: config.scene.obstacles.clone(),
             tuning: tuning.clone(),
         }
     }

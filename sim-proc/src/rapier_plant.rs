@@ -43,6 +43,7 @@
 
 use rapier3d::prelude::*;
 use shared::robot::{CentreCommand, Plant, RobotParams, RobotState, WheelTargets};
+use shared::scene::Obstacle;
 
 use crate::physics_params::{BadParam, RapierParams, WheelShape};
 
@@ -269,6 +270,44 @@ impl Plant for RapierPlant {
     }
 }
 
+/// Stands the obstacles of `[scene]` on the ground, as tall as the walls. They are given in the frame the plant
+/// reports, whose origin is the resting robot's centre, `centre_x` ahead of the world origin; an ellipse is the
+/// prism over the polygon that `shared::scene` measures clearances against, so both agree on contact.
+fn insert_obstacles(world: &mut PhysicsWorld, params: &RapierParams, groups: InteractionGroups) {
+    let h = params.tuning.wall_height as f32;
+    let shift = params.centre_x() as f32;
+    for obstacle in &params.obstacles {
+        let builder = match *obstacle {
+            Obstacle::Circle { at, radius } => ColliderBuilder::cylinder(h / 2.0, radius as f32)
+                // rapier's cylinders stand along y; a quarter turn about x stands them on the ground.
+                .rotation(Vector::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
+                .translation(Vector::new(at[0] as f32 + shift, at[1] as f32, h / 2.0)),
+            Obstacle::Ellipse { .. } => {
+                let outline = obstacle.polygon();
+                let prism: Vec<Vector> = outline
+                    .vertices
+                    .iter()
+                    .flat_map(|p| [0.0, h].map(|z| Vector::new(p[0] as f32 + shift, p[1] as f32, z)))
+                    .collect();
+                ColliderBuilder::convex_hull(&prism).expect("an ellipse's prism has a volume (validated radii)")
+            }
+            Obstacle::Box { .. } | Obstacle::Wall { .. } => {
+                let (at, yaw, size) = obstacle.as_box().expect("a box or a wall is a box");
+                ColliderBuilder::cuboid(size[0] as f32 / 2.0, size[1] as f32 / 2.0, h / 2.0)
+                    .rotation(Vector::new(0.0, 0.0, yaw as f32))
+                    .translation(Vector::new(at[0] as f32 + shift, at[1] as f32, h / 2.0))
+            }
+        };
+        world.insert_collider(
+            builder
+                .friction(params.tuning.wall_friction as f32)
+                .friction_combine_rule(CoefficientCombineRule::Multiply)
+                .collision_groups(groups),
+            None,
+        );
+    }
+}
+
 /// Builds ground, walls and robot; the robot stands at the origin facing +x with its wheels on the ground.
 fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, RobotHandles) {
     let mut world = PhysicsWorld::new();
@@ -323,6 +362,8 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
             None,
         );
     }
+
+    insert_obstacles(&mut world, params, environment);
 
     // The physical radius, which a robustness run may perturb; the wheel speed targets arrive computed with
     // the controller's nominal `robot.r`, so a larger wheel rolls farther than commanded, as a real one would.

@@ -197,6 +197,36 @@ fn a_wall_stops_the_robot() {
 }
 
 #[test]
+fn every_obstacle_shape_stops_the_robot_where_the_scene_geometry_says_it_touches() {
+    use shared::config::Config;
+    use shared::scene::{Footprint, Obstacle, Scene};
+    let shapes = [
+        Obstacle::Box { at: [2.0, 0.0], size: [0.4, 1.0], yaw: 0.3 },
+        Obstacle::Circle { at: [2.0, 0.1], radius: 0.25 },
+        Obstacle::Ellipse { at: [2.0, -0.1], radii: [0.2, 0.5], yaw: 0.0 },
+        Obstacle::Wall { from: [1.8, -1.0], to: [1.8, 1.0], thickness: 0.05 },
+    ];
+    let footprint = Footprint::default();
+    for obstacle in shapes {
+        let mut config = Config::default();
+        config.scene.obstacles = vec![obstacle.clone()];
+        let params = RapierParams::from_config(&config, &config.physics.rapier);
+        let mut plant = RapierPlant::new(RobotParams::default(), params).unwrap();
+        let scene = Scene { obstacles: vec![obstacle.clone()] };
+        let mut closest = f64::INFINITY;
+        drive(&mut plant, hold([1.0, 0.0], 400), |p| {
+            closest = closest.min(scene.clearance(&footprint, &p.state()))
+        });
+        let s = plant.state();
+        // The robot presses against the obstacle: the scene's footprint touches it within the contact's give,
+        // and it does not get through.
+        assert!(closest < 0.02, "{obstacle:?}: never nearer than {closest} m");
+        assert!(s.x < 1.8 && s.vx.abs() < 0.05, "{obstacle:?}: drove on to {s:?}");
+        assert!(plant.chassis_up_z() > 0.95, "{obstacle:?}: tipped");
+    }
+}
+
+#[test]
 fn steering_servos_hold_the_rate_limit_and_reach_their_target() {
     // A step of the steering targets straight to near full travel, bypassing the action pipeline's own (much
     // slower) rate limit: only the servo's limit stands between the command and the joint.
