@@ -689,7 +689,7 @@ fn stored_ranges(buffer: &ReplayBuffer, rings: &[EnvRing], whole: bool) -> Vec<R
         .collect()
 }
 
-/// Stores the filled part of the replay buffer under `replay/` (about 142 B per stored transition): an
+/// Stores the filled part of the replay buffer under `replay/` (about 146 B per stored transition): an
 /// almost empty buffer makes a small checkpoint whatever its capacity.
 pub fn save_replay(checkpoint: &mut Checkpoint, buffer: &ReplayBuffer) {
     let (rings, next_seq, valid) = buffer.cursor();
@@ -712,6 +712,7 @@ pub fn save_replay(checkpoint: &mut Checkpoint, buffer: &ReplayBuffer) {
     checkpoint.put_rows(&format!("{REPLAY}obs"), &buffer.obs, d, &ranges);
     checkpoint.put_rows(&format!("{REPLAY}actions"), &buffer.actions, a, &ranges);
     checkpoint.put_rows(&format!("{REPLAY}rewards"), &buffer.rewards, 1, &ranges);
+    checkpoint.put_rows(&format!("{REPLAY}goal_free_rewards"), &buffer.goal_free_rewards, 1, &ranges);
     checkpoint.put_rows(&format!("{REPLAY}next_obs"), &buffer.next_obs, d, &ranges);
     checkpoint.put_rows(&format!("{REPLAY}terminated"), &buffer.terminated, 1, &ranges);
     checkpoint.put_rows(&format!("{REPLAY}truncated"), &buffer.truncated, 1, &ranges);
@@ -773,12 +774,19 @@ pub fn restore_replay(
     }
     let ranges = stored_ranges(buffer, &rings, checkpoint.version() == 1);
     let (d, a) = (buffer.obs_dim(), crate::replay::ACTION_DIM);
-    for (field, data, width) in [
+    // A checkpoint from before goal-free rewards had none: zeros, which is what its transitions carried.
+    let has_goal_free = checkpoint.len_of(&format!("{REPLAY}goal_free_rewards")).is_some();
+    buffer.goal_free_rewards.fill(0.0);
+    let mut fields = vec![
         ("obs", &mut buffer.obs, d),
         ("actions", &mut buffer.actions, a),
         ("rewards", &mut buffer.rewards, 1),
         ("next_obs", &mut buffer.next_obs, d),
-    ] {
+    ];
+    if has_goal_free {
+        fields.push(("goal_free_rewards", &mut buffer.goal_free_rewards, 1));
+    }
+    for (field, data, width) in fields {
         let name = format!("{REPLAY}{field}");
         checkpoint.get_rows_into(&name, data, width, &ranges)?;
         for r in &ranges {
@@ -989,6 +997,7 @@ mod tests {
                 obs: obs.to_vec(),
                 action: [0.0, 0.0],
                 reward: 0.0,
+                goal_free_reward: 0.0,
                 next_obs: obs.to_vec(),
                 terminated: false,
                 truncated: step % 3 == 2,
@@ -1015,6 +1024,8 @@ mod tests {
             obs: obs.to_vec(),
             action: [0.5, -0.5],
             reward: -(step as f32),
+            // Every third step collides.
+            goal_free_reward: if step % 3 == 2 { -5.0 } else { 0.0 },
             next_obs: obs.to_vec(),
             terminated: false,
             truncated: ends,
@@ -1025,6 +1036,7 @@ mod tests {
         assert_eq!(a.cursor(), b.cursor());
         assert!(a.obs == b.obs && a.next_obs == b.next_obs && a.actions == b.actions);
         assert!(a.rewards == b.rewards && a.terminated == b.terminated && a.truncated == b.truncated);
+        assert!(a.goal_free_rewards == b.goal_free_rewards);
         assert!(a.ep_start == b.ep_start && a.ep_length == b.ep_length && a.seq == b.seq);
     }
 
@@ -1037,8 +1049,8 @@ mod tests {
         let mut ck = Checkpoint::new(&()).unwrap();
         save_replay(&mut ck, &buffer);
         let bytes = ck.to_bytes().unwrap();
-        // 30 transitions of 142 B, the cursor and the header: a few kB, not 142 MB.
-        assert!(bytes.len() < 30 * 142 + 4096, "{} bytes", bytes.len());
+        // 30 transitions of 146 B, the cursor and the header: a few kB, not 146 MB.
+        assert!(bytes.len() < 30 * 146 + 4096, "{} bytes", bytes.len());
         assert_restores(&Checkpoint::from_bytes(&bytes, Path::new("ck")).unwrap(), &buffer);
     }
 
@@ -1078,7 +1090,13 @@ mod tests {
         ck.put_u32("replay/ep_start", &buffer.ep_start);
         ck.put_u32("replay/ep_length", &buffer.ep_length);
         ck.put_u64("replay/seq", &buffer.seq);
-        assert_restores(&ck, &buffer);
+        // Version 1 knew no goal-free rewards: they restore as the zeros its transitions carried.
+        ck.entries.remove("replay/goal_free_rewards");
+        let mut restored = ReplayBuffer::with_envs(12, 2, OBS_DIM).unwrap();
+        restore_replay(&ck, &mut restored).unwrap();
+        assert!(restored.goal_free_rewards.iter().all(|&r| r == 0.0));
+        restored.goal_free_rewards.clone_from(&buffer.goal_free_rewards);
+        assert_same_buffer(&restored, &buffer);
     }
 
     #[test]
@@ -1160,6 +1178,7 @@ mod tests {
                     obs: obs.to_vec(),
                     action: [0.5, -0.5],
                     reward: step as f32,
+                    goal_free_reward: 0.0,
                     next_obs: obs.to_vec(),
                     terminated: step == 4,
                     truncated: step == 10,

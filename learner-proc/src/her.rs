@@ -159,6 +159,7 @@ impl HerSampler {
                 let goal_slot = future_goal_slot(buffer, slot, rng);
                 relabel(
                     buffer,
+                    slot,
                     goal_slot,
                     batch,
                     row,
@@ -183,10 +184,12 @@ pub fn future_goal_slot(buffer: &ReplayBuffer, slot: usize, rng: &mut ChaCha8Rng
     base + (ep_start - base + future) % part
 }
 
-/// Replaces the desired goal of row `row` by the achieved position (and, for pose goals, heading) after
-/// `goal_slot`, and its reward (and, with the task reward, its termination).
+/// Replaces the desired goal of row `row` (copied from `slot`) by the achieved position (and, for pose goals,
+/// heading) after `goal_slot`, and its reward (and, with the task reward, its termination). The reward is the
+/// new goal's plus the stored goal-free part (a collision penalty), which no goal changes.
 fn relabel(
     buffer: &ReplayBuffer,
+    slot: usize,
     goal_slot: usize,
     batch: &mut Batch,
     row: usize,
@@ -209,12 +212,14 @@ fn relabel(
     let pose_of = |obs: &[f32]| [obs[goals.achieved.start], obs[goals.achieved.start + 1], obs[goals.yaw]];
     let before = pose_of(&batch.obs[row * d..(row + 1) * d]);
     let after = pose_of(&batch.next_obs[row * d..(row + 1) * d]);
+    let goal_free = buffer.goal_free_rewards[slot];
     match task_reward {
         None => {
-            batch.rewards[row] = match config.heading_th {
+            let sparse = match config.heading_th {
                 None => sparse_reward([after[0], after[1]], [goal[0], goal[1]], config.d_th),
                 Some(heading_th) => sparse_pose(after, goal, config.d_th, heading_th),
-            }
+            };
+            batch.rewards[row] = sparse + goal_free;
         }
         Some(reward) => {
             let pose = |p: [f32; 3]| Pose2 { x: p[0] as f64, y: p[1] as f64, yaw: p[2] as f64 };
@@ -222,7 +227,7 @@ fn relabel(
                 None => Pose2::at([goal[0] as f64, goal[1] as f64]),
                 Some(_) => pose(goal),
             };
-            batch.rewards[row] = reward.goal_part(pose(before), pose(after), goal_pose) as f32;
+            batch.rewards[row] = reward.goal_part(pose(before), pose(after), goal_pose) as f32 + goal_free;
             let context = reward.context();
             let error = GoalError::between(pose(after), goal_pose, context.kind);
             if config.terminates_at_goal && context.at_goal(&error) {
@@ -329,6 +334,7 @@ mod tests {
                     obs: obs.to_vec(),
                     action: [0.0; ACTION_DIM],
                     reward: -1.0,
+                    goal_free_reward: 0.0,
                     next_obs: obs.to_vec(),
                     terminated: false,
                     truncated: (step + 1) % len == 0,
@@ -443,6 +449,47 @@ mod tests {
     }
 
     #[test]
+    fn a_relabelled_row_keeps_its_collision_penalty() {
+        // Steps 10-19 of each episode collide (goal-free reward -5 on top of the sparse -1).
+        let mut buffer = ReplayBuffer::new(1000, OBS_DIM).unwrap();
+        for episode in [0.0, 1.0] {
+            for step in 0..20 {
+                let row = |k: usize| {
+                    let mut row = vec![0.0; OBS_DIM];
+                    (row[0], row[1], row[2], row[3], row[4]) = (k as f32 * 0.1, episode, 10.0, 10.0, step as f32);
+                    row
+                };
+                let goal_free_reward = if step >= 10 { -5.0 } else { 0.0 };
+                buffer
+                    .push(&Transition {
+                        obs: row(step),
+                        action: [0.0; ACTION_DIM],
+                        reward: -1.0 + goal_free_reward,
+                        goal_free_reward,
+                        next_obs: row(step + 1),
+                        terminated: false,
+                        truncated: step == 19,
+                    })
+                    .unwrap();
+            }
+        }
+        let mut sampler = sparse_sampler(0.05);
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let mut batch = crate::replay::Batch::new(250, OBS_DIM);
+        sampler.sample(&buffer, &mut rng, &mut batch).unwrap();
+        let mut kept = 0;
+        for row in 0..200 {
+            let obs = &batch.obs[row * OBS_DIM..(row + 1) * OBS_DIM];
+            let goal_step = (obs[2] / 0.1).round() - 1.0;
+            let sparse = if goal_step == obs[4] { 0.0 } else { -1.0 };
+            let penalty = if obs[4] >= 10.0 { -5.0 } else { 0.0 };
+            assert_eq!(batch.rewards[row], sparse + penalty, "row {row} (step {})", obs[4]);
+            kept += (penalty != 0.0 && sparse == 0.0) as usize;
+        }
+        assert!(kept > 0, "some reached relabelled goals still pay for the collision");
+    }
+
+    #[test]
     fn pose_goals_relabel_the_achieved_heading_too() {
         // The pose layout: yaw at 12, goal heading at 14. The robot drives along x and turns 0.1 rad per step.
         let layout = shared::observation::ObservationLayout::pose();
@@ -515,6 +562,7 @@ mod tests {
                 obs: row(step, step),
                 action: [0.0; ACTION_DIM],
                 reward: -1.0,
+                goal_free_reward: 0.0,
                 next_obs: row(step + 1, step),
                 terminated: false,
                 truncated: step + 1 == last,
@@ -604,6 +652,7 @@ mod tests {
                     obs: obs.to_vec(),
                     action: [0.0; 2],
                     reward: -1.0,
+                    goal_free_reward: 0.0,
                     next_obs: obs.to_vec(),
                     terminated: false,
                     truncated: false,

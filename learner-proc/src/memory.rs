@@ -4,7 +4,7 @@
 //! abort at its final checkpoint.
 //!
 //! What is counted (all of it allocated once, at start or at a checkpoint):
-//! - the replay buffer at full capacity, [`replay_slot_bytes`] per slot (142 B for the paper's observation);
+//! - the replay buffer at full capacity, [`replay_slot_bytes`] per slot (146 B for the paper's observation);
 //! - the networks: every parameter with its gradient and two Adam moments (SAC's target critics, the
 //!   batch-normalisation statistics), from the config's widths;
 //! - what one gradient step needs per batch row: the minibatch, the activations and gradients of every layer
@@ -28,7 +28,7 @@ use shared::robot::ACTION_DIM;
 /// Bytes of one replay slot for observations of `obs_dim` values: obs, next_obs, action and reward as f32, the
 /// two flags, the episode bookkeeping (u32 start and length) and the sequence number (u64).
 pub fn replay_slot_bytes(obs_dim: usize) -> u64 {
-    ((2 * obs_dim + ACTION_DIM + 1) * 4 + 2 + 4 + 4 + 8) as u64
+    ((2 * obs_dim + ACTION_DIM + 2) * 4 + 2 + 4 + 4 + 8) as u64
 }
 
 /// A vector of `len` zeros, or an error instead of an abort when the memory is not there.
@@ -356,14 +356,14 @@ mod tests {
             source: "MemAvailable in /proc/meminfo".into(),
         };
         let plan = MemoryPlan::of(&config(400_000_000, 256));
-        assert_eq!(plan.replay, 400_000_000 * 142);
+        assert_eq!(plan.replay, 400_000_000 * 146);
         let e = plan.check(&limit).unwrap_err().to_string();
         assert!(
             e.starts_with("config key `learner.buffer_size` = 400000000"),
             "{e}"
         );
         assert!(
-            e.contains("56.80 GB (56800000000 B) for the replay buffer"),
+            e.contains("58.40 GB (58400000000 B) for the replay buffer"),
             "{e}"
         );
         assert!(

@@ -2,9 +2,10 @@
 //! the CrossQ / SAC updates consume.
 //!
 //! Storage is struct-of-arrays (one flat `Vec` per field) so that a minibatch is gathered with row copies and
-//! the buffer's memory is exactly what it stores: per transition 31 f32 (obs 14, action 2, reward 1,
-//! next_obs 14), two flag bytes (terminated, truncated), the episode bookkeeping HER needs (episode start
-//! slot and episode length, u32 each) and a sequence number (u64): 142 B, so 142 MB for 1e6 transitions.
+//! the buffer's memory is exactly what it stores: per transition 32 f32 (obs 14, action 2, reward 1, its
+//! goal-free part 1, next_obs 14), two flag bytes (terminated, truncated), the episode bookkeeping HER needs
+//! (episode start slot and episode length, u32 each) and a sequence number (u64): 146 B, so 146 MB for 1e6
+//! transitions.
 //! next_obs is stored as-is rather than read from the next slot: simpler, and correct across episode ends
 //! and interleaved envs, at 56 MB per 1e6 transitions.
 //!
@@ -37,8 +38,10 @@ pub struct Transition {
     pub obs: Vec<f32>,
     pub action: [f32; ACTION_DIM],
     pub reward: f32,
+    /// The part of `reward` that does not depend on the goal (a collision penalty), which HER keeps.
+    pub goal_free_reward: f32,
     pub next_obs: Vec<f32>,
-    /// The episode ended in a terminal state (success): no bootstrap.
+    /// The episode ended in a terminal state (success, or a terminal collision): no bootstrap.
     pub terminated: bool,
     /// The episode was cut (time limit, left the workspace): bootstrap from next_obs.
     pub truncated: bool,
@@ -58,6 +61,7 @@ impl From<protocol::TransitionRecordRef<'_>> for Transition {
             obs: t.observation().collect(),
             action: t.action(),
             reward: t.reward(),
+            goal_free_reward: t.goal_free_reward(),
             next_obs: t.next_observation().collect(),
             terminated: t.is_terminated(),
             truncated: t.is_truncated(),
@@ -136,6 +140,8 @@ pub struct ReplayBuffer {
     pub(crate) obs: Vec<f32>,
     pub(crate) actions: Vec<f32>,
     pub(crate) rewards: Vec<f32>,
+    /// The part of each reward that does not depend on the goal (a collision penalty): HER adds it back.
+    pub(crate) goal_free_rewards: Vec<f32>,
     pub(crate) next_obs: Vec<f32>,
     pub(crate) terminated: Vec<u8>,
     pub(crate) truncated: Vec<u8>,
@@ -183,6 +189,7 @@ impl ReplayBuffer {
             obs: floats(obs_dim)?,
             actions: floats(ACTION_DIM)?,
             rewards: zeroed(capacity, capacity, obs_dim)?,
+            goal_free_rewards: zeroed(capacity, capacity, obs_dim)?,
             next_obs: floats(obs_dim)?,
             terminated: zeroed(capacity, capacity, obs_dim)?,
             truncated: zeroed(capacity, capacity, obs_dim)?,
@@ -263,6 +270,7 @@ impl ReplayBuffer {
         self.obs.capacity() * size_of::<f32>()
             + self.actions.capacity() * size_of::<f32>()
             + self.rewards.capacity() * size_of::<f32>()
+            + self.goal_free_rewards.capacity() * size_of::<f32>()
             + self.next_obs.capacity() * size_of::<f32>()
             + self.terminated.capacity()
             + self.truncated.capacity()
@@ -297,7 +305,7 @@ impl ReplayBuffer {
         }
         check_finite("obs", &t.obs)?;
         check_finite("action", &t.action)?;
-        check_finite("reward", &[t.reward])?;
+        check_finite("reward", &[t.reward, t.goal_free_reward])?;
         check_finite("next_obs", &t.next_obs)?;
 
         let base = env * self.part;
@@ -309,6 +317,7 @@ impl ReplayBuffer {
         self.obs[slot * d..(slot + 1) * d].copy_from_slice(&t.obs);
         self.actions[slot * ACTION_DIM..(slot + 1) * ACTION_DIM].copy_from_slice(&t.action);
         self.rewards[slot] = t.reward;
+        self.goal_free_rewards[slot] = t.goal_free_reward;
         self.next_obs[slot * d..(slot + 1) * d].copy_from_slice(&t.next_obs);
         self.terminated[slot] = t.terminated as u8;
         self.truncated[slot] = t.truncated as u8;
@@ -525,6 +534,7 @@ mod tests {
             obs: obs.to_vec(),
             action: [0.1, -0.1],
             reward: -(step as f32),
+            goal_free_reward: 0.0,
             next_obs: next_obs.to_vec(),
             terminated: false,
             truncated: ends,
@@ -610,7 +620,7 @@ mod tests {
     fn memory_for_a_million_transitions_stays_under_200_mb() {
         let buffer = ReplayBuffer::new(1_000_000, OBS_DIM).unwrap();
         let bytes = buffer.memory_bytes();
-        assert_eq!(bytes, 1_000_000 * 142 + size_of::<EnvRing>());
+        assert_eq!(bytes, 1_000_000 * 146 + size_of::<EnvRing>());
         assert!(bytes < 200_000_000);
     }
 
@@ -665,6 +675,7 @@ mod tests {
             terminated: true,
             truncated: false,
             reward: -0.5,
+            goal_free_reward: -5.0,
             action: [0.25, -1.0],
             observation: vec![0.0; OBS_DIM],
             next_observation: vec![0.0; OBS_DIM],
@@ -679,8 +690,8 @@ mod tests {
         let r = Transition::from(shape.transitions(&words).next().unwrap());
         assert!(r.terminated && !r.truncated);
         assert_eq!(
-            (r.reward, r.action, r.obs[3], r.next_obs[13]),
-            (-0.5, [0.25, -1.0], 2.0, -3.0)
+            (r.reward, r.goal_free_reward, r.action, r.obs[3], r.next_obs[13]),
+            (-0.5, -5.0, [0.25, -1.0], 2.0, -3.0)
         );
     }
 

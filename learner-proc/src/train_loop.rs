@@ -245,6 +245,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
             obs: self.obs.clone(),
             action,
             reward: outcome.reward,
+            goal_free_reward: outcome.goal_free_reward,
             next_obs: outcome.obs.clone(),
             terminated: outcome.terminated,
             truncated: outcome.truncated,

@@ -71,7 +71,7 @@ fn resumed_crossq_run_is_bitwise_the_uninterrupted_one() {
 }
 
 /// A buffer of a million slots holding a few hundred transitions: its checkpoint stores those (a few hundred
-/// kB besides the networks, not the 142 MB of the capacity), and resuming from it is still the same run.
+/// kB besides the networks, not the 146 MB of the capacity), and resuming from it is still the same run.
 #[test]
 fn an_almost_empty_large_buffer_checkpoints_small_and_resumes_bitwise() {
     let mut c = config();

@@ -122,4 +122,4 @@ pub use qos::{ProtocolConfig, Stream, StreamQos, event_ids};
 pub use sequence::{ReceiverWatch, SequenceCheck};
 
 /// The version of the wire format. Bump it whenever a payload, a header, a service name or a QoS changes.
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;

@@ -21,7 +21,7 @@ use crate::config::Config;
 use crate::error::Error;
 use crate::observation::Readings;
 use crate::rewards::{Reward, RewardInput};
-use crate::scene::Sensors;
+use crate::scene::{CollisionRule, Sensors};
 use crate::robot::{
     ActionPipeline, CentreCommand, Plant, RobotParams, RobotState, double_ackermann,
 };
@@ -58,7 +58,8 @@ pub struct StepOutcome {
     /// The observation after the step, in the task's layout.
     pub obs: Vec<f32>,
     pub reward: f32,
-    /// Success: the episode ended in a terminal state (no bootstrapping).
+    /// The episode ended in a terminal state (no bootstrapping): success, or a collision where
+    /// `scene.terminate_on_collision` makes it one.
     pub terminated: bool,
     /// Time limit, workspace exit or stuck: the episode was cut (bootstrapping).
     pub truncated: bool,
@@ -71,6 +72,12 @@ pub struct StepOutcome {
     pub speed: f64,
     /// The centre command actually applied.
     pub command: CentreCommand,
+    /// The smallest distance between the robot's footprint and any obstacle or wall after the step (m).
+    pub clearance: f64,
+    /// The clearance is under `scene.collision_margin`.
+    pub collided: bool,
+    /// The part of `reward` that does not depend on the goal (the collision penalty): HER keeps it.
+    pub goal_free_reward: f32,
     pub episode: EpisodeInfo,
 }
 
@@ -87,6 +94,7 @@ pub struct Env<P: Plant> {
     success: SuccessTest,
     reward: Reward,
     sensors: Sensors,
+    collision: CollisionRule,
     /// The episode frame in the plant's world frame.
     anchor: Pose2,
     /// Pose of the centre in the episode frame after the last step or reset.
@@ -112,6 +120,7 @@ impl<P: Plant> Env<P> {
             Reward::for_run(config),
             Actuation::new(&config.actuation, config.robot.dt, seed, config.learner.total_steps),
             Sensors::new(config, seed),
+            CollisionRule::of(&config.scene),
             seed,
         )
     }
@@ -123,6 +132,7 @@ impl<P: Plant> Env<P> {
         reward: Reward,
         actuation: Actuation,
         sensors: Sensors,
+        collision: CollisionRule,
         seed: u64,
     ) -> Result<Self, Error> {
         let goals = GoalSampler::new(seed, task.goal_half_size, task.d_th)?;
@@ -135,6 +145,7 @@ impl<P: Plant> Env<P> {
             goals,
             reward,
             sensors,
+            collision,
             anchor: Pose2::default(),
             pose: Pose2::default(),
             goal: Pose2::default(),
@@ -331,7 +342,12 @@ impl<P: Plant> Env<P> {
             pose,
             goal_pose: self.goal,
         });
-        let terminated = success;
+        let clearance = self.sensors.clearance(&self.plant.state());
+        let collided = self.collision.collides(clearance);
+        let goal_free_reward = self.collision.reward(collided);
+        // Added only on a collision, so that a run without obstacles keeps its rewards bit for bit.
+        let reward = if collided { judged.reward + goal_free_reward } else { judged.reward };
+        let terminated = success || (collided && self.collision.terminate);
         let truncated = !terminated
             && (self.episode.steps >= self.task.max_episode_steps
                 || outside_workspace(self.world_position(), self.task.workspace_half_size)
@@ -339,7 +355,7 @@ impl<P: Plant> Env<P> {
         self.episode_over = terminated || truncated;
         Ok(StepOutcome {
             obs,
-            reward: judged.reward as f32,
+            reward: reward as f32,
             terminated,
             truncated,
             success,
@@ -347,6 +363,9 @@ impl<P: Plant> Env<P> {
             heading_error: error.heading,
             speed,
             command,
+            clearance,
+            collided,
+            goal_free_reward: goal_free_reward as f32,
             episode: self.episode,
         })
     }
@@ -542,6 +561,39 @@ mod tests {
         }
         let driven = last[0];
         assert!(driven > 0.05 && (last[ahead] - (2.0 - driven)).abs() < 1e-5, "{last:?}");
+    }
+
+    #[test]
+    fn a_collision_costs_its_penalty_and_ends_the_episode_when_configured() {
+        use crate::scene::Obstacle;
+        let with = |terminate| {
+            config_with(|c| {
+                c.task.max_episode_steps = 200;
+                c.scene.obstacles = vec![Obstacle::Wall { from: [1.2, -1.0], to: [1.2, 1.0], thickness: 0.05 }];
+                c.scene.collision_penalty = 5.0;
+                c.scene.terminate_on_collision = terminate;
+            })
+        };
+        let mut e = env(&with(false), 1);
+        e.reset_with_goal([3.0, 0.0]).unwrap();
+        let outcomes: Vec<StepOutcome> = (0..120).map(|_| e.step([1.0, 0.0]).unwrap()).collect();
+        let first = outcomes.iter().position(|o| o.collided).expect("the wall 1.2 m ahead is reached");
+        let (before, at) = (&outcomes[first - 1], &outcomes[first]);
+        assert!(before.clearance >= 0.05 && at.clearance < 0.05, "{} then {}", before.clearance, at.clearance);
+        assert_eq!((before.goal_free_reward, at.goal_free_reward), (0.0, -5.0));
+        // The kinematic robot drives through; every step within the margin pays.
+        assert!(outcomes[first..].iter().take_while(|o| o.collided).all(|o| o.goal_free_reward == -5.0));
+        assert!(!at.terminated);
+        // The same step with the same goal reward, less the penalty: the goal part is unchanged.
+        let mut free = env(&config_with(|c| c.task.max_episode_steps = 200), 1);
+        free.reset_with_goal([3.0, 0.0]).unwrap();
+        let free_at = (0..=first).map(|_| free.step([1.0, 0.0]).unwrap()).last().unwrap();
+        assert!(!free_at.collided && (free_at.reward - 5.0 - at.reward).abs() < 1e-4);
+
+        let mut e = env(&with(true), 1);
+        e.reset_with_goal([3.0, 0.0]).unwrap();
+        let last = (0..=first).map(|_| e.step([1.0, 0.0]).unwrap()).last().unwrap();
+        assert!(last.collided && last.terminated && !last.success && !last.truncated, "{last:?}");
     }
 
     #[test]

@@ -247,14 +247,34 @@ impl ScanGeometry {
     }
 }
 
-/// `[scene]`: the static obstacles of every episode and the noise of the range scan that sees them.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+/// `[scene]`: the static obstacles of every episode, the noise of the range scan that sees them, and what a
+/// collision costs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SceneConfig {
     /// Obstacles in the world frame (the robot starts an episode at the origin, facing +x).
     pub obstacles: Vec<Obstacle>,
     /// Standard deviation of Gaussian noise on each range (m), clipped to [0, max_range]; 0: none.
     pub scan_noise: f64,
+    /// A step collides when the footprint comes nearer than this to an obstacle or a wall (m); contact is 0.
+    pub collision_margin: f64,
+    /// Subtracted from the reward of every step that collides (the authors' obstacle task: 5); 0: none.
+    /// HER keeps it when it relabels the goal, since it does not depend on the goal.
+    pub collision_penalty: f64,
+    /// A collision ends the episode as a terminal state (no bootstrap; the penalty is its last reward).
+    pub terminate_on_collision: bool,
+}
+
+impl Default for SceneConfig {
+    fn default() -> Self {
+        Self {
+            obstacles: Vec::new(),
+            scan_noise: 0.0,
+            collision_margin: 0.05,
+            collision_penalty: 0.0,
+            terminate_on_collision: false,
+        }
+    }
 }
 
 impl SceneConfig {
@@ -262,9 +282,14 @@ impl SceneConfig {
         for (i, o) in self.obstacles.iter().enumerate() {
             o.validate(&format!("scene.obstacles[{i}]"))?;
         }
-        if !(self.scan_noise.is_finite() && self.scan_noise >= 0.0) {
-            let got = self.scan_noise;
-            return Err(Error::config("scene.scan_noise", format!("must be 0 or more metres, got {got}")));
+        for (key, value) in [
+            ("scene.scan_noise", self.scan_noise),
+            ("scene.collision_margin", self.collision_margin),
+            ("scene.collision_penalty", self.collision_penalty),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(Error::config(key, format!("must be a finite number >= 0, got {value}")));
+            }
         }
         Ok(())
     }
@@ -312,6 +337,34 @@ impl Scene {
     }
 }
 
+/// What a collision is and what it costs, from `[scene]`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CollisionRule {
+    pub margin: f64,
+    pub penalty: f64,
+    pub terminate: bool,
+}
+
+impl CollisionRule {
+    pub fn of(config: &SceneConfig) -> Self {
+        Self {
+            margin: config.collision_margin,
+            penalty: config.collision_penalty,
+            terminate: config.terminate_on_collision,
+        }
+    }
+
+    /// Whether a step that ends at `clearance` collides.
+    pub fn collides(&self, clearance: f64) -> bool {
+        clearance < self.margin
+    }
+
+    /// The reward a step gets for colliding or not: `-penalty` or 0. It does not depend on the goal.
+    pub fn reward(&self, collided: bool) -> f64 {
+        if collided { -self.penalty } else { 0.0 }
+    }
+}
+
 /// The obstacles of a run's world: `[scene] obstacles` and the four walls at the workspace border (where the
 /// rapier backend stands its walls, `physics.rapier.wall_thickness` thick), which a scan sees too.
 pub fn world_scene(config: &Config) -> Scene {
@@ -330,10 +383,11 @@ pub fn world_scene(config: &Config) -> Scene {
 }
 
 /// What an env senses of its world besides the robot's state: the range scan of its layout, with noise drawn
-/// from the env's seed.
+/// from the env's seed; and how near the robot's body is to the world (the collision test).
 #[derive(Clone, Debug)]
 pub struct Sensors {
     scene: Scene,
+    footprint: Footprint,
     scan: Option<ScanGeometry>,
     noise: f64,
     rng: ChaCha8Rng,
@@ -350,6 +404,7 @@ impl Sensors {
         let scan = config.task.observation.scan().copied();
         Self {
             scene: world_scene(config),
+            footprint: Footprint::of(config),
             scan,
             noise: config.scene.scan_noise,
             rng: ChaCha8Rng::from_seed(key),
@@ -359,6 +414,12 @@ impl Sensors {
 
     pub fn scene(&self) -> &Scene {
         &self.scene
+    }
+
+    /// The smallest distance between the robot's footprint in `state` (world frame) and the world's obstacles
+    /// and walls (0 on contact).
+    pub fn clearance(&self, state: &RobotState) -> f64 {
+        self.scene.clearance(&self.footprint, state)
     }
 
     /// The scan from the robot in `state` (world frame); empty when the layout has none.

@@ -598,6 +598,7 @@ impl<'a> Rollout<'a> {
                 t.write_observation(&envs.obs[i]);
                 t.set_action(&envs.actions[i]);
                 t.set_reward(step.outcome.reward);
+                t.set_goal_free_reward(step.outcome.goal_free_reward);
                 t.write_next_observation(&step.outcome.obs);
             })?;
         self.tally.first_seq.get_or_insert(first_seq);

@@ -193,7 +193,7 @@ fn a_replay_buffer_or_a_batch_larger_than_the_machine_is_refused_naming_the_key(
         (
             ["learner.buffer_size=400000000", "learner.batch_size=32"],
             "config key `learner.buffer_size` = 400000000",
-            "56.80 GB (56800000000 B) for the replay buffer",
+            "58.40 GB (58400000000 B) for the replay buffer",
         ),
         (
             [

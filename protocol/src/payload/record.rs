@@ -8,8 +8,9 @@ use super::ACTION_LEN;
 
 /// Metadata words of an observation record: env id, step (low, high).
 const OBS_META: usize = 3;
-/// Metadata words of a transition record: seq (low, high), env id, terminated, truncated, step (low, high).
-const TRANSITION_META: usize = 7;
+/// Metadata words of a transition record: seq (low, high), env id, terminated, truncated, step (low, high),
+/// the goal-free part of the reward.
+const TRANSITION_META: usize = 8;
 
 /// The layout of the observation and transition records of a run with observations of `observation_len`
 /// floats.
@@ -263,6 +264,7 @@ impl TransitionOffsets {
     const TERMINATED: usize = 3;
     const TRUNCATED: usize = 4;
     const STEP: usize = 5;
+    const GOAL_FREE_REWARD: usize = 7;
     const OBSERVATION: usize = TRANSITION_META;
     const fn action(n: usize) -> usize {
         TRANSITION_META + n
@@ -330,6 +332,12 @@ impl<'a> TransitionRecordRef<'a> {
         f32::from_bits(self.words[At::reward(self.n)])
     }
 
+    /// The part of the reward that does not depend on the goal (a collision penalty), which HER keeps when it
+    /// relabels the goal.
+    pub fn goal_free_reward(&self) -> f32 {
+        f32::from_bits(self.words[At::GOAL_FREE_REWARD])
+    }
+
     pub fn next_observation(&self) -> impl ExactSizeIterator<Item = f32> + 'a {
         floats(&self.words[At::next_observation(self.n)..])
     }
@@ -382,6 +390,10 @@ impl TransitionRecordMut<'_> {
         self.words[At::reward(self.n)] = reward.to_bits();
     }
 
+    pub fn set_goal_free_reward(&mut self, reward: f32) {
+        self.words[At::GOAL_FREE_REWARD] = reward.to_bits();
+    }
+
     pub fn write_next_observation(&mut self, next_observation: &[f32]) {
         write_floats(
             &mut self.words[At::next_observation(self.n)..],
@@ -401,6 +413,8 @@ pub struct TransitionRecord {
     pub observation: Vec<f32>,
     pub action: [f32; ACTION_LEN],
     pub reward: f32,
+    /// The part of `reward` HER keeps (a collision penalty; 0 without).
+    pub goal_free_reward: f32,
     pub next_observation: Vec<f32>,
 }
 
@@ -414,6 +428,7 @@ impl TransitionRecord {
         view.write_observation(&self.observation);
         view.set_action(&self.action);
         view.set_reward(self.reward);
+        view.set_goal_free_reward(self.goal_free_reward);
         view.write_next_observation(&self.next_observation);
     }
 }
@@ -429,6 +444,7 @@ impl From<TransitionRecordRef<'_>> for TransitionRecord {
             observation: r.observation().collect(),
             action: r.action(),
             reward: r.reward(),
+            goal_free_reward: r.goal_free_reward(),
             next_observation: r.next_observation().collect(),
         }
     }
@@ -481,7 +497,7 @@ mod tests {
     fn transitions_of_other_lengths_round_trip() {
         for n in [9, 14, 30] {
             let shape = RecordShape::new(n);
-            assert_eq!(shape.transition_words(), 7 + 2 * n + ACTION_LEN + 1);
+            assert_eq!(shape.transition_words(), 8 + 2 * n + ACTION_LEN + 1);
             let records: Vec<TransitionRecord> = (0..2)
                 .map(|i| TransitionRecord {
                     seq: (1 << 40) + i,
@@ -492,6 +508,7 @@ mod tests {
                     observation: values(n, 1.0),
                     action: [-1.0, 0.25 * i as f32],
                     reward: -0.5 - i as f32,
+                    goal_free_reward: -5.0 * i as f32,
                     next_observation: values(n, -2.0),
                 })
                 .collect();
