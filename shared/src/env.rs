@@ -21,7 +21,7 @@ use crate::config::Config;
 use crate::error::Error;
 use crate::observation::Readings;
 use crate::rewards::{Reward, RewardInput};
-use crate::scene::{CollisionRule, Sensors};
+use crate::scene::{CollisionRule, EpisodeScenes, Scene, Sensors};
 use crate::robot::{
     ActionPipeline, CentreCommand, Plant, RobotParams, RobotState, double_ackermann,
 };
@@ -94,6 +94,7 @@ pub struct Env<P: Plant> {
     success: SuccessTest,
     reward: Reward,
     sensors: Sensors,
+    episode_scenes: EpisodeScenes,
     collision: CollisionRule,
     /// The episode frame in the plant's world frame.
     anchor: Pose2,
@@ -120,6 +121,7 @@ impl<P: Plant> Env<P> {
             Reward::for_run(config),
             Actuation::new(&config.actuation, config.robot.dt, seed, config.learner.total_steps),
             Sensors::new(config, seed),
+            EpisodeScenes::new(config, seed),
             CollisionRule::of(&config.scene),
             seed,
         )
@@ -132,6 +134,7 @@ impl<P: Plant> Env<P> {
         reward: Reward,
         actuation: Actuation,
         sensors: Sensors,
+        episode_scenes: EpisodeScenes,
         collision: CollisionRule,
         seed: u64,
     ) -> Result<Self, Error> {
@@ -145,6 +148,7 @@ impl<P: Plant> Env<P> {
             goals,
             reward,
             sensors,
+            episode_scenes,
             collision,
             anchor: Pose2::default(),
             pose: Pose2::default(),
@@ -265,6 +269,10 @@ impl<P: Plant> Env<P> {
     }
 
     fn set_goal_unchecked(&mut self, goal: Pose2) -> Vec<f32> {
+        let robot = self.plant.state();
+        let obstacles = self.episode_scenes.draw(self.anchor.point_to_outer(goal.position()), &robot);
+        self.sensors.set_episode_obstacles(&obstacles);
+        self.plant.set_episode_obstacles(&obstacles);
         self.goal = goal;
         self.episode = EpisodeInfo {
             start_pose: self.anchor,
@@ -408,6 +416,11 @@ impl<P: Plant> Env<P> {
     /// What the robot observes: the task's observation layout.
     pub fn layout(&self) -> &crate::observation::ObservationLayout {
         &self.task.observation
+    }
+
+    /// The obstacles and walls of the episode under way, in the plant's world frame.
+    pub fn scene(&self) -> &Scene {
+        self.sensors.scene()
     }
 
     pub fn task(&self) -> &TaskConfig {
@@ -594,6 +607,27 @@ mod tests {
         e.reset_with_goal([3.0, 0.0]).unwrap();
         let last = (0..=first).map(|_| e.step([1.0, 0.0]).unwrap()).last().unwrap();
         assert!(last.collided && last.terminated && !last.success && !last.truncated, "{last:?}");
+    }
+
+    #[test]
+    fn each_episode_of_the_single_obstacle_task_has_its_own_post_around_its_goal() {
+        use crate::scene::{Obstacle, SceneKind};
+        let c = config_with(|c| c.scene.kind = SceneKind::SingleObstacle);
+        let mut e = env(&c, 3);
+        let walls = env(&Config::default(), 3).scene().obstacles.len();
+        let mut posts = Vec::new();
+        for _ in 0..5 {
+            e.reset();
+            let goal = e.episode().goal;
+            let obstacles = &e.scene().obstacles;
+            assert_eq!(obstacles.len(), walls + 1, "the walls and one post");
+            let Obstacle::Circle { at, .. } = obstacles[walls] else { panic!("{obstacles:?}") };
+            // Reset mode: the episode frame is the world frame.
+            assert!((at[0] - goal[0]).hypot(at[1] - goal[1]) <= 1.5 + 1e-9);
+            posts.push(at);
+        }
+        posts.dedup();
+        assert_eq!(posts.len(), 5, "{posts:?}");
     }
 
     #[test]

@@ -11,6 +11,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::Error;
+use crate::scene::Obstacle;
 
 /// Wheel order used in every per-wheel array: front-left, front-right, rear-left, rear-right.
 pub const FL: usize = 0;
@@ -126,6 +127,10 @@ pub trait Plant {
     fn step(&mut self, cmd: &CentreCommand, targets: &WheelTargets);
     /// The state after the last reset or step.
     fn state(&self) -> RobotState;
+    /// Puts this episode's own obstacles (world frame) into the plant, in place of the last episode's; the
+    /// run's fixed ones stay. Called after a reset, when the episode's goal is known. A plant without contacts
+    /// (the kinematic model) ignores them: the env measures collisions itself.
+    fn set_episode_obstacles(&mut self, _obstacles: &[Obstacle]) {}
 }
 
 /// Names of the action components, used in error messages.

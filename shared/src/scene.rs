@@ -252,8 +252,13 @@ impl ScanGeometry {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SceneConfig {
-    /// Obstacles in the world frame (the robot starts an episode at the origin, facing +x).
+    /// Which obstacles each episode adds to `obstacles`: none (`"fixed"`), or one drawn around its goal
+    /// (`"single_obstacle"`, the authors' obstacle task).
+    pub kind: SceneKind,
+    /// Obstacles of every episode, in the world frame (the robot starts an episode at the origin, facing +x).
     pub obstacles: Vec<Obstacle>,
+    /// How `kind = "single_obstacle"` draws its obstacle.
+    pub single_obstacle: SingleObstacleConfig,
     /// Standard deviation of Gaussian noise on each range (m), clipped to [0, max_range]; 0: none.
     pub scan_noise: f64,
     /// A step collides when the footprint comes nearer than this to an obstacle or a wall (m); contact is 0.
@@ -268,7 +273,9 @@ pub struct SceneConfig {
 impl Default for SceneConfig {
     fn default() -> Self {
         Self {
+            kind: SceneKind::Fixed,
             obstacles: Vec::new(),
+            single_obstacle: SingleObstacleConfig::default(),
             scan_noise: 0.0,
             collision_margin: 0.05,
             collision_penalty: 0.0,
@@ -282,6 +289,7 @@ impl SceneConfig {
         for (i, o) in self.obstacles.iter().enumerate() {
             o.validate(&format!("scene.obstacles[{i}]"))?;
         }
+        self.single_obstacle.validate()?;
         for (key, value) in [
             ("scene.scan_noise", self.scan_noise),
             ("scene.collision_margin", self.collision_margin),
@@ -337,6 +345,129 @@ impl Scene {
     }
 }
 
+/// Which obstacles an episode adds to the run's fixed ones (`scene.kind`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SceneKind {
+    /// None: the scene is `scene.obstacles` for every episode.
+    #[default]
+    Fixed,
+    /// One post drawn around each episode's goal ([`SingleObstacleConfig`]).
+    SingleObstacle,
+}
+
+/// `[scene.single_obstacle]`: the authors' obstacle task (SPEC section 9), with its defects fixed. Their post is
+/// an ellipsoid of horizontal radius 0.2 m, its centre at a distance drawn in `from_goal` and an angle drawn
+/// in [0, 2 pi) around the goal, redrawn until it stands `from_robot` from the robot. Their code leaves the
+/// rest to chance; here the post is also redrawn until the robot's footprint at its start is clear of it and
+/// the goal can be reached without touching it (`goal_gap`), and its draws come from the env's seed.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SingleObstacleConfig {
+    /// The post's radius (m).
+    pub radius: f64,
+    /// The range of its centre's distance from the goal (m).
+    pub from_goal: [f64; 2],
+    /// The least distance of its centre from the robot's centre at the episode's start (m).
+    pub from_robot: f64,
+    /// The least distance between its edge and the goal (m): the robot's half-width with its wheels (0.33 m)
+    /// and the collision margin let it stand at the goal clear of the post, heading past it.
+    pub goal_gap: f64,
+}
+
+impl Default for SingleObstacleConfig {
+    fn default() -> Self {
+        Self {
+            radius: 0.2,
+            from_goal: [0.3, 1.5],
+            from_robot: 0.76,
+            goal_gap: 0.38,
+        }
+    }
+}
+
+impl SingleObstacleConfig {
+    pub fn validate(&self) -> Result<(), Error> {
+        let key = "scene.single_obstacle";
+        let [near, far] = self.from_goal;
+        let finite = [self.radius, near, far, self.from_robot, self.goal_gap].iter().all(|v| v.is_finite());
+        if !finite || self.radius <= 0.0 || near < 0.0 || far <= near || self.from_robot < 0.0 || self.goal_gap < 0.0 {
+            return Err(Error::config(
+                key,
+                format!(
+                    "needs radius > 0, 0 <= from_goal[0] < from_goal[1], from_robot >= 0 and goal_gap >= 0 (m), \
+                     got {self:?}"
+                ),
+            ));
+        }
+        if far < self.radius + self.goal_gap {
+            return Err(Error::config(
+                key,
+                format!(
+                    "from_goal[1] = {far} leaves no room: the post's edge must be goal_gap = {} from the goal",
+                    self.goal_gap
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Draws of an episode's own obstacle before the sampler gives up: the constraints leave most of the annulus
+/// free, so this is never reached but by a config that leaves no room at all.
+const MAX_OBSTACLE_DRAWS: u32 = 10_000;
+
+/// The obstacles each episode adds (`scene.kind`), drawn from the env's seed.
+#[derive(Clone, Debug)]
+pub struct EpisodeScenes {
+    kind: SceneKind,
+    single: SingleObstacleConfig,
+    footprint: Footprint,
+    margin: f64,
+    rng: ChaCha8Rng,
+}
+
+impl EpisodeScenes {
+    pub fn new(config: &Config, seed: u64) -> Self {
+        let mut key = [0u8; 32];
+        key[..8].copy_from_slice(&seed.to_le_bytes());
+        // Another stream than the goals', the actuators' and the scanner's.
+        key[8..16].copy_from_slice(b"obstacle");
+        Self {
+            kind: config.scene.kind,
+            single: config.scene.single_obstacle,
+            footprint: Footprint::of(config),
+            margin: config.scene.collision_margin,
+            rng: ChaCha8Rng::from_seed(key),
+        }
+    }
+
+    /// The obstacles of an episode whose goal is `goal` with the robot in `robot`, both in the world frame.
+    /// Draws nothing for the fixed kind, so a run without episode obstacles keeps its random streams.
+    pub fn draw(&mut self, goal: Point, robot: &RobotState) -> Vec<Obstacle> {
+        match self.kind {
+            SceneKind::Fixed => Vec::new(),
+            SceneKind::SingleObstacle => vec![self.single_obstacle(goal, robot)],
+        }
+    }
+
+    fn single_obstacle(&mut self, goal: Point, robot: &RobotState) -> Obstacle {
+        let c = self.single;
+        for _ in 0..MAX_OBSTACLE_DRAWS {
+            let r = c.from_goal[0] + (c.from_goal[1] - c.from_goal[0]) * unit_interval(self.rng.next_u64());
+            let angle = 2.0 * std::f64::consts::PI * unit_interval(self.rng.next_u64());
+            let at = [goal[0] + r * angle.cos(), goal[1] + r * angle.sin()];
+            let post = Obstacle::Circle { at, radius: c.radius };
+            let from_robot = (at[0] - robot.x).hypot(at[1] - robot.y);
+            let start_clear = Scene { obstacles: vec![post.clone()] }.clearance(&self.footprint, robot) >= self.margin;
+            if r - c.radius >= c.goal_gap && from_robot >= c.from_robot && start_clear {
+                return post;
+            }
+        }
+        panic!("scene.single_obstacle left no room for its post after {MAX_OBSTACLE_DRAWS} draws: {c:?}")
+    }
+}
+
 /// What a collision is and what it costs, from `[scene]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CollisionRule {
@@ -387,6 +518,8 @@ pub fn world_scene(config: &Config) -> Scene {
 #[derive(Clone, Debug)]
 pub struct Sensors {
     scene: Scene,
+    /// How many of `scene`'s obstacles are the run's (fixed ones and walls); an episode's follow them.
+    fixed: usize,
     footprint: Footprint,
     scan: Option<ScanGeometry>,
     noise: f64,
@@ -402,8 +535,10 @@ impl Sensors {
         // Another stream than the goals' and the actuators'.
         key[8..16].copy_from_slice(b"scanner!");
         let scan = config.task.observation.scan().copied();
+        let scene = world_scene(config);
         Self {
-            scene: world_scene(config),
+            fixed: scene.obstacles.len(),
+            scene,
             footprint: Footprint::of(config),
             scan,
             noise: config.scene.scan_noise,
@@ -414,6 +549,12 @@ impl Sensors {
 
     pub fn scene(&self) -> &Scene {
         &self.scene
+    }
+
+    /// Puts an episode's own obstacles (world frame) beside the run's fixed ones and walls.
+    pub fn set_episode_obstacles(&mut self, obstacles: &[Obstacle]) {
+        self.scene.obstacles.truncate(self.fixed);
+        self.scene.obstacles.extend_from_slice(obstacles);
     }
 
     /// The smallest distance between the robot's footprint in `state` (world frame) and the world's obstacles
@@ -499,6 +640,38 @@ mod tests {
         assert!(noisy(7).iter().zip(&ranges).all(|(n, r)| (n - r).abs() < 0.3 && *n <= max));
         // Without a scan in the layout nothing is read.
         assert!(Sensors::new(&Config::default(), 7).read(&at(0.0, 0.0, 0.0)).is_empty());
+    }
+
+    #[test]
+    fn the_single_obstacle_task_draws_its_post_around_the_goal_within_every_rule() {
+        let mut config = Config::default();
+        config.scene.kind = SceneKind::SingleObstacle;
+        let c = config.scene.single_obstacle;
+        let footprint = Footprint::of(&config);
+        let mut scenes = EpisodeScenes::new(&config, 5);
+        let robot = at(0.0, 0.0, 0.0);
+        let mut goals = crate::task::GoalSampler::new(5, 2.0, 0.15).unwrap();
+        let mut spread = [f64::INFINITY, 0.0f64];
+        for _ in 0..2000 {
+            let goal = goals.next_goal();
+            let drawn = scenes.draw(goal, &robot);
+            let [Obstacle::Circle { at, radius }] = drawn[..] else { panic!("one post: {drawn:?}") };
+            assert_eq!(radius, c.radius);
+            let from_goal = (at[0] - goal[0]).hypot(at[1] - goal[1]);
+            assert!(from_goal >= c.from_goal[0] && from_goal <= c.from_goal[1] && from_goal - radius >= c.goal_gap);
+            assert!(at[0].hypot(at[1]) >= c.from_robot);
+            assert!(Scene { obstacles: drawn.clone() }.clearance(&footprint, &robot) >= config.scene.collision_margin);
+            spread = [spread[0].min(from_goal), spread[1].max(from_goal)];
+        }
+        assert!(spread[0] < c.radius + c.goal_gap + 0.05 && spread[1] > 1.45, "the whole annulus is used: {spread:?}");
+        // The same seed draws the same posts; the fixed kind draws none.
+        let first = |seed| EpisodeScenes::new(&config, seed).draw([1.0, 1.0], &robot);
+        assert_eq!(first(5), first(5));
+        assert_ne!(first(5), first(6));
+        assert!(EpisodeScenes::new(&Config::default(), 5).draw([1.0, 1.0], &robot).is_empty());
+        let mut cramped = config.scene.single_obstacle;
+        cramped.from_goal = [0.3, 0.5];
+        assert!(cramped.validate().unwrap_err().to_string().contains("no room"));
     }
 
     #[test]

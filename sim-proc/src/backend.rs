@@ -3,6 +3,7 @@
 
 use shared::config::Backend;
 use shared::robot::{CentreCommand, KinematicPlant, Plant, RobotState, WheelTargets};
+use shared::scene::Obstacle;
 
 use crate::physics_params::BadParam;
 use crate::rapier_plant::RapierPlant;
@@ -56,6 +57,13 @@ impl Plant for AnyPlant {
         match self {
             AnyPlant::Rapier(plant) => plant.state(),
             AnyPlant::Kinematic(plant) => plant.state(),
+        }
+    }
+
+    fn set_episode_obstacles(&mut self, obstacles: &[Obstacle]) {
+        match self {
+            AnyPlant::Rapier(plant) => plant.set_episode_obstacles(obstacles),
+            AnyPlant::Kinematic(plant) => plant.set_episode_obstacles(obstacles),
         }
     }
 }

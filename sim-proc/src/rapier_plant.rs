@@ -91,6 +91,8 @@ pub struct RapierPlant {
     handles: RobotHandles,
     reset_frame: ResetFrame,
     targets: WheelTargets,
+    /// The colliders of this episode's own obstacles in `world` (none in `template`).
+    episode_obstacles: Vec<ColliderHandle>,
 }
 
 impl RapierPlant {
@@ -135,6 +137,7 @@ impl RapierPlant {
             handles,
             targets: WheelTargets::default(),
             world: PhysicsWorld::new(),
+            episode_obstacles: Vec::new(),
         };
         for _ in 0..plant.params.tuning.settle_steps {
             physics_step(
@@ -205,6 +208,14 @@ impl Plant for RapierPlant {
     fn reset(&mut self) {
         self.world = clone_world(&self.template);
         self.targets = WheelTargets::default();
+        self.episode_obstacles.clear();
+    }
+
+    fn set_episode_obstacles(&mut self, obstacles: &[Obstacle]) {
+        for handle in self.episode_obstacles.drain(..) {
+            self.world.remove_collider(handle);
+        }
+        self.episode_obstacles = insert_obstacles(&mut self.world, &self.params, obstacles);
     }
 
     fn step(&mut self, _cmd: &CentreCommand, targets: &WheelTargets) {
@@ -273,10 +284,12 @@ impl Plant for RapierPlant {
 /// Stands the obstacles of `[scene]` on the ground, as tall as the walls. They are given in the frame the plant
 /// reports, whose origin is the resting robot's centre, `centre_x` ahead of the world origin; an ellipse is the
 /// prism over the polygon that `shared::scene` measures clearances against, so both agree on contact.
-fn insert_obstacles(world: &mut PhysicsWorld, params: &RapierParams, groups: InteractionGroups) {
+fn insert_obstacles(world: &mut PhysicsWorld, params: &RapierParams, obstacles: &[Obstacle]) -> Vec<ColliderHandle> {
+    let groups = InteractionGroups::new(ENVIRONMENT, ROBOT, InteractionTestMode::And);
     let h = params.tuning.wall_height as f32;
     let shift = params.centre_x() as f32;
-    for obstacle in &params.obstacles {
+    let mut handles = Vec::with_capacity(obstacles.len());
+    for obstacle in obstacles {
         let builder = match *obstacle {
             Obstacle::Circle { at, radius } => ColliderBuilder::cylinder(h / 2.0, radius as f32)
                 // rapier's cylinders stand along y; a quarter turn about x stands them on the ground.
@@ -298,14 +311,15 @@ fn insert_obstacles(world: &mut PhysicsWorld, params: &RapierParams, groups: Int
                     .translation(Vector::new(at[0] as f32 + shift, at[1] as f32, h / 2.0))
             }
         };
-        world.insert_collider(
+        handles.push(world.insert_collider(
             builder
                 .friction(params.tuning.wall_friction as f32)
                 .friction_combine_rule(CoefficientCombineRule::Multiply)
                 .collision_groups(groups),
             None,
-        );
+        ));
     }
+    handles
 }
 
 /// Builds ground, walls and robot; the robot stands at the origin facing +x with its wheels on the ground.
@@ -363,7 +377,7 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
         );
     }
 
-    insert_obstacles(&mut world, params, environment);
+    insert_obstacles(&mut world, params, &params.obstacles);
 
     // The physical radius, which a robustness run may perturb; the wheel speed targets arrive computed with
     // the controller's nominal `robot.r`, so a larger wheel rolls farther than commanded, as a real one would.

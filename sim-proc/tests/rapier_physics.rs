@@ -227,6 +227,40 @@ fn every_obstacle_shape_stops_the_robot_where_the_scene_geometry_says_it_touches
 }
 
 #[test]
+fn an_episodes_obstacle_stands_until_the_next_reset_and_only_then() {
+    use shared::scene::Obstacle;
+    let post = [Obstacle::Circle { at: [1.5, 0.0], radius: 0.25 }];
+    let mut plant = plant();
+    let run = |plant: &mut RapierPlant, obstacles: &[Obstacle]| {
+        let mut max_x = f64::MIN;
+        plant.reset();
+        plant.set_episode_obstacles(obstacles);
+        let mut pipeline = ActionPipeline::new(RobotParams::default());
+        for _ in 0..200 {
+            let cmd = pipeline.apply([1.0, 0.0]).unwrap();
+            plant.step(&cmd, &double_ackermann(pipeline.params(), &cmd));
+            max_x = max_x.max(plant.state().x);
+        }
+        max_x
+    };
+    let blocked = run(&mut plant, &post);
+    // The post passes between the front wheels; the chassis front, 0.425 m ahead of the centre, meets its face.
+    assert!((blocked - (1.25 - 0.425)).abs() < 0.02, "the post 1.5 m ahead stops the chassis: x = {blocked}");
+    // The next episode has none: the robot drives on past where the post stood.
+    assert!(run(&mut plant, &[]) > 2.0);
+    // Replacing an episode's obstacles without a reset (continual goals) removes the old ones too.
+    plant.reset();
+    plant.set_episode_obstacles(&post);
+    plant.set_episode_obstacles(&[]);
+    let mut pipeline = ActionPipeline::new(RobotParams::default());
+    for _ in 0..200 {
+        let cmd = pipeline.apply([1.0, 0.0]).unwrap();
+        plant.step(&cmd, &double_ackermann(pipeline.params(), &cmd));
+    }
+    assert!(plant.state().x > 2.0, "{:?}", plant.state());
+}
+
+#[test]
 fn steering_servos_hold_the_rate_limit_and_reach_their_target() {
     // A step of the steering targets straight to near full travel, bypassing the action pipeline's own (much
     // slower) rate limit: only the servo's limit stands between the command and the joint.
