@@ -50,6 +50,8 @@ pub struct EpisodeInfo {
     pub path_length: f64,
     /// Steps taken in this episode.
     pub steps: u32,
+    /// Steps of this episode that collided (`scene.collision_margin`).
+    pub collision_steps: u32,
 }
 
 /// The result of one step.
@@ -281,6 +283,7 @@ impl<P: Plant> Env<P> {
             straight_distance: goal.x.hypot(goal.y),
             path_length: 0.0,
             steps: 0,
+            collision_steps: 0,
         };
         let local = self.local_state();
         self.pose = Pose2::of(&local);
@@ -352,6 +355,7 @@ impl<P: Plant> Env<P> {
         });
         let clearance = self.sensors.clearance(&self.plant.state());
         let collided = self.collision.collides(clearance);
+        self.episode.collision_steps += collided as u32;
         let goal_free_reward = self.collision.reward(collided);
         // Added only on a collision, so that a run without obstacles keeps its rewards bit for bit.
         let reward = if collided { judged.reward + goal_free_reward } else { judged.reward };
@@ -597,6 +601,9 @@ mod tests {
         // The kinematic robot drives through; every step within the margin pays.
         assert!(outcomes[first..].iter().take_while(|o| o.collided).all(|o| o.goal_free_reward == -5.0));
         assert!(!at.terminated);
+        assert!(at.episode.collision_steps == 1 && before.episode.collision_steps == 0);
+        let record = crate::metrics::EpisodeRecord::from_final_step(at, 0.69);
+        assert!(record.collided);
         // The same step with the same goal reward, less the penalty: the goal part is unchanged.
         let mut free = env(&config_with(|c| c.task.max_episode_steps = 200), 1);
         free.reset_with_goal([3.0, 0.0]).unwrap();

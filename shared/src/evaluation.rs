@@ -389,6 +389,9 @@ pub struct EvaluationReport {
     /// What was evaluated, e.g. "classical" or a policy file's name.
     pub controller: String,
     pub runs: Vec<RunResult>,
+    /// The runs had obstacles besides the walls: the report shows each run's collision rate.
+    #[serde(default)]
+    pub obstacles: bool,
 }
 
 /// The config of the env of one run: the base config with the run's seed-independent task keys.
@@ -561,6 +564,7 @@ pub fn evaluate_with_progress<P: Plant, C: Controller + ?Sized>(
     Ok(EvaluationReport {
         controller: name.to_string(),
         runs: results,
+        obstacles: config.scene.has_obstacles(),
     })
 }
 
@@ -660,11 +664,13 @@ pub fn markdown(report: &EvaluationReport) -> String {
     } else {
         ("", "")
     };
+    let (collision_header, collision_rule) = if report.obstacles { (" collisions % |", "---|") } else { ("", "") };
     let _ = writeln!(
         out,
-        "| setting | seed | column | d_th (cm) | mode | limit | steps | goals | SR % | AE (std) m | SPL | SPL_RS |{pose_header}"
+        "| setting | seed | column | d_th (cm) | mode | limit | steps | goals | SR % | AE (std) m | SPL | SPL_RS \
+         |{pose_header}{collision_header}"
     );
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|{pose_rule}");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|{pose_rule}{collision_rule}");
     for r in &report.runs {
         let [sr, ae, spl, spl_rs] = format_cells(&r.summary);
         let mut line = format!(
@@ -689,6 +695,9 @@ pub fn markdown(report: &EvaluationReport) -> String {
                 optional(r.summary.heading_error_mean, 1.0, 3),
                 optional(r.summary.stopped_share, 100.0, 0),
             );
+        }
+        if report.obstacles {
+            let _ = write!(line, " {:.1} |", 100.0 * r.summary.collision_rate);
         }
         let _ = writeln!(out, "{line}");
     }
@@ -842,6 +851,30 @@ mod tests {
         }
         let round_trip = from_json(&to_json(&report)).unwrap();
         assert_eq!(markdown(&recomputed(&round_trip).unwrap()), md);
+    }
+
+    #[test]
+    fn among_obstacles_the_report_gives_each_runs_collision_rate() {
+        let mut config = Config::default();
+        config.scene.kind = crate::scene::SceneKind::SingleObstacle;
+        let runs: Vec<EvalRun> = protocol(&config)
+            .into_iter()
+            .filter(|r| r.setting == Setting::Seen && r.d_th == 0.15)
+            .map(|r| EvalRun { max_goals: Some(40), steps: 1_000_000, ..r })
+            .collect();
+        // The classical controller does not know the posts; the kinematic robot drives through them.
+        let mut classical =
+            crate::classical::ClassicalController::new(config.robot, config.classical.clone(), &ObservationLayout::paper())
+                .unwrap();
+        let plant = || Ok(crate::robot::KinematicPlant::new(config.robot));
+        let report = evaluate("classical", &config, &runs, plant, &mut classical).unwrap();
+        assert!(report.obstacles);
+        let rate = report.runs[0].summary.collision_rate;
+        let hits = report.runs[0].records.iter().filter(|g| g.metrics.collided).count();
+        assert!(rate > 0.0 && rate < 1.0 && rate == hits as f64 / 40.0, "{rate}");
+        let md = markdown(&report);
+        assert!(md.contains("collisions % |") && md.contains(&format!(" {:.1} |", 100.0 * rate)), "{md}");
+        assert!(!markdown(&EvaluationReport { obstacles: false, ..report }).contains("collisions"));
     }
 
     #[test]

@@ -36,6 +36,9 @@ pub struct EpisodeRecord {
     /// The centre's speed when the episode ended (m/s).
     #[serde(default)]
     pub final_speed: f64,
+    /// A step of the episode collided with an obstacle or a wall.
+    #[serde(default)]
+    pub collided: bool,
 }
 
 impl EpisodeRecord {
@@ -59,6 +62,7 @@ impl EpisodeRecord {
             goal_heading: None,
             final_heading_error: None,
             final_speed: 0.0,
+            collided: false,
         }
     }
 
@@ -77,6 +81,7 @@ impl EpisodeRecord {
     pub fn from_final_step(last: &StepOutcome, turning_radius: f64) -> Self {
         let record = Self {
             final_speed: last.speed,
+            collided: last.episode.collision_steps > 0,
             ..Self::new(
                 last.success,
                 last.distance,
@@ -127,6 +132,9 @@ pub struct Summary {
     /// success.
     #[serde(default)]
     pub stopped_share: Option<f64>,
+    /// The share of goals whose episode collided at least once.
+    #[serde(default)]
+    pub collision_rate: f64,
 }
 
 /// The aggregates of a non-empty list of records.
@@ -160,6 +168,7 @@ pub fn summarise(records: &[EpisodeRecord]) -> Result<Summary, Error> {
             });
             (count > 0).then(|| stopped as f64 / count as f64)
         },
+        collision_rate: mean(&|r| if r.collided { 1.0 } else { 0.0 }),
     })
 }
 
@@ -189,6 +198,7 @@ mod tests {
             goal_heading: None,
             final_heading_error: None,
             final_speed: 0.0,
+            collided: false,
         }
     }
 
@@ -205,6 +215,8 @@ mod tests {
         let s = summarise(&[stopped, moving, failed]).unwrap();
         assert!((s.heading_error_mean.unwrap() - 0.5).abs() < 1e-12);
         assert_eq!(s.stopped_share, Some(0.5), "one of the two successes stopped");
+        let hit = EpisodeRecord { collided: true, ..stopped };
+        assert_eq!(summarise(&[hit, stopped, moving, failed]).unwrap().collision_rate, 0.25);
         let s = summarise(&[point]).unwrap();
         assert_eq!(s.heading_error_mean, None, "a position goal has no heading error");
         assert_eq!(summarise(&[failed]).unwrap().stopped_share, None);

@@ -285,6 +285,11 @@ impl Default for SceneConfig {
 }
 
 impl SceneConfig {
+    /// Whether the run has obstacles besides the workspace walls.
+    pub fn has_obstacles(&self) -> bool {
+        self.kind != SceneKind::Fixed || !self.obstacles.is_empty()
+    }
+
     pub fn validate(&self) -> Result<(), Error> {
         for (i, o) in self.obstacles.iter().enumerate() {
             o.validate(&format!("scene.obstacles[{i}]"))?;

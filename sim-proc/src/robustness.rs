@@ -451,6 +451,7 @@ mod tests {
             spl_rs: 0.6,
             heading_error_mean: Some(0.1),
             stopped_share: None,
+            collision_rate: 0.0,
         };
         let seen: Vec<_> = protocol(&config).into_iter().filter(|r| r.setting == Setting::Seen).collect();
         assert_eq!(seen.len(), 3, "a run per heading rung");
@@ -470,7 +471,7 @@ mod tests {
                     trajectories: vec![],
                 })
                 .collect();
-            let report = EvaluationReport { controller: "test".into(), runs };
+            let report = EvaluationReport { controller: "test".into(), runs, obstacles: false };
             std::fs::write(cdir.join("eval.json"), to_json(&report)).unwrap();
         }
         let table = assemble(&config, &dir).unwrap();

@@ -433,11 +433,13 @@ mod tests {
                             spl_rs: 0.9,
                             heading_error_mean: None,
                             stopped_share: None,
+                            collision_rate: 0.0,
                         },
                         records: vec![],
                         trajectories: vec![],
                     })
                     .collect(),
+                obstacles: false,
             };
             std::fs::create_dir_all(&out).unwrap();
             std::fs::write(out.join("eval.json"), to_json(&report)).unwrap();
