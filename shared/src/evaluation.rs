@@ -823,21 +823,26 @@ mod tests {
         assert_eq!(runs.iter().filter(|r| r.setting == Setting::Seen).count(), config.eval.seen_seeds.len());
     }
 
-    #[test]
-    fn a_stricter_heading_rung_never_reaches_more_goals_and_the_report_shows_the_ladder() {
-        let config = pose_config();
-        let runs: Vec<EvalRun> = protocol(&config)
+    /// The classical controller, reading the paper's layout, on the first `goals` goals of each setting (i) run
+    /// of `config` that `keep` keeps, on the kinematic plant.
+    fn classical_on_seen(config: &Config, goals: usize, keep: impl Fn(&EvalRun) -> bool) -> EvaluationReport {
+        let runs: Vec<EvalRun> = protocol(config)
             .into_iter()
-            .filter(|r| r.setting == Setting::Seen)
-            .map(|r| EvalRun { max_goals: Some(25), steps: 1_000_000, ..r })
+            .filter(|r| r.setting == Setting::Seen && keep(r))
+            .map(|r| EvalRun { max_goals: Some(goals), steps: 1_000_000, ..r })
             .collect();
-        // The classical controller reading the paper's layout (the pose layout's first 14 values) goes for the
-        // position with whatever heading its path ends in.
         let mut classical =
             crate::classical::ClassicalController::new(config.robot, config.classical.clone(), &ObservationLayout::paper())
                 .unwrap();
         let plant = || Ok(crate::robot::KinematicPlant::new(config.robot));
-        let report = evaluate("classical", &config, &runs, plant, &mut classical).unwrap();
+        evaluate("classical", config, &runs, plant, &mut classical).unwrap()
+    }
+
+    #[test]
+    fn a_stricter_heading_rung_never_reaches_more_goals_and_the_report_shows_the_ladder() {
+        // The classical controller reading the paper's layout (the pose layout's first 14 values) goes for the
+        // position with whatever heading its path ends in.
+        let report = classical_on_seen(&pose_config(), 25, |_| true);
         let rates: Vec<f64> = report.runs.iter().map(|r| r.summary.success_rate).collect();
         assert!(rates[0] >= rates[1] && rates[2] >= rates[0], "{rates:?}");
         assert!(rates[2] > 0.9 && rates[0] < 0.5, "{rates:?}");
@@ -857,17 +862,8 @@ mod tests {
     fn among_obstacles_the_report_gives_each_runs_collision_rate() {
         let mut config = Config::default();
         config.scene.kind = crate::scene::SceneKind::SingleObstacle;
-        let runs: Vec<EvalRun> = protocol(&config)
-            .into_iter()
-            .filter(|r| r.setting == Setting::Seen && r.d_th == 0.15)
-            .map(|r| EvalRun { max_goals: Some(40), steps: 1_000_000, ..r })
-            .collect();
         // The classical controller does not know the posts; the kinematic robot drives through them.
-        let mut classical =
-            crate::classical::ClassicalController::new(config.robot, config.classical.clone(), &ObservationLayout::paper())
-                .unwrap();
-        let plant = || Ok(crate::robot::KinematicPlant::new(config.robot));
-        let report = evaluate("classical", &config, &runs, plant, &mut classical).unwrap();
+        let report = classical_on_seen(&config, 40, |r| r.d_th == 0.15);
         assert!(report.obstacles);
         let rate = report.runs[0].summary.collision_rate;
         let hits = report.runs[0].records.iter().filter(|g| g.metrics.collided).count();
