@@ -221,7 +221,7 @@ fn a_replay_buffer_or_a_batch_larger_than_the_machine_is_refused_naming_the_key(
         );
         assert!(!files.checkpoint().exists(), "nothing was run");
     }
-    // A limit the plan does not see (the address space, RLIMIT_AS, below the 1.42 GB of a 10 M-slot buffer): the
+    // A limit the plan does not see (the address space, RLIMIT_AS, below the 1.46 GB of a 10 M-slot buffer): the
     // allocation itself fails, and that is an error naming the key too, not an abort.
     let args = files.learner_args(&run, &["--set", "learner.buffer_size=10000000"]);
     let mut learner = Proc::spawn(
@@ -233,7 +233,7 @@ fn a_replay_buffer_or_a_batch_larger_than_the_machine_is_refused_naming_the_key(
     assert_eq!(status.code(), Some(1), "{output}");
     let error = output.lines().find(|l| l.starts_with("Error:")).unwrap();
     assert!(
-        error.contains("config key `learner.buffer_size` = 10000000: cannot allocate the replay buffer's 1420000000 B"),
+        error.contains("config key `learner.buffer_size` = 10000000: cannot allocate the replay buffer's 1460000000 B"),
         "{error}"
     );
     println!("{error}");
@@ -256,7 +256,7 @@ fn limited(limits: &str, args: &[String]) -> String {
 fn a_learner_killed_after_a_checkpoint_resumes_with_its_csv_cut_back_and_no_episode_across_the_seam()
  {
     let total = 3000u64;
-    // 10 million slots: 1.42 GB of replay buffer, of which a checkpoint stores the filled part.
+    // 10 million slots: 1.46 GB of replay buffer, of which a checkpoint stores the filled part.
     let files = RunFiles::new("resume", total, 10_000_000);
     let first = unique_run("resume-1");
     let mut learner = files.learner(&first, &[]);
