@@ -259,6 +259,8 @@ pub struct SceneConfig {
     pub obstacles: Vec<Obstacle>,
     /// How `kind = "single_obstacle"` draws its obstacle.
     pub single_obstacle: SingleObstacleConfig,
+    /// How `kind = "clutter"` draws its obstacles.
+    pub clutter: ClutterConfig,
     /// Standard deviation of Gaussian noise on each range (m), clipped to [0, max_range]; 0: none.
     pub scan_noise: f64,
     /// A step collides when the footprint comes nearer than this to an obstacle or a wall (m); contact is 0.
@@ -276,6 +278,7 @@ impl Default for SceneConfig {
             kind: SceneKind::Fixed,
             obstacles: Vec::new(),
             single_obstacle: SingleObstacleConfig::default(),
+            clutter: ClutterConfig::default(),
             scan_noise: 0.0,
             collision_margin: 0.05,
             collision_penalty: 0.0,
@@ -295,6 +298,7 @@ impl SceneConfig {
             o.validate(&format!("scene.obstacles[{i}]"))?;
         }
         self.single_obstacle.validate()?;
+        self.clutter.validate()?;
         for (key, value) in [
             ("scene.scan_noise", self.scan_noise),
             ("scene.collision_margin", self.collision_margin),
@@ -359,6 +363,62 @@ pub enum SceneKind {
     Fixed,
     /// One post drawn around each episode's goal ([`SingleObstacleConfig`]).
     SingleObstacle,
+    /// A few obstacles of mixed shapes strewn over the goal square ([`ClutterConfig`]).
+    Clutter,
+}
+
+/// `[scene.clutter]`: `count` obstacles (drawn uniformly in the range, inclusive), each a circle, an ellipse or
+/// a box with equal chances, of sizes drawn in `radius` (circles, ellipses' semi-axes) or `box_side`, at a
+/// uniform place in the square of half size `half_size` about the start and a uniform heading; each is redrawn
+/// until its edge stands `goal_gap` from the goal and `start_gap` from the robot's footprint.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ClutterConfig {
+    pub count: [u32; 2],
+    pub radius: [f64; 2],
+    pub box_side: [f64; 2],
+    pub half_size: f64,
+    pub goal_gap: f64,
+    pub start_gap: f64,
+}
+
+impl Default for ClutterConfig {
+    fn default() -> Self {
+        Self {
+            count: [0, 6],
+            radius: [0.1, 0.3],
+            box_side: [0.2, 0.8],
+            half_size: 2.5,
+            goal_gap: 0.38,
+            start_gap: 0.3,
+        }
+    }
+}
+
+/// The most obstacles a clutter scene may have.
+pub const MAX_CLUTTER: u32 = 50;
+
+impl ClutterConfig {
+    pub fn validate(&self) -> Result<(), Error> {
+        let ordered = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] > 0.0 && r[0] <= r[1];
+        let ok = self.count[0] <= self.count[1]
+            && self.count[1] <= MAX_CLUTTER
+            && ordered(self.radius)
+            && ordered(self.box_side)
+            && [self.half_size, self.goal_gap, self.start_gap].iter().all(|v| v.is_finite() && *v >= 0.0)
+            && self.half_size > 0.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::config(
+                "scene.clutter",
+                format!(
+                    "needs count [low, high] with high <= {MAX_CLUTTER}, radius and box_side [low, high] with \
+                     0 < low <= high, half_size > 0, goal_gap and start_gap >= 0 (m); got {self:?}"
+                ),
+            ))
+        }
+    }
 }
 
 /// `[scene.single_obstacle]`: the authors' obstacle task (SPEC section 9), with its defects fixed. Their post is
@@ -427,6 +487,7 @@ const MAX_OBSTACLE_DRAWS: u32 = 10_000;
 pub struct EpisodeScenes {
     kind: SceneKind,
     single: SingleObstacleConfig,
+    clutter: ClutterConfig,
     footprint: Footprint,
     margin: f64,
     rng: ChaCha8Rng,
@@ -441,6 +502,7 @@ impl EpisodeScenes {
         Self {
             kind: config.scene.kind,
             single: config.scene.single_obstacle,
+            clutter: config.scene.clutter,
             footprint: Footprint::of(config),
             margin: config.scene.collision_margin,
             rng: ChaCha8Rng::from_seed(key),
@@ -453,7 +515,39 @@ impl EpisodeScenes {
         match self.kind {
             SceneKind::Fixed => Vec::new(),
             SceneKind::SingleObstacle => vec![self.single_obstacle(goal, robot)],
+            SceneKind::Clutter => self.clutter(goal, robot),
         }
+    }
+
+    /// A uniform draw in `[range[0], range[1]]`.
+    fn uniform(&mut self, range: [f64; 2]) -> f64 {
+        range[0] + (range[1] - range[0]) * unit_interval(self.rng.next_u64())
+    }
+
+    fn clutter(&mut self, goal: Point, robot: &RobotState) -> Vec<Obstacle> {
+        let c = self.clutter;
+        let count = c.count[0] + (self.rng.next_u64() % u64::from(c.count[1] - c.count[0] + 1)) as u32;
+        let square = [-c.half_size, c.half_size];
+        (0..count)
+            .map(|_| {
+                for _ in 0..MAX_OBSTACLE_DRAWS {
+                    let at = [robot.x + self.uniform(square), robot.y + self.uniform(square)];
+                    let yaw = self.uniform([-std::f64::consts::PI, std::f64::consts::PI]);
+                    let obstacle = match self.rng.next_u64() % 3 {
+                        0 => Obstacle::Circle { at, radius: self.uniform(c.radius) },
+                        1 => Obstacle::Ellipse { at, radii: [self.uniform(c.radius), self.uniform(c.radius)], yaw },
+                        _ => Obstacle::Box { at, size: [self.uniform(c.box_side), self.uniform(c.box_side)], yaw },
+                    };
+                    let clear_of_goal = obstacle.polygon().distance_to_point(goal) >= c.goal_gap;
+                    let clear_of_start =
+                        Scene { obstacles: vec![obstacle.clone()] }.clearance(&self.footprint, robot) >= c.start_gap;
+                    if clear_of_goal && clear_of_start {
+                        return obstacle;
+                    }
+                }
+                panic!("scene.clutter left no room for an obstacle after {MAX_OBSTACLE_DRAWS} draws: {c:?}")
+            })
+            .collect()
     }
 
     fn single_obstacle(&mut self, goal: Point, robot: &RobotState) -> Obstacle {
@@ -677,6 +771,38 @@ mod tests {
         let mut cramped = config.scene.single_obstacle;
         cramped.from_goal = [0.3, 0.5];
         assert!(cramped.validate().unwrap_err().to_string().contains("no room"));
+    }
+
+    #[test]
+    fn clutter_strews_seeded_obstacles_of_every_shape_clear_of_the_goal_and_the_start() {
+        let mut config = Config::default();
+        config.scene.kind = SceneKind::Clutter;
+        let c = config.scene.clutter;
+        let footprint = Footprint::of(&config);
+        let mut scenes = EpisodeScenes::new(&config, 9);
+        let robot = at(0.0, 0.0, 0.0);
+        let mut goals = crate::task::GoalSampler::new(9, 2.0, 0.15).unwrap();
+        let (mut counts, mut shapes) = ([0usize; 7], [0usize; 3]);
+        for _ in 0..500 {
+            let goal = goals.next_goal();
+            let drawn = scenes.draw(goal, &robot);
+            counts[drawn.len()] += 1;
+            for o in &drawn {
+                shapes[match o {
+                    Obstacle::Circle { .. } => 0,
+                    Obstacle::Ellipse { .. } => 1,
+                    _ => 2,
+                }] += 1;
+                assert!(o.polygon().distance_to_point(goal) >= c.goal_gap, "{o:?} too near the goal {goal:?}");
+                let alone = Scene { obstacles: vec![o.clone()] };
+                assert!(alone.clearance(&footprint, &robot) >= c.start_gap, "{o:?} too near the start");
+                assert!(o.validate("clutter").is_ok());
+            }
+        }
+        assert!(counts.iter().all(|&n| n > 40), "every count 0-6 about equally often: {counts:?}");
+        assert!(shapes.iter().all(|&n| n > 300), "every shape: {shapes:?}");
+        let first = |seed| EpisodeScenes::new(&config, seed).draw([1.0, 1.0], &robot);
+        assert_eq!(first(9), first(9));
     }
 
     #[test]
