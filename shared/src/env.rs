@@ -166,7 +166,10 @@ impl<P: Plant> Env<P> {
     pub fn reset(&mut self) -> Vec<f32> {
         self.begin_episode();
         let mut goal = self.goals.next(self.task.goal);
-        if self.task.mode == EpisodeMode::Continual {
+        if let Some(scene_goal) = self.episode_scenes.goal(&self.anchor) {
+            // A charger bay's goal is its back, inside the workspace by construction.
+            goal = scene_goal;
+        } else if self.task.mode == EpisodeMode::Continual {
             let mut draws = 1;
             while !self.reachable_in_world(goal.position()) {
                 if draws == MAX_CONTINUAL_GOAL_DRAWS {
@@ -272,9 +275,12 @@ impl<P: Plant> Env<P> {
 
     fn set_goal_unchecked(&mut self, goal: Pose2) -> Vec<f32> {
         let robot = self.plant.state();
-        let obstacles = self.episode_scenes.draw(self.anchor.point_to_outer(goal.position()), &robot);
+        let world_goal = Pose2 { yaw: self.anchor.yaw + goal.yaw, ..Pose2::at(self.anchor.point_to_outer(goal.position())) };
+        let obstacles = self.episode_scenes.draw(world_goal, &robot);
         self.sensors.set_episode_obstacles(&obstacles);
         self.plant.set_episode_obstacles(&obstacles);
+        // A position goal has no heading (a charger bay's goal had one, for its walls).
+        let goal = if self.task.goal == GoalKind::Position { Pose2::at(goal.position()) } else { goal };
         self.goal = goal;
         self.episode = EpisodeInfo {
             start_pose: self.anchor,
@@ -635,6 +641,42 @@ mod tests {
         }
         posts.dedup();
         assert_eq!(posts.len(), 5, "{posts:?}");
+    }
+
+    #[test]
+    fn a_charger_bay_puts_the_goal_at_its_back_where_the_robot_fits_facing_the_start() {
+        use crate::scene::{Footprint, SceneKind};
+        let c = config_with(|c| {
+            c.task.goal = GoalKind::Pose;
+            c.task.observation = ObservationLayout::pose();
+            c.scene.kind = SceneKind::ChargerBay;
+        });
+        let bay = c.scene.charger_bay;
+        let footprint = Footprint::of(&c);
+        let walls = env(&Config::default(), 3).scene().obstacles.len();
+        let mut e = env(&c, 3);
+        let mut reversed = 0;
+        for _ in 0..200 {
+            e.reset();
+            let goal = e.episode().goal;
+            let heading = e.episode().goal_heading.unwrap();
+            let distance = goal[0].hypot(goal[1]);
+            assert!(distance >= bay.start_distance[0] - 1e-9 && distance <= bay.start_distance[1] + 1e-9);
+            assert_eq!(e.scene().obstacles.len(), walls + 3, "the walls and the bay's three");
+            let scene = e.scene();
+            let at_goal = RobotState { x: goal[0], y: goal[1], yaw: heading, ..RobotState::default() };
+            let docked = scene.clearance(&footprint, &at_goal);
+            // 0.6 m from the goal to the back's inner face, the wheels' tips 0.485 m from the centre.
+            assert!((docked - 0.115).abs() < 1e-6, "docked clearance {docked}");
+            assert!(scene.clearance(&footprint, &RobotState::default()) > 0.5, "the start is clear of the bay");
+            // The bay's back lies ahead of the heading, or behind it for a reverse entry.
+            let ahead = |d: f64| RobotState { x: goal[0] + d * heading.cos(), y: goal[1] + d * heading.sin(), ..at_goal };
+            let back_ahead = scene.clearance(&footprint, &ahead(0.2)) == 0.0;
+            let back_behind = scene.clearance(&footprint, &ahead(-0.2)) == 0.0;
+            assert!(back_ahead != back_behind, "exactly one way is the back");
+            reversed += back_behind as usize;
+        }
+        assert!((60..140).contains(&reversed), "about half entered in reverse: {reversed}");
     }
 
     #[test]

@@ -16,7 +16,7 @@ use crate::config::Config;
 use crate::error::Error;
 use crate::geometry::{Point, Polygon, ellipse_polygon, ray_ellipse, transform};
 use crate::robot::{FL, FR, RL, RR, RobotState};
-use crate::task::unit_interval;
+use crate::task::{Pose2, unit_interval};
 
 /// One static obstacle, in the world frame (`[scene] obstacles = [{ shape = "circle", at = [1, 0.5], ... }]`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -261,6 +261,8 @@ pub struct SceneConfig {
     pub single_obstacle: SingleObstacleConfig,
     /// How `kind = "clutter"` draws its obstacles.
     pub clutter: ClutterConfig,
+    /// The charger bay of `kind = "charger_bay"`.
+    pub charger_bay: ChargerBayConfig,
     /// Standard deviation of Gaussian noise on each range (m), clipped to [0, max_range]; 0: none.
     pub scan_noise: f64,
     /// A step collides when the footprint comes nearer than this to an obstacle or a wall (m); contact is 0.
@@ -279,6 +281,7 @@ impl Default for SceneConfig {
             obstacles: Vec::new(),
             single_obstacle: SingleObstacleConfig::default(),
             clutter: ClutterConfig::default(),
+            charger_bay: ChargerBayConfig::default(),
             scan_noise: 0.0,
             collision_margin: 0.05,
             collision_penalty: 0.0,
@@ -299,6 +302,7 @@ impl SceneConfig {
         }
         self.single_obstacle.validate()?;
         self.clutter.validate()?;
+        self.charger_bay.validate()?;
         for (key, value) in [
             ("scene.scan_noise", self.scan_noise),
             ("scene.collision_margin", self.collision_margin),
@@ -365,6 +369,74 @@ pub enum SceneKind {
     SingleObstacle,
     /// A few obstacles of mixed shapes strewn over the goal square ([`ClutterConfig`]).
     Clutter,
+    /// A charger bay, a U of three walls, with the goal at its back ([`ChargerBayConfig`]).
+    ChargerBay,
+}
+
+/// `[scene.charger_bay]`: a U of three walls, `width` inside (the RR100 with its wheels is 0.66 m wide) and `depth`
+/// deep, the goal pose at the middle of its depth heading to its back (entered forwards) or, for
+/// `reverse_share` of the episodes, heading out (entered in reverse). The goal stands `start_distance` from the
+/// start, the bay's opening facing the start within `facing_start_deg`, all of it inside the workspace.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ChargerBayConfig {
+    pub width: f64,
+    pub depth: f64,
+    pub wall_thickness: f64,
+    pub start_distance: [f64; 2],
+    pub facing_start_deg: f64,
+    pub reverse_share: f64,
+}
+
+impl Default for ChargerBayConfig {
+    fn default() -> Self {
+        Self {
+            width: 0.95,
+            depth: 1.2,
+            wall_thickness: 0.05,
+            start_distance: [2.0, 3.5],
+            facing_start_deg: 90.0,
+            reverse_share: 0.5,
+        }
+    }
+}
+
+impl ChargerBayConfig {
+    pub fn validate(&self) -> Result<(), Error> {
+        let [near, far] = self.start_distance;
+        let positive = [self.width, self.depth, self.wall_thickness].iter().all(|v| v.is_finite() && *v > 0.0);
+        let ok = positive
+            && near.is_finite()
+            && far.is_finite()
+            && 0.0 < near
+            && near <= far
+            && (0.0..=180.0).contains(&self.facing_start_deg)
+            && (0.0..=1.0).contains(&self.reverse_share);
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::config(
+                "scene.charger_bay",
+                format!(
+                    "needs width, depth, wall_thickness > 0 (m), start_distance [low, high] with 0 < low <= high, \
+                     facing_start_deg in [0, 180] and reverse_share in [0, 1]; got {self:?}"
+                ),
+            ))
+        }
+    }
+
+    /// The bay's three walls for a goal at `goal` whose bay's back lies along `axis` (rad), world frame.
+    pub fn walls(&self, goal: Point, axis: f64) -> [Obstacle; 3] {
+        let (half_depth, half_width, t) = (self.depth / 2.0, self.width / 2.0, self.wall_thickness);
+        let at = |x: f64, y: f64| transform([x, y], axis, goal);
+        let back = half_depth + t / 2.0;
+        let side = half_width + t / 2.0;
+        [
+            Obstacle::Wall { from: at(back, -side - t / 2.0), to: at(back, side + t / 2.0), thickness: t },
+            Obstacle::Wall { from: at(-half_depth, side), to: at(back, side), thickness: t },
+            Obstacle::Wall { from: at(-half_depth, -side), to: at(back, -side), thickness: t },
+        ]
+    }
 }
 
 /// `[scene.clutter]`: `count` obstacles (drawn uniformly in the range, inclusive), each a circle, an ellipse or
@@ -488,8 +560,13 @@ pub struct EpisodeScenes {
     kind: SceneKind,
     single: SingleObstacleConfig,
     clutter: ClutterConfig,
+    bay: ChargerBayConfig,
     footprint: Footprint,
     margin: f64,
+    workspace_half_size: f64,
+    /// Whether the goal that [`EpisodeScenes::goal`] chose last is entered in reverse (its bay's back lies
+    /// behind its heading); consumed by the next draw.
+    reverse: Option<bool>,
     rng: ChaCha8Rng,
 }
 
@@ -503,20 +580,64 @@ impl EpisodeScenes {
             kind: config.scene.kind,
             single: config.scene.single_obstacle,
             clutter: config.scene.clutter,
+            bay: config.scene.charger_bay,
             footprint: Footprint::of(config),
             margin: config.scene.collision_margin,
+            workspace_half_size: config.task.workspace_half_size,
+            reverse: None,
             rng: ChaCha8Rng::from_seed(key),
         }
     }
 
-    /// The obstacles of an episode whose goal is `goal` with the robot in `robot`, both in the world frame.
-    /// Draws nothing for the fixed kind, so a run without episode obstacles keeps its random streams.
-    pub fn draw(&mut self, goal: Point, robot: &RobotState) -> Vec<Obstacle> {
+    /// The goal pose this scene puts an episode's goal at, in the episode frame whose origin is `anchor` (world
+    /// frame): the charger bay's back, drawn here; `None` for the other kinds, whose goal is the task's.
+    pub fn goal(&mut self, anchor: &Pose2) -> Option<Pose2> {
+        if self.kind != SceneKind::ChargerBay {
+            return None;
+        }
+        let b = self.bay;
+        let inner = self.workspace_half_size - b.wall_thickness;
+        for _ in 0..MAX_OBSTACLE_DRAWS {
+            let distance = b.start_distance[0] + (b.start_distance[1] - b.start_distance[0]) * self.unit();
+            let bearing = 2.0 * std::f64::consts::PI * self.unit() - std::f64::consts::PI;
+            let axis = 2.0 * std::f64::consts::PI * self.unit() - std::f64::consts::PI;
+            let reverse = self.unit() < b.reverse_share;
+            let goal = [distance * bearing.cos(), distance * bearing.sin()];
+            // The opening (-axis) faces the start (at the origin, -goal from the goal) within facing_start_deg.
+            let facing = (-(axis.cos() * goal[0] + axis.sin() * goal[1]) / distance).clamp(-1.0, 1.0).acos();
+            let world_walls = self.bay.walls(anchor.point_to_outer(goal), anchor.yaw + axis);
+            let inside = world_walls.iter().all(|w| {
+                let Obstacle::Wall { from, to, .. } = w else { unreachable!("a bay is walls") };
+                [from, to].iter().all(|p| p[0].abs() <= inner && p[1].abs() <= inner)
+            });
+            if facing <= b.facing_start_deg.to_radians() && inside {
+                self.reverse = Some(reverse);
+                let heading = if reverse { axis + std::f64::consts::PI } else { axis };
+                return Some(Pose2 { x: goal[0], y: goal[1], yaw: crate::task::wrap_angle(heading) });
+            }
+        }
+        panic!("scene.charger_bay found no place for its bay after {MAX_OBSTACLE_DRAWS} draws: {b:?}")
+    }
+
+    /// The obstacles of an episode whose goal is `goal` (its heading too) with the robot in `robot`, both in the
+    /// world frame. Draws nothing for the fixed kind, so a run without episode obstacles keeps its random
+    /// streams. A charger bay stands around the goal, its back ahead of the goal's heading unless
+    /// [`EpisodeScenes::goal`] chose a reverse entry (a goal given from outside is entered forwards).
+    pub fn draw(&mut self, goal: Pose2, robot: &RobotState) -> Vec<Obstacle> {
         match self.kind {
             SceneKind::Fixed => Vec::new(),
-            SceneKind::SingleObstacle => vec![self.single_obstacle(goal, robot)],
-            SceneKind::Clutter => self.clutter(goal, robot),
+            SceneKind::SingleObstacle => vec![self.single_obstacle(goal.position(), robot)],
+            SceneKind::Clutter => self.clutter(goal.position(), robot),
+            SceneKind::ChargerBay => {
+                let reverse = self.reverse.take().unwrap_or(false);
+                let axis = if reverse { goal.yaw + std::f64::consts::PI } else { goal.yaw };
+                self.bay.walls(goal.position(), axis).to_vec()
+            }
         }
+    }
+
+    fn unit(&mut self) -> f64 {
+        unit_interval(self.rng.next_u64())
     }
 
     /// A uniform draw in `[range[0], range[1]]`.
@@ -753,7 +874,7 @@ mod tests {
         let mut spread = [f64::INFINITY, 0.0f64];
         for _ in 0..2000 {
             let goal = goals.next_goal();
-            let drawn = scenes.draw(goal, &robot);
+            let drawn = scenes.draw(Pose2::at(goal), &robot);
             let [Obstacle::Circle { at, radius }] = drawn[..] else { panic!("one post: {drawn:?}") };
             assert_eq!(radius, c.radius);
             let from_goal = (at[0] - goal[0]).hypot(at[1] - goal[1]);
@@ -764,10 +885,10 @@ mod tests {
         }
         assert!(spread[0] < c.radius + c.goal_gap + 0.05 && spread[1] > 1.45, "the whole annulus is used: {spread:?}");
         // The same seed draws the same posts; the fixed kind draws none.
-        let first = |seed| EpisodeScenes::new(&config, seed).draw([1.0, 1.0], &robot);
+        let first = |seed| EpisodeScenes::new(&config, seed).draw(Pose2::at([1.0, 1.0]), &robot);
         assert_eq!(first(5), first(5));
         assert_ne!(first(5), first(6));
-        assert!(EpisodeScenes::new(&Config::default(), 5).draw([1.0, 1.0], &robot).is_empty());
+        assert!(EpisodeScenes::new(&Config::default(), 5).draw(Pose2::at([1.0, 1.0]), &robot).is_empty());
         let mut cramped = config.scene.single_obstacle;
         cramped.from_goal = [0.3, 0.5];
         assert!(cramped.validate().unwrap_err().to_string().contains("no room"));
@@ -785,7 +906,7 @@ mod tests {
         let (mut counts, mut shapes) = ([0usize; 7], [0usize; 3]);
         for _ in 0..500 {
             let goal = goals.next_goal();
-            let drawn = scenes.draw(goal, &robot);
+            let drawn = scenes.draw(Pose2::at(goal), &robot);
             counts[drawn.len()] += 1;
             for o in &drawn {
                 shapes[match o {
@@ -801,7 +922,7 @@ mod tests {
         }
         assert!(counts.iter().all(|&n| n > 40), "every count 0-6 about equally often: {counts:?}");
         assert!(shapes.iter().all(|&n| n > 300), "every shape: {shapes:?}");
-        let first = |seed| EpisodeScenes::new(&config, seed).draw([1.0, 1.0], &robot);
+        let first = |seed| EpisodeScenes::new(&config, seed).draw(Pose2::at([1.0, 1.0]), &robot);
         assert_eq!(first(9), first(9));
     }
 
