@@ -275,7 +275,8 @@ impl<P: Plant> Env<P> {
 
     fn set_goal_unchecked(&mut self, goal: Pose2) -> Vec<f32> {
         let robot = self.plant.state();
-        let world_goal = Pose2 { yaw: self.anchor.yaw + goal.yaw, ..Pose2::at(self.anchor.point_to_outer(goal.position())) };
+        let world_position = self.anchor.point_to_outer(goal.position());
+        let world_goal = Pose2 { yaw: self.anchor.yaw + goal.yaw, ..Pose2::at(world_position) };
         let obstacles = self.episode_scenes.draw(world_goal, &robot);
         self.sensors.set_episode_obstacles(&obstacles);
         self.plant.set_episode_obstacles(&obstacles);
@@ -670,7 +671,8 @@ mod tests {
             assert!((docked - 0.115).abs() < 1e-6, "docked clearance {docked}");
             assert!(scene.clearance(&footprint, &RobotState::default()) > 0.5, "the start is clear of the bay");
             // The bay's back lies ahead of the heading, or behind it for a reverse entry.
-            let ahead = |d: f64| RobotState { x: goal[0] + d * heading.cos(), y: goal[1] + d * heading.sin(), ..at_goal };
+            let (cos, sin) = (heading.cos(), heading.sin());
+            let ahead = |d: f64| RobotState { x: goal[0] + d * cos, y: goal[1] + d * sin, ..at_goal };
             let back_ahead = scene.clearance(&footprint, &ahead(0.2)) == 0.0;
             let back_behind = scene.clearance(&footprint, &ahead(-0.2)) == 0.0;
             assert!(back_ahead != back_behind, "exactly one way is the back");
