@@ -434,6 +434,16 @@ impl<P: Plant> Env<P> {
         self.sensors.scene()
     }
 
+    /// What the env senses of its world (the scene, the footprint, the scan), for figures.
+    pub fn sensors(&self) -> &Sensors {
+        &self.sensors
+    }
+
+    /// The robot's state in the plant's world frame.
+    pub fn world_state(&self) -> RobotState {
+        self.plant.state()
+    }
+
     pub fn task(&self) -> &TaskConfig {
         &self.task
     }

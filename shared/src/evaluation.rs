@@ -39,6 +39,7 @@ use crate::error::Error;
 use crate::metrics::{EpisodeRecord, Summary, summarise};
 use crate::policy::Policy;
 use crate::robot::Plant;
+use crate::scene::Obstacle;
 use crate::observation::ObservationLayout;
 use crate::task::{EpisodeMode, GoalKind};
 
@@ -371,6 +372,15 @@ pub struct Trajectory {
     pub goal_heading: Option<f64>,
     pub success: bool,
     pub poses: Vec<[f64; 3]>,
+    /// The episode's obstacles but the workspace walls (world frame), when the run has a scene.
+    #[serde(default)]
+    pub obstacles: Vec<Obstacle>,
+    /// The robot's outline when the episode ended: chassis and wheels, world frame (a scene's runs only).
+    #[serde(default)]
+    pub final_outline: Vec<Vec<[f64; 2]>>,
+    /// Where the scan's beams ended when the episode ended, world frame (a layout with a scan only).
+    #[serde(default)]
+    pub final_scan: Vec<[f64; 2]>,
 }
 
 /// What one run produced.
@@ -489,12 +499,21 @@ pub fn run_one_with_progress<P: Plant, C: Controller + ?Sized>(
         let Some(last) = finished else { break };
         let metrics = EpisodeRecord::from_final_step(&last, turning_radius);
         if let Some(poses) = poses {
+            let (obstacles, (final_outline, final_scan)) = if config.scene.has_obstacles() {
+                let sensors = env.sensors();
+                (sensors.obstacles_within_walls().cloned().collect(), sensors.outline_and_scan(&env.world_state()))
+            } else {
+                (Vec::new(), (Vec::new(), Vec::new()))
+            };
             trajectories.push(Trajectory {
                 index,
                 goal: metrics.goal,
                 goal_heading: metrics.goal_heading,
                 success: metrics.success,
                 poses,
+                obstacles,
+                final_outline,
+                final_scan,
             });
         }
         records.push(GoalRecord {

@@ -738,6 +738,8 @@ pub fn world_scene(config: &Config) -> Scene {
 #[derive(Clone, Debug)]
 pub struct Sensors {
     scene: Scene,
+    /// How many of `scene`'s obstacles are the config's (`scene.obstacles`); the four walls follow them.
+    configured: usize,
     /// How many of `scene`'s obstacles are the run's (fixed ones and walls); an episode's follow them.
     fixed: usize,
     footprint: Footprint,
@@ -757,6 +759,7 @@ impl Sensors {
         let scan = config.task.observation.scan().copied();
         let scene = world_scene(config);
         Self {
+            configured: config.scene.obstacles.len(),
             fixed: scene.obstacles.len(),
             scene,
             footprint: Footprint::of(config),
@@ -769,6 +772,31 @@ impl Sensors {
 
     pub fn scene(&self) -> &Scene {
         &self.scene
+    }
+
+    /// The obstacles but the workspace walls: the config's and the episode's (world frame).
+    pub fn obstacles_within_walls(&self) -> impl Iterator<Item = &Obstacle> {
+        let o = &self.scene.obstacles;
+        o[..self.configured].iter().chain(&o[self.fixed..])
+    }
+
+    /// The footprint's outline and the scan's hit points of a robot in `state` (world frame), for figures:
+    /// the five polygons of [`Footprint::bodies`], and where each beam of the layout's scan ends (none without
+    /// a scan), noiseless.
+    pub fn outline_and_scan(&self, state: &RobotState) -> (Vec<Vec<Point>>, Vec<Point>) {
+        let outline = self.footprint.bodies(state).into_iter().map(|p| p.vertices).collect();
+        let Some(geometry) = &self.scan else { return (outline, Vec::new()) };
+        let mut ranges = vec![0.0; geometry.beams];
+        self.scene.scan(geometry, state, &mut ranges);
+        let hits = ranges
+            .iter()
+            .zip(geometry.angles())
+            .map(|(r, a)| {
+                let (s, c) = (state.yaw + a).sin_cos();
+                [state.x + r * c, state.y + r * s]
+            })
+            .collect();
+        (outline, hits)
     }
 
     /// Puts an episode's own obstacles (world frame) beside the run's fixed ones and walls.

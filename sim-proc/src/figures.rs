@@ -234,6 +234,10 @@ struct DrawnGoal {
     goal_yaw: Option<f64>,
     success: bool,
     index: usize,
+    /// The episode's obstacles (their outlines), the robot's outline at the end and the scan's hits then.
+    obstacles: Vec<Vec<(f64, f64)>>,
+    outline: Vec<Vec<(f64, f64)>>,
+    scan: Vec<(f64, f64)>,
 }
 
 /// An arrow of `length` along a pose's heading: the shaft and the head.
@@ -278,6 +282,7 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
                 (q[0], q[1])
             })
             .collect();
+        let points = |p: &[[f64; 2]]| p.iter().map(|q| (q[0], q[1])).collect::<Vec<_>>();
         drawn.push(DrawnGoal {
             start,
             path,
@@ -285,6 +290,9 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
             goal_yaw: t.goal_heading.map(|h| start.yaw + h),
             success: t.success,
             index: t.index,
+            obstacles: t.obstacles.iter().map(|o| points(&o.polygon().vertices)).collect(),
+            outline: t.final_outline.iter().map(|p| points(p)).collect(),
+            scan: points(&t.final_scan),
         });
     }
     let all = drawn.iter().flat_map(
@@ -292,9 +300,10 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
              start: s,
              path,
              goal,
+             obstacles,
              ..
          }| {
-            path.iter().copied().chain([
+            path.iter().copied().chain(obstacles.iter().flatten().copied()).chain([
                 (s.x, s.y),
                 (goal[0] + d_th, goal[1] + d_th),
                 (goal[0] - d_th, goal[1] - d_th),
@@ -344,6 +353,14 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
             .axis_desc_style(("sans-serif", 16))
             .draw()
             .map_err(draw_error)?;
+        // The obstacles first, under everything; each goal's in a light shade of its colour, as goals differ.
+        for (k, g) in drawn.iter().enumerate() {
+            let shade = PALETTE[k % PALETTE.len()].mix(0.25);
+            for outline in &g.obstacles {
+                let obstacle = Polygon::new(outline.clone(), shade.filled());
+                chart.draw_series(std::iter::once(obstacle)).map_err(draw_error)?;
+            }
+        }
         for (
             k,
             DrawnGoal {
@@ -353,10 +370,24 @@ pub fn trajectories_svg(run: &RunResult) -> Result<String> {
                 goal_yaw,
                 success,
                 index,
+                outline,
+                scan,
+                ..
             },
         ) in drawn.iter().enumerate()
         {
             let colour = PALETTE[k % PALETTE.len()];
+            for body in outline {
+                let closed: Vec<(f64, f64)> = body.iter().chain(body.first()).copied().collect();
+                let body = PathElement::new(closed, colour.stroke_width(1));
+                chart.draw_series(std::iter::once(body)).map_err(draw_error)?;
+            }
+            if let Some(&(x, y)) = path.last() {
+                for &hit in scan {
+                    let beam = PathElement::new(vec![(x, y), hit], colour.mix(0.3).stroke_width(1));
+                    chart.draw_series(std::iter::once(beam)).map_err(draw_error)?;
+                }
+            }
             let outcome = if *success { "reached" } else { "missed" };
             chart
                 .draw_series(LineSeries::new(

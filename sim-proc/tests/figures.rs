@@ -182,13 +182,9 @@ fn reward_heat_maps_from_the_rewards_and_from_a_csv() {
     );
 }
 
-#[test]
-fn a_pose_run_draws_the_goal_heading() {
-    let mut config = Config::default();
-    config.task.goal = shared::task::GoalKind::Pose;
-    config.task.observation = shared::observation::ObservationLayout::pose();
-    config.eval.trajectories_per_run = 3;
-    let run = EvalRun {
+/// The first `goals` goals of setting (i)'s seen seed at d_th 0.15 m, at the heading rung `heading_th`.
+fn seen_run(goals: usize, heading_th: Option<f64>) -> EvalRun {
+    EvalRun {
         setting: Setting::Seen,
         column: "Seen".into(),
         seed: 9527,
@@ -196,9 +192,18 @@ fn a_pose_run_draws_the_goal_heading() {
         mode: EpisodeMode::Reset,
         max_episode_steps: 300,
         steps: u64::MAX,
-        max_goals: Some(3),
-        heading_th: Some(0.2),
-    };
+        max_goals: Some(goals),
+        heading_th,
+    }
+}
+
+#[test]
+fn a_pose_run_draws_the_goal_heading() {
+    let mut config = Config::default();
+    config.task.goal = shared::task::GoalKind::Pose;
+    config.task.observation = shared::observation::ObservationLayout::pose();
+    config.eval.trajectories_per_run = 3;
+    let run = seen_run(3, Some(0.2));
     let mut controller = ClassicalController::from_config(&config).unwrap();
     let report = evaluate(
         "classical",
@@ -215,6 +220,31 @@ fn a_pose_run_draws_the_goal_heading() {
     // Per goal: the path, the circle, the cross (2), the start arrow (2) and the goal arrow (2).
     assert!(svg.matches("<polyline").count() >= 3 * 6, "{}", svg.matches("<polyline").count());
     assert_eq!(trajectory_file_stem(&report.runs[0]), "trajectories_seen_9527_d15_h11deg");
+}
+
+#[test]
+fn a_run_among_obstacles_draws_them_the_robots_outline_and_its_scan() {
+    let mut config = Config::default();
+    config.scene.kind = shared::scene::SceneKind::SingleObstacle;
+    use shared::observation::{ObsField, ObservationLayout};
+    let mut fields = ObservationLayout::paper().fields().to_vec();
+    fields.push(ObsField::RangeScan);
+    let twelve_beams = shared::scene::ScanGeometry { beams: 12, ..Default::default() };
+    config.task.observation = ObservationLayout::with_scan(fields, Some(twelve_beams)).unwrap();
+    config.eval.trajectories_per_run = 2;
+    let run = seen_run(2, None);
+    // The classical controller reads the paper's fields of the layout and ignores the scan.
+    let mut controller =
+        ClassicalController::new(config.robot, config.classical.clone(), &config.task.observation).unwrap();
+    let report =
+        evaluate("classical", &config, &[run], || Ok(KinematicPlant::new(config.robot)), &mut controller).unwrap();
+    let kept = &report.runs[0].trajectories;
+    assert!(kept.iter().all(|t| t.obstacles.len() == 1 && t.final_outline.len() == 5 && t.final_scan.len() == 12));
+    let svg = trajectories_svg(&report.runs[0]).unwrap();
+    // Per goal: its post, and the 5 outlines and 12 beams as lines beside the path's.
+    assert!(svg.matches("<polygon").count() >= 2, "{}", svg.matches("<polygon").count());
+    assert!(svg.matches("<polyline").count() >= 2 * (5 + 12 + 6), "{}", svg.matches("<polyline").count());
+    std::fs::write(out_dir().join("trajectories_single_obstacle.svg"), svg).unwrap();
 }
 
 /// The classical controller on the rapier3d robot, a reduced setting (i) at the tight radius: 40 goals of the
