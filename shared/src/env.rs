@@ -74,7 +74,8 @@ pub struct StepOutcome {
     pub speed: f64,
     /// The centre command actually applied.
     pub command: CentreCommand,
-    /// The smallest distance between the robot's footprint and any obstacle or wall after the step (m).
+    /// The smallest distance between the robot's footprint and any obstacle or wall after the step (m); infinite
+    /// when the run has no obstacles and a collision costs nothing (nothing reads it then).
     pub clearance: f64,
     /// The clearance is under `scene.collision_margin`.
     pub collided: bool,
@@ -360,7 +361,8 @@ impl<P: Plant> Env<P> {
             pose,
             goal_pose: self.goal,
         });
-        let clearance = self.sensors.clearance(&self.plant.state());
+        let clearance =
+            if self.collision.measured { self.sensors.clearance(&self.plant.state()) } else { f64::INFINITY };
         let collided = self.collision.collides(clearance);
         self.episode.collision_steps += collided as u32;
         let goal_free_reward = self.collision.reward(collided);

@@ -15,6 +15,9 @@ pub struct CollisionRule {
     pub margin: f64,
     pub penalty: f64,
     pub terminate: bool,
+    /// Whether anything reads the clearance: the run has obstacles, or a collision costs or ends something. A
+    /// run without either (the paper's task) skips the measurement, which is most of a kinematic step's cost.
+    pub measured: bool,
 }
 
 impl CollisionRule {
@@ -23,6 +26,7 @@ impl CollisionRule {
             margin: config.collision_margin,
             penalty: config.collision_penalty,
             terminate: config.terminate_on_collision,
+            measured: config.has_obstacles() || config.collision_penalty > 0.0 || config.terminate_on_collision,
         }
     }
 
