@@ -328,10 +328,12 @@ impl<P: Plant> Env<P> {
         let actuated = self.actuation.apply(command);
         let targets = double_ackermann(self.pipeline.params(), &actuated);
         self.plant.step(&actuated, &targets);
-        let state = self.local_state();
+        // The plant's state once per step: a physics plant computes it from its bodies.
+        let world = self.plant.state();
+        let state = self.anchor.state_to_local(&world);
         let readings = Readings {
             previous_command: command,
-            ranges: self.sensors.read(&self.plant.state()),
+            ranges: self.sensors.read(&world),
         };
         let obs = self
             .task
@@ -361,8 +363,7 @@ impl<P: Plant> Env<P> {
             pose,
             goal_pose: self.goal,
         });
-        let clearance =
-            if self.collision.measured { self.sensors.clearance(&self.plant.state()) } else { f64::INFINITY };
+        let clearance = if self.collision.measured { self.sensors.clearance(&world) } else { f64::INFINITY };
         let collided = self.collision.collides(clearance);
         self.episode.collision_steps += collided as u32;
         let goal_free_reward = self.collision.reward(collided);
@@ -371,7 +372,7 @@ impl<P: Plant> Env<P> {
         let terminated = success || (collided && self.collision.terminate);
         let truncated = !terminated
             && (self.episode.steps >= self.task.max_episode_steps
-                || outside_workspace(self.world_position(), self.task.workspace_half_size)
+                || outside_workspace([world.x, world.y], self.task.workspace_half_size)
                 || judged.stuck);
         self.episode_over = terminated || truncated;
         Ok(StepOutcome {

@@ -252,9 +252,9 @@ impl EpisodeScenes {
         let b = self.bay;
         let inner = self.workspace_half_size - b.wall_thickness;
         for _ in 0..MAX_OBSTACLE_DRAWS {
-            let distance = b.start_distance[0] + (b.start_distance[1] - b.start_distance[0]) * self.unit();
-            let bearing = 2.0 * std::f64::consts::PI * self.unit() - std::f64::consts::PI;
-            let axis = 2.0 * std::f64::consts::PI * self.unit() - std::f64::consts::PI;
+            let distance = self.uniform(b.start_distance);
+            let bearing = self.uniform([-std::f64::consts::PI, std::f64::consts::PI]);
+            let axis = self.uniform([-std::f64::consts::PI, std::f64::consts::PI]);
             let reverse = self.unit() < b.reverse_share;
             let goal = [distance * bearing.cos(), distance * bearing.sin()];
             // The opening (-axis) faces the start (at the origin, -goal from the goal) within facing_start_deg.
@@ -296,7 +296,7 @@ impl EpisodeScenes {
 
     /// A uniform draw in `[range[0], range[1]]`.
     fn uniform(&mut self, range: [f64; 2]) -> f64 {
-        range[0] + (range[1] - range[0]) * unit_interval(self.rng.next_u64())
+        range[0] + (range[1] - range[0]) * self.unit()
     }
 
     fn clutter(&mut self, goal: Point, robot: &RobotState) -> Vec<Obstacle> {
@@ -328,8 +328,8 @@ impl EpisodeScenes {
     fn single_obstacle(&mut self, goal: Point, robot: &RobotState) -> Obstacle {
         let c = self.single;
         for _ in 0..MAX_OBSTACLE_DRAWS {
-            let r = c.from_goal[0] + (c.from_goal[1] - c.from_goal[0]) * unit_interval(self.rng.next_u64());
-            let angle = 2.0 * std::f64::consts::PI * unit_interval(self.rng.next_u64());
+            let r = self.uniform(c.from_goal);
+            let angle = 2.0 * std::f64::consts::PI * self.unit();
             let at = [goal[0] + r * angle.cos(), goal[1] + r * angle.sin()];
             let post = Obstacle::Circle { at, radius: c.radius };
             let from_robot = (at[0] - robot.x).hypot(at[1] - robot.y);

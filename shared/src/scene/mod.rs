@@ -27,6 +27,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
 use crate::error::Error;
+use crate::geometry::Polygon;
 use crate::robot::RobotState;
 
 /// `[scene]`: the static obstacles of every episode, the noise of the range scan that sees them, and what a
@@ -112,14 +113,25 @@ impl Scene {
     /// The smallest distance between the robot's footprint in `state` (world frame) and any obstacle: 0 on
     /// contact, infinite without obstacles.
     pub fn clearance(&self, footprint: &Footprint, state: &RobotState) -> f64 {
+        self.clearance_with(&self.outlines(), footprint, state)
+    }
+
+    /// Every obstacle's outline ([`Obstacle::polygon`]), in order: what [`Scene::clearance_with`] and
+    /// [`Scene::scan_with`] take, so that a scene measured every step builds them once.
+    pub fn outlines(&self) -> Vec<Polygon> {
+        self.obstacles.iter().map(Obstacle::polygon).collect()
+    }
+
+    /// [`Scene::clearance`] with the obstacles' outlines already built.
+    pub fn clearance_with(&self, outlines: &[Polygon], footprint: &Footprint, state: &RobotState) -> f64 {
         if self.obstacles.is_empty() {
             return f64::INFINITY;
         }
         let bodies = footprint.bodies(state);
         let mut best = f64::INFINITY;
-        for obstacle in &self.obstacles {
+        for (obstacle, outline) in self.obstacles.iter().zip(outlines) {
             for body in &bodies {
-                best = best.min(obstacle.distance(body));
+                best = best.min(obstacle.distance_with(outline, body));
             }
         }
         best
@@ -127,6 +139,11 @@ impl Scene {
 
     /// The noiseless ranges of `scan` from the robot in `state` (world frame) into `out` (one per beam).
     pub fn scan(&self, scan: &ScanGeometry, state: &RobotState, out: &mut [f64]) {
+        self.scan_with(&self.outlines(), scan, state, out)
+    }
+
+    /// [`Scene::scan`] with the obstacles' outlines already built.
+    pub fn scan_with(&self, outlines: &[Polygon], scan: &ScanGeometry, state: &RobotState, out: &mut [f64]) {
         assert_eq!(out.len(), scan.beams, "a range buffer of the wrong length");
         let origin = [state.x, state.y];
         for (range, angle) in out.iter_mut().zip(scan.angles()) {
@@ -134,7 +151,8 @@ impl Scene {
             *range = self
                 .obstacles
                 .iter()
-                .filter_map(|o| o.ray_cast(origin, [c, s]))
+                .zip(outlines)
+                .filter_map(|(o, outline)| o.ray_cast_with(outline, origin, [c, s]))
                 .fold(scan.max_range, f64::min);
         }
     }

@@ -67,19 +67,31 @@ impl Obstacle {
 
     /// Distance from the convex polygon `body` to the obstacle (0 on contact).
     pub fn distance(&self, body: &Polygon) -> f64 {
+        self.distance_with(&self.polygon(), body)
+    }
+
+    /// [`Obstacle::distance`] with the obstacle's outline ([`Obstacle::polygon`]) already built, as a scene
+    /// that measures every step keeps it.
+    pub fn distance_with(&self, outline: &Polygon, body: &Polygon) -> f64 {
         match *self {
             // A circle's distance is exact: the body's distance to its centre, less the radius.
             Obstacle::Circle { at, radius } => (body.distance_to_point(at) - radius).max(0.0),
-            _ => body.distance(&self.polygon()),
+            _ => body.distance(outline),
         }
     }
 
     /// The length of a ray from `origin` along the unit vector `dir` to the obstacle, or `None`.
     pub fn ray_cast(&self, origin: Point, dir: Point) -> Option<f64> {
+        self.ray_cast_with(&self.polygon(), origin, dir)
+    }
+
+    /// [`Obstacle::ray_cast`] with the obstacle's outline already built (circles and ellipses are cast exactly and
+    /// do not read it).
+    pub fn ray_cast_with(&self, outline: &Polygon, origin: Point, dir: Point) -> Option<f64> {
         match *self {
             Obstacle::Circle { at, radius } => ray_ellipse(origin, dir, at, 0.0, [radius, radius]),
             Obstacle::Ellipse { at, radii, yaw } => ray_ellipse(origin, dir, at, yaw, radii),
-            _ => self.polygon().ray_cast(origin, dir),
+            _ => outline.ray_cast(origin, dir),
         }
     }
 

@@ -5,7 +5,7 @@ use rand_chacha::rand_core::{Rng, SeedableRng};
 
 use super::{Footprint, Obstacle, ScanGeometry, Scene, SceneConfig, world_scene};
 use crate::config::Config;
-use crate::geometry::Point;
+use crate::geometry::{Point, Polygon};
 use crate::robot::RobotState;
 use crate::task::unit_interval;
 
@@ -46,6 +46,8 @@ impl CollisionRule {
 #[derive(Clone, Debug)]
 pub struct Sensors {
     scene: Scene,
+    /// `scene`'s outlines, built when its obstacles change rather than at every step.
+    outlines: Vec<Polygon>,
     /// How many of `scene`'s obstacles are the config's (`scene.obstacles`); the four walls follow them.
     configured: usize,
     /// How many of `scene`'s obstacles are the run's (fixed ones and walls); an episode's follow them.
@@ -69,6 +71,7 @@ impl Sensors {
         Self {
             configured: config.scene.obstacles.len(),
             fixed: scene.obstacles.len(),
+            outlines: scene.outlines(),
             scene,
             footprint: Footprint::of(config),
             scan,
@@ -95,7 +98,7 @@ impl Sensors {
         let outline = self.footprint.bodies(state).into_iter().map(|p| p.vertices).collect();
         let Some(geometry) = &self.scan else { return (outline, Vec::new()) };
         let mut ranges = vec![0.0; geometry.beams];
-        self.scene.scan(geometry, state, &mut ranges);
+        self.scene.scan_with(&self.outlines, geometry, state, &mut ranges);
         let hits = ranges
             .iter()
             .zip(geometry.angles())
@@ -111,18 +114,20 @@ impl Sensors {
     pub fn set_episode_obstacles(&mut self, obstacles: &[Obstacle]) {
         self.scene.obstacles.truncate(self.fixed);
         self.scene.obstacles.extend_from_slice(obstacles);
+        self.outlines.truncate(self.fixed);
+        self.outlines.extend(obstacles.iter().map(Obstacle::polygon));
     }
 
     /// The smallest distance between the robot's footprint in `state` (world frame) and the world's obstacles
     /// and walls (0 on contact).
     pub fn clearance(&self, state: &RobotState) -> f64 {
-        self.scene.clearance(&self.footprint, state)
+        self.scene.clearance_with(&self.outlines, &self.footprint, state)
     }
 
     /// The scan from the robot in `state` (world frame); empty when the layout has none.
     pub fn read(&mut self, state: &RobotState) -> &[f64] {
         if let Some(geometry) = &self.scan {
-            self.scene.scan(geometry, state, &mut self.ranges);
+            self.scene.scan_with(&self.outlines, geometry, state, &mut self.ranges);
             if self.noise > 0.0 {
                 for range in &mut self.ranges {
                     let noisy = *range + self.noise * standard_normal(&mut self.rng);
