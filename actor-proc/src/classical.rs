@@ -9,7 +9,7 @@
 
 use anyhow::{Context, Result, bail};
 use protocol::{ActionRecord, ObservationBatch};
-use shared::classical::ClassicalController;
+use shared::classical::{ClassicalController, SearchCounts};
 use shared::config::Config;
 use shared::evaluation::ResetOnNewGoal;
 
@@ -42,6 +42,17 @@ impl ClassicalDriver {
     /// Goals seen over all envs.
     pub fn goals(&self) -> u64 {
         self.envs.iter().map(ResetOnNewGoal::goals).sum()
+    }
+
+    /// The obstacle searches of all envs: how many, how many found no path, and their mean and longest wall time.
+    pub fn searches(&self) -> SearchCounts {
+        self.envs.iter().map(|c| c.inner().searches()).fold(SearchCounts::default(), |a, b| SearchCounts {
+            searches: a.searches + b.searches,
+            failed: a.failed + b.failed,
+            expansions: a.expansions + b.expansions,
+            seconds: a.seconds + b.seconds,
+            longest_seconds: a.longest_seconds.max(b.longest_seconds),
+        })
     }
 
     /// Fills `out` (loaned for exactly these observations) with each observation's action, echoing env id and

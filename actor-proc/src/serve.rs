@@ -146,6 +146,17 @@ pub fn run(args: ServeArgs) -> Result<()> {
             "the classical controller saw {} goals",
             classical.goals()
         ));
+        let s = classical.searches();
+        if s.searches > 0 {
+            log.say(&format!(
+                "obstacle searches: {} ({} found no path), {} expansions, planning time mean {:.1} ms, longest {:.1} ms",
+                s.searches,
+                s.failed,
+                s.expansions,
+                1e3 * s.seconds / s.searches as f64,
+                1e3 * s.longest_seconds
+            ));
+        }
     }
     log.say(&format!("stopping on {}", stop.name()));
     Ok(())

@@ -13,15 +13,25 @@
 //! The controller sees only the observation: position, yaw and velocity in the episode frame, and the steering
 //! angles FL/FR from which it recovers the virtual centre wheel's angle phi_c (the double-Ackermann mapping
 //! gives cot(phi_FL) + cot(phi_FR) = 2 cot(phi_c)). Its output is the normalised action (a0, a1).
+//!
+//! Among obstacles it sees them as a policy does, through the layout's range scan: every return joins a map of
+//! the goal ([`ScanMap`]), and when the free-space path crosses the map, [`crate::hybrid_astar`] searches a path
+//! around; when new returns block the path being driven, it plans again.
 
 use std::f64::consts::{PI, TAU};
+
+use std::ops::Range;
+use std::time::Instant;
 
 use crate::config::ClassicalConfig;
 use crate::error::Error;
 use crate::evaluation::Controller;
+use crate::hybrid_astar::{Goal, NotFound, Outline, Planner};
 use crate::reeds_shepp::{RsPath, Segment, for_each_candidate, shortest_path_unit};
 use crate::robot::RobotParams;
 use crate::observation::{ObsField, ObservationLayout};
+use crate::scan_map::ScanMap;
+use crate::scene::{Footprint, ScanGeometry};
 use crate::task::{Pose2, wrap_angle};
 
 /// Golden-section iterations refining the best final headings of the grid.
@@ -30,6 +40,8 @@ const HEADING_REFINE_ITERATIONS: usize = 30;
 const HEADING_REFINE_CANDIDATES: usize = 3;
 /// Below this (turning radius units) a segment is empty.
 const EMPTY_SEGMENT: f64 = 1e-9;
+/// Spacing of the checks of a path against the scan's map (m).
+const CHECK_SPACING: f64 = 0.05;
 
 /// A Reeds-Shepp path chosen for a goal position, in the frame of the pose it starts from.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -227,6 +239,28 @@ pub struct ReplanCounts {
     pub cusps: usize,
     pub tracking_error: usize,
     pub passed_goal: usize,
+    /// New scan returns blocked the path being driven.
+    pub blocked: usize,
+}
+
+/// What the Hybrid A* searches cost, for the planning time beside the baseline's figures.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SearchCounts {
+    pub searches: usize,
+    /// Searches that found no path (the controller then drove the free-space path).
+    pub failed: usize,
+    pub expansions: usize,
+    /// Wall time of every search together, and of the longest (s).
+    pub seconds: f64,
+    pub longest_seconds: f64,
+}
+
+/// Where the scan sits in an observation, and its beams' angles.
+#[derive(Clone, Debug)]
+struct ScanReader {
+    range: Range<usize>,
+    geometry: ScanGeometry,
+    angles: Vec<f64>,
 }
 
 /// Reeds-Shepp planning with pure-pursuit tracking.
@@ -246,6 +280,16 @@ pub struct ClassicalController {
     progress: usize,
     steps_since_replan: u32,
     replans: ReplanCounts,
+    /// The scan's place in the observation, when the layout has one; the obstacles it showed this goal.
+    scan: Option<ScanReader>,
+    map: ScanMap,
+    /// The map gained points since the path was last checked against it.
+    map_unchecked: bool,
+    outline: Outline,
+    /// The outline the current path keeps clear of the map, and whether it is a search's (a free-space path
+    /// driven because no search found a way is not checked: replanning would only find none again).
+    path_outline: Option<Outline>,
+    searches: SearchCounts,
 }
 
 impl ClassicalController {
@@ -267,11 +311,17 @@ impl ClassicalController {
                 ),
             )
         })?;
+        let scan = layout.scan().map(|geometry| ScanReader {
+            range: layout.range(ObsField::RangeScan).expect("a layout with a scan geometry has the field"),
+            geometry: *geometry,
+            angles: geometry.angles(),
+        });
         Ok(Self {
             radius: settings.turning_radius_factor * robot.min_turning_radius(),
             robot,
             layout: layout.clone(),
             steering: steering.start,
+            outline: Outline::of(&Footprint::default(), settings.search.inflation),
             settings,
             goal: [0.0; 2],
             goal_heading: None,
@@ -279,13 +329,20 @@ impl ClassicalController {
             progress: 0,
             steps_since_replan: 0,
             replans: ReplanCounts::default(),
+            scan,
+            map: ScanMap::default(),
+            map_unchecked: false,
+            path_outline: None,
+            searches: SearchCounts::default(),
         })
     }
 
-    /// A controller from a whole config, checked first.
+    /// A controller from a whole config, checked first; it plans with the robot's outline of `[physics]`.
     pub fn from_config(config: &crate::config::Config) -> Result<Self, Error> {
         config.validate()?;
-        Self::new(config.robot, config.classical.clone(), &config.task.observation)
+        let mut controller = Self::new(config.robot, config.classical.clone(), &config.task.observation)?;
+        controller.outline = Outline::of(&Footprint::of(config), config.classical.search.inflation);
+        Ok(controller)
     }
 
     fn pose_of(&self, obs: &[f32]) -> Pose2 {
@@ -312,6 +369,75 @@ impl ClassicalController {
         &self.legs
     }
 
+    /// What the obstacle searches cost since the controller was made.
+    pub fn searches(&self) -> SearchCounts {
+        self.searches
+    }
+
+    /// The obstacles seen since the goal was set.
+    pub fn map(&self) -> &ScanMap {
+        &self.map
+    }
+
+    /// Adds the observation's scan to the map; whether it showed anything new.
+    fn read_scan(&mut self, obs: &[f32], pose: Pose2) -> bool {
+        let Some(scan) = &self.scan else { return false };
+        let ranges = &obs[scan.range.clone()];
+        self.map.add_scan(pose, &scan.geometry, &scan.angles, ranges, self.outline.width()) > 0
+    }
+
+    /// Whether the map blocks the path being driven from pose `from` of its first leg on (checked every few
+    /// centimetres).
+    fn path_blocked(&self, from: usize) -> bool {
+        let Some(outline) = self.path_outline else { return false };
+        let every = ((CHECK_SPACING / self.settings.path_resolution).round() as usize).max(1);
+        self.legs.iter().enumerate().any(|(i, leg)| {
+            let skip = if i == 0 { from } else { 0 };
+            leg.poses.iter().skip(skip).step_by(every).any(|p| outline.collides(&self.map, *p))
+        })
+    }
+
+    fn planner(&self) -> Planner<'_> {
+        Planner {
+            map: &self.map,
+            outline: self.outline,
+            settings: &self.settings.search,
+            radius: self.radius,
+            cusp_penalty: self.settings.cusp_penalty,
+            resolution: self.settings.path_resolution,
+        }
+    }
+
+    /// A path around the map's obstacles from `pose`, timed and counted; `None` when the search finds none.
+    fn search(&mut self, pose: Pose2) -> Option<(Vec<Leg>, Outline)> {
+        let started = Instant::now();
+        let goal = match self.goal_heading {
+            Some(yaw) => Goal::Pose(Pose2 { x: self.goal[0], y: self.goal[1], yaw }),
+            None => Goal::Position(self.goal),
+        };
+        let result = self.planner().plan(pose, goal);
+        let seconds = started.elapsed().as_secs_f64();
+        let s = &mut self.searches;
+        s.searches += 1;
+        s.seconds += seconds;
+        s.longest_seconds = s.longest_seconds.max(seconds);
+        match result {
+            Ok(found) => {
+                s.expansions += found.expansions;
+                Some((found.legs, found.outline))
+            }
+            Err(NotFound::StartBlocked | NotFound::GoalBlocked) => {
+                s.failed += 1;
+                None
+            }
+            Err(NotFound::Unreachable { expansions } | NotFound::GaveUp { expansions }) => {
+                s.failed += 1;
+                s.expansions += expansions;
+                None
+            }
+        }
+    }
+
     fn replan(&mut self, pose: Pose2) {
         let local_goal = pose.point_to_local(self.goal);
         let plan = match self.goal_heading {
@@ -329,6 +455,13 @@ impl ClassicalController {
             ),
         };
         let mut legs = sample_legs(&plan, pose, self.settings.path_resolution);
+        self.path_outline = Some(self.outline);
+        if !self.map.is_empty() && !self.planner().has_room(&legs, pose.position(), self.goal) {
+            match self.search(pose) {
+                Some((around, outline)) => (legs, self.path_outline) = (around, Some(outline)),
+                None => self.path_outline = None,
+            }
+        }
         // A leading leg shorter than the cusp tolerance is already done: replanning there again would loop.
         if legs.len() > 1 && legs[0].length() < self.settings.cusp_tolerance {
             legs.remove(0);
@@ -404,7 +537,10 @@ impl Controller for ClassicalController {
         self.goal = [gx as f64, gy as f64];
         self.goal_heading = self.layout.goal_heading().map(|i| obs[i] as f64);
         self.replans.goals += 1;
-        self.replan(self.pose_of(obs));
+        let pose = self.pose_of(obs);
+        self.map.clear();
+        self.read_scan(obs, pose);
+        self.replan(pose);
     }
 
     fn act(&mut self, obs: &[f32]) -> Result<[f32; 2], Error> {
@@ -427,10 +563,17 @@ impl Controller for ClassicalController {
         let leg = &self.legs[0];
         let remaining = leg.length() - leg.arc[index];
         let leg_done = remaining < self.settings.cusp_tolerance || self.past_leg_end(p);
-        let stray = distance > self.settings.replan_error
-            && self.steps_since_replan >= self.settings.replan_interval;
-        if leg_done || stray {
-            if leg_done && self.legs.len() > 1 {
+        let may_replan = self.steps_since_replan >= self.settings.replan_interval;
+        let stray = distance > self.settings.replan_error && may_replan;
+        self.map_unchecked |= self.read_scan(obs, pose);
+        let blocked = self.map_unchecked && may_replan && {
+            self.map_unchecked = false;
+            self.path_blocked(index)
+        };
+        if leg_done || stray || blocked {
+            if blocked {
+                self.replans.blocked += 1;
+            } else if leg_done && self.legs.len() > 1 {
                 self.replans.cusps += 1;
             } else if leg_done {
                 self.replans.passed_goal += 1;
@@ -547,6 +690,39 @@ mod tests {
         assert_eq!(c.legs()[0].direction, -1.0);
         let a = c.act(&obs).unwrap();
         assert!(a[0] < 0.0 && a[1].abs() < 1e-3, "{a:?}");
+    }
+
+    #[test]
+    fn among_obstacles_it_plans_from_the_scan_alone_and_drives_around_a_wall_to_the_goal() {
+        use crate::env::Env;
+        use crate::robot::KinematicPlant;
+        use crate::scene::{Obstacle, ScanGeometry};
+        let mut config = crate::config::Config::default();
+        let mut fields = ObservationLayout::paper().fields().to_vec();
+        fields.push(ObsField::RangeScan);
+        config.task.observation = ObservationLayout::with_scan(fields, Some(ScanGeometry::default())).unwrap();
+        config.task.max_episode_steps = 600;
+        config.scene.obstacles = vec![Obstacle::Wall { from: [1.0, -0.6], to: [1.0, 0.6], thickness: 0.05 }];
+        let mut env = Env::new(KinematicPlant::new(config.robot), &config, 3).unwrap();
+        let mut controller = ClassicalController::from_config(&config).unwrap();
+        let mut obs = env.reset_with_goal([2.2, 0.0]).unwrap();
+        controller.reset(&obs);
+        assert!(controller.map().len() > 10, "the wall is seen at the start");
+        let mut least_clearance = f64::INFINITY;
+        let mut reached = false;
+        for _ in 0..600 {
+            let outcome = env.step(controller.act(&obs).unwrap()).unwrap();
+            least_clearance = least_clearance.min(outcome.clearance);
+            obs = outcome.obs;
+            if outcome.success || outcome.truncated {
+                reached = outcome.success;
+                break;
+            }
+        }
+        let searches = controller.searches();
+        assert!(reached, "the goal behind the wall is reached; searches {searches:?}");
+        assert!(searches.searches >= 1 && searches.failed == 0, "{searches:?}");
+        assert!(least_clearance > config.scene.collision_margin, "closest {least_clearance} m");
     }
 
     #[test]

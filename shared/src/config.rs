@@ -702,6 +702,8 @@ pub struct ClassicalConfig {
     pub min_speed_fraction: f64,
     /// Speed aimed at when reaching the goal (m/s).
     pub goal_speed: f64,
+    /// The Hybrid A* search that replaces the free-space path when the scan shows obstacles in its way.
+    pub search: crate::hybrid_astar::SearchConfig,
 }
 
 impl Default for ClassicalConfig {
@@ -718,6 +720,7 @@ impl Default for ClassicalConfig {
             deceleration_fraction: 0.6,
             min_speed_fraction: 0.08,
             goal_speed: 0.3,
+            search: crate::hybrid_astar::SearchConfig::default(),
         }
     }
 }
@@ -1307,7 +1310,8 @@ impl Config {
             c.min_speed_fraction,
             0.0,
             1.0,
-        )
+        )?;
+        c.search.validate()
     }
 }
 

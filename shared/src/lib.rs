@@ -15,6 +15,8 @@
 //! - [`reeds_shepp`]: shortest Reeds-Shepp paths (OMPL's 48 words), also to a point with free final heading.
 //! - [`evaluation`]: the paper's evaluation protocol, its runner over any controller and env, its reports.
 //! - [`classical`]: the classical reference controller (Reeds-Shepp path, pure-pursuit tracking).
+//! - [`hybrid_astar`]: the classical planner among obstacles (Hybrid A* with Reeds-Shepp analytic expansions).
+//! - [`scan_map`]: the scan returns a controller has seen, the map its planner searches.
 //! - [`atomic_file`]: files written whole or not at all (a unique temporary name, fsync, rename).
 //! - [`config`]: the run's TOML configuration with every constant of the paper as a default.
 //! - [`error`]: the domain's error type; every variant names the offending value or key.
@@ -32,10 +34,12 @@ pub mod error;
 pub mod evaluation;
 pub mod features;
 pub mod geometry;
+pub mod hybrid_astar;
 pub mod metrics;
 pub mod observation;
 pub mod reeds_shepp;
 pub mod rewards;
+pub mod scan_map;
 pub mod scene;
 pub mod robot;
 pub mod run_stats;
