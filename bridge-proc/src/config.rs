@@ -54,6 +54,11 @@ pub struct RosConfig {
     pub odom_topic: String,
     /// sensor_msgs/JointState with the wheel speeds and steering angles and rates.
     pub joint_states_topic: String,
+    /// sensor_msgs/LaserScan of the robot's planar laser; subscribed only when `task.observation` has a
+    /// `range_scan`.
+    pub scan_topic: String,
+    /// The laser's mounting pose in `base_frame`: [x, y, yaw] (m, m, rad).
+    pub scan_offset: [f64; 3],
     /// Where commands go (message type set by `command`).
     pub cmd_topic: String,
     pub command: CommandKind,
@@ -82,6 +87,8 @@ impl Default for RosConfig {
             node_name: s("maneuvernet_bridge"),
             odom_topic: s("/odometry/filtered"),
             joint_states_topic: s("/joint_states"),
+            scan_topic: s("/scan"),
+            scan_offset: [0.0; 3],
             cmd_topic: s("/cmd_vel"),
             command: CommandKind::Twist,
             goal_pose_topic: s("/move_base_simple/goal"),
@@ -210,7 +217,8 @@ impl BridgeConfig {
             return Err(ConfigError::new(
                 "task.observation",
                 format!(
-                    "lists `{}`, which a ROS robot does not publish to the bridge (it observes the fields of \"paper\")",
+                    "lists `{}`, which a ROS robot does not publish to the bridge (it observes the fields of \
+                     \"paper\", goal_heading, previous_command and range_scan)",
                     field.name(),
                 ),
             ));
@@ -246,6 +254,18 @@ impl BridgeConfig {
             if value.trim().is_empty() {
                 return Err(ConfigError::new(key, "must not be empty"));
             }
+        }
+        if self.task.observation.scan().is_some() && r.scan_topic.trim().is_empty() {
+            return Err(ConfigError::new(
+                "ros.scan_topic",
+                "must not be empty: task.observation has a range_scan, which the bridge reads from this topic",
+            ));
+        }
+        if let Some(i) = r.scan_offset.iter().position(|v| !v.is_finite()) {
+            return Err(ConfigError::new(
+                format!("ros.scan_offset[{i}]"),
+                format!("must be finite ([x, y, yaw] in m, m, rad), got {}", r.scan_offset[i]),
+            ));
         }
         if !r.master_uri.is_empty() && !r.master_uri.starts_with("http://") {
             return Err(ConfigError::new(
@@ -340,6 +360,13 @@ mod tests {
             ),
             ("[task]\nd_th = -1.0\n", "task.d_th"),
             ("[robot]\ndt = 0.0\n", "robot.dt"),
+            (
+                "[ros]\nscan_topic = \"\"\n[task]\n\
+                 observation = [\"robot_position\", \"goal_position\", \"yaw\", \"range_scan\"]\n",
+                "ros.scan_topic",
+            ),
+            ("[ros]\nscan_offset = [0.1, nan, 0.0]\n", "ros.scan_offset[1]"),
+            ("[ros]\nscan_offset = [0.1, 0.0]\n", "ros.scan_offset"),
             // The rear joints are not published to the bridge.
             (
                 "[task]\nobservation = [\"robot_position\", \"goal_position\", \"yaw\", \"rear_steering_angles\"]\n",
@@ -350,6 +377,20 @@ mod tests {
             let err = BridgeConfig::from_toml_str(text).unwrap_err();
             assert!(err.to_string().contains(key), "{text:?}: {err}");
         }
+    }
+
+    #[test]
+    fn a_range_scan_layout_is_read_from_the_scan_topic() {
+        let c = BridgeConfig::from_toml_str(
+            "[ros]\nscan_offset = [0.2, 0.0, 3.14159]\n[task]\nobservation = [\"robot_position\", \"goal_position\", \
+             \"yaw\", { range_scan = { beams = 72, fov_deg = 270.0 } }]\n",
+        )
+        .unwrap();
+        assert_eq!(c.ros.scan_topic, "/scan");
+        assert_eq!(c.ros.scan_offset, [0.2, 0.0, 3.14159]);
+        assert_eq!(c.task.observation.scan().map(|g| g.beams), Some(72));
+        // Without a range_scan the topic is not used, so it may be empty.
+        assert!(BridgeConfig::from_toml_str("[ros]\nscan_topic = \"\"\n").is_ok());
     }
 
     #[test]

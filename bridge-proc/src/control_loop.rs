@@ -5,6 +5,7 @@
 //! per control step (flagged deterministic: a real robot runs the test-time policy tanh(mean)) and waits for the
 //! answer with the same sequence number. Steps are paced by the robot's odometry stamps ([`ControlClock`]). The
 //! action goes through `shared::robot::ActionPipeline` (clip, scale, rate limit) exactly as in the simulator.
+//! When the observation has a range scan, the last usable laser scan, resampled by [`crate::scan`], fills it.
 //! Between inputs the loop sleeps on the input channel until the next safety deadline, so a stale state or a
 //! missing action stops the robot on time even when nothing arrives. When the actor misses its deadline the
 //! bridge runs iceoryx2's dead-node detection: a dead actor is reported, cleaned up, and the next actor that
@@ -25,6 +26,7 @@ use crate::pacing::{ControlClock, Pace};
 use crate::robot_state::{Episode, FrontJoints, Goal, Odometry, robot_state};
 use crate::ros_link::{GoalInput, RobotInput, RosLink};
 use crate::safety::{Fault, Limits, Safety, Transition, Verdict};
+use crate::scan::{ScanError, ScanResampler};
 
 /// The longest the loop sleeps without looking at signals.
 const IDLE_WAKE: Duration = Duration::from_millis(100);
@@ -64,6 +66,12 @@ struct Bridge {
     clock: ControlClock,
     odometry: Option<Odometry>,
     joints: Option<FrontJoints>,
+    /// The last usable scan's ranges on the layout's beams; empty until one came (or without a range scan).
+    ranges: Vec<f64>,
+    /// Whether the observation has a range scan, so a scan is part of the robot's state.
+    needs_scan: bool,
+    /// Why scans are being ignored, logged when it starts or changes, not for every scan.
+    scan_failing: Option<String>,
     episode: Option<Episode>,
     /// A goal from the command line, relative to the robot, started once the robot's state is known.
     pending_goal: Option<Goal>,
@@ -100,9 +108,31 @@ pub fn run(config: BridgeConfig, run: RunName, goal: Option<Goal>) -> Result<()>
             protocol.num_envs
         );
     }
-    let (ros, inputs) = RosLink::start(&config.ros)?;
+    let resampler = config
+        .task
+        .observation
+        .scan()
+        .map(|geometry| ScanResampler::new(*geometry, config.ros.scan_offset.into()));
+    let mut safety = Safety::new(Limits {
+        action_timeout: config.action_timeout(),
+        state_timeout: config.state_timeout(),
+    });
+    let scans = match &resampler {
+        Some(r) => {
+            safety.watch_scan(&format!("scan on {}", config.ros.scan_topic));
+            let g = r.geometry();
+            format!(
+                ", scans {} (laser at {:?} in {}, onto {} beams over {} deg)",
+                config.ros.scan_topic, config.ros.scan_offset, config.ros.base_frame, g.beams, g.fov_deg
+            )
+        }
+        None => String::new(),
+    };
+    let needs_scan = resampler.is_some();
+    let (ros, inputs) = RosLink::start(&config.ros, resampler)?;
     log.say(&format!(
-        "connected to the ROS master at {}; odometry {}, joint states {}, commands {} ({:?}); goals on {:?} / {:?}",
+        "connected to the ROS master at {}; odometry {}, joint states {}{scans}, commands {} ({:?}); goals on {:?} \
+         / {:?}",
         config.ros.resolved_master_uri(),
         config.ros.odom_topic,
         config.ros.joint_states_topic,
@@ -113,16 +143,16 @@ pub fn run(config: BridgeConfig, run: RunName, goal: Option<Goal>) -> Result<()>
     ));
     let mut bridge = Bridge {
         pipeline: ActionPipeline::new(config.robot),
-        safety: Safety::new(Limits {
-            action_timeout: config.action_timeout(),
-            state_timeout: config.state_timeout(),
-        }),
+        safety,
         clock: ControlClock::new(config.robot.dt),
         config,
         log,
         origin: Instant::now(),
         odometry: None,
         joints: None,
+        ranges: Vec::new(),
+        needs_scan,
+        scan_failing: None,
         episode: None,
         pending_goal: goal,
         seq: 0,
@@ -213,6 +243,7 @@ impl Bridge {
                 // Not fresh state: the staleness rule stops the robot if this persists.
                 Err(e) => self.log.say(&format!("joint states ignored: {e}")),
             },
+            RobotInput::Scan { at, ranges } => self.on_scan(at, ranges)?,
             RobotInput::Goal(goal) => self.set_goal(&goal),
             RobotInput::Master { up: false, detail } => self.log.say(&format!(
                 "warning: {detail}; the robot's topics keep flowing between the nodes already connected, but no \
@@ -227,15 +258,61 @@ impl Bridge {
         Ok(())
     }
 
+    /// A usable scan becomes the observation's; a faulty one is no scan (logged when the fault starts or changes;
+    /// the staleness rule stops the robot if no usable one follows). A laser that cannot cover the layout's beams
+    /// ends the bridge: the policy's observation does not fit this robot.
+    fn on_scan(&mut self, at: Instant, ranges: Result<Vec<f64>, ScanError>) -> Result<()> {
+        let topic = &self.config.ros.scan_topic;
+        match ranges {
+            Ok(ranges) => {
+                self.safety.on_scan(self.since_origin(at));
+                self.ranges = ranges;
+                if self.scan_failing.take().is_some() {
+                    self.log.say(&format!("scans on {topic} are usable again"));
+                }
+                self.start_pending_goal();
+            }
+            Err(e @ ScanError::Uncovered { .. }) => bail!(
+                "the laser on {topic} (ros.scan_topic) cannot give the observation's range_scan: {e}; drive it \
+                 with a policy whose range_scan the laser covers (task.observation), or correct ros.scan_offset"
+            ),
+            Err(e) => {
+                let why = e.to_string();
+                if self.scan_failing.as_deref() != Some(why.as_str()) {
+                    self.log.say(&format!(
+                        "scan on {topic} ignored: {why}; the robot stops if no usable scan comes within \
+                         safety.state_timeout_ms"
+                    ));
+                    self.scan_failing = Some(why);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The robot's state, once all that the observation needs has come: odometry, joint states, and a scan when
+    /// the observation has one.
     fn robot(&self) -> Option<RobotState> {
+        if self.needs_scan && self.ranges.is_empty() {
+            return None;
+        }
         Some(robot_state(self.odometry.as_ref()?, self.joints.as_ref()?))
+    }
+
+    /// What [`Bridge::robot`] waits for, for the log.
+    fn state_parts(&self) -> &'static str {
+        if self.needs_scan {
+            "odometry, joint states and a scan"
+        } else {
+            "odometry and joint states"
+        }
     }
 
     fn start_pending_goal(&mut self) {
         if !self.state_seen && self.robot().is_some() {
             self.state_seen = true;
             self.log
-                .say("robot state received (odometry and joint states)");
+                .say(&format!("robot state received ({})", self.state_parts()));
         }
         if let (Some(goal), Some(robot)) = (self.pending_goal, self.robot()) {
             self.pending_goal = None;
@@ -255,8 +332,11 @@ impl Bridge {
     fn set_goal(&mut self, goal: &GoalInput) {
         let Some(robot) = self.robot() else {
             self.log.say(&format!(
-                "goal ({}, {}) on {} ignored: no robot state yet (odometry and joint states needed)",
-                goal.x, goal.y, goal.topic
+                "goal ({}, {}) on {} ignored: no robot state yet ({} needed)",
+                goal.x,
+                goal.y,
+                goal.topic,
+                self.state_parts()
             ));
             return;
         };
@@ -371,7 +451,7 @@ impl Bridge {
         }
         let readings = Readings {
             previous_command: self.pipeline.previous(),
-            ranges: &[],
+            ranges: &self.ranges,
         };
         let observation = match episode.observation(&task.observation, &robot, &readings) {
             Ok(o) => {
@@ -502,7 +582,7 @@ impl Bridge {
                 ros.send(self.stop_command())?;
                 self.log.say(&format!(
                     "STOP: {fault}; zero speed commanded{}",
-                    hint(&fault)
+                    hint(&fault, self.state_parts())
                 ));
             }
             Some(Transition::Resumed) => self.log.say("resuming: actions are on time again"),
@@ -512,12 +592,11 @@ impl Bridge {
     }
 }
 
-fn hint(fault: &Fault) -> &'static str {
+/// What ends a stop, for its log line; `state`: what the robot's state is made of.
+fn hint(fault: &Fault, state: &str) -> String {
     match fault {
-        Fault::NoAction { .. } | Fault::ActorDead { .. } => "; waiting for an actor to answer",
-        Fault::StaleState { .. } | Fault::NoControlStep { .. } => {
-            "; waiting for fresh odometry and joint states"
-        }
-        _ => "",
+        Fault::NoAction { .. } | Fault::ActorDead { .. } => "; waiting for an actor to answer".to_string(),
+        Fault::StaleState { .. } | Fault::NoControlStep { .. } => format!("; waiting for fresh {state}"),
+        _ => String::new(),
     }
 }

@@ -2,6 +2,7 @@
 //!
 //! - [`config`]: the bridge's TOML configuration (the RR100's ROS interface as defaults, errors naming the key).
 //! - [`robot_state`]: the observation rebuilt from odometry and joint states, in the frame where the goal was set.
+//! - [`scan`]: the observation's range scan resampled from the robot's `sensor_msgs/LaserScan`.
 //! - [`pacing`]: the 40 Hz control steps taken from the robot's odometry stamps.
 //! - [`safety`]: the stop rules (late or non-finite action, non-finite observation, stale state, dead actor).
 //! - [`command`]: the robot command of an applied centre command (twist or servo targets) and the stop command.
@@ -15,3 +16,4 @@ pub mod pacing;
 pub mod robot_state;
 pub mod ros_link;
 pub mod safety;
+pub mod scan;

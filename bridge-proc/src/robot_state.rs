@@ -11,10 +11,11 @@ use shared::robot::{FL, FR, RobotState};
 use shared::task::{GoalError, GoalKind, Pose2, wrap_angle};
 
 /// Whether the bridge can fill `field`: the paper's fields from odometry and the front joints, which is what a
-/// ROS robot publishes to it, the goal heading from the goal pose it was sent, and the previous command from
-/// what it sent; a layout with another (the rear joints) is refused by the bridge's config.
+/// ROS robot publishes to it, the goal heading from the goal pose it was sent, the previous command from what it
+/// sent, and a range scan from the robot's laser (`crate::scan`); a layout with another (the rear joints) is
+/// refused by the bridge's config.
 pub fn observed(field: ObsField) -> bool {
-    matches!(field, ObsField::GoalHeading | ObsField::PreviousCommand)
+    matches!(field, ObsField::GoalHeading | ObsField::PreviousCommand | ObsField::RangeScan)
         || ObservationLayout::paper().fields().contains(&field)
 }
 

@@ -1,6 +1,6 @@
 //! The robot side of the bridge: a ROS 1 node (roslibrust's native client, no ROS installation needed) that
-//! turns the robot's odometry, joint states and goals into [`RobotInput`]s for the control loop, and publishes
-//! its [`RobotCommand`]s.
+//! turns the robot's odometry, joint states, laser scans (when the observation has a range scan) and goals into
+//! [`RobotInput`]s for the control loop, and publishes its [`RobotCommand`]s.
 //!
 //! roslibrust is async; the control loop is not (iceoryx2 ports stay on one thread). So the node runs on a small
 //! tokio runtime of its own thread, inputs reach the loop over a std channel (stamped on arrival, so the loop
@@ -16,6 +16,7 @@ use roslibrust::ros1::NodeHandle;
 use crate::command::RobotCommand;
 use crate::config::{CommandKind, RosConfig};
 use crate::robot_state::{FrontJoints, JointStateError, Odometry, front_joints};
+use crate::scan::{LaserScan, ScanError, ScanResampler};
 
 /// The generated ROS message types (from the definitions in `ros_msgs/`).
 #[allow(
@@ -55,6 +56,11 @@ pub enum RobotInput {
         at: Instant,
         joints: Result<FrontJoints, JointStateError>,
     },
+    /// A laser scan resampled onto the layout's beams, or why it gave none.
+    Scan {
+        at: Instant,
+        ranges: Result<Vec<f64>, ScanError>,
+    },
     Goal(GoalInput),
     /// The ROS master stopped answering (`up` false) or answers again (`up` true): topics between connected
     /// nodes survive its loss, so the loop warns and goes on.
@@ -70,8 +76,12 @@ pub struct RosLink {
 }
 
 impl RosLink {
-    /// Connects to the master, subscribes and advertises; fails with the master's URI in the message.
-    pub fn start(config: &RosConfig) -> Result<(Self, mpsc::Receiver<RobotInput>)> {
+    /// Connects to the master, subscribes and advertises; fails with the master's URI in the message. With
+    /// `scan`, the laser's scans are subscribed and resampled by it.
+    pub fn start(
+        config: &RosConfig,
+        scan: Option<ScanResampler>,
+    ) -> Result<(Self, mpsc::Receiver<RobotInput>)> {
         let (input_tx, input_rx) = mpsc::channel();
         let (command_tx, command_rx) = tokio::sync::mpsc::unbounded_channel();
         let (ready_tx, ready_rx) = mpsc::channel::<Result<()>>();
@@ -90,7 +100,7 @@ impl RosLink {
                         return;
                     }
                 };
-                runtime.block_on(run_node(config, input_tx, command_rx, ready_tx));
+                runtime.block_on(run_node(config, scan, input_tx, command_rx, ready_tx));
             })
             .context("cannot spawn the ROS thread")?;
         match ready_rx.recv() {
@@ -136,6 +146,7 @@ fn now_stamp() -> roslibrust::codegen::integral_types::Time {
 
 async fn run_node(
     config: RosConfig,
+    scan: Option<ScanResampler>,
     inputs: mpsc::Sender<RobotInput>,
     mut commands: tokio::sync::mpsc::UnboundedReceiver<RobotCommand>,
     ready: mpsc::Sender<Result<()>>,
@@ -165,6 +176,17 @@ async fn run_node(
                     config.joint_states_topic
                 )
             })?;
+        let scans = match scan {
+            None => None,
+            Some(resampler) => Some((
+                nh.subscribe::<msgs::sensor_msgs::LaserScan>(&config.scan_topic, 4)
+                    .await
+                    .with_context(|| {
+                        format!("cannot subscribe to {} (ros.scan_topic)", config.scan_topic)
+                    })?,
+                resampler,
+            )),
+        };
         let goal_poses = if config.goal_pose_topic.is_empty() {
             None
         } else {
@@ -209,9 +231,9 @@ async fn run_node(
                     })?,
             ),
         };
-        anyhow::Ok((nh, odom, joints, goal_poses, goal_points, publisher))
+        anyhow::Ok((nh, odom, joints, scans, goal_poses, goal_points, publisher))
     };
-    let (nh, mut odom, mut joints, goal_poses, goal_points, publisher) = match setup.await {
+    let (nh, mut odom, mut joints, scans, goal_poses, goal_points, publisher) = match setup.await {
         Ok(parts) => {
             let _ = ready.send(Ok(()));
             parts
@@ -280,6 +302,30 @@ async fn run_node(
             }
         }
     });
+    let scan_task = scans.map(|(mut sub, resampler)| {
+        let scan_inputs = inputs.clone();
+        let topic = config.scan_topic.clone();
+        tokio::spawn(async move {
+            while let Some(message) = sub.next().await {
+                let input = match message {
+                    Ok(m) => RobotInput::Scan {
+                        at: Instant::now(),
+                        ranges: resampler.resample(&LaserScan {
+                            angle_min: m.angle_min.into(),
+                            angle_increment: m.angle_increment.into(),
+                            range_min: m.range_min.into(),
+                            range_max: m.range_max.into(),
+                            ranges: &m.ranges,
+                        }),
+                    },
+                    Err(e) => RobotInput::Error(format!("{topic}: {e}")),
+                };
+                if scan_inputs.send(input).is_err() {
+                    break;
+                }
+            }
+        })
+    });
     let mut goal_tasks = Vec::new();
     if let Some(mut sub) = goal_poses {
         let goal_inputs = inputs.clone();
@@ -342,7 +388,7 @@ async fn run_node(
     master_task.abort();
     odom_task.abort();
     joints_task.abort();
-    for t in goal_tasks {
+    for t in goal_tasks.into_iter().chain(scan_task) {
         t.abort();
     }
     drop(publisher);

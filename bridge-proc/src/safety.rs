@@ -2,9 +2,9 @@
 //!
 //! While a goal is active the robot may move only if all of these hold: an action arrived within
 //! `action_timeout` (2 control periods by default) of the previous one (or of the goal's start), the last action
-//! and the last observation were finite, odometry and joint states are younger than `state_timeout`, and the
-//! actor is not known dead. Otherwise the verdict is [`Verdict::Stop`] with the first failed rule, and the bridge
-//! commands zero speed at once. Every fault clears by itself when its cause does: a fresh finite action (the
+//! and the last observation were finite, odometry and joint states (and the laser scan, when the observation has
+//! one) are younger than `state_timeout`, and the actor is not known dead. Otherwise the verdict is
+//! [`Verdict::Stop`] with the first failed rule, and the bridge commands zero speed at once. Every fault clears by itself when its cause does: a fresh finite action (the
 //! actor is back), a finite observation, fresh state. Time is a `Duration` since any fixed origin.
 
 use std::time::Duration;
@@ -20,9 +20,9 @@ pub enum Fault {
     NonFiniteAction { detail: String },
     /// The last observation could not be built finite.
     NonFiniteObservation { detail: String },
-    /// Odometry or joint states are too old (or never came).
+    /// Odometry, joint states or the scan are too old (or never came); `what` names the stream.
     StaleState {
-        what: &'static str,
+        what: String,
         age: Option<Duration>,
     },
     /// iceoryx2's dead-node detection found the actor dead.
@@ -86,12 +86,30 @@ pub struct Limits {
     pub state_timeout: Duration,
 }
 
+/// A stream of robot state that must stay fresh: its name for the log, and when it last brought good data.
+#[derive(Clone, Debug)]
+struct Freshness {
+    what: String,
+    at: Option<Duration>,
+}
+
+impl Freshness {
+    fn new(what: &str) -> Self {
+        Self {
+            what: what.to_string(),
+            at: None,
+        }
+    }
+}
+
 /// The safety state machine.
 #[derive(Clone, Debug)]
 pub struct Safety {
     limits: Limits,
-    odometry_at: Option<Duration>,
-    joint_states_at: Option<Duration>,
+    odometry: Freshness,
+    joint_states: Freshness,
+    /// The laser scan, watched once [`Safety::watch_scan`] says the observation needs it.
+    scan: Option<Freshness>,
     /// When the active goal started, or None without a goal.
     armed_at: Option<Duration>,
     last_action_at: Option<Duration>,
@@ -107,8 +125,9 @@ impl Safety {
     pub fn new(limits: Limits) -> Self {
         Self {
             limits,
-            odometry_at: None,
-            joint_states_at: None,
+            odometry: Freshness::new("odometry"),
+            joint_states: Freshness::new("joint states"),
+            scan: None,
             armed_at: None,
             last_action_at: None,
             last_observation_at: None,
@@ -123,12 +142,28 @@ impl Safety {
         self.limits
     }
 
+    /// The observation has a range scan: scans, named `what` in the log, must stay fresh like odometry.
+    pub fn watch_scan(&mut self, what: &str) {
+        self.scan = Some(Freshness::new(what));
+    }
+
     pub fn on_odometry(&mut self, now: Duration) {
-        self.odometry_at = Some(now);
+        self.odometry.at = Some(now);
     }
 
     pub fn on_joint_states(&mut self, now: Duration) {
-        self.joint_states_at = Some(now);
+        self.joint_states.at = Some(now);
+    }
+
+    /// A good scan arrived (a faulty one is no scan: the staleness rule stops the robot if they persist).
+    pub fn on_scan(&mut self, now: Duration) {
+        if let Some(scan) = self.scan.as_mut() {
+            scan.at = Some(now);
+        }
+    }
+
+    fn state_streams(&self) -> impl Iterator<Item = &Freshness> {
+        [&self.odometry, &self.joint_states].into_iter().chain(self.scan.as_ref())
     }
 
     /// A goal became active: actions are due from now on.
@@ -193,20 +228,14 @@ impl Safety {
                 detail: detail.clone(),
             });
         }
-        for (what, at) in [
-            ("odometry", self.odometry_at),
-            ("joint states", self.joint_states_at),
-        ] {
-            match at {
-                None => return Verdict::Stop(Fault::StaleState { what, age: None }),
-                Some(at) if now.saturating_sub(at) > self.limits.state_timeout => {
-                    return Verdict::Stop(Fault::StaleState {
-                        what,
-                        age: Some(now.saturating_sub(at)),
-                    });
-                }
-                Some(_) => {}
-            }
+        for stream in self.state_streams() {
+            let age = match stream.at {
+                None => None,
+                Some(at) if now.saturating_sub(at) > self.limits.state_timeout => Some(now.saturating_sub(at)),
+                Some(_) => continue,
+            };
+            let what = stream.what.clone();
+            return Verdict::Stop(Fault::StaleState { what, age });
         }
         if let Some(detail) = &self.observation_fault {
             return Verdict::Stop(Fault::NonFiniteObservation {
@@ -252,9 +281,9 @@ impl Safety {
         if !self.armed() {
             return None;
         }
-        let state = [self.odometry_at, self.joint_states_at]
-            .into_iter()
-            .flatten()
+        let state = self
+            .state_streams()
+            .filter_map(|stream| stream.at)
             .map(|at| at + self.limits.state_timeout)
             .min();
         let action = self
@@ -397,7 +426,7 @@ mod tests {
         assert_eq!(
             fault,
             Fault::StaleState {
-                what: "odometry",
+                what: "odometry".into(),
                 age: Some(ms(200))
             }
         );
@@ -411,15 +440,45 @@ mod tests {
         // Joint states now stale.
         let fault = stopped_for(s.update(ms(301)).1);
         assert!(
-            matches!(
-                fault,
-                Fault::StaleState {
-                    what: "joint states",
-                    ..
-                }
-            ),
+            matches!(fault, Fault::StaleState { ref what, .. } if what == "joint states"),
             "{fault:?}"
         );
+    }
+
+    #[test]
+    fn a_watched_scan_missing_or_stale_stops_like_odometry_and_fresh_scans_resume() {
+        let mut s = Safety::new(limits());
+        s.watch_scan("scan on /scan");
+        s.on_odometry(ms(0));
+        s.on_joint_states(ms(0));
+        s.arm(ms(0));
+        let fault = stopped_for(s.update(ms(0)).1);
+        assert_eq!(fault.to_string(), "no robot state yet: no scan on /scan received");
+        s.on_scan(ms(10));
+        s.on_action(ms(10), [0.2, 0.0]).unwrap();
+        assert_eq!(s.update(ms(10)), (Verdict::Drive, Some(Transition::Resumed)));
+        // Scans stop; odometry, joints and actions go on. The scan's deadline is the watchdog's.
+        for k in 1..=4u64 {
+            let now = ms(10) + PERIOD * k as u32;
+            s.on_odometry(now);
+            s.on_joint_states(now);
+            s.on_action(now, [0.2, 0.0]).unwrap();
+        }
+        assert_eq!(s.next_deadline(), Some(ms(110)));
+        assert_eq!(s.update(ms(110)).1, None);
+        let fault = stopped_for(s.update(ms(111)).1);
+        assert!(fault.to_string().contains("scan on /scan is 101.0 ms old"), "{fault}");
+        s.on_scan(ms(125));
+        s.on_action(ms(125), [0.2, 0.0]).unwrap();
+        assert_eq!(s.update(ms(125)).1, Some(Transition::Resumed));
+    }
+
+    #[test]
+    fn an_unwatched_scan_is_not_needed() {
+        let mut s = driving(ms(0));
+        s.on_scan(ms(0));
+        s.on_action(ms(5), [0.0, 0.0]).unwrap();
+        assert_eq!(s.update(ms(5)), (Verdict::Drive, None));
     }
 
     #[test]
