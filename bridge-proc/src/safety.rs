@@ -4,8 +4,9 @@
 //! `action_timeout` (2 control periods by default) of the previous one (or of the goal's start), the last action
 //! and the last observation were finite, odometry and joint states (and the laser scan, when the observation has
 //! one) are younger than `state_timeout`, and the actor is not known dead. Otherwise the verdict is
-//! [`Verdict::Stop`] with the first failed rule, and the bridge commands zero speed at once. Every fault clears by itself when its cause does: a fresh finite action (the
-//! actor is back), a finite observation, fresh state. Time is a `Duration` since any fixed origin.
+//! [`Verdict::Stop`] with the first failed rule, and the bridge commands zero speed at once. Every fault clears by
+//! itself when its cause does: a fresh finite action (the actor is back), a finite observation, fresh state. Time
+//! is a `Duration` since any fixed origin.
 
 use std::time::Duration;
 
