@@ -12,8 +12,8 @@
 //! bridge-proc built, as `scripts/test.sh` does.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::process::Command;
+use std::time::{Duration, Instant};
 
 use learner_proc::any_agent::AnyAgent;
 use learner_proc::train_loop::{GoalSource, LoopSettings, TrainLoop};
@@ -22,6 +22,10 @@ use shared::config::Config;
 use shared::env::Env;
 use shared::rewards::RewardKind;
 use shared::robot::{KinematicPlant, RobotParams};
+
+#[path = "support/ros.rs"]
+mod ros;
+use ros::{free_port, parse, require_ros, spawn_robot, start_master, wall_seconds};
 
 const TRAIN_STEPS: u64 = 12_000;
 const D_TH: f64 = 0.2;
@@ -64,50 +68,6 @@ fn train_policy(path: &Path) {
     learner_proc::export::export_agent(path, run.agent(), &c.robot).unwrap();
 }
 
-fn ros_installed() -> Result<(), String> {
-    let master = Command::new("rosmaster")
-        .arg("--help")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status();
-    if !matches!(master, Ok(s) if s.success()) {
-        return Err("`rosmaster` not found".into());
-    }
-    let python = Command::new("/usr/bin/python3")
-        .args([
-            "-c",
-            "import rospy, nav_msgs.msg, sensor_msgs.msg, geometry_msgs.msg",
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status();
-    if !matches!(python, Ok(s) if s.success()) {
-        return Err("/usr/bin/python3 cannot import rospy and the message packages".into());
-    }
-    Ok(())
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn wall_seconds() -> f64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .unwrap()
-        .as_secs_f64()
-}
-
-/// Numbers of the stand-in's `tag T a b c` lines.
-fn parse(line: &str, tag: &str) -> Option<Vec<f64>> {
-    let mut parts = line.split_whitespace();
-    (parts.next()? == tag).then(|| parts.filter_map(|p| p.parse().ok()).collect())
-}
-
 /// The wait the bridge's stop line reports ("STOP: no action for 58.1 ms; ..."), when the stop was that rule's.
 fn stop_wait_ms(stop: &str) -> Option<f64> {
     let rest = stop.split("no action for ").nth(1)?;
@@ -123,23 +83,6 @@ fn last_state(standin: &Proc) -> Vec<f64> {
         .expect("the stand-in reported its state")
 }
 
-/// `rosmaster --core` on `port`, once it listens.
-fn start_master(port: u16, home: &Path) -> Proc {
-    let mut master_cmd = Command::new("rosmaster");
-    master_cmd.args(["--core", "-p", &port.to_string()]);
-    ros_env(&mut master_cmd, port, home);
-    let master = Proc::spawn_command("rosmaster", master_cmd);
-    let up = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            up.elapsed() < Duration::from_secs(20),
-            "rosmaster did not listen on port {port}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    master
-}
-
 /// The lines taken in from `proc` after the last one containing `from`.
 fn lines_after<'a>(proc: &'a Proc, from: &str) -> &'a [String] {
     let seen = proc.seen();
@@ -147,54 +90,9 @@ fn lines_after<'a>(proc: &'a Proc, from: &str) -> &'a [String] {
     &seen[start + 1..]
 }
 
-fn ros_env(command: &mut Command, port: u16, home: &Path) {
-    command
-        .env("ROS_MASTER_URI", format!("http://127.0.0.1:{port}"))
-        .env("ROS_IP", "127.0.0.1")
-        .env_remove("ROS_HOSTNAME")
-        .env("ROS_HOME", home)
-        .env("ROS_LOG_DIR", home.join("log"));
-}
-
-/// The bridge on `run` with `config`, once it has reached the ROS master.
-fn spawn_bridge(run: &str, config: &Path, port: u16, home: &Path) -> Proc {
-    let mut bridge_cmd = Command::new(workspace_binary("bridge-proc"));
-    bridge_cmd.args(["--run", run, "--config"]).arg(config);
-    ros_env(&mut bridge_cmd, port, home);
-    let mut bridge = Proc::spawn_command("bridge-proc", bridge_cmd);
-    bridge.wait_for_next("connected to the ROS master", Duration::from_secs(20));
-    bridge
-}
-
-/// The rospy stand-in of the robot with `params`, once it is ready.
-fn spawn_standin(params: &RobotParams, port: u16, home: &Path) -> Proc {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/robot_standin.py");
-    let mut standin_cmd = Command::new("/usr/bin/python3");
-    standin_cmd.arg(&script).args([
-        "--l",
-        &params.l.to_string(),
-        "--w",
-        &params.w.to_string(),
-        "--r",
-        &params.r.to_string(),
-        "--dt",
-        &params.dt.to_string(),
-    ]);
-    ros_env(&mut standin_cmd, port, home);
-    // Its state, command and joint lines come at the control rate: a failure shows the others.
-    let mut standin =
-        Proc::spawn_command("robot_standin.py", standin_cmd).hide_in_reports(&["state ", "cmd "]);
-    standin.wait_for_next("ready", Duration::from_secs(20));
-    standin
-}
-
 #[test]
 fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
-    if let Err(why) = ros_installed() {
-        panic!(
-            "ROS 1 is not installed ({why}): run scripts/install-deps.sh (scripts/test.sh runs it)"
-        );
-    }
+    require_ros();
     let actor_exe = workspace_binary("actor-proc");
     let run = unique_run("bridge");
     let scratch = ScratchDir::new(&run);
@@ -225,17 +123,9 @@ fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
     };
     let mut actor = spawn_actor();
 
-    let config = dir.join("bridge.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[task]\nd_th = {D_TH}\nmax_episode_steps = 300\n[safety]\nstate_timeout_ms = {STATE_TIMEOUT_MS}\n"
-        ),
-    )
-    .unwrap();
-    let mut bridge = spawn_bridge(run.as_str(), &config, port, dir);
-    let mut standin = spawn_standin(&params, port, dir);
-    bridge.wait_for_next("robot state received", Duration::from_secs(20));
+    let config =
+        format!("[task]\nd_th = {D_TH}\nmax_episode_steps = 300\n[safety]\nstate_timeout_ms = {STATE_TIMEOUT_MS}\n");
+    let (mut bridge, mut standin, _) = spawn_robot(run.as_str(), &config, &params, &[], port, dir);
 
     // Goals through the whole chain: ROS goal topic -> bridge -> actor -> bridge -> /cmd_vel -> stand-in.
     for goal in GOALS {
@@ -429,11 +319,7 @@ fn a_pose_goal_sent_as_a_ros_pose_is_reached_in_position_and_heading() {
     // The classical controller answers as the actor (`actor-proc serve --classical`): a trained pose policy
     // takes minutes to learn, and what is tested is the chain's handling of the heading, from the
     // PoseStamped's orientation to the success test on the robot's own odometry.
-    if let Err(why) = ros_installed() {
-        panic!(
-            "ROS 1 is not installed ({why}): run scripts/install-deps.sh (scripts/test.sh runs it)"
-        );
-    }
+    require_ros();
     let run = unique_run("bridgepose");
     let scratch = ScratchDir::new(&run);
     let dir = scratch.path();
@@ -445,8 +331,6 @@ fn a_pose_goal_sent_as_a_ros_pose_is_reached_in_position_and_heading() {
     // The actor reads the run's config; the bridge its own, which has the same [task].
     let run_config = dir.join("pose.toml");
     std::fs::write(&run_config, &task).unwrap();
-    let config = dir.join("bridge.toml");
-    std::fs::write(&config, format!("{task}[safety]\nstate_timeout_ms = {STATE_TIMEOUT_MS}\n")).unwrap();
     let params = RobotParams::default();
     let port = free_port();
     let _master = start_master(port, dir);
@@ -456,9 +340,8 @@ fn a_pose_goal_sent_as_a_ros_pose_is_reached_in_position_and_heading() {
         .arg(&run_config);
     let mut actor = Proc::spawn_command("actor-proc", actor_cmd);
     actor.wait_for_next("serving", Duration::from_secs(20));
-    let mut bridge = spawn_bridge(run.as_str(), &config, port, dir);
-    let mut standin = spawn_standin(&params, port, dir);
-    bridge.wait_for_next("robot state received", Duration::from_secs(20));
+    let config = format!("{task}[safety]\nstate_timeout_ms = {STATE_TIMEOUT_MS}\n");
+    let (mut bridge, mut standin, _) = spawn_robot(run.as_str(), &config, &params, &[], port, dir);
 
     for goal in POSE_GOALS {
         standin.say(&format!("goal {} {} {}", goal[0], goal[1], goal[2]));
