@@ -7,11 +7,18 @@ Each 1/40 s of wall time it integrates the last /cmd_vel command with the exact 
 Ackermann mapping `shared::robot::double_ackermann` sets them) then /odometry/filtered (pose in `odom`, twist in
 `base_link`). The twist command is turned back into the centre command (omega_c, phi_c) it came from.
 
+With --scan-rays N it also publishes a sensor_msgs/LaserScan on /scan every --scan-every steps: N rays over the
+full circle from -pi, from a laser mounted at --scan-offset X Y YAW in base_link (frame `laser`), ray cast exactly
+against the circles (--scan-circle X Y R) and wall segments (--scan-wall X0 Y0 X1 Y1) of the odom frame, where the
+robot starts at the origin facing +x. A ray that meets nothing within --scan-range-max reads +inf (REP 117).
+
 Test protocol: lines on stdin, `goal X Y [HEADING]` (publish a goal pose X, Y metres ahead/left of the robot,
 turned by HEADING rad, default 0, frame base_link), `goal_point X Y` (the same as a PointStamped, no heading),
-`pause S` (publish no joint states for S seconds, as a robot whose joint driver hangs) and `quit`; lines on stdout, `ready`,
+`pause S` (publish no joint states for S seconds, as a robot whose joint driver hangs), `pause_scan S` (publish no
+scans for S seconds) and `quit`; lines on stdout, `ready`,
 `cmd T V W` for every command (T: wall time of arrival, s), `state T X Y YAW` after every step (T: wall time of
-publication), `goal T GX GY GYAW` with the goal in the odom frame, `paused T` and `unpaused T`.
+publication), `scan T` after every scan published, `goal T GX GY GYAW` with the goal in the odom frame, `paused T`
+and `unpaused T`, `scan_paused T` and `scan_unpaused T`.
 
 Robot constants (SPEC section 1) come from the command line: --l --w --r --dt.
 """
@@ -25,7 +32,7 @@ import time
 import rospy
 from geometry_msgs.msg import PointStamped, PoseStamped, Twist
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, LaserScan
 
 
 def out(line):
@@ -47,6 +54,52 @@ def double_ackermann(l, w, omega_c, phi_c):
     if phi_c >= 0.0:
         return (phi_i, phi_o), (omega_i, omega_o)
     return (-phi_o, -phi_i), (omega_o, omega_i)
+
+
+def ray_circle(ox, oy, dx, dy, cx, cy, r):
+    """Distance along the unit ray (ox, oy) + t (dx, dy) to the circle, or None."""
+    fx, fy = ox - cx, oy - cy
+    b = fx * dx + fy * dy
+    disc = b * b - (fx * fx + fy * fy - r * r)
+    if disc < 0.0:
+        return None
+    root = math.sqrt(disc)
+    for t in (-b - root, -b + root):
+        if t > 0.0:
+            return t
+    return None
+
+
+def ray_segment(ox, oy, dx, dy, x0, y0, x1, y1):
+    """Distance along the unit ray to the segment (x0, y0)-(x1, y1), or None."""
+    ex, ey = x1 - x0, y1 - y0
+    denom = dx * ey - dy * ex
+    if abs(denom) < 1e-12:
+        return None
+    wx, wy = x0 - ox, y0 - oy
+    t = (wx * ey - wy * ex) / denom
+    u = (wx * dy - wy * dx) / denom
+    if t > 0.0 and 0.0 <= u <= 1.0:
+        return t
+    return None
+
+
+def laser_ranges(robot_pose, args):
+    """The ranges of the laser's rays from the robot's pose (x, y, yaw), +inf where nothing is within range."""
+    x, y, yaw = robot_pose
+    off_x, off_y, off_yaw = args.scan_offset
+    c, s = math.cos(yaw), math.sin(yaw)
+    ox, oy = x + c * off_x - s * off_y, y + s * off_x + c * off_y
+    increment = 2.0 * math.pi / args.scan_rays
+    ranges = []
+    for i in range(args.scan_rays):
+        a = yaw + off_yaw - math.pi + i * increment
+        dx, dy = math.cos(a), math.sin(a)
+        hits = [ray_circle(ox, oy, dx, dy, *circle) for circle in args.scan_circle]
+        hits += [ray_segment(ox, oy, dx, dy, *wall) for wall in args.scan_wall]
+        best = min((h for h in hits if h is not None), default=math.inf)
+        ranges.append(best if best <= args.scan_range_max else math.inf)
+    return ranges, increment
 
 
 class Robot:
@@ -95,6 +148,13 @@ def main():
     parser.add_argument("--w", type=float, required=True)
     parser.add_argument("--r", type=float, required=True)
     parser.add_argument("--dt", type=float, required=True)
+    parser.add_argument("--scan-rays", type=int, default=0, help="0: no scan")
+    parser.add_argument("--scan-every", type=int, default=2, help="a scan every this many steps")
+    parser.add_argument("--scan-offset", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar=("X", "Y", "YAW"))
+    parser.add_argument("--scan-range-max", type=float, default=10.0)
+    parser.add_argument("--scan-circle", type=float, nargs=3, action="append", default=[], metavar=("X", "Y", "R"))
+    parser.add_argument("--scan-wall", type=float, nargs=4, action="append", default=[],
+                        metavar=("X0", "Y0", "X1", "Y1"))
     args = parser.parse_args()
 
     robot = Robot(args.l, args.w, args.r, args.dt)
@@ -103,6 +163,7 @@ def main():
     joints_pub = rospy.Publisher("/joint_states", JointState, queue_size=10)
     goal_pub = rospy.Publisher("/move_base_simple/goal", PoseStamped, queue_size=4)
     point_pub = rospy.Publisher("/clicked_point", PointStamped, queue_size=4)
+    scan_pub = rospy.Publisher("/scan", LaserScan, queue_size=4) if args.scan_rays > 0 else None
 
     def on_cmd(msg):
         out("cmd %.6f %.9f %.9f" % (time.time(), msg.linear.x, msg.angular.z))
@@ -136,6 +197,7 @@ def main():
         point_pub.publish(m)
 
     paused_until = [0.0]
+    scan_paused_until = [0.0]
     # Added to every stamp from a "clock_shift S" on: the robot's clock set back or forward.
     clock_shift = [0.0]
 
@@ -144,6 +206,8 @@ def main():
             parts = line.split()
             if parts[:1] == ["pause"]:
                 paused_until[0] = time.time() + float(parts[1])
+            elif parts[:1] == ["pause_scan"]:
+                scan_paused_until[0] = time.time() + float(parts[1])
             elif parts[:1] == ["clock_shift"]:
                 clock_shift[0] += float(parts[1])
                 out("clock_shifted %.6f %.3f" % (time.time(), clock_shift[0]))
@@ -160,12 +224,19 @@ def main():
     out("ready")
     rate = rospy.Rate(1.0 / args.dt)
     was_paused = False
+    was_scan_paused = False
+    steps = 0
     while not rospy.is_shutdown():
         robot.step()
+        steps += 1
         paused = time.time() < paused_until[0]
         if paused != was_paused:
             out("%s %.6f" % ("paused" if paused else "unpaused", time.time()))
             was_paused = paused
+        scan_paused = time.time() < scan_paused_until[0]
+        if scan_paused != was_scan_paused:
+            out("%s %.6f" % ("scan_paused" if scan_paused else "scan_unpaused", time.time()))
+            was_scan_paused = scan_paused
         now = rospy.Time.now() + rospy.Duration.from_sec(clock_shift[0])
         js = JointState()
         js.header.stamp = now
@@ -186,6 +257,17 @@ def main():
         od.twist.twist.angular.z = robot.yaw_rate
         odom_pub.publish(od)
         out("state %.6f %.9f %.9f %.9f" % (time.time(), robot.x, robot.y, robot.yaw))
+        if scan_pub is not None and not scan_paused and steps % args.scan_every == 0:
+            sc = LaserScan()
+            sc.header.stamp = now
+            sc.header.frame_id = "laser"
+            sc.ranges, sc.angle_increment = laser_ranges((robot.x, robot.y, robot.yaw), args)
+            sc.angle_min = -math.pi
+            sc.angle_max = -math.pi + (args.scan_rays - 1) * sc.angle_increment
+            sc.scan_time = args.dt * args.scan_every
+            sc.range_min, sc.range_max = 0.05, args.scan_range_max
+            scan_pub.publish(sc)
+            out("scan %.6f" % time.time())
         try:
             rate.sleep()
         except rospy.ROSInterruptException:
