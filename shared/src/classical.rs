@@ -31,7 +31,7 @@ use crate::reeds_shepp::{RsPath, Segment, for_each_candidate, shortest_path_unit
 use crate::robot::RobotParams;
 use crate::observation::{ObsField, ObservationLayout};
 use crate::scan_map::ScanMap;
-use crate::scene::{Footprint, ScanGeometry};
+use crate::scene::ScanGeometry;
 use crate::task::{Pose2, wrap_angle};
 
 /// Golden-section iterations refining the best final headings of the grid.
@@ -42,6 +42,9 @@ const HEADING_REFINE_CANDIDATES: usize = 3;
 const EMPTY_SEGMENT: f64 = 1e-9;
 /// Spacing of the checks of a path against the scan's map (m).
 const CHECK_SPACING: f64 = 0.05;
+/// A robot that moved less than `STUCK_DISTANCE` (m) in `STUCK_STEPS` steps while driving is stuck.
+const STUCK_STEPS: u32 = 40;
+const STUCK_DISTANCE: f64 = 0.02;
 
 /// A Reeds-Shepp path chosen for a goal position, in the frame of the pose it starts from.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -241,6 +244,9 @@ pub struct ReplanCounts {
     pub passed_goal: usize,
     /// New scan returns blocked the path being driven.
     pub blocked: usize,
+    /// The robot stood still while driving (an obstacle the scan does not show, such as a wall's end between
+    /// two beams).
+    pub stuck: usize,
 }
 
 /// What the Hybrid A* searches cost, for the planning time beside the baseline's figures.
@@ -285,6 +291,8 @@ pub struct ClassicalController {
     map: ScanMap,
     /// The map gained points since the path was last checked against it.
     map_unchecked: bool,
+    /// Where the robot was `STUCK_STEPS` steps ago at most, and how many steps since.
+    stuck_watch: ([f64; 2], u32),
     outline: Outline,
     /// The outline the current path keeps clear of the map, and whether it is a search's (a free-space path
     /// driven because no search found a way is not checked: replanning would only find none again).
@@ -321,7 +329,7 @@ impl ClassicalController {
             robot,
             layout: layout.clone(),
             steering: steering.start,
-            outline: Outline::of(&Footprint::default(), settings.search.inflation),
+            outline: Outline::of_config(&crate::config::Config::default(), settings.search.inflation),
             settings,
             goal: [0.0; 2],
             goal_heading: None,
@@ -332,6 +340,7 @@ impl ClassicalController {
             scan,
             map: ScanMap::default(),
             map_unchecked: false,
+            stuck_watch: ([0.0; 2], 0),
             path_outline: None,
             searches: SearchCounts::default(),
         })
@@ -341,7 +350,7 @@ impl ClassicalController {
     pub fn from_config(config: &crate::config::Config) -> Result<Self, Error> {
         config.validate()?;
         let mut controller = Self::new(config.robot, config.classical.clone(), &config.task.observation)?;
-        controller.outline = Outline::of(&Footprint::of(config), config.classical.search.inflation);
+        controller.outline = Outline::of_config(config, config.classical.search.inflation);
         Ok(controller)
     }
 
@@ -383,13 +392,15 @@ impl ClassicalController {
     fn read_scan(&mut self, obs: &[f32], pose: Pose2) -> bool {
         let Some(scan) = &self.scan else { return false };
         let ranges = &obs[scan.range.clone()];
-        self.map.add_scan(pose, &scan.geometry, &scan.angles, ranges, self.outline.width()) > 0
+        self.map.add_scan(pose, &scan.geometry, &scan.angles, ranges) > 0
     }
 
     /// Whether the map blocks the path being driven from pose `from` of its first leg on (checked every few
-    /// centimetres).
+    /// centimetres), with the robot's bare outline.
     fn path_blocked(&self, from: usize) -> bool {
-        let Some(outline) = self.path_outline else { return false };
+        // The bare outline: a path that only lost some of its planned room is driven on; replanning for room
+        // would turn back from a bay whose inner walls come into view.
+        let Some(outline) = self.path_outline.map(|o| Outline { inflation: 0.0, ..o }) else { return false };
         let every = ((CHECK_SPACING / self.settings.path_resolution).round() as usize).max(1);
         self.legs.iter().enumerate().any(|(i, leg)| {
             let skip = if i == 0 { from } else { 0 };
@@ -538,6 +549,7 @@ impl Controller for ClassicalController {
         self.goal_heading = self.layout.goal_heading().map(|i| obs[i] as f64);
         self.replans.goals += 1;
         let pose = self.pose_of(obs);
+        self.stuck_watch = (pose.position(), 0);
         self.map.clear();
         self.read_scan(obs, pose);
         self.replan(pose);
@@ -570,8 +582,14 @@ impl Controller for ClassicalController {
             self.map_unchecked = false;
             self.path_blocked(index)
         };
-        if leg_done || stray || blocked {
-            if blocked {
+        let (anchor, since) = self.stuck_watch;
+        let moved = (p[0] - anchor[0]).hypot(p[1] - anchor[1]);
+        let stuck = since >= STUCK_STEPS && moved < STUCK_DISTANCE;
+        self.stuck_watch = if moved >= STUCK_DISTANCE || stuck { (p, 0) } else { (anchor, since + 1) };
+        if leg_done || stray || blocked || stuck {
+            if stuck {
+                self.replans.stuck += 1;
+            } else if blocked {
                 self.replans.blocked += 1;
             } else if leg_done && self.legs.len() > 1 {
                 self.replans.cusps += 1;

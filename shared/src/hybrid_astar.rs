@@ -64,6 +64,10 @@ pub struct SearchConfig {
     pub max_expansions: usize,
     /// The searched window reaches this far beyond the start and the goal (m).
     pub window_margin: f64,
+    /// A goal pose without the preferred room around it (a bay) is docked at from a staging pose this far out
+    /// along its heading (m), aligned with it, in a straight line: the way in is then straight for the tracker,
+    /// not the end of a curve. 0 plans to the goal directly.
+    pub staging_distance: f64,
 }
 
 impl Default for SearchConfig {
@@ -82,6 +86,7 @@ impl Default for SearchConfig {
             analytic_interval: 4,
             max_expansions: 10_000,
             window_margin: 2.0,
+            staging_distance: 1.4,
         }
     }
 }
@@ -99,6 +104,7 @@ impl SearchConfig {
             ("inflation", self.inflation),
             ("preferred_inflation", self.preferred_inflation),
             ("tight_within", self.tight_within),
+            ("staging_distance", self.staging_distance),
             ("curvature_change_cost", self.curvature_change_cost),
         ];
         for (name, value) in non_negative {
@@ -138,8 +144,8 @@ impl SearchConfig {
     }
 }
 
-/// The robot's outline for planning: one rectangle about the chassis and the unsteered wheels, in the robot's
-/// frame, grown by `inflation`.
+/// The robot's outline for planning: one rectangle about the chassis and the wheels turned as far as they turn,
+/// in the robot's frame, grown by `inflation`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Outline {
     /// Reach ahead of and behind the robot's centre (m; `rear` < 0).
@@ -150,15 +156,30 @@ pub struct Outline {
 }
 
 impl Outline {
-    /// The rectangle around `footprint`'s chassis and wheels.
-    pub fn of(footprint: &Footprint, inflation: f64) -> Self {
-        let wheel_radius = footprint.wheel[0] / 2.0;
+    /// The rectangle around `footprint`'s chassis and its wheels, each turned by up to `max_wheel_steer` (rad):
+    /// a 0.42 m wheel at full lock reaches 7 cm further out than straight, as much as the collision margin.
+    pub fn of(footprint: &Footprint, max_wheel_steer: f64, inflation: f64) -> Self {
+        let [diameter, width] = footprint.wheel;
+        // A wheel's reach along and across the robot over every angle it can take (16 are within a millimetre).
+        let (along, across) = (0..=16).fold((0.0f64, 0.0f64), |(along, across), k| {
+            let (sin, cos) = (max_wheel_steer.abs() * k as f64 / 16.0).sin_cos();
+            (along.max((diameter * cos + width * sin) / 2.0), across.max((diameter * sin + width * cos) / 2.0))
+        });
         Self {
-            front: (footprint.chassis_ahead + footprint.chassis[0] / 2.0).max(footprint.axles[0] + wheel_radius),
-            rear: (footprint.chassis_ahead - footprint.chassis[0] / 2.0).min(footprint.axles[1] - wheel_radius),
-            half_width: (footprint.chassis[1] / 2.0).max((footprint.track + footprint.wheel[1]) / 2.0),
+            front: (footprint.chassis_ahead + footprint.chassis[0] / 2.0).max(footprint.axles[0] + along),
+            rear: (footprint.chassis_ahead - footprint.chassis[0] / 2.0).min(footprint.axles[1] - along),
+            half_width: (footprint.chassis[1] / 2.0).max(footprint.track / 2.0 + across),
             inflation,
         }
+    }
+
+    /// The outline of the robot of `config` (its `[physics]` footprint, its wheels' largest steering angle, which
+    /// the inner wheel reaches at full lock) grown by `inflation`.
+    pub fn of_config(config: &crate::config::Config, inflation: f64) -> Self {
+        let full_lock = crate::robot::CentreCommand { omega_c: 1.0, phi_c: config.robot.max_phi_c };
+        let targets = crate::robot::double_ackermann(&config.robot, &full_lock);
+        let max_wheel_steer = targets.steer.iter().fold(0.0f64, |m, s| m.max(s.abs()));
+        Self::of(&Footprint::of(config), max_wheel_steer, inflation)
     }
 
     /// Whether any point of `map` lies within the grown outline of a robot at `pose` (x, y, yaw).
@@ -180,11 +201,6 @@ impl Outline {
     /// goes, this disc goes, so a point within it of the centre always collides.
     pub fn inscribed_radius(&self) -> f64 {
         self.half_width.min(self.front).min(-self.rear) + self.inflation
-    }
-
-    /// Full width (m): a gap narrower than this between two obstacles is no way through.
-    pub fn width(&self) -> f64 {
-        2.0 * (self.half_width + self.inflation)
     }
 }
 
@@ -217,7 +233,7 @@ pub struct Found {
 /// Why no path was found.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum NotFound {
-    /// The start pose already collides with the map.
+    /// The start pose collides with the map, even with the bare outline.
     StartBlocked,
     /// No outline, not even the bare one, is clear of the map at the goal (at any heading for a position).
     GoalBlocked,
@@ -266,6 +282,9 @@ const CHECK_SPACING: f64 = 0.05;
 /// checked against the map.
 const ANALYTIC_HEADINGS: usize = 16;
 const ANALYTIC_TRIES: usize = 3;
+/// How far from the goal's axis (m) and from its heading (rad) a robot counts as on its way in from the staging
+/// pose, which it then does not go back to.
+const ON_THE_WAY_IN: [f64; 2] = [0.03, 0.05];
 /// Headings at which a position goal is tested for room.
 const GOAL_HEADINGS: usize = 36;
 
@@ -450,13 +469,74 @@ impl Planner<'_> {
 
     /// A collision-free path from `start` to `goal` (episode frame), its legs' poses `resolution` apart: with the
     /// preferred room away from the ends when there is such a path (searched with a quarter of the expansions),
-    /// else with the outline's. A goal too close to an obstacle for the outline is planned with the largest
-    /// growth, in centimetres, that leaves it clear.
+    /// else with the outline's. A start or goal closer to an obstacle than the outline allows is planned with the
+    /// largest growth, in whole centimetres, that leaves the start and some pose at the goal clear.
     pub fn plan(&self, start: Pose2, goal: Goal) -> Result<Found, NotFound> {
-        if self.outline.collides(self.map, [start.x, start.y, start.yaw]) {
-            return Err(NotFound::StartBlocked);
+        if let Goal::Pose(pose) = goal
+            && let Some((staging, direction, way_in)) = self.staging(start, pose)
+            && let Ok(mut found) = self.plan_directly(start, Goal::Pose(staging))
+        {
+            if way_in.inflation < found.outline.inflation {
+                found.outline = way_in;
+            }
+            let mut builder = LegBuilder { legs: std::mem::take(&mut found.legs) };
+            let from = [staging.x, staging.y, staging.yaw];
+            let to = [pose.x, pose.y, pose.yaw];
+            let pieces = ((self.settings.staging_distance / self.resolution).ceil() as usize).max(1);
+            for i in 1..=pieces {
+                let t = i as f64 / pieces as f64;
+                builder.push(direction, from, [from[0] + (to[0] - from[0]) * t, from[1] + (to[1] - from[1]) * t, pose.yaw]);
+            }
+            found.legs = builder.legs;
+            return Ok(found);
         }
-        let outline = self.goal_outline(&goal).ok_or(NotFound::GoalBlocked)?;
+        self.plan_directly(start, goal)
+    }
+
+    /// Where to dock at `goal` from, in which direction (+1 forwards, -1 in reverse) and with which outline
+    /// clear: when the goal lacks the preferred room, the pose `staging_distance` out along its heading (behind
+    /// it to enter forwards, ahead of it to enter in reverse) whose straight way in is clear for the outline grown
+    /// as much as it can be (whole centimetres); none when the goal has room, when no way in is clear, and when
+    /// `start` is on the way in already (aligned with the goal, on its axis within the staging distance).
+    fn staging(&self, start: Pose2, goal: Pose2) -> Option<(Pose2, f64, Outline)> {
+        let d = self.settings.staging_distance;
+        let roomy = Outline { inflation: self.settings.preferred_inflation, ..self.outline };
+        if d <= 0.0 || !roomy.collides(self.map, [goal.x, goal.y, goal.yaw]) {
+            return None;
+        }
+        let (sin, cos) = goal.yaw.sin_cos();
+        let (dx, dy) = (start.x - goal.x, start.y - goal.y);
+        let (along, across) = (dx * cos + dy * sin, -dx * sin + dy * cos);
+        let on_the_way_in = along.abs() <= d + ON_THE_WAY_IN[0]
+            && across.abs() <= ON_THE_WAY_IN[0]
+            && wrap_angle(start.yaw - goal.yaw).abs() <= ON_THE_WAY_IN[1];
+        if on_the_way_in {
+            return None;
+        }
+        [1.0, -1.0].into_iter().find_map(|direction: f64| {
+            let staging = Pose2 { x: goal.x - direction * d * cos, y: goal.y - direction * d * sin, yaw: goal.yaw };
+            let steps = (d / CHECK_SPACING).ceil() as usize;
+            let way_in_clear = |outline: &Outline| {
+                (0..=steps).all(|i| {
+                    let t = i as f64 / steps as f64;
+                    let at = [staging.x + (goal.x - staging.x) * t, staging.y + (goal.y - staging.y) * t, goal.yaw];
+                    !outline.collides(self.map, at)
+                })
+            };
+            self.growths().find(way_in_clear).map(|outline| (staging, direction, outline))
+        })
+    }
+
+    /// The planner's outline, then the same grown less by whole centimetres down to not at all.
+    fn growths(&self) -> impl Iterator<Item = Outline> + '_ {
+        let centimetres = (self.outline.inflation * 100.0).floor() as i64;
+        std::iter::once(self.outline.inflation)
+            .chain((0..centimetres).rev().map(|cm| cm as f64 / 100.0))
+            .map(|inflation| Outline { inflation, ..self.outline })
+    }
+
+    fn plan_directly(&self, start: Pose2, goal: Goal) -> Result<Found, NotFound> {
+        let outline = self.clear_at_ends(start, &goal)?;
         let budget = self.settings.max_expansions;
         if self.settings.preferred_inflation > outline.inflation {
             let roomy = Outline { inflation: self.settings.preferred_inflation, ..outline };
@@ -469,19 +549,22 @@ impl Planner<'_> {
         self.search(start, goal, &Pass { outline, roomy: None }, budget)
     }
 
-    /// The planner's outline, or the same grown less (by whole centimetres, down to not at all) so that some pose
-    /// at the goal is clear of the map; `None` when none is.
-    fn goal_outline(&self, goal: &Goal) -> Option<Outline> {
-        let clear_at_goal = |outline: &Outline| match goal {
+    /// The planner's outline, or the same grown less (by whole centimetres, down to not at all) so that the start
+    /// and some pose at the goal (any heading for a position) are clear of the map.
+    fn clear_at_ends(&self, start: Pose2, goal: &Goal) -> Result<Outline, NotFound> {
+        let start_clear = |outline: &Outline| !outline.collides(self.map, [start.x, start.y, start.yaw]);
+        let goal_clear = |outline: &Outline| match goal {
             Goal::Pose(g) => !outline.collides(self.map, [g.x, g.y, g.yaw]),
             Goal::Position(p) => (0..GOAL_HEADINGS)
                 .any(|k| !outline.collides(self.map, [p[0], p[1], -PI + k as f64 * TAU / GOAL_HEADINGS as f64])),
         };
-        let centimetres = (self.outline.inflation * 100.0).floor() as i64;
-        std::iter::once(self.outline.inflation)
-            .chain((0..centimetres).rev().map(|cm| cm as f64 / 100.0))
-            .map(|inflation| Outline { inflation, ..self.outline })
-            .find(clear_at_goal)
+        let mut growths = self.growths();
+        let bare = Outline { inflation: 0.0, ..self.outline };
+        match growths.find(|o| start_clear(o) && goal_clear(o)) {
+            Some(outline) => Ok(outline),
+            None if !start_clear(&bare) => Err(NotFound::StartBlocked),
+            None => Err(NotFound::GoalBlocked),
+        }
     }
 
     /// Whether `legs` from `start` to `goal` keep the preferred room (checked every few centimetres): a path
@@ -611,7 +694,7 @@ mod tests {
     }
 
     fn outline() -> Outline {
-        Outline::of(&Footprint::default(), 0.07)
+        Outline::of_config(&crate::config::Config::default(), 0.07)
     }
 
     fn wall(map: &mut ScanMap, from: Point, to: Point) {
@@ -633,7 +716,7 @@ mod tests {
     fn assert_free(found: &Found, map: &ScanMap) {
         for leg in &found.legs {
             for p in &leg.poses {
-                assert!(!outline().collides(map, *p), "{p:?} collides");
+                assert!(!found.outline.collides(map, *p), "{p:?} collides");
             }
         }
     }
@@ -644,6 +727,8 @@ mod tests {
         let f = Footprint::default();
         assert!(o.front >= f.axles[0] + f.wheel[0] / 2.0 && o.rear <= f.axles[1] - f.wheel[0] / 2.0);
         assert!(o.half_width >= f.chassis[1] / 2.0);
+        let straight = Outline::of(&f, 0.0, 0.07);
+        assert!(o.half_width > straight.half_width + 0.05, "turned wheels reach out: {o:?} vs {straight:?}");
         let mut map = ScanMap::default();
         map.add([o.front + 0.05, 0.0]);
         assert!(o.collides(&map, [0.0, 0.0, 0.0]), "within the inflation ahead");
@@ -709,6 +794,12 @@ mod tests {
         let settings = SearchConfig::default();
         let e = planner(&map, &settings).plan(Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }, Goal::Position([2.0, 0.0]));
         assert_eq!(e.unwrap_err(), NotFound::StartBlocked);
+        // A start 3.5 cm from a post beside it plans with the outline grown 3 cm, not 7.
+        let mut beside = ScanMap::default();
+        beside.add([0.0, outline().half_width + 0.035]);
+        let found = planner(&beside, &settings).plan(Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }, Goal::Position([2.0, 0.0]));
+        let inflation = found.unwrap().outline.inflation;
+        assert!((inflation - 0.03).abs() < 1e-9, "{inflation}");
         let bad = SearchConfig { curvatures: 4, ..SearchConfig::default() };
         assert!(bad.validate().unwrap_err().to_string().contains("classical.search.curvatures"));
         let bad = SearchConfig { step: 0.1, ..SearchConfig::default() };

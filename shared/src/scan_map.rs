@@ -59,34 +59,20 @@ impl ScanMap {
     }
 
     /// Adds the returns of one scan of `geometry` (beam `angles`, `ranges` in metres) taken from `pose` (episode
-    /// frame; the scan's origin is the robot's centre); the number of new points. Neighbouring returns closer than
-    /// `join` (m) are joined by a line of points: a robot of that width cannot pass between them anyway, and a
-    /// wall seen by a few dozen beams would otherwise look like posts a planner could squeeze between.
-    pub fn add_scan(&mut self, pose: Pose2, geometry: &ScanGeometry, angles: &[f64], ranges: &[f32], join: f64) -> usize {
+    /// frame; the scan's origin is the robot's centre); the number of new points. The returns stay points: a
+    /// convex robot passes between two of them only if its width fits between them, and the planner's outline
+    /// test sees that without lines drawn between returns (which would close real openings, such as a bay's
+    /// mouth seen past the end of its wall).
+    pub fn add_scan(&mut self, pose: Pose2, geometry: &ScanGeometry, angles: &[f64], ranges: &[f32]) -> usize {
         debug_assert_eq!(angles.len(), ranges.len(), "one angle per beam");
-        let hit = |k: usize| {
-            let range = ranges[k] as f64;
-            (range.is_finite() && range < geometry.max_range - NO_RETURN_TOLERANCE).then(|| {
-                let heading = pose.yaw + angles[k];
-                [pose.x + range * heading.cos(), pose.y + range * heading.sin()]
-            })
-        };
-        let full_circle = (geometry.fov_deg - 360.0).abs() < 1e-9;
         let mut added = 0;
-        for k in 0..ranges.len() {
-            let Some(p) = hit(k) else { continue };
-            added += usize::from(self.add(p));
-            let next = if k + 1 < ranges.len() { Some(k + 1) } else { full_circle.then_some(0) };
-            if let Some(q) = next.filter(|&n| n != k).and_then(hit) {
-                let gap = (q[0] - p[0]).hypot(q[1] - p[1]);
-                if gap < join {
-                    let n = (gap / DEDUPLICATE).ceil() as usize;
-                    for i in 1..n {
-                        let t = i as f64 / n as f64;
-                        added += usize::from(self.add([p[0] + (q[0] - p[0]) * t, p[1] + (q[1] - p[1]) * t]));
-                    }
-                }
+        for (&angle, &range) in angles.iter().zip(ranges) {
+            let range = range as f64;
+            if !range.is_finite() || range >= geometry.max_range - NO_RETURN_TOLERANCE {
+                continue;
             }
+            let heading = pose.yaw + angle;
+            added += usize::from(self.add([pose.x + range * heading.cos(), pose.y + range * heading.sin()]));
         }
         added
     }
@@ -124,19 +110,14 @@ mod tests {
         let angles = geometry.angles(); // -pi, -pi/2, 0, pi/2
         let pose = Pose2 { x: 1.0, y: 2.0, yaw: std::f64::consts::FRAC_PI_2 };
         let mut map = ScanMap::default();
-        let added = map.add_scan(pose, &geometry, &angles, &[4.0, 1.0, 2.0, 3.999_99], 0.0);
+        let added = map.add_scan(pose, &geometry, &angles, &[4.0, 1.0, 2.0, 3.999_99]);
         assert_eq!(added, 2);
         let mut points: Vec<Point> = map.points().collect();
         points.sort_by(|a, b| a[1].total_cmp(&b[1]));
         // Beam -pi/2 of a robot facing +y points along +x; beam 0 along +y.
         assert!((points[0][0] - 2.0).abs() < 1e-9 && (points[0][1] - 2.0).abs() < 1e-9, "{points:?}");
         assert!((points[1][0] - 1.0).abs() < 1e-9 && (points[1][1] - 4.0).abs() < 1e-9, "{points:?}");
-        assert_eq!(map.add_scan(pose, &geometry, &angles, &[4.0, 1.0, 2.0, 4.0], 0.0), 0, "the same returns again");
-        // Joined, the two returns (sqrt 5 m apart) gain the points between them.
-        let mut joined = ScanMap::default();
-        joined.add_scan(pose, &geometry, &angles, &[4.0, 1.0, 2.0, 4.0], 3.0);
-        assert!(joined.len() > 50, "{}", joined.len());
-        assert!(joined.any_near([1.5, 3.0], 0.03, |p| (p[0] - 1.5f64).hypot(p[1] - 3.0) < 0.03), "the midpoint");
+        assert_eq!(map.add_scan(pose, &geometry, &angles, &[4.0, 1.0, 2.0, 4.0]), 0, "the same returns again");
     }
 
     #[test]

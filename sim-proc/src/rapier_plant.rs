@@ -26,6 +26,10 @@
 //! point below the axle as a thin cylinder and rolls with the same radius; parry's cylinder-box contact, in contrast, jumps
 //! between contact points: measured at zero command, the robot on cylinders wandered 1 to 9 cm within 1.5 s
 //! (wheels of 0.1 to 5 kg, 4 to 16 solver iterations), while on spheres it stays within a tenth of a millimetre.
+//! A sphere is as wide as the wheel is tall, though (0.42 m against 0.10 m): among the scene's obstacles it would
+//! hold the robot 16 cm further out than its footprint (`shared::scene::Footprint`) says, and a 0.95 m charger
+//! bay would be too narrow for it. So the spheres touch only the ground and the workspace walls, and each wheel
+//! carries a massless cylinder of the URDF's size that touches only the obstacles (the chassis touches both).
 //! The per-corner mass of SPEC (knuckle 5 kg + wheel 0.1 kg) is split evenly between knuckle and wheel body
 //! by default (`physics.rapier.wheel_mass_share`): rapier's contact softness scales with the contact body's
 //! own mass, and a 0.1 kg wheel under a 35 kg load sank 2.4 cm into the ground (1.1 mm with 2.55 kg).
@@ -62,6 +66,10 @@ const LIMIT_ROW_MARGIN: f64 = 0.06;
 const ENVIRONMENT: Group = Group::GROUP_1;
 /// Collision group of the robot's parts; they never collide with each other.
 const ROBOT: Group = Group::GROUP_2;
+/// Collision group of the scene's obstacles.
+const OBSTACLE: Group = Group::GROUP_3;
+/// Collision group of the robot's outline among obstacles: the chassis and the wheels' cylinders.
+const OUTLINE: Group = Group::GROUP_4;
 
 /// Handles of the robot's bodies and joints in the world.
 #[derive(Clone, Copy, Debug)]
@@ -285,7 +293,7 @@ impl Plant for RapierPlant {
 /// reports, whose origin is the resting robot's centre, `centre_x` ahead of the world origin; an ellipse is the
 /// prism over the polygon that `shared::scene` measures clearances against, so both agree on contact.
 fn insert_obstacles(world: &mut PhysicsWorld, params: &RapierParams, obstacles: &[Obstacle]) -> Vec<ColliderHandle> {
-    let groups = InteractionGroups::new(ENVIRONMENT, ROBOT, InteractionTestMode::And);
+    let groups = InteractionGroups::new(OBSTACLE, OUTLINE, InteractionTestMode::And);
     let h = params.tuning.wall_height as f32;
     let shift = params.centre_x() as f32;
     let mut handles = Vec::with_capacity(obstacles.len());
@@ -334,6 +342,8 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
 
     let environment = InteractionGroups::new(ENVIRONMENT, ROBOT, InteractionTestMode::And);
     let robot_parts = InteractionGroups::new(ROBOT, ENVIRONMENT, InteractionTestMode::And);
+    let chassis_parts = InteractionGroups::new(ROBOT | OUTLINE, ENVIRONMENT | OBSTACLE, InteractionTestMode::And);
+    let wheel_outline = InteractionGroups::new(OUTLINE, OBSTACLE, InteractionTestMode::And);
     let ground_half = (params.wall_distance + 2.0 * params.tuning.wall_thickness) as f32 + 1.0;
     world.insert_collider(
         ColliderBuilder::cuboid(ground_half, ground_half, 0.5)
@@ -408,7 +418,7 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
                 .density(0.0)
                 .friction(params.tuning.wall_friction as f32)
                 .friction_combine_rule(CoefficientCombineRule::Multiply)
-                .collision_groups(robot_parts),
+                .collision_groups(chassis_parts),
             Some(half),
         );
         half
@@ -452,6 +462,14 @@ fn build_world(robot: &RobotParams, params: &RapierParams) -> (PhysicsWorld, Rob
             .friction(params.wheel_friction as f32)
             .friction_combine_rule(CoefficientCombineRule::Multiply)
             .collision_groups(robot_parts),
+            Some(wheels[i]),
+        );
+        world.insert_collider(
+            ColliderBuilder::cylinder(0.5 * params.tuning.wheel_width as f32, r)
+                .density(0.0)
+                .friction(params.tuning.wall_friction as f32)
+                .friction_combine_rule(CoefficientCombineRule::Multiply)
+                .collision_groups(wheel_outline),
             Some(wheels[i]),
         );
         let limit = robot.steering_travel as f32;

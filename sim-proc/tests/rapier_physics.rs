@@ -227,6 +227,27 @@ fn every_obstacle_shape_stops_the_robot_where_the_scene_geometry_says_it_touches
 }
 
 #[test]
+fn the_robot_drives_into_a_bay_as_wide_as_its_footprint_allows_and_stops_at_the_back_wall() {
+    use shared::config::Config;
+    use shared::scene::{ChargerBayConfig, Footprint, Scene};
+    // The default bay, 0.95 m inside, leaves 0.146 m beside the footprint's wheels (0.658 m over them); the
+    // wheels' spheres (0.42 m wide each) would not fit, so only their cylinders meet the obstacles.
+    let walls = ChargerBayConfig::default().walls([2.0, 0.0], 0.0).to_vec();
+    let mut config = Config::default();
+    config.scene.obstacles = walls.clone();
+    let params = RapierParams::from_config(&config, &config.physics.rapier);
+    let mut plant = RapierPlant::new(RobotParams::default(), params).unwrap();
+    let scene = Scene { obstacles: walls };
+    let footprint = Footprint::default();
+    let mut closest = f64::INFINITY;
+    drive(&mut plant, hold([1.0, 0.0], 400), |p| closest = closest.min(scene.clearance(&footprint, &p.state())));
+    let s = plant.state();
+    // The back wall's inner face stands 0.6 m beyond the bay's middle; the front wheels reach 0.485 m ahead.
+    assert!((s.x - (2.6 - 0.485)).abs() < 0.02 && s.y.abs() < 0.02, "stopped at {s:?}");
+    assert!(closest < 0.02, "pressed against the back wall: never nearer than {closest} m");
+}
+
+#[test]
 fn an_episodes_obstacle_stands_until_the_next_reset_and_only_then() {
     use shared::scene::Obstacle;
     let post = [Obstacle::Circle { at: [1.5, 0.0], radius: 0.25 }];
