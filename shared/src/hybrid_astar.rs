@@ -11,8 +11,11 @@
 //! plan ends exactly at the goal.
 //!
 //! The obstacles are points (the scan returns of [`ScanMap`]); the outline is one rectangle around the chassis
-//! and the wheels, grown by `inflation` to cover the collision margin, the steered wheels' swing and the
-//! tracker's error.
+//! and the wheels turned as far as they turn, grown by `inflation` for the collision margin and the tracker's
+//! error. The search first asks for more room (`preferred_inflation`) away from the path's ends, then for the
+//! outline's; a start or goal beside an obstacle eases the growth to what leaves it clear. A goal pose without
+//! room around it (a bay) is docked at from a staging pose out along its heading, straight in: the tracker then
+//! enters along a line, not at the end of a curve.
 
 use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashMap, HashSet};
