@@ -744,6 +744,30 @@ mod tests {
     }
 
     #[test]
+    fn a_robot_that_stands_still_while_driving_replans_once_a_second() {
+        let layout = ObservationLayout::paper();
+        let mut c =
+            ClassicalController::new(RobotParams::default(), ClassicalConfig::default(), &layout).unwrap();
+        let mut obs = vec![0f32; layout.len()];
+        obs[2] = 2.0;
+        c.reset(&obs);
+        for _ in 0..STUCK_STEPS {
+            c.act(&obs).unwrap();
+        }
+        assert_eq!(c.replans().stuck, 0, "not before {STUCK_STEPS} steps");
+        for _ in 0..STUCK_STEPS {
+            c.act(&obs).unwrap();
+        }
+        assert_eq!(c.replans().stuck, 1);
+        // A robot that moves is not stuck.
+        for k in 0..3 * STUCK_STEPS {
+            obs[0] = 0.03 * k as f32;
+            c.act(&obs).unwrap();
+        }
+        assert_eq!(c.replans().stuck, 1, "{:?}", c.replans());
+    }
+
+    #[test]
     fn non_finite_observation_and_bad_settings_are_errors_naming_them() {
         let layout = ObservationLayout::paper();
         let mut c =
