@@ -46,13 +46,7 @@ impl ClassicalDriver {
 
     /// The obstacle searches of all envs: how many, how many found no path, and their mean and longest wall time.
     pub fn searches(&self) -> SearchCounts {
-        self.envs.iter().map(|c| c.inner().searches()).fold(SearchCounts::default(), |a, b| SearchCounts {
-            searches: a.searches + b.searches,
-            failed: a.failed + b.failed,
-            expansions: a.expansions + b.expansions,
-            seconds: a.seconds + b.seconds,
-            longest_seconds: a.longest_seconds.max(b.longest_seconds),
-        })
+        self.envs.iter().map(|c| c.inner().searches()).fold(SearchCounts::default(), SearchCounts::merged)
     }
 
     /// Fills `out` (loaned for exactly these observations) with each observation's action, echoing env id and

@@ -26,7 +26,7 @@ use std::time::Instant;
 use crate::config::ClassicalConfig;
 use crate::error::Error;
 use crate::evaluation::Controller;
-use crate::hybrid_astar::{Goal, NotFound, Outline, Planner};
+use crate::hybrid_astar::{Goal, NotFound, Outline, Planner, checked_poses};
 use crate::reeds_shepp::{RsPath, Segment, for_each_candidate, shortest_path_unit};
 use crate::robot::RobotParams;
 use crate::observation::{ObsField, ObservationLayout};
@@ -40,8 +40,6 @@ const HEADING_REFINE_ITERATIONS: usize = 30;
 const HEADING_REFINE_CANDIDATES: usize = 3;
 /// Below this (turning radius units) a segment is empty.
 const EMPTY_SEGMENT: f64 = 1e-9;
-/// Spacing of the checks of a path against the scan's map (m).
-const CHECK_SPACING: f64 = 0.05;
 /// A robot that moved less than `STUCK_DISTANCE` (m) in `STUCK_STEPS` steps while driving is stuck.
 const STUCK_STEPS: u32 = 40;
 const STUCK_DISTANCE: f64 = 0.02;
@@ -261,6 +259,19 @@ pub struct SearchCounts {
     pub longest_seconds: f64,
 }
 
+impl SearchCounts {
+    /// The counts of two controllers together (several envs).
+    pub fn merged(self, other: Self) -> Self {
+        Self {
+            searches: self.searches + other.searches,
+            failed: self.failed + other.failed,
+            expansions: self.expansions + other.expansions,
+            seconds: self.seconds + other.seconds,
+            longest_seconds: self.longest_seconds.max(other.longest_seconds),
+        }
+    }
+}
+
 /// Where the scan sits in an observation, and its beams' angles.
 #[derive(Clone, Debug)]
 struct ScanReader {
@@ -401,11 +412,7 @@ impl ClassicalController {
         // The bare outline: a path that only lost some of its planned room is driven on; replanning for room
         // would turn back from a bay whose inner walls come into view.
         let Some(outline) = self.path_outline.map(|o| Outline { inflation: 0.0, ..o }) else { return false };
-        let every = ((CHECK_SPACING / self.settings.path_resolution).round() as usize).max(1);
-        self.legs.iter().enumerate().any(|(i, leg)| {
-            let skip = if i == 0 { from } else { 0 };
-            leg.poses.iter().skip(skip).step_by(every).any(|p| outline.collides(&self.map, *p))
-        })
+        checked_poses(&self.legs, from, self.settings.path_resolution).any(|p| outline.collides(&self.map, *p))
     }
 
     fn planner(&self) -> Planner<'_> {

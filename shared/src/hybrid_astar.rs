@@ -269,6 +269,13 @@ struct Pass {
 }
 
 impl Pass {
+    /// The outline near the `ends` (within `settings.tight_within`), and away from them the same grown to
+    /// `settings.preferred_inflation`.
+    fn roomy(outline: Outline, settings: &SearchConfig, ends: [Point; 2]) -> Self {
+        let roomy = Outline { inflation: settings.preferred_inflation, ..outline };
+        Self { outline, roomy: Some((roomy, ends, settings.tight_within)) }
+    }
+
     fn collides(&self, map: &ScanMap, pose: [f64; 3]) -> bool {
         let outline = match &self.roomy {
             Some((roomy, ends, within))
@@ -281,6 +288,15 @@ impl Pass {
 
 /// Spacing of the collision checks along an arc or a Reeds-Shepp path (m).
 const CHECK_SPACING: f64 = 0.05;
+
+/// The poses of `legs` (`resolution` apart) a path's collision check looks at: every few centimetres, from pose
+/// `from` of the first leg on.
+pub fn checked_poses(legs: &[Leg], from: usize, resolution: f64) -> impl Iterator<Item = &[f64; 3]> {
+    let every = ((CHECK_SPACING / resolution).round() as usize).max(1);
+    legs.iter()
+        .enumerate()
+        .flat_map(move |(i, leg)| leg.poses.iter().skip(if i == 0 { from } else { 0 }).step_by(every))
+}
 /// Free final headings of the analytic expansions towards a position goal, and how many of the cheapest are
 /// checked against the map.
 const ANALYTIC_HEADINGS: usize = 16;
@@ -542,9 +558,7 @@ impl Planner<'_> {
         let outline = self.clear_at_ends(start, &goal)?;
         let budget = self.settings.max_expansions;
         if self.settings.preferred_inflation > outline.inflation {
-            let roomy = Outline { inflation: self.settings.preferred_inflation, ..outline };
-            let ends = [start.position(), goal.position()];
-            let pass = Pass { outline, roomy: Some((roomy, ends, self.settings.tight_within)) };
+            let pass = Pass::roomy(outline, self.settings, [start.position(), goal.position()]);
             if let Ok(found) = self.search(start, goal, &pass, budget.div_ceil(4)) {
                 return Ok(found);
             }
@@ -573,10 +587,8 @@ impl Planner<'_> {
     /// Whether `legs` from `start` to `goal` keep the preferred room (checked every few centimetres): a path
     /// that does needs no search.
     pub fn has_room(&self, legs: &[Leg], start: Point, goal: Point) -> bool {
-        let roomy = Outline { inflation: self.settings.preferred_inflation, ..self.outline };
-        let pass = Pass { outline: self.outline, roomy: Some((roomy, [start, goal], self.settings.tight_within)) };
-        let every = ((CHECK_SPACING / self.resolution).round() as usize).max(1);
-        legs.iter().all(|leg| leg.poses.iter().step_by(every).all(|p| !pass.collides(self.map, *p)))
+        let pass = Pass::roomy(self.outline, self.settings, [start, goal]);
+        !checked_poses(legs, 0, self.resolution).any(|p| pass.collides(self.map, *p))
     }
 
     fn search(&self, start: Pose2, goal: Goal, pass: &Pass, max_expansions: usize) -> Result<Found, NotFound> {
