@@ -366,9 +366,9 @@ impl<P: Plant> Env<P> {
         let clearance = if self.collision.measured { self.sensors.clearance(&world) } else { f64::INFINITY };
         let collided = self.collision.collides(clearance);
         self.episode.collision_steps += collided as u32;
-        let goal_free_reward = self.collision.reward(collided);
-        // Added only on a collision, so that a run without obstacles keeps its rewards bit for bit.
-        let reward = if collided { judged.reward + goal_free_reward } else { judged.reward };
+        let goal_free_reward = self.collision.reward(clearance);
+        // Added only where it is not 0, so that a run without obstacles keeps its rewards bit for bit.
+        let reward = if goal_free_reward != 0.0 { judged.reward + goal_free_reward } else { judged.reward };
         let terminated = success || (collided && self.collision.terminate);
         let truncated = !terminated
             && (self.episode.steps >= self.task.max_episode_steps

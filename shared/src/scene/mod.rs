@@ -55,6 +55,12 @@ pub struct SceneConfig {
     pub collision_penalty: f64,
     /// A collision ends the episode as a terminal state (no bootstrap; the penalty is its last reward).
     pub terminate_on_collision: bool,
+    /// A step whose clearance is under this (m) pays `proximity_penalty` times how far into the zone it is,
+    /// from 0 at its edge to 1 at contact: a warning before the collision, which a binary penalty gives only
+    /// once it is too late to turn. 0: none. Goal-free, so HER keeps it like the collision penalty.
+    pub proximity_zone: f64,
+    /// The proximity cost at contact (see `proximity_zone`).
+    pub proximity_penalty: f64,
 }
 
 impl Default for SceneConfig {
@@ -69,6 +75,8 @@ impl Default for SceneConfig {
             collision_margin: 0.05,
             collision_penalty: 0.0,
             terminate_on_collision: false,
+            proximity_zone: 0.0,
+            proximity_penalty: 0.0,
         }
     }
 }
@@ -90,6 +98,8 @@ impl SceneConfig {
             ("scene.scan_noise", self.scan_noise),
             ("scene.collision_margin", self.collision_margin),
             ("scene.collision_penalty", self.collision_penalty),
+            ("scene.proximity_zone", self.proximity_zone),
+            ("scene.proximity_penalty", self.proximity_penalty),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(Error::config(key, format!("must be a finite number >= 0, got {value}")));

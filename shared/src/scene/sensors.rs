@@ -15,6 +15,8 @@ pub struct CollisionRule {
     pub margin: f64,
     pub penalty: f64,
     pub terminate: bool,
+    pub proximity_zone: f64,
+    pub proximity_penalty: f64,
     /// Whether anything reads the clearance: the run has obstacles, or a collision costs or ends something. A
     /// run without either (the paper's task) skips the measurement, which is most of a kinematic step's cost.
     pub measured: bool,
@@ -26,7 +28,12 @@ impl CollisionRule {
             margin: config.collision_margin,
             penalty: config.collision_penalty,
             terminate: config.terminate_on_collision,
-            measured: config.has_obstacles() || config.collision_penalty > 0.0 || config.terminate_on_collision,
+            proximity_zone: config.proximity_zone,
+            proximity_penalty: config.proximity_penalty,
+            measured: config.has_obstacles()
+                || config.collision_penalty > 0.0
+                || config.terminate_on_collision
+                || config.proximity_penalty > 0.0,
         }
     }
 
@@ -35,9 +42,13 @@ impl CollisionRule {
         clearance < self.margin
     }
 
-    /// The reward a step gets for colliding or not: `-penalty` or 0. It does not depend on the goal.
-    pub fn reward(&self, collided: bool) -> f64 {
-        if collided { -self.penalty } else { 0.0 }
+    /// The reward a step that ends at `clearance` gets for its nearness to the world: `-penalty` if it collides,
+    /// plus `-proximity_penalty * (1 - clearance / proximity_zone)` inside the zone. It does not depend on the
+    /// goal.
+    pub fn reward(&self, clearance: f64) -> f64 {
+        let collision = if self.collides(clearance) { -self.penalty } else { 0.0 };
+        let depth = if self.proximity_zone > 0.0 { (1.0 - clearance / self.proximity_zone).clamp(0.0, 1.0) } else { 0.0 };
+        collision - self.proximity_penalty * depth
     }
 }
 
@@ -144,4 +155,31 @@ fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
     let u1 = 1.0 - unit_interval(rng.next_u64()); // (0, 1]: the logarithm stays finite
     let u2 = unit_interval(rng.next_u64());
     (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_proximity_cost_ramps_from_the_zone_edge_to_contact_and_adds_to_the_collision_penalty() {
+        let config = SceneConfig {
+            collision_margin: 0.05,
+            collision_penalty: 5.0,
+            proximity_zone: 0.25,
+            proximity_penalty: 2.0,
+            ..SceneConfig::default()
+        };
+        let rule = CollisionRule::of(&config);
+        assert!(rule.measured, "a proximity cost needs the clearance");
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert_eq!(rule.reward(f64::INFINITY), 0.0);
+        assert_eq!(rule.reward(0.25), 0.0);
+        assert!(close(rule.reward(0.125), -1.0), "{}", rule.reward(0.125));
+        assert!(close(rule.reward(0.05), -1.6), "at the margin, not yet a collision: {}", rule.reward(0.05));
+        assert!(close(rule.reward(0.0), -7.0), "contact: {}", rule.reward(0.0));
+        let without = CollisionRule::of(&SceneConfig { proximity_zone: 0.0, ..config.clone() });
+        assert_eq!(without.reward(0.01), -5.0);
+        assert_eq!(without.reward(0.1), 0.0);
+    }
 }
