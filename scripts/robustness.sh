@@ -4,7 +4,9 @@
 # (effective wheel-ground friction 0.4 / 0.7 / 1.0 / 1.5, chassis mass -30 % / +30 %, physical wheel radius
 # -5 % / +5 %; the controller and the action pipeline keep the nominal robot), and under actuation faults on
 # the nominal plant (steering-servo lag 0.05 / 0.1 / 0.3 s, command delay 1 / 3 steps, steering offset
-# -0.02 / +0.02 rad, wheel-speed gain -10 % / +10 %). A pose run's rows are at its first heading rung (0.2 rad).
+# -0.02 / +0.02 rad, wheel-speed gain -10 % / +10 %), and, when the layout has a range scan, scan noise of
+# 0.02 / 0.05 m on the nominal plant. A pose run's rows are at its first heading rung (0.2 rad). Among obstacles
+# the table gives each condition's collision rate.
 #
 #   scripts/robustness.sh POLICY_OR_RUN_DIR|classical [--steps N] [--out DIR] [--config FILE]
 #                         [--set SECTION.KEY=VALUE ...]

@@ -46,6 +46,9 @@ pub const COMMAND_DELAYS: [u32; 2] = [1, 3];
 pub const STEERING_OFFSETS: [f64; 2] = [-0.02, 0.02];
 /// Wheel-speed gains (-10 %, +10 %).
 pub const WHEEL_SPEED_GAINS: [f64; 2] = [0.9, 1.1];
+/// Standard deviations of the range scan's Gaussian noise (m), for a layout with a scan: a good 2-D LiDAR's
+/// 2 cm and a poor one's 5 cm.
+pub const SCAN_NOISES: [f64; 2] = [0.02, 0.05];
 
 /// One row of the table: what is changed and on which plant.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -179,6 +182,17 @@ pub fn conditions(config: &Config) -> Vec<Condition> {
             overrides: on(nominal, vec![format!("actuation.{key}={value}")]),
         });
     }
+    // The scan is sensed the same way by either plant, so its noise runs on the nominal backend.
+    if config.task.observation.scan().is_some() {
+        for noise in SCAN_NOISES {
+            list.push(Condition {
+                name: format!("scan-noise-{noise}"),
+                label: format!("scan noise {noise} m ({})", nominal.name()),
+                backend: nominal,
+                overrides: on(nominal, vec![format!("scene.scan_noise={noise}")]),
+            });
+        }
+    }
     list
 }
 
@@ -218,6 +232,9 @@ pub struct RobustnessReport {
     pub nominal_backend: Backend,
     /// Effective wheel-ground friction of the config (`physics.ground_friction * physics.wheel_friction`).
     pub nominal_friction: f64,
+    /// The config has obstacles besides the walls: the table gives each condition's collision rate.
+    #[serde(default)]
+    pub obstacles: bool,
     pub rows: Vec<Row>,
 }
 
@@ -299,6 +316,7 @@ pub fn assemble(config: &Config, dir: &Path) -> Result<RobustnessReport> {
         controller: controller.unwrap_or_default(),
         nominal_backend: config.physics.backend,
         nominal_friction: config.physics.ground_friction * config.physics.wheel_friction,
+        obstacles: config.scene.has_obstacles(),
         rows,
     })
 }
@@ -321,16 +339,17 @@ pub fn markdown(report: &RobustnessReport) -> String {
             report.nominal_friction
         );
     }
-    let _ = writeln!(
-        out,
-        "| condition | backend | SR % | AE (std) m | SPL | SPL_RS | goals |"
-    );
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|");
+    let (collision_header, collision_rule) =
+        if report.obstacles { (" collisions % |", "---|") } else { ("", "") };
+    let _ = writeln!(out, "| condition | backend | SR % | AE (std) m | SPL | SPL_RS | goals |{collision_header}");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|{collision_rule}");
     for row in &report.rows {
         let [sr, ae, spl, spl_rs] = format_cells(&row.summary);
+        let collisions =
+            if report.obstacles { format!(" {:.1} |", 100.0 * row.summary.collision_rate) } else { String::new() };
         let _ = writeln!(
             out,
-            "| {} | {} | {sr} | {ae} | {spl} | {spl_rs} | {} |",
+            "| {} | {} | {sr} | {ae} | {spl} | {spl_rs} | {} |{collisions}",
             row.condition.label,
             row.condition.backend.name(),
             row.summary.goals
@@ -409,6 +428,46 @@ mod tests {
             lines.starts_with("nominal\tkinematic\tphysics.backend=kinematic\n"),
             "{lines}"
         );
+    }
+
+    #[test]
+    fn a_layout_with_a_scan_adds_the_scan_noise_rows_and_an_obstacle_table_its_collisions() {
+        let without = conditions(&Config::default());
+        assert!(!without.iter().any(|c| c.name.starts_with("scan-noise")));
+        let text = "[task]\nobservation = [\"robot_position\", \"goal_position\", \"yaw\", \
+                    { range_scan = { beams = 8, fov_deg = 360.0, max_range = 4.0 } }]\n\
+                    [scene]\nkind = \"single_obstacle\"\n";
+        let config = Config::from_toml_str(text).unwrap();
+        let list = conditions(&config);
+        let noisy: Vec<_> = list.iter().filter(|c| c.name.starts_with("scan-noise")).collect();
+        assert_eq!(noisy.len(), SCAN_NOISES.len());
+        for (c, noise) in noisy.iter().zip(SCAN_NOISES) {
+            let sim = SimConfig::from_toml_str(text, &c.overrides).unwrap();
+            assert_eq!(sim.config.scene.scan_noise, noise, "{}", c.name);
+            assert_eq!(c.backend, config.physics.backend);
+        }
+        let summary = Summary {
+            goals: 10,
+            success_rate: 0.5,
+            ae_mean: 0.1,
+            ae_std: 0.0,
+            spl: 0.5,
+            spl_rs: 0.5,
+            heading_error_mean: None,
+            stopped_share: None,
+            collision_rate: 0.3,
+        };
+        let row = Row { condition: list[0].clone(), seed: 1, d_th: 0.1, max_episode_steps: 300, steps: 10, summary };
+        let report = RobustnessReport {
+            controller: "c".into(),
+            nominal_backend: Backend::Rapier,
+            nominal_friction: 1.5,
+            obstacles: true,
+            rows: vec![row],
+        };
+        let md = markdown(&report);
+        assert!(md.contains("collisions % |") && md.contains(" 30.0 |"), "{md}");
+        assert!(!markdown(&RobustnessReport { obstacles: false, ..report }).contains("collisions"));
     }
 
     #[test]
