@@ -158,6 +158,8 @@ pub struct BridgeConfig {
     pub robot: RobotParams,
     pub task: TaskConfig,
     pub protocol: ProtocolConfig,
+    /// The collision monitor on the robot ([`shared::shield`]; the RR100's footprint), as the run used it.
+    pub shield: shared::shield::ShieldConfig,
 }
 
 impl BridgeConfig {
@@ -196,14 +198,21 @@ impl BridgeConfig {
         toml::to_string_pretty(self).expect("every bridge config field is representable in TOML")
     }
 
-    /// Checks every value, naming the key.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let run_config = shared::config::Config {
+    /// The run's config as far as the bridge has it: its robot, task and shield, the RR100's physics (the
+    /// footprint the shield keeps clear).
+    pub fn run_config(&self) -> shared::config::Config {
+        shared::config::Config {
             robot: self.robot,
             task: self.task.clone(),
+            shield: self.shield,
             ..Default::default()
-        };
-        run_config.validate().map_err(|e| match e {
+        }
+    }
+
+    /// Checks every value, naming the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.run_config()
+            .validate().map_err(|e| match e {
             shared::Error::Config { key, message } => ConfigError::new(key, message),
             other => ConfigError::new("(robot/task)", other.to_string()),
         })?;

@@ -18,6 +18,7 @@ use anyhow::{Context, Result, bail};
 use protocol::{ActionInlet, BatchHeader, ObservationOutlet, Role, RunName, RunNode, StepPorts};
 use shared::observation::Readings;
 use shared::robot::{ActionPipeline, RobotState};
+use shared::shield::Shield;
 use shared::task::{SuccessTest, outside_workspace};
 
 use crate::command::RobotCommand;
@@ -62,6 +63,8 @@ struct Bridge {
     log: Log,
     origin: Instant,
     pipeline: ActionPipeline,
+    /// `[shield]`: slows a command whose motion would bring the footprint to a return of the last scan.
+    shield: Option<Shield>,
     safety: Safety,
     clock: ControlClock,
     odometry: Option<Odometry>,
@@ -143,6 +146,7 @@ pub fn run(config: BridgeConfig, run: RunName, goal: Option<Goal>) -> Result<()>
     ));
     let mut bridge = Bridge {
         pipeline: ActionPipeline::new(config.robot),
+        shield: Shield::of_config(&config.run_config()),
         safety,
         clock: ControlClock::new(config.robot.dt),
         config,
@@ -491,7 +495,11 @@ impl Bridge {
                 } else if matches!(self.safety.verdict(self.now()), Verdict::Drive) {
                     // A stop that just ended is reported before the first command after it.
                     self.enforce(ros)?;
-                    let cmd = self.pipeline.apply(a)?;
+                    let mut cmd = self.pipeline.apply(a)?;
+                    if let Some(shield) = &mut self.shield {
+                        cmd = shield.limit(cmd, &self.ranges, robot.steer).command;
+                        self.pipeline.replace_previous(cmd);
+                    }
                     let command =
                         RobotCommand::of(self.config.ros.command, &cmd, &self.config.robot);
                     if let RobotCommand::Joints(t) = &command {

@@ -32,6 +32,7 @@ pub struct Config {
     pub classical: ClassicalConfig,
     pub actuation: ActuationConfig,
     pub scene: SceneConfig,
+    pub shield: crate::shield::ShieldConfig,
 }
 
 /// The physics backend's model of the RR100 (SPEC section 1, the authors' URDF and PyBullet settings).
@@ -807,6 +808,7 @@ impl Config {
         self.validate_eval()?;
         self.actuation.validate()?;
         self.scene.validate()?;
+        self.shield.validate()?;
         self.validate_classical()
     }
 

@@ -22,6 +22,7 @@ use crate::error::Error;
 use crate::observation::Readings;
 use crate::rewards::{Reward, RewardInput};
 use crate::scene::{CollisionRule, EpisodeScenes, Scene, Sensors};
+use crate::shield::Shield;
 use crate::robot::{
     ActionPipeline, CentreCommand, Plant, RobotParams, RobotState, double_ackermann,
 };
@@ -99,6 +100,8 @@ pub struct Env<P: Plant> {
     sensors: Sensors,
     episode_scenes: EpisodeScenes,
     collision: CollisionRule,
+    /// `[shield]`: slows a command whose motion would bring the footprint to a return of the last scan.
+    shield: Option<Shield>,
     /// The episode frame in the plant's world frame.
     anchor: Pose2,
     /// Pose of the centre in the episode frame after the last step or reset.
@@ -117,7 +120,7 @@ impl<P: Plant> Env<P> {
     /// Call [`Env::reset`] before the first step.
     pub fn new(plant: P, config: &Config, seed: u64) -> Result<Self, Error> {
         config.validate()?;
-        Self::from_parts(
+        let mut env = Self::from_parts(
             plant,
             config.robot,
             config.task.clone(),
@@ -127,7 +130,9 @@ impl<P: Plant> Env<P> {
             EpisodeScenes::new(config, seed),
             CollisionRule::of(&config.scene),
             seed,
-        )
+        )?;
+        env.shield = Shield::of_config(config);
+        Ok(env)
     }
 
     fn from_parts(
@@ -153,6 +158,7 @@ impl<P: Plant> Env<P> {
             sensors,
             episode_scenes,
             collision,
+            shield: None,
             anchor: Pose2::default(),
             pose: Pose2::default(),
             goal: Pose2::default(),
@@ -324,7 +330,11 @@ impl<P: Plant> Env<P> {
                 "the episode is over (or never started): call reset() first",
             ));
         }
-        let command = self.pipeline.apply(action)?;
+        let mut command = self.pipeline.apply(action)?;
+        if let Some(shield) = &mut self.shield {
+            command = shield.limit(command, self.sensors.last_scan(), self.plant.state().steer).command;
+            self.pipeline.replace_previous(command);
+        }
         let actuated = self.actuation.apply(command);
         let targets = double_ackermann(self.pipeline.params(), &actuated);
         self.plant.step(&actuated, &targets);
@@ -634,6 +644,28 @@ mod tests {
         e.reset_with_goal([3.0, 0.0]).unwrap();
         let last = (0..=first).map(|_| e.step([1.0, 0.0]).unwrap()).last().unwrap();
         assert!(last.collided && last.terminated && !last.success && !last.truncated, "{last:?}");
+    }
+
+    #[test]
+    fn the_shield_stops_a_robot_driven_at_a_wall_short_of_a_collision_and_lets_it_back_away() {
+        use crate::observation::{ObsField, ObservationLayout};
+        use crate::scene::Obstacle;
+        let config = config_with(|c| {
+            c.task.max_episode_steps = 400;
+            let mut fields = ObservationLayout::paper().fields().to_vec();
+            fields.push(ObsField::RangeScan);
+            c.task.observation = ObservationLayout::from_fields(fields).unwrap();
+            c.scene.obstacles = vec![Obstacle::Wall { from: [1.2, -1.0], to: [1.2, 1.0], thickness: 0.05 }];
+            c.shield.enabled = true;
+        });
+        let mut e = env(&config, 1);
+        e.reset_with_goal([3.0, 0.0]).unwrap();
+        let outcomes: Vec<StepOutcome> = (0..300).map(|_| e.step([1.0, 0.0]).unwrap()).collect();
+        assert!(outcomes.iter().all(|o| !o.collided), "closest {}", outcomes.last().unwrap().clearance);
+        let last = outcomes.last().unwrap();
+        assert!(last.clearance < 0.2 && last.speed < 0.01, "stopped {} m short at {} m/s", last.clearance, last.speed);
+        let back = (0..20).map(|_| e.step([-1.0, 0.0]).unwrap()).last().unwrap();
+        assert!(back.clearance > last.clearance + 0.1, "backed away to {}", back.clearance);
     }
 
     #[test]

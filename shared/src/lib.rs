@@ -17,6 +17,8 @@
 //! - [`classical`]: the classical reference controller (Reeds-Shepp path, pure-pursuit tracking).
 //! - [`hybrid_astar`]: the classical planner among obstacles (Hybrid A* with Reeds-Shepp analytic expansions).
 //! - [`scan_map`]: the scan returns a controller has seen, the map its planner searches.
+//! - [`shield`]: the collision monitor that slows a command whose motion would bring the footprint to a return
+//!   of the scan.
 //! - [`atomic_file`]: files written whole or not at all (a unique temporary name, fsync, rename).
 //! - [`config`]: the run's TOML configuration with every constant of the paper as a default.
 //! - [`error`]: the domain's error type; every variant names the offending value or key.
@@ -41,6 +43,7 @@ pub mod reeds_shepp;
 pub mod rewards;
 pub mod scan_map;
 pub mod scene;
+pub mod shield;
 pub mod robot;
 pub mod run_stats;
 pub mod task;

@@ -162,6 +162,12 @@ impl ActionPipeline {
         self.previous = CentreCommand::default();
     }
 
+    /// Makes `command` the one applied at the last step, when something after the pipeline changed it (the
+    /// collision monitor, [`crate::shield`]), so that the next command is rate limited from what was sent.
+    pub fn replace_previous(&mut self, command: CentreCommand) {
+        self.previous = command;
+    }
+
     /// The command applied at the last step (zero after a reset).
     pub fn previous(&self) -> CentreCommand {
         self.previous

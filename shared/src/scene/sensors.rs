@@ -135,6 +135,11 @@ impl Sensors {
         self.scene.clearance_with(&self.outlines, &self.footprint, state)
     }
 
+    /// The scan of the last [`Sensors::read`] (what the controller saw last); empty when the layout has none.
+    pub fn last_scan(&self) -> &[f64] {
+        &self.ranges
+    }
+
     /// The scan from the robot in `state` (world frame); empty when the layout has none.
     pub fn read(&mut self, state: &RobotState) -> &[f64] {
         if let Some(geometry) = &self.scan {

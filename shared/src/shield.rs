@@ -1,0 +1,225 @@
+//! A collision monitor between the controller and the wheels, as ROS 2 Nav2's collision monitor in its
+//! "approach" mode: it slows the commanded motion so that the robot's footprint, moved along that motion, stays
+//! at least `horizon` seconds from touching any return of the range scan.
+//!
+//! It exists because a learned policy (or a planner tracking a path) may steer its corner into an obstacle that
+//! its scan shows plainly; a field robot carries such a monitor whatever drives it. It knows the world only
+//! through the scan the controller sees, so it runs the same in the simulator and on the robot (the bridge), and
+//! it changes the speed only, never the steering, so it cannot drive the robot anywhere the controller did not
+//! ask to go. A motion that takes the footprint away from the nearest return is never slowed, so a robot that
+//! starts (or was pushed) within the margin can always back out.
+//!
+//! The prediction is the kinematic model's arc at the commanded centre speed and steering
+//! ([`crate::robot::kinematic_step`]), checked at `checks` instants over the horizon; the footprint is
+//! [`Footprint`] (chassis and wheels, the wheels turned as the command turns them).
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::error::Error;
+use crate::geometry::Point;
+use crate::robot::{CentreCommand, RobotParams, RobotState, kinematic_step};
+use crate::scene::{Footprint, ScanGeometry};
+
+/// `[shield]`: the collision monitor (off by default).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ShieldConfig {
+    pub enabled: bool,
+    /// How far ahead the commanded motion is checked (s): the speed is cut so that contact is at least this
+    /// far away in time.
+    pub horizon: f64,
+    /// The clearance the moved footprint must keep from every return (m); a little above
+    /// `scene.collision_margin`, since the scan samples an obstacle's edge only where its beams fall.
+    pub margin: f64,
+    /// Instants checked along the horizon.
+    pub checks: usize,
+}
+
+impl Default for ShieldConfig {
+    fn default() -> Self {
+        Self { enabled: false, horizon: 0.5, margin: 0.07, checks: 10 }
+    }
+}
+
+impl ShieldConfig {
+    pub fn validate(&self) -> Result<(), Error> {
+        let finite = self.horizon.is_finite() && self.margin.is_finite();
+        if !finite || self.horizon <= 0.0 || self.margin < 0.0 || self.checks == 0 {
+            return Err(Error::config(
+                "shield",
+                format!("needs horizon > 0 (s), margin >= 0 (m) and checks >= 1, got {self:?}"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The monitor of one robot: its footprint, its kinematic model and its scan's beam directions.
+#[derive(Clone, Debug)]
+pub struct Shield {
+    config: ShieldConfig,
+    footprint: Footprint,
+    params: RobotParams,
+    /// Each beam's direction in the robot's frame (cos, sin).
+    beams: Vec<Point>,
+    max_range: f64,
+    /// The returns of the last scan in the robot's frame (beams that met nothing left out).
+    returns: Vec<Point>,
+}
+
+/// What the monitor did to one command.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Verdict {
+    pub command: CentreCommand,
+    /// The factor on the commanded wheel speed: 1 when the motion is clear for the whole horizon.
+    pub scale: f64,
+}
+
+impl Shield {
+    /// The monitor of `config`'s robot and scan, or none when `[shield]` is off or the layout has no scan.
+    pub fn of_config(config: &Config) -> Option<Self> {
+        let geometry = config.task.observation.scan()?;
+        config.shield.enabled.then(|| Self::new(config.shield, Footprint::of(config), config.robot, geometry))
+    }
+
+    pub fn new(config: ShieldConfig, footprint: Footprint, params: RobotParams, scan: &ScanGeometry) -> Self {
+        let beams = scan.angles().into_iter().map(|a| [a.cos(), a.sin()]).collect();
+        Self { config, footprint, params, beams, max_range: scan.max_range, returns: Vec::with_capacity(scan.beams) }
+    }
+
+    /// The command to send instead of `command` for a robot whose scan (in the layout's beam order) is `ranges`
+    /// and whose wheels are turned by `steer`: `command` with its wheel speed cut so that the footprint moved
+    /// along it keeps `margin` from every return for `horizon` seconds, or kept whole when it moves away from
+    /// the nearest return.
+    pub fn limit(&mut self, command: CentreCommand, ranges: &[f64], steer: [f64; 4]) -> Verdict {
+        let whole = Verdict { command, scale: 1.0 };
+        if command.omega_c == 0.0 {
+            return whole;
+        }
+        self.returns.clear();
+        // A return at the range limit is "nothing there"; a beam's reading at the limit minus noise is kept.
+        let limit = self.max_range * (1.0 - 1e-6);
+        for (direction, &range) in self.beams.iter().zip(ranges) {
+            if range.is_finite() && range < limit {
+                self.returns.push([range * direction[0], range * direction[1]]);
+            }
+        }
+        let now = RobotState { steer, ..RobotState::default() };
+        let start = self.clearance(&now);
+        let dt = self.config.horizon / self.config.checks as f64;
+        let mut moved = now;
+        for k in 1..=self.config.checks {
+            moved = kinematic_step(&moved, &command, &self.params, dt);
+            let clearance = self.clearance(&moved);
+            if clearance < self.config.margin && clearance < start {
+                // The motion is clear up to the instant before this one: cut the speed in proportion.
+                let scale = (k - 1) as f64 / self.config.checks as f64;
+                let command = CentreCommand { omega_c: command.omega_c * scale, ..command };
+                return Verdict { command, scale };
+            }
+        }
+        whole
+    }
+
+    /// The smallest distance between the footprint in `state` (the current robot's frame) and the returns.
+    fn clearance(&self, state: &RobotState) -> f64 {
+        let bodies = self.footprint.bodies(state);
+        let mut best = f64::INFINITY;
+        for &p in &self.returns {
+            for body in &bodies {
+                best = best.min(body.distance_to_point(p));
+            }
+        }
+        best
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::double_ackermann;
+
+    fn shield() -> (Shield, ScanGeometry) {
+        let config = Config::default();
+        let scan = ScanGeometry { beams: 360, fov_deg: 360.0, max_range: 4.5 };
+        let on = ShieldConfig { enabled: true, ..ShieldConfig::default() };
+        (Shield::new(on, Footprint::of(&config), config.robot, &scan), scan)
+    }
+
+    /// The ranges of a wall across the way `ahead` metres in front of the robot's centre (x = ahead).
+    fn wall_ahead(scan: &ScanGeometry, ahead: f64) -> Vec<f64> {
+        scan.angles()
+            .iter()
+            .map(|a| if a.cos() > 1e-9 { (ahead / a.cos()).min(scan.max_range) } else { scan.max_range })
+            .collect()
+    }
+
+    fn straight(omega_c: f64) -> CentreCommand {
+        CentreCommand { omega_c, phi_c: 0.0 }
+    }
+
+    #[test]
+    fn a_clear_motion_keeps_its_speed_and_one_toward_a_near_wall_is_slowed_in_proportion() {
+        let (mut shield, scan) = shield();
+        let params = Config::default().robot;
+        let top = params.max_omega_c;
+        let v = params.r * top;
+        // The chassis and front wheels reach about 0.5 m ahead of the centre; at full speed the horizon covers
+        // v * 0.5 s.
+        let far = wall_ahead(&scan, 0.6 + v * 0.5 + 0.3);
+        assert_eq!(shield.limit(straight(top), &far, [0.0; 4]).scale, 1.0);
+        let near = wall_ahead(&scan, 0.75);
+        let verdict = shield.limit(straight(top), &near, [0.0; 4]);
+        assert!(verdict.scale < 1.0 && verdict.command.omega_c < top, "{verdict:?}");
+        assert_eq!(verdict.command.phi_c, 0.0, "the steering is never changed");
+        // Backing away from the wall is never slowed.
+        assert_eq!(shield.limit(straight(-top), &near, [0.0; 4]).scale, 1.0);
+    }
+
+    #[test]
+    fn the_robot_driven_at_a_wall_through_the_shield_stops_short_of_it_and_can_back_out() {
+        let (mut shield, scan) = shield();
+        let params = Config::default().robot;
+        let footprint = Footprint::of(&Config::default());
+        let front = footprint.axles[0] + footprint.wheel[0] / 2.0;
+        let wall = 1.5;
+        let mut state = RobotState::default();
+        for _ in 0..400 {
+            let ranges = wall_ahead(&scan, wall - state.x);
+            let verdict = shield.limit(straight(params.max_omega_c), &ranges, state.steer);
+            state = kinematic_step(&state, &verdict.command, &params, params.dt);
+        }
+        let gap = wall - (state.x + front);
+        assert!(gap >= 0.07 - 1e-9 && gap < 0.2, "stopped {gap} m from the wall");
+        let ranges = wall_ahead(&scan, wall - state.x);
+        assert_eq!(shield.limit(straight(-params.max_omega_c), &ranges, state.steer).scale, 1.0);
+    }
+
+    #[test]
+    fn a_turn_whose_corner_would_sweep_into_a_post_is_slowed_where_straight_on_is_not() {
+        let (mut shield, scan) = shield();
+        let params = Config::default().robot;
+        // A post 0.15 m off the front-left corner's side: straight on passes it, a hard left turn does not.
+        let post = [0.55, 0.55];
+        let ranges: Vec<f64> = scan
+            .angles()
+            .iter()
+            .map(|a| {
+                let dir = [a.cos(), a.sin()];
+                crate::geometry::ray_circle([0.0, 0.0], dir, post, 0.1).unwrap_or(scan.max_range)
+            })
+            .collect();
+        let top = params.max_omega_c;
+        assert_eq!(shield.limit(straight(top), &ranges, [0.0; 4]).scale, 1.0);
+        let left = CentreCommand { omega_c: top, phi_c: params.max_phi_c };
+        let steer = double_ackermann(&params, &left).steer;
+        assert!(shield.limit(left, &ranges, steer).scale < 1.0);
+    }
+
+    #[test]
+    fn bad_settings_are_refused_by_name() {
+        let bad = ShieldConfig { horizon: 0.0, ..ShieldConfig::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("shield"));
+    }
+}
