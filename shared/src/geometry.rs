@@ -103,6 +103,16 @@ impl Polygon {
             .fold(f64::INFINITY, f64::min)
     }
 
+    /// Distance from the segment `a`-`b` to the polygon (0 when they touch or it lies inside).
+    pub fn distance_to_segment(&self, a: Point, b: Point) -> f64 {
+        if self.contains(a) || self.contains(b) {
+            return 0.0;
+        }
+        self.edges()
+            .map(|(p, q)| segment_segment_distance(a, b, p, q))
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Distance between two convex polygons (0 when they overlap).
     pub fn distance(&self, other: &Polygon) -> f64 {
         // Convex polygons overlap when a vertex of one lies in the other, or their edges cross; otherwise the

@@ -11,7 +11,10 @@
 //!
 //! The prediction is the kinematic model's arc at the commanded centre speed and steering
 //! ([`crate::robot::kinematic_step`]), checked at `checks` instants over the horizon; the footprint is
-//! [`Footprint`] (chassis and wheels, the wheels turned as the command turns them).
+//! [`Footprint`] (chassis and wheels, the wheels turned as the command turns them). Neighbouring returns closer
+//! than `join` are joined by a segment: a scan samples an obstacle's edge only where its beams fall, and a corner
+//! would otherwise slip between two samples of a post, while a robot wider than `join` cannot pass between
+//! them anyway.
 
 use serde::{Deserialize, Serialize};
 
@@ -34,21 +37,24 @@ pub struct ShieldConfig {
     pub margin: f64,
     /// Instants checked along the horizon.
     pub checks: usize,
+    /// Returns of neighbouring beams nearer each other than this (m) are one edge; keep it under the robot's
+    /// width (0.66 m), so that no gap the robot could pass through is closed.
+    pub join: f64,
 }
 
 impl Default for ShieldConfig {
     fn default() -> Self {
-        Self { enabled: false, horizon: 0.5, margin: 0.07, checks: 10 }
+        Self { enabled: false, horizon: 0.5, margin: 0.07, checks: 10, join: 0.5 }
     }
 }
 
 impl ShieldConfig {
     pub fn validate(&self) -> Result<(), Error> {
-        let finite = self.horizon.is_finite() && self.margin.is_finite();
-        if !finite || self.horizon <= 0.0 || self.margin < 0.0 || self.checks == 0 {
+        let finite = self.horizon.is_finite() && self.margin.is_finite() && self.join.is_finite();
+        if !finite || self.horizon <= 0.0 || self.margin < 0.0 || self.checks == 0 || self.join < 0.0 {
             return Err(Error::config(
                 "shield",
-                format!("needs horizon > 0 (s), margin >= 0 (m) and checks >= 1, got {self:?}"),
+                format!("needs horizon > 0 (s), margin >= 0 (m), checks >= 1 and join >= 0 (m), got {self:?}"),
             ));
         }
         Ok(())
@@ -64,8 +70,12 @@ pub struct Shield {
     /// Each beam's direction in the robot's frame (cos, sin).
     beams: Vec<Point>,
     max_range: f64,
-    /// The returns of the last scan in the robot's frame (beams that met nothing left out).
-    returns: Vec<Point>,
+    /// Whether the beams go all the way round, so the last one neighbours the first.
+    full_circle: bool,
+    /// Each beam's return in the robot's frame (none where it met nothing).
+    returns: Vec<Option<Point>>,
+    /// The edges the footprint must keep clear of: joined neighbouring returns, and lone returns as points.
+    edges: Vec<(Point, Point)>,
 }
 
 /// What the monitor did to one command.
@@ -85,7 +95,16 @@ impl Shield {
 
     pub fn new(config: ShieldConfig, footprint: Footprint, params: RobotParams, scan: &ScanGeometry) -> Self {
         let beams = scan.angles().into_iter().map(|a| [a.cos(), a.sin()]).collect();
-        Self { config, footprint, params, beams, max_range: scan.max_range, returns: Vec::with_capacity(scan.beams) }
+        Self {
+            config,
+            footprint,
+            params,
+            beams,
+            max_range: scan.max_range,
+            full_circle: (scan.fov_deg - 360.0).abs() < 1e-9,
+            returns: Vec::with_capacity(scan.beams),
+            edges: Vec::with_capacity(2 * scan.beams),
+        }
     }
 
     /// The command to send instead of `command` for a robot whose scan (in the layout's beam order) is `ranges`
@@ -97,14 +116,7 @@ impl Shield {
         if command.omega_c == 0.0 {
             return whole;
         }
-        self.returns.clear();
-        // A return at the range limit is "nothing there"; a beam's reading at the limit minus noise is kept.
-        let limit = self.max_range * (1.0 - 1e-6);
-        for (direction, &range) in self.beams.iter().zip(ranges) {
-            if range.is_finite() && range < limit {
-                self.returns.push([range * direction[0], range * direction[1]]);
-            }
-        }
+        self.read(ranges);
         let now = RobotState { steer, ..RobotState::default() };
         let start = self.clearance(&now);
         let dt = self.config.horizon / self.config.checks as f64;
@@ -122,13 +134,33 @@ impl Shield {
         whole
     }
 
-    /// The smallest distance between the footprint in `state` (the current robot's frame) and the returns.
+    /// Turns `ranges` into the edges to keep clear of.
+    fn read(&mut self, ranges: &[f64]) {
+        // A return at the range limit is "nothing there"; a beam's reading at the limit minus noise is kept.
+        let limit = self.max_range * (1.0 - 1e-6);
+        self.returns.clear();
+        self.returns.extend(self.beams.iter().zip(ranges).map(|(direction, &range)| {
+            (range.is_finite() && range < limit).then(|| [range * direction[0], range * direction[1]])
+        }));
+        self.edges.clear();
+        let n = self.returns.len();
+        for k in 0..n {
+            let Some(p) = self.returns[k] else { continue };
+            self.edges.push((p, p));
+            let next = if k + 1 < n { Some(k + 1) } else { self.full_circle.then_some(0) };
+            if let Some(q) = next.and_then(|j| self.returns[j]).filter(|q| (q[0] - p[0]).hypot(q[1] - p[1]) < self.config.join) {
+                self.edges.push((p, q));
+            }
+        }
+    }
+
+    /// The smallest distance between the footprint in `state` (the current robot's frame) and the edges.
     fn clearance(&self, state: &RobotState) -> f64 {
         let bodies = self.footprint.bodies(state);
         let mut best = f64::INFINITY;
-        for &p in &self.returns {
+        for &(a, b) in &self.edges {
             for body in &bodies {
-                best = best.min(body.distance_to_point(p));
+                best = best.min(body.distance_to_segment(a, b));
             }
         }
         best
@@ -215,6 +247,45 @@ mod tests {
         let left = CentreCommand { omega_c: top, phi_c: params.max_phi_c };
         let steer = double_ackermann(&params, &left).steer;
         assert!(shield.limit(left, &ranges, steer).scale < 1.0);
+    }
+
+    #[test]
+    fn a_corner_between_two_samples_of_a_wall_is_seen_through_the_joined_edge() {
+        let config = Config::default();
+        let footprint = Footprint::of(&config);
+        // A sparse scan (36 beams, 10 degrees apart) of a wall 0.62 m ahead of a robot turned 0.6 rad from it:
+        // the front-left corner leads, between two beams' returns.
+        let scan = ScanGeometry { beams: 36, fov_deg: 360.0, max_range: 4.5 };
+        let wall = crate::scene::Obstacle::Wall { from: [0.62, -3.0], to: [0.62, 3.0], thickness: 0.0 };
+        let scene = crate::scene::Scene { obstacles: vec![wall] };
+        let turned = RobotState { yaw: 0.6, ..RobotState::default() };
+        let mut ranges = vec![0.0; scan.beams];
+        scene.scan(&scan, &turned, &mut ranges);
+        let on = ShieldConfig { enabled: true, ..ShieldConfig::default() };
+        let mut joined = Shield::new(on, footprint, config.robot, &scan);
+        let mut points = Shield::new(ShieldConfig { join: 0.0, ..on }, footprint, config.robot, &scan);
+        joined.read(&ranges);
+        points.read(&ranges);
+        let state = RobotState::default();
+        let truth = scene.clearance(&footprint, &turned);
+        let (with_edges, with_points) = (joined.clearance(&state), points.clearance(&state));
+        assert!((with_edges - truth).abs() < 1e-6, "edges {with_edges} m, truth {truth} m");
+        assert!(with_points - truth > 0.01, "points {with_points} m, truth {truth} m");
+        // No edge spans a gap the robot could pass: two posts 1 m apart stay two.
+        let apart: Vec<f64> = scan
+            .angles()
+            .iter()
+            .map(|a| {
+                let dir = [a.cos(), a.sin()];
+                [[1.0, 0.5], [1.0, -0.5]]
+                    .iter()
+                    .filter_map(|&c| crate::geometry::ray_circle([0.0, 0.0], dir, c, 0.15))
+                    .fold(4.5, f64::min)
+            })
+            .collect();
+        joined.read(&apart);
+        assert!(joined.edges.iter().all(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1]) < 0.5));
+        assert!(joined.edges.len() >= 2);
     }
 
     #[test]
