@@ -495,9 +495,10 @@ impl Bridge {
                 } else if matches!(self.safety.verdict(self.now()), Verdict::Drive) {
                     // A stop that just ended is reported before the first command after it.
                     self.enforce(ros)?;
+                    let previous = self.pipeline.previous();
                     let mut cmd = self.pipeline.apply(a)?;
                     if let Some(shield) = &mut self.shield {
-                        cmd = shield.limit(cmd, &self.ranges, robot.steer).command;
+                        cmd = shield.limit(cmd, previous, &self.ranges, robot.steer).command;
                         self.pipeline.replace_previous(cmd);
                     }
                     let command =

@@ -330,9 +330,10 @@ impl<P: Plant> Env<P> {
                 "the episode is over (or never started): call reset() first",
             ));
         }
+        let previous = self.pipeline.previous();
         let mut command = self.pipeline.apply(action)?;
         if let Some(shield) = &mut self.shield {
-            command = shield.limit(command, self.sensors.last_scan(), self.plant.state().steer).command;
+            command = shield.limit(command, previous, self.sensors.last_scan(), self.plant.state().steer).command;
             self.pipeline.replace_previous(command);
         }
         let actuated = self.actuation.apply(command);

@@ -4,9 +4,10 @@
 //!
 //! It exists because a learned policy (or a planner tracking a path) may steer its corner into an obstacle that
 //! its scan shows plainly; a field robot carries such a monitor whatever drives it. It knows the world only
-//! through the scan the controller sees, so it runs the same in the simulator and on the robot (the bridge), and
-//! it changes the speed only, never the steering, so it cannot drive the robot anywhere the controller did not
-//! ask to go. A motion that takes the footprint away from the nearest return is never slowed, so a robot that
+//! through the scan the controller sees, so it runs the same in the simulator and on the robot (the bridge). It
+//! slows the wheels, and holds the steering where turning the wheels alone would swing one into a return (a
+//! wheel at full lock reaches 16 cm further out than straight), so it cannot drive the robot anywhere the
+//! controller did not ask to go. A motion that takes the footprint away from the nearest return is never slowed, so a robot that
 //! starts (or was pushed) within the margin can always back out.
 //!
 //! The prediction is the kinematic model's arc at the commanded centre speed and steering
@@ -21,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::Config;
 use crate::error::Error;
 use crate::geometry::Point;
-use crate::robot::{CentreCommand, RobotParams, RobotState, kinematic_step};
+use crate::robot::{CentreCommand, RobotParams, RobotState, double_ackermann, kinematic_step};
 use crate::scene::{Footprint, ScanGeometry};
 
 /// `[shield]`: the collision monitor (off by default).
@@ -107,18 +108,30 @@ impl Shield {
         }
     }
 
-    /// The command to send instead of `command` for a robot whose scan (in the layout's beam order) is `ranges`
-    /// and whose wheels are turned by `steer`: `command` with its wheel speed cut so that the footprint moved
-    /// along it keeps `margin` from every return for `horizon` seconds, or kept whole when it moves away from
-    /// the nearest return.
-    pub fn limit(&mut self, command: CentreCommand, ranges: &[f64], steer: [f64; 4]) -> Verdict {
+    /// The command to send instead of `command` for a robot whose scan (in the layout's beam order) is `ranges`,
+    /// whose wheels are turned by `steer` and whose last command was `previous`: `command` with its wheel speed
+    /// cut so that the footprint moved along it keeps `margin` from every return for `horizon` seconds (kept
+    /// whole when it moves away from the nearest return), and its steering held at `previous` where the wheels
+    /// turned to it would come within `margin` of a return.
+    pub fn limit(
+        &mut self,
+        mut command: CentreCommand,
+        previous: CentreCommand,
+        ranges: &[f64],
+        steer: [f64; 4],
+    ) -> Verdict {
+        self.read(ranges);
+        let now = RobotState { steer, ..RobotState::default() };
+        let start = self.clearance(&now);
+        let turned = RobotState { steer: double_ackermann(&self.params, &command).steer, ..now };
+        let turned_clearance = self.clearance(&turned);
+        if turned_clearance < self.config.margin && turned_clearance < start {
+            command.phi_c = previous.phi_c;
+        }
         let whole = Verdict { command, scale: 1.0 };
         if command.omega_c == 0.0 {
             return whole;
         }
-        self.read(ranges);
-        let now = RobotState { steer, ..RobotState::default() };
-        let start = self.clearance(&now);
         let dt = self.config.horizon / self.config.checks as f64;
         let mut moved = now;
         for k in 1..=self.config.checks {
@@ -170,7 +183,6 @@ impl Shield {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::double_ackermann;
 
     fn shield() -> (Shield, ScanGeometry) {
         let config = Config::default();
@@ -200,13 +212,13 @@ mod tests {
         // The chassis and front wheels reach about 0.5 m ahead of the centre; at full speed the horizon covers
         // v * 0.5 s.
         let far = wall_ahead(&scan, 0.6 + v * 0.5 + 0.3);
-        assert_eq!(shield.limit(straight(top), &far, [0.0; 4]).scale, 1.0);
+        assert_eq!(shield.limit(straight(top), straight(top), &far, [0.0; 4]).scale, 1.0);
         let near = wall_ahead(&scan, 0.75);
-        let verdict = shield.limit(straight(top), &near, [0.0; 4]);
+        let verdict = shield.limit(straight(top), straight(top), &near, [0.0; 4]);
         assert!(verdict.scale < 1.0 && verdict.command.omega_c < top, "{verdict:?}");
         assert_eq!(verdict.command.phi_c, 0.0, "the steering is never changed");
         // Backing away from the wall is never slowed.
-        assert_eq!(shield.limit(straight(-top), &near, [0.0; 4]).scale, 1.0);
+        assert_eq!(shield.limit(straight(-top), straight(-top), &near, [0.0; 4]).scale, 1.0);
     }
 
     #[test]
@@ -219,13 +231,13 @@ mod tests {
         let mut state = RobotState::default();
         for _ in 0..400 {
             let ranges = wall_ahead(&scan, wall - state.x);
-            let verdict = shield.limit(straight(params.max_omega_c), &ranges, state.steer);
+            let verdict = shield.limit(straight(params.max_omega_c), straight(params.max_omega_c), &ranges, state.steer);
             state = kinematic_step(&state, &verdict.command, &params, params.dt);
         }
         let gap = wall - (state.x + front);
         assert!(gap >= 0.07 - 1e-9 && gap < 0.2, "stopped {gap} m from the wall");
         let ranges = wall_ahead(&scan, wall - state.x);
-        assert_eq!(shield.limit(straight(-params.max_omega_c), &ranges, state.steer).scale, 1.0);
+        assert_eq!(shield.limit(straight(-params.max_omega_c), straight(0.0), &ranges, state.steer).scale, 1.0);
     }
 
     #[test]
@@ -243,10 +255,10 @@ mod tests {
             })
             .collect();
         let top = params.max_omega_c;
-        assert_eq!(shield.limit(straight(top), &ranges, [0.0; 4]).scale, 1.0);
+        assert_eq!(shield.limit(straight(top), straight(top), &ranges, [0.0; 4]).scale, 1.0);
         let left = CentreCommand { omega_c: top, phi_c: params.max_phi_c };
         let steer = double_ackermann(&params, &left).steer;
-        assert!(shield.limit(left, &ranges, steer).scale < 1.0);
+        assert!(shield.limit(left, left, &ranges, steer).scale < 1.0);
     }
 
     #[test]
@@ -286,6 +298,26 @@ mod tests {
         joined.read(&apart);
         assert!(joined.edges.iter().all(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1]) < 0.5));
         assert!(joined.edges.len() >= 2);
+    }
+
+    #[test]
+    fn a_wheel_that_would_swing_into_a_post_at_a_standstill_keeps_its_steering() {
+        let (mut shield, scan) = shield();
+        let params = Config::default().robot;
+        let footprint = Footprint::of(&Config::default());
+        // A post just off the front-right wheel's outer face: turning the wheels swings its front end into it.
+        let wheel_face = -(footprint.track / 2.0 + footprint.wheel[1] / 2.0);
+        let post = [footprint.axles[0] + 0.15, wheel_face - 0.09 - 0.05];
+        let ranges: Vec<f64> = scan
+            .angles()
+            .iter()
+            .map(|a| crate::geometry::ray_circle([0.0, 0.0], [a.cos(), a.sin()], post, 0.05).unwrap_or(4.5))
+            .collect();
+        let hold = straight(0.0);
+        let right = CentreCommand { omega_c: 0.0, phi_c: -params.max_phi_c };
+        assert_eq!(shield.limit(right, hold, &ranges, [0.0; 4]).command.phi_c, 0.0, "held straight");
+        let left = CentreCommand { omega_c: 0.0, phi_c: params.max_phi_c };
+        assert_eq!(shield.limit(left, hold, &ranges, [0.0; 4]).command.phi_c, params.max_phi_c, "turns away");
     }
 
     #[test]
