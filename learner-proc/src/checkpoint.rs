@@ -512,9 +512,10 @@ fn check_format(metadata: &BTreeMap<String, String>) -> Result<String, Checkpoin
 /// Config keys a resumed run may change: how long it runs, how its learning rates and target entropy decay
 /// towards the end, how often it saves, how its processes are scheduled, and the actuators' faults of the whole
 /// `[actuation]` section, so that a trained policy can be trained on under faults (also absent from checkpoints
-/// older than the key). Every other key shapes the state in the checkpoint or the run's course, so a difference
+/// older than the key), and the collision monitor of the whole `[shield]` section, so that a trained policy can be
+/// trained on behind it. Every other key shapes the state in the checkpoint or the run's course, so a difference
 /// there is refused.
-pub const CHANGEABLE_ON_RESUME: [&str; 8] = [
+pub const CHANGEABLE_ON_RESUME: [&str; 9] = [
     "learner.total_steps",
     "learner.lr_decay_from",
     "learner.lr_final_scale",
@@ -523,6 +524,7 @@ pub const CHANGEABLE_ON_RESUME: [&str; 8] = [
     "pipeline.checkpoint_interval",
     "pipeline.realtime_priority",
     "actuation",
+    "shield",
 ];
 
 /// Adds to the object tree `value` every key of `defaults` it lacks, at every depth.
@@ -901,7 +903,7 @@ mod tests {
     }
 
     #[test]
-    fn a_resumed_run_may_change_its_length_save_interval_scheduling_and_faults_only() {
+    fn a_resumed_run_may_change_its_length_save_interval_scheduling_faults_and_shield_only() {
         let saved = shared::config::Config::default();
         let ck = Checkpoint::new(&saved).unwrap();
         let mut longer = saved.clone();
@@ -910,6 +912,8 @@ mod tests {
         longer.pipeline.realtime_priority = 10;
         longer.actuation.randomise = true;
         longer.actuation.servo_lag_range = [0.0, 0.1];
+        longer.shield.enabled = true;
+        longer.shield.margin = 0.1;
         ck.check_config(&longer).unwrap();
         let mut other = saved.clone();
         other.learner.batch_size = 128;
