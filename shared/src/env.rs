@@ -53,6 +53,8 @@ pub struct EpisodeInfo {
     pub steps: u32,
     /// Steps of this episode that collided (`scene.collision_margin`).
     pub collision_steps: u32,
+    /// Steps of this episode whose command the shield changed (`[shield]`).
+    pub shielded_steps: u32,
 }
 
 /// The result of one step.
@@ -298,6 +300,7 @@ impl<P: Plant> Env<P> {
             path_length: 0.0,
             steps: 0,
             collision_steps: 0,
+            shielded_steps: 0,
         };
         let local = self.local_state();
         self.pose = Pose2::of(&local);
@@ -333,7 +336,9 @@ impl<P: Plant> Env<P> {
         let previous = self.pipeline.previous();
         let mut command = self.pipeline.apply(action)?;
         if let Some(shield) = &mut self.shield {
-            command = shield.limit(command, previous, self.sensors.last_scan(), self.plant.state().steer).command;
+            let shielded = shield.limit(command, previous, self.sensors.last_scan(), self.plant.state().steer).command;
+            self.episode.shielded_steps += (shielded != command) as u32;
+            command = shielded;
             self.pipeline.replace_previous(command);
         }
         let actuated = self.actuation.apply(command);
@@ -665,6 +670,7 @@ mod tests {
         assert!(outcomes.iter().all(|o| !o.collided), "closest {}", outcomes.last().unwrap().clearance);
         let last = outcomes.last().unwrap();
         assert!(last.clearance < 0.2 && last.speed < 0.01, "stopped {} m short at {} m/s", last.clearance, last.speed);
+        assert!(last.episode.shielded_steps > 0 && outcomes[0].episode.shielded_steps == 0);
         let back = (0..20).map(|_| e.step([-1.0, 0.0]).unwrap()).last().unwrap();
         assert!(back.clearance > last.clearance + 0.1, "backed away to {}", back.clearance);
     }

@@ -402,6 +402,9 @@ pub struct EvaluationReport {
     /// The runs had obstacles besides the walls: the report shows each run's collision rate.
     #[serde(default)]
     pub obstacles: bool,
+    /// The runs had the shield on (`[shield]`): the report shows the share of steps it changed.
+    #[serde(default)]
+    pub shield: bool,
 }
 
 /// The config of the env of one run: the base config with the run's seed-independent task keys.
@@ -584,6 +587,7 @@ pub fn evaluate_with_progress<P: Plant, C: Controller + ?Sized>(
         controller: name.to_string(),
         runs: results,
         obstacles: config.scene.has_obstacles(),
+        shield: crate::shield::Shield::of_config(config).is_some(),
     })
 }
 
@@ -683,7 +687,11 @@ pub fn markdown(report: &EvaluationReport) -> String {
     } else {
         ("", "")
     };
-    let (collision_header, collision_rule) = if report.obstacles { (" collisions % |", "---|") } else { ("", "") };
+    let (collision_header, collision_rule) = match (report.obstacles, report.shield) {
+        (true, true) => (" collisions % | shielded % of steps |", "---|---|"),
+        (true, false) => (" collisions % |", "---|"),
+        (false, _) => ("", ""),
+    };
     let _ = writeln!(
         out,
         "| setting | seed | column | d_th (cm) | mode | limit | steps | goals | SR % | AE (std) m | SPL | SPL_RS \
@@ -717,6 +725,9 @@ pub fn markdown(report: &EvaluationReport) -> String {
         }
         if report.obstacles {
             let _ = write!(line, " {:.1} |", 100.0 * r.summary.collision_rate);
+            if report.shield {
+                let _ = write!(line, " {:.1} |", 100.0 * r.summary.shielded_share);
+            }
         }
         let _ = writeln!(out, "{line}");
     }
@@ -890,6 +901,26 @@ mod tests {
         let md = markdown(&report);
         assert!(md.contains("collisions % |") && md.contains(&format!(" {:.1} |", 100.0 * rate)), "{md}");
         assert!(!markdown(&EvaluationReport { obstacles: false, ..report }).contains("collisions"));
+    }
+
+    #[test]
+    fn with_the_shield_the_report_gives_the_share_of_steps_it_changed() {
+        let mut config = Config::default();
+        config.scene.kind = crate::scene::SceneKind::SingleObstacle;
+        let mut fields = config.task.observation.fields().to_vec();
+        fields.push(crate::observation::ObsField::RangeScan);
+        config.task.observation = crate::observation::ObservationLayout::from_fields(fields).unwrap();
+        config.shield.enabled = true;
+        let report = classical_on_seen(&config, 20, |r| r.d_th == 0.15);
+        assert!(report.shield);
+        let summary = report.runs[0].summary;
+        let records = &report.runs[0].records;
+        let shielded: u32 = records.iter().map(|g| g.metrics.shielded_steps).sum();
+        let steps: u32 = records.iter().map(|g| g.metrics.steps).sum();
+        assert!(shielded > 0 && summary.shielded_share == shielded as f64 / steps as f64, "{summary:?}");
+        let md = markdown(&report);
+        assert!(md.contains("shielded % of steps |"), "{md}");
+        assert!(md.contains(&format!(" {:.1} |", 100.0 * summary.shielded_share)), "{md}");
     }
 
     #[test]

@@ -39,6 +39,9 @@ pub struct EpisodeRecord {
     /// A step of the episode collided with an obstacle or a wall.
     #[serde(default)]
     pub collided: bool,
+    /// Steps of the episode whose command the shield changed (`[shield]`).
+    #[serde(default)]
+    pub shielded_steps: u32,
 }
 
 impl EpisodeRecord {
@@ -63,6 +66,7 @@ impl EpisodeRecord {
             final_heading_error: None,
             final_speed: 0.0,
             collided: false,
+            shielded_steps: 0,
         }
     }
 
@@ -82,6 +86,7 @@ impl EpisodeRecord {
         let record = Self {
             final_speed: last.speed,
             collided: last.episode.collision_steps > 0,
+            shielded_steps: last.episode.shielded_steps,
             ..Self::new(
                 last.success,
                 last.distance,
@@ -135,6 +140,9 @@ pub struct Summary {
     /// The share of goals whose episode collided at least once.
     #[serde(default)]
     pub collision_rate: f64,
+    /// The share of all steps whose command the shield changed (0 without `[shield]`).
+    #[serde(default)]
+    pub shielded_share: f64,
 }
 
 /// The aggregates of a non-empty list of records.
@@ -169,6 +177,11 @@ pub fn summarise(records: &[EpisodeRecord]) -> Result<Summary, Error> {
             (count > 0).then(|| stopped as f64 / count as f64)
         },
         collision_rate: mean(&|r| if r.collided { 1.0 } else { 0.0 }),
+        shielded_share: {
+            let steps: u64 = records.iter().map(|r| r.steps as u64).sum();
+            let shielded: u64 = records.iter().map(|r| r.shielded_steps as u64).sum();
+            if steps > 0 { shielded as f64 / steps as f64 } else { 0.0 }
+        },
     })
 }
 
@@ -199,6 +212,7 @@ mod tests {
             final_heading_error: None,
             final_speed: 0.0,
             collided: false,
+            shielded_steps: 0,
         }
     }
 

@@ -456,6 +456,7 @@ mod tests {
             heading_error_mean: None,
             stopped_share: None,
             collision_rate: 0.3,
+            shielded_share: 0.0,
         };
         let row = Row { condition: list[0].clone(), seed: 1, d_th: 0.1, max_episode_steps: 300, steps: 10, summary };
         let report = RobustnessReport {
@@ -511,6 +512,7 @@ mod tests {
             heading_error_mean: Some(0.1),
             stopped_share: None,
             collision_rate: 0.0,
+            shielded_share: 0.0,
         };
         let seen: Vec<_> = protocol(&config).into_iter().filter(|r| r.setting == Setting::Seen).collect();
         assert_eq!(seen.len(), 3, "a run per heading rung");
@@ -530,7 +532,7 @@ mod tests {
                     trajectories: vec![],
                 })
                 .collect();
-            let report = EvaluationReport { controller: "test".into(), runs, obstacles: false };
+            let report = EvaluationReport { controller: "test".into(), runs, obstacles: false, shield: false };
             std::fs::write(cdir.join("eval.json"), to_json(&report)).unwrap();
         }
         let table = assemble(&config, &dir).unwrap();

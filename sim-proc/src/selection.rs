@@ -380,6 +380,7 @@ mod tests {
                         heading_error_mean: Some(0.1),
                         stopped_share: None,
                         collision_rate: 0.0,
+                        shielded_share: 0.0,
                     },
                     records: vec![],
                     trajectories: vec![],
@@ -387,7 +388,7 @@ mod tests {
                 .collect();
             let dir = candidate_dir(&run, name);
             std::fs::create_dir_all(&dir).unwrap();
-            let report = EvaluationReport { controller: "test".into(), runs, obstacles: false };
+            let report = EvaluationReport { controller: "test".into(), runs, obstacles: false, shield: false };
             std::fs::write(dir.join("eval.json"), to_json(&report)).unwrap();
         }
         let selection = assemble(&config, &run).unwrap();

@@ -434,12 +434,14 @@ mod tests {
                             heading_error_mean: None,
                             stopped_share: None,
                             collision_rate: 0.0,
+                            shielded_share: 0.0,
                         },
                         records: vec![],
                         trajectories: vec![],
                     })
                     .collect(),
                 obstacles: false,
+                shield: false,
             };
             std::fs::create_dir_all(&out).unwrap();
             std::fs::write(out.join("eval.json"), to_json(&report)).unwrap();
