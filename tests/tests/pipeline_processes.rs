@@ -223,7 +223,9 @@ fn a_lockstep_run_delivers_every_transition_once_with_the_required_weights() {
         "episode,env_steps,success_rate_100,mean_return_100,mean_length_100,mean_final_distance_100,updates,wall_s"
     ));
     assert!(csv.lines().count() >= 3, "{csv}");
-    // TensorBoard's curves against env steps, up to the run's end (a point at every progress line).
+    // TensorBoard's curves against env steps, up to the run's end (a point at every progress line). The actor
+    // updates once every policy_delay (3) updates and its figures join a point only when it updated since the
+    // one before: when the last progress line came within 3 steps of the end, the closing point has none.
     let read = tfevents::read_back(&run.dir);
     for tag in tfevents::TAGS {
         let points = tfevents::points(&read, tag);
@@ -231,7 +233,12 @@ fn a_lockstep_run_delivers_every_transition_once_with_the_required_weights() {
             points.windows(2).all(|w| w[0].0 < w[1].0),
             "{tag}: {points:?}"
         );
-        assert_eq!(points.last().map(|p| p.0), Some(total), "{tag}: {points:?}");
+        let last = points.last().map(|p| p.0);
+        if tag.starts_with("train/actor_loss") || tag.starts_with("train/entropy") {
+            assert!(last.is_some_and(|step| step + 3 > total && step <= total), "{tag}: {points:?}");
+        } else {
+            assert_eq!(last, Some(total), "{tag}: {points:?}");
+        }
     }
     run.assert_no_shm_left();
 }
