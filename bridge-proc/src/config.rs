@@ -211,8 +211,7 @@ impl BridgeConfig {
 
     /// Checks every value, naming the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        self.run_config()
-            .validate().map_err(|e| match e {
+        self.run_config().validate().map_err(|e| match e {
             shared::Error::Config { key, message } => ConfigError::new(key, message),
             other => ConfigError::new("(robot/task)", other.to_string()),
         })?;

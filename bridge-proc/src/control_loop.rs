@@ -18,7 +18,7 @@ use anyhow::{Context, Result, bail};
 use protocol::{ActionInlet, BatchHeader, ObservationOutlet, Role, RunName, RunNode, StepPorts};
 use shared::observation::Readings;
 use shared::robot::{ActionPipeline, RobotState};
-use shared::shield::Shield;
+use shared::shield::{self, Shield};
 use shared::task::{SuccessTest, outside_workspace};
 
 use crate::command::RobotCommand;
@@ -495,12 +495,8 @@ impl Bridge {
                 } else if matches!(self.safety.verdict(self.now()), Verdict::Drive) {
                     // A stop that just ended is reported before the first command after it.
                     self.enforce(ros)?;
-                    let previous = self.pipeline.previous();
-                    let mut cmd = self.pipeline.apply(a)?;
-                    if let Some(shield) = &mut self.shield {
-                        cmd = shield.limit(cmd, previous, &self.ranges, robot.steer).command;
-                        self.pipeline.replace_previous(cmd);
-                    }
+                    let (cmd, _) =
+                        shield::command(&mut self.pipeline, self.shield.as_mut(), a, &self.ranges, robot.steer)?;
                     let command =
                         RobotCommand::of(self.config.ros.command, &cmd, &self.config.robot);
                     if let RobotCommand::Joints(t) = &command {

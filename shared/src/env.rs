@@ -22,7 +22,7 @@ use crate::error::Error;
 use crate::observation::Readings;
 use crate::rewards::{Reward, RewardInput};
 use crate::scene::{CollisionRule, EpisodeScenes, Scene, Sensors};
-use crate::shield::Shield;
+use crate::shield::{self, Shield};
 use crate::robot::{
     ActionPipeline, CentreCommand, Plant, RobotParams, RobotState, double_ackermann,
 };
@@ -333,14 +333,14 @@ impl<P: Plant> Env<P> {
                 "the episode is over (or never started): call reset() first",
             ));
         }
-        let previous = self.pipeline.previous();
-        let mut command = self.pipeline.apply(action)?;
-        if let Some(shield) = &mut self.shield {
-            let shielded = shield.limit(command, previous, self.sensors.last_scan(), self.plant.state().steer).command;
-            self.episode.shielded_steps += (shielded != command) as u32;
-            command = shielded;
-            self.pipeline.replace_previous(command);
-        }
+        let (command, shielded) = shield::command(
+            &mut self.pipeline,
+            self.shield.as_mut(),
+            action,
+            self.sensors.last_scan(),
+            self.plant.state().steer,
+        )?;
+        self.episode.shielded_steps += shielded as u32;
         let actuated = self.actuation.apply(command);
         let targets = double_ackermann(self.pipeline.params(), &actuated);
         self.plant.step(&actuated, &targets);

@@ -587,7 +587,7 @@ pub fn evaluate_with_progress<P: Plant, C: Controller + ?Sized>(
         controller: name.to_string(),
         runs: results,
         obstacles: config.scene.has_obstacles(),
-        shield: crate::shield::Shield::of_config(config).is_some(),
+        shield: crate::shield::Shield::active(config),
     })
 }
 

@@ -7,8 +7,10 @@
 //! through the scan the controller sees, so it runs the same in the simulator and on the robot (the bridge). It
 //! slows the wheels, and holds the steering where turning the wheels alone would swing one into a return (a
 //! wheel at full lock reaches 16 cm further out than straight), so it cannot drive the robot anywhere the
-//! controller did not ask to go. A motion that takes the footprint away from the nearest return is never slowed, so a robot that
-//! starts (or was pushed) within the margin can always back out.
+//! controller did not ask to go. A motion that takes the footprint away from the nearest return is never slowed,
+//! so a robot that starts (or was pushed) within the margin can always back out.
+//!
+//! [`command`] is the one way the env and the bridge send a command through it.
 //!
 //! The prediction is the kinematic model's arc at the commanded centre speed and steering
 //! ([`crate::robot::kinematic_step`]), checked at `checks` instants over the horizon; the footprint is
@@ -22,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::Config;
 use crate::error::Error;
 use crate::geometry::Point;
-use crate::robot::{CentreCommand, RobotParams, RobotState, double_ackermann, kinematic_step};
+use crate::robot::{ActionPipeline, CentreCommand, RobotParams, RobotState, double_ackermann, kinematic_step};
 use crate::scene::{Footprint, ScanGeometry};
 
 /// `[shield]`: the collision monitor (off by default).
@@ -75,8 +77,27 @@ pub struct Shield {
     full_circle: bool,
     /// Each beam's return in the robot's frame (none where it met nothing).
     returns: Vec<Option<Point>>,
-    /// The edges the footprint must keep clear of: joined neighbouring returns, and lone returns as points.
+    /// The edges the footprint must keep clear of: joined neighbouring returns, and lone returns as points
+    /// (a return that ends a joined edge is not repeated as a point).
     edges: Vec<(Point, Point)>,
+}
+
+/// The pipeline's command for `action`, through `shield` when there is one: the command to send, and whether the
+/// shield changed it. The pipeline then remembers the sent command, so that the next one is rate limited from
+/// it. `ranges` is the last scan the controller saw, `steer` the wheels' steering angles now.
+pub fn command(
+    pipeline: &mut ActionPipeline,
+    shield: Option<&mut Shield>,
+    action: [f32; 2],
+    ranges: &[f64],
+    steer: [f64; 4],
+) -> Result<(CentreCommand, bool), Error> {
+    let previous = pipeline.previous();
+    let asked = pipeline.apply(action)?;
+    let Some(shield) = shield else { return Ok((asked, false)) };
+    let sent = shield.limit(asked, previous, ranges, steer).command;
+    pipeline.replace_previous(sent);
+    Ok((sent, sent != asked))
 }
 
 /// What the monitor did to one command.
@@ -88,7 +109,12 @@ pub struct Verdict {
 }
 
 impl Shield {
-    /// The monitor of `config`'s robot and scan, or none when `[shield]` is off or the layout has no scan.
+    /// Whether `config` runs a shield: `[shield]` is on and the layout has a scan for it to read.
+    pub fn active(config: &Config) -> bool {
+        config.shield.enabled && config.task.observation.scan().is_some()
+    }
+
+    /// The monitor of `config`'s robot and scan, or none when it is not [`Shield::active`].
     pub fn of_config(config: &Config) -> Option<Self> {
         let geometry = config.task.observation.scan()?;
         config.shield.enabled.then(|| Self::new(config.shield, Footprint::of(config), config.robot, geometry))
@@ -102,7 +128,7 @@ impl Shield {
             params,
             beams,
             max_range: scan.max_range,
-            full_circle: (scan.fov_deg - 360.0).abs() < 1e-9,
+            full_circle: scan.full_circle(),
             returns: Vec::with_capacity(scan.beams),
             edges: Vec::with_capacity(2 * scan.beams),
         }
@@ -157,13 +183,26 @@ impl Shield {
         }));
         self.edges.clear();
         let n = self.returns.len();
+        let next = |k: usize| if k + 1 < n { Some(k + 1) } else { self.full_circle.then_some(0) };
+        // The return after beam k's, when the two are near enough to be one edge.
+        let joined = |k: usize| {
+            let p = self.returns[k]?;
+            let q = self.returns[next(k)?]?;
+            ((q[0] - p[0]).hypot(q[1] - p[1]) < self.config.join).then_some(q)
+        };
+        let mut joined_from_previous = n > 0 && self.full_circle && joined(n - 1).is_some();
         for k in 0..n {
-            let Some(p) = self.returns[k] else { continue };
-            self.edges.push((p, p));
-            let next = if k + 1 < n { Some(k + 1) } else { self.full_circle.then_some(0) };
-            if let Some(q) = next.and_then(|j| self.returns[j]).filter(|q| (q[0] - p[0]).hypot(q[1] - p[1]) < self.config.join) {
-                self.edges.push((p, q));
+            let Some(p) = self.returns[k] else {
+                joined_from_previous = false;
+                continue;
+            };
+            let link = joined(k);
+            match link {
+                Some(q) => self.edges.push((p, q)),
+                None if !joined_from_previous => self.edges.push((p, p)),
+                None => {}
             }
+            joined_from_previous = link.is_some();
         }
     }
 

@@ -34,10 +34,15 @@ impl Default for ScanGeometry {
 pub const MAX_BEAMS: usize = 720;
 
 impl ScanGeometry {
+    /// Whether the beams go all the way round, so that the last one neighbours the first.
+    pub fn full_circle(&self) -> bool {
+        (self.fov_deg - 360.0).abs() < 1e-9
+    }
+
     /// Each beam's angle from the robot's heading (rad), in order from the right (clockwise edge) to the left.
     pub fn angles(&self) -> Vec<f64> {
         let fov = self.fov_deg.to_radians();
-        let full = (self.fov_deg - 360.0).abs() < 1e-9;
+        let full = self.full_circle();
         // A full circle spaces n beams by fov / n (the last is not the first again); an arc puts beams on its ends.
         let spacing = if full || self.beams == 1 { fov / self.beams as f64 } else { fov / (self.beams - 1) as f64 };
         let first = if full { -std::f64::consts::PI } else if self.beams == 1 { 0.0 } else { -fov / 2.0 };

@@ -47,7 +47,8 @@ impl CollisionRule {
     /// goal.
     pub fn reward(&self, clearance: f64) -> f64 {
         let collision = if self.collides(clearance) { -self.penalty } else { 0.0 };
-        let depth = if self.proximity_zone > 0.0 { (1.0 - clearance / self.proximity_zone).clamp(0.0, 1.0) } else { 0.0 };
+        let depth =
+            if self.proximity_zone > 0.0 { (1.0 - clearance / self.proximity_zone).clamp(0.0, 1.0) } else { 0.0 };
         collision - self.proximity_penalty * depth
     }
 }
