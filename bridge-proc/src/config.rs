@@ -1,9 +1,11 @@
 //! The bridge's configuration: one TOML file of its own, whose defaults are the RR100's ROS interface (as the
 //! authors' `rr100_rl` controller uses it) and the constants of SPEC.
 //!
-//! Sections: `[ros]` (master, topics, frames, joint names), `[safety]` (watchdog limits), `[robot]` and `[task]`
-//! (the same tables as a run's config, checked by `shared::config`), `[protocol]` (iceoryx2 service sizes; they
-//! must match the actor's). An unknown key, a wrong type or a value out of range is an error naming the key.
+//! Sections: `[ros]` (ROS version, master or DDS domain, topics, frames, joint names), `[safety]` (watchdog
+//! limits), `[robot]` and `[task]` (the same tables as a run's config, checked by `shared::config`), `[protocol]`
+//! (iceoryx2 service sizes; they must match the actor's). An unknown key, a wrong type or a value out of range is
+//! an error naming the key. `ros.version` picks the defaults of the other `[ros]` keys: ROS 2's rviz sends goal
+//! poses on `/goal_pose` where ROS 1's sent them on `/move_base_simple/goal`.
 
 use std::path::Path;
 use std::time::Duration;
@@ -42,12 +44,20 @@ pub enum CommandKind {
     JointTargets,
 }
 
-/// The robot's ROS 1 interface. Defaults: the RR100 as the authors drive it (`rr100_rl/config/controller_real.yaml`).
+/// The robot's ROS interface. Defaults: the RR100 as the authors drive it (`rr100_rl/config/controller_real.yaml`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RosConfig {
-    /// The ROS master; empty: `ROS_MASTER_URI` of the environment, else `http://127.0.0.1:11311`.
+    /// 1: ROS 1 (a master, TCPROS; roslibrust). 2: ROS 2 (DDS; ros2-client with RustDDS).
+    pub version: u8,
+    /// ROS 1: the ROS master; empty: `ROS_MASTER_URI` of the environment, else `http://127.0.0.1:11311`.
     pub master_uri: String,
+    /// ROS 2: the DDS domain; absent: `ROS_DOMAIN_ID` of the environment, else 0.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub domain_id: Option<u16>,
+    /// ROS 2: take time from a simulator's `/clock` (rosgraph_msgs/Clock) for the stamps the bridge sends, and
+    /// wait for it before driving; the odometry stamps pace the control steps either way.
+    pub use_sim_time: bool,
     /// The bridge's node name.
     pub node_name: String,
     /// nav_msgs/Odometry of the robot centre (pose in `odom_frame`, twist in the body frame, as ROS defines it).
@@ -83,7 +93,10 @@ impl Default for RosConfig {
     fn default() -> Self {
         let s = |v: &str| v.to_string();
         Self {
+            version: 1,
             master_uri: String::new(),
+            domain_id: None,
+            use_sim_time: false,
             node_name: s("maneuvernet_bridge"),
             odom_topic: s("/odometry/filtered"),
             joint_states_topic: s("/joint_states"),
@@ -126,6 +139,51 @@ impl RosConfig {
             .unwrap_or_else(|| DEFAULT_MASTER_URI.to_string())
     }
 }
+
+impl RosConfig {
+    /// The defaults of ROS `version`: the RR100's topics, with the goal topic of that version's rviz.
+    pub fn defaults_of(version: u8) -> Self {
+        let mut c = Self {
+            version,
+            ..Self::default()
+        };
+        if version == 2 {
+            c.goal_pose_topic = "/goal_pose".to_string();
+        }
+        c
+    }
+
+    /// The DDS domain to join (ROS 2): the configured one, else `ROS_DOMAIN_ID`, else 0.
+    pub fn resolved_domain_id(&self) -> Result<u16, ConfigError> {
+        if let Some(id) = self.domain_id {
+            return Ok(id);
+        }
+        match std::env::var("ROS_DOMAIN_ID") {
+            Ok(v) if !v.trim().is_empty() => match v.trim().parse::<u16>() {
+                Ok(id) if id <= MAX_DOMAIN_ID => Ok(id),
+                _ => Err(ConfigError::new(
+                    "ros.domain_id",
+                    format!("unset, and ROS_DOMAIN_ID = {v:?} is not a domain id (0 to {MAX_DOMAIN_ID})"),
+                )),
+            },
+            _ => Ok(0),
+        }
+    }
+
+    /// Where the bridge's ROS graph is, for the log.
+    pub fn describe_graph(&self) -> String {
+        match self.version {
+            1 => format!("the ROS master at {}", self.resolved_master_uri()),
+            _ => match self.resolved_domain_id() {
+                Ok(id) => format!("ROS 2 (DDS domain {id})"),
+                Err(e) => format!("ROS 2 ({e})"),
+            },
+        }
+    }
+}
+
+/// The largest DDS domain id: RTPS maps a domain to UDP ports 7400 + 250 * id, which stay below 65536 to 232.
+pub const MAX_DOMAIN_ID: u16 = 232;
 
 /// Where a ROS 1 master listens when nothing says otherwise.
 pub const DEFAULT_MASTER_URI: &str = "http://127.0.0.1:11311";
@@ -180,8 +238,26 @@ impl BridgeConfig {
     }
 
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let table: toml::Table =
+        let mut table: toml::Table =
             toml::from_str(text).map_err(|e| ConfigError::new("(toml syntax)", e.to_string()))?;
+        // The `[ros]` keys a file leaves out take the defaults of its ROS version (a version of the wrong type is
+        // left for the deserializer to report).
+        let version = table
+            .get("ros")
+            .and_then(|r| r.get("version"))
+            .and_then(toml::Value::as_integer)
+            .and_then(|v| u8::try_from(v).ok())
+            .unwrap_or(1);
+        let defaults = toml::Table::try_from(RosConfig::defaults_of(version))
+            .expect("the ROS defaults are representable in TOML");
+        let ros = table
+            .entry("ros")
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if let toml::Value::Table(given) = ros {
+            for (key, value) in defaults {
+                given.entry(key).or_insert(value);
+            }
+        }
         let config: Self =
             serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
                 let key = e.path().to_string();
@@ -251,6 +327,40 @@ impl BridgeConfig {
             ));
         }
         let r = &self.ros;
+        match r.version {
+            1 => {
+                if r.domain_id.is_some() || r.use_sim_time {
+                    let key = if r.use_sim_time { "ros.use_sim_time" } else { "ros.domain_id" };
+                    return Err(ConfigError::new(
+                        key,
+                        "is a ROS 2 setting: set ros.version = 2 to drive a ROS 2 robot (ROS 1 stamps with the \
+                         bridge's wall clock)",
+                    ));
+                }
+            }
+            2 => {
+                if !r.master_uri.is_empty() {
+                    return Err(ConfigError::new(
+                        "ros.master_uri",
+                        "is a ROS 1 setting: ROS 2 has no master (ros.version = 2 finds its peers by DDS \
+                         discovery in ros.domain_id)",
+                    ));
+                }
+                if let Some(id) = r.domain_id.filter(|&id| id > MAX_DOMAIN_ID) {
+                    return Err(ConfigError::new(
+                        "ros.domain_id",
+                        format!("must be 0 to {MAX_DOMAIN_ID}, got {id}"),
+                    ));
+                }
+                crate::ros2::check_names(r).map_err(|(key, why)| ConfigError::new(key, why))?;
+            }
+            v => {
+                return Err(ConfigError::new(
+                    "ros.version",
+                    format!("must be 1 (ROS 1) or 2 (ROS 2), got {v}"),
+                ));
+            }
+        }
         for (key, value) in [
             ("ros.node_name", &r.node_name),
             ("ros.odom_topic", &r.odom_topic),
@@ -374,6 +484,15 @@ mod tests {
                 "ros.scan_topic",
             ),
             ("[ros]\nscan_offset = [0.1, nan, 0.0]\n", "ros.scan_offset[1]"),
+            ("[ros]\nversion = 3\n", "ros.version"),
+            ("[ros]\nversion = \"2\"\n", "ros.version"),
+            ("[ros]\ndomain_id = 5\n", "ros.domain_id"),
+            ("[ros]\nuse_sim_time = true\n", "ros.use_sim_time"),
+            ("[ros]\nversion = 2\nmaster_uri = \"http://127.0.0.1:11311\"\n", "ros.master_uri"),
+            ("[ros]\nversion = 2\ndomain_id = 233\n", "ros.domain_id"),
+            ("[ros]\nversion = 2\nodom_topic = \"/odometry/filtered-1\"\n", "ros.odom_topic"),
+            ("[ros]\nversion = 2\ncmd_topic = \"cmd//vel\"\n", "ros.cmd_topic"),
+            ("[ros]\nversion = 2\nnode_name = \"1bridge\"\n", "ros.node_name"),
             ("[ros]\nscan_offset = [0.1, 0.0]\n", "ros.scan_offset"),
             // The rear joints are not published to the bridge.
             (
@@ -385,6 +504,21 @@ mod tests {
             let err = BridgeConfig::from_toml_str(text).unwrap_err();
             assert!(err.to_string().contains(key), "{text:?}: {err}");
         }
+    }
+
+    #[test]
+    fn ros_2_takes_its_own_defaults_and_keys() {
+        let c = BridgeConfig::from_toml_str("[ros]\nversion = 2\ndomain_id = 42\nuse_sim_time = true\n").unwrap();
+        assert_eq!((c.ros.version, c.ros.domain_id, c.ros.use_sim_time), (2, Some(42), true));
+        // rviz2's "2D Goal Pose" topic; the rest are the RR100's, as in ROS 1.
+        assert_eq!(c.ros.goal_pose_topic, "/goal_pose");
+        assert_eq!(c.ros.odom_topic, "/odometry/filtered");
+        assert_eq!(c.ros.resolved_domain_id().unwrap(), 42);
+        assert_eq!(BridgeConfig::from_toml_str(&c.to_toml()).unwrap(), c);
+        // A topic the file sets is kept, and ROS 1 keeps rviz's.
+        let c = BridgeConfig::from_toml_str("[ros]\nversion = 2\ngoal_pose_topic = \"/dock\"\n").unwrap();
+        assert_eq!(c.ros.goal_pose_topic, "/dock");
+        assert_eq!(BridgeConfig::load(None).unwrap().ros.goal_pose_topic, "/move_base_simple/goal");
     }
 
     #[test]

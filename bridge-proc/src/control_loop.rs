@@ -25,7 +25,7 @@ use crate::command::RobotCommand;
 use crate::config::BridgeConfig;
 use crate::pacing::{ControlClock, Pace};
 use crate::robot_state::{Episode, FrontJoints, Goal, Odometry, robot_state};
-use crate::ros_link::{GoalInput, RobotInput, RosLink};
+use crate::robot_link::{GoalInput, RobotInput, RobotLink};
 use crate::safety::{Fault, Limits, Safety, Transition, Verdict};
 use crate::scan::{ScanError, ScanResampler};
 
@@ -132,11 +132,10 @@ pub fn run(config: BridgeConfig, run: RunName, goal: Option<Goal>) -> Result<()>
         None => String::new(),
     };
     let needs_scan = resampler.is_some();
-    let (ros, inputs) = RosLink::start(&config.ros, resampler)?;
+    let (ros, inputs) = RobotLink::start(&config.ros, resampler)?;
     log.say(&format!(
-        "connected to the ROS master at {}; odometry {}, joint states {}{scans}, commands {} ({:?}); goals on {:?} \
-         / {:?}",
-        config.ros.resolved_master_uri(),
+        "connected to {}; odometry {}, joint states {}{scans}, commands {} ({:?}); goals on {:?} / {:?}",
+        config.ros.describe_graph(),
         config.ros.odom_topic,
         config.ros.joint_states_topic,
         config.ros.cmd_topic,
@@ -168,6 +167,10 @@ pub fn run(config: BridgeConfig, run: RunName, goal: Option<Goal>) -> Result<()>
     let result = bridge.serve(&actor, &ros, &inputs);
     // Whatever ended the loop, the robot is left standing.
     let _ = ros.send(bridge.stop_command());
+    let latency = ros.latency();
+    if latency.steps > 0 {
+        bridge.log.say(&latency.to_string());
+    }
     std::thread::sleep(Duration::from_millis(50));
     drop(ros);
     result
@@ -189,7 +192,7 @@ impl Bridge {
     fn serve(
         &mut self,
         actor: &ActorSide,
-        ros: &RosLink,
+        ros: &RobotLink,
         inputs: &Receiver<RobotInput>,
     ) -> Result<()> {
         loop {
@@ -214,7 +217,7 @@ impl Bridge {
         }
     }
 
-    fn handle(&mut self, input: RobotInput, actor: &ActorSide, ros: &RosLink) -> Result<()> {
+    fn handle(&mut self, input: RobotInput, actor: &ActorSide, ros: &RobotLink) -> Result<()> {
         match input {
             RobotInput::Odometry {
                 at,
@@ -235,7 +238,7 @@ impl Bridge {
                     ));
                 }
                 if self.episode.is_some() && pace.is_step() {
-                    self.step(actor, ros)?;
+                    self.step(actor, ros, at)?;
                 }
             }
             RobotInput::Joints { at, joints } => match joints {
@@ -257,6 +260,12 @@ impl Bridge {
                 "{detail}; the bridge registered with the master that was lost: restart the bridge for nodes \
                  started since then to find its topics"
             )),
+            RobotInput::Publishers { up: false, detail } => self.log.say(&format!(
+                "warning: {detail}; the robot stops when its data is older than safety.state_timeout_ms, and \
+                 drives on when it is back"
+            )),
+            RobotInput::Publishers { up: true, detail } => self.log.say(&detail),
+            RobotInput::Notice(message) => self.log.say(&message),
             RobotInput::Error(e) => self.log.say(&format!("ROS: {e}")),
         }
         Ok(())
@@ -397,7 +406,7 @@ impl Bridge {
     }
 
     /// Ends the current goal and stands the robot still.
-    fn finish(&mut self, ros: &RosLink, message: String) -> Result<()> {
+    fn finish(&mut self, ros: &RobotLink, message: String) -> Result<()> {
         self.log.say(&message);
         self.episode = None;
         self.safety.disarm();
@@ -405,7 +414,8 @@ impl Bridge {
         ros.send(self.stop_command())
     }
 
-    fn step(&mut self, actor: &ActorSide, ros: &RosLink) -> Result<()> {
+    /// One control step, started by the odometry that arrived `odometry_at`.
+    fn step(&mut self, actor: &ActorSide, ros: &RobotLink, odometry_at: Instant) -> Result<()> {
         let (Some(robot), Some(episode)) = (self.robot(), self.episode) else {
             return Ok(());
         };
@@ -502,7 +512,7 @@ impl Bridge {
                     if let RobotCommand::Joints(t) = &command {
                         self.last_steer = t.steer;
                     }
-                    return ros.send(command);
+                    return ros.send_step(command, odometry_at);
                 }
             }
             None => {
@@ -516,7 +526,7 @@ impl Bridge {
 
     /// While stopped, every step repeats the zero command, so the robot's controller never falls back on an
     /// older one.
-    fn command_for_verdict(&mut self, ros: &RosLink) -> Result<()> {
+    fn command_for_verdict(&mut self, ros: &RobotLink) -> Result<()> {
         self.enforce(ros)?;
         if self.safety.armed() && matches!(self.safety.verdict(self.now()), Verdict::Stop(_)) {
             ros.send(self.stop_command())?;
@@ -578,7 +588,7 @@ impl Bridge {
     }
 
     /// Applies the verdict: a new stop commands zero speed at once and says why; a resume says so.
-    fn enforce(&mut self, ros: &RosLink) -> Result<()> {
+    fn enforce(&mut self, ros: &RobotLink) -> Result<()> {
         let now = self.now();
         let (_, transition) = self.safety.update(now);
         match transition {

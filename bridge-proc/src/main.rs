@@ -11,7 +11,7 @@ use protocol::RunName;
 #[derive(Parser, Debug)]
 #[command(
     name = "bridge-proc",
-    about = "Drives a ROS 1 robot with the run's actor: robot state in, actions out, with safety stops"
+    about = "Drives a ROS 1 or ROS 2 robot with the run's actor: robot state in, actions out, with safety stops"
 )]
 struct Cli {
     /// The run's namespace (services `maneuver/<run>/...`), shared with the actor.

@@ -1,11 +1,6 @@
-//! The robot side of the bridge: a ROS 1 node (roslibrust's native client, no ROS installation needed) that
-//! turns the robot's odometry, joint states, laser scans (when the observation has a range scan) and goals into
-//! [`RobotInput`]s for the control loop, and publishes its [`RobotCommand`]s.
-//!
-//! roslibrust is async; the control loop is not (iceoryx2 ports stay on one thread). So the node runs on a small
-//! tokio runtime of its own thread, inputs reach the loop over a std channel (stamped on arrival, so the loop
-//! measures their age), and commands go the other way over an unbounded tokio channel that the publishing task
-//! drains at once.
+//! ROS 1 for the bridge: a node of roslibrust's native client (no ROS installation needed) that turns the
+//! robot's odometry, joint states, laser scans (when the observation has a range scan) and goals into
+//! [`RobotInput`]s for the control loop, publishes its [`RobotCommand`]s, and watches the master.
 
 use std::sync::mpsc;
 use std::time::Instant;
@@ -15,8 +10,9 @@ use roslibrust::ros1::NodeHandle;
 
 use crate::command::RobotCommand;
 use crate::config::{CommandKind, RosConfig};
-use crate::robot_state::{FrontJoints, JointStateError, Odometry, front_joints};
-use crate::scan::{LaserScan, ScanError, ScanResampler};
+use crate::robot_link::{GoalInput, NodeEnds, RobotInput, joint_target_fields};
+use crate::robot_state::{Odometry, front_joints};
+use crate::scan::{LaserScan, ScanResampler};
 
 /// The generated ROS message types (from the definitions in `ros_msgs/`).
 #[allow(
@@ -30,111 +26,6 @@ pub mod msgs {
     include!(concat!(env!("OUT_DIR"), "/ros_msgs.rs"));
 }
 
-/// Where a goal is expressed.
-#[derive(Clone, Debug, PartialEq)]
-pub struct GoalInput {
-    pub frame_id: String,
-    pub x: f64,
-    pub y: f64,
-    /// The heading of a `PoseStamped` (the yaw of its orientation); none for a `PointStamped`.
-    pub heading: Option<f64>,
-    /// The topic it came on, for the log.
-    pub topic: String,
-}
-
-/// What the robot side reports, with the bridge's monotonic time of arrival.
-#[derive(Clone, Debug)]
-pub enum RobotInput {
-    /// Odometry and its stamp on the robot's clock (s).
-    Odometry {
-        at: Instant,
-        stamp: f64,
-        odometry: Odometry,
-    },
-    /// Front joint values, or why the message did not have them.
-    Joints {
-        at: Instant,
-        joints: Result<FrontJoints, JointStateError>,
-    },
-    /// A laser scan resampled onto the layout's beams, or why it gave none.
-    Scan {
-        at: Instant,
-        ranges: Result<Vec<f64>, ScanError>,
-    },
-    Goal(GoalInput),
-    /// The ROS master stopped answering (`up` false) or answers again (`up` true): topics between connected
-    /// nodes survive its loss, so the loop warns and goes on.
-    Master { up: bool, detail: String },
-    /// The ROS side failed (lost master, deserialisation errors...): reported, the loop decides.
-    Error(String),
-}
-
-/// The running node. Dropping it ends the node.
-pub struct RosLink {
-    commands: tokio::sync::mpsc::UnboundedSender<RobotCommand>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl RosLink {
-    /// Connects to the master, subscribes and advertises; fails with the master's URI in the message. With
-    /// `scan`, the laser's scans are subscribed and resampled by it.
-    pub fn start(
-        config: &RosConfig,
-        scan: Option<ScanResampler>,
-    ) -> Result<(Self, mpsc::Receiver<RobotInput>)> {
-        let (input_tx, input_rx) = mpsc::channel();
-        let (command_tx, command_rx) = tokio::sync::mpsc::unbounded_channel();
-        let (ready_tx, ready_rx) = mpsc::channel::<Result<()>>();
-        let config = config.clone();
-        let thread = std::thread::Builder::new()
-            .name("ros".into())
-            .spawn(move || {
-                let runtime = match tokio::runtime::Builder::new_multi_thread()
-                    .worker_threads(1)
-                    .enable_all()
-                    .build()
-                {
-                    Ok(rt) => rt,
-                    Err(e) => {
-                        let _ = ready_tx.send(Err(anyhow!("cannot start the ROS runtime: {e}")));
-                        return;
-                    }
-                };
-                runtime.block_on(run_node(config, scan, input_tx, command_rx, ready_tx));
-            })
-            .context("cannot spawn the ROS thread")?;
-        match ready_rx.recv() {
-            Ok(Ok(())) => Ok((
-                Self {
-                    commands: command_tx,
-                    thread: Some(thread),
-                },
-                input_rx,
-            )),
-            Ok(Err(e)) => Err(e),
-            Err(_) => Err(anyhow!("the ROS thread ended during start-up")),
-        }
-    }
-
-    /// Queues a command for publication (never blocks).
-    pub fn send(&self, command: RobotCommand) -> Result<()> {
-        self.commands
-            .send(command)
-            .map_err(|_| anyhow!("the ROS node has stopped; command not sent"))
-    }
-}
-
-impl Drop for RosLink {
-    fn drop(&mut self) {
-        // Closing the command channel ends the node's task; the thread then drops the runtime.
-        let (closed, _) = tokio::sync::mpsc::unbounded_channel();
-        drop(std::mem::replace(&mut self.commands, closed));
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
-    }
-}
-
 fn stamp_seconds(stamp: &roslibrust::codegen::integral_types::Time) -> f64 {
     stamp.secs as f64 + stamp.nsecs as f64 * 1e-9
 }
@@ -144,13 +35,9 @@ fn now_stamp() -> roslibrust::codegen::integral_types::Time {
         .unwrap_or_default()
 }
 
-async fn run_node(
-    config: RosConfig,
-    scan: Option<ScanResampler>,
-    inputs: mpsc::Sender<RobotInput>,
-    mut commands: tokio::sync::mpsc::UnboundedReceiver<RobotCommand>,
-    ready: mpsc::Sender<Result<()>>,
-) {
+/// The ROS 1 node, until the control loop closes its command channel.
+pub(crate) async fn run_node(config: RosConfig, scan: Option<ScanResampler>, mut ends: NodeEnds) {
+    let inputs = ends.inputs.clone();
     let master = config.resolved_master_uri();
     let setup = async {
         let nh = NodeHandle::new(&master, &config.node_name)
@@ -235,11 +122,11 @@ async fn run_node(
     };
     let (nh, mut odom, mut joints, scans, goal_poses, goal_points, publisher) = match setup.await {
         Ok(parts) => {
-            let _ = ready.send(Ok(()));
+            let _ = ends.ready.send(Ok(()));
             parts
         }
         Err(e) => {
-            let _ = ready.send(Err(e));
+            let _ = ends.ready.send(Err(e));
             return;
         }
     };
@@ -333,18 +220,11 @@ async fn run_node(
         goal_tasks.push(tokio::spawn(async move {
             while let Some(message) = sub.next().await {
                 let input = match message {
-                    Ok(m) => RobotInput::Goal(GoalInput {
-                        frame_id: m.header.frame_id,
-                        x: m.pose.position.x,
-                        y: m.pose.position.y,
-                        heading: Some(crate::robot_state::yaw_of_quaternion([
-                            m.pose.orientation.x,
-                            m.pose.orientation.y,
-                            m.pose.orientation.z,
-                            m.pose.orientation.w,
-                        ])),
-                        topic: topic.clone(),
-                    }),
+                    Ok(m) => {
+                        let o = &m.pose.orientation;
+                        let position = [m.pose.position.x, m.pose.position.y];
+                        RobotInput::Goal(GoalInput::pose(m.header.frame_id, position, [o.x, o.y, o.z, o.w], &topic))
+                    }
                     Err(e) => RobotInput::Error(format!("{topic}: {e}")),
                 };
                 if goal_inputs.send(input).is_err() {
@@ -359,13 +239,7 @@ async fn run_node(
         goal_tasks.push(tokio::spawn(async move {
             while let Some(message) = sub.next().await {
                 let input = match message {
-                    Ok(m) => RobotInput::Goal(GoalInput {
-                        frame_id: m.header.frame_id,
-                        x: m.point.x,
-                        y: m.point.y,
-                        heading: None,
-                        topic: topic.clone(),
-                    }),
+                    Ok(m) => RobotInput::Goal(GoalInput::point(m.header.frame_id, [m.point.x, m.point.y], &topic)),
                     Err(e) => RobotInput::Error(format!("{topic}: {e}")),
                 };
                 if goal_inputs.send(input).is_err() {
@@ -375,16 +249,10 @@ async fn run_node(
         }));
     }
 
-    let mut seq = 0u32;
-    while let Some(command) = commands.recv().await {
-        seq = seq.wrapping_add(1);
-        if let Err(e) = publisher.publish(&command, &config, seq).await {
-            let _ = inputs.send(RobotInput::Error(format!(
-                "{}: cannot publish: {e}",
-                config.cmd_topic
-            )));
-        }
-    }
+    ends.publish_commands(&config.cmd_topic, async |command, seq| {
+        publisher.publish(command, &config, seq).await
+    })
+    .await;
     master_task.abort();
     odom_task.abort();
     joints_task.abort();
@@ -459,13 +327,7 @@ impl CommandPublisher {
                 let mut m = msgs::sensor_msgs::JointState::default();
                 m.header.seq = seq;
                 m.header.stamp = now_stamp();
-                m.name = config.command_joints.to_vec();
-                // Steering joints take positions, wheels velocities; NaN marks "not commanded" per field.
-                m.position = targets.steer.iter().copied().chain([f64::NAN; 4]).collect();
-                m.velocity = [f64::NAN; 4]
-                    .into_iter()
-                    .chain(targets.speed.iter().copied())
-                    .collect();
+                (m.name, m.position, m.velocity) = joint_target_fields(targets, config);
                 p.publish(&m).await?;
             }
             _ => {
