@@ -18,7 +18,7 @@ debian_packages=(
     ros-nav-msgs python3-nav-msgs
     ros-sensor-msgs python3-sensor-msgs
 )
-python_packages=(numpy tensorboard)
+python_packages=(numpy tensorboard cyclonedds)
 
 missing=()
 for p in "${debian_packages[@]}"; do

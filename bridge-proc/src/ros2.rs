@@ -5,8 +5,9 @@
 //! default. Topics are named as in ROS 2 (`/cmd_vel` is `rt/cmd_vel` on the wire), in `ros.domain_id`.
 //!
 //! ROS 2 has no master whose loss to report. What a ROS 2 robot can lose is its peer: the node publishing
-//! odometry and joint states ends or drops out of discovery. The node counts the publishers matched to those two
-//! subscriptions every [`PEER_CHECK`] and reports each change to or from none ([`RobotInput::Publishers`]).
+//! odometry and joint states ends or drops out of discovery. The bridge counts the writers of those two topics
+//! that DDS discovery knows every [`PEER_CHECK`] and reports each change to or from none
+//! ([`RobotInput::Publishers`]).
 //!
 //! With `ros.use_sim_time` the node follows a simulator's `/clock`: it stamps its commands with that time and
 //! forwards no odometry before the first clock message, so the robot does not drive on a clock it cannot read.
@@ -299,7 +300,7 @@ pub(crate) async fn run_node(config: RosConfig, scan: Option<ScanResampler>, mut
         }));
     }
     let odom_clock = clock.clone();
-    tasks.push(forward(Arc::clone(&odom), config.odom_topic.clone(), inputs.clone(), move |m: msgs::Odometry| {
+    tasks.push(forward(odom, config.odom_topic.clone(), inputs.clone(), move |m: msgs::Odometry| {
         odom_clock.started().then(|| RobotInput::Odometry {
             at: Instant::now(),
             stamp: m.header.stamp.seconds(),
@@ -308,7 +309,7 @@ pub(crate) async fn run_node(config: RosConfig, scan: Option<ScanResampler>, mut
     }));
     let (wheel_joints, steering_joints) = (config.wheel_joints.clone(), config.steering_joints.clone());
     tasks.push(forward(
-        Arc::clone(&joints),
+        joints,
         config.joint_states_topic.clone(),
         inputs.clone(),
         move |m: msgs::JointState| {
@@ -346,10 +347,14 @@ pub(crate) async fn run_node(config: RosConfig, scan: Option<ScanResampler>, mut
         }));
     }
 
+    let node_name = NodeName::new("/", &config.node_name).expect("checked when the node was made");
+    let dds_name = |topic: &str| match Name::parse(topic) {
+        Ok(name) => name.to_dds_name("rt", &node_name, ""),
+        Err(_) => topic.to_string(),
+    };
     let peers = PeerWatch {
-        node,
-        odom,
-        joints,
+        context: context.clone(),
+        dds_topics: [dds_name(&config.odom_topic), dds_name(&config.joint_states_topic)],
         inputs: inputs.clone(),
         topics: format!("{} and {}", config.odom_topic, config.joint_states_topic),
     };
@@ -363,14 +368,17 @@ pub(crate) async fn run_node(config: RosConfig, scan: Option<ScanResampler>, mut
         t.abort();
     }
     drop(publisher);
+    drop(node);
     drop(context);
 }
 
-/// Counts the publishers matched to the odometry and joint-state subscriptions.
+/// Counts the robot's writers of odometry and joint states that DDS discovery knows. (ros2-client's matched-
+/// publisher counts miss a participant that vanishes without disposing its writers, as a killed process does;
+/// discovery drops its writers when its lease expires.)
 struct PeerWatch {
-    node: Node,
-    odom: Arc<Subscription<msgs::Odometry>>,
-    joints: Arc<Subscription<msgs::JointState>>,
+    context: Context,
+    /// The DDS names of the two topics (`rt/odometry/filtered`).
+    dds_topics: [String; 2],
     inputs: std::sync::mpsc::Sender<RobotInput>,
     topics: String,
 }
@@ -382,22 +390,24 @@ impl PeerWatch {
         let mut ticks = tokio::time::interval(PEER_CHECK);
         loop {
             ticks.tick().await;
-            let counts = (self.odom.get_publisher_count(&self.node), self.joints.get_publisher_count(&self.node));
+            let writers = self.context.domain_participant().discovered_writers();
+            let count = |topic: &str| {
+                writers
+                    .iter()
+                    .filter(|w| w.publication_topic_data.topic_name == topic)
+                    .count()
+            };
+            let counts = (count(&self.dds_topics[0]), count(&self.dds_topics[1]));
             let up = counts.0 > 0 && counts.1 > 0;
             let detail = format!("publishers of {}: {} and {}", self.topics, counts.0, counts.1);
             let report = match (seen, up) {
-                (false, true) => {
-                    seen = true;
-                    Some(RobotInput::Publishers { up, detail: format!("robot found: {detail}") })
-                }
-                (true, false) => {
-                    seen = false;
-                    Some(RobotInput::Publishers { up, detail: format!("robot lost: {detail}") })
-                }
+                (false, true) => Some(format!("robot found: {detail}")),
+                (true, false) => Some(format!("robot lost: {detail}")),
                 _ => None,
             };
-            if let Some(input) = report
-                && self.inputs.send(input).is_err()
+            seen = up;
+            if let Some(detail) = report
+                && self.inputs.send(RobotInput::Publishers { up, detail }).is_err()
             {
                 return;
             }
