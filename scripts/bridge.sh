@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# Drives a ROS 1 robot with an exported policy: starts actor-proc on the policy file (deterministic, tanh(mean))
+# Drives a ROS 1 or ROS 2 robot with an exported policy: starts actor-proc on the policy file (deterministic, tanh(mean))
 # and bridge-proc on the same run namespace, and stops both (robot commanded to zero speed) on Ctrl-C.
 #
 #   scripts/bridge.sh --policy FILE [--run NAME] [--config BRIDGE.toml] [--goal X,Y[,HEADING]]
 #
-# The ROS master comes from ROS_MASTER_URI (or [ros] master_uri in the config); goals come from the goal topics
-# of the config (rviz's "2D Nav Goal" and "Publish Point" by default) or from --goal. See docs/bridge.md.
+# ROS 1 (the default): the master comes from ROS_MASTER_URI (or [ros] master_uri in the config). ROS 2 ([ros]
+# version = 2): the DDS domain from ROS_DOMAIN_ID (or [ros] domain_id). Goals come from the goal topics of the
+# config (rviz's goal pose and "Publish Point" by default) or from --goal. See docs/bridge.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh

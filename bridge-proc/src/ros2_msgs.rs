@@ -222,6 +222,66 @@ ros2_message!(Clock, "rosgraph_msgs", "Clock");
 mod tests {
     use super::*;
 
+    fn cdr<T: Serialize>(value: &T) -> String {
+        let bytes = cdr_encoding::to_vec::<_, byteorder::LittleEndian>(value).unwrap();
+        bytes.iter().map(|b| format!("{b:02x}")).collect()
+    }
+
+    fn decode<T: serde::de::DeserializeOwned>(hex: &str) -> T {
+        let bytes: Vec<u8> = (0..hex.len()).step_by(2).map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap()).collect();
+        cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(&bytes).unwrap().0
+    }
+
+    // Each expected encoding is what Eclipse Cyclone DDS (the `cyclonedds` Python package, with the types of
+    // tests/tests/robot_standin_ros2.py) serialises for the same message, its 4-byte encapsulation header
+    // (CDR little endian) removed: strings, sequences, and the alignment of f32 and f64 after them.
+    const JOINT_STATE: &str = "01000000020000000100000000000000020000000200000061000000030000006263000001000000\
+                               000000000000e03f0000000000000000";
+    const POSE_STAMPED: &str = "0300000004000000050000006f646f6d0000000000000000000000000000f43f0000000000000000\
+                                000000000000000000000000000000000000000000000000000000000000e03f000000000000f03f";
+    const LASER_SCAN: &str = "0500000006000000060000006c61736572000000000040c0000000000000003f0000000000000000\
+                              0000000000008040020000000000803f0000807f00000000";
+
+    #[test]
+    fn messages_encode_as_cyclone_dds_encodes_them() {
+        let joints = JointState {
+            header: Header { stamp: Time { sec: 1, nanosec: 2 }, frame_id: String::new() },
+            name: vec!["a".into(), "bc".into()],
+            position: vec![0.5],
+            ..Default::default()
+        };
+        assert_eq!(cdr(&joints), JOINT_STATE);
+        assert_eq!(decode::<JointState>(JOINT_STATE), joints);
+        let mut pose = PoseStamped {
+            header: Header { stamp: Time { sec: 3, nanosec: 4 }, frame_id: "odom".into() },
+            ..Default::default()
+        };
+        pose.pose.position.x = 1.25;
+        pose.pose.orientation.z = 0.5;
+        assert_eq!(cdr(&pose), POSE_STAMPED);
+        assert_eq!(decode::<PoseStamped>(POSE_STAMPED), pose);
+        let scan = LaserScan {
+            header: Header { stamp: Time { sec: 5, nanosec: 6 }, frame_id: "laser".into() },
+            angle_min: -3.0,
+            angle_increment: 0.5,
+            range_max: 4.0,
+            ranges: vec![1.0, f32::INFINITY],
+            ..Default::default()
+        };
+        assert_eq!(cdr(&scan), LASER_SCAN);
+        assert_eq!(decode::<LaserScan>(LASER_SCAN), scan);
+    }
+
+    #[test]
+    fn a_covariance_is_36_values_without_a_length() {
+        let mut odometry = Odometry::default();
+        odometry.pose.covariance.0[35] = 2.0;
+        let hex = cdr(&odometry.pose);
+        // Pose (7 f64) then the 36 values: no sequence length between them.
+        assert_eq!(hex.len(), 2 * 8 * (7 + 36));
+        assert_eq!(decode::<PoseWithCovariance>(&hex), odometry.pose);
+    }
+
     #[test]
     fn time_round_trips_through_seconds() {
         let t = Time::from_seconds(12.25);

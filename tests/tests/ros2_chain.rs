@@ -23,6 +23,7 @@ mod ros;
 #[path = "support/chain.rs"]
 mod chain;
 #[path = "support/ros2.rs"]
+#[allow(dead_code)]
 mod ros2;
 use ros2::{Netns, require_cyclone, spawn_bridge, spawn_standin};
 
@@ -52,7 +53,7 @@ fn a_trained_policy_drives_the_ros2_robot_and_every_fault_stops_it() {
     .unwrap();
     let mut bridge = spawn_bridge(&ns, run.as_str(), &config);
     bridge.wait_for_next("waiting for a simulator's time", Duration::from_secs(5));
-    let standin_args = ["--sim-time", SIM_TIME_START];
+    let standin_args = ["--sim-time", SIM_TIME_START].map(String::from);
     let mut standin = spawn_standin(&ns, DOMAIN, &params, &standin_args);
     // In whichever order they come.
     for line in ["/clock received", "robot state received", "robot found"] {

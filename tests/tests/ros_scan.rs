@@ -8,15 +8,18 @@
 //! command within `safety.state_timeout_ms` plus 2 control periods of its last scan, and that the robot drives
 //! again when scans resume. No policy is trained: a constant action is enough to see commands stop and resume.
 //!
-//! ROS traffic stays on 127.0.0.1 (ROS_MASTER_URI and ROS_IP). Needs the release binary of bridge-proc built, as
-//! `scripts/test.sh` does. About 15 s.
+//! It runs twice: against ROS 1 (rosmaster and the rospy stand-in; ROS traffic stays on 127.0.0.1 through
+//! ROS_MASTER_URI and ROS_IP) and against ROS 2 (the Eclipse Cyclone DDS stand-in `robot_standin_ros2.py` and the
+//! bridge in a network namespace of the test's own; the test's actor stays outside it, which iceoryx2's shared
+//! memory does not mind). The two run one after the other, since both time the stop. Needs the release binary
+//! of bridge-proc built, as `scripts/test.sh` does. About 15 s.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use pipeline_tests::{ScratchDir, assert_shm_clean, unique_run};
+use pipeline_tests::{Proc, ScratchDir, assert_shm_clean, unique_run};
 use protocol::{ActionRecord, ActorPorts, BatchHeader, PROTOCOL_VERSION, ProtocolConfig, Role, RunName, RunNode};
 use shared::config::Config;
 use shared::observation::{ObsField, ObservationLayout};
@@ -25,7 +28,15 @@ use shared::scene::{Obstacle, Scene};
 
 #[path = "support/ros.rs"]
 mod ros;
-use ros::{free_port, parse, require_ros, spawn_robot, start_master, wall_seconds};
+use ros::{free_port, parse, require_ros, start_master, wall_seconds};
+#[path = "support/ros2.rs"]
+#[allow(dead_code)]
+mod ros2;
+
+/// The two tests time the stop: they run one at a time.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+/// The ROS 2 test's DDS domain (any: its namespace holds nobody else).
+const DOMAIN: u16 = 23;
 
 /// The laser's mounting pose in base_link (x, y, yaw), as the stand-in and the bridge are told it.
 const SCAN_OFFSET: [f64; 3] = [0.2, 0.05, 0.3];
@@ -149,27 +160,47 @@ fn scene() -> Scene {
 
 #[test]
 fn the_bridge_observes_the_robots_laser_and_stops_when_its_scans_stop() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     require_ros();
     let run = unique_run("bridgescan");
     let scratch = ScratchDir::new(&run);
     let dir = scratch.path();
+    let port = free_port();
+    let _master = start_master(port, dir);
+    scan_case(&run, "", |config, standin_args| {
+        ros::spawn_robot(run.as_str(), config, &RobotParams::default(), standin_args, port, dir)
+    });
+}
+
+#[test]
+fn the_bridge_observes_a_ros2_robots_laser_and_stops_when_its_scans_stop() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    ros2::require_cyclone();
+    let run = unique_run("bridgescan2");
+    let scratch = ScratchDir::new(&run);
+    let dir = scratch.path();
+    let ns = ros2::Netns::create(run.as_str());
+    scan_case(&run, &format!("version = 2\ndomain_id = {DOMAIN}\n"), |config, standin_args| {
+        ros2::spawn_robot(&ns, DOMAIN, run.as_str(), config, &RobotParams::default(), standin_args, dir)
+    });
+}
+
+/// The test on either ROS: `ros_keys` are the `[ros]` lines of the ROS version, `spawn` starts the bridge with the
+/// config it is given and the stand-in with its arguments, once the bridge has the robot's state.
+fn scan_case(run: &RunName, ros_keys: &str, spawn: impl FnOnce(&str, &[String]) -> (Proc, Proc, String)) {
     let layout: ObservationLayout = Config::from_toml_str(&format!("[task]\n{LAYOUT}\n"))
         .unwrap()
         .task
         .observation;
     let geometry = *layout.scan().unwrap();
     let ranges_at = layout.range(ObsField::RangeScan).unwrap();
-    let params = RobotParams::default();
-    let period = Duration::from_secs_f64(params.dt);
-    let port = free_port();
-
-    let _master = start_master(port, dir);
-    let actor = TestActor::start(&run, layout.len());
+    let period = Duration::from_secs_f64(RobotParams::default().dt);
+    let actor = TestActor::start(run, layout.len());
     let config = format!(
-        "[ros]\nscan_offset = {SCAN_OFFSET:?}\n[task]\n{LAYOUT}\n[safety]\nstate_timeout_ms = {STATE_TIMEOUT_MS}\n"
+        "[ros]\n{ros_keys}scan_offset = {SCAN_OFFSET:?}\n[task]\n{LAYOUT}\n[safety]\n\
+         state_timeout_ms = {STATE_TIMEOUT_MS}\n"
     );
-    let (mut bridge, mut standin, received) =
-        spawn_robot(run.as_str(), &config, &params, &standin_scan_args(), port, dir);
+    let (mut bridge, mut standin, received) = spawn(&config, &standin_scan_args());
     assert!(received.contains("scan"), "{received}");
 
     // A goal behind the robot: driving ahead it is never reached, so the goal lasts the whole test.
@@ -239,6 +270,6 @@ fn the_bridge_observes_the_robots_laser_and_stops_when_its_scans_stop() {
     bridge.wait_for_next("stopping on a signal", Duration::from_secs(5));
     bridge.wait_exit(Duration::from_secs(5));
     actor.stop();
-    assert_shm_clean(&run);
+    assert_shm_clean(run);
     standin.say("quit");
 }

@@ -153,6 +153,9 @@ def arguments(description):
     parser.add_argument("--scan-circle", type=float, nargs=3, action="append", default=[], metavar=("X", "Y", "R"))
     parser.add_argument("--scan-wall", type=float, nargs=4, action="append", default=[],
                         metavar=("X0", "Y0", "X1", "Y1"))
+    parser.add_argument("--goal-every", type=float, nargs=3, default=None, metavar=("S", "X", "Y"),
+                        help="a goal X, Y m from the robot every S seconds of wall time, left and right in turn "
+                             "(for a benchmark that keeps the robot driving)")
     return parser
 
 
@@ -199,6 +202,16 @@ def run(robot, args, transport):
         done.set()
 
     threading.Thread(target=read_stdin, daemon=True).start()
+    if args.goal_every is not None:
+        every, gx, gy = args.goal_every
+
+        def goals():
+            side = 1.0
+            while not done.wait(every):
+                transport.goal(gx, side * gy, 0.0, lambda: None)
+                side = -side
+
+        threading.Thread(target=goals, daemon=True).start()
     out("ready")
     was_paused = False
     was_scan_paused = False

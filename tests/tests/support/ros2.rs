@@ -83,7 +83,7 @@ pub fn spawn_bridge(ns: &Netns, run: &str, config: &Path) -> Proc {
 /// The Cyclone DDS stand-in of the robot with `params` and its other arguments `extra`, in `ns` on DDS domain
 /// `domain`, once it is ready. Its participant's lease is 1 s, so a SIGKILLed stand-in leaves the graph within
 /// about a second (Cyclone's default is 10 s).
-pub fn spawn_standin(ns: &Netns, domain: u16, params: &RobotParams, extra: &[&str]) -> Proc {
+pub fn spawn_standin(ns: &Netns, domain: u16, params: &RobotParams, extra: &[String]) -> Proc {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/robot_standin_ros2.py");
     let mut c = ns.command("python3");
     c.arg(&script).args([
@@ -105,4 +105,24 @@ pub fn spawn_standin(ns: &Netns, domain: u16, params: &RobotParams, extra: &[&st
         .hide_in_reports(&["state ", "cmd ", "joints ", "scan "]);
     standin.wait_for_next("ready", Duration::from_secs(20));
     standin
+}
+
+/// The bridge on `run` with the configuration `config` (TOML, written to `dir`) and the stand-in with `params`
+/// and `standin_args`, both in `ns` on DDS domain `domain` (which `config` must name), once the bridge has the
+/// robot's state: (bridge, stand-in, the bridge's line saying so).
+pub fn spawn_robot(
+    ns: &Netns,
+    domain: u16,
+    run: &str,
+    config: &str,
+    params: &RobotParams,
+    standin_args: &[String],
+    dir: &Path,
+) -> (Proc, Proc, String) {
+    let path = dir.join("bridge.toml");
+    std::fs::write(&path, config).unwrap();
+    let mut bridge = spawn_bridge(ns, run, &path);
+    let standin = spawn_standin(ns, domain, params, standin_args);
+    let received = bridge.wait_for_line("robot state received", Duration::from_secs(20));
+    (bridge, standin, received)
 }
