@@ -76,7 +76,7 @@ def robot_arguments(bin_dir):
     return [a for k in ("l", "w", "r", "dt") for a in ("--" + k, str(robot[k]))]
 
 
-def measure(ros, steps, bin_dir, work):
+def measure(ros, steps, bin_dir, work, priority):
     run = f"benchbridge{ros}-{os.getpid()}"
     log_dir = os.path.join(work, f"ros{ros}")
     os.makedirs(log_dir)
@@ -107,9 +107,11 @@ def measure(ros, steps, bin_dir, work):
             env["ROS_DOMAIN_ID"] = "17"
             ros_table = "[ros]\nversion = 2\ndomain_id = 17\n"
             standin = ["python3", os.path.join(STANDINS, "robot_standin_ros2.py")]
-        open(config, "w").write(ros_table + "[task]\nmax_episode_steps = 1000\n")
-        procs.start("actor", prefix + [os.path.join(bin_dir, "actor-proc"), "serve", "--run", run, "--classical"],
-                    env)
+        open(config, "w").write(ros_table + f"[task]\nmax_episode_steps = 1000\n[safety]\nrealtime_priority = {priority}\n")
+        actor = [os.path.join(bin_dir, "actor-proc"), "serve", "--run", run, "--classical"]
+        if priority:
+            actor += ["--realtime-priority", str(priority)]
+        procs.start("actor", prefix + actor, env)
         procs.wait_for("actor", "serving", 30)
         procs.start("bridge", prefix + [os.path.join(bin_dir, "bridge-proc"), "--run", run, "--config", config],
                     env)
@@ -146,6 +148,8 @@ def main():
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--load", type=int, default=2, help="busy loops beside the bridge")
     parser.add_argument("--ros", choices=["1", "2", "both"], default="both")
+    parser.add_argument("--realtime-priority", type=int, default=0,
+                        help="SCHED_FIFO priority of the bridge and the actor (safety.realtime_priority); 0: none")
     args = parser.parse_args()
     if args.steps < 100 or args.load < 0:
         sys.exit("bench_bridge: --steps must be at least 100 and --load at least 0")
@@ -155,12 +159,13 @@ def main():
     try:
         rows = []
         for ros in versions:
-            rows.append((ros, measure(ros, args.steps, args.bin_dir, work)))
+            rows.append((ros, measure(ros, args.steps, args.bin_dir, work, args.realtime_priority)))
     finally:
         for p in load:
             p.kill()
-    print(f"\nCPU: {cpu_model()}, {os.cpu_count()} cores, {args.load} busy loops beside the bridge; "
-          f"robot.dt 25 ms (goal: p99 under 10 %, 2.5 ms)\n")
+    scheduler = f"SCHED_FIFO {args.realtime_priority}" if args.realtime_priority else "the default scheduler"
+    print(f"\nCPU: {cpu_model()}, {os.cpu_count()} cores, {args.load} busy loops beside the bridge; bridge and actor "
+          f"on {scheduler}; robot.dt 25 ms (goal: p99 under 10 %, 2.5 ms)\n")
     print("| transport | steps | p50 ms | p99 ms | max ms |")
     print("|---|---|---|---|---|")
     for ros, (n, p50, p99, worst) in rows:

@@ -6,10 +6,11 @@
 # that it always drives; the actor is `actor-proc serve --classical`. Needs what scripts/install-deps.sh installs,
 # and root for the namespace.
 #
-#   scripts/bench_bridge.sh [--steps N] [--load K] [--ros 1|2|both]      (defaults 10000, 2, both)
+#   scripts/bench_bridge.sh [--steps N] [--load K] [--ros 1|2|both] [--realtime-priority P]
+#                                                          (defaults 10000, 2, both, 0: the default scheduler)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
-if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then sed -n '2,8p' "$0"; exit 0; fi
+if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then sed -n '2,9p' "$0"; exit 0; fi
 build_release >/dev/null 2>&1 || { echo "$script_name: the release build failed: run 'cargo build --release' to see why" >&2; exit 1; }
 exec python3 scripts/bench_bridge.py --bin-dir "$(release_dir)" "$@"

@@ -196,6 +196,9 @@ pub struct SafetyConfig {
     pub action_timeout_periods: f64,
     /// Odometry or joint states older than this (by the bridge's monotonic clock): stop.
     pub state_timeout_ms: u64,
+    /// Run the bridge's threads (control loop, ROS client, DDS) under SCHED_FIFO at this priority, 1-49, so that
+    /// other work on the robot's computer cannot delay a command or a stop; 0: the default scheduler.
+    pub realtime_priority: u8,
 }
 
 impl Default for SafetyConfig {
@@ -203,6 +206,7 @@ impl Default for SafetyConfig {
         Self {
             action_timeout_periods: 2.0,
             state_timeout_ms: 100,
+            realtime_priority: 0,
         }
     }
 }
@@ -317,6 +321,17 @@ impl BridgeConfig {
                 format!(
                     "must be a finite number >= 1, got {}",
                     s.action_timeout_periods
+                ),
+            ));
+        }
+        if s.realtime_priority > shared::config::MAX_REALTIME_PRIORITY {
+            return Err(ConfigError::new(
+                "safety.realtime_priority",
+                format!(
+                    "must be 1 to {} (SCHED_FIFO; above are the kernel's own threads), or 0 for the default \
+                     scheduler, got {}",
+                    shared::config::MAX_REALTIME_PRIORITY,
+                    s.realtime_priority
                 ),
             ));
         }
@@ -485,6 +500,7 @@ mod tests {
             ),
             ("[ros]\nscan_offset = [0.1, nan, 0.0]\n", "ros.scan_offset[1]"),
             ("[ros]\nversion = 3\n", "ros.version"),
+            ("[safety]\nrealtime_priority = 70\n", "safety.realtime_priority"),
             ("[ros]\nversion = \"2\"\n", "ros.version"),
             ("[ros]\ndomain_id = 5\n", "ros.domain_id"),
             ("[ros]\nuse_sim_time = true\n", "ros.use_sim_time"),

@@ -91,6 +91,10 @@ struct Bridge {
 /// Runs the bridge until SIGINT / SIGTERM. `goal`: a goal relative to the robot from the command line.
 pub fn run(config: BridgeConfig, run: RunName, goal: Option<Goal>) -> Result<()> {
     let log = Log::new(&run);
+    // Before any thread starts: the ROS client's and DDS's threads inherit the scheduler.
+    let priority = config.safety.realtime_priority;
+    protocol::process::request_realtime_priority(priority)
+        .map_err(|e| anyhow::anyhow!("safety.realtime_priority = {priority}: {e}"))?;
     // A stalled actor must never block the loop: a send that cannot be delivered within one period fails.
     let mut protocol = config.protocol.clone();
     protocol.send_timeout_ms = (config.robot.dt * 1e3).ceil().max(1.0) as u64;
@@ -134,7 +138,7 @@ pub fn run(config: BridgeConfig, run: RunName, goal: Option<Goal>) -> Result<()>
     let needs_scan = resampler.is_some();
     let (ros, inputs) = RobotLink::start(&config.ros, resampler)?;
     log.say(&format!(
-        "connected to {}; odometry {}, joint states {}{scans}, commands {} ({:?}); goals on {:?} / {:?}",
+        "connected to {}; odometry {}, joint states {}{scans}, commands {} ({:?}); goals on {:?} / {:?}; {}",
         config.ros.describe_graph(),
         config.ros.odom_topic,
         config.ros.joint_states_topic,
@@ -142,6 +146,7 @@ pub fn run(config: BridgeConfig, run: RunName, goal: Option<Goal>) -> Result<()>
         config.ros.command,
         config.ros.goal_pose_topic,
         config.ros.goal_point_topic,
+        protocol::process::describe(priority),
     ));
     let mut bridge = Bridge {
         pipeline: ActionPipeline::new(config.robot),

@@ -71,6 +71,7 @@ fn a_trained_policy_drives_the_ros2_robot_and_every_fault_stops_it() {
         chain::spawn_actor(&ns.wrap(), run.as_str(), &policy)
     });
     chain::hung_joint_states(&mut bridge, &mut standin, period);
+    chain::non_finite_odometry(&mut bridge, &mut standin, period);
     chain::clock_jumps(&mut bridge, &mut standin);
 
     // The robot's node dies while it drives: no data, so the robot is stopped at once (no odometry to step on, or

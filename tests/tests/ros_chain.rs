@@ -47,6 +47,7 @@ fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
         chain::spawn_actor(&[], run.as_str(), &policy)
     });
     chain::hung_joint_states(&mut bridge, &mut standin, period);
+    chain::non_finite_odometry(&mut bridge, &mut standin, period);
     chain::clock_jumps(&mut bridge, &mut standin);
 
     // The master dies: the bridge warns and keeps driving on the connections it has; a master on the same port

@@ -16,15 +16,17 @@ origin facing +x. A ray that meets nothing within --scan-range-max reads +inf (R
 Test protocol: lines on stdin, `goal X Y [HEADING]` (publish a goal pose X, Y metres ahead/left of the robot,
 turned by HEADING rad, default 0, frame base_link), `goal_point X Y` (the same as a PointStamped, no heading),
 `pause S` (publish no joint states for S seconds, as a robot whose joint driver hangs), `pause_scan S` (publish no
-scans for S seconds), `clock_shift S` (add S seconds to every stamp from now on) and `quit`; lines on stdout,
+scans for S seconds), `nan_odometry S` (publish odometry with a NaN position for S seconds, as a diverged
+filter does), `clock_shift S` (add S seconds to every stamp from now on) and `quit`; lines on stdout,
 `ready`, `cmd T V W` for every command (T: wall time of arrival, s), `state T X Y YAW` after every step (T: wall
 time of publication), `joints T` and `scan T` after every joint state and scan published, `goal T GX GY GYAW` with
-the goal in the odom frame, `paused T` and `unpaused T`, `scan_paused T` and `scan_unpaused T`, `clock_shifted T S`.
+the goal in the odom frame, `paused T` and `unpaused T`, `scan_paused T` and `scan_unpaused T`, `nan_started T` and `nan_ended T`, `clock_shifted T S`.
 
 Robot constants (SPEC section 1) come from the command line: --l --w --r --dt.
 """
 
 import argparse
+import copy
 import math
 import sys
 import threading
@@ -176,6 +178,7 @@ def run(robot, args, transport):
     it calls `robot.command(v, yaw_rate)` and prints `cmd` lines for the commands it receives."""
     paused_until = [0.0]
     scan_paused_until = [0.0]
+    nan_until = [0.0]
     # Added to every stamp from a "clock_shift S" on: the robot's clock set back or forward.
     clock_shift = [0.0]
     done = threading.Event()
@@ -187,6 +190,8 @@ def run(robot, args, transport):
                 paused_until[0] = time.time() + float(parts[1])
             elif parts[:1] == ["pause_scan"]:
                 scan_paused_until[0] = time.time() + float(parts[1])
+            elif parts[:1] == ["nan_odometry"]:
+                nan_until[0] = time.time() + float(parts[1])
             elif parts[:1] == ["clock_shift"]:
                 clock_shift[0] += float(parts[1])
                 out("clock_shifted %.6f %.3f" % (time.time(), clock_shift[0]))
@@ -215,6 +220,7 @@ def run(robot, args, transport):
     out("ready")
     was_paused = False
     was_scan_paused = False
+    was_nan = False
     steps = 0
     next_tick = time.monotonic()
     while not done.is_set():
@@ -233,7 +239,16 @@ def run(robot, args, transport):
             transport.joints(now, JOINT_NAMES, [0.0, 0.0, robot.steer[0], robot.steer[1]],
                              [robot.wheel_speed[0], robot.wheel_speed[1], robot.steer_rate[0], robot.steer_rate[1]])
             out("joints %.6f" % time.time())
-        transport.odometry(now, robot)
+        nan = time.time() < nan_until[0]
+        if nan != was_nan:
+            out("%s %.6f" % ("nan_started" if nan else "nan_ended", time.time()))
+            was_nan = nan
+        if nan:
+            diverged = copy.copy(robot)
+            diverged.x = math.nan
+            transport.odometry(now, diverged)
+        else:
+            transport.odometry(now, robot)
         out("state %.6f %.9f %.9f %.9f" % (time.time(), robot.x, robot.y, robot.yaw))
         if args.scan_rays > 0 and not scan_paused and steps % args.scan_every == 0:
             ranges, increment = laser_ranges((robot.x, robot.y, robot.yaw), args)

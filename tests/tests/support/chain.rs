@@ -258,6 +258,38 @@ pub fn hung_joint_states(bridge: &mut Proc, standin: &mut Proc, period: Duration
     age
 }
 
+/// The robot's odometry turns NaN (a diverged filter) for 0.3 s while it drives: the bridge stops it, naming the
+/// non-finite value, within one control step of the first NaN message (plus the allowance), commands only zero
+/// while it lasts, and drives to the goal once the odometry is finite again. Returns the first-NaN-to-zero time.
+pub fn non_finite_odometry(bridge: &mut Proc, standin: &mut Proc, period: Duration) -> Duration {
+    let allowance = ALLOWANCE_PERIODS * period;
+    standin.say("goal 1.0 -0.1");
+    bridge.wait_for_next("new goal", Duration::from_secs(15));
+    std::thread::sleep(Duration::from_millis(500));
+    standin.say("nan_odometry 0.3");
+    let started = parse(&standin.wait_for_next("nan_started", Duration::from_secs(2)), "nan_started").unwrap()[0];
+    let stop = bridge.wait_for_next("STOP", Duration::from_secs(2));
+    eprintln!("{stop}");
+    assert!(stop.contains("non-finite observation"), "{stop}");
+    let ended = parse(&standin.wait_for_next("nan_ended", Duration::from_secs(2)), "nan_ended").unwrap()[0];
+    bridge.wait_for_next("resuming", Duration::from_secs(5));
+    standin.drain();
+    let first_zero = first_zero_command(standin, started).expect("a zero command after the NaN odometry");
+    let delay = Duration::from_secs_f64(first_zero[0] - started);
+    eprintln!("first NaN odometry -> zero command on the stand-in: {:.1} ms", delay.as_secs_f64() * 1e3);
+    assert!(delay <= period + allowance, "zero command {delay:?} after the first NaN odometry");
+    let during: Vec<Vec<f64>> = standin
+        .seen()
+        .iter()
+        .filter_map(|l| parse(l, "cmd"))
+        .filter(|c| c[0] > first_zero[0] && c[0] < ended)
+        .collect();
+    assert!(during.iter().all(|c| c[1] == 0.0 && c[2] == 0.0), "only zero commands on NaN odometry: {during:?}");
+    let reached = bridge.wait_for_next("goal ", GOAL_WAIT);
+    assert!(reached.contains("goal reached"), "after the NaN odometry: {reached}");
+    delay
+}
+
 /// The robot's clock jumps back 10 s, then forward 10 s, while it drives: each time the bridge warns and steps
 /// again at once (no stop for want of a control step), and the goal is reached.
 pub fn clock_jumps(bridge: &mut Proc, standin: &mut Proc) {
