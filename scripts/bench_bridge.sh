@@ -12,5 +12,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
 if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then sed -n '2,9p' "$0"; exit 0; fi
-build_release >/dev/null 2>&1 || { echo "$script_name: the release build failed: run 'cargo build --release' to see why" >&2; exit 1; }
+build_release >/dev/null 2>&1 || { echo "$script_name: the release build failed" >&2; exit 1; }
 exec python3 scripts/bench_bridge.py --bin-dir "$(release_dir)" "$@"

@@ -223,15 +223,23 @@ impl CommandPublisher {
     }
 }
 
-/// The ROS 2 node, until the control loop closes its command channel.
-pub(crate) async fn run_node(config: RosConfig, scan: Option<ScanResampler>, mut ends: NodeEnds) {
-    let inputs = ends.inputs.clone();
-    let clock = if config.use_sim_time {
-        StampClock::Simulated(Arc::new(Mutex::new(None)))
-    } else {
-        StampClock::System
-    };
-    let setup = || -> Result<_> {
+/// The node's DDS entities: everything the bridge subscribes to and publishes, made before it reports ready.
+struct Endpoints {
+    context: Context,
+    node: Node,
+    spinner: ros2_client::Spinner,
+    odom: Arc<Subscription<msgs::Odometry>>,
+    joints: Arc<Subscription<msgs::JointState>>,
+    scans: Option<Arc<Subscription<msgs::LaserScan>>>,
+    goal_poses: Option<Arc<Subscription<msgs::PoseStamped>>>,
+    goal_points: Option<Arc<Subscription<msgs::PointStamped>>>,
+    clock_sub: Option<Arc<Subscription<msgs::Clock>>>,
+    publisher: CommandPublisher,
+}
+
+impl Endpoints {
+    /// Joins the domain, creates the node and its topics; each error names the key of what failed.
+    fn open(config: &RosConfig, with_scan: bool, clock: &StampClock) -> Result<Self> {
         let domain = config.resolved_domain_id()?;
         let context = Context::with_options(ContextOptions::new().domain_id(domain))
             .with_context(|| format!("cannot join DDS domain {domain} (ros.domain_id)"))?;
@@ -243,26 +251,26 @@ pub(crate) async fn run_node(config: RosConfig, scan: Option<ScanResampler>, mut
             .context("cannot create the ROS 2 node")?;
         let spinner = node.spinner().context("cannot start the ROS 2 node's spinner")?;
         let mut topics = Topics { node: &mut node };
-        let odom = topics.subscribe::<msgs::Odometry>("ros.odom_topic", &config.odom_topic, sensor_qos())?;
-        let joints =
-            topics.subscribe::<msgs::JointState>("ros.joint_states_topic", &config.joint_states_topic, sensor_qos())?;
-        let scans = match scan {
-            Some(_) => Some(topics.subscribe::<msgs::LaserScan>("ros.scan_topic", &config.scan_topic, sensor_qos())?),
-            None => None,
+        let odom = topics.subscribe("ros.odom_topic", &config.odom_topic, sensor_qos())?;
+        let joints = topics.subscribe("ros.joint_states_topic", &config.joint_states_topic, sensor_qos())?;
+        let scans = if with_scan {
+            Some(topics.subscribe("ros.scan_topic", &config.scan_topic, sensor_qos())?)
+        } else {
+            None
         };
         let goal_poses = match config.goal_pose_topic.as_str() {
             "" => None,
-            t => Some(topics.subscribe::<msgs::PoseStamped>("ros.goal_pose_topic", t, reliable_qos())?),
+            t => Some(topics.subscribe("ros.goal_pose_topic", t, reliable_qos())?),
         };
         let goal_points = match config.goal_point_topic.as_str() {
             "" => None,
-            t => Some(topics.subscribe::<msgs::PointStamped>("ros.goal_point_topic", t, reliable_qos())?),
+            t => Some(topics.subscribe("ros.goal_point_topic", t, reliable_qos())?),
         };
         let clock_sub = match clock {
             StampClock::System => None,
             StampClock::Simulated(_) => {
                 let qos = sensor_qos().history(History::KeepLast { depth: 1 });
-                Some(topics.subscribe::<msgs::Clock>("ros.use_sim_time", "/clock", qos)?)
+                Some(topics.subscribe("ros.use_sim_time", "/clock", qos)?)
             }
         };
         let publisher = match config.command {
@@ -271,18 +279,30 @@ pub(crate) async fn run_node(config: RosConfig, scan: Option<ScanResampler>, mut
                 CommandPublisher::Joints(topics.advertise("ros.cmd_topic", &config.cmd_topic)?)
             }
         };
-        Ok((context, node, spinner, odom, joints, scans, goal_poses, goal_points, clock_sub, publisher))
+        Ok(Self { context, node, spinner, odom, joints, scans, goal_poses, goal_points, clock_sub, publisher })
+    }
+}
+
+/// The ROS 2 node, until the control loop closes its command channel.
+pub(crate) async fn run_node(config: RosConfig, scan: Option<ScanResampler>, mut ends: NodeEnds) {
+    let inputs = ends.inputs.clone();
+    let clock = if config.use_sim_time {
+        StampClock::Simulated(Arc::new(Mutex::new(None)))
+    } else {
+        StampClock::System
     };
-    let (context, node, spinner, odom, joints, scans, goal_poses, goal_points, clock_sub, publisher) = match setup() {
-        Ok(parts) => {
+    let endpoints = match Endpoints::open(&config, scan.is_some(), &clock) {
+        Ok(e) => {
             let _ = ends.ready.send(Ok(()));
-            parts
+            e
         }
         Err(e) => {
             let _ = ends.ready.send(Err(e));
             return;
         }
     };
+    let Endpoints { context, node, spinner, odom, joints, scans, goal_poses, goal_points, clock_sub, publisher } =
+        endpoints;
     let mut tasks = vec![tokio::spawn(async move {
         if let Err(e) = spinner.spin().await {
             eprintln!("bridge-proc: the ROS 2 node's spinner ended: {e:?}");

@@ -1,0 +1,119 @@
+#!/usr/bin/env python3
+"""The time-to-policy benchmark of scripts/time_to_policy.sh (which documents it)."""
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PROGRESS = re.compile(r"env_steps (\d+)/\d+ .* elapsed (?:(\d+)h)?(?:(\d+)m)?(\d+)s")
+TARGETS = {0.15: 0.97, 0.10: 0.90}
+
+
+def cpu_model():
+    for line in open("/proc/cpuinfo"):
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return "unknown CPU"
+
+
+def elapsed_at(log_text):
+    """(env steps, training seconds) of every progress line of a learner log, runs resumed included: the
+    seconds of a resumed run continue from where the last one stopped."""
+    points, offset, last = [], 0.0, 0.0
+    for line in log_text.splitlines():
+        if "Lockstep training" in line or "resumed from" in line:
+            offset = last
+        m = PROGRESS.search(line)
+        if m:
+            h, mi, s = (int(g) if g else 0 for g in m.groups()[1:])
+            last = offset + 3600 * h + 60 * mi + s
+            points.append((int(m.group(1)), last))
+    return points
+
+
+def seconds_at(points, step):
+    """Training seconds when the run reached `step` env steps (linear between progress lines)."""
+    before = [p for p in points if p[0] <= step]
+    after = [p for p in points if p[0] >= step]
+    if not before or not after:
+        return points[-1][1] if points else float("nan")
+    (s0, t0), (s1, t1) = before[-1], after[0]
+    return t0 if s1 == s0 else t0 + (t1 - t0) * (step - s0) / (s1 - s0)
+
+
+def success_rates(eval_json):
+    """SR per d_th over setting (i)'s runs (goals weighted)."""
+    runs = json.load(open(eval_json))["runs"]
+    rates = {}
+    for d_th in TARGETS:
+        rs = [r for r in runs if abs(r["run"]["d_th"] - d_th) < 1e-9]
+        goals = sum(r["summary"]["goals"] for r in rs)
+        rates[d_th] = sum(r["summary"]["success_rate"] * r["summary"]["goals"] for r in rs) / max(goals, 1)
+    return rates
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--run-dir")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--steps", type=int, default=100_000)
+    p.add_argument("--every", type=int, default=10_000)
+    p.add_argument("--eval-steps", type=int, default=20_000)
+    p.add_argument("--bin-dir")
+    a = p.parse_args()
+    if a.every <= 0 or a.steps < a.every or a.eval_steps <= 0:
+        sys.exit("time_to_policy: --every must be positive, --steps at least --every, --eval-steps positive")
+    run_dir = a.run_dir or os.path.join("runs", f"ttp-{a.seed}")
+    bin_args = ["--bin-dir", a.bin_dir] if a.bin_dir else []
+    sets = ["--set", f"learner.total_steps={a.steps}"]
+    if os.path.exists(os.path.join(run_dir, "checkpoint.safetensors")):
+        train = ["bash", "scripts/train.sh", "--resume", run_dir, *sets]
+    else:
+        train = ["bash", "scripts/train.sh", "--preset", "quick", "--run-dir", run_dir, "--set",
+                 f"learner.seed={a.seed}", "--set", f"pipeline.checkpoint_interval={a.every}", *sets]
+    print(f"time_to_policy: {' '.join(train)}", file=sys.stderr)
+    status = subprocess.run(train + ["--check-steps", "0", *bin_args], cwd=ROOT).returncode
+    if status != 0:
+        sys.exit(f"time_to_policy: training stopped (status {status}); run the same command again to resume it")
+
+    log = open(os.path.join(run_dir, "learner.log")).read()
+    points = elapsed_at(log)
+    kernel = re.search(r"matrix products in ([^;,]+)", log)
+    snapshots = sorted(int(m.group(1)) for f in os.listdir(os.path.join(run_dir, "policies"))
+                       if (m := re.fullmatch(r"policy-(\d+)\.safetensors", f)))
+    rows, first = [], None
+    for step in snapshots:
+        out = os.path.join(run_dir, "ttp-eval", str(step))
+        result = os.path.join(out, "eval.json")
+        if not os.path.exists(result):
+            print(f"time_to_policy: evaluating the snapshot at {step} env steps", file=sys.stderr)
+            cmd = ["bash", "scripts/eval.sh", os.path.join(run_dir, "policies", f"policy-{step}.safetensors"),
+                   "--config", os.path.join(run_dir, "config.toml"), "--settings", "i", "--steps",
+                   str(a.eval_steps), "--out", out, "--set", "eval.d_th_values=[0.1, 0.15]"]
+            if subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL).returncode != 0:
+                sys.exit(f"time_to_policy: the evaluation of {step} failed; its logs are in {out}")
+        rates = success_rates(result)
+        good = all(rates[d] >= t for d, t in TARGETS.items())
+        rows.append((step, seconds_at(points, step), rates, good))
+        if good:
+            first = rows[-1]
+            break
+
+    print(f"\nCPU: {cpu_model()}, {os.cpu_count()} cores; matrix products in {kernel.group(1) if kernel else '?'}; "
+          f"run {run_dir} (seed {a.seed}); setting (i), {a.eval_steps} env steps per run\n")
+    print("| env steps | training time | SR % at 0.15 m | SR % at 0.10 m | target (97 / 90 %) |")
+    print("|---|---|---|---|---|")
+    for step, secs, rates, good in rows:
+        print(f"| {step} | {secs / 60:.1f} min | {100 * rates[0.15]:.1f} | {100 * rates[0.10]:.1f} | "
+              f"{'met' if good else '-'} |")
+    if first:
+        print(f"\ntime to policy: {first[1] / 60:.1f} min of training, {first[0]} env steps")
+    else:
+        print(f"\ntime to policy: not reached within {a.steps} env steps (resume with a larger --steps)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Time to a good policy, the quick preset's figure of merit: trains the quick preset (or resumes its run), with a
+# policy snapshot every --every env steps, then evaluates the snapshots in order on setting (i) at d_th 0.15 and
+# 0.10 m and reports the first whose deterministic policy reaches SR >= 97 % at 0.15 m and >= 90 % at 0.10 m:
+# its env steps and the training wall time at which the learner wrote it (from the learner's own progress
+# lines; the build is excluded), with the CPU and the matrix-product kernel the learner used.
+#
+#   scripts/time_to_policy.sh [--run-dir DIR] [--seed N] [--steps N] [--every N] [--eval-steps N] [--bin-dir DIR]
+#                                        (defaults runs/ttp-<seed>, 1, 100000, 10000, 20000, a release build)
+#
+# A run directory that holds a checkpoint is resumed (to --steps), and snapshots evaluated before (their
+# ttp-eval/<step>/eval.json) are read again, not redone: the benchmark survives Ctrl-C like the training does.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+. scripts/lib.sh
+if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then sed -n '2,13p' "$0"; exit 0; fi
+exec python3 scripts/time_to_policy.py "$@"
