@@ -91,9 +91,9 @@ struct Bridge {
 /// Runs the bridge until SIGINT / SIGTERM. `goal`: a goal relative to the robot from the command line.
 pub fn run(config: BridgeConfig, run: RunName, goal: Option<Goal>) -> Result<()> {
     let log = Log::new(&run);
-    // Before any thread starts: the ROS client's and DDS's threads inherit the scheduler.
+    // Before any thread starts, and inherited: the ROS client's and DDS's threads carry the commands too.
     let priority = config.safety.realtime_priority;
-    protocol::process::request_realtime_priority(priority)
+    protocol::process::request_realtime_priority_inherited(priority)
         .map_err(|e| anyhow::anyhow!("safety.realtime_priority = {priority}: {e}"))?;
     // A stalled actor must never block the loop: a send that cannot be delivered within one period fails.
     let mut protocol = config.protocol.clone();

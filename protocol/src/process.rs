@@ -14,9 +14,20 @@ use std::os::fd::{AsRawFd, BorrowedFd};
 
 use shared::config::MAX_REALTIME_PRIORITY;
 
-/// Runs the calling thread (and the threads it starts afterwards, not its child processes) under SCHED_FIFO
-/// at `priority`; 0 does nothing. The error says what to change when the system refuses.
+/// Runs the calling thread under SCHED_FIFO at `priority`; 0 does nothing. The error says what to change when
+/// the system refuses. The flag SCHED_RESET_ON_FORK gives every thread and process it starts afterwards the
+/// default scheduler back: only this thread is real-time.
 pub fn request_realtime_priority(priority: u8) -> Result<(), String> {
+    request(priority, false)
+}
+
+/// As [`request_realtime_priority`], but the threads (and processes) the calling thread starts afterwards
+/// inherit SCHED_FIFO: for a process whose every thread is on the latency path, its libraries' threads included.
+pub fn request_realtime_priority_inherited(priority: u8) -> Result<(), String> {
+    request(priority, true)
+}
+
+fn request(priority: u8, inherited: bool) -> Result<(), String> {
     if priority == 0 {
         return Ok(());
     }
@@ -25,7 +36,7 @@ pub fn request_realtime_priority(priority: u8) -> Result<(), String> {
             "pipeline.realtime_priority = {priority}: use 1..={MAX_REALTIME_PRIORITY} (or 0 for the default scheduler)"
         ));
     }
-    imp::set_fifo(priority)
+    imp::set_fifo(priority, inherited)
 }
 
 /// The 1-minute load average, for benchmarks to print beside their figures; None where /proc has none.
@@ -63,15 +74,17 @@ pub fn terminal_width(fd: BorrowedFd<'_>) -> Option<usize> {
 
 #[cfg(target_os = "linux")]
 mod imp {
-    pub fn set_fifo(priority: u8) -> Result<(), String> {
+    pub fn set_fifo(priority: u8, inherited: bool) -> Result<(), String> {
         let param = libc::sched_param {
             sched_priority: i32::from(priority),
         };
-        // RESET_ON_FORK: a process this one starts gets the default scheduler back.
-        // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
-        let rc = unsafe {
-            libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
+        let policy = if inherited {
+            libc::SCHED_FIFO
+        } else {
+            libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK
         };
+        // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
+        let rc = unsafe { libc::sched_setscheduler(0, policy, &param) };
         if rc == 0 {
             return Ok(());
         }
@@ -88,7 +101,7 @@ mod imp {
 
 #[cfg(not(target_os = "linux"))]
 mod imp {
-    pub fn set_fifo(priority: u8) -> Result<(), String> {
+    pub fn set_fifo(priority: u8, _inherited: bool) -> Result<(), String> {
         Err(format!(
             "pipeline.realtime_priority = {priority}: real-time scheduling is only supported on Linux; set it to 0"
         ))
