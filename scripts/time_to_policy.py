@@ -44,15 +44,14 @@ def seconds_at(points, step):
     return t0 if s1 == s0 else t0 + (t1 - t0) * (step - s0) / (s1 - s0)
 
 
-def success_rates(eval_json):
-    """SR per d_th over setting (i)'s runs (goals weighted)."""
-    runs = json.load(open(eval_json))["runs"]
-    rates = {}
-    for d_th in TARGETS:
-        rs = [r for r in runs if abs(r["run"]["d_th"] - d_th) < 1e-9]
-        goals = sum(r["summary"]["goals"] for r in rs)
-        rates[d_th] = sum(r["summary"]["success_rate"] * r["summary"]["goals"] for r in rs) / max(goals, 1)
-    return rates
+def success_rate(eval_json, d_th):
+    """SR of setting (i)'s runs at `d_th` (goals weighted); an evaluation without such runs is an error."""
+    runs = [r for r in json.load(open(eval_json))["runs"]
+            if r["run"]["setting"] == "seen" and abs(r["run"]["d_th"] - d_th) < 1e-9]
+    if not runs:
+        sys.exit(f"time_to_policy: {eval_json} has no run of setting (i) at d_th {d_th} m")
+    goals = sum(r["summary"]["goals"] for r in runs)
+    return sum(r["summary"]["success_rate"] * r["summary"]["goals"] for r in runs) / max(goals, 1)
 
 
 def main():
@@ -61,7 +60,9 @@ def main():
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--steps", type=int, default=100_000)
     p.add_argument("--every", type=int, default=10_000)
-    p.add_argument("--eval-steps", type=int, default=20_000)
+    p.add_argument("--eval-steps", type=int, default=100_000)
+    p.add_argument("--from", dest="start", type=int, default=0,
+                   help="evaluate only the snapshots from this many env steps on")
     p.add_argument("--bin-dir")
     a = p.parse_args()
     if a.every <= 0 or a.steps < a.every or a.eval_steps <= 0:
@@ -74,28 +75,35 @@ def main():
     else:
         train = ["bash", "scripts/train.sh", "--preset", "quick", "--run-dir", run_dir, "--set",
                  f"learner.seed={a.seed}", "--set", f"pipeline.checkpoint_interval={a.every}", *sets]
-    print(f"time_to_policy: {' '.join(train)}", file=sys.stderr)
-    status = subprocess.run(train + ["--check-steps", "0", *bin_args], cwd=ROOT).returncode
-    if status != 0:
-        sys.exit(f"time_to_policy: training stopped (status {status}); run the same command again to resume it")
+    stats = os.path.join(run_dir, "learner_stats.json")
+    done = os.path.exists(stats) and json.load(open(stats)).get("env_steps", 0) >= a.steps
+    if not done:
+        print(f"time_to_policy: {' '.join(train)}", file=sys.stderr)
+        status = subprocess.run(train + ["--check-steps", "0", *bin_args], cwd=ROOT).returncode
+        if status != 0:
+            sys.exit(f"time_to_policy: training stopped (status {status}); run the same command again to resume it")
 
     log = open(os.path.join(run_dir, "learner.log")).read()
     points = elapsed_at(log)
     kernel = re.search(r"matrix products in ([^;,]+)", log)
     snapshots = sorted(int(m.group(1)) for f in os.listdir(os.path.join(run_dir, "policies"))
-                       if (m := re.fullmatch(r"policy-(\d+)\.safetensors", f)))
+                       if (m := re.fullmatch(r"policy-(\d+)\.safetensors", f)) and int(m.group(1)) >= a.start)
     rows, first = [], None
     for step in snapshots:
-        out = os.path.join(run_dir, "ttp-eval", str(step))
-        result = os.path.join(out, "eval.json")
-        if not os.path.exists(result):
-            print(f"time_to_policy: evaluating the snapshot at {step} env steps", file=sys.stderr)
-            cmd = ["bash", "scripts/eval.sh", os.path.join(run_dir, "policies", f"policy-{step}.safetensors"),
-                   "--config", os.path.join(run_dir, "config.toml"), "--settings", "i", "--steps",
-                   str(a.eval_steps), "--out", out, "--set", "eval.d_th_values=[0.1, 0.15]"]
-            if subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL).returncode != 0:
-                sys.exit(f"time_to_policy: the evaluation of {step} failed; its logs are in {out}")
-        rates = success_rates(result)
+        rates = {}
+        # Setting (i) runs at the first of eval.d_th_values (the others are setting (iv)'s), so one evaluation
+        # per radius.
+        for d_th in TARGETS:
+            out = os.path.join(run_dir, "ttp-eval", str(step), f"d_th-{d_th:.2f}")
+            result = os.path.join(out, "eval.json")
+            if not os.path.exists(result):
+                print(f"time_to_policy: evaluating the snapshot at {step} env steps, d_th {d_th} m", file=sys.stderr)
+                cmd = ["bash", "scripts/eval.sh", os.path.join(run_dir, "policies", f"policy-{step}.safetensors"),
+                       "--config", os.path.join(run_dir, "config.toml"), "--settings", "i", "--steps",
+                       str(a.eval_steps), "--out", out, "--set", f"eval.d_th_values=[{d_th}]"]
+                if subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL).returncode != 0:
+                    sys.exit(f"time_to_policy: the evaluation of {step} failed; its logs are in {out}")
+            rates[d_th] = success_rate(result, d_th)
         good = all(rates[d] >= t for d, t in TARGETS.items())
         rows.append((step, seconds_at(points, step), rates, good))
         if good:
@@ -103,7 +111,8 @@ def main():
             break
 
     print(f"\nCPU: {cpu_model()}, {os.cpu_count()} cores; matrix products in {kernel.group(1) if kernel else '?'}; "
-          f"run {run_dir} (seed {a.seed}); setting (i), {a.eval_steps} env steps per run\n")
+          f"run {run_dir} (seed {a.seed}); setting (i), {a.eval_steps} env steps per run; snapshots from "
+          f"{a.start} env steps on\n")
     print("| env steps | training time | SR % at 0.15 m | SR % at 0.10 m | target (97 / 90 %) |")
     print("|---|---|---|---|---|")
     for step, secs, rates, good in rows:

@@ -5,13 +5,17 @@
 # its env steps and the training wall time at which the learner wrote it (from the learner's own progress
 # lines; the build is excluded), with the CPU and the matrix-product kernel the learner used.
 #
-#   scripts/time_to_policy.sh [--run-dir DIR] [--seed N] [--steps N] [--every N] [--eval-steps N] [--bin-dir DIR]
-#                                        (defaults runs/ttp-<seed>, 1, 100000, 10000, 20000, a release build)
+#   scripts/time_to_policy.sh [--run-dir DIR] [--seed N] [--steps N] [--every N] [--eval-steps N] [--from N]
+#                             [--bin-dir DIR]
+#                   (defaults runs/ttp-<seed>, 1, 100000, 10000, 100000 as the protocol, 0, a release build)
+#
+# --from N evaluates only the snapshots from N env steps on (each evaluation takes minutes; the first found is
+# then the first among those).
 #
 # A run directory that holds a checkpoint is resumed (to --steps), and snapshots evaluated before (their
 # ttp-eval/<step>/eval.json) are read again, not redone: the benchmark survives Ctrl-C like the training does.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
-if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then sed -n '2,13p' "$0"; exit 0; fi
+if [[ "${1:-}" == "-h" || "${1:-}" == "--help" ]]; then sed -n '2,17p' "$0"; exit 0; fi
 exec python3 scripts/time_to_policy.py "$@"
