@@ -20,16 +20,20 @@ def cpu_model():
 
 
 def elapsed_at(log_text):
-    """(env steps, training seconds) of every progress line of a learner log, runs resumed included: the
-    seconds of a resumed run continue from where the last one stopped."""
-    points, offset, last = [], 0.0, 0.0
+    """(env steps, training seconds) of every progress line of a learner log, runs resumed included. A resumed
+    learner carries its elapsed time on; should one start again from zero, its seconds are added to the last."""
+    points, offset, last, resumed = [], 0.0, 0.0, False
     for line in log_text.splitlines():
-        if "Lockstep training" in line or "resumed from" in line:
-            offset = last
+        if "resumed from" in line:
+            resumed = True
         m = PROGRESS.search(line)
         if m:
             h, mi, s = (int(g) if g else 0 for g in m.groups()[1:])
-            last = offset + 3600 * h + 60 * mi + s
+            seconds = 3600 * h + 60 * mi + s
+            if resumed and offset + seconds < last:
+                offset = last
+            resumed = False
+            last = offset + seconds
             points.append((int(m.group(1)), last))
     return points
 
