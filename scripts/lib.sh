@@ -5,7 +5,23 @@
 # through workspace-hack/, the same features of every dependency each time, so that no command rebuilds the
 # dependencies that another built (tests/tests/build_once.rs checks it).
 build_release() {
+    check_build_disk
     cargo build --release --locked --workspace --bins
+}
+
+# A release build from nothing, with the tests, fills about 5 GiB of the target directory; a linker that runs out
+# of disk on the way dies with a bus error that names nothing. Say it before the build starts.
+check_build_disk() {
+    local dir=${CARGO_TARGET_DIR:-target} need_gib=1 probe free_kib
+    [[ -d $dir/release/deps ]] || need_gib=6
+    probe=$dir
+    while [[ ! -e $probe ]]; do probe=$(dirname "$probe"); done
+    free_kib=$(df -Pk "$probe" | awk 'NR == 2 { print $4 }')
+    if (( free_kib < need_gib * 1024 * 1024 )); then
+        echo "$script_name: $((free_kib / 1024)) MiB free on the disk of $dir, and the build needs about $need_gib GiB;" \
+            "free some space there, or set CARGO_TARGET_DIR to a directory on a disk with room" >&2
+        exit 1
+    fi
 }
 
 # Where build_release puts the binaries: cargo's target directory, CARGO_TARGET_DIR when it is set.
