@@ -12,7 +12,7 @@ use crate::command::RobotCommand;
 use crate::config::{CommandKind, RosConfig};
 use crate::robot_link::{GoalInput, NodeEnds, RobotInput, joint_target_fields};
 use crate::robot_state::{Odometry, front_joints};
-use crate::scan::{LaserScan, ScanResampler};
+use crate::scan::{ScanResampler, laser_scan_view};
 
 /// The generated ROS message types (from the definitions in `ros_msgs/`).
 #[allow(
@@ -197,13 +197,7 @@ pub(crate) async fn run_node(config: RosConfig, scan: Option<ScanResampler>, mut
                 let input = match message {
                     Ok(m) => RobotInput::Scan {
                         at: Instant::now(),
-                        ranges: resampler.resample(&LaserScan {
-                            angle_min: m.angle_min.into(),
-                            angle_increment: m.angle_increment.into(),
-                            range_min: m.range_min.into(),
-                            range_max: m.range_max.into(),
-                            ranges: &m.ranges,
-                        }),
+                        ranges: resampler.resample(&laser_scan_view!(m)),
                     },
                     Err(e) => RobotInput::Error(format!("{topic}: {e}")),
                 };

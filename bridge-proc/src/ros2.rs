@@ -27,7 +27,7 @@ use crate::config::{CommandKind, RosConfig};
 use crate::robot_link::{GoalInput, NodeEnds, RobotInput, joint_target_fields};
 use crate::robot_state::{Odometry, front_joints};
 use crate::ros2_msgs::{self as msgs, TypeName};
-use crate::scan::{LaserScan, ScanResampler};
+use crate::scan::{ScanResampler, laser_scan_view};
 
 /// How often the node counts the robot's publishers.
 const PEER_CHECK: Duration = Duration::from_millis(250);
@@ -343,13 +343,7 @@ pub(crate) async fn run_node(config: RosConfig, scan: Option<ScanResampler>, mut
         tasks.push(forward(sub, config.scan_topic.clone(), inputs.clone(), move |m: msgs::LaserScan| {
             Some(RobotInput::Scan {
                 at: Instant::now(),
-                ranges: resampler.resample(&LaserScan {
-                    angle_min: m.angle_min.into(),
-                    angle_increment: m.angle_increment.into(),
-                    range_min: m.range_min.into(),
-                    range_max: m.range_max.into(),
-                    ranges: &m.ranges,
-                }),
+                ranges: resampler.resample(&laser_scan_view!(m)),
             })
         }));
     }

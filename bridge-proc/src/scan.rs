@@ -31,6 +31,21 @@ pub struct LaserScan<'a> {
     pub ranges: &'a [f32],
 }
 
+/// The [`LaserScan`] view of a `sensor_msgs/LaserScan` message of either ROS version: both carry these fields,
+/// in f32, under these names.
+macro_rules! laser_scan_view {
+    ($message:expr) => {
+        $crate::scan::LaserScan {
+            angle_min: $message.angle_min.into(),
+            angle_increment: $message.angle_increment.into(),
+            range_min: $message.range_min.into(),
+            range_max: $message.range_max.into(),
+            ranges: &$message.ranges,
+        }
+    };
+}
+pub(crate) use laser_scan_view;
+
 /// Why a scan gives no ranges.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum ScanError {
