@@ -96,20 +96,25 @@ fn spawn_bridge(run: &str, config: &Path, port: u16, home: &Path) -> Proc {
     bridge
 }
 
+/// The robot's geometry and control period on the command line of either stand-in (`standin.py` reads them).
+pub fn standin_robot_args(params: &RobotParams) -> [String; 8] {
+    [
+        "--l".into(),
+        params.l.to_string(),
+        "--w".into(),
+        params.w.to_string(),
+        "--r".into(),
+        params.r.to_string(),
+        "--dt".into(),
+        params.dt.to_string(),
+    ]
+}
+
 /// The rospy stand-in of the robot with `params` and its other arguments `extra`, once it is ready.
 fn spawn_standin(params: &RobotParams, extra: &[String], port: u16, home: &Path) -> Proc {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/robot_standin.py");
     let mut standin_cmd = Command::new("/usr/bin/python3");
-    standin_cmd.arg(&script).args([
-        "--l",
-        &params.l.to_string(),
-        "--w",
-        &params.w.to_string(),
-        "--r",
-        &params.r.to_string(),
-        "--dt",
-        &params.dt.to_string(),
-    ]);
+    standin_cmd.arg(&script).args(standin_robot_args(params));
     standin_cmd.args(extra);
     ros_env(&mut standin_cmd, port, home);
     // Its state, command, joint and scan lines come at the control rate: a failure shows the others.

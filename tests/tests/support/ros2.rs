@@ -10,6 +10,8 @@ use std::time::Duration;
 use pipeline_tests::{Proc, workspace_binary};
 use shared::robot::RobotParams;
 
+use super::ros::standin_robot_args;
+
 /// Fails the test, naming the install script, when the `cyclonedds` Python package is missing.
 pub fn require_cyclone() {
     let found = Command::new("python3")
@@ -86,16 +88,7 @@ pub fn spawn_bridge(ns: &Netns, run: &str, config: &Path) -> Proc {
 pub fn spawn_standin(ns: &Netns, domain: u16, params: &RobotParams, extra: &[String]) -> Proc {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/robot_standin_ros2.py");
     let mut c = ns.command("python3");
-    c.arg(&script).args([
-        "--l",
-        &params.l.to_string(),
-        "--w",
-        &params.w.to_string(),
-        "--r",
-        &params.r.to_string(),
-        "--dt",
-        &params.dt.to_string(),
-    ]);
+    c.arg(&script).args(standin_robot_args(params));
     c.args(extra);
     c.env("ROS_DOMAIN_ID", domain.to_string()).env(
         "CYCLONEDDS_URI",
