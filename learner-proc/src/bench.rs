@@ -1,7 +1,10 @@
 //! `learner-proc bench`: CrossQ gradient steps per second on synthetic batches of the real shapes, with the
 //! time split into critic GEMMs, actor GEMMs, normalisation (BatchRenorm, ReLU, bias) and the optimiser, and
-//! the GFLOP/s the matrix products reached. The last line is machine-readable. `--matmul` (or the
-//! environment variable [`crate::nn::matmul::BACKEND_ENV`]) picks the matrix backend; the report names the one that ran.
+//! the GFLOP/s the matrix products reached, each against the machine's matrix-product peak measured in the same
+//! run on the step's widest product and kernels (a roofline: how far the step is from what the CPU can do, on
+//! whichever CPU it runs). The last line is machine-readable. `--matmul` (or the environment variable
+//! [`crate::nn::matmul::BACKEND_ENV`]) picks the matrix backend; the report names the one that ran, its kernels
+//! and the CPU.
 
 use std::time::Instant;
 
@@ -209,6 +212,74 @@ pub struct BenchReport {
     /// The matrix backend asked for, and what the wide products ran on (`"f32"` or `"bf16"`).
     pub backend: MatMulBackend,
     pub backend_used: &'static str,
+    /// The kernels the wide products ran on, and the CPU.
+    pub kernel: &'static str,
+    pub cpu: String,
+    /// The ceiling the step is measured against.
+    pub peak: Peak,
+}
+
+/// The machine's matrix-product peak, measured in the run on the step's widest product (the critic's hidden
+/// layer, `2B x W x W`) with the step's kernels: the roofline ceiling of its phases.
+#[derive(Clone, Copy, Debug)]
+pub struct Peak {
+    /// Threads that ran the product at once (rayon's pool, as the step's).
+    pub threads: usize,
+    /// GFLOP/s of one thread alone.
+    pub one_thread: f64,
+    /// GFLOP/s summed over `threads` threads, each running its own product at the same time (as the critics
+    /// run, one per core): what the cores deliver together, shared caches and all.
+    pub all_threads: f64,
+}
+
+impl Peak {
+    /// Each thread's share of the all-thread peak: the ceiling of a phase's GFLOP per thread-second.
+    pub fn per_thread(&self) -> f64 {
+        self.all_threads / self.threads as f64
+    }
+}
+
+/// Times the product `X W` of shape `rows x width x width` on one thread, then on each of `threads` threads at
+/// once; the best of a few rounds of about 2 GFLOP each (a peak, not a mean: the machine is shared).
+pub fn measure_peak(backend: MatMulBackend, rows: usize, width: usize, threads: usize) -> Peak {
+    use crate::nn::matmul::{MatMulConfig, MatRef, flops, matmul};
+    let cfg = MatMulConfig {
+        threads: 1,
+        backend,
+        ..MatMulConfig::default()
+    };
+    let work = flops(rows, width, width) as f64;
+    let reps = ((2e9 / work).ceil() as usize).clamp(3, 10_000);
+    let x = vec![0.5f32; rows * width];
+    let w = vec![0.25f32; width * width];
+    let run = |dst: &mut Vec<f32>| {
+        for _ in 0..reps {
+            let (a, b) = (MatRef::row_major(&x, rows, width), MatRef::row_major(&w, width, width));
+            matmul(&cfg, dst, a, b, false);
+        }
+    };
+    let best = |f: &dyn Fn() -> f64| (0..3).map(|_| f()).fold(0.0, f64::max);
+    let one_thread = best(&|| {
+        let mut dst = vec![0.0f32; rows * width];
+        let start = Instant::now();
+        run(&mut dst);
+        work * reps as f64 / start.elapsed().as_secs_f64() * 1e-9
+    });
+    let all_threads = best(&|| {
+        let mut dsts = vec![vec![0.0f32; rows * width]; threads];
+        let start = Instant::now();
+        rayon::scope(|s| {
+            for dst in dsts.iter_mut() {
+                s.spawn(|_| run(dst));
+            }
+        });
+        work * (reps * threads) as f64 / start.elapsed().as_secs_f64() * 1e-9
+    });
+    Peak {
+        threads,
+        one_thread,
+        all_threads,
+    }
 }
 
 /// User + system CPU seconds of this process, from `/proc/self/stat` (clock ticks of 1/100 s).
@@ -298,6 +369,12 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
     for i in 0..6 {
         agent.update(&batches[i % batches.len()].view())?;
     }
+    let threads = if args.threads == 0 {
+        rayon::current_num_threads()
+    } else {
+        args.threads
+    };
+    let peak = measure_peak(params_backend, 2 * args.batch, args.critic_width, threads);
     profile::reset();
     let load_before = protocol::process::load_average();
     let cpu_start = process_cpu_seconds();
@@ -327,6 +404,9 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         load_before,
         backend: params_backend,
         backend_used: crate::nn::matmul::effective_name(params_backend),
+        kernel: crate::nn::matmul::kernel_description(params_backend),
+        cpu: crate::nn::matmul::cpu_model(),
+        peak,
     })
 }
 
@@ -347,26 +427,39 @@ pub fn print(r: &BenchReport) {
         r.backend.name(),
         crate::nn::matmul::MatMulConfig::default().bf16_min_flops
     );
+    println!("CPU: {}, {} threads; wide products: {}", r.cpu, r.peak.threads, r.kernel);
     println!(
-        "{:<30} {:>10} {:>7} {:>10}",
-        "phase (thread time)", "ms/step", "share", "GFLOP/s"
+        "matrix-product peak, {rows}x{w}x{w} in this run: {:.1} GFLOP/s on one thread, {:.1} on {} threads at \
+         once ({:.1} each)",
+        r.peak.one_thread,
+        r.peak.all_threads,
+        r.peak.threads,
+        r.peak.per_thread(),
+        rows = 2 * r.batch,
+        w = r.critic_width,
+    );
+    println!(
+        "{:<30} {:>10} {:>7} {:>10} {:>9}",
+        "phase (thread time)", "ms/step", "share", "GFLOP/s", "of peak"
     );
     let mut accounted = 0.0;
     let mut total_flops = 0u64;
     for &(p, s, f) in &r.phases {
         accounted += s;
         total_flops += f;
-        let gflops = if f > 0 && s > 0.0 {
-            format!("{:.1}", f as f64 / s * 1e-9)
+        let (gflops, of_peak) = if f > 0 && s > 0.0 {
+            let g = f as f64 / s * 1e-9;
+            (format!("{g:.1}"), format!("{:.0}%", 100.0 * g / r.peak.per_thread()))
         } else {
-            "-".into()
+            ("-".into(), "-".into())
         };
         println!(
-            "{:<30} {:>10.3} {:>6.1}% {:>10}",
+            "{:<30} {:>10.3} {:>6.1}% {:>10} {:>9}",
             p.name(),
             per_update_ms(s),
             100.0 * s / r.seconds,
-            gflops
+            gflops,
+            of_peak
         );
     }
     let other = (r.seconds - accounted).max(0.0);
@@ -382,6 +475,14 @@ pub fn print(r: &BenchReport) {
         per_update_ms(r.seconds),
         total_flops as f64 / r.updates as f64 * 1e-9,
         total_flops as f64 / r.seconds * 1e-9
+    );
+    let ceiling_ms = total_flops as f64 / r.updates as f64 / (r.peak.all_threads * 1e9) * 1e3;
+    println!(
+        "roofline: the step's matrix products alone take {ceiling_ms:.3} ms at the {}-thread peak; the step takes \
+         {:.3} ms: {:.0}% of peak over the whole step",
+        r.peak.threads,
+        per_update_ms(r.seconds),
+        100.0 * ceiling_ms / per_update_ms(r.seconds)
     );
     if let (Some(cpu), Some(load)) = (r.cpu_seconds, r.load_before) {
         println!(
@@ -410,6 +511,35 @@ fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
                 for c in c0..(c0 + TILE).min(cols) {
                     dst[c * rows + r] = src_row[c];
                 }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_small_bench_measures_its_peak_and_every_matrix_phase_against_it() {
+        let args = BenchArgs {
+            critic_width: 16,
+            batch: 8,
+            updates: 3,
+            threads: 1,
+            gemm_layouts: false,
+            serial_critics: false,
+            matmul: Some(MatMulBackend::F32),
+        };
+        let r = run(&args).unwrap();
+        assert_eq!(r.peak.threads, 1);
+        assert!(r.peak.one_thread.is_finite() && r.peak.one_thread > 0.0, "{:?}", r.peak);
+        assert!(r.peak.all_threads.is_finite() && r.peak.all_threads > 0.0, "{:?}", r.peak);
+        assert_eq!(r.backend_used, "f32");
+        assert!(r.kernel.starts_with("f32"), "{}", r.kernel);
+        for (phase, seconds, flops) in &r.phases {
+            if matches!(phase, Phase::CriticGemm | Phase::ActorGemm) {
+                assert!(*flops > 0 && *seconds > 0.0, "{phase:?}: {seconds} s, {flops} FLOP");
             }
         }
     }

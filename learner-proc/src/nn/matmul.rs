@@ -44,6 +44,37 @@ pub fn effective_name(backend: MatMulBackend) -> &'static str {
     }
 }
 
+/// The kernels that wide products run on under `backend` on this CPU, for reports: the bf16 micro-kernel, or
+/// the `gemm` crate's f32 kernel of the widest instruction set the CPU has (it dispatches at run time).
+pub fn kernel_description(backend: MatMulBackend) -> &'static str {
+    if uses_bf16(backend, bf16_cpu()).is_some() {
+        return "bf16 products with f32 sums (AVX512-BF16 micro-kernel)";
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx512f") {
+            return "f32 (gemm crate, AVX-512 kernels)";
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            return "f32 (gemm crate, AVX2 + FMA kernels)";
+        }
+    }
+    "f32 (gemm crate, portable kernels)"
+}
+
+/// The CPU's model name (Linux `/proc/cpuinfo`), for reports that name the machine beside their figures.
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, name)| name.trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string())
+}
+
 /// This CPU's AVX512-BF16 support (detected once; the check is a cached load).
 #[cfg(target_arch = "x86_64")]
 pub fn bf16_cpu() -> Option<Bf16Cpu> {
