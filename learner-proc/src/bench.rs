@@ -429,8 +429,8 @@ pub fn print(r: &BenchReport) {
     );
     println!("CPU: {}, {} threads; wide products: {}", r.cpu, r.peak.threads, r.kernel);
     println!(
-        "matrix-product peak, {rows}x{w}x{w} in this run: {:.1} GFLOP/s on one thread, {:.1} on {} threads at \
-         once ({:.1} each)",
+        "matrix-product peak, {rows}x{w}x{w} in this run: {:.1} GFLOP/s on one thread alone, {:.1} on {} threads \
+         at once (shared: {:.1} each)",
         r.peak.one_thread,
         r.peak.all_threads,
         r.peak.threads,
@@ -438,28 +438,32 @@ pub fn print(r: &BenchReport) {
         rows = 2 * r.batch,
         w = r.critic_width,
     );
+    // A phase's GFLOP per thread-second against both ceilings: the critics' products run on every thread at
+    // once (the shared peak), the actor's on one while the other waits (the one-thread peak).
     println!(
-        "{:<30} {:>10} {:>7} {:>10} {:>9}",
-        "phase (thread time)", "ms/step", "share", "GFLOP/s", "of peak"
+        "{:<30} {:>10} {:>7} {:>10} {:>14} {:>13}",
+        "phase (thread time)", "ms/step", "share", "GFLOP/s", "of 1-thread pk", "of shared pk"
     );
     let mut accounted = 0.0;
     let mut total_flops = 0u64;
     for &(p, s, f) in &r.phases {
         accounted += s;
         total_flops += f;
-        let (gflops, of_peak) = if f > 0 && s > 0.0 {
+        let (gflops, of_one, of_shared) = if f > 0 && s > 0.0 {
             let g = f as f64 / s * 1e-9;
-            (format!("{g:.1}"), format!("{:.0}%", 100.0 * g / r.peak.per_thread()))
+            let pct = |peak: f64| format!("{:.0}%", 100.0 * g / peak);
+            (format!("{g:.1}"), pct(r.peak.one_thread), pct(r.peak.per_thread()))
         } else {
-            ("-".into(), "-".into())
+            ("-".into(), "-".into(), "-".into())
         };
         println!(
-            "{:<30} {:>10.3} {:>6.1}% {:>10} {:>9}",
+            "{:<30} {:>10.3} {:>6.1}% {:>10} {:>14} {:>13}",
             p.name(),
             per_update_ms(s),
             100.0 * s / r.seconds,
             gflops,
-            of_peak
+            of_one,
+            of_shared
         );
     }
     let other = (r.seconds - accounted).max(0.0);
