@@ -67,18 +67,24 @@ def main():
     p.add_argument("--eval-steps", type=int, default=100_000)
     p.add_argument("--from", dest="start", type=int, default=0,
                    help="evaluate only the snapshots from this many env steps on")
+    p.add_argument("--average", type=int, default=0,
+                   help="also evaluate, at each snapshot, the mean of the last K snapshots' weights")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="a config override of the training (a new run only: a resumed run keeps its config)")
     p.add_argument("--bin-dir")
     a = p.parse_args()
-    if a.every <= 0 or a.steps < a.every or a.eval_steps <= 0:
-        sys.exit("time_to_policy: --every must be positive, --steps at least --every, --eval-steps positive")
+    if a.every <= 0 or a.steps < a.every or a.eval_steps <= 0 or a.average < 0 or a.average == 1:
+        sys.exit("time_to_policy: --every must be positive, --steps at least --every, --eval-steps positive, "
+                 "--average 0 (none) or 2 or more")
     run_dir = a.run_dir or os.path.join("runs", f"ttp-{a.seed}")
     bin_args = ["--bin-dir", a.bin_dir] if a.bin_dir else []
     sets = ["--set", f"learner.total_steps={a.steps}"]
     if os.path.exists(os.path.join(run_dir, "checkpoint.safetensors")):
         train = ["bash", "scripts/train.sh", "--resume", run_dir, *sets]
     else:
+        overrides = [arg for o in a.overrides for arg in ("--set", o)]
         train = ["bash", "scripts/train.sh", "--preset", "quick", "--run-dir", run_dir, "--set",
-                 f"learner.seed={a.seed}", "--set", f"pipeline.checkpoint_interval={a.every}", *sets]
+                 f"learner.seed={a.seed}", "--set", f"pipeline.checkpoint_interval={a.every}", *overrides, *sets]
     stats = os.path.join(run_dir, "learner_stats.json")
     done = os.path.exists(stats) and json.load(open(stats)).get("env_steps", 0) >= a.steps
     if not done:
@@ -91,42 +97,68 @@ def main():
     points = elapsed_at(log)
     kernel = re.search(r"matrix products in ([^;,]+)", log)
     snapshots = sorted(int(m.group(1)) for f in os.listdir(os.path.join(run_dir, "policies"))
-                       if (m := re.fullmatch(r"policy-(\d+)\.safetensors", f)) and int(m.group(1)) >= a.start)
-    rows, first = [], None
-    for step in snapshots:
-        rates = {}
-        # Setting (i) runs at the first of eval.d_th_values (the others are setting (iv)'s), so one evaluation
-        # per radius.
-        for d_th in TARGETS:
-            out = os.path.join(run_dir, "ttp-eval", str(step), f"d_th-{d_th:.2f}")
-            result = os.path.join(out, "eval.json")
-            if not os.path.exists(result):
-                print(f"time_to_policy: evaluating the snapshot at {step} env steps, d_th {d_th} m", file=sys.stderr)
-                cmd = ["bash", "scripts/eval.sh", os.path.join(run_dir, "policies", f"policy-{step}.safetensors"),
-                       "--config", os.path.join(run_dir, "config.toml"), "--settings", "i", "--steps",
-                       str(a.eval_steps), "--out", out, "--set", f"eval.d_th_values=[{d_th}]"]
-                if subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL).returncode != 0:
-                    sys.exit(f"time_to_policy: the evaluation of {step} failed; its logs are in {out}")
-            rates[d_th] = success_rate(result, d_th)
-        good = all(rates[d] >= t for d, t in TARGETS.items())
-        rows.append((step, seconds_at(points, step), rates, good))
-        if good:
-            first = rows[-1]
+                       if (m := re.fullmatch(r"policy-(\d+)\.safetensors", f)))
+    release = a.bin_dir or os.path.join(os.environ.get("CARGO_TARGET_DIR", "target"), "release")
+    kinds = ["snapshot"] + ([f"mean of the last {a.average}"] if a.average >= 2 else [])
+    rows, first = [], {}
+    for i, step in enumerate(snapshots):
+        if step < a.start:
+            continue
+        rates = {"snapshot": evaluate(a, run_dir, f"policy-{step}", step)}
+        if len(kinds) > 1 and i + 1 >= a.average:
+            window = snapshots[i + 1 - a.average:i + 1]
+            name = subprocess.run([os.path.join(release, "sim-proc"), "selection", "average", "--run", run_dir,
+                                   "--snapshots", ",".join(map(str, window))],
+                                  cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
+            rates[kinds[1]] = evaluate(a, run_dir, name, step)
+        rows.append((step, seconds_at(points, step), rates))
+        for kind, r in rates.items():
+            if kind not in first and all(r[d] >= t for d, t in TARGETS.items()):
+                first[kind] = rows[-1]
+        if len(first) == len(kinds):
             break
 
     print(f"\nCPU: {cpu_model()}, {os.cpu_count()} cores; matrix products in {kernel.group(1) if kernel else '?'}; "
           f"run {run_dir} (seed {a.seed}); setting (i), {a.eval_steps} env steps per run; snapshots from "
           f"{a.start} env steps on\n")
-    print("| env steps | training time | SR % at 0.15 m | SR % at 0.10 m | target (97 / 90 %) |")
-    print("|---|---|---|---|---|")
-    for step, secs, rates, good in rows:
-        print(f"| {step} | {secs / 60:.1f} min | {100 * rates[0.15]:.1f} | {100 * rates[0.10]:.1f} | "
-              f"{'met' if good else '-'} |")
-    if first:
-        print(f"\ntime to policy: {first[1] / 60:.1f} min of training, {first[0]} env steps")
-    else:
-        print(f"\ntime to policy: not reached within {a.steps} env steps (resume with a larger --steps)")
+    header = "".join(f" {k}: SR % 0.15 / 0.10 m |" for k in kinds)
+    print(f"| env steps | training time |{header}")
+    print("|---|---|" + "---|" * len(kinds))
+    for step, secs, rates in rows:
+        cells = ""
+        for k in kinds:
+            r = rates.get(k)
+            good = r is not None and all(r[d] >= t for d, t in TARGETS.items())
+            cells += (" - |" if r is None else
+                      f" {'**' if good else ''}{100 * r[0.15]:.1f} / {100 * r[0.10]:.1f}{'**' if good else ''} |")
+        print(f"| {step} | {secs / 60:.1f} min |{cells}")
+    print()
+    for k in kinds:
+        if k in first:
+            print(f"time to policy ({k}): {first[k][1] / 60:.1f} min of training, {first[k][0]} env steps")
+        else:
+            print(f"time to policy ({k}): not reached within {a.steps} env steps (resume with a larger --steps)")
 
+
+def evaluate(a, run_dir, name, step):
+    """SR at each target radius of the policy RUN_DIR/policies/<name>.safetensors on setting (i); an evaluation
+    done before is read again."""
+    rates = {}
+    # Setting (i) runs at the first of eval.d_th_values (the others are setting (iv)'s), so one evaluation per
+    # radius.
+    for d_th in TARGETS:
+        sub = str(step) if name.startswith("policy-") else os.path.join(str(step), name)
+        out = os.path.join(run_dir, "ttp-eval", sub, f"d_th-{d_th:.2f}")
+        result = os.path.join(out, "eval.json")
+        if not os.path.exists(result):
+            print(f"time_to_policy: evaluating {name} at {step} env steps, d_th {d_th} m", file=sys.stderr)
+            cmd = ["bash", "scripts/eval.sh", os.path.join(run_dir, "policies", f"{name}.safetensors"),
+                   "--config", os.path.join(run_dir, "config.toml"), "--settings", "i", "--steps",
+                   str(a.eval_steps), "--out", out, "--set", f"eval.d_th_values=[{d_th}]"]
+            if subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL).returncode != 0:
+                sys.exit(f"time_to_policy: the evaluation of {name} failed; its logs are in {out}")
+        rates[d_th] = success_rate(result, d_th)
+    return rates
 
 if __name__ == "__main__":
     main()
