@@ -21,7 +21,13 @@ def cpu_model():
 
 def elapsed_at(log_text):
     """(env steps, training seconds) of every progress line of a learner log, runs resumed included. A resumed
-    learner carries its elapsed time on; should one start again from zero, its seconds are added to the last."""
+    learner carries its elapsed time on; should one start again from zero, its seconds are added to the last.
+
+    >>> line = "progress: env_steps {}/100000 (1%) episodes 1 | 9 env steps/s | elapsed {} ETA 1m"
+    >>> elapsed_at("\\n".join([line.format(1000, "50s"), line.format(2000, "1m40s"), "resumed from step 2000",
+    ...                        line.format(3000, "2m30s"), "resumed from step 3000", line.format(4000, "40s")]))
+    [(1000, 50.0), (2000, 100.0), (3000, 150.0), (4000, 190.0)]
+    """
     points, offset, last, resumed = [], 0.0, 0.0, False
     for line in log_text.splitlines():
         if "resumed from" in line:
@@ -39,7 +45,13 @@ def elapsed_at(log_text):
 
 
 def seconds_at(points, step):
-    """Training seconds when the run reached `step` env steps (linear between progress lines)."""
+    """Training seconds when the run reached `step` env steps (linear between progress lines).
+
+    >>> seconds_at([(1000, 50.0), (2000, 100.0), (4000, 190.0)], 3000)
+    145.0
+    >>> seconds_at([(1000, 50.0), (2000, 100.0)], 2000)
+    100.0
+    """
     before = [p for p in points if p[0] <= step]
     after = [p for p in points if p[0] >= step]
     if not before or not after:
