@@ -212,6 +212,8 @@ pub struct BenchReport {
     /// The matrix backend asked for, and what the wide products ran on (`"f32"` or `"bf16"`).
     pub backend: MatMulBackend,
     pub backend_used: &'static str,
+    /// One critic per thread (the phases' thread times then overlap), or one after the other.
+    pub parallel_critics: bool,
     /// The kernels the wide products ran on, and the CPU.
     pub kernel: &'static str,
     pub cpu: String,
@@ -404,6 +406,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<BenchReport> {
         load_before,
         backend: params_backend,
         backend_used: crate::nn::matmul::effective_name(params_backend),
+        parallel_critics: !args.serial_critics,
         kernel: crate::nn::matmul::kernel_description(params_backend),
         cpu: crate::nn::matmul::cpu_model(),
         peak,
@@ -466,14 +469,19 @@ pub fn print(r: &BenchReport) {
             of_shared
         );
     }
-    let other = (r.seconds - accounted).max(0.0);
-    println!(
-        "{:<30} {:>10.3} {:>6.1}% {:>10}",
-        "other (sampling, loss, copies)",
-        per_update_ms(other),
-        100.0 * other / r.seconds,
-        "-"
-    );
+    if r.parallel_critics {
+        // The phases' thread times of both critics overlap in wall time, so the rest is not their difference.
+        println!("{:<30} {:>10}", "other (sampling, loss, copies)", "(overlaps: --serial-critics to see it)");
+    } else {
+        let other = (r.seconds - accounted).max(0.0);
+        println!(
+            "{:<30} {:>10.3} {:>6.1}% {:>10}",
+            "other (sampling, loss, copies)",
+            per_update_ms(other),
+            100.0 * other / r.seconds,
+            "-"
+        );
+    }
     println!(
         "total: {:.3} ms/step, {:.2} GFLOP of matrix products per step, {:.1} GFLOP/s over the whole step",
         per_update_ms(r.seconds),
