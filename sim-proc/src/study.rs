@@ -50,6 +50,9 @@ fn recipe(
         format!("reward.name={reward}"),
         format!("learner.her.enabled={}", her.is_some()),
         format!("learner.input_features={features}"),
+        // The paper's constant target entropy: the study compares rewards and baselines, not the quick preset's
+        // falling target entropy.
+        "learner.entropy_decay_from=1.0".to_string(),
     ];
     if let Some(relabel) = her {
         overrides.push(format!("learner.her.relabel={relabel}"));
