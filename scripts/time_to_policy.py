@@ -70,6 +70,15 @@ def success_rate(eval_json, d_th):
     return sum(r["summary"]["success_rate"] * r["summary"]["goals"] for r in runs) / max(goals, 1)
 
 
+def meets(rates):
+    """Whether SRs per radius reach every target.
+
+    >>> meets({0.15: 0.97, 0.10: 0.90}), meets({0.15: 0.99, 0.10: 0.89})
+    (True, False)
+    """
+    return all(rates[d] >= t for d, t in TARGETS.items())
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--run-dir")
@@ -125,7 +134,7 @@ def main():
             rates[kinds[1]] = evaluate(a, run_dir, name, step)
         rows.append((step, seconds_at(points, step), rates))
         for kind, r in rates.items():
-            if kind not in first and all(r[d] >= t for d, t in TARGETS.items()):
+            if kind not in first and meets(r):
                 first[kind] = rows[-1]
         if len(first) == len(kinds):
             break
@@ -140,7 +149,7 @@ def main():
         cells = ""
         for k in kinds:
             r = rates.get(k)
-            good = r is not None and all(r[d] >= t for d, t in TARGETS.items())
+            good = r is not None and meets(r)
             cells += (" - |" if r is None else
                       f" {'**' if good else ''}{100 * r[0.15]:.1f} / {100 * r[0.10]:.1f}{'**' if good else ''} |")
         print(f"| {step} | {secs / 60:.1f} min |{cells}")
