@@ -263,9 +263,7 @@ pub fn measure_peak(backend: MatMulBackend, rows: usize, width: usize, threads: 
     let best = |f: &dyn Fn() -> f64| (0..3).map(|_| f()).fold(0.0, f64::max);
     let one_thread = best(&|| {
         let mut dst = vec![0.0f32; rows * width];
-        let start = Instant::now();
-        run(&mut dst);
-        work * reps as f64 / start.elapsed().as_secs_f64() * 1e-9
+        time_product(work * reps as f64 * 1e-9, 1, || run(&mut dst)).0
     });
     let all_threads = best(&|| {
         let mut dsts = vec![vec![0.0f32; rows * width]; threads];
