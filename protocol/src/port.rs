@@ -5,7 +5,7 @@
 use core::fmt::Debug;
 use core::time::Duration;
 
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -377,20 +377,25 @@ impl<T: Record, H: VersionedHeader> Inlet<T, H> {
     }
 
     /// Blocks up to `timeout` for events, then consumes them (for simple single-stream loops).
+    ///
+    /// A signal ends the wait early with whatever events came: it is a reason for the caller's loop to look at
+    /// [`crate::signals::stop_requested`], not an error (a Ctrl-Z and `fg` interrupt a wait too).
     pub fn wait_events(&self, timeout: Duration) -> Result<StreamEvents, ProtocolError> {
         let mut events = StreamEvents::default();
-        self.listener
-            .timed_wait(
-                |activation| match activation.id.as_value() {
-                    event_ids::SAMPLE_SENT => events.samples_sent = true,
-                    event_ids::PEER_ATTACHED => events.peers_attached += 1,
-                    event_ids::PEER_DETACHED => events.peers_detached += 1,
-                    event_ids::PEER_DIED => events.peers_died += 1,
-                    _ => {}
-                },
-                timeout,
-            )
-            .map_err(|e| ipc_error(format!("cannot wait on events of {:?}", self.name), e))?;
+        let waited = self.listener.timed_wait(
+            |activation| match activation.id.as_value() {
+                event_ids::SAMPLE_SENT => events.samples_sent = true,
+                event_ids::PEER_ATTACHED => events.peers_attached += 1,
+                event_ids::PEER_DETACHED => events.peers_detached += 1,
+                event_ids::PEER_DIED => events.peers_died += 1,
+                _ => {}
+            },
+            timeout,
+        );
+        match waited {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+            Err(e) => return Err(ipc_error(format!("cannot wait on events of {:?}", self.name), e)),
+        }
         let more = self.take_events()?;
         events.samples_sent |= more.samples_sent;
         events.peers_attached += more.peers_attached;
@@ -418,7 +423,8 @@ impl<T: Record, H: VersionedHeader> Inlet<T, H> {
         Ok(sample)
     }
 
-    /// The next sample, sleeping on the stream's event for at most `timeout` (None: nothing came in time).
+    /// The next sample, sleeping on the stream's event for at most `timeout` (None: nothing came in time, or a stop
+    /// was asked for).
     pub fn receive_within(
         &self,
         timeout: Duration,
@@ -429,7 +435,7 @@ impl<T: Record, H: VersionedHeader> Inlet<T, H> {
                 return Ok(Some(sample));
             }
             let left = deadline.saturating_duration_since(std::time::Instant::now());
-            if left.is_zero() {
+            if left.is_zero() || crate::signals::stop_requested().is_some() {
                 return Ok(None);
             }
             self.wait_events(left)?;
@@ -626,6 +632,38 @@ mod tests {
             assert_eq!((third.env_id(), third.step()), (2, 7));
             assert_eq!(third.observation().next(), Some(2.0));
             assert!(inlet.receive().unwrap().is_none());
+        }
+        crate::node::assert_no_files_left(&run);
+    }
+
+    extern "C" fn ignore_signal(_: libc::c_int) {}
+
+    #[test]
+    fn a_signal_ends_a_wait_early_without_an_error() {
+        // SIGURG: caught here by a no-op handler without SA_RESTART, so the wait sees EINTR, as a Ctrl-C or a
+        // Ctrl-Z and `fg` make it see; nothing else in the process uses it.
+        unsafe {
+            let mut action: libc::sigaction = core::mem::zeroed();
+            action.sa_sigaction = ignore_signal as *const () as usize;
+            assert_eq!(libc::sigaction(libc::SIGURG, &action, core::ptr::null_mut()), 0);
+        }
+        let run = crate::naming::unique_run("intr");
+        {
+            let config = ProtocolConfig::default();
+            let (_sim, _actor, inlet, _outlet) = observation_stream(&run, &config);
+            inlet.take_events().unwrap(); // the outlet's attachment, so that the wait below blocks
+            let waiter = unsafe { libc::pthread_self() };
+            let interrupter = std::thread::spawn(move || {
+                std::thread::sleep(Duration::from_millis(50));
+                unsafe { libc::pthread_kill(waiter, libc::SIGURG) };
+            });
+            let started = std::time::Instant::now();
+            let events = inlet.wait_events(Duration::from_secs(5));
+            let waited = started.elapsed();
+            interrupter.join().unwrap();
+            assert!(events.is_ok(), "an interrupted wait is not an error: {events:?}");
+            assert!(waited >= Duration::from_millis(40), "the wait blocked until the signal: {waited:?}");
+            assert!(waited < Duration::from_secs(4), "the signal ended the wait early: {waited:?}");
         }
         crate::node::assert_no_files_left(&run);
     }
