@@ -3,25 +3,31 @@
 # rows and their overrides: `target/release/sim-proc study plan`), evaluates each with the paper's protocol,
 # and assembles both tables.
 #
-#   scripts/study.sh [--steps N] [--eval-steps N] [--jobs N] [--out DIR]
+#   scripts/study.sh [--seeds N] [--steps N] [--eval-steps N] [--jobs N] [--out DIR]
 #
 # Each row trains with `learner-proc train --in-process` (the serial loop, bit for bit the three processes in
 # lockstep, on the kinematic plant; one thread per row, --jobs rows at a time, default 2) for --steps env steps
 # (default: the quick preset's total_steps). Then, per row, through the real processes (scripts/eval.sh):
 # settings (i)-(iii) on the kinematic plant it trained on (table III) and the table-II benchmark (seed 10,
 # continual goals, d_th 0.15 m) on rapier; and the classical controller on the same benchmark.
-# --eval-steps N sets the env steps per evaluation run (default 100 000, the paper's).
+# --eval-steps N sets the env steps per evaluation run (default 100 000, the paper's). --seeds N (default 1)
+# trains every row N times: seed 1 with the preset's learner seed in DIR/<row>, seed k with learner.seed=k in
+# DIR/seed-<k>/<row>; the tables then give each cell's mean, standard deviation and worst seed, and say which
+# differences between rows are established (a bootstrap over seeds and goals). The wall time per seed on 2
+# cores is in docs/RESULTS.md.
 #
 # Writes DIR (default runs/study): <row>/ (training run: config.toml, training.csv, policy.safetensors,
-# train.log), <row>/eval/, <row>/eval-benchmark/, classical/eval-benchmark/, and DIR/study.md and
-# DIR/study.json with both tables. Rerunning continues: a row with a policy is not trained again, and an
-# evaluation newer than its policy is kept. Exits non-zero at the first failed step, naming it and its log.
+# train.log), <row>/eval/, <row>/eval-benchmark/, the same under seed-<k>/ for further seeds,
+# classical/eval-benchmark/, and DIR/study.md and DIR/study.json with both tables. Rerunning continues: a row
+# with a policy is not trained again, and an evaluation newer than its policy is kept. Exits non-zero at the
+# first failed step, naming it and its log.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
 
-usage() { sed -n '2,18p' "$0"; }
+usage() { sed -n '2,23p' "$0"; }
 steps=""
+seeds=1
 eval_steps=()
 jobs=2
 out="runs/study"
@@ -30,6 +36,9 @@ while [[ $# -gt 0 ]]; do
         --steps)
             [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || usage_error "--steps needs a number of env steps"
             steps="$2"; shift 2 ;;
+        --seeds)
+            [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || usage_error "--seeds needs a positive number of training seeds"
+            seeds="$2"; shift 2 ;;
         --eval-steps)
             [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || usage_error "--eval-steps needs a number of env steps"
             eval_steps=(--steps "$2"); shift 2 ;;
@@ -51,11 +60,12 @@ echo "study.sh: building (release)"
 # The packages eval.sh and train.sh build, so that eval.sh's own build finds nothing to do.
 build_release || { echo "study.sh: build failed" >&2; exit 1; }
 bin=$(release_dir)
-plan="$("$bin"/sim-proc study plan)" || { echo "study.sh: sim-proc study plan failed" >&2; exit 1; }
+plan="$("$bin"/sim-proc study plan --seeds "$seeds")" || { echo "study.sh: sim-proc study plan failed" >&2; exit 1; }
 total=$(wc -l <<< "$plan")
 step_set=()
 [[ -n "$steps" ]] && step_set=(--set "learner.total_steps=$steps")
-echo "study.sh: $total rows from configs/quick.toml${steps:+, $steps steps each}, $jobs at a time; results in $out"
+echo "study.sh: $total trainings ($seeds seed(s) per row) from configs/quick.toml${steps:+, $steps steps each}," \
+    "$jobs at a time; results in $out"
 
 pids=()
 names=()
@@ -141,5 +151,5 @@ done <<< "$plan"
 evaluate "the classical controller, table-II benchmark on rapier" classical "$out/classical/eval-benchmark" \
     --settings benchmark --backend rapier --config configs/quick.toml || exit 1
 
-"$bin"/sim-proc study table --dir "$out" || { echo "study.sh: sim-proc study table failed (see its error above)" >&2; exit 1; }
+"$bin"/sim-proc study table --dir "$out" --seeds "$seeds" || { echo "study.sh: sim-proc study table failed (see its error above)" >&2; exit 1; }
 echo "study.sh: done; $out/study.md, $out/study.json"

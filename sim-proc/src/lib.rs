@@ -15,6 +15,8 @@
 //! - [`robustness`]: the conditions of the robustness table (other backend, perturbed physics) and its
 //!   assembly from one evaluation per condition.
 //! - [`study`]: the rows of the reward and baseline study (tables II and III) and their assembly.
+//! - [`study_seeds`]: the same tables over several training seeds: spread, worst seed, established differences.
+//! - [`spread`]: mean and spread over seeds, and the hierarchical bootstrap behind "established".
 //! - [`bench`]: actions per second of each backend.
 
 pub mod action_file;
@@ -30,4 +32,6 @@ pub mod replay;
 pub mod robustness;
 pub mod selection;
 pub mod sim_config;
+pub mod spread;
 pub mod study;
+pub mod study_seeds;

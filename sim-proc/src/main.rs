@@ -14,7 +14,7 @@ use sim_proc::backend::AnyPlant;
 use sim_proc::bench::{self, BenchPlan};
 use sim_proc::recorder::Recorder;
 use sim_proc::sim_config::SimConfig;
-use sim_proc::{action_file, replay, robustness, selection, study};
+use sim_proc::{action_file, replay, robustness, selection, study, study_seeds};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -132,13 +132,23 @@ enum Command {
 
 #[derive(Debug, Subcommand)]
 enum StudyStep {
-    /// Print one line per row: `name<TAB>--set overrides` on top of configs/quick.toml.
-    Plan,
-    /// Read every row's eval/ and eval-benchmark/ under DIR and write DIR/study.md and DIR/study.json.
+    /// Print one line per row and training seed: `dir<TAB>--set overrides` on top of configs/quick.toml, dir
+    /// relative to the study directory (seed 1: `<row>`, seed k: `seed-<k>/<row>` with learner.seed=k).
+    Plan {
+        /// Training seeds per row.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+        seeds: u32,
+    },
+    /// Read every row's eval/ and eval-benchmark/ under DIR (and DIR/seed-<k>/ for --seeds above 1) and write
+    /// DIR/study.md and DIR/study.json.
     Table {
         /// The study directory (scripts/study.sh --out).
         #[arg(long, value_name = "DIR")]
         dir: PathBuf,
+        /// Training seeds per row: above 1, each cell is the mean, spread and worst seed, and the tables say
+        /// which differences between rows are established.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+        seeds: u32,
     },
 }
 
@@ -229,11 +239,22 @@ fn run_selection(step: SelectionStep) -> Result<()> {
 
 fn run_study(step: StudyStep) -> Result<()> {
     match step {
-        StudyStep::Plan => print_out(&study::plan_lines(&study::rows()))?,
-        StudyStep::Table { dir } => {
+        StudyStep::Plan { seeds } => print_out(&study::plan_lines(&study::rows(), seeds as usize))?,
+        StudyStep::Table { dir, seeds: 1 } => {
             let report = study::assemble(&dir)?;
             let (md, json) = study::write(&report, &dir)?;
             print_out(&study::markdown(&report))?;
+            eprintln!("sim-proc: wrote {} and {}", md.display(), json.display());
+        }
+        StudyStep::Table { dir, seeds } => {
+            let report = study_seeds::assemble(
+                &dir,
+                seeds as usize,
+                study_seeds::first_learner_seed(&dir)?,
+                study_seeds::REPLICATES,
+            )?;
+            let (md, json) = study_seeds::write(&report, &dir)?;
+            print_out(&study_seeds::markdown(&report))?;
             eprintln!("sim-proc: wrote {} and {}", md.display(), json.display());
         }
     }

@@ -171,13 +171,34 @@ pub fn rows() -> Vec<StudyRow> {
     ]
 }
 
-/// The plan as `sim-proc study plan` prints it: `name<TAB>override override ...` per row.
-pub fn plan_lines(rows: &[StudyRow]) -> String {
+/// The plan as `sim-proc study plan` prints it: `dir<TAB>override override ...` per row and training seed, `dir`
+/// relative to the study directory ([`seed_dir`]); seeds after the first add their `learner.seed`.
+pub fn plan_lines(rows: &[StudyRow], seeds: usize) -> String {
     let mut out = String::new();
-    for r in rows {
-        let _ = writeln!(out, "{}\t{}", r.name, r.overrides.join(" "));
+    for k in 1..=seeds {
+        for r in rows {
+            let dir = seed_dir(Path::new(""), k).join(&r.name);
+            let mut overrides = r.overrides.clone();
+            if let Some(seed) = training_seed(k) {
+                overrides.push(format!("learner.seed={seed}"));
+            }
+            let _ = writeln!(out, "{}\t{}", dir.display(), overrides.join(" "));
+        }
     }
     out
+}
+
+/// The `learner.seed` of the k-th training seed (1-based): the first is the quick preset's own (None: the
+/// single-seed study's rows, unchanged), the k-th after it is k.
+pub fn training_seed(k: usize) -> Option<u64> {
+    (k > 1).then_some(k as u64)
+}
+
+/// Where the k-th training seed's rows are: the study directory itself for the first, `seed-<k>/` under it for
+/// the others. Each is a complete single-seed study but for the classical controller, which has no training
+/// seed and is evaluated once, in the study directory.
+pub fn seed_dir(dir: &Path, k: usize) -> PathBuf {
+    if k <= 1 { dir.to_path_buf() } else { dir.join(format!("seed-{k}")) }
 }
 
 /// Where a row's table-III evaluation and its benchmark evaluation are written.
@@ -212,7 +233,7 @@ pub struct StudyReport {
     pub table_ii: Vec<TableIiRow>,
 }
 
-const COLUMNS: [&str; 3] = ["Seen", "Unseen 1", "Unseen 2"];
+pub const COLUMNS: [&str; 3] = ["Seen", "Unseen 1", "Unseen 2"];
 
 fn read_report(path: &Path, what: &str) -> Result<EvaluationReport> {
     let text = std::fs::read_to_string(path).with_context(|| {
@@ -285,15 +306,23 @@ fn benchmark_summary(
 
 /// Reads every row's evaluations under `dir` into both tables; fails naming the row whose results are missing.
 pub fn assemble(dir: &Path) -> Result<StudyReport> {
+    let mut report = assemble_rows(dir)?;
+    report.table_ii.push(classical_row(dir)?);
+    Ok(report)
+}
+
+/// The trained rows of one training seed's directory, without the classical controller.
+pub fn assemble_rows(dir: &Path) -> Result<StudyReport> {
     let mut table_iii = Vec::new();
     let mut table_ii = Vec::new();
     let mut eval_steps = 0;
     for r in rows() {
+        let what = format!("row {} ({})", r.name, dir.display());
         let path = table_iii_dir(dir, &r.name).join("eval.json");
-        let report = read_report(&path, &format!("row {}", r.name))?;
+        let report = read_report(&path, &what)?;
         table_iii.push(table_iii_row(&r.label, &report, &path)?);
         let path = benchmark_dir(dir, &r.name).join("eval.json");
-        let report = read_report(&path, &format!("row {}", r.name))?;
+        let report = read_report(&path, &what)?;
         let (summary, steps) = benchmark_summary(&r.label, &report, &path)?;
         eval_steps = steps;
         table_ii.push(TableIiRow {
@@ -301,17 +330,23 @@ pub fn assemble(dir: &Path) -> Result<StudyReport> {
             summary,
         });
     }
-    let path = benchmark_dir(dir, "classical").join("eval.json");
-    let report = read_report(&path, "the classical controller")?;
-    let (summary, _) = benchmark_summary("classical", &report, &path)?;
-    table_ii.push(TableIiRow {
-        label: "classical controller (Reeds-Shepp + pure pursuit, in place of TEB)".into(),
-        summary,
-    });
     Ok(StudyReport {
         eval_steps,
         table_iii,
         table_ii,
+    })
+}
+
+pub const CLASSICAL_LABEL: &str = "classical controller (Reeds-Shepp + pure pursuit, in place of TEB)";
+
+/// The classical controller's benchmark row, from the study directory.
+pub fn classical_row(dir: &Path) -> Result<TableIiRow> {
+    let path = benchmark_dir(dir, "classical").join("eval.json");
+    let report = read_report(&path, "the classical controller")?;
+    let (summary, _) = benchmark_summary("classical", &report, &path)?;
+    Ok(TableIiRow {
+        label: CLASSICAL_LABEL.into(),
+        summary,
     })
 }
 
@@ -375,7 +410,7 @@ pub fn write(report: &StudyReport, dir: &Path) -> Result<(PathBuf, PathBuf)> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use shared::config::Config;
 
@@ -404,7 +439,7 @@ mod tests {
             assert!(!r.name.contains(char::is_whitespace));
             assert!(r.overrides.iter().all(|o| !o.contains(char::is_whitespace)));
         }
-        let lines = plan_lines(&list);
+        let lines = plan_lines(&list, 1);
         assert_eq!(lines.lines().count(), list.len());
         assert!(
             lines.contains(
@@ -414,8 +449,27 @@ mod tests {
         );
     }
 
-    /// Writes `eval.json` files as `scripts/eval.sh` would, with a success rate that names the row and the run.
-    fn fake_evaluations(dir: &Path) {
+    #[test]
+    fn seeds_after_the_first_train_in_their_own_directory_with_their_own_learner_seed() {
+        let list = rows();
+        let lines = plan_lines(&list, 3);
+        assert_eq!(lines.lines().count(), 3 * list.len());
+        let first: Vec<&str> = lines.lines().take(list.len()).collect();
+        assert_eq!(first.join("\n") + "\n", plan_lines(&list, 1), "the first seed is the single-seed study");
+        let es2 = lines.lines().find(|l| l.starts_with("seed-2/es\t")).expect("seed 2 of row es");
+        assert!(es2.ends_with(" learner.seed=2"), "{es2}");
+        assert!(lines.lines().any(|l| l.starts_with("seed-3/fastrlap\t") && l.ends_with("learner.seed=3")));
+        let quick = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/quick.toml");
+        let overrides: Vec<String> = es2.split('\t').nth(1).unwrap().split(' ').map(String::from).collect();
+        let c = Config::load(Some(Path::new(quick)), &overrides).unwrap();
+        assert_eq!(c.learner.seed, 2);
+        assert_eq!(seed_dir(Path::new("runs/study"), 1), Path::new("runs/study"));
+        assert_eq!(seed_dir(Path::new("runs/study"), 2), Path::new("runs/study/seed-2"));
+    }
+
+    /// Writes `eval.json` files as `scripts/eval.sh` would, with a success rate that names the row and the run
+    /// (raised by `shift`), and the classical controller's when `classical`.
+    pub(crate) fn fake_evaluations(dir: &Path, shift: f64, classical: bool) {
         use shared::evaluation::{RunResult, protocol, to_json};
         let runs = protocol(&Config::default());
         let write = |out: PathBuf, settings: &[Setting], sr: f64| {
@@ -428,7 +482,7 @@ mod tests {
                     .map(|(i, r)| RunResult {
                         run: r.clone(),
                         summary: Summary {
-                            goals: 100,
+                            goals: 1000,
                             success_rate: sr + 0.01 * i as f64,
                             ae_mean: 0.1,
                             ae_std: 0.01,
@@ -450,7 +504,7 @@ mod tests {
             std::fs::write(out.join("eval.json"), to_json(&report)).unwrap();
         };
         for (k, r) in rows().iter().enumerate() {
-            let sr = 0.5 + 0.01 * k as f64;
+            let sr = 0.5 + 0.01 * k as f64 + shift;
             write(
                 table_iii_dir(dir, &r.name),
                 &[Setting::Seen, Setting::Unseen, Setting::Precision],
@@ -458,14 +512,16 @@ mod tests {
             );
             write(benchmark_dir(dir, &r.name), &[Setting::Benchmark], sr);
         }
-        write(benchmark_dir(dir, "classical"), &[Setting::Benchmark], 0.99);
+        if classical {
+            write(benchmark_dir(dir, "classical"), &[Setting::Benchmark], 0.99);
+        }
     }
 
     #[test]
     fn the_tables_hold_each_rows_runs_in_the_papers_columns() {
         let dir = std::env::temp_dir().join(format!("study-tables-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        fake_evaluations(&dir);
+        fake_evaluations(&dir, 0.0, true);
         let report = assemble(&dir).unwrap();
         assert_eq!(report.table_iii.len(), rows().len());
         assert_eq!(report.table_ii.len(), rows().len() + 1);
@@ -494,6 +550,6 @@ mod tests {
     fn missing_results_name_the_row() {
         let dir = std::env::temp_dir().join(format!("study-missing-{}", std::process::id()));
         let err = assemble(&dir).unwrap_err();
-        assert!(format!("{err:#}").contains("row hs"), "{err:#}");
+        assert!(format!("{err:#}").contains("row hs ("), "{err:#}");
     }
 }
