@@ -79,6 +79,42 @@ def meets(rates):
     return all(rates[d] >= t for d, t in TARGETS.items())
 
 
+def curve_svg(rows, kind, title):
+    """The deterministic SR at each target radius against env steps, with the targets drawn as dashed lines: an
+    SVG document.
+
+    >>> svg = curve_svg([(100000, 60.0, {"snapshot": {0.15: 0.5, 0.10: 0.4}}),
+    ...                  (200000, 120.0, {"snapshot": {0.15: 0.98, 0.10: 0.91}})], "snapshot", "a & b")
+    >>> svg.count("<polyline"), svg.count("stroke-dasharray"), "a &amp; b" in svg
+    (2, 2, True)
+    """
+    width, height, left, right, top, bottom = 640, 360, 60, 150, 30, 45
+    steps = [r[0] for r in rows]
+    lo, hi = 0, max(steps)
+    x = lambda s: left + (width - left - right) * (s - lo) / max(hi - lo, 1)
+    y = lambda sr: top + (height - top - bottom) * (1.0 - sr)
+    esc = lambda t: t.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" font-family="sans-serif" '
+           f'font-size="12"><rect width="100%" height="100%" fill="white"/>',
+           f'<text x="{left}" y="18" font-size="13">{esc(title)}</text>']
+    for sr in (0.0, 0.25, 0.5, 0.75, 1.0):
+        out.append(f'<line x1="{left}" x2="{width - right}" y1="{y(sr):.1f}" y2="{y(sr):.1f}" stroke="#ddd"/>'
+                   f'<text x="{left - 6}" y="{y(sr) + 4:.1f}" text-anchor="end">{100 * sr:.0f} %</text>')
+    for s in steps:
+        out.append(f'<text x="{x(s):.1f}" y="{height - bottom + 16}" text-anchor="middle">{s // 1000}k</text>')
+    out.append(f'<text x="{(left + width - right) / 2}" y="{height - 8}" text-anchor="middle">env steps</text>')
+    for (d_th, target), colour in zip(TARGETS.items(), ("#1f77b4", "#d62728")):
+        points = " ".join(f"{x(s):.1f},{y(r[kind][d_th]):.1f}" for s, _, r in rows if kind in r)
+        out.append(f'<polyline points="{points}" fill="none" stroke="{colour}" stroke-width="2"/>')
+        out.append(f'<line x1="{left}" x2="{width - right}" y1="{y(target):.1f}" y2="{y(target):.1f}" '
+                   f'stroke="{colour}" stroke-dasharray="5,4"/>')
+        label_y = y(target) + (-6 if d_th == 0.15 else 14)
+        out.append(f'<text x="{width - right + 6}" y="{label_y:.1f}" fill="{colour}">SR at {d_th:.2f} m '
+                   f'(target {100 * target:.0f} %)</text>')
+    out.append("</svg>")
+    return "\n".join(out) + "\n"
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--run-dir")
@@ -92,11 +128,16 @@ def main():
                    help="also evaluate, at each snapshot, the mean of the last K snapshots' weights")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="a config override of the training (a new run only: a resumed run keeps its config)")
+    p.add_argument("--preset", default="quick", help="the preset a new run trains (configs/<preset>.toml)")
+    p.add_argument("--curve", action="store_true",
+                   help="evaluate every snapshot (a learning curve), not only up to the first that meets the target")
     p.add_argument("--bin-dir")
     a = p.parse_args()
     if a.every <= 0 or a.steps < a.every or a.eval_steps <= 0 or a.average < 0 or a.average == 1:
         sys.exit("time_to_policy: --every must be positive, --steps at least --every, --eval-steps positive, "
                  "--average 0 (none) or 2 or more")
+    if not os.path.exists(os.path.join(ROOT, "configs", f"{a.preset}.toml")):
+        sys.exit(f"time_to_policy: no preset '{a.preset}' (configs/{a.preset}.toml does not exist)")
     run_dir = a.run_dir or os.path.join("runs", f"ttp-{a.seed}")
     bin_args = ["--bin-dir", a.bin_dir] if a.bin_dir else []
     sets = ["--set", f"learner.total_steps={a.steps}"]
@@ -104,7 +145,7 @@ def main():
         train = ["bash", "scripts/train.sh", "--resume", run_dir, *sets]
     else:
         overrides = [arg for o in a.overrides for arg in ("--set", o)]
-        train = ["bash", "scripts/train.sh", "--preset", "quick", "--run-dir", run_dir, "--set",
+        train = ["bash", "scripts/train.sh", "--preset", a.preset, "--run-dir", run_dir, "--set",
                  f"learner.seed={a.seed}", "--set", f"pipeline.checkpoint_interval={a.every}", *overrides, *sets]
     stats = os.path.join(run_dir, "learner_stats.json")
     done = os.path.exists(stats) and json.load(open(stats)).get("env_steps", 0) >= a.steps
@@ -136,7 +177,7 @@ def main():
         for kind, r in rates.items():
             if kind not in first and meets(r):
                 first[kind] = rows[-1]
-        if len(first) == len(kinds):
+        if len(first) == len(kinds) and not a.curve:
             break
 
     print(f"\nCPU: {cpu_model()}, {os.cpu_count()} cores; matrix products in {kernel.group(1) if kernel else '?'}; "
@@ -154,6 +195,11 @@ def main():
                       f" {'**' if good else ''}{100 * r[0.15]:.1f} / {100 * r[0.10]:.1f}{'**' if good else ''} |")
         print(f"| {step} | {secs / 60:.1f} min |{cells}")
     print()
+    if rows:
+        figure = os.path.join(run_dir, "ttp-curve.svg")
+        with open(figure, "w") as f:
+            f.write(curve_svg(rows, "snapshot", f"{run_dir}: deterministic SR on setting (i), {cpu_model()}"))
+        print(f"learning curve: {figure}")
     for k in kinds:
         if k in first:
             print(f"time to policy ({k}): {first[k][1] / 60:.1f} min of training, {first[k][0]} env steps")
