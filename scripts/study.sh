@@ -152,4 +152,4 @@ evaluate "the classical controller, table-II benchmark on rapier" classical "$ou
     --settings benchmark --backend rapier --config configs/quick.toml || exit 1
 
 "$bin"/sim-proc study table --dir "$out" --seeds "$seeds" || { echo "study.sh: sim-proc study table failed (see its error above)" >&2; exit 1; }
-echo "study.sh: done; $out/study.md, $out/study.json"
+echo "study.sh: done in $((SECONDS / 60)) min (this invocation; rows done before were not redone); $out/study.md, $out/study.json"

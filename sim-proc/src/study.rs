@@ -175,8 +175,9 @@ pub fn rows() -> Vec<StudyRow> {
 /// relative to the study directory ([`seed_dir`]); seeds after the first add their `learner.seed`.
 pub fn plan_lines(rows: &[StudyRow], seeds: usize) -> String {
     let mut out = String::new();
-    for k in 1..=seeds {
-        for r in rows {
+    // Row by row, so that a study stopped part way has every seed of its first rows.
+    for r in rows {
+        for k in 1..=seeds {
             let dir = seed_dir(Path::new(""), k).join(&r.name);
             let mut overrides = r.overrides.clone();
             if let Some(seed) = training_seed(k) {
@@ -454,8 +455,9 @@ pub(crate) mod tests {
         let list = rows();
         let lines = plan_lines(&list, 3);
         assert_eq!(lines.lines().count(), 3 * list.len());
-        let first: Vec<&str> = lines.lines().take(list.len()).collect();
+        let first: Vec<&str> = lines.lines().filter(|l| !l.starts_with("seed-")).collect();
         assert_eq!(first.join("\n") + "\n", plan_lines(&list, 1), "the first seed is the single-seed study");
+        assert!(lines.lines().nth(1).unwrap().starts_with("seed-2/hs\t"), "row by row");
         let es2 = lines.lines().find(|l| l.starts_with("seed-2/es\t")).expect("seed 2 of row es");
         assert!(es2.ends_with(" learner.seed=2"), "{es2}");
         assert!(lines.lines().any(|l| l.starts_with("seed-3/fastrlap\t") && l.ends_with("learner.seed=3")));
