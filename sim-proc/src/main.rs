@@ -150,6 +150,13 @@ enum StudyStep {
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
         seeds: u32,
     },
+    /// Print table III and the benchmark over several training seeds of one recipe: per cell the SR's mean,
+    /// standard deviation and worst seed, from each seed's full-protocol evaluation (scripts/eval.sh).
+    Seeds {
+        /// One eval.json per training seed.
+        #[arg(required = true, value_name = "EVAL_JSON")]
+        evaluations: Vec<PathBuf>,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -245,6 +252,9 @@ fn run_study(step: StudyStep) -> Result<()> {
             let (md, json) = study::write(&report, &dir)?;
             print_out(&study::markdown(&report))?;
             eprintln!("sim-proc: wrote {} and {}", md.display(), json.display());
+        }
+        StudyStep::Seeds { evaluations } => {
+            print_out(&study_seeds::protocol_markdown(&study_seeds::protocol_spread(&evaluations)?))?
         }
         StudyStep::Table { dir, seeds } => {
             let report = study_seeds::assemble(

@@ -236,7 +236,7 @@ pub struct StudyReport {
 
 pub const COLUMNS: [&str; 3] = ["Seen", "Unseen 1", "Unseen 2"];
 
-fn read_report(path: &Path, what: &str) -> Result<EvaluationReport> {
+pub(crate) fn read_report(path: &Path, what: &str) -> Result<EvaluationReport> {
     let text = std::fs::read_to_string(path).with_context(|| {
         format!(
             "{what}: cannot read {} (scripts/study.sh evaluates every row before assembling)",
@@ -246,7 +246,7 @@ fn read_report(path: &Path, what: &str) -> Result<EvaluationReport> {
     from_json(&text).with_context(|| format!("{what}: {}", path.display()))
 }
 
-fn table_iii_row(label: &str, report: &EvaluationReport, path: &Path) -> Result<TableIiiRow> {
+pub(crate) fn table_iii_row(label: &str, report: &EvaluationReport, path: &Path) -> Result<TableIiiRow> {
     let mut radii: Vec<f64> = report
         .runs
         .iter()

@@ -310,6 +310,100 @@ pub fn markdown(report: &SeedsReport) -> String {
     out
 }
 
+/// Table III and the benchmark of one recipe trained with several seeds, each policy evaluated with the whole
+/// protocol (`scripts/eval.sh` with every setting): the quick preset's seeds in the README's status table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ProtocolSpread {
+    pub evaluations: Vec<PathBuf>,
+    /// (d_th, [Seen, Unseen 1, Unseen 2]) of settings (i)-(iii).
+    pub cells: Vec<(f64, [SpreadCell; 3])>,
+    /// The table-II benchmark, when every evaluation ran it.
+    pub benchmark: Option<SpreadCell>,
+}
+
+/// Reads each `eval.json` (one per training seed) into the spread of every cell; the evaluations must hold the
+/// same runs of settings (i)-(iii).
+pub fn protocol_spread(paths: &[PathBuf]) -> Result<ProtocolSpread> {
+    if paths.len() < 2 {
+        bail!("a spread over seeds needs the evaluations of at least 2 training seeds (got {})", paths.len());
+    }
+    let mut tables = Vec::new();
+    let mut benchmarks = Vec::new();
+    for path in paths {
+        let report = study::read_report(path, "a training seed's evaluation")?;
+        tables.push(study::table_iii_row("", &report, path)?);
+        let bench: Vec<Summary> = report
+            .runs
+            .iter()
+            .filter(|r| r.run.setting == shared::evaluation::Setting::Benchmark)
+            .map(|r| r.summary)
+            .collect();
+        benchmarks.push(bench.first().copied());
+    }
+    let radii: Vec<f64> = tables[0].cells.iter().map(|(d, _)| *d).collect();
+    for (path, table) in paths.iter().zip(&tables) {
+        let these: Vec<f64> = table.cells.iter().map(|(d, _)| *d).collect();
+        if these != radii {
+            bail!(
+                "{} has settings i-iii at d_th {these:?} m, {} at {radii:?} m: evaluate every seed with the same \
+                 protocol",
+                path.display(),
+                paths[0].display()
+            );
+        }
+    }
+    let cells = radii
+        .iter()
+        .enumerate()
+        .map(|(c, d_th)| {
+            let column = |j: usize| SpreadCell::of(&tables.iter().map(|t| t.cells[c].1[j]).collect::<Vec<_>>());
+            (*d_th, [column(0), column(1), column(2)])
+        })
+        .collect();
+    let benchmark = benchmarks.iter().copied().collect::<Option<Vec<Summary>>>().map(|b| SpreadCell::of(&b));
+    Ok(ProtocolSpread {
+        evaluations: paths.to_vec(),
+        cells,
+        benchmark,
+    })
+}
+
+/// The spread in Markdown: per cell the SR's mean (standard deviation; worst seed) and the mean SPL.
+pub fn protocol_markdown(spread: &ProtocolSpread) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "Over {} training seeds; SR %: mean (standard deviation, n - 1; worst seed); SPL: mean.\n",
+        spread.evaluations.len()
+    );
+    let mut header = String::from("| d_th (cm) |");
+    let mut rule = String::from("|---|");
+    for c in COLUMNS {
+        let _ = write!(header, " {c} SR % | {c} SPL |");
+        rule.push_str("---|---|");
+    }
+    if spread.benchmark.is_some() {
+        header.push_str(" benchmark SR % | benchmark SPL |");
+        rule.push_str("---|---|");
+    }
+    let _ = writeln!(out, "{header}\n{rule}");
+    for (i, (d_th, three)) in spread.cells.iter().enumerate() {
+        let _ = write!(out, "| {:.0} |", 100.0 * d_th);
+        for c in three {
+            let _ = write!(out, " {} | {:.2} |", sr_cell(&c.success_rate), c.spl.mean);
+        }
+        match (&spread.benchmark, i) {
+            (Some(b), 0) => {
+                let _ = write!(out, " {} | {:.2} |", sr_cell(&b.success_rate), b.spl.mean);
+            }
+            (Some(_), _) => out.push_str(" | |"),
+            (None, _) => {}
+        }
+        out.push('\n');
+    }
+    out
+}
+
 /// Writes `study.md` and `study.json` into `dir` and returns their paths.
 pub fn write(report: &SeedsReport, dir: &Path) -> Result<(PathBuf, PathBuf)> {
     let text = serde_json::to_string_pretty(report).context("study report as JSON")?;
@@ -349,6 +443,26 @@ mod tests {
         let md = markdown(&report);
         assert!(md.contains("| HS + CrossQ, HER with HS | 15 | 52.0 (2.0; 50) |"), "{md}");
         assert!(md.contains("### SR on the table-II benchmark"), "{md}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_protocols_of_several_seeds_spread_per_cell() {
+        let dir = std::env::temp_dir().join(format!("protocol-seeds-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        // Row k's table-III evaluation of the fake study is a full protocol's settings i-iii; two of them, 0.01 apart.
+        fake_evaluations(&dir, 0.0, false);
+        let paths: Vec<PathBuf> =
+            ["hs", "hs-no-her"].iter().map(|r| study::table_iii_dir(&dir, r).join("eval.json")).collect();
+        let spread = protocol_spread(&paths).unwrap();
+        assert_eq!(spread.cells.len(), 2);
+        let seen = &spread.cells[0].1[0].success_rate;
+        assert!((seen.mean - 0.505).abs() < 1e-9 && (seen.min - 0.50).abs() < 1e-9, "{seen:?}");
+        assert!(spread.benchmark.is_none(), "the table-III evaluations ran no benchmark");
+        let md = protocol_markdown(&spread);
+        assert!(md.contains("| 15 | 50.5 (0.7; 50) | 0.80 |"), "{md}");
+        let one = protocol_spread(&paths[..1]).unwrap_err();
+        assert!(format!("{one:#}").contains("at least 2"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
