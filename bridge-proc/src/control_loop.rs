@@ -181,6 +181,13 @@ pub fn run(config: BridgeConfig, run: RunName, goal: Option<Goal>) -> Result<()>
     result
 }
 
+/// Whether a dead actor's node is removed at once or by the next check (after the stop has gone out).
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Cleanup {
+    Now,
+    Later,
+}
+
 impl Bridge {
     fn now(&self) -> Duration {
         self.origin.elapsed()
@@ -523,7 +530,7 @@ impl Bridge {
             None => {
                 // The stop goes out first; dead-node detection and cleanup take milliseconds.
                 self.enforce(ros)?;
-                self.check_actor(actor);
+                self.check_actor(actor, Cleanup::Now);
             }
         }
         self.command_for_verdict(ros)
@@ -540,7 +547,9 @@ impl Bridge {
     }
 
     /// The answer to observation `self.seq`, waiting at most until the action deadline (while driving) or half a
-    /// period (while stopped: a returning actor is noticed without holding up the loop).
+    /// period (while stopped: a returning actor is noticed without holding up the loop). An answer half a period
+    /// late sends the bridge looking for a dead actor at once: a killed one then stops the robot within about 1.5
+    /// periods of its death, well inside the action timeout that a live but slow actor still gets in full.
     fn await_action(&mut self, actor: &ActorSide) -> Result<Option<[f32; 2]>> {
         let now = self.now();
         let wait = match self.safety.verdict(now) {
@@ -551,14 +560,21 @@ impl Bridge {
                 .unwrap_or_default(),
             Verdict::Stop(_) => self.config.period() / 2,
         };
-        let deadline = Instant::now() + wait;
+        let start = Instant::now();
+        let deadline = start + wait;
+        let mut look_for_death = Some(start + self.config.period() / 2).filter(|at| *at < deadline);
         loop {
-            let left = deadline.saturating_duration_since(Instant::now());
+            let until = look_for_death.map_or(deadline, |at| at.min(deadline));
+            let left = until.saturating_duration_since(Instant::now());
             let Some(sample) = actor
                 .actions
                 .receive_within(left)
                 .context("receiving actions")?
             else {
+                // Found dead, the step stops the robot first and cleans up after (the cleanup takes milliseconds).
+                if look_for_death.take().is_some() && !self.check_actor(actor, Cleanup::Later) {
+                    continue;
+                }
                 return Ok(None);
             };
             let header = *sample.user_header();
@@ -571,9 +587,10 @@ impl Bridge {
         }
     }
 
-    /// The actor missed its deadline: is it dead? iceoryx2 keeps a killed process's node until someone cleans it
-    /// up; the bridge does, which also frees the observation queue the dead actor held.
-    fn check_actor(&mut self, actor: &ActorSide) {
+    /// The actor is late: is it dead (true: reported to the safety rules)? iceoryx2 keeps a killed process's node
+    /// until someone cleans it up; the bridge does (`Cleanup::Now`), which also frees the observation queue the
+    /// dead actor held.
+    fn check_actor(&mut self, actor: &ActorSide, cleanup: Cleanup) -> bool {
         let events = actor.actions.take_events().unwrap_or_default();
         let dead: Vec<String> = actor
             .node
@@ -582,13 +599,17 @@ impl Bridge {
             .filter(|n| n.starts_with(Role::Actor.as_str()))
             .collect();
         if !dead.is_empty() {
-            actor.node.cleanup_dead_peers();
-            self.safety.on_actor_dead(format!(
-                "node(s) {dead:?} dead (iceoryx2 dead-node detection), cleaned up"
-            ));
+            if cleanup == Cleanup::Now {
+                actor.node.cleanup_dead_peers();
+            }
+            self.safety.on_actor_dead(format!("node(s) {dead:?} dead (iceoryx2 dead-node detection)"));
+            true
         } else if events.peers_died > 0 {
             self.safety
                 .on_actor_dead("another process cleaned up a dead actor node".to_string());
+            true
+        } else {
+            false
         }
     }
 

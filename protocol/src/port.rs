@@ -5,7 +5,7 @@
 use core::fmt::Debug;
 use core::time::Duration;
 
-use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -378,30 +378,33 @@ impl<T: Record, H: VersionedHeader> Inlet<T, H> {
 
     /// Blocks up to `timeout` for events, then consumes them (for simple single-stream loops).
     ///
-    /// A signal ends the wait early with whatever events came: it is a reason for the caller's loop to look at
-    /// [`crate::signals::stop_requested`], not an error (a Ctrl-Z and `fg` interrupt a wait too).
+    /// The listener's own timed wait rests on its socket's receive timeout, which the kernel counts in scheduler
+    /// ticks: on a 100 Hz kernel a 1 ms wait took 4-11 ms and a 12.5 ms one 24 ms, which made every deadline of the
+    /// pipeline that late. So the wait is a `ppoll` on the listener's file descriptor (a high-resolution timer),
+    /// and the events are then taken without blocking. A signal ends the wait early with whatever events came:
+    /// it is a reason for the caller's loop to look at [`crate::signals::stop_requested`], not an error (a Ctrl-Z
+    /// and `fg` interrupt a wait too).
     pub fn wait_events(&self, timeout: Duration) -> Result<StreamEvents, ProtocolError> {
-        let mut events = StreamEvents::default();
-        let waited = self.listener.timed_wait(
-            |activation| match activation.id.as_value() {
-                event_ids::SAMPLE_SENT => events.samples_sent = true,
-                event_ids::PEER_ATTACHED => events.peers_attached += 1,
-                event_ids::PEER_DETACHED => events.peers_detached += 1,
-                event_ids::PEER_DIED => events.peers_died += 1,
-                _ => {}
-            },
-            timeout,
-        );
-        match waited {
-            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-            Err(e) => return Err(ipc_error(format!("cannot wait on events of {:?}", self.name), e)),
+        // Safety: the descriptor is the listener's, open as long as `self` is.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let mut readable = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let limit = libc::timespec {
+            tv_sec: timeout.as_secs() as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // Safety: one valid pollfd, a valid timespec, no signal mask.
+        let polled = unsafe { libc::ppoll(&mut readable, 1, &limit, core::ptr::null()) };
+        if polled < 0 {
+            let error = std::io::Error::last_os_error();
+            if error.kind() != std::io::ErrorKind::Interrupted {
+                return Err(ipc_error(format!("cannot wait on events of {:?}", self.name), error));
+            }
         }
-        let more = self.take_events()?;
-        events.samples_sent |= more.samples_sent;
-        events.peers_attached += more.peers_attached;
-        events.peers_detached += more.peers_detached;
-        events.peers_died += more.peers_died;
-        Ok(events)
+        self.take_events()
     }
 
     /// The next sample, read in place; a sample of another protocol version is refused.
@@ -664,6 +667,28 @@ mod tests {
             assert!(events.is_ok(), "an interrupted wait is not an error: {events:?}");
             assert!(waited >= Duration::from_millis(40), "the wait blocked until the signal: {waited:?}");
             assert!(waited < Duration::from_secs(4), "the signal ended the wait early: {waited:?}");
+        }
+        crate::node::assert_no_files_left(&run);
+    }
+
+    #[test]
+    fn a_timed_wait_ends_at_its_deadline_not_at_the_next_scheduler_tick() {
+        let run = crate::naming::unique_run("tick");
+        {
+            let config = ProtocolConfig::default();
+            let (_sim, _actor, inlet, _outlet) = observation_stream(&run, &config);
+            inlet.take_events().unwrap();
+            let mut waited: Vec<Duration> = (0..7)
+                .map(|_| {
+                    let started = std::time::Instant::now();
+                    assert!(inlet.receive_within(Duration::from_millis(1)).unwrap().is_none());
+                    started.elapsed()
+                })
+                .collect();
+            waited.sort();
+            // The socket's receive timeout took 4-11 ms for such a wait (a scheduler tick or two).
+            assert!(waited[0] >= Duration::from_millis(1), "{waited:?}");
+            assert!(waited[3] < Duration::from_millis(3), "median of 1 ms waits: {waited:?}");
         }
         crate::node::assert_no_files_left(&run);
     }

@@ -24,10 +24,13 @@ pub const D_TH: f64 = 0.2;
 pub const GOALS: [[f64; 2]; 3] = [[0.9, 0.1], [0.7, -0.2], [1.1, 0.0]];
 /// How long one goal may take in wall time (300 steps at 40 Hz is 7.5 s).
 pub const GOAL_WAIT: Duration = Duration::from_secs(15);
-/// What scheduling, the ROS transport and the stand-in's Python may add to the bridge's stop on a busy 2-core
-/// machine, in control periods: the bridge's thread has woken 8-11 ms late and the transport added 7 ms more
-/// (65 ms SIGKILL to zero command once, against 50 + 15 allowed before), so one period.
+/// What scheduling, the ROS transport and the stand-in's Python may add to the bridge's stop for stale or
+/// non-finite state on a busy 2-core machine, in control periods (measured: 2-7 ms past the state timeout).
 pub const ALLOWANCE_PERIODS: u32 = 1;
+/// What the ROS transport and the stand-in's Python add to a dead actor's stop, which the bridge itself sends
+/// about 1.5 periods after the kill at worst (it looks for a dead actor half a period into an unanswered step):
+/// measured 37-44 ms in all from the kill on a loaded 2-core machine, against the 2 periods asked for.
+pub const KILL_TRANSPORT_ALLOWANCE: Duration = Duration::from_millis(10);
 /// safety.state_timeout_ms of the bridge (its default).
 pub const STATE_TIMEOUT_MS: u64 = 100;
 
@@ -66,12 +69,6 @@ pub fn train_policy(path: &Path) {
         run.summary().success_rate
     );
     learner_proc::export::export_agent(path, run.agent(), &c.robot).unwrap();
-}
-
-/// The wait the bridge's stop line reports ("STOP: no action for 58.1 ms; ..."), when the stop was that rule's.
-pub fn stop_wait_ms(stop: &str) -> Option<f64> {
-    let rest = stop.split("no action for ").nth(1)?;
-    rest.split_whitespace().next()?.parse().ok()
 }
 
 pub fn last_state(standin: &Proc) -> Vec<f64> {
@@ -139,9 +136,11 @@ fn first_zero_command(standin: &Proc, since: f64) -> Option<Vec<f64>> {
         .find(|c| c[0] >= since && c[1] == 0.0 && c[2] == 0.0)
 }
 
-/// SIGKILLs the actor while the robot drives: the bridge stops within 2 periods of the last action and the
-/// stand-in sees a zero command within 2 periods (plus the allowance) of the kill, then only zero commands; a
-/// new actor (from `respawn`) resumes the drive to the goal. Returns the new actor and the kill-to-zero time.
+/// SIGKILLs the actor while the robot drives: the bridge finds it dead half a period into the first unanswered
+/// step (not at the 2-period action timeout) and the stand-in sees a zero command within 2 periods of the kill
+/// (plus the transport's allowance), then only zero commands; a new actor (from `respawn`) resumes the drive to
+/// the goal.
+/// Returns the new actor and the kill-to-zero time.
 pub fn kill_actor_and_resume(
     bridge: &mut Proc,
     standin: &mut Proc,
@@ -149,7 +148,7 @@ pub fn kill_actor_and_resume(
     period: Duration,
     respawn: impl FnOnce() -> Proc,
 ) -> (Proc, Duration) {
-    let allowance = ALLOWANCE_PERIODS * period;
+    let allowance = KILL_TRANSPORT_ALLOWANCE;
     standin.say("goal 1.1 -0.15");
     bridge.wait_for_next("new goal", Duration::from_secs(15));
     std::thread::sleep(Duration::from_millis(600));
@@ -168,13 +167,10 @@ pub fn kill_actor_and_resume(
     actor.kill();
     let stop = bridge.wait_for_next("STOP", Duration::from_secs(2));
     eprintln!("{stop}");
-    // The bridge's own rule: it stops once the wait since the last action passes 2 periods, late only by its wake-up.
-    if let Some(waited_ms) = stop_wait_ms(&stop) {
-        assert!(
-            waited_ms <= (2 * period + allowance).as_secs_f64() * 1e3,
-            "the bridge stopped {waited_ms} ms after the last action: {stop}"
-        );
-    }
+    assert!(
+        stop.contains("actor dead"),
+        "a killed actor is found dead before the action timeout: {stop}"
+    );
     std::thread::sleep(Duration::from_millis(200));
     standin.drain();
     let first_zero = first_zero_command(standin, killed_at).expect("a zero command after the kill");
