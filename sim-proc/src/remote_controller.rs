@@ -24,6 +24,9 @@ use protocol::{BatchHeader, RunNode, StepPorts};
 use shared::error::Error;
 use shared::evaluation::Controller;
 
+/// How far past a wait slice a look at the clock must come to count as a suspension, not a slow wake-up.
+const SUSPENSION: Duration = Duration::from_secs(1);
+
 /// How long the evaluation waits for its controller.
 #[derive(Clone, Copy, Debug)]
 pub struct Deadlines {
@@ -167,6 +170,11 @@ impl Controller for RemoteController<'_> {
             .map_err(|e| self.error(format!("cannot send observation {seq}: {e}")))?;
         let waiting_for = format!("waiting for the answer to observation {seq}");
         let peer_timeout = self.node.config().peer_timeout();
+        // The answer's deadline counts from the observation, or from the end of a suspension: a look at the
+        // clock far later than any wait slice means this process was stopped (Ctrl-Z, SIGSTOP) or the machine
+        // slept, and the controller most likely with it, so the wait for it starts again.
+        let mut deadline_from = sent_at;
+        let mut looked = sent_at;
         loop {
             let sample = self
                 .ports
@@ -198,7 +206,12 @@ impl Controller for RemoteController<'_> {
                 self.seq += 1;
                 return Ok(action);
             }
-            let waited = sent_at.elapsed();
+            let now = Instant::now();
+            if now.duration_since(looked) > peer_timeout + SUSPENSION {
+                deadline_from = now;
+            }
+            looked = now;
+            let waited = now.duration_since(deadline_from);
             if waited >= self.deadlines.answer {
                 return Err(self.error(format!(
                     "no answer to observation {seq} within {:.1} s (--answer-timeout), though the controller \

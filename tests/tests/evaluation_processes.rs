@@ -236,6 +236,40 @@ fn a_controller_that_stops_answering_fails_the_evaluation_at_the_answer_deadline
     std::fs::remove_dir_all(&out).ok();
 }
 
+#[test]
+fn an_evaluation_stopped_longer_than_its_answer_deadline_and_continued_goes_on() {
+    let run = unique_run("eval-ctrlz");
+    let out = out_dir(&run);
+    let mut controller = spawn_classical(&run);
+    let mut sim = spawn_eval(&run, &out, 10_000_000, &["--settings", "i", "--answer-timeout", "2"]);
+    sim.wait_for_line("controller attached", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(200));
+    // As Ctrl-Z and `fg` would, for longer than the answer deadline, in the worst order (a group's members stop
+    // and wake in any order): the controller stops first, so an observation waits unanswered, and the simulator
+    // wakes first.
+    controller.send("-STOP");
+    std::thread::sleep(Duration::from_millis(50));
+    sim.send("-STOP");
+    std::thread::sleep(Duration::from_secs(3));
+    sim.send("-CONT");
+    std::thread::sleep(Duration::from_millis(300));
+    controller.send("-CONT");
+    // Longer than the deadline again: an evaluation that took the stop for a silent controller has failed by now.
+    std::thread::sleep(Duration::from_secs(3));
+    sim.interrupt();
+    sim.wait_exit(EXIT);
+    let output = sim.output();
+    assert!(!output.contains("no answer to observation"), "the stop was taken for a silent controller:\n{output}");
+    assert!(
+        output.contains("interrupted by a signal"),
+        "the evaluation ran until the Ctrl-C:\n{output}"
+    );
+    controller.terminate();
+    assert!(controller.wait_exit(EXIT).success(), "{}", controller.output());
+    assert_shm_clean(&run);
+    std::fs::remove_dir_all(&out).ok();
+}
+
 /// An evaluation's lines with its run, its directory and every figure replaced, sorted (stdout and stderr are
 /// read by two threads) and each once.
 fn shapes(output: &str, run: &RunName, out: &Path) -> Vec<String> {
