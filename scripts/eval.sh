@@ -20,6 +20,7 @@
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
+restore_sigint "$@"
 
 usage() { sed -n '2,19p' "$0"; }
 [[ $# -ge 1 ]] || { usage >&2; exit 2; }

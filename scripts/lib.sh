@@ -32,6 +32,19 @@ release_dir() {
 # The name the script's messages start with.
 script_name=${0##*/}
 
+# A non-interactive shell's background job (`scripts/train.sh &` in a script, `nohup ... &`) starts with SIGINT
+# ignored, and bash cannot trap a signal that was ignored on entry: a `kill -INT` of the script would be lost, and
+# with it the stop that writes the checkpoint. A script that traps SIGINT calls this first: it runs itself again,
+# once, with SIGINT at its default action (the same pid).
+restore_sigint() {
+    if [[ -n "${MANEUVERNET_SIGINT_RESTORED:-}" ]]; then
+        # This is the second run; a script it starts decides for itself.
+        unset MANEUVERNET_SIGINT_RESTORED
+    elif [[ "$(trap -p INT)" == "trap -- '' SIGINT" ]]; then
+        MANEUVERNET_SIGINT_RESTORED=1 exec env --default-signal=INT "$BASH" "$PWD/scripts/$script_name" "$@"
+    fi
+}
+
 # A wrong command line: the message, and exit status 2.
 usage_error() {
     echo "$script_name: $*" >&2

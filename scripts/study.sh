@@ -24,6 +24,7 @@
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
+restore_sigint "$@"
 
 usage() { sed -n '2,23p' "$0"; }
 steps=""

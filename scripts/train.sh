@@ -24,6 +24,7 @@
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
+restore_sigint "$@"
 
 config=""
 run_dir=""

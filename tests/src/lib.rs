@@ -90,6 +90,17 @@ pub fn workspace_binary(name: &str) -> PathBuf {
 /// and `fg` (or `timeout`) do. A group, not a session of its own: the kernel drops job-control stops sent to
 /// an orphaned group, and a terminal's job is none.
 pub fn train_script(args: &[&str]) -> Proc {
+    // SIGINT and SIGTERM at their default actions, as in a terminal's foreground job: a test run started in
+    // the background of a shell without job control inherits SIGINT ignored.
+    train_script_with("--default-signal=INT,TERM", args)
+}
+
+/// [`train_script`] started as a non-interactive shell's background job is: with SIGINT ignored.
+pub fn train_script_in_background(args: &[&str]) -> Proc {
+    train_script_with("--ignore-signal=INT", args)
+}
+
+fn train_script_with(signals: &str, args: &[&str]) -> Proc {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
         .expect("the workspace root");
@@ -97,11 +108,9 @@ pub fn train_script(args: &[&str]) -> Proc {
     // test run's own cargo).
     let learner = workspace_binary("learner-proc");
     let bin_dir = learner.parent().expect("target/<profile>");
-    // SIGINT and SIGTERM at their default actions, as in a terminal's foreground job: a test run started in
-    // the background of a shell without job control inherits SIGINT ignored, which a script cannot trap.
     let mut command = Command::new("env");
     command
-        .arg("--default-signal=INT,TERM")
+        .arg(signals)
         .arg(root.join("scripts/train.sh"))
         .args(args)
         .arg("--bin-dir")

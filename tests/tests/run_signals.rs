@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 
 use pipeline_tests::{
     Proc, ScratchDir, TinyRun, assert_shm_clean, group_members, number_after, process_state, train_script,
-    unique_run,
+    train_script_in_background, unique_run,
 };
 use protocol::RunName;
 
@@ -242,6 +242,23 @@ fn ctrl_c_and_timeout_stop_the_run_with_its_files_and_the_resumes_complete_it_ex
         )),
         "{done}"
     );
+}
+
+#[test]
+fn a_background_run_started_with_sigint_ignored_still_stops_on_sigint_to_the_script() {
+    let setup = Setup::new("bgint");
+    let dir = setup.run_dir();
+    let config = setup.config.to_str().unwrap().to_string();
+    let steps = format!("learner.total_steps={ENDLESS}");
+    let mut script = train_script_in_background(&[
+        "--config", &config, "--run-dir", dir.to_str().unwrap(), "--check-steps", "0", "--set", &steps,
+    ]);
+    let run = run_name(&mut script);
+    script.wait_for_line("progress: env_steps", RUN_TIMEOUT);
+    // `kill -INT PID` of the script alone, as one stops a `scripts/train.sh &` or a nohup run.
+    script.interrupt();
+    assert_stopped(&mut script, &run, &dir, 130, "train.sh: stopped by SIGINT at ");
+    assert!(dir.join("checkpoint.safetensors").exists());
 }
 
 #[test]
