@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Evaluates a controller with the paper's protocol (SPEC section 5) through two real processes in one unique
+# Evaluates a controller with the paper's protocol (`docs/evaluation.md`) through two real processes in one unique
 # run namespace: the controller (`actor-proc serve`, a policy or the classical controller) and the evaluating
 # simulator (`sim-proc eval`), talking over the run's observation / action services.
 #

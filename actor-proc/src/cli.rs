@@ -1,6 +1,6 @@
 //! The command line of `actor-proc`: serving a run, or measuring the observation -> action round trip.
 //!
-//! Defaults are the paper's values (SPEC §4-5): actor 2 x 256 with BatchRenorm (eps 1e-3), log_std clipped to
+//! Defaults are the paper's values: actor 2 x 256 with BatchRenorm (eps 1e-3), log_std clipped to
 //! [-20, 2], seed 9527.
 
 use std::path::PathBuf;
@@ -13,14 +13,14 @@ use shared::features::InputFeatures;
 use shared::observation::ObservationLayout;
 use shared::policy::{PolicyArch, PolicyLayout};
 
-/// SPEC §4: actor 2 x 256.
+/// The paper's actor: 2 x 256.
 pub const DEFAULT_HIDDEN: &str = "256,256";
-/// SPEC §4: BatchRenorm eps.
+/// The paper's BatchRenorm eps.
 pub const DEFAULT_BN_EPS: f32 = 1e-3;
-/// SPEC §4: log_std clip.
+/// The paper's log_std clip.
 pub const DEFAULT_LOG_STD_MIN: f32 = -20.0;
 pub const DEFAULT_LOG_STD_MAX: f32 = 2.0;
-/// SPEC §5: the training seed.
+/// The paper's training seed.
 pub const DEFAULT_SEED: u64 = 9527;
 
 #[derive(Parser, Debug)]

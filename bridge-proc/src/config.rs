@@ -1,5 +1,5 @@
 //! The bridge's configuration: one TOML file of its own, whose defaults are the RR100's ROS interface (as the
-//! authors' `rr100_rl` controller uses it) and the constants of SPEC.
+//! authors' `rr100_rl` controller uses it) and the paper's robot and task constants (`shared::robot`, `shared::task`).
 //!
 //! Sections: `[ros]` (ROS version, master or DDS domain, topics, frames, joint names), `[safety]` (watchdog
 //! limits), `[robot]` and `[task]` (the same tables as a run's config, checked by `shared::config`), `[protocol]`

@@ -41,7 +41,7 @@ pub enum Relabel {
     Task(RewardConfig, GoalContext),
 }
 
-/// HER settings (SPEC §4).
+/// HER settings.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct HerConfig {
     /// Virtual transitions per real one: 4 relabels 80 % of a batch.

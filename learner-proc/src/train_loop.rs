@@ -39,7 +39,7 @@ const GOAL_STREAM: u64 = 3;
 /// Where the goal of each episode comes from.
 #[derive(Clone, Debug, PartialEq)]
 pub enum GoalSource {
-    /// The env's own sampler (SPEC §2: uniform in the goal square, seeded by the env seed).
+    /// The env's own sampler (the paper's task: uniform in the goal square, seeded by the env seed).
     Env,
     /// Uniform in the box `x in [x_min, x_max]`, `y in [y_min, y_max]` of the robot's frame at reset, drawn
     /// from the loop's goal stream: an easier curriculum for tests.

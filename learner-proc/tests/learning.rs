@@ -3,7 +3,7 @@
 //!
 //! The easy task (chosen for a test that takes well under a minute in release mode): goals uniform in the box
 //! x in [0.6, 1.2] m, y in [-0.25, 0.25] m ahead of the robot, success radius d_th = 0.2 m, 150-step episodes
-//! (3.75 s), the dense Euclid reward -d. Small networks (actor 2 x 64, critics 2 x 256), batch 128, the SPEC's
+//! (3.75 s), the dense Euclid reward -d. Small networks (actor 2 x 64, critics 2 x 256), batch 128, the paper's
 //! CrossQ settings otherwise (lr 1e-3, beta1 0.5, policy delay 3, BatchRenorm). The second test trains on the
 //! sparse reward -[d > d_th] with HER (SB3 "future", 4 sampled goals) on the same goals.
 

@@ -78,7 +78,7 @@ pub struct ActionRecord {
     pub action: [f32; ACTION_LEN],
 }
 
-/// A finished episode (one goal), with what the paper's metrics need (SPEC §5).
+/// A finished episode (one goal), with what the paper's metrics need (`shared::metrics`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
 #[type_name("maneuvernet::FinishedEpisodeRecord")]
 #[repr(C)]

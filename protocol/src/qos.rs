@@ -29,7 +29,7 @@ pub mod event_ids {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ProtocolConfig {
-    /// Environments stepped together; one observation and one action record per env per step (SPEC §5: 1).
+    /// Environments stepped together; one observation and one action record per env per step (1 in the paper).
     pub num_envs: usize,
     /// Observation / action batches a receiver may have queued (lockstep needs 1; more allows pipelining).
     pub step_buffer: usize,

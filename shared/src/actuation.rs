@@ -1,5 +1,5 @@
 //! The actuators between the action pipeline and the plant: ideal by default, or with the faults a real
-//! robot's actuation has (SPEC section 8), fixed or drawn anew for every episode.
+//! robot's actuation has (`docs/pose.md`), fixed or drawn anew for every episode.
 //!
 //! The same authors' pose-control policy reached 100 % of poses in PyBullet and 25 % in Gazebo under strict
 //! criteria: it did not survive another simulator's actuation. This module puts those differences into the

@@ -1,4 +1,4 @@
-//! The run configuration: one TOML file with every constant of SPEC as its default, overridable from the command
+//! The run configuration: one TOML file with the paper's constants as defaults, overridable from the command
 //! line with `--set section.key=value`, checked once, and written back into the run directory.
 //!
 //! Every process parses its configuration through [`Config::load`], and takes it from the command line with
@@ -35,7 +35,7 @@ pub struct Config {
     pub shield: crate::shield::ShieldConfig,
 }
 
-/// The physics backend's model of the RR100 (SPEC section 1, the authors' URDF and PyBullet settings).
+/// The physics backend's model of the RR100 (the authors' URDF and PyBullet settings).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PhysicsConfig {
@@ -77,7 +77,7 @@ pub struct PhysicsConfig {
     pub gravity: f64,
     /// Which plant moves the robot in the simulator.
     pub backend: Backend,
-    /// Settings of the rapier3d backend that SPEC does not fix.
+    /// Settings of the rapier3d backend that the authors' model does not fix.
     pub rapier: RapierTuning,
 }
 
@@ -152,8 +152,8 @@ pub enum WheelShape {
     Cylinder,
 }
 
-/// Settings of the rapier3d backend that SPEC does not fix (`[physics.rapier]`); each default is a documented
-/// choice.
+/// Settings of the rapier3d backend that the authors' model does not fix (`[physics.rapier]`); each default is a
+/// documented choice.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RapierTuning {
@@ -166,7 +166,7 @@ pub struct RapierTuning {
     pub wheel_shape: WheelShape,
     /// Wheel width (m) when the wheel is a cylinder.
     pub wheel_width: f64,
-    /// Share of each corner's mass (knuckle + wheel of SPEC) carried by the wheel body. SPEC's 0.1 kg wheel
+    /// Share of each corner's mass (the authors' knuckle + wheel) carried by the wheel body. Their 0.1 kg wheel
     /// under a 35 kg load sinks 2.4 cm into the ground because rapier's contact softness scales with the
     /// contact body's own mass; an even split sinks 1.1 mm.
     pub wheel_mass_share: f64,
@@ -296,7 +296,7 @@ pub enum HerStrategy {
     Future,
 }
 
-/// Learning hyperparameters shared by both algorithms (SPEC section 4).
+/// Learning hyperparameters shared by both algorithms.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LearnerConfig {
@@ -607,7 +607,7 @@ impl Default for PipelineConfig {
     }
 }
 
-/// The paper's evaluation protocol (SPEC section 5).
+/// The paper's evaluation protocol (its section V, table IV; `docs/evaluation.md`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EvalConfig {

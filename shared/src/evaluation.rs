@@ -1,4 +1,4 @@
-//! The paper's evaluation protocol (SPEC section 5) as data and code: which seeds, success radii, time limits
+//! The paper's evaluation protocol (its section V) as data and code: which seeds, success radii, time limits
 //! and episode modes make up each setting, a runner that drives any [`Controller`] over any [`Env`], and the
 //! writers of its results (a Markdown table shaped like the paper's table III and a JSON file with every goal).
 //!
@@ -14,7 +14,7 @@
 //!   500-step limit, on the seen and table III unseen seeds at d_th = 0.15 m;
 //! - the table II benchmark: unseen seed 10, continual, d_th = 0.15 m, 500-step limit.
 //!
-//! Pose goals (`task.goal = "pose"`, SPEC section 8) run settings i-iii once per rung of the heading ladder:
+//! Pose goals (`task.goal = "pose"`, `docs/pose.md`) run settings i-iii once per rung of the heading ladder:
 //! each of `eval.heading_th_values` (0.2 rad, the authors'; 0.087 rad, 5 degrees, parking practice) and
 //! position only (any heading; the paper's test), so each d_th of the protocol has all three. The continual
 //! setting and the benchmark use the first rung, and every setting has the time limit

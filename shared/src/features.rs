@@ -5,7 +5,7 @@
 //! transform applied to each row before their first layer. It exists because the task is invariant to where the
 //! robot stands and which way it faces, while the paper's observation is not: goal and robot positions are in the
 //! episode frame, so a network must learn to rotate `goal - robot` by the yaw before it knows whether the goal is
-//! ahead or beside it. The rewards themselves are written in the robot's frame (SPEC section 3).
+//! ahead or beside it. The rewards themselves are written in the robot's frame (`shared::rewards`).
 //!
 //! - [`InputFeatures::Raw`]: the observation itself (the paper).
 //! - [`InputFeatures::Egocentric`]: first the goal in the robot's frame and its distance, the robot's position
@@ -27,7 +27,7 @@ use crate::observation::{ObsField, ObservationLayout};
 /// Which input transform the networks use (`learner.input_features`, and `--features` of the actor).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 pub enum InputFeatures {
-    /// The observation as the env gives it (SPEC section 2; the paper).
+    /// The observation as the env gives it (the paper's).
     #[default]
     #[serde(rename = "raw")]
     Raw,

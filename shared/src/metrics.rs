@@ -1,4 +1,4 @@
-//! Evaluation metrics of the paper (SPEC section 5): per-goal records and their aggregates SR, AE (mean and
+//! Evaluation metrics of the paper: per-goal records and their aggregates SR, AE (mean and
 //! standard deviation), SPL with the straight-line shortest path (what the authors logged) and SPL_RS with the
 //! Reeds-Shepp shortest path to the goal position (free final heading, turning radius R_min), or to the goal pose
 //! for pose goals. Pose goals also report the final heading error and the share of successes that ended stopped.
@@ -9,7 +9,7 @@ use crate::env::StepOutcome;
 use crate::error::Error;
 use crate::reeds_shepp::{shortest_length, shortest_length_to_point};
 
-/// A robot slower than this (m/s) at the end of a goal counts as stopped (SPEC section 8).
+/// A robot slower than this (m/s) at the end of a goal counts as stopped (`docs/pose.md`).
 pub const STOPPED_SPEED: f64 = 0.05;
 
 /// What one goal of an evaluation produced. Positions are in the episode frame, where the robot starts at the

@@ -6,7 +6,7 @@
 //! offsets from the [`ObservationLayout`] of the run, so a new task is a new list of fields in a config, not an
 //! edit of every process.
 //!
-//! The paper's observation (SPEC section 2) is the first layout, [`ObservationLayout::paper`]: 14 values, in the
+//! The paper's observation is the first layout, [`ObservationLayout::paper`]: 14 values, in the
 //! episode frame, not normalised, yaw wrapped to (-pi, pi]. It is the default of `task.observation` and stays
 //! exactly what it was. The pose task's, [`ObservationLayout::pose`], adds the goal heading (15 values);
 //! `pose_command` adds the previous centre command to that (17 values), so that a policy can see a lagging servo.
@@ -172,7 +172,7 @@ pub struct ObservationLayout {
     scan: Option<ScanGeometry>,
 }
 
-/// The paper's observation, SPEC section 2.
+/// The paper's observation.
 const PAPER_FIELDS: [ObsField; 8] = [
     ObsField::RobotPosition,
     ObsField::GoalPosition,
@@ -207,7 +207,7 @@ const REQUIRED_FIELDS: [ObsField; 3] = [
 ];
 
 impl ObservationLayout {
-    /// The paper's 14-value observation (SPEC section 2), the default.
+    /// The paper's 14-value observation, the default.
     pub fn paper() -> Self {
         Self::preset("paper").expect("the paper's layout is a preset")
     }

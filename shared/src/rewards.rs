@@ -1,4 +1,4 @@
-//! The nine reward functions of the paper and its baselines (SPEC section 3), and three for pose goals, chosen by
+//! The nine reward functions of the paper and its baselines, and three for pose goals, chosen by
 //! name.
 //!
 //! Each is a pure function of the goal offset in the robot's current frame (dx, dy = goal minus robot centre,
@@ -41,7 +41,7 @@ pub enum RewardKind {
 }
 
 impl RewardKind {
-    /// Every valid name, in the order of SPEC section 3, then the pose rewards.
+    /// Every valid name: the paper's and its baselines' rewards, then the pose rewards.
     pub const NAMES: [&'static str; 12] = [
         "hs", "es", "ch", "cl", "euclid", "exp", "car", "fastrlap", "sparse", "hs_pose", "rs_potential", "parking",
     ];
@@ -100,7 +100,7 @@ impl<'de> Deserialize<'de> for RewardKind {
     }
 }
 
-/// Constants of the rewards (SPEC section 3), with the name of the one in use.
+/// Constants of the rewards, with the name of the one in use.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
@@ -268,7 +268,7 @@ pub fn rs_potential_reward(
 /// HS, hourglass (paper table I, the ManeuverNet reward):
 /// `-sqrt(dx^2 + (c*(dy + sign(dy)*max(0, |dy| - |dx|)))^2)`.
 ///
-/// Lateral error counts double once it exceeds the longitudinal one. The paper's "±" is sign(dy) (SPEC). At
+/// Lateral error counts double once it exceeds the longitudinal one. The paper's "±" is sign(dy). At
 /// dy = 0 the max term is 0, so the value of sign(0) does not matter; it is taken as 0.
 pub fn hourglass(dx: f64, dy: f64, c: f64) -> f64 {
     let sign_dy = if dy > 0.0 {

@@ -21,8 +21,8 @@ pub const RR: usize = 3;
 
 /// Geometry and actuation limits of the robot as the action pipeline and the kinematic model see them.
 ///
-/// Defaults are SPEC section 1. The physical axle positions of the URDF differ from `l`/`w` used by the mapping;
-/// those belong to the physics backend's configuration, not here.
+/// Defaults are the RR100's, from the paper and the authors' URDF. The physical axle positions of the URDF differ
+/// from `l`/`w` used by the mapping; those belong to the physics backend's configuration, not here.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RobotParams {

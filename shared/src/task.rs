@@ -47,7 +47,7 @@ pub enum GoalKind {
     Pose,
 }
 
-/// The task's constants (SPEC section 2; pose goals SPEC section 8).
+/// The task's constants (the paper's; for pose goals, `docs/pose.md`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TaskConfig {

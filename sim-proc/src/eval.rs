@@ -1,4 +1,4 @@
-//! `sim-proc eval`: the paper's evaluation protocol (SPEC section 5, [`shared::evaluation::protocol`]) against a
+//! `sim-proc eval`: the paper's evaluation protocol ([`shared::evaluation::protocol`]) against a
 //! controller in another process. The simulator steps one env per run of the protocol, publishes each
 //! observation on the run's observation service and steps with the action that comes back
 //! ([`RemoteController`]); the runner, the records and the reports are those of [`shared::evaluation`], so an

@@ -1,7 +1,7 @@
 //! The physical description of the RR100 and its arena that the rapier3d backend builds its world from.
 //!
 //! Two sources, one resolved view:
-//! - the robot and physics sections of `shared`'s [`Config`] (SPEC §1: masses, inertia, axles, servo forces,
+//! - the robot and physics sections of `shared`'s [`Config`] (the authors' model: masses, inertia, axles, servo forces,
 //!   friction, time step) and the task's workspace (the walls stand at its border);
 //! - [`RapierTuning`], the knobs only this backend has (solver iterations, wheel contact shape, servo gains,
 //!   wall geometry...), read from the config's `[physics.rapier]` table.
@@ -262,7 +262,7 @@ mod tests {
         assert!((params.centre_x() - 0.025).abs() < 1e-12);
         assert!(
             (params.knuckle_mass + params.wheel_mass - 5.1).abs() < 1e-12,
-            "corner mass of SPEC kept"
+            "the authors' corner mass kept"
         );
         assert_eq!(params.wall_distance, 4.0);
     }

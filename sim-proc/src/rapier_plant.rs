@@ -30,7 +30,7 @@
 //! hold the robot 16 cm further out than its footprint (`shared::scene::Footprint`) says, and a 0.95 m charger
 //! bay would be too narrow for it. So the spheres touch only the ground and the workspace walls, and each wheel
 //! carries a massless cylinder of the URDF's size that touches only the obstacles (the chassis touches both).
-//! The per-corner mass of SPEC (knuckle 5 kg + wheel 0.1 kg) is split evenly between knuckle and wheel body
+//! The authors' per-corner mass (knuckle 5 kg + wheel 0.1 kg) is split evenly between knuckle and wheel body
 //! by default (`physics.rapier.wheel_mass_share`): rapier's contact softness scales with the contact body's
 //! own mass, and a 0.1 kg wheel under a 35 kg load sank 2.4 cm into the ground (1.1 mm with 2.55 kg).
 //!

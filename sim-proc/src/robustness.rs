@@ -13,8 +13,8 @@
 //! physics-only factors `physics.rapier.chassis_mass_scale` and `physics.rapier.wheel_radius_scale` (the
 //! action scaling and the double-Ackermann mapping keep `robot.r`). The kinematic model has no friction, mass
 //! or wheel to perturb, so those conditions run on rapier whatever the training backend. The actuation faults
-//! (`[actuation]`, [`shared::actuation`]: steering-servo lag, command delay, steering offset, wheel-speed gain,
-//! SPEC section 8) act between the action pipeline and either plant, so they run on the nominal backend.
+//! (`[actuation]`, [`shared::actuation`]: steering-servo lag, command delay, steering offset, wheel-speed gain)
+//! act between the action pipeline and either plant, so they run on the nominal backend.
 //!
 //! A pose task's setting (i) has a run per heading rung; the table reads the first rung's
 //! (`eval.heading_th_values[0]`, the threshold the authors used).
@@ -38,7 +38,7 @@ pub const FRICTION_SWEEP: [f64; 4] = [0.4, 0.7, 1.0, 1.5];
 pub const MASS_SCALES: [f64; 2] = [0.7, 1.3];
 /// Factors on the physical wheel radius (-5 %, +5 %).
 pub const WHEEL_RADIUS_SCALES: [f64; 2] = [0.95, 1.05];
-/// Time constants of the steering servos' lag (s), the ends of SPEC section 8's 0.05-0.3 s and one between.
+/// Time constants of the steering servos' lag (s), the ends of a 0.05-0.3 s range and one between.
 pub const SERVO_LAGS: [f64; 3] = [0.05, 0.1, 0.3];
 /// Command delays (control steps).
 pub const COMMAND_DELAYS: [u32; 2] = [1, 3];

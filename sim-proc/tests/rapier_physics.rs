@@ -1,4 +1,4 @@
-//! Physical behaviour of the rapier3d RR100 against the facts of SPEC §1: top speed, turning radius, rest,
+//! Physical behaviour of the rapier3d RR100 against the robot's facts: top speed, turning radius, rest,
 //! stability under random legal actions, walls, steering travel, and agreement with the kinematic model.
 
 use rand::{RngExt, SeedableRng};

@@ -22,7 +22,7 @@ filter does), `clock_shift S` (add S seconds to every stamp from now on) and `qu
 time of publication), `joints T` and `scan T` after every joint state and scan published, `goal T GX GY GYAW` with
 the goal in the odom frame, `paused T` and `unpaused T`, `scan_paused T` and `scan_unpaused T`, `nan_started T` and `nan_ended T`, `clock_shifted T S`.
 
-Robot constants (SPEC section 1) come from the command line: --l --w --r --dt.
+Robot constants (`shared::robot`) come from the command line: --l --w --r --dt.
 """
 
 import argparse

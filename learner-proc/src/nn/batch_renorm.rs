@@ -304,7 +304,7 @@ fn column_mean_var(x: &[f32], w: usize, mean: &mut [f32], var: &mut [f32], scrat
 
 #[cfg(test)]
 mod tests {
-    //! Golden vectors of SPEC §4, produced by SBX's flax module itself.
+    //! Golden vectors produced by SBX's flax module itself.
     use super::*;
 
     const X: [f32; 12] = [

@@ -48,7 +48,7 @@ use crate::nn::matmul::MatMulConfig;
 use crate::nn::param::Param;
 use crate::nn::profile::{Phase, timed};
 
-/// The hyper-parameters of an algorithm of the family (SPEC §4); `algo` holds what only that algorithm has.
+/// The hyper-parameters of an algorithm of the family; `algo` holds what only that algorithm has.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Hyperparams<A> {
     pub obs_dim: usize,

@@ -1,6 +1,6 @@
 //! The training log of a pipeline run: finished episodes as the simulator reports them, summarised over a
 //! sliding window and appended to the run directory's CSV every `pipeline.log_interval_episodes` episodes
-//! (SPEC §5: mean return and success rate over the last 100 episodes, every 10 episodes).
+//! (the paper's log: mean return and success rate over the last 100 episodes, every 10 episodes).
 //!
 //! A resumed run continues the file where its checkpoint stood: the rows written after the checkpoint (by a
 //! run killed before its next one) are cut off first, because the resumed run writes those episode numbers

@@ -147,11 +147,11 @@ impl ClutterConfig {
     }
 }
 
-/// `[scene.single_obstacle]`: the authors' obstacle task (SPEC section 9), with its defects fixed. Their post is
-/// an ellipsoid of horizontal radius 0.2 m, its centre at a distance drawn in `from_goal` and an angle drawn
-/// in [0, 2 pi) around the goal, redrawn until it stands `from_robot` from the robot. Their code leaves the
-/// rest to chance; here the post is also redrawn until the robot's footprint at its start is clear of it and
-/// the goal can be reached without touching it (`goal_gap`), and its draws come from the env's seed.
+/// `[scene.single_obstacle]`: the authors' obstacle task (arXiv 2510.10332 and its env code), with its defects
+/// fixed. Their post is an ellipsoid of horizontal radius 0.2 m, its centre at a distance drawn in `from_goal`
+/// and an angle drawn in [0, 2 pi) around the goal, redrawn until it stands `from_robot` from the robot. Their
+/// code leaves the rest to chance; here the post is also redrawn until the robot's footprint at its start is clear
+/// of it and the goal can be reached without touching it (`goal_gap`), and its draws come from the env's seed.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SingleObstacleConfig {

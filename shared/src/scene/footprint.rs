@@ -21,7 +21,7 @@ pub struct Footprint {
 }
 
 impl Default for Footprint {
-    /// The RR100's (SPEC section 1): the physics config's chassis, axles and wheels.
+    /// The RR100's: the physics config's chassis, axles and wheels.
     fn default() -> Self {
         Self::of(&Config::default())
     }
