@@ -19,14 +19,15 @@
 # Writes DIR (default runs/study): <row>/ (training run: config.toml, training.csv, policy.safetensors,
 # train.log), <row>/eval/, <row>/eval-benchmark/, the same under seed-<k>/ for further seeds,
 # classical/eval-benchmark/, and DIR/study.md and DIR/study.json with both tables. Rerunning continues: a row
-# with a policy is not trained again, and an evaluation newer than its policy is kept. Exits non-zero at the
-# first failed step, naming it and its log.
+# with a policy is not trained again, one stopped part way continues from its checkpoint (written every
+# pipeline.checkpoint_interval steps and at Ctrl-C), and an evaluation newer than its policy is kept. Exits
+# non-zero at the first failed step, naming it and its log.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
 restore_sigint "$@"
 
-usage() { sed -n '2,23p' "$0"; }
+usage() { sed -n '2,24p' "$0"; }
 steps=""
 seeds=1
 eval_steps=()
@@ -113,11 +114,18 @@ while IFS=$'\t' read -r name overrides; do
     reap "$jobs"
     sets=()
     for o in $overrides; do sets+=(--set "$o"); done
-    rm -rf "$dir"; mkdir -p "$dir" || exit 1
-    echo "study: training $name (${overrides:-quick preset as is}); log $dir/train.log"
+    # A row stopped part way (Ctrl-C, the end of a session) continues from its checkpoint.
+    if [[ -f "$dir/checkpoint.safetensors" ]]; then
+        where=(--resume "$dir")
+        echo "study: resuming $name from $dir/checkpoint.safetensors; log $dir/train.log"
+    else
+        rm -rf "$dir"; mkdir -p "$dir" || exit 1
+        where=(--run-dir "$dir")
+        echo "study: training $name (${overrides:-quick preset as is}); log $dir/train.log"
+    fi
     RAYON_NUM_THREADS=1 "$bin"/learner-proc train --in-process --config configs/quick.toml \
-        "${step_set[@]}" "${sets[@]}" --run-dir "$dir" --progress-interval-s 30 \
-        > "$dir/train.log" 2>&1 < /dev/null &
+        "${step_set[@]}" "${sets[@]}" "${where[@]}" --progress-interval-s 30 \
+        >> "$dir/train.log" 2>&1 < /dev/null &
     pids+=($!); names+=("$name")
 done <<< "$plan"
 reap 1

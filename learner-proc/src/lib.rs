@@ -14,8 +14,9 @@
 //!   state and its policy file; [`run_dir`]: one run per run directory, its lock and its config.
 //! - [`core`]: what both drivers share: replay, HER, sampling, the gradient step and the learner's part of a
 //!   checkpoint.
-//! - [`train_loop`]: the in-process driver (one env stepped serially); [`serve`]: the pipeline's driver
-//!   (`learner-proc train`), fed by the simulator process; [`tensorboard`]: the training curves.
+//! - [`train_loop`]: the in-process loop (one env stepped serially) and [`in_process`], its driver
+//!   (`learner-proc train --in-process`); [`serve`]: the pipeline's driver (`learner-proc train`), fed by the
+//!   simulator process; [`tensorboard`]: the training curves.
 //! - [`bench`]: gradient steps per second on synthetic batches.
 //! - [`memory`]: what a run's buffer, networks and checkpoints need, checked against the machine's memory
 //!   before anything large is allocated.
@@ -28,6 +29,7 @@ pub mod checkpoint;
 pub mod core;
 pub mod export;
 pub mod her;
+pub mod in_process;
 pub mod memory;
 pub mod nn;
 pub mod replay;

@@ -14,7 +14,7 @@
 mod feeds;
 mod outputs;
 mod pacing;
-mod progress;
+pub(crate) mod progress;
 pub mod training_log;
 
 use std::path::{Path, PathBuf};
@@ -28,24 +28,20 @@ use protocol::{
 };
 use shared::config::{Algo, Config, ConfigArgs, TimingMode};
 use shared::console::{self, ProgressMode};
-use shared::env::Env;
-use shared::robot::KinematicPlant;
 use shared::run_stats::LearnerStats;
 
 use crate::agent::Agent;
 pub use crate::any_agent::AnyAgent;
 use crate::checkpoint::Checkpoint;
-use crate::core::{Episode, LearnerCore};
+use crate::core::LearnerCore;
 use crate::her::HerConfig;
 use crate::replay::ReplayBuffer;
 use crate::run_dir;
-use crate::tensorboard::{EventWriter, RunScalars};
-use crate::train_loop::{GoalSource, LoopSettings, TrainLoop};
 use feeds::SimFeeds;
 use outputs::RunOutputs;
 use pacing::Pacing;
-use progress::{Progress, format_duration};
-use training_log::{EpisodeSummary, TrainingLog};
+use progress::Progress;
+use training_log::EpisodeSummary;
 
 /// File names in the run directory.
 pub const CHECKPOINT_NAME: &str = "checkpoint.safetensors";
@@ -174,11 +170,11 @@ pub fn run(args: TrainArgs) -> Result<Option<StopSignal>> {
         let taken = run_dir::open_run(
             &run_dir,
             &config,
-            None,
+            args.resume.as_deref(),
             &holder("learner-proc train --in-process"),
         )?;
         taken.write_config(&config)?;
-        return run_in_process(&config, &run_dir, args.progress_interval_s).map(|()| None);
+        return crate::in_process::run(&config, &run_dir, args.resume.is_some(), args.progress_interval_s);
     }
     refuse_untrainable(&config)?;
     let run = RunName::new(
@@ -808,96 +804,4 @@ impl Learner {
         ));
         Ok(())
     }
-}
-
-/// The serial loop of `train_loop` on the kinematic env (env seed `task.seed`, the env's own goals), for the
-/// same configuration: the reference the pipeline is measured against. Prints updates per second.
-fn run_in_process(config: &Config, run_dir: &Path, progress_interval_s: f64) -> Result<()> {
-    crate::memory::check(config)?;
-    let env = Env::new(KinematicPlant::new(config.robot), config, config.task.seed)?;
-    let agent = AnyAgent::from_config(config)?;
-    let mut run = TrainLoop::new(
-        env,
-        agent,
-        LoopSettings::from_config(config),
-        GoalSource::Env,
-    )?;
-    let mut log = TrainingLog::open(
-        run_dir,
-        config.pipeline.log_window_episodes,
-        config.pipeline.log_interval_episodes,
-    )?;
-    let total = config.learner.total_steps;
-    let started = Instant::now();
-    let progress_interval = Duration::from_secs_f64(progress_interval_s.max(0.1));
-    let mut last_progress = (Instant::now(), 0u64, 0u64);
-    let mut events = EventWriter::create(run_dir, 0);
-    let mut scalars = RunScalars::default();
-    let mut bar_rate = console::Rate::new();
-    // One point of the TensorBoard curves at every progress line and at the end, with the rates since the
-    // previous one.
-    let point = |events: &mut EventWriter,
-                 scalars: &mut RunScalars,
-                 run: &TrainLoop<_, AnyAgent>,
-                 log: &TrainingLog,
-                 last: (Instant, u64, u64)| {
-        let dt = last.0.elapsed().as_secs_f64().max(1e-9);
-        let (steps, updates) = (run.steps(), run.agent().n_updates());
-        let values = scalars.take(
-            &log.figures(),
-            (steps - last.1) as f64 / dt,
-            (updates - last.2) as f64 / dt,
-        );
-        events.scalars(steps, &values);
-    };
-    while run.steps() < total {
-        let report = run.step()?;
-        // The loop reports the last gradient step of each env step: every one at `learner.utd = 1`.
-        if let Some(stats) = &report.update {
-            scalars.add(stats);
-        }
-        if let Some(e) = report.episode_finished {
-            let wall_s = started.elapsed().as_secs_f64();
-            log.record(e.summary(), run.steps(), run.agent().n_updates(), wall_s)?;
-        }
-        if last_progress.0.elapsed() >= progress_interval {
-            point(&mut events, &mut scalars, &run, &log, last_progress);
-            let steps_per_s =
-                (run.steps() - last_progress.1) as f64 / last_progress.0.elapsed().as_secs_f64();
-            let f = log.figures();
-            let eta =
-                format_duration(total.saturating_sub(run.steps()) as f64 / steps_per_s.max(1e-9));
-            console::line(&format!(
-                "progress: env_steps {}/{total} ({:.1}%) episodes {} success_{w} {:.2} mean_return_{w} {:.1} \
-                 | {steps_per_s:.1} env steps/s | elapsed {} ETA {eta}",
-                run.steps(),
-                100.0 * run.steps() as f64 / total.max(1) as f64,
-                log.episodes,
-                f.success_rate,
-                f.mean_return,
-                format_duration(started.elapsed().as_secs_f64()),
-                w = config.pipeline.log_window_episodes,
-            ));
-            last_progress = (Instant::now(), run.steps(), run.agent().n_updates());
-        }
-        if console::bar_due() {
-            let f = log.figures();
-            let success_rate = (f.episodes > 0).then_some(f.success_rate);
-            console::training_bar(&mut bar_rate, run.steps(), total, success_rate);
-        }
-    }
-    console::clear();
-    point(&mut events, &mut scalars, &run, &log, last_progress);
-    let wall = started.elapsed().as_secs_f64();
-    let updates = run.agent().n_updates();
-    let updates_per_s = run.core().updates_per_s();
-    crate::export::export_agent(&run_dir.join(POLICY_NAME), run.agent(), &config.robot)?;
-    println!(
-        "in-process loop: {} env steps, {updates} updates in {wall:.2} s; updates_per_s={updates_per_s:.2} \
-         (from the first update on), {:.3} ms per update in sampling and the update itself; window success {:.2}",
-        run.steps(),
-        1e3 * run.core().update_time().as_secs_f64() / updates.max(1) as f64,
-        run.summary().success_rate
-    );
-    Ok(())
 }
