@@ -413,6 +413,7 @@ impl Proc {
                 return status;
             }
             if Instant::now() > deadline {
+                self.kill_group();
                 let _ = self.child.kill();
                 let report = self.report();
                 panic!(
@@ -454,9 +455,21 @@ impl Drop for Proc {
     fn drop(&mut self) {
         // A failing test must not leave a process behind.
         if let Ok(None) = self.child.try_wait() {
+            self.kill_group();
             let _ = self.child.kill();
             let _ = self.child.wait();
         }
+    }
+}
+
+impl Proc {
+    /// SIGKILL to the process group the process leads, if it leads one (a script's: [`train_script`]), so that
+    /// a test that gives up on a script leaves none of its processes running; nothing when it leads none.
+    fn kill_group(&self) {
+        let _ = Command::new("kill")
+            .args(["-KILL", "--", &format!("-{}", self.pid())])
+            .stderr(Stdio::null())
+            .status();
     }
 }
 
