@@ -8,7 +8,8 @@ import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-PROGRESS = re.compile(r"env_steps (\d+)/\d+ .* elapsed (?:(\d+)h)?(?:(\d+)m)?(\d+)s")
+# The learner writes "50s", "1m40s" and, past an hour, "2h06m" (no seconds).
+PROGRESS = re.compile(r"env_steps (\d+)/\d+ .* elapsed (?:(\d+)h)?(?:(\d+)m)?(?:(\d+)s)?")
 TARGETS = {0.15: 0.97, 0.10: 0.90}
 
 
@@ -27,6 +28,8 @@ def elapsed_at(log_text):
     >>> elapsed_at("\\n".join([line.format(1000, "50s"), line.format(2000, "1m40s"), "resumed from step 2000",
     ...                        line.format(3000, "2m30s"), "resumed from step 3000", line.format(4000, "40s")]))
     [(1000, 50.0), (2000, 100.0), (3000, 150.0), (4000, 190.0)]
+    >>> elapsed_at(line.format(5000, "2h06m"))
+    [(5000, 7560.0)]
     """
     points, offset, last, resumed = [], 0.0, 0.0, False
     for line in log_text.splitlines():
