@@ -62,6 +62,15 @@ impl Outcome {
     fn rate(self) -> f64 {
         if self.goals == 0 { 0.0 } else { self.successes as f64 / self.goals as f64 }
     }
+
+    /// The same number of goals drawn again: each a success with the measured rate (a binomial draw).
+    fn resampled(self, rng: &mut ChaCha8Rng) -> Outcome {
+        let p = self.rate();
+        Outcome {
+            goals: self.goals,
+            successes: (0..self.goals).filter(|_| unit(rng) < p).count(),
+        }
+    }
 }
 
 /// A row's metric: per training seed, the runs whose success rates it averages (e.g. the three columns of table
@@ -91,11 +100,7 @@ pub fn bootstrap_replicates(row: &RowOutcomes, replicates: usize, rng: &mut ChaC
             let mut total = 0.0;
             for _ in 0..seeds {
                 let runs = &row[(rng.next_u64() % seeds as u64) as usize];
-                total += seed_metric(runs.iter().map(|o| {
-                    let p = o.rate();
-                    let hits = (0..o.goals).filter(|_| unit(rng) < p).count();
-                    if o.goals == 0 { 0.0 } else { hits as f64 / o.goals as f64 }
-                }));
+                total += seed_metric(runs.iter().map(|o| o.resampled(rng).rate()));
             }
             total / seeds as f64
         })

@@ -236,6 +236,17 @@ pub struct StudyReport {
 
 pub const COLUMNS: [&str; 3] = ["Seen", "Unseen 1", "Unseen 2"];
 
+/// A markdown table's header line and rule: the `lead` columns, then the `per_column` headings once for each of
+/// [`COLUMNS`] (each prefixed by the column's name), then the `tail` columns.
+pub(crate) fn table_header(lead: &[&str], per_column: &[&str], tail: &[&str]) -> String {
+    let mut cells: Vec<String> = lead.iter().map(|s| s.to_string()).collect();
+    for c in COLUMNS {
+        cells.extend(per_column.iter().map(|p| format!("{c} {p}")));
+    }
+    cells.extend(tail.iter().map(|s| s.to_string()));
+    format!("| {} |\n|{}", cells.join(" | "), "---|".repeat(cells.len()))
+}
+
 pub(crate) fn read_report(path: &Path, what: &str) -> Result<EvaluationReport> {
     let text = std::fs::read_to_string(path).with_context(|| {
         format!(
@@ -365,13 +376,7 @@ pub fn markdown(report: &StudyReport) -> String {
         out,
         "## Table III: settings (i)-(iii) on the training plant (kinematic)\n"
     );
-    let mut header = String::from("| training | d_th (cm) |");
-    let mut rule = String::from("|---|---|");
-    for c in COLUMNS {
-        let _ = write!(header, " {c} SR % | {c} AE (std) m | {c} SPL |");
-        rule.push_str("---|---|---|");
-    }
-    let _ = writeln!(out, "{header}\n{rule}");
+    let _ = writeln!(out, "{}", table_header(&["training", "d_th (cm)"], &["SR %", "AE (std) m", "SPL"], &[]));
     for row in &report.table_iii {
         for (d_th, three) in &row.cells {
             let _ = write!(out, "| {} | {:.0} |", row.label, 100.0 * d_th);

@@ -16,7 +16,7 @@ use shared::evaluation::write_markdown_and_json;
 use shared::metrics::Summary;
 
 use crate::spread::{self, Difference, Outcome, RowOutcomes, Spread};
-use crate::study::{self, COLUMNS, StudyReport, TableIiRow};
+use crate::study::{self, StudyReport, TableIiRow};
 
 /// Bootstrap replicates per row and metric of the study's tables.
 pub const REPLICATES: usize = 2000;
@@ -249,13 +249,7 @@ pub fn markdown(report: &SeedsReport) -> String {
         report.eval_steps
     );
     let _ = writeln!(out, "## Table III: settings (i)-(iii) on the training plant (kinematic)\n");
-    let mut header = String::from("| training | d_th (cm) |");
-    let mut rule = String::from("|---|---|");
-    for c in COLUMNS {
-        let _ = write!(header, " {c} SR % | {c} AE m | {c} SPL |");
-        rule.push_str("---|---|---|");
-    }
-    let _ = writeln!(out, "{header}\n{rule}");
+    let _ = writeln!(out, "{}", study::table_header(&["training", "d_th (cm)"], &["SR %", "AE m", "SPL"], &[]));
     for row in &report.table_iii {
         for (d_th, three) in &row.cells {
             let _ = write!(out, "| {} | {:.0} |", row.label, 100.0 * d_th);
@@ -376,17 +370,8 @@ pub fn protocol_markdown(spread: &ProtocolSpread) -> String {
         "Over {} training seeds; SR %: mean (standard deviation, n - 1; worst seed); SPL: mean.\n",
         spread.evaluations.len()
     );
-    let mut header = String::from("| d_th (cm) |");
-    let mut rule = String::from("|---|");
-    for c in COLUMNS {
-        let _ = write!(header, " {c} SR % | {c} SPL |");
-        rule.push_str("---|---|");
-    }
-    if spread.benchmark.is_some() {
-        header.push_str(" benchmark SR % | benchmark SPL |");
-        rule.push_str("---|---|");
-    }
-    let _ = writeln!(out, "{header}\n{rule}");
+    let tail: &[&str] = if spread.benchmark.is_some() { &["benchmark SR %", "benchmark SPL"] } else { &[] };
+    let _ = writeln!(out, "{}", study::table_header(&["d_th (cm)"], &["SR %", "SPL"], tail));
     for (i, (d_th, three)) in spread.cells.iter().enumerate() {
         let _ = write!(out, "| {:.0} |", 100.0 * d_th);
         for c in three {
