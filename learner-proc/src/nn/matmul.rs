@@ -44,6 +44,18 @@ pub fn effective_name(backend: MatMulBackend) -> &'static str {
     }
 }
 
+/// What the learner's products use, for its log and the benchmarks that quote it: [`effective_name`], unless
+/// even its widest product (`widest_flops`) is under the default [`MatMulConfig::bf16_min_flops`], when every
+/// product stays f32 and the name says so.
+pub fn effective_name_at(backend: MatMulBackend, widest_flops: u64) -> &'static str {
+    match effective_name(backend) {
+        "bf16" if (widest_flops as f64) < MatMulConfig::default().bf16_min_flops => {
+            "f32 (every product under bf16's minimum)"
+        }
+        name => name,
+    }
+}
+
 /// The kernels that wide products run on under `backend` on this CPU, for reports: the bf16 micro-kernel, or
 /// the `gemm` crate's f32 kernel of the widest instruction set the CPU has (it dispatches at run time).
 pub fn kernel_description(backend: MatMulBackend) -> &'static str {
@@ -102,8 +114,11 @@ pub struct MatMulConfig {
     pub parallel_min_flops: f64,
     /// Kernels of the wide products.
     pub backend: MatMulBackend,
-    /// Products with fewer floating-point operations than this stay f32 whatever the backend: packing to bf16
-    /// does not pay on them, and it keeps the actor's small products (2 x 256) exact.
+    /// Products with fewer floating-point operations than this stay f32 whatever the backend. It keeps the
+    /// actor's products (at most 256 x 256 x 256, 34 MFLOP) and the critics' input and output layers exact,
+    /// and puts the critics' hidden layers in bf16 from width 256 on (512 x 256 x 256, 67 MFLOP: 201-208
+    /// GFLOP/s against 105-114 in f32 on one Zen 4 thread, `learner-proc bench --gemm-layouts --critic-width
+    /// 256 --threads 1`).
     pub bf16_min_flops: f64,
 }
 
@@ -113,7 +128,7 @@ impl Default for MatMulConfig {
             threads: 0,
             parallel_min_flops: 4.0e6,
             backend: MatMulBackend::default(),
-            bf16_min_flops: 1.0e8,
+            bf16_min_flops: 5.0e7,
         }
     }
 }
