@@ -135,6 +135,18 @@ pub fn protocol_config(config: &Config) -> ProtocolConfig {
     }
 }
 
+/// Floating-point operations of the run's widest matrix product: a critic's hidden layer over the minibatch
+/// (CrossQ's joint pass has twice its rows), or the actor's when it is the wider.
+fn widest_product_flops(config: &Config) -> u64 {
+    let l = &config.learner;
+    let (rows, critic, actor) = match l.algo {
+        Algo::CrossQ => (2 * l.batch_size, l.crossq.critic_width, l.crossq.actor_width),
+        Algo::Sac => (l.batch_size, l.sac.critic_width, l.sac.actor_width),
+    };
+    let widest = critic.max(actor);
+    crate::nn::matmul::flops(rows, widest, widest)
+}
+
 /// Refuses a config no training run can use, before anything is written.
 pub fn refuse_untrainable(config: &Config) -> Result<()> {
     if config.pipeline.timing == TimingMode::RealTime {
@@ -232,7 +244,7 @@ pub fn run(args: TrainArgs) -> Result<Option<StopSignal>> {
         learner.env_steps(),
         config.learner.total_steps,
         learner.core.agent.n_updates(),
-        crate::nn::matmul::effective_name(config.learner.matmul),
+        crate::nn::matmul::effective_name_at(config.learner.matmul, widest_product_flops(&config)),
         run.as_str(),
         run_dir.display(),
         config.hash()
@@ -250,7 +262,7 @@ pub fn run(args: TrainArgs) -> Result<Option<StopSignal>> {
     learner.say(&format!(
         "{}: received {} transitions exactly once (seq {}), {} skipped from a restarted simulator, \
          {} updates, last weights version {}, {} episodes; updates_per_s={:.2} (from the first update on), {:.3} ms per update in sampling and \
-         the update itself",
+         the update itself; {} checkpoints on the way, {:.2} s in all",
         ending,
         learner.feeds.received_transitions,
         learner.feeds.seq_ranges(),
@@ -259,7 +271,9 @@ pub fn run(args: TrainArgs) -> Result<Option<StopSignal>> {
         learner.pacing.published_version,
         learner.outputs.log.episodes,
         updates_per_s,
-        1e3 * learner.core.update_time().as_secs_f64() / learner.core.agent.n_updates().max(1) as f64
+        1e3 * learner.core.update_time().as_secs_f64() / learner.core.agent.n_updates().max(1) as f64,
+        learner.checkpoints.0,
+        learner.checkpoints.1.as_secs_f64()
     ));
     Ok(stopped)
 }
@@ -286,6 +300,8 @@ pub struct Learner {
     outputs: RunOutputs,
     /// The run's learning-rate and target-entropy schedules, resolved once.
     schedules: shared::config::Schedules,
+    /// Checkpoints and snapshots written by the loop so far, and the time they took (part of the training clock).
+    checkpoints: (u64, Duration),
 }
 
 impl Learner {
@@ -314,6 +330,7 @@ impl Learner {
             progress,
             outputs,
             schedules: config.learner.schedules(),
+            checkpoints: (0, Duration::ZERO),
         })
     }
 
@@ -686,8 +703,11 @@ impl Learner {
     fn checkpoint_and_progress(&mut self) -> Result<()> {
         let steps = self.env_steps();
         if self.progress.checkpoint_due(steps) {
+            let start = Instant::now();
             self.save_checkpoint()?;
             self.export_policy()?;
+            self.checkpoints.0 += 1;
+            self.checkpoints.1 += start.elapsed();
         }
         if self.progress.line_due() {
             self.show_progress(false);
