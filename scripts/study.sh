@@ -3,7 +3,7 @@
 # rows and their overrides: `target/release/sim-proc study plan`), evaluates each with the paper's protocol,
 # and assembles both tables.
 #
-#   scripts/study.sh [--seeds N] [--steps N] [--eval-steps N] [--jobs N] [--out DIR]
+#   scripts/study.sh [--seeds N] [--rows NAME,...] [--steps N] [--eval-steps N] [--jobs N] [--out DIR]
 #
 # Each row trains with `learner-proc train --in-process` (the serial loop, bit for bit the three processes in
 # lockstep, on the kinematic plant; one thread per row, --jobs rows at a time, default 2) for --steps env steps
@@ -14,7 +14,8 @@
 # trains every row N times: seed 1 with the preset's learner seed in DIR/<row>, seed k with learner.seed=k in
 # DIR/seed-<k>/<row>; the tables then give each cell's mean, standard deviation and worst seed, and say which
 # differences between rows are established (a bootstrap over seeds and goals). The wall time per seed on 2
-# cores is in docs/RESULTS.md.
+# cores is in docs/RESULTS.md. --rows hs,her-sparse trains, evaluates and tabulates only the rows named (the
+# names `sim-proc study plan` prints), e.g. to give two rows more seeds first.
 #
 # Writes DIR (default runs/study): <row>/ (training run: config.toml, training.csv, policy.safetensors,
 # train.log), <row>/eval/, <row>/eval-benchmark/, the same under seed-<k>/ for further seeds,
@@ -27,9 +28,10 @@ cd "$(dirname "$0")/.."
 . scripts/lib.sh
 restore_sigint "$@"
 
-usage() { sed -n '2,24p' "$0"; }
+usage() { sed -n '2,25p' "$0"; }
 steps=""
 seeds=1
+rows=()
 eval_steps=()
 jobs=2
 out="runs/study"
@@ -41,6 +43,9 @@ while [[ $# -gt 0 ]]; do
         --seeds)
             [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || usage_error "--seeds needs a positive number of training seeds"
             seeds="$2"; shift 2 ;;
+        --rows)
+            need_value "a comma-separated list of row names" "$@"
+            rows=(--rows "$2"); shift 2 ;;
         --eval-steps)
             [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || usage_error "--eval-steps needs a number of env steps"
             eval_steps=(--steps "$2"); shift 2 ;;
@@ -62,7 +67,7 @@ echo "study.sh: building (release)"
 # The packages eval.sh and train.sh build, so that eval.sh's own build finds nothing to do.
 build_release || { echo "study.sh: build failed" >&2; exit 1; }
 bin=$(release_dir)
-plan="$("$bin"/sim-proc study plan --seeds "$seeds")" || { echo "study.sh: sim-proc study plan failed" >&2; exit 1; }
+plan="$("$bin"/sim-proc study plan --seeds "$seeds" "${rows[@]}")" || { echo "study.sh: sim-proc study plan failed" >&2; exit 1; }
 total=$(wc -l <<< "$plan")
 step_set=()
 [[ -n "$steps" ]] && step_set=(--set "learner.total_steps=$steps")
@@ -160,5 +165,5 @@ done <<< "$plan"
 evaluate "the classical controller, table-II benchmark on rapier" classical "$out/classical/eval-benchmark" \
     --settings benchmark --backend rapier --config configs/quick.toml || exit 1
 
-"$bin"/sim-proc study table --dir "$out" --seeds "$seeds" || { echo "study.sh: sim-proc study table failed (see its error above)" >&2; exit 1; }
+"$bin"/sim-proc study table --dir "$out" --seeds "$seeds" "${rows[@]}" || { echo "study.sh: sim-proc study table failed (see its error above)" >&2; exit 1; }
 echo "study.sh: done in $((SECONDS / 60)) min (this invocation; rows done before were not redone); $out/study.md, $out/study.json"

@@ -138,6 +138,9 @@ enum StudyStep {
         /// Training seeds per row.
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
         seeds: u32,
+        /// Only these rows (comma-separated names, as the plan prints them), in the study's order.
+        #[arg(long, value_name = "NAME,...")]
+        rows: Option<String>,
     },
     /// Read every row's eval/ and eval-benchmark/ under DIR (and DIR/seed-<k>/ for --seeds above 1) and write
     /// DIR/study.md and DIR/study.json.
@@ -149,6 +152,9 @@ enum StudyStep {
         /// which differences between rows are established.
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
         seeds: u32,
+        /// Only these rows (the plan's --rows).
+        #[arg(long, value_name = "NAME,...")]
+        rows: Option<String>,
     },
     /// Print table III and the benchmark over several training seeds of one recipe: per cell the SR's mean,
     /// standard deviation and worst seed, from each seed's full-protocol evaluation (scripts/eval.sh).
@@ -246,9 +252,11 @@ fn run_selection(step: SelectionStep) -> Result<()> {
 
 fn run_study(step: StudyStep) -> Result<()> {
     match step {
-        StudyStep::Plan { seeds } => print_out(&study::plan_lines(&study::rows(), seeds as usize))?,
-        StudyStep::Table { dir, seeds: 1 } => {
-            let report = study::assemble(&dir)?;
+        StudyStep::Plan { seeds, rows } => {
+            print_out(&study::plan_lines(&study::select_rows(rows.as_deref())?, seeds as usize))?
+        }
+        StudyStep::Table { dir, seeds: 1, rows } => {
+            let report = study::assemble(&dir, &study::select_rows(rows.as_deref())?)?;
             let (md, json) = study::write(&report, &dir)?;
             print_out(&study::markdown(&report))?;
             eprintln!("sim-proc: wrote {} and {}", md.display(), json.display());
@@ -256,11 +264,13 @@ fn run_study(step: StudyStep) -> Result<()> {
         StudyStep::Seeds { evaluations } => {
             print_out(&study_seeds::protocol_markdown(&study_seeds::protocol_spread(&evaluations)?))?
         }
-        StudyStep::Table { dir, seeds } => {
+        StudyStep::Table { dir, seeds, rows } => {
+            let rows = study::select_rows(rows.as_deref())?;
             let report = study_seeds::assemble(
                 &dir,
+                &rows,
                 seeds as usize,
-                study_seeds::first_learner_seed(&dir)?,
+                study_seeds::first_learner_seed(&dir, &rows)?,
                 study_seeds::REPLICATES,
             )?;
             let (md, json) = study_seeds::write(&report, &dir)?;

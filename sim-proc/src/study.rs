@@ -171,6 +171,25 @@ pub fn rows() -> Vec<StudyRow> {
     ]
 }
 
+/// The rows named in `names` (a comma-separated list; every row when None), in the study's order; an unknown
+/// name is an error that lists the known ones.
+pub fn select_rows(names: Option<&str>) -> Result<Vec<StudyRow>> {
+    let all = rows();
+    let Some(names) = names else { return Ok(all) };
+    let wanted: Vec<&str> = names.split(',').map(str::trim).filter(|n| !n.is_empty()).collect();
+    if wanted.is_empty() {
+        bail!("--rows names no row; the rows are {}", row_names(&all));
+    }
+    if let Some(unknown) = wanted.iter().find(|n| !all.iter().any(|r| r.name == **n)) {
+        bail!("--rows: no study row is called '{unknown}'; the rows are {}", row_names(&all));
+    }
+    Ok(all.into_iter().filter(|r| wanted.contains(&r.name.as_str())).collect())
+}
+
+fn row_names(rows: &[StudyRow]) -> String {
+    rows.iter().map(|r| r.name.as_str()).collect::<Vec<_>>().join(", ")
+}
+
 /// The plan as `sim-proc study plan` prints it: `dir<TAB>override override ...` per row and training seed, `dir`
 /// relative to the study directory ([`seed_dir`]); seeds after the first add their `learner.seed`.
 pub fn plan_lines(rows: &[StudyRow], seeds: usize) -> String {
@@ -317,18 +336,18 @@ fn benchmark_summary(
 }
 
 /// Reads every row's evaluations under `dir` into both tables; fails naming the row whose results are missing.
-pub fn assemble(dir: &Path) -> Result<StudyReport> {
-    let mut report = assemble_rows(dir)?;
+pub fn assemble(dir: &Path, rows: &[StudyRow]) -> Result<StudyReport> {
+    let mut report = assemble_rows(dir, rows)?;
     report.table_ii.push(classical_row(dir)?);
     Ok(report)
 }
 
 /// The trained rows of one training seed's directory, without the classical controller.
-pub fn assemble_rows(dir: &Path) -> Result<StudyReport> {
+pub fn assemble_rows(dir: &Path, rows: &[StudyRow]) -> Result<StudyReport> {
     let mut table_iii = Vec::new();
     let mut table_ii = Vec::new();
     let mut eval_steps = 0;
-    for r in rows() {
+    for r in rows {
         let what = format!("row {} ({})", r.name, dir.display());
         let path = table_iii_dir(dir, &r.name).join("eval.json");
         let report = read_report(&path, &what)?;
@@ -456,6 +475,17 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn rows_can_be_chosen_by_name_in_the_studys_order_and_an_unknown_name_is_refused_with_the_known_ones() {
+        let chosen = select_rows(Some("her-sparse, hs")).unwrap();
+        let names: Vec<&str> = chosen.iter().map(|r| r.name.as_str()).collect();
+        assert_eq!(names, ["hs", "her-sparse"]);
+        assert_eq!(select_rows(None).unwrap().len(), rows().len());
+        let err = select_rows(Some("hs,hsx")).unwrap_err().to_string();
+        assert!(err.contains("'hsx'") && err.contains("her-sparse"), "{err}");
+        assert!(select_rows(Some(",")).is_err());
+    }
+
+    #[test]
     fn seeds_after_the_first_train_in_their_own_directory_with_their_own_learner_seed() {
         let list = rows();
         let lines = plan_lines(&list, 3);
@@ -529,7 +559,7 @@ pub(crate) mod tests {
         let dir = std::env::temp_dir().join(format!("study-tables-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         fake_evaluations(&dir, 0.0, true);
-        let report = assemble(&dir).unwrap();
+        let report = assemble(&dir, &rows()).unwrap();
         assert_eq!(report.table_iii.len(), rows().len());
         assert_eq!(report.table_ii.len(), rows().len() + 1);
         let first = &report.table_iii[0];
@@ -556,7 +586,7 @@ pub(crate) mod tests {
     #[test]
     fn missing_results_name_the_row() {
         let dir = std::env::temp_dir().join(format!("study-missing-{}", std::process::id()));
-        let err = assemble(&dir).unwrap_err();
+        let err = assemble(&dir, &rows()).unwrap_err();
         assert!(format!("{err:#}").contains("row hs ("), "{err:#}");
     }
 }

@@ -16,7 +16,7 @@ use shared::evaluation::write_markdown_and_json;
 use shared::metrics::Summary;
 
 use crate::spread::{self, Difference, Outcome, RowOutcomes, Spread};
-use crate::study::{self, StudyReport, TableIiRow};
+use crate::study::{self, StudyReport, StudyRow, TableIiRow};
 
 /// Bootstrap replicates per row and metric of the study's tables.
 pub const REPLICATES: usize = 2000;
@@ -93,8 +93,10 @@ pub struct SeedsReport {
 
 /// The learner seed the first training seed's rows ran with: from the first row's config.toml, else the
 /// default config's.
-pub fn first_learner_seed(dir: &Path) -> Result<u64> {
-    let first = study::rows().remove(0).name;
+pub fn first_learner_seed(dir: &Path, rows: &[StudyRow]) -> Result<u64> {
+    let Some(first) = rows.first().map(|r| r.name.clone()) else {
+        bail!("a study needs at least one row");
+    };
     let path = dir.join(first).join("config.toml");
     if !path.exists() {
         return Ok(shared::config::Config::default().learner.seed);
@@ -107,12 +109,18 @@ pub fn first_learner_seed(dir: &Path) -> Result<u64> {
 
 /// Reads `seeds` training seeds' rows under `dir` (and the classical controller once); fails naming the seed
 /// directory and row whose results are missing.
-pub fn assemble(dir: &Path, seeds: usize, base_learner_seed: u64, replicates: usize) -> Result<SeedsReport> {
+pub fn assemble(
+    dir: &Path,
+    rows: &[StudyRow],
+    seeds: usize,
+    base_learner_seed: u64,
+    replicates: usize,
+) -> Result<SeedsReport> {
     if seeds < 2 {
         bail!("a study over seeds needs at least 2 (got {seeds}); `sim-proc study table` reads one");
     }
     let per_seed: Vec<StudyReport> = (1..=seeds)
-        .map(|k| study::assemble_rows(&study::seed_dir(dir, k)).with_context(|| format!("training seed {k}")))
+        .map(|k| study::assemble_rows(&study::seed_dir(dir, k), rows).with_context(|| format!("training seed {k}")))
         .collect::<Result<_>>()?;
     let eval_steps = per_seed[0].eval_steps;
     if let Some((k, other)) = per_seed.iter().enumerate().find(|(_, r)| r.eval_steps != eval_steps) {
@@ -123,7 +131,7 @@ pub fn assemble(dir: &Path, seeds: usize, base_learner_seed: u64, replicates: us
             other.eval_steps
         );
     }
-    let names: Vec<String> = study::rows().into_iter().map(|r| r.name).collect();
+    let names: Vec<String> = rows.iter().map(|r| r.name.clone()).collect();
     let mut table_iii = Vec::new();
     let mut table_ii = Vec::new();
     for (i, name) in names.iter().enumerate() {
@@ -408,7 +416,7 @@ mod tests {
         for k in 1..=3 {
             fake_evaluations(&study::seed_dir(&dir, k), 0.02 * (k - 1) as f64, k == 1);
         }
-        let report = assemble(&dir, 3, 9527, 200).unwrap();
+        let report = assemble(&dir, &study::rows(), 3, 9527, 200).unwrap();
         assert_eq!(report.learner_seeds, vec![9527, 2, 3]);
         let hs = &report.table_iii[0];
         assert_eq!(hs.name, "hs");
@@ -456,9 +464,9 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("study-seeds-missing-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         fake_evaluations(&dir, 0.0, true);
-        let err = format!("{:#}", assemble(&dir, 2, 9527, 200).unwrap_err());
+        let err = format!("{:#}", assemble(&dir, &study::rows(), 2, 9527, 200).unwrap_err());
         assert!(err.contains("training seed 2") && err.contains("seed-2"), "{err}");
-        assert!(format!("{:#}", assemble(&dir, 1, 9527, 200).unwrap_err()).contains("at least 2"));
+        assert!(format!("{:#}", assemble(&dir, &study::rows(), 1, 9527, 200).unwrap_err()).contains("at least 2"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
