@@ -46,10 +46,11 @@ pub fn run(
         let ck = Checkpoint::read(&checkpoint_path)?;
         log.restore(run.episodes(), load_window(&ck, "loop/window/", "length")?)?;
         console::message(&format!(
-            "learner-proc: resumed from {}: {} env steps, {} episodes",
+            "learner-proc: resumed from {}: {} env steps, {} episodes, {} of training",
             checkpoint_path.display(),
             run.steps(),
-            run.episodes()
+            run.episodes(),
+            format_duration(run.training_seconds)
         ));
         run
     } else {
@@ -59,6 +60,8 @@ pub fn run(
     let interval = config.pipeline.checkpoint_interval.max(1);
     let mut next_checkpoint = (run.steps() / interval + 1) * interval;
     let started = Instant::now();
+    let trained_before = run.training_seconds;
+    let training_seconds = || trained_before + started.elapsed().as_secs_f64();
     let progress_interval = Duration::from_secs_f64(progress_interval_s.max(0.1));
     let mut last_progress = (Instant::now(), run.steps(), run.agent().n_updates());
     let mut events = EventWriter::create(run_dir, 0);
@@ -85,6 +88,7 @@ pub fn run(
         // stop signal (within an episode's length; the policy file stays unwritten, as for a run not done).
         if run.at_episode_start() {
             if let Some(signal) = protocol::signals::stop_requested() {
+                run.training_seconds = training_seconds();
                 run.save_checkpoint(&checkpoint_path, config, true)?;
                 console::clear();
                 console::message(&format!(
@@ -98,6 +102,7 @@ pub fn run(
                 return Ok(Some(signal));
             }
             if run.steps() >= next_checkpoint {
+                run.training_seconds = training_seconds();
                 run.save_checkpoint(&checkpoint_path, config, true)?;
                 next_checkpoint = (run.steps() / interval + 1) * interval;
             }
@@ -108,8 +113,7 @@ pub fn run(
             scalars.add(stats);
         }
         if let Some(e) = report.episode_finished {
-            let wall_s = started.elapsed().as_secs_f64();
-            log.record(e.summary(), run.steps(), run.agent().n_updates(), wall_s)?;
+            log.record(e.summary(), run.steps(), run.agent().n_updates(), training_seconds())?;
         }
         if last_progress.0.elapsed() >= progress_interval {
             point(&mut events, &mut scalars, &run, &log, last_progress);
@@ -126,7 +130,7 @@ pub fn run(
                 log.episodes,
                 f.success_rate,
                 f.mean_return,
-                format_duration(started.elapsed().as_secs_f64()),
+                format_duration(training_seconds()),
                 w = config.pipeline.log_window_episodes,
             ));
             last_progress = (Instant::now(), run.steps(), run.agent().n_updates());

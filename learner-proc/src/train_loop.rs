@@ -122,6 +122,9 @@ pub struct TrainLoop<P: Plant, A: Agent> {
     window: EpisodeWindow<EpisodeRecord>,
     /// Print a window summary to stderr every `log_interval_episodes` episodes.
     pub verbose: bool,
+    /// Seconds of training before this process (from the checkpoint it resumed), saved with every checkpoint
+    /// by whoever keeps the clock, so that a resumed run's training clock goes on where it stopped.
+    pub training_seconds: f64,
 }
 
 impl<P: Plant, A: Agent> TrainLoop<P, A> {
@@ -164,6 +167,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
             episode_return: 0.0,
             episode_length: 0,
             verbose: false,
+            training_seconds: 0.0,
         };
         this.start_episode()?;
         Ok(this)
@@ -388,6 +392,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
         checkpoint::put_rng(&mut ck, "loop/action_rng", &self.action_rng);
         checkpoint::put_rng(&mut ck, "loop/goal_rng", &self.goal_rng);
         ck.put_u64("loop/counters", &[self.steps, self.episodes]);
+        ck.put_u64("loop/training_seconds", &[self.training_seconds.to_bits()]);
         ck.put_u64(
             "loop/goal",
             &[self.goal[0].to_bits(), self.goal[1].to_bits()],
@@ -427,6 +432,10 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
         let mut counters = [0u64; 2];
         ck.get_u64_into("loop/counters", &mut counters)?;
         [this.steps, this.episodes] = counters;
+        // Checkpoints written before the clock was saved resume it at zero.
+        if ck.len_of("loop/training_seconds") == Some(1) {
+            this.training_seconds = f64::from_bits(ck.get_u64("loop/training_seconds")?);
+        }
 
         // `new` started episode 0; replay the env's resets up to the saved current episode.
         let mut goal_bits = [0u64; 2];

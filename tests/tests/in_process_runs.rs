@@ -1,6 +1,7 @@
 //! `learner-proc train --in-process`, the reward study's trainer: a run stopped by a signal writes its
 //! checkpoint and no policy (the study takes a policy for a finished row) and exits 130; its resume ends where a
-//! straight run of the same config ends, with the same weights, bit for bit, and the same training log.
+//! straight run of the same config ends, with the same weights, bit for bit, and the same training log, its
+//! training clock going on from where it stopped.
 
 use std::path::Path;
 use std::time::Duration;
@@ -41,6 +42,10 @@ fn a_stopped_in_process_run_resumes_to_the_policy_of_a_straight_run() {
     assert!(stopped.join("checkpoint.safetensors").exists(), "{output}");
     assert!(!stopped.join("policy.safetensors").exists(), "no policy before the end: {output}");
 
+    let ck = learner_proc::checkpoint::Checkpoint::read(&stopped.join("checkpoint.safetensors")).unwrap();
+    let clock_at_stop = f64::from_bits(ck.get_u64("loop/training_seconds").unwrap());
+    let csv_rows_before_resume = std::fs::read_to_string(stopped.join("training.csv")).unwrap().lines().count() - 1;
+
     let mut run = train(&config, &stopped, true);
     assert!(run.wait_exit(RUN_TIMEOUT).success(), "{}", run.output());
     assert!(run.output().contains("resumed from"), "{}", run.output());
@@ -54,4 +59,11 @@ fn a_stopped_in_process_run_resumes_to_the_policy_of_a_straight_run() {
         text.lines().map(|l| l.rsplit_once(',').map_or(l, |(head, _)| head).to_string()).collect()
     };
     assert_eq!(columns(csv(&straight)), columns(csv(&stopped)));
+    // The training clock goes on across the resume instead of starting again at zero: the checkpoint holds it,
+    // at least as far as the log had gone, and the rows after the resume start from it.
+    let walls: Vec<f64> =
+        csv(&stopped).lines().skip(1).map(|l| l.rsplit_once(',').unwrap().1.parse().unwrap()).collect();
+    let (before, after) = walls.split_at(csv_rows_before_resume);
+    assert!(clock_at_stop > 0.0 && before.iter().all(|&w| w <= clock_at_stop), "{clock_at_stop} vs {before:?}");
+    assert!(after.iter().all(|&w| w >= clock_at_stop), "the wall column went back at the resume: {walls:?}");
 }
