@@ -303,6 +303,20 @@ fn backend_switch_and_fallback() {
     );
     let bf16_forced = run(&bf16_config(MatMulBackend::Bf16, 0));
     assert_eq!(bf16_forced != f32_forced, cpu.is_some());
+
+    // The critic's joint pass at width 256 (512 x 256 x 256) is past the minimum: bf16 under `auto` wherever
+    // the CPU has it.
+    let m = 2 * m;
+    let a = normal(&mut rng, m * k);
+    let am = MatRef::row_major(&a, m, k);
+    let run = |cfg: &MatMulConfig| {
+        let mut out = vec![0.0; m * n];
+        matmul(cfg, &mut out, am, bm, false);
+        out
+    };
+    let auto = run(&MatMulConfig::default());
+    assert!(auto == run(&bf16_config(MatMulBackend::Bf16, 0)), "the joint pass under auto is bf16's");
+    assert_eq!(auto != run(&bf16_config(MatMulBackend::F32, 0)), cpu.is_some(), "and differs from f32's with bf16");
 }
 
 #[test]
