@@ -19,7 +19,7 @@ use crate::agent::Agent;
 use crate::any_agent::AnyAgent;
 use crate::checkpoint::Checkpoint;
 use crate::core::{Episode, load_window};
-use crate::serve::progress::format_duration;
+use crate::serve::progress::{TrainingClock, format_duration};
 use crate::serve::training_log::TrainingLog;
 use crate::serve::{CHECKPOINT_NAME, POLICY_NAME};
 use crate::tensorboard::{EventWriter, RunScalars};
@@ -60,8 +60,8 @@ pub fn run(
     let interval = config.pipeline.checkpoint_interval.max(1);
     let mut next_checkpoint = (run.steps() / interval + 1) * interval;
     let started = Instant::now();
-    let trained_before = run.training_seconds;
-    let training_seconds = || trained_before + started.elapsed().as_secs_f64();
+    let mut clock = TrainingClock::start();
+    clock.carry_on_from(run.training_seconds);
     let progress_interval = Duration::from_secs_f64(progress_interval_s.max(0.1));
     let mut last_progress = (Instant::now(), run.steps(), run.agent().n_updates());
     let mut events = EventWriter::create(run_dir, 0);
@@ -88,7 +88,7 @@ pub fn run(
         // stop signal (within an episode's length; the policy file stays unwritten, as for a run not done).
         if run.at_episode_start() {
             if let Some(signal) = protocol::signals::stop_requested() {
-                run.training_seconds = training_seconds();
+                run.training_seconds = clock.seconds();
                 run.save_checkpoint(&checkpoint_path, config, true)?;
                 console::clear();
                 console::message(&format!(
@@ -102,7 +102,7 @@ pub fn run(
                 return Ok(Some(signal));
             }
             if run.steps() >= next_checkpoint {
-                run.training_seconds = training_seconds();
+                run.training_seconds = clock.seconds();
                 run.save_checkpoint(&checkpoint_path, config, true)?;
                 next_checkpoint = (run.steps() / interval + 1) * interval;
             }
@@ -113,7 +113,7 @@ pub fn run(
             scalars.add(stats);
         }
         if let Some(e) = report.episode_finished {
-            log.record(e.summary(), run.steps(), run.agent().n_updates(), training_seconds())?;
+            log.record(e.summary(), run.steps(), run.agent().n_updates(), clock.seconds())?;
         }
         if last_progress.0.elapsed() >= progress_interval {
             point(&mut events, &mut scalars, &run, &log, last_progress);
@@ -130,7 +130,7 @@ pub fn run(
                 log.episodes,
                 f.success_rate,
                 f.mean_return,
-                format_duration(training_seconds()),
+                format_duration(clock.seconds()),
                 w = config.pipeline.log_window_episodes,
             ));
             last_progress = (Instant::now(), run.steps(), run.agent().n_updates());

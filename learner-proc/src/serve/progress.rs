@@ -10,10 +10,34 @@ use shared::console;
 
 use super::training_log::{TrainingLog, WindowFigures};
 
-pub struct Progress {
+/// A run's training clock: the seconds of training before this process (from the checkpoint it resumed) plus
+/// those since it started. The pipeline's learner and the in-process loop keep their runs' time with it.
+#[derive(Clone, Copy, Debug)]
+pub struct TrainingClock {
     started: Instant,
-    /// Wall time before the resume (from the checkpoint).
-    wall_offset_s: f64,
+    before_s: f64,
+}
+
+impl TrainingClock {
+    pub fn start() -> Self {
+        Self {
+            started: Instant::now(),
+            before_s: 0.0,
+        }
+    }
+
+    /// Goes on from a checkpoint's `before_s` seconds of training.
+    pub fn carry_on_from(&mut self, before_s: f64) {
+        self.before_s = before_s;
+    }
+
+    pub fn seconds(&self) -> f64 {
+        self.before_s + self.started.elapsed().as_secs_f64()
+    }
+}
+
+pub struct Progress {
+    clock: TrainingClock,
     total_steps: u64,
     window_episodes: u32,
     checkpoint_interval: u64,
@@ -40,8 +64,7 @@ impl Progress {
         }
         let now = Instant::now();
         Ok(Self {
-            started: now,
-            wall_offset_s: 0.0,
+            clock: TrainingClock::start(),
             total_steps: config.learner.total_steps,
             window_episodes: config.pipeline.log_window_episodes,
             checkpoint_interval: config.pipeline.checkpoint_interval,
@@ -56,13 +79,13 @@ impl Progress {
     /// Continues a checkpoint's run: its wall time, and the first rates after it count from its
     /// figures, not from zero.
     pub fn resume(&mut self, wall_s: f64, steps: u64, updates: u64) {
-        self.wall_offset_s = wall_s;
+        self.clock.carry_on_from(wall_s);
         self.last_checkpoint_steps = steps;
         self.mark = (Instant::now(), steps, updates);
     }
 
     pub fn wall_s(&self) -> f64 {
-        self.wall_offset_s + self.started.elapsed().as_secs_f64()
+        self.clock.seconds()
     }
 
     pub fn checkpoint_due(&self, steps: u64) -> bool {
