@@ -272,8 +272,8 @@ pub fn run(args: TrainArgs) -> Result<Option<StopSignal>> {
         learner.outputs.log.episodes,
         updates_per_s,
         1e3 * learner.core.update_time().as_secs_f64() / learner.core.agent.n_updates().max(1) as f64,
-        learner.checkpoints.0,
-        learner.checkpoints.1.as_secs_f64()
+        learner.checkpoints_written,
+        learner.checkpoint_time.as_secs_f64()
     ));
     Ok(stopped)
 }
@@ -300,8 +300,10 @@ pub struct Learner {
     outputs: RunOutputs,
     /// The run's learning-rate and target-entropy schedules, resolved once.
     schedules: shared::config::Schedules,
-    /// Checkpoints and snapshots written by the loop so far, and the time they took (part of the training clock).
-    checkpoints: (u64, Duration),
+    /// Checkpoints (each with its policy snapshot) written by the loop so far.
+    checkpoints_written: u64,
+    /// The time they took, part of the training clock.
+    checkpoint_time: Duration,
 }
 
 impl Learner {
@@ -330,7 +332,8 @@ impl Learner {
             progress,
             outputs,
             schedules: config.learner.schedules(),
-            checkpoints: (0, Duration::ZERO),
+            checkpoints_written: 0,
+            checkpoint_time: Duration::ZERO,
         })
     }
 
@@ -706,8 +709,8 @@ impl Learner {
             let start = Instant::now();
             self.save_checkpoint()?;
             self.export_policy()?;
-            self.checkpoints.0 += 1;
-            self.checkpoints.1 += start.elapsed();
+            self.checkpoints_written += 1;
+            self.checkpoint_time += start.elapsed();
         }
         if self.progress.line_due() {
             self.show_progress(false);

@@ -48,11 +48,10 @@ pub fn effective_name(backend: MatMulBackend) -> &'static str {
 /// even its widest product (`widest_flops`) is under the default [`MatMulConfig::bf16_min_flops`], when every
 /// product stays f32 and the name says so.
 pub fn effective_name_at(backend: MatMulBackend, widest_flops: u64) -> &'static str {
-    match effective_name(backend) {
-        "bf16" if (widest_flops as f64) < MatMulConfig::default().bf16_min_flops => {
-            "f32 (every product under bf16's minimum)"
-        }
-        name => name,
+    let under_minimum = (widest_flops as f64) < MatMulConfig::default().bf16_min_flops;
+    match uses_bf16(backend, bf16_cpu()) {
+        Some(_) if under_minimum => "f32 (every product under bf16's minimum)",
+        _ => effective_name(backend),
     }
 }
 
