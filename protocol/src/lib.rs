@@ -37,6 +37,7 @@
 //! - [`naming`]: run names, service names and the shared-memory prefix;
 //! - [`node`]: a process's membership in a run, the version check on attach, dead peers, leftover files;
 //! - [`port`]: the sending and receiving ends of a stream, and the ports each process opens;
+//! - [`remote`]: what crosses hosts through a gateway: the streams, their network keys, frames and host status;
 //! - [`sequence`]: checks that samples arrive once, in order, and notices receivers that were replaced;
 //! - [`process`]: the operating-system plumbing of a pipeline process (real-time scheduling, the terminal).
 //!
@@ -107,6 +108,7 @@ pub mod payload;
 pub mod port;
 pub mod process;
 pub mod qos;
+pub mod remote;
 pub mod sequence;
 pub mod signals;
 
@@ -122,4 +124,4 @@ pub use qos::{ProtocolConfig, Stream, StreamQos, event_ids};
 pub use sequence::{ReceiverWatch, SequenceCheck};
 
 /// The version of the wire format. Bump it whenever a payload, a header, a service name or a QoS changes.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;

@@ -48,6 +48,8 @@ pub enum Role {
     Learner,
     Bridge,
     Monitor,
+    /// Carries a host's share of the run to and from the other hosts (`gateway-proc`).
+    Gateway,
 }
 
 impl Role {
@@ -58,6 +60,7 @@ impl Role {
             Role::Learner => "learner",
             Role::Bridge => "bridge",
             Role::Monitor => "monitor",
+            Role::Gateway => "gateway",
         }
     }
 }

@@ -45,6 +45,14 @@ pub struct BatchHeader {
 impl BatchHeader {
     /// On observations: the sim asks for deterministic actions (evaluation).
     pub const DETERMINISTIC: u32 = 1;
+    /// On transitions and episodes: a gateway brought the batch from another host. After a gateway restart
+    /// it may bring again what its predecessor delivered, so the learner skips such a repeat of a pool step it
+    /// holds (and counts it) where a repeat from a local sim is an error.
+    pub const FORWARDED: u32 = 2;
+    /// On forwarded transitions: the first batch of its sim process that this host's gateway forwarded. A
+    /// gateway that died took what it had in flight with it; the learner takes the pool steps before this
+    /// batch that it lacks as lost with that gateway (skipped and counted), where any other gap is an error.
+    pub const FIRST_FROM_GATEWAY: u32 = 4;
 
     pub fn new(seq: u64) -> Self {
         Self {
@@ -64,6 +72,14 @@ impl BatchHeader {
 
     pub fn deterministic(&self) -> bool {
         self.flags & Self::DETERMINISTIC != 0
+    }
+
+    pub fn forwarded(&self) -> bool {
+        self.flags & Self::FORWARDED != 0
+    }
+
+    pub fn first_from_gateway(&self) -> bool {
+        self.flags & Self::FIRST_FROM_GATEWAY != 0
     }
 }
 

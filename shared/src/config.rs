@@ -33,6 +33,7 @@ pub struct Config {
     pub actuation: ActuationConfig,
     pub scene: SceneConfig,
     pub shield: crate::shield::ShieldConfig,
+    pub gateway: GatewayConfig,
 }
 
 /// The physics backend's model of the RR100 (the authors' URDF and PyBullet settings).
@@ -607,6 +608,43 @@ impl Default for PipelineConfig {
     }
 }
 
+/// A run across hosts (`gateway-proc`, `docs/hosts.md`): the learner host's gateway listens on `endpoint`, each
+/// sim or robot host's gateway connects to it, over zenoh with scouting off (nothing is discovered or announced on
+/// the network; only these endpoints are used).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GatewayConfig {
+    /// The zenoh endpoint of the learner host, e.g. "tcp/10.0.0.1:7447" ("tls/..." with a `zenoh_config`
+    /// that holds the certificates).
+    pub endpoint: String,
+    /// A zenoh JSON5 config file (TLS, interfaces, timeouts) read before the endpoint and scouting are set;
+    /// empty: zenoh's defaults.
+    pub zenoh_config: String,
+    /// Every host tells the others its state this often (ms).
+    pub heartbeat_ms: u64,
+    /// A host not heard from for this long is reported lost (ms); its share of the run waits for it.
+    pub host_timeout_ms: u64,
+    /// A sim host resends the transitions the learner has not acknowledged after this long without progress (ms).
+    pub resend_ms: u64,
+    /// zenoh's link lease (ms): a link silent for this long is closed (what was in flight on it is lost, and
+    /// resent after the reconnection). Longer rides out short cuts without a loss; shorter notices a dead link
+    /// sooner.
+    pub lease_ms: u64,
+}
+
+impl Default for GatewayConfig {
+    fn default() -> Self {
+        Self {
+            endpoint: "tcp/127.0.0.1:7447".to_string(),
+            zenoh_config: String::new(),
+            heartbeat_ms: 100,
+            host_timeout_ms: 3000,
+            resend_ms: 300,
+            lease_ms: 10_000,
+        }
+    }
+}
+
 /// The paper's evaluation protocol (its section V, table IV; `docs/evaluation.md`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -805,6 +843,7 @@ impl Config {
         self.validate_physics()?;
         self.validate_learner()?;
         self.validate_pipeline()?;
+        self.validate_gateway()?;
         self.validate_eval()?;
         self.actuation.validate()?;
         self.scene.validate()?;
@@ -1151,6 +1190,30 @@ impl Config {
                 "learner.her.relabel",
                 "\"task\" cannot recompute the fastrlap reward: it depends on the motion history, not on the \
                  goal alone",
+            ));
+        }
+        Ok(())
+    }
+
+    fn validate_gateway(&self) -> Result<(), Error> {
+        let g = &self.gateway;
+        let (scheme, address) = g.endpoint.split_once('/').unwrap_or(("", ""));
+        if !["tcp", "tls", "quic", "udp"].contains(&scheme) || !address.contains(':') {
+            return Err(Error::config(
+                "gateway.endpoint",
+                format!("{:?} is not a zenoh endpoint such as \"tcp/10.0.0.1:7447\"", g.endpoint),
+            ));
+        }
+        at_least("gateway.heartbeat_ms", g.heartbeat_ms as f64, 1.0)?;
+        at_least("gateway.resend_ms", g.resend_ms as f64, 1.0)?;
+        at_least("gateway.lease_ms", g.lease_ms as f64, 100.0)?;
+        if g.host_timeout_ms < 3 * g.heartbeat_ms {
+            return Err(Error::config(
+                "gateway.host_timeout_ms",
+                format!(
+                    "{} ms is under three heartbeats ({} ms each): a host would be reported lost between two of them",
+                    g.host_timeout_ms, g.heartbeat_ms
+                ),
             ));
         }
         Ok(())

@@ -277,7 +277,7 @@ impl PolicyLayout {
 }
 
 /// FNV-1a, 64 bits: a stable hash (the same in every process and build) of a short canonical text.
-pub(crate) fn fnv1a64(bytes: &[u8]) -> u64 {
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for &b in bytes {
         h ^= u64::from(b);

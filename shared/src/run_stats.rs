@@ -177,6 +177,10 @@ pub struct IncarnationReceipt {
     pub stored: u64,
     /// Transitions of pool steps the learner already had (a successor resending after its predecessor died).
     pub resent: u64,
+    /// Transitions lost with a host's gateway (in flight when it died): skipped, so the stored sequence numbers
+    /// have a gap of this many.
+    #[serde(default)]
+    pub lost: u64,
 }
 
 /// What the learner received from one sim id over the run.

@@ -104,11 +104,18 @@ impl SimFeeds {
         }
         let receipt = feed.incarnations.last_mut().expect("pushed above");
         let pool_step = header.seq;
-        if pool_step < feed.received && feed.rejoining {
+        // A gateway restarted on this host may bring again what its predecessor delivered; a local sim's
+        // process never repeats itself.
+        if pool_step < feed.received && (feed.rejoining || header.forwarded()) {
             receipt.resent += payload.len() as u64;
             self.skipped_transitions += payload.len() as u64;
             return Ok(false);
         }
+        if pool_step > feed.received && header.forwarded() && header.first_from_gateway() {
+            self.account_loss(sim, pool_step, payload.len() as u64, replay);
+        }
+        let feed = &mut self.sims[sim];
+        let receipt = feed.incarnations.last_mut().expect("pushed above");
         if pool_step != feed.received {
             bail!(
                 "transitions of sim {sim}: pool step {pool_step} arrived where {} was due (lost or repeated samples)",
@@ -135,6 +142,24 @@ impl SimFeeds {
         feed.received += 1;
         self.received += 1;
         Ok(true)
+    }
+
+    /// The pool steps of `sim` from its count up to `pool_step` went with a host's gateway that died: they are
+    /// skipped and counted, and the envs' open episodes end here (their transitions have a hole).
+    fn account_loss(&mut self, sim: usize, pool_step: u64, envs: u64, replay: &mut ReplayBuffer) {
+        let feed = &mut self.sims[sim];
+        let lost_steps = pool_step - feed.received;
+        let receipt = feed.incarnations.last_mut().expect("an incarnation is pushed before");
+        receipt.lost += lost_steps * envs;
+        feed.received = pool_step;
+        feed.expected_seq += lost_steps * envs;
+        self.received += lost_steps;
+        let base = sim * self.num_envs as usize;
+        replay.truncate_open_episodes_of(base..base + self.num_envs as usize);
+        console::message(&format!(
+            "learner-proc: sim {sim}: {lost_steps} pool step(s) ({} transitions) lost with a host's gateway that              died; continuing at pool step {pool_step}",
+            lost_steps * envs
+        ));
     }
 
     /// One record per sim: its budget granted last and the pool steps received from it.
@@ -198,5 +223,62 @@ impl SimFeeds {
         for feed in &mut self.sims {
             feed.first_seq = Some(feed.expected_seq);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::RecordShape;
+
+    const OBS: usize = 3;
+    const ENVS: u64 = 2;
+
+    /// Pool step `k` of a sim's process `pid`, its transitions numbered as the sims number them.
+    fn pool_step(k: u64, pid: u32, flags: u32) -> (BatchHeader, Vec<u32>) {
+        let shape = RecordShape::new(OBS);
+        let mut words = vec![0; ENVS as usize * shape.transition_words()];
+        for (i, mut t) in shape.transitions_mut(&mut words).enumerate() {
+            t.set_seq(k * ENVS + i as u64);
+            t.set_env_id(i as u32);
+            t.write_observation(&[0.0; OBS]);
+            t.write_next_observation(&[0.0; OBS]);
+        }
+        let header = BatchHeader {
+            incarnation: pid,
+            flags,
+            ..BatchHeader::new(k)
+        };
+        (header, words)
+    }
+
+    fn store(feeds: &mut SimFeeds, replay: &mut ReplayBuffer, step: (BatchHeader, Vec<u32>)) -> Result<bool> {
+        let (header, words) = step;
+        feeds.store(&header, RecordShape::new(OBS).transitions(&words), replay)
+    }
+
+    #[test]
+    fn forwarded_repeats_are_skipped_a_dead_gateways_gap_is_counted_any_other_is_an_error() {
+        let forwarded = BatchHeader::FORWARDED;
+        let first = BatchHeader::FORWARDED | BatchHeader::FIRST_FROM_GATEWAY;
+        let mut replay = ReplayBuffer::with_envs(64, ENVS as usize, OBS).unwrap();
+        let mut feeds = SimFeeds::new(1, ENVS);
+        for k in 0..3 {
+            assert!(store(&mut feeds, &mut replay, pool_step(k, 7, forwarded)).unwrap());
+        }
+        // A restarted learner-host gateway brings pool step 1 again: skipped and counted.
+        assert!(!store(&mut feeds, &mut replay, pool_step(1, 7, forwarded)).unwrap());
+        // The same repeat from a local sim's own process is an error.
+        let err = store(&mut feeds, &mut replay, pool_step(1, 7, 0)).unwrap_err().to_string();
+        assert!(err.contains("pool step 1 arrived where 3 was due"), "{err}");
+        // A gap: an error, unless it is the first batch a restarted sim-host gateway forwarded.
+        let err = store(&mut feeds, &mut replay, pool_step(5, 7, forwarded)).unwrap_err().to_string();
+        assert!(err.contains("pool step 5 arrived where 3 was due"), "{err}");
+        assert!(store(&mut feeds, &mut replay, pool_step(5, 7, first)).unwrap());
+        assert!(store(&mut feeds, &mut replay, pool_step(6, 7, forwarded)).unwrap());
+        let receipt = &feeds.receipts()[0];
+        assert_eq!((receipt.pool_steps, receipt.first_seq, receipt.next_seq), (7, 0, 14));
+        let [process] = receipt.incarnations.as_slice() else { panic!("{receipt:?}") };
+        assert_eq!((process.stored, process.resent, process.lost), (10, 2, 4));
     }
 }

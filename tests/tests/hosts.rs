@@ -1,0 +1,177 @@
+//! A run across three hosts: the learner and its gateway on one, a sim, an actor and a gateway on each of two
+//! others, every host a network and mount namespace of its own (`support/hosts.rs`: its own addresses, its own
+//! shared memory), linked by veth pairs through a bridge, over zenoh. Free-running, with faults while it trains:
+//! one sim host's link cut for two seconds and restored, the other's gateway SIGKILLed and restarted, and the
+//! learner host's gateway SIGKILLed and restarted. The run must complete and account for every transition once:
+//! each sim's sequence numbers stored by the learner exactly as the sim sent them (the learner stops at the first
+//! gap or repeat of a local sender), no torn weights at either actor.
+//!
+//! Needs root (or CAP_SYS_ADMIN) for the namespaces, and the release binaries, as `scripts/test.sh` builds them.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use pipeline_tests::{Proc, ScratchDir, workspace_binary};
+use shared::run_stats::{ActorStats, LearnerStats, SimStats};
+
+#[path = "support/hosts.rs"]
+mod hosts;
+use hosts::{Host, Network};
+
+const RUN: &str = "hosts";
+
+fn config_args(network: &Network) -> Vec<String> {
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/stress.toml");
+    let mut args = vec!["--config".to_string(), config.display().to_string()];
+    for set in [
+        "pipeline.num_sims=2".to_string(),
+        "pipeline.num_envs=2".to_string(),
+        "learner.total_steps=16000".to_string(),
+        format!("gateway.endpoint=\"tcp/{}:7447\"", network.hosts[0].address),
+        // A cut shows within this, and closes the link (what was in flight on it is lost): the faults below last
+        // longer.
+        "gateway.host_timeout_ms=1000".to_string(),
+        "gateway.lease_ms=1000".to_string(),
+    ] {
+        args.push("--set".into());
+        args.push(set);
+    }
+    args
+}
+
+fn spawn(host: &Host, name: &str, program: &str, args: &[String]) -> Proc {
+    let mut command = host.command(workspace_binary(program));
+    command.args(args);
+    Proc::spawn_command(&format!("{name}@{}", host.name), command)
+}
+
+fn gateway(host: &Host, side: &str, config: &[String]) -> Proc {
+    let mut args = vec!["--side".into(), side.into(), "--host".into(), host.name.clone(), "--run".into(), RUN.into()];
+    args.extend_from_slice(config);
+    spawn(host, "gateway", "gateway-proc", &args)
+}
+
+fn read<T: serde::de::DeserializeOwned>(path: &Path) -> T {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}\n{text}", path.display()))
+}
+
+#[test]
+fn a_run_across_three_hosts_survives_cuts_and_gateway_restarts() {
+    let network = Network::create("t", 2);
+    let scratch = ScratchDir::new(&pipeline_tests::unique_run("hosts"));
+    let dir = scratch.path();
+    let config = config_args(&network);
+    let actor_args: Vec<String> = {
+        let out = Command::new(workspace_binary("learner-proc"))
+            .arg("train")
+            .args(&config)
+            .arg("--print-actor-args")
+            .output()
+            .expect("learner-proc --print-actor-args");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout).unwrap().split_whitespace().map(String::from).collect()
+    };
+    let [learner_host, sims_1, sims_2] = [&network.hosts[0], &network.hosts[1], &network.hosts[2]];
+
+    let mut learner_gateway = gateway(learner_host, "learner", &config);
+    learner_gateway.wait_for_line("listening on", Duration::from_secs(20));
+    let mut learner_args = vec!["train".to_string(), "--run".into(), RUN.into(), "--run-dir".into()];
+    learner_args.push(dir.join("run").display().to_string());
+    learner_args.extend(["--progress-interval-s".into(), "1".into()]);
+    learner_args.extend_from_slice(&config);
+    let mut learner = spawn(learner_host, "learner", "learner-proc", &learner_args);
+
+    let mut on_sim_hosts = Vec::new();
+    for (i, host) in [sims_1, sims_2].into_iter().enumerate() {
+        let gateway = gateway(host, "sims", &config);
+        let mut actor = vec!["serve".to_string(), "--run".into(), RUN.into(), "--stats".into()];
+        actor.push(dir.join(format!("actor-{i}.json")).display().to_string());
+        actor.extend_from_slice(&actor_args);
+        let actor = spawn(host, "actor", "actor-proc", &actor);
+        let mut sim = vec!["train".to_string(), "--run".into(), RUN.into(), "--sim-id".into(), i.to_string()];
+        sim.extend(["--stats".into(), dir.join(format!("sim-{i}.json")).display().to_string()]);
+        sim.extend_from_slice(&config);
+        let sim = spawn(host, "sim", "sim-proc", &sim);
+        on_sim_hosts.push((gateway, actor, sim));
+    }
+    learner.wait_for_line("starting", Duration::from_secs(30));
+    let progress = |learner: &mut Proc| learner.wait_for_next("progress", Duration::from_secs(30));
+    progress(&mut learner);
+
+    // A cut of two seconds: what was in flight is lost and sent again.
+    sims_1.cut(true, &network);
+    std::thread::sleep(Duration::from_secs(2));
+    sims_1.cut(false, &network);
+    on_sim_hosts[0].0.wait_for_line("lost", Duration::from_secs(10));
+    progress(&mut learner);
+
+    // A sim host's gateway hung (SIGSTOP), then killed: whatever it held is gone (the sim does not keep what it
+    // sent), and the learner accounts for any of it that never arrived as lost (`serve::feeds`' unit test has
+    // such a gap; here the sim mostly waits at its budget, so little or nothing is in flight).
+    on_sim_hosts[1].0.send("-STOP");
+    std::thread::sleep(Duration::from_millis(300));
+    on_sim_hosts[1].0.kill();
+    std::thread::sleep(Duration::from_millis(500));
+    on_sim_hosts[1].0 = gateway(sims_2, "sims", &config);
+    progress(&mut learner);
+
+    // The learner host's gateway killed: its successor does not know what was forwarded.
+    learner_gateway.kill();
+    std::thread::sleep(Duration::from_millis(500));
+    learner_gateway = gateway(learner_host, "learner", &config);
+
+    let status = {
+        let mut peers: Vec<&mut Proc> = vec![&mut learner_gateway];
+        for (gateway, _, sim) in on_sim_hosts.iter_mut() {
+            peers.extend([gateway, sim]);
+        }
+        learner.wait_exit_reporting(Duration::from_secs(120), &mut peers)
+    };
+    let learner_output = learner.output();
+    assert!(status.success(), "the learner failed:\n{learner_output}");
+    for (gateway, actor, sim) in &mut on_sim_hosts {
+        assert!(sim.wait_exit(Duration::from_secs(20)).success(), "{}", sim.output());
+        // An actor serves until it is told to stop, as scripts/train.sh and scripts/host.sh tell it.
+        actor.terminate();
+        assert!(actor.wait_exit(Duration::from_secs(20)).success(), "{}", actor.output());
+        assert!(gateway.wait_exit(Duration::from_secs(20)).success(), "{}", gateway.output());
+    }
+    assert!(learner_gateway.wait_exit(Duration::from_secs(20)).success(), "{}", learner_gateway.output());
+
+    let stats: LearnerStats = read(&dir.join("run/learner_stats.json"));
+    assert!(stats.clean_exit && stats.env_steps >= 16_000, "{stats:?}");
+    for i in 0..2 {
+        let sent: SimStats = read(&dir.join(format!("sim-{i}.json")));
+        let stored = &stats.sims[i];
+        assert!(sent.clean_exit, "sim {i}: {sent:?}");
+        assert_eq!(
+            (stored.first_seq, stored.next_seq),
+            (sent.first_seq, sent.next_seq),
+            "sim {i}: the learner stored other sequence numbers than the sim sent:\n{learner_output}"
+        );
+        let once: u64 = stored.incarnations.iter().map(|r| r.stored).sum();
+        let lost: u64 = stored.incarnations.iter().map(|r| r.lost).sum();
+        assert_eq!(once + lost, sent.next_seq - sent.first_seq, "sim {i}: stored more or less than once: {stored:?}");
+        // Only a dead gateway loses what it held: the cut alone is repaired by the resends.
+        if i == 0 {
+            assert_eq!(lost, 0, "sim 0 lost transitions in a cut: {stored:?}");
+        }
+        let actor: ActorStats = read(&dir.join(format!("actor-{i}.json")));
+        assert!(actor.weights_taken > 0 && actor.weights_torn == 0, "actor {i}: {actor:?}");
+    }
+    // What the faults cost, for the log of the test run.
+    let mut procs: Vec<&mut Proc> = vec![&mut learner_gateway, &mut learner];
+    procs.extend(on_sim_hosts.iter_mut().map(|(gateway, _, _)| gateway));
+    for proc in procs {
+        let output = proc.output();
+        for line in output.lines().filter(|l| ["forwarded", "lost", "resent"].iter().any(|w| l.contains(w))) {
+            eprintln!("{}: {line}", proc.name);
+        }
+    }
+    eprintln!("learner: {:?}", stats.sims);
+    let sim_1_gateway = on_sim_hosts[0].0.output();
+    assert!(sim_1_gateway.contains("learner host \"learner\" lost"), "{sim_1_gateway}");
+    drop(network);
+}
