@@ -45,6 +45,8 @@ impl Link {
         set(&mut zenoh_config, "mode", "\"peer\"")?;
         set(&mut zenoh_config, "scouting/multicast/enabled", "false")?;
         set(&mut zenoh_config, "transport/link/tx/lease", &config.lease_ms.to_string())?;
+        // Each sample carries its publisher's clock, so a host can tell how long the weights took to arrive.
+        set(&mut zenoh_config, "timestamping/enabled", "{ router: true, peer: true, client: true }")?;
         match side {
             Side::Learner => set(&mut zenoh_config, "listen/endpoints", &format!("[{endpoint}]"))?,
             Side::Sims => {

@@ -7,7 +7,7 @@
 //! once the learner said `Stop` and the sims are gone.
 
 use std::collections::BTreeMap;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
@@ -16,6 +16,7 @@ use protocol::{
     BatchHeader, ControlKind, ControlOutlet, ControlRecord, EpisodeInlet, Stream, TransitionInlet, WeightsHeader,
     WeightsOutlet,
 };
+use shared::run_stats::LatencyHistogram;
 use zenoh::pubsub::Publisher;
 
 use crate::link::{self, Heard, Link, PeerHosts, Side};
@@ -30,6 +31,8 @@ struct Counters {
     weights_published: u64,
     weights_torn: u64,
     controls_published: u64,
+    /// From the learner host's send (its clock) to the weights' publication here (this host's clock).
+    weights_latency: LatencyHistogram,
 }
 
 struct Ports {
@@ -188,6 +191,11 @@ impl SimHost<'_> {
         }
         if header.version != self.weights_version {
             self.ports.weights.send_copy(header, &params)?;
+            if let Some(sent) = sample.timestamp() {
+                let sent = sent.get_time().to_system_time();
+                let waited = SystemTime::now().duration_since(sent).unwrap_or_default();
+                self.counters.weights_latency.record(waited);
+            }
             self.weights_version = header.version;
             self.counters.weights_published += 1;
         }
@@ -279,15 +287,19 @@ impl SimHost<'_> {
 
     fn report(&self, reason: &str) {
         let c = &self.counters;
+        let ms = |q| c.weights_latency.quantile(q).map_or(f64::NAN, |d| d.as_secs_f64() * 1e3);
         self.gateway.say(&format!(
             "{reason}: forwarded {} transition batches ({} sent again, {} unacknowledged at the end) and {} episode \
-             batches; published {} weights versions ({} torn frames refused) and {} control samples; sims seen: {}",
+             batches; published {} weights versions ({} torn frames refused; from the learner host's send to here p50 \
+             {:.2} ms, p99 {:.2} ms, the hosts' clocks) and {} control samples; sims seen: {}",
             c.transition_batches,
             self.outbox.resent,
             self.outbox.in_flight(),
             c.episode_batches,
             c.weights_published,
             c.weights_torn,
+            ms(0.5),
+            ms(0.99),
             c.controls_published,
             self.sims_seen
         ));

@@ -1,10 +1,11 @@
 //! A run across three hosts: the learner and its gateway on one, a sim, an actor and a gateway on each of two
 //! others, every host a network and mount namespace of its own (`support/hosts.rs`: its own addresses, its own
 //! shared memory), linked by veth pairs through a bridge, over zenoh. Free-running, with faults while it trains:
-//! one sim host's link cut for two seconds and restored, the other's gateway SIGKILLed and restarted, and the
-//! learner host's gateway SIGKILLed and restarted. The run must complete and account for every transition once:
-//! each sim's sequence numbers stored by the learner exactly as the sim sent them (the learner stops at the first
-//! gap or repeat of a local sender), no torn weights at either actor.
+//! one sim host's link cut for two seconds and restored, the other's gateway hung, SIGKILLed and restarted, the
+//! learner host's gateway SIGKILLed and restarted, and a whole sim host (gateway, actor, sim) SIGKILLed and started
+//! again. The run must complete and account for every transition once: each sim's sequence numbers stored by the
+//! learner exactly as its processes sent them (the learner stops at a gap or repeat it cannot account for), no
+//! torn weights at any actor.
 //!
 //! Needs root (or CAP_SYS_ADMIN) for the namespaces, and the release binaries, as `scripts/test.sh` builds them.
 
@@ -74,6 +75,7 @@ fn a_run_across_three_hosts_survives_cuts_and_gateway_restarts() {
         String::from_utf8(out.stdout).unwrap().split_whitespace().map(String::from).collect()
     };
     let [learner_host, sims_1, sims_2] = [&network.hosts[0], &network.hosts[1], &network.hosts[2]];
+    let mut on_sim_hosts = Vec::new();
 
     let mut learner_gateway = gateway(learner_host, "learner", &config);
     learner_gateway.wait_for_line("listening on", Duration::from_secs(20));
@@ -83,18 +85,22 @@ fn a_run_across_three_hosts_survives_cuts_and_gateway_restarts() {
     learner_args.extend_from_slice(&config);
     let mut learner = spawn(learner_host, "learner", "learner-proc", &learner_args);
 
-    let mut on_sim_hosts = Vec::new();
-    for (i, host) in [sims_1, sims_2].into_iter().enumerate() {
+    // Sim host `i`'s gateway, actor and sim (its `life`-th start); their stats files are named by both.
+    let start_sim_host = |i: usize, life: usize| {
+        let host = &network.hosts[i + 1];
         let gateway = gateway(host, "sims", &config);
         let mut actor = vec!["serve".to_string(), "--run".into(), RUN.into(), "--stats".into()];
-        actor.push(dir.join(format!("actor-{i}.json")).display().to_string());
+        actor.push(dir.join(format!("actor-{i}-{life}.json")).display().to_string());
         actor.extend_from_slice(&actor_args);
         let actor = spawn(host, "actor", "actor-proc", &actor);
         let mut sim = vec!["train".to_string(), "--run".into(), RUN.into(), "--sim-id".into(), i.to_string()];
-        sim.extend(["--stats".into(), dir.join(format!("sim-{i}.json")).display().to_string()]);
+        sim.extend(["--stats".into(), dir.join(format!("sim-{i}-{life}.json")).display().to_string()]);
         sim.extend_from_slice(&config);
         let sim = spawn(host, "sim", "sim-proc", &sim);
-        on_sim_hosts.push((gateway, actor, sim));
+        (gateway, actor, sim)
+    };
+    for i in 0..2 {
+        on_sim_hosts.push(start_sim_host(i, 1));
     }
     learner.wait_for_line("starting", Duration::from_secs(30));
     let progress = |learner: &mut Proc| learner.wait_for_next("progress", Duration::from_secs(30));
@@ -121,6 +127,19 @@ fn a_run_across_three_hosts_survives_cuts_and_gateway_restarts() {
     learner_gateway.kill();
     std::thread::sleep(Duration::from_millis(500));
     learner_gateway = gateway(learner_host, "learner", &config);
+    for host in ["sims-1", "sims-2"] {
+        learner_gateway.wait_for_line(&format!("host \"{host}\" joined"), Duration::from_secs(20));
+    }
+    progress(&mut learner);
+
+    // A whole sim host lost (every process SIGKILLed) and back: the learner reports it lost, keeps its state,
+    // and the new sim process continues where the learner says (what the dead one had in flight is lost).
+    let (mut gateway_2, mut actor_2, mut sim_2) = on_sim_hosts.pop().expect("two sim hosts");
+    for proc in [&mut sim_2, &mut actor_2, &mut gateway_2] {
+        proc.kill();
+    }
+    learner_gateway.wait_for_line("host \"sims-2\" lost", Duration::from_secs(10));
+    on_sim_hosts.push(start_sim_host(1, 2));
 
     let status = {
         let mut peers: Vec<&mut Proc> = vec![&mut learner_gateway];
@@ -142,24 +161,30 @@ fn a_run_across_three_hosts_survives_cuts_and_gateway_restarts() {
 
     let stats: LearnerStats = read(&dir.join("run/learner_stats.json"));
     assert!(stats.clean_exit && stats.env_steps >= 16_000, "{stats:?}");
-    for i in 0..2 {
-        let sent: SimStats = read(&dir.join(format!("sim-{i}.json")));
+    for (i, lives) in [(0, 1), (1, 2)] {
+        let sent: Vec<SimStats> = (1..=lives).map(|l| read(&dir.join(format!("sim-{i}-{l}.json")))).collect();
+        let (first, last) = (&sent[0], &sent[lives - 1]);
         let stored = &stats.sims[i];
-        assert!(sent.clean_exit, "sim {i}: {sent:?}");
+        assert!(last.clean_exit, "sim {i}: {last:?}");
+        // The learner's sequence numbers run without a gap or repeat from the first sim process's first to the
+        // last one's end (it stops at anything else), and each process's share is in its receipt.
         assert_eq!(
             (stored.first_seq, stored.next_seq),
-            (sent.first_seq, sent.next_seq),
-            "sim {i}: the learner stored other sequence numbers than the sim sent:\n{learner_output}"
+            (first.first_seq, last.next_seq),
+            "sim {i}: the learner stored other sequence numbers than the sims sent:\n{learner_output}"
         );
+        assert_eq!(stored.incarnations.len(), lives, "sim {i}: {stored:?}");
         let once: u64 = stored.incarnations.iter().map(|r| r.stored).sum();
         let lost: u64 = stored.incarnations.iter().map(|r| r.lost).sum();
-        assert_eq!(once + lost, sent.next_seq - sent.first_seq, "sim {i}: stored more or less than once: {stored:?}");
+        assert_eq!(once + lost, last.next_seq - first.first_seq, "sim {i}: stored more or less than once: {stored:?}");
         // Only a dead gateway loses what it held: the cut alone is repaired by the resends.
         if i == 0 {
             assert_eq!(lost, 0, "sim 0 lost transitions in a cut: {stored:?}");
         }
-        let actor: ActorStats = read(&dir.join(format!("actor-{i}.json")));
-        assert!(actor.weights_taken > 0 && actor.weights_torn == 0, "actor {i}: {actor:?}");
+        for life in 1..=lives {
+            let actor: ActorStats = read(&dir.join(format!("actor-{i}-{life}.json")));
+            assert!(actor.weights_taken > 0 && actor.weights_torn == 0, "actor {i}: {actor:?}");
+        }
     }
     // What the faults cost, for the log of the test run.
     let mut procs: Vec<&mut Proc> = vec![&mut learner_gateway, &mut learner];
