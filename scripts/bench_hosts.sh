@@ -6,12 +6,18 @@
 # weights took from the learner host's gateway to each sim host (p50 / p99).
 #
 #   scripts/bench_hosts.sh [--sim-hosts N] [--envs-per-sim N] [--steps N] [--bin-dir DIR]
+#   scripts/bench_hosts.sh --soak MINUTES [--cuts N] [--sim-hosts N] [--envs-per-sim N]
 #
 # --sim-hosts (default 3) sims and hosts of sims, --envs-per-sim (default 4) envs each, --steps (default 40000)
 # env steps per run, with the stress test's small networks (configs/stress.toml), so that moving transitions, not
 # the updates, is what is measured. The hosts are network namespaces joined by veth links through a bridge, each
 # with its own /dev/shm (a mount namespace), as in tests/tests/hosts.rs: it needs root (or CAP_SYS_ADMIN). The
 # machine's CPU is printed first; with 2 cores, N sim hosts share them with the learner, as the one-host run does.
+# --soak runs across the hosts for MINUTES instead, with --cuts N (default 20) cuts of a random sim host's link,
+# 1-3 s each (zenoh's lease 1 s, so each cut closes the link and loses what was in flight on it), spread over the
+# run and seeded; then stops the learner (SIGINT) and checks the counts: per sim, the learner stored exactly the
+# transitions the sim sent, once (the learner itself stops at a gap or a repeat), and no actor read torn weights.
+# It prints PASS or FAIL with the figures.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 . scripts/lib.sh
@@ -20,6 +26,8 @@ sim_hosts=3
 envs=4
 steps=40000
 bin_dir=""
+soak_minutes=""
+cuts=20
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --sim-hosts)
@@ -31,8 +39,14 @@ while [[ $# -gt 0 ]]; do
         --steps)
             [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || usage_error "--steps needs a positive number"
             steps="$2"; shift 2 ;;
+        --soak)
+            [[ $# -ge 2 && "$2" =~ ^[0-9]+([.][0-9]+)?$ ]] || usage_error "--soak needs minutes"
+            soak_minutes="$2"; shift 2 ;;
+        --cuts)
+            [[ $# -ge 2 && "$2" =~ ^[0-9]+$ ]] || usage_error "--cuts needs a number"
+            cuts="$2"; shift 2 ;;
         --bin-dir) need_value "a DIR" "$@"; bin_dir="$2"; shift 2 ;;
-        -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
         *) usage_error "unknown argument '$1' (see --help)" ;;
     esac
 done
@@ -130,9 +144,86 @@ run_layout() {
         "$dir/run/learner_stats.json" "$(awk -v a="$start" -v b="$end" 'BEGIN{print b - a}')"
 }
 
+# `soak`: one run across the hosts with link cuts, then the counts (see --help).
+soak() {
+    local dir="$work/soak" run="soak-$tag" pids=() learner i t pick ms
+    local total_ms=$(awk -v m="$soak_minutes" 'BEGIN{printf "%d", m * 60000}')
+    mkdir -p "$dir/stats"
+    local soak_args=("${config_args[@]}" --set "learner.total_steps=1000000000" --set "gateway.lease_ms=1000"
+                     --set "gateway.host_timeout_ms=1000")
+    on_host 0 "$bin_dir/gateway-proc" --side learner --host learner --run "$run" "${soak_args[@]}" \
+        2> "$dir/gateway-0.log" &
+    pids+=($!)
+    on_host 0 "$bin_dir/learner-proc" train --run "$run" --run-dir "$dir/run" "${soak_args[@]}" \
+        2> "$dir/learner.log" &
+    learner=$!
+    for ((i = 1; i <= sim_hosts; i++)); do
+        on_host "$i" "$bin_dir/gateway-proc" --side sims --host "sims-$i" --run "$run" "${soak_args[@]}" \
+            2> "$dir/gateway-$i.log" &
+        pids+=($!)
+        on_host "$i" "$bin_dir/actor-proc" serve --run "$run" "${actor_args[@]}" --stats "$dir/stats/actor-$i.json" \
+            2> "$dir/actor-$i.log" &
+        pids+=($!)
+        on_host "$i" "$bin_dir/sim-proc" train --run "$run" --sim-id "$(( i - 1 ))" "${soak_args[@]}" \
+            --stats "$dir/stats/sim-$(( i - 1 )).json" 2> "$dir/sim-$i.log" &
+        pids+=($!)
+    done
+    RANDOM=1
+    # The cuts start after a tenth of the run and end before its last tenth, evenly spaced.
+    local gap=$(( total_ms * 8 / 10 / (cuts > 0 ? cuts : 1) )) start_ms=$(( total_ms / 10 ))
+    local t0=$(date +%s%3N)
+    for ((c = 0; c < cuts; c++)); do
+        t=$(( start_ms + c * gap ))
+        while (( $(date +%s%3N) - t0 < t )); do sleep 0.1; done
+        kill -0 "$learner" 2>/dev/null || break
+        pick=$(( 1 + RANDOM % sim_hosts ))
+        ms=$(( 1000 + RANDOM % 2000 ))
+        ip -n "mnv${tag}h0" link set "to$pick" down
+        sleep "$(awk -v m="$ms" 'BEGIN{print m / 1000}')"
+        ip -n "mnv${tag}h0" link set "to$pick" up
+        echo "bench_hosts.sh: $(( ($(date +%s%3N) - t0) / 1000 )) s: cut $(( c + 1 )) of $cuts: sims-$pick for $ms ms"
+    done
+    while (( $(date +%s%3N) - t0 < total_ms )) && kill -0 "$learner" 2>/dev/null; do sleep 0.5; done
+    kill -INT "$learner" 2>/dev/null
+    wait "$learner"
+    local learner_status=$?
+    sleep 2
+    kill -TERM "${pids[@]}" 2>/dev/null
+    wait "${pids[@]}" 2>/dev/null
+    python3 - "$dir" "$sim_hosts" "$learner_status" <<'PY'
+import json, sys, glob
+d, n, status = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+learner = json.load(open(f"{d}/run/learner_stats.json"))
+ok = status in (0, 130)
+print(f"learner: exit {status}, {learner['env_steps']} env steps, {learner['updates']} updates")
+print("| sim | sent | stored | lost | first..next (sim) | first..next (learner) |")
+print("|---|---|---|---|---|---|")
+for i in range(n):
+    sim = json.load(open(f"{d}/stats/sim-{i}.json"))
+    got = learner["sims"][i]
+    stored = sum(r["stored"] for r in got["incarnations"])
+    lost = sum(r.get("lost", 0) for r in got["incarnations"])
+    sent = sim["next_seq"] - sim["first_seq"]
+    same = (got["first_seq"], got["next_seq"]) == (sim["first_seq"], sim["next_seq"])
+    ok &= same and stored == sent and lost == 0 and sim["clean_exit"]
+    print(f"| {i} | {sent} | {stored} | {lost} | {sim['first_seq']}..{sim['next_seq']} | "
+          f"{got['first_seq']}..{got['next_seq']} |")
+torn = sum(json.load(open(f))["weights_torn"] for f in glob.glob(f"{d}/stats/actor-*.json"))
+ok &= torn == 0
+print(f"torn weights at the actors: {torn}")
+print("bench_hosts.sh soak: " + ("PASS" if ok else "FAIL"))
+sys.exit(0 if ok else 1)
+PY
+}
+
 echo "bench_hosts.sh: CPU $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), $(nproc) cores;" \
      "$sim_hosts sims x $envs envs, $steps env steps per run, configs/stress.toml"
 make_hosts
+if [[ -n "$soak_minutes" ]]; then
+    echo "bench_hosts.sh: soak of $soak_minutes min with $cuts cuts across $sim_hosts sim hosts"
+    soak
+    exit $?
+fi
 read -r t1 s1 u1 <<< "$(run_layout one)"
 [[ -n "${u1:-}" ]] || exit 1
 read -r t2 s2 u2 <<< "$(run_layout hosts)"
