@@ -17,11 +17,9 @@ use protocol::{
     BatchHeader, ControlInlet, ControlRecord, EpisodeOutlet, FinishedEpisodeRecord, Stream, TransitionOutlet,
     WeightsHeader, WeightsInlet,
 };
-use zenoh::handlers::FifoChannelHandler;
-use zenoh::pubsub::{Publisher, Subscriber};
-use zenoh::sample::Sample;
+use zenoh::pubsub::Publisher;
 
-use crate::link::{self, Heard, Link, PeerHosts, Side};
+use crate::link::{self, Heard, Inbox, Link, PeerHosts, Side, Wakeup};
 use crate::relay::{Admit, Gate};
 use crate::{Gateway, Heartbeat, POLL};
 
@@ -43,10 +41,11 @@ pub fn run(gateway: Gateway) -> Result<()> {
     };
     let link = Link::open(Side::Learner, &gateway.config.gateway, gateway.keys.clone())?;
     let keys = link.keys.clone();
+    let wakeup = Wakeup::new()?;
     let mut host = LearnerHost {
-        transitions_in: link.subscriber(keys.all_transitions())?,
-        episodes_in: link.subscriber(keys.all_episodes())?,
-        status_in: link.subscriber(keys.any_config_status())?,
+        transitions_in: link.inbox(keys.all_transitions(), &wakeup)?,
+        episodes_in: link.inbox(keys.all_episodes(), &wakeup)?,
+        status_in: link.inbox(keys.any_config_status(), &wakeup)?,
         weights_out: link.publisher(RemoteStream::Weights)?,
         control_out: link.publisher(RemoteStream::Control)?,
         status_out: link.publisher(RemoteStream::Status)?,
@@ -67,16 +66,16 @@ pub fn run(gateway: Gateway) -> Result<()> {
         "learner host {:?} listening on {}",
         host.gateway.host, host.gateway.config.gateway.endpoint
     ));
-    host.run(&ports)
+    host.run(&ports, &wakeup)
 }
 
 struct LearnerHost<'a> {
     gateway: &'a Gateway,
     #[allow(dead_code)] // holds the session the ports below live on
     link: Link,
-    transitions_in: Subscriber<FifoChannelHandler<Sample>>,
-    episodes_in: Subscriber<FifoChannelHandler<Sample>>,
-    status_in: Subscriber<FifoChannelHandler<Sample>>,
+    transitions_in: Inbox,
+    episodes_in: Inbox,
+    status_in: Inbox,
     weights_out: Publisher<'static>,
     control_out: Publisher<'static>,
     status_out: Publisher<'static>,
@@ -95,18 +94,20 @@ struct LearnerHost<'a> {
 }
 
 impl LearnerHost<'_> {
-    fn run(&mut self, ports: &Ports) -> Result<()> {
+    fn run(&mut self, ports: &Ports, wakeup: &Wakeup) -> Result<()> {
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
             .context("cannot create the WaitSet")?;
         let _weights = waitset.attach_notification(&ports.weights)?;
         let _control = waitset.attach_notification(&ports.control)?;
+        let _network = waitset.attach_notification(wakeup)?;
         let mut heartbeat = Heartbeat::new(&self.gateway.config.gateway);
         loop {
             if let Some(signal) = protocol::signals::stop_requested() {
                 self.report(&format!("stopped by {}", signal.name()));
                 return Ok(());
             }
+            wakeup.clear();
             self.send_control(ports)?;
             self.forward_transitions(ports)?;
             self.forward_episodes(ports)?;
@@ -129,7 +130,7 @@ impl LearnerHost<'_> {
     /// Forward stage: each remote pool step once, in order; what the gate drops comes again with a resend.
     fn forward_transitions(&mut self, ports: &Ports) -> Result<()> {
         let mut words = Vec::new();
-        for sample in link::drain(&self.transitions_in)? {
+        for sample in self.transitions_in.drain() {
             let header: BatchHeader = decode_frame("transitions", &sample.payload().to_bytes(), &mut words)?;
             let first = header.first_from_gateway();
             let verdict = self.gate.admit(header.sim_id, header.incarnation, header.seq, first);
@@ -146,7 +147,7 @@ impl LearnerHost<'_> {
 
     fn forward_episodes(&mut self, ports: &Ports) -> Result<()> {
         let mut records: Vec<FinishedEpisodeRecord> = Vec::new();
-        for sample in link::drain(&self.episodes_in)? {
+        for sample in self.episodes_in.drain() {
             let header: BatchHeader = decode_frame("episodes", &sample.payload().to_bytes(), &mut records)?;
             ports.episodes.send_copy(header, &records)?;
             self.episode_batches += 1;

@@ -19,8 +19,9 @@ use protocol::remote::{HostStatus, RemoteKeys};
 use protocol::{PROTOCOL_VERSION, ProtocolConfig, Role, RunName, RunNode};
 use shared::config::{Config, TimingMode};
 
-/// The longest a loop sleeps between looks at the network: what a remote sample may wait here at most.
-pub const POLL: Duration = Duration::from_millis(1);
+/// The longest a loop sleeps without a look at its timers (heartbeat, resends): samples from the network and
+/// from the host wake it at once ([`link::Wakeup`], the iceoryx2 events).
+pub const POLL: Duration = Duration::from_millis(10);
 
 /// The heartbeat of a gateway's loop: due at once, then every `gateway.heartbeat_ms`.
 pub struct Heartbeat {

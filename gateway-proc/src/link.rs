@@ -10,7 +10,11 @@ use protocol::remote::{HostStatus, RemoteKeys, RemoteStream};
 use shared::config::GatewayConfig;
 use zenoh::Wait;
 use zenoh::bytes::ZBytes;
-use zenoh::handlers::FifoChannelHandler;
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, Sender, channel};
+
+use iceoryx2::prelude::{FileDescriptor, FileDescriptorBased, SynchronousMultiplexing};
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::sample::Sample;
 
@@ -79,11 +83,27 @@ impl Link {
             .map_err(|e| anyhow!("cannot declare the zenoh publisher {key:?}: {e}"))
     }
 
-    pub fn subscriber(&self, key: String) -> Result<Subscriber<FifoChannelHandler<Sample>>> {
-        self.session
+    /// The samples of `key`, queued by zenoh's threads, each arrival waking `wakeup`.
+    pub fn inbox(&self, key: String, wakeup: &Wakeup) -> Result<Inbox> {
+        let (tx, rx): (Sender<Sample>, Receiver<Sample>) = channel();
+        let fd = Arc::clone(&wakeup.fd);
+        let subscriber = self
+            .session
             .declare_subscriber(key.clone())
+            .callback(move |sample| {
+                // The loop is gone when its end of the queue is: nothing to wake.
+                if tx.send(sample).is_ok() {
+                    let one: u64 = 1;
+                    // SAFETY: an 8-byte write to an eventfd this closure keeps open.
+                    unsafe { libc::write(fd.as_raw_fd(), (&one as *const u64).cast(), 8) };
+                }
+            })
             .wait()
-            .map_err(|e| anyhow!("cannot declare the zenoh subscriber {key:?}: {e}"))
+            .map_err(|e| anyhow!("cannot declare the zenoh subscriber {key:?}: {e}"))?;
+        Ok(Inbox {
+            rx,
+            _subscriber: subscriber,
+        })
     }
 }
 
@@ -95,17 +115,60 @@ pub fn put(publisher: &Publisher<'static>, bytes: Vec<u8>) -> Result<()> {
         .map_err(|e| anyhow!("cannot publish on {}: {e}", publisher.key_expr()))
 }
 
-/// Every sample waiting on `subscriber`, without blocking.
-pub fn drain(subscriber: &Subscriber<FifoChannelHandler<Sample>>) -> Result<Vec<Sample>> {
-    let mut samples = Vec::new();
-    while let Some(sample) = subscriber
-        .try_recv()
-        .map_err(|e| anyhow!("cannot receive on {}: {e}", subscriber.key_expr()))?
-    {
-        samples.push(sample);
-    }
-    Ok(samples)
+/// The samples of one key that came from the network, in their order.
+pub struct Inbox {
+    rx: Receiver<Sample>,
+    _subscriber: Subscriber<()>,
 }
+
+impl Inbox {
+    /// Every sample waiting, without blocking.
+    pub fn drain(&self) -> Vec<Sample> {
+        self.rx.try_iter().collect()
+    }
+}
+
+/// What wakes a gateway's loop (a `WaitSet` attachment, beside its iceoryx2 inlets) when a sample arrives from the
+/// network: an eventfd that zenoh's threads write to, so a sample waits for no polling interval.
+pub struct Wakeup {
+    fd: Arc<OwnedFd>,
+    view: FileDescriptor,
+}
+
+impl Wakeup {
+    pub fn new() -> Result<Self> {
+        // SAFETY: eventfd returns a new descriptor or -1.
+        let raw = unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) };
+        if raw < 0 {
+            return Err(anyhow!("cannot create an eventfd: {}", std::io::Error::last_os_error()));
+        }
+        // SAFETY: `raw` is ours; `view` does not close it and lives no longer than `fd`.
+        let fd = Arc::new(unsafe { OwnedFd::from_raw_fd(raw) });
+        let view = unsafe { FileDescriptor::non_owning_new_unchecked(raw) };
+        Ok(Self { fd, view })
+    }
+
+    /// Takes the arrivals signalled so far, so that the next wait sleeps until a new one.
+    pub fn clear(&self) {
+        let mut count: u64 = 0;
+        // SAFETY: an 8-byte read from our eventfd; EAGAIN when nothing arrived is fine.
+        unsafe { libc::read(self.fd.as_raw_fd(), (&mut count as *mut u64).cast(), 8) };
+    }
+}
+
+impl core::fmt::Debug for Wakeup {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Wakeup").field("fd", &self.fd.as_raw_fd()).finish()
+    }
+}
+
+impl FileDescriptorBased for Wakeup {
+    fn file_descriptor(&self) -> &FileDescriptor {
+        &self.view
+    }
+}
+
+impl SynchronousMultiplexing for Wakeup {}
 
 fn serde_json_string(text: &str) -> String {
     format!("\"{}\"", text.replace('\\', "\\\\").replace('"', "\\\""))
@@ -174,12 +237,12 @@ impl PeerHosts {
         &mut self,
         ours: &HostStatus,
         out: &Publisher<'static>,
-        inbox: &Subscriber<FifoChannelHandler<Sample>>,
+        inbox: &Inbox,
     ) -> Result<Vec<(HostStatus, Heard)>> {
         put(out, ours.to_bytes())?;
         let now = Instant::now();
         let mut heard = Vec::new();
-        for sample in drain(inbox)? {
+        for sample in inbox.drain() {
             let theirs = status_of(&sample)?;
             if theirs.host == ours.host && theirs.gateway_pid == ours.gateway_pid {
                 continue;

@@ -19,7 +19,7 @@ use protocol::{
 use shared::run_stats::LatencyHistogram;
 use zenoh::pubsub::Publisher;
 
-use crate::link::{self, Heard, Link, PeerHosts, Side};
+use crate::link::{self, Heard, Inbox, Link, PeerHosts, Side, Wakeup};
 use crate::relay::Outbox;
 use crate::{Gateway, Heartbeat, POLL};
 
@@ -52,10 +52,11 @@ pub fn run(gateway: Gateway) -> Result<()> {
         episodes: node.inlet(Stream::Episodes)?,
     };
     let link = Link::open(Side::Sims, &gateway.config.gateway, gateway.keys.clone())?;
+    let wakeup = Wakeup::new()?;
     let mut host = SimHost {
-        weights_in: link.subscriber(link.keys.key(RemoteStream::Weights))?,
-        control_in: link.subscriber(link.keys.key(RemoteStream::Control))?,
-        status_in: link.subscriber(link.keys.any_config_status())?,
+        weights_in: link.inbox(link.keys.key(RemoteStream::Weights), &wakeup)?,
+        control_in: link.inbox(link.keys.key(RemoteStream::Control), &wakeup)?,
+        status_in: link.inbox(link.keys.any_config_status(), &wakeup)?,
         status_out: link.publisher(RemoteStream::Status)?,
         publishers: BTreeMap::new(),
         outbox: Outbox::default(),
@@ -73,16 +74,16 @@ pub fn run(gateway: Gateway) -> Result<()> {
         "sim host {:?} connecting to the learner host at {}",
         host.gateway.host, host.gateway.config.gateway.endpoint
     ));
-    host.run()
+    host.run(&wakeup)
 }
 
 struct SimHost<'a> {
     gateway: &'a Gateway,
     ports: &'a Ports,
     link: Link,
-    weights_in: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    control_in: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    status_in: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    weights_in: Inbox,
+    control_in: Inbox,
+    status_in: Inbox,
     status_out: Publisher<'static>,
     /// Per sim id: its transitions' and its episodes' publishers.
     publishers: BTreeMap<u32, (Publisher<'static>, Publisher<'static>)>,
@@ -97,12 +98,13 @@ struct SimHost<'a> {
 }
 
 impl SimHost<'_> {
-    fn run(&mut self) -> Result<()> {
+    fn run(&mut self, wakeup: &Wakeup) -> Result<()> {
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
             .context("cannot create the WaitSet")?;
         let _transitions = waitset.attach_notification(&self.ports.transitions)?;
         let _episodes = waitset.attach_notification(&self.ports.episodes)?;
+        let _network = waitset.attach_notification(wakeup)?;
         let mut heartbeat = Heartbeat::new(&self.gateway.config.gateway);
         let resend_after = Duration::from_millis(self.gateway.config.gateway.resend_ms);
         loop {
@@ -110,6 +112,7 @@ impl SimHost<'_> {
                 self.report(&format!("stopped by {}", signal.name()));
                 return Ok(());
             }
+            wakeup.clear();
             self.forward_transitions()?;
             self.forward_episodes()?;
             self.publish_weights()?;
@@ -180,7 +183,7 @@ impl SimHost<'_> {
 
     /// Publish stage: the newest weights from the learner host, checked whole before the sims see them.
     fn publish_weights(&mut self) -> Result<()> {
-        let Some(sample) = link::drain(&self.weights_in)?.pop() else {
+        let Some(sample) = self.weights_in.drain().pop() else {
             return Ok(());
         };
         let mut params = Vec::new();
@@ -205,7 +208,7 @@ impl SimHost<'_> {
     /// The learner's control records: published here when new, and each one acknowledges what the learner holds.
     fn publish_control(&mut self) -> Result<()> {
         let now = Instant::now();
-        for sample in link::drain(&self.control_in)? {
+        for sample in self.control_in.drain() {
             let frame = sample.payload().to_bytes().into_owned();
             let mut records: Vec<ControlRecord> = Vec::new();
             let header: BatchHeader = decode_frame("control", &frame, &mut records)?;
