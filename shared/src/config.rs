@@ -625,6 +625,8 @@ pub struct GatewayConfig {
     /// A host not heard from for this long is reported lost (ms); its share of the run waits for it.
     pub host_timeout_ms: u64,
     /// A sim host resends the transitions the learner has not acknowledged after this long without progress (ms).
+    /// The acknowledgements ride on the learner's control records, which come as its budgets grow (a few per
+    /// second): much less than a second would resend what arrived.
     pub resend_ms: u64,
     /// zenoh's link lease (ms): a link silent for this long is closed (what was in flight on it is lost, and
     /// resent after the reconnection). Longer rides out short cuts without a loss; shorter notices a dead link
@@ -639,7 +641,7 @@ impl Default for GatewayConfig {
             zenoh_config: String::new(),
             heartbeat_ms: 100,
             host_timeout_ms: 3000,
-            resend_ms: 300,
+            resend_ms: 1000,
             lease_ms: 10_000,
         }
     }
