@@ -100,6 +100,14 @@
 //! the run; after its `Stop` it reads what the sims had sent until they are gone (at most
 //! `STOP_DRAIN_TIMEOUT`). What it received from each sim and each of its processes is kept in
 //! `learner_stats.json` in the run directory.
+//!
+//! # Across hosts
+//! A gateway per host (`gateway-proc`, [`remote`]) carries transitions, episodes, weights and control between
+//! hosts; the batches it publishes on the learner's host carry [`BatchHeader::FORWARDED`]. Two repeats and gaps
+//! are then expected rather than errors: a forwarded pool step below the learner's count (a restarted gateway
+//! bringing again what its predecessor delivered) is skipped and counted; and the pool steps before a batch
+//! marked [`BatchHeader::FIRST_FROM_GATEWAY`] that the learner lacks died with a sim host's gateway and are
+//! counted as lost. Every other repeat or gap stays an error.
 
 pub mod error;
 pub mod naming;
