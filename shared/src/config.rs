@@ -614,10 +614,10 @@ impl Default for PipelineConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GatewayConfig {
-    /// The zenoh endpoint of the learner host, e.g. "tcp/10.0.0.1:7447" ("tls/..." with a `zenoh_config`
-    /// that holds the certificates).
+    /// The zenoh endpoint of the learner host, e.g. "tcp/10.0.0.1:7447" (TCP: the one zenoh transport built in;
+    /// an encrypted link, zenoh's TLS, would need its `transport_tls` feature).
     pub endpoint: String,
-    /// A zenoh JSON5 config file (TLS, interfaces, timeouts) read before the endpoint and scouting are set;
+    /// A zenoh JSON5 config file (interfaces, timeouts, queues) read before the endpoint and scouting are set;
     /// empty: zenoh's defaults.
     pub zenoh_config: String,
     /// Every host tells the others its state this often (ms).
@@ -1200,10 +1200,14 @@ impl Config {
     fn validate_gateway(&self) -> Result<(), Error> {
         let g = &self.gateway;
         let (scheme, address) = g.endpoint.split_once('/').unwrap_or(("", ""));
-        if !["tcp", "tls", "quic", "udp"].contains(&scheme) || !address.contains(':') {
+        if scheme != "tcp" || !address.contains(':') {
             return Err(Error::config(
                 "gateway.endpoint",
-                format!("{:?} is not a zenoh endpoint such as \"tcp/10.0.0.1:7447\"", g.endpoint),
+                format!(
+                    "{:?} is not a TCP endpoint such as \"tcp/10.0.0.1:7447\" (zenoh is built with its TCP \
+                     transport only)",
+                    g.endpoint
+                ),
             ));
         }
         at_least("gateway.heartbeat_ms", g.heartbeat_ms as f64, 1.0)?;
@@ -1843,6 +1847,26 @@ mod tests {
             .to_string();
         assert!(missing.contains("none.toml"), "{missing}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_gateway_needs_a_tcp_endpoint_and_a_host_timeout_of_several_heartbeats() {
+        let refused = |set: &str| {
+            Config::default()
+                .apply_overrides(&[set.to_string()])
+                .unwrap_err()
+                .to_string()
+        };
+        let err = refused("gateway.endpoint=\"tls/10.0.0.1:7447\"");
+        assert!(err.contains("gateway.endpoint") && err.contains("TCP transport only"), "{err}");
+        let err = refused("gateway.endpoint=\"tcp/nowhere\"");
+        assert!(err.contains("gateway.endpoint"), "{err}");
+        let err = refused("gateway.host_timeout_ms=200");
+        assert!(err.contains("gateway.host_timeout_ms") && err.contains("three heartbeats"), "{err}");
+        let mut c = Config::default();
+        c.apply_overrides(&["gateway.endpoint=\"tcp/10.0.0.1:7447\"".to_string()])
+            .unwrap();
+        assert_eq!(c.gateway.endpoint, "tcp/10.0.0.1:7447");
     }
 
     #[test]
