@@ -71,15 +71,9 @@ impl Gateway {
             );
         }
         let run = RunName::new(run)?;
-        let hash = config.hash();
-        let protocol = ProtocolConfig {
-            num_envs: config.pipeline.num_envs,
-            observation_len: config.task.observation.len(),
-            config_hash: Some(hash.clone()),
-            ..ProtocolConfig::default()
-        };
+        let protocol = ProtocolConfig::of_run(&config);
         let node = RunNode::open(&run, Role::Gateway, &protocol)?;
-        let keys = RemoteKeys::new(&protocol.service_root, &run, &hash);
+        let keys = RemoteKeys::new(&protocol.service_root, &run, &config.hash());
         Ok(Self {
             host: host.to_string(),
             num_sims: config.pipeline.num_sims,

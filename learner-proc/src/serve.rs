@@ -124,16 +124,6 @@ pub fn actor_args(config: &Config) -> Vec<String> {
     args
 }
 
-/// The protocol sizes of a run: the config's env count, the protocol's defaults otherwise (the actor's command
-/// line sets the same).
-pub fn protocol_config(config: &Config) -> ProtocolConfig {
-    ProtocolConfig {
-        num_envs: config.pipeline.num_envs,
-        observation_len: config.task.observation.len(),
-        config_hash: Some(config.hash()),
-        ..ProtocolConfig::default()
-    }
-}
 
 /// Floating-point operations of the run's widest matrix product: a critic's hidden layer over the minibatch
 /// (CrossQ's joint pass has twice its rows), or the actor's when it is the wider.
@@ -207,7 +197,7 @@ pub fn run(args: TrainArgs) -> Result<Option<StopSignal>> {
         None => Err(e),
     };
     // The namespace first, then the directory: a refused learner has changed neither.
-    let node = match RunNode::open(&run, Role::Learner, &protocol_config(&config)) {
+    let node = match RunNode::open(&run, Role::Learner, &ProtocolConfig::of_run(&config)) {
         Ok(node) => node,
         Err(e) => return stopped_while_joining(e.into()),
     };

@@ -172,13 +172,7 @@ impl Link {
         }
         protocol::process::request_realtime_priority(config.pipeline.realtime_priority)
             .map_err(anyhow::Error::msg)?;
-        let protocol = ProtocolConfig {
-            num_envs,
-            observation_len: config.task.observation.len(),
-            config_hash: Some(config.hash()),
-            ..ProtocolConfig::default()
-        };
-        let node = RunNode::open(&run, Role::Sim, &protocol)?;
+        let node = RunNode::open(&run, Role::Sim, &ProtocolConfig::of_run(&config))?;
         // A predecessor killed with its ports still registered holds a port slot and a queue the learner and
         // the actor would fill; clean it up before taking its place.
         node.cleanup_dead_peers();
