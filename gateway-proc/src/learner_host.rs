@@ -17,6 +17,7 @@ use protocol::{
     BatchHeader, ControlInlet, ControlRecord, EpisodeOutlet, FinishedEpisodeRecord, Stream, TransitionOutlet,
     WeightsHeader, WeightsInlet,
 };
+use zenoh::bytes::ZBytes;
 use zenoh::pubsub::Publisher;
 
 use crate::link::{self, Heard, Inbox, Link, PeerHosts, Side, Wakeup};
@@ -84,8 +85,8 @@ struct LearnerHost<'a> {
     weights_stand_ins: Vec<WeightsInlet>,
     peers: PeerHosts,
     /// (version, frame) of the newest weights sent.
-    newest_weights: Option<(u64, Vec<u8>)>,
-    newest_control: Option<Vec<u8>>,
+    newest_weights: Option<(u64, ZBytes)>,
+    newest_control: Option<ZBytes>,
     last_control_seq: Option<u64>,
     learner_seen: bool,
     episode_batches: u64,
@@ -166,7 +167,7 @@ impl LearnerHost<'_> {
             self.weights_torn += 1;
             return Ok(());
         }
-        let frame = encode_frame::<WeightsHeader, f32>(&header, sample.payload());
+        let frame = ZBytes::from(encode_frame::<WeightsHeader, f32>(&header, sample.payload()));
         drop(sample);
         link::put(&self.weights_out, frame.clone())?;
         self.weights_sent += 1;
@@ -185,7 +186,7 @@ impl LearnerHost<'_> {
             for record in sample.payload() {
                 self.gate.learner_holds(record.sim_id, record.learner_step, restart);
             }
-            let frame = encode_frame::<BatchHeader, ControlRecord>(&header, sample.payload());
+            let frame = ZBytes::from(encode_frame::<BatchHeader, ControlRecord>(&header, sample.payload()));
             drop(sample);
             link::put(&self.control_out, frame.clone())?;
             self.newest_control = Some(frame);

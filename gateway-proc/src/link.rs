@@ -108,9 +108,9 @@ impl Link {
 }
 
 /// Sends `bytes` on `publisher`; the network may drop it (a cut), which the protocol above repairs.
-pub fn put(publisher: &Publisher<'static>, bytes: Vec<u8>) -> Result<()> {
+pub fn put(publisher: &Publisher<'static>, bytes: impl Into<ZBytes>) -> Result<()> {
     publisher
-        .put(ZBytes::from(bytes))
+        .put(bytes.into())
         .wait()
         .map_err(|e| anyhow!("cannot publish on {}: {e}", publisher.key_expr()))
 }

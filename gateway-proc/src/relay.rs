@@ -13,35 +13,58 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 /// One sim's batches not yet acknowledged, oldest first.
-#[derive(Default)]
-struct Pending {
+struct Pending<F> {
     incarnation: Option<u32>,
     /// (pool step, frame).
-    frames: VecDeque<(u64, Vec<u8>)>,
+    frames: VecDeque<(u64, F)>,
     /// When the learner last acknowledged something new (or the first frame was kept).
     progress: Option<Instant>,
 }
 
-/// The sim host's batches in flight to the learner, per sim id.
-#[derive(Default)]
-pub struct Outbox {
-    sims: Vec<Pending>,
+impl<F> Default for Pending<F> {
+    fn default() -> Self {
+        Self {
+            incarnation: None,
+            frames: VecDeque::new(),
+            progress: None,
+        }
+    }
+}
+
+/// The entry of sim `sim` in a per-sim table, made when the sim is first seen.
+fn entry<T: Default>(table: &mut Vec<T>, sim: u32) -> &mut T {
+    let sim = sim as usize;
+    if table.len() <= sim {
+        table.resize_with(sim + 1, T::default);
+    }
+    &mut table[sim]
+}
+
+/// The sim host's batches in flight to the learner, per sim id. A frame `F` is cloned for each resend: the
+/// gateway keeps reference-counted bytes, so a clone copies nothing.
+pub struct Outbox<F> {
+    sims: Vec<Pending<F>>,
     /// Frames sent again.
     pub resent: u64,
 }
 
-impl Outbox {
-    fn sim(&mut self, sim: u32) -> &mut Pending {
-        let sim = sim as usize;
-        if self.sims.len() <= sim {
-            self.sims.resize_with(sim + 1, Pending::default);
+impl<F> Default for Outbox<F> {
+    fn default() -> Self {
+        Self {
+            sims: Vec::new(),
+            resent: 0,
         }
-        &mut self.sims[sim]
+    }
+}
+
+impl<F: Clone> Outbox<F> {
+    fn sim(&mut self, sim: u32) -> &mut Pending<F> {
+        entry(&mut self.sims, sim)
     }
 
     /// Keeps a frame sent for pool step `pool_step` of `sim`'s process `incarnation`. A new process of the sim
     /// starts where the learner says it holds everything before, so its predecessor's frames are dropped.
-    pub fn keep(&mut self, sim: u32, incarnation: u32, pool_step: u64, frame: Vec<u8>, now: Instant) {
+    pub fn keep(&mut self, sim: u32, incarnation: u32, pool_step: u64, frame: F, now: Instant) {
         let pending = self.sim(sim);
         if pending.incarnation != Some(incarnation) {
             pending.frames.clear();
@@ -79,7 +102,7 @@ impl Outbox {
 
     /// The frames of every sim whose oldest frame has waited `after` without an acknowledgement, oldest first,
     /// each with its sim id; their clock starts again.
-    pub fn due_for_resend(&mut self, after: Duration, now: Instant) -> Vec<(u32, &[u8])> {
+    pub fn due_for_resend(&mut self, after: Duration, now: Instant) -> Vec<(u32, F)> {
         let mut due = Vec::new();
         for (sim, pending) in self.sims.iter_mut().enumerate() {
             let waited = pending.progress.is_some_and(|t| now.duration_since(t) >= after);
@@ -88,7 +111,7 @@ impl Outbox {
             }
             pending.progress = Some(now);
             self.resent += pending.frames.len() as u64;
-            due.extend(pending.frames.iter().map(|(_, f)| (sim as u32, f.as_slice())));
+            due.extend(pending.frames.iter().map(|(_, f)| (sim as u32, f.clone())));
         }
         due
     }
@@ -132,11 +155,7 @@ pub struct Gate {
 
 impl Gate {
     fn lane(&mut self, sim: u32) -> &mut Lane {
-        let sim = sim as usize;
-        if self.lanes.len() <= sim {
-            self.lanes.resize_with(sim + 1, Lane::default);
-        }
-        &mut self.lanes[sim]
+        entry(&mut self.lanes, sim)
     }
 
     /// The learner holds `received` pool steps of `sim` (a control record): where a lane that knows nothing
@@ -208,7 +227,7 @@ mod tests {
         let wait = Duration::from_millis(300);
         assert!(outbox.due_for_resend(wait, t0 + Duration::from_millis(100)).is_empty());
         let due = outbox.due_for_resend(wait, t0 + wait);
-        assert_eq!(due, vec![(1, &[2u8][..]), (1, &[3][..]), (1, &[4][..])]);
+        assert_eq!(due, vec![(1, vec![2u8]), (1, vec![3]), (1, vec![4])]);
         // The clock starts again after a resend.
         assert!(outbox.due_for_resend(wait, t0 + wait).is_empty());
         assert_eq!(outbox.resent, 3);

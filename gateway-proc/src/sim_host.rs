@@ -17,6 +17,7 @@ use protocol::{
     WeightsOutlet,
 };
 use shared::run_stats::LatencyHistogram;
+use zenoh::bytes::ZBytes;
 use zenoh::pubsub::Publisher;
 
 use crate::link::{self, Heard, Inbox, Link, PeerHosts, Side, Wakeup};
@@ -87,7 +88,7 @@ struct SimHost<'a> {
     status_out: Publisher<'static>,
     /// Per sim id: its transitions' and its episodes' publishers.
     publishers: BTreeMap<u32, (Publisher<'static>, Publisher<'static>)>,
-    outbox: Outbox,
+    outbox: Outbox<ZBytes>,
     peers: PeerHosts,
     counters: Counters,
     /// The newest control sample published here, as its frame (a repeat is not published again).
@@ -157,7 +158,7 @@ impl SimHost<'_> {
                     | if first { BatchHeader::FIRST_FROM_GATEWAY } else { 0 },
                 ..received
             };
-            let frame = encode_frame(&header, sample.payload());
+            let frame = ZBytes::from(encode_frame(&header, sample.payload()));
             drop(sample);
             link::put(&self.publishers_of(header.sim_id)?.0, frame.clone())?;
             self.outbox
@@ -227,13 +228,7 @@ impl SimHost<'_> {
 
     /// Resend stage: batches without an acknowledgement for `gateway.resend_ms` go again, in order.
     fn resend(&mut self, after: Duration) -> Result<()> {
-        let due: Vec<(u32, Vec<u8>)> = self
-            .outbox
-            .due_for_resend(after, Instant::now())
-            .into_iter()
-            .map(|(sim, frame)| (sim, frame.to_vec()))
-            .collect();
-        for (sim, frame) in due {
+        for (sim, frame) in self.outbox.due_for_resend(after, Instant::now()) {
             link::put(&self.publishers_of(sim)?.0, frame)?;
         }
         Ok(())

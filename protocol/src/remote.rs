@@ -127,26 +127,17 @@ pub unsafe trait Plain: Copy + Default + 'static {
     const NAME: &'static str;
 }
 
-// SAFETY: repr(C) structs of u32 / u64 / f64 / byte fields laid out without padding (checked by the sizes in
-// the test below), and the primitive words of the observation and transition records.
-unsafe impl Plain for BatchHeader {
-    const NAME: &'static str = "BatchHeader";
+/// `Plain` for each type, named as it is spelled.
+macro_rules! plain {
+    ($($ty:ty),*) => {
+        // SAFETY: repr(C) structs of u32 / u64 / f64 / byte fields laid out without padding (checked by the sizes
+        // in the test below), and the primitive words of the observation and transition records.
+        $(unsafe impl Plain for $ty {
+            const NAME: &'static str = stringify!($ty);
+        })*
+    };
 }
-unsafe impl Plain for WeightsHeader {
-    const NAME: &'static str = "WeightsHeader";
-}
-unsafe impl Plain for ControlRecord {
-    const NAME: &'static str = "ControlRecord";
-}
-unsafe impl Plain for FinishedEpisodeRecord {
-    const NAME: &'static str = "FinishedEpisodeRecord";
-}
-unsafe impl Plain for u32 {
-    const NAME: &'static str = "u32";
-}
-unsafe impl Plain for f32 {
-    const NAME: &'static str = "f32";
-}
+plain!(BatchHeader, WeightsHeader, ControlRecord, FinishedEpisodeRecord, u32, f32);
 
 const MAGIC: [u8; 4] = *b"MNVF";
 /// magic, protocol version, header size, record size, record count, the types' tag.
