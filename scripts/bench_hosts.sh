@@ -102,6 +102,30 @@ config_args=(--config "$PWD/configs/stress.toml" --set "pipeline.num_sims=$sim_h
 read -r -a actor_args <<< "$("$bin_dir/learner-proc" train "${config_args[@]}" --print-actor-args)" \
     || usage_error "the config is refused (see above)"
 
+# `start_across_hosts DIR RUN CONFIG_ARGS...`: the learner and its gateway on host 0, a gateway, an actor and a
+# sim on each other host, in the background; sets the caller's `learner` (its pid) and adds the others to its
+# `pids`. Logs in DIR; the actors' and sims' counters in DIR/stats/.
+start_across_hosts() {
+    local dir=$1 run=$2 i
+    shift 2
+    mkdir -p "$dir/stats"
+    on_host 0 "$bin_dir/gateway-proc" --side learner --host learner --run "$run" "$@" 2> "$dir/gateway-0.log" &
+    pids+=($!)
+    on_host 0 "$bin_dir/learner-proc" train --run "$run" --run-dir "$dir/run" "$@" 2> "$dir/learner.log" &
+    learner=$!
+    for ((i = 1; i <= sim_hosts; i++)); do
+        on_host "$i" "$bin_dir/gateway-proc" --side sims --host "sims-$i" --run "$run" "$@" \
+            2> "$dir/gateway-$i.log" &
+        pids+=($!)
+        on_host "$i" "$bin_dir/actor-proc" serve --run "$run" "${actor_args[@]}" --stats "$dir/stats/actor-$i.json" \
+            2> "$dir/actor-$i.log" &
+        pids+=($!)
+        on_host "$i" "$bin_dir/sim-proc" train --run "$run" --sim-id "$(( i - 1 ))" "$@" \
+            --stats "$dir/stats/sim-$(( i - 1 )).json" 2> "$dir/sim-$i.log" &
+        pids+=($!)
+    done
+}
+
 # `layout one|hosts`: one run; prints "seconds env_steps updates".
 run_layout() {
     local layout=$1 dir="$work/$1" run="bench-$1-$tag" pids=() learner start end i
@@ -118,22 +142,7 @@ run_layout() {
             pids+=($!)
         done
     else
-        on_host 0 "$bin_dir/gateway-proc" --side learner --host learner --run "$run" "${config_args[@]}" \
-            2> "$dir/gateway-0.log" &
-        pids+=($!)
-        on_host 0 "$bin_dir/learner-proc" train --run "$run" --run-dir "$dir/run" "${config_args[@]}" \
-            2> "$dir/learner.log" &
-        learner=$!
-        for ((i = 1; i <= sim_hosts; i++)); do
-            on_host "$i" "$bin_dir/gateway-proc" --side sims --host "sims-$i" --run "$run" "${config_args[@]}" \
-                2> "$dir/gateway-$i.log" &
-            pids+=($!)
-            on_host "$i" "$bin_dir/actor-proc" serve --run "$run" "${actor_args[@]}" 2> "$dir/actor-$i.log" &
-            pids+=($!)
-            on_host "$i" "$bin_dir/sim-proc" train --run "$run" --sim-id "$(( i - 1 ))" "${config_args[@]}" \
-                2> "$dir/sim-$i.log" &
-            pids+=($!)
-        done
+        start_across_hosts "$dir" "$run" "${config_args[@]}"
     fi
     wait "$learner" || { echo "bench_hosts.sh: the $layout learner failed:" >&2; tail -5 "$dir/learner.log" >&2; exit 1; }
     end=$(date +%s.%N)
@@ -151,23 +160,7 @@ soak() {
     mkdir -p "$dir/stats"
     local soak_args=("${config_args[@]}" --set "learner.total_steps=1000000000" --set "gateway.lease_ms=1000"
                      --set "gateway.host_timeout_ms=1000")
-    on_host 0 "$bin_dir/gateway-proc" --side learner --host learner --run "$run" "${soak_args[@]}" \
-        2> "$dir/gateway-0.log" &
-    pids+=($!)
-    on_host 0 "$bin_dir/learner-proc" train --run "$run" --run-dir "$dir/run" "${soak_args[@]}" \
-        2> "$dir/learner.log" &
-    learner=$!
-    for ((i = 1; i <= sim_hosts; i++)); do
-        on_host "$i" "$bin_dir/gateway-proc" --side sims --host "sims-$i" --run "$run" "${soak_args[@]}" \
-            2> "$dir/gateway-$i.log" &
-        pids+=($!)
-        on_host "$i" "$bin_dir/actor-proc" serve --run "$run" "${actor_args[@]}" --stats "$dir/stats/actor-$i.json" \
-            2> "$dir/actor-$i.log" &
-        pids+=($!)
-        on_host "$i" "$bin_dir/sim-proc" train --run "$run" --sim-id "$(( i - 1 ))" "${soak_args[@]}" \
-            --stats "$dir/stats/sim-$(( i - 1 )).json" 2> "$dir/sim-$i.log" &
-        pids+=($!)
-    done
+    start_across_hosts "$dir" "$run" "${soak_args[@]}"
     RANDOM=1
     # The cuts start after a tenth of the run and end before its last tenth, evenly spaced.
     local gap=$(( total_ms * 8 / 10 / (cuts > 0 ? cuts : 1) )) start_ms=$(( total_ms / 10 ))
