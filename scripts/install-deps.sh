@@ -2,7 +2,9 @@
 # Installs what the test suite needs beyond a Rust toolchain, and does nothing when it is all there:
 # - Debian packages: ROS 1's master (rosmaster), rospy, rostopic and the standard message packages, which the
 #   robot bridge's test talks to, and the two build dependencies of its ROS client (openssl-sys wants
-#   libssl-dev and pkg-config). Needs root (or sudo) and Debian 12's archive.
+#   libssl-dev and pkg-config); the openssl command, which makes the certificates of the test across hosts over
+#   TLS; iproute2 and util-linux, whose ip, nsenter and unshare make its hosts. Needs root (or sudo) and
+#   Debian 12's archive.
 # - Python packages: numpy (the Python policy reader and its test) and tensorboard (whose own reader checks
 #   the learner's event files).
 # scripts/test.sh runs it first; run it alone to set up a machine.
@@ -10,6 +12,7 @@ set -euo pipefail
 
 debian_packages=(
     libssl-dev pkg-config
+    openssl iproute2 util-linux
     ros-core
     python3-rospy
     python3-rostopic

@@ -27,6 +27,29 @@ pub enum Side {
     Sims,
 }
 
+/// zenoh's TLS keys for this side: the learner host listens with its certificate and checks the others' with
+/// `tls_mutual`; the others check the learner host's against the root CA and present theirs with `tls_mutual`.
+/// Every file is checked here first, so that a missing one is named rather than a link that never comes up.
+fn tls_settings(side: Side, config: &GatewayConfig) -> Result<Vec<(&'static str, String)>> {
+    let file = |key: &str, path: &str| -> Result<String> {
+        std::fs::File::open(path).map_err(|e| anyhow!("gateway.{key} = {path:?}: cannot read it: {e}"))?;
+        Ok(serde_json_string(path))
+    };
+    let mut settings = vec![
+        ("transport/link/tls/root_ca_certificate", file("tls_root_ca", &config.tls_root_ca)?),
+        ("transport/link/tls/enable_mtls", config.tls_mutual.to_string()),
+    ];
+    let (certificate, private_key) = match side {
+        Side::Learner => ("transport/link/tls/listen_certificate", "transport/link/tls/listen_private_key"),
+        Side::Sims => ("transport/link/tls/connect_certificate", "transport/link/tls/connect_private_key"),
+    };
+    if side == Side::Learner || config.tls_mutual {
+        settings.push((certificate, file("tls_certificate", &config.tls_certificate)?));
+        settings.push((private_key, file("tls_private_key", &config.tls_private_key)?));
+    }
+    Ok(settings)
+}
+
 /// A zenoh session of the run.
 pub struct Link {
     pub session: zenoh::Session,
@@ -51,6 +74,11 @@ impl Link {
         set(&mut zenoh_config, "transport/link/tx/lease", &config.lease_ms.to_string())?;
         // Each sample carries its publisher's clock, so a host can tell how long the weights took to arrive.
         set(&mut zenoh_config, "timestamping/enabled", "{ router: true, peer: true, client: true }")?;
+        if config.endpoint.starts_with("tls/") {
+            for (key, value) in tls_settings(side, config)? {
+                set(&mut zenoh_config, key, &value)?;
+            }
+        }
         match side {
             Side::Learner => set(&mut zenoh_config, "listen/endpoints", &format!("[{endpoint}]"))?,
             Side::Sims => {
@@ -268,4 +296,41 @@ impl PeerHosts {
 /// A status sample's host status.
 pub fn status_of(sample: &Sample) -> Result<HostStatus> {
     HostStatus::from_bytes(&sample.payload().to_bytes()).context("a status sample")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tls_settings_give_each_side_its_keys_and_name_a_missing_file() {
+        let dir = std::env::temp_dir().join(format!("gateway-tls-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = |name: &str| {
+            let path = dir.join(name);
+            std::fs::write(&path, "PEM").unwrap();
+            path.display().to_string()
+        };
+        let mut config = GatewayConfig {
+            endpoint: "tls/10.0.0.1:7447".into(),
+            tls_root_ca: file("ca.pem"),
+            tls_certificate: file("host.pem"),
+            tls_private_key: file("host.key"),
+            ..GatewayConfig::default()
+        };
+        let keys = |side, config: &GatewayConfig| -> Vec<&'static str> {
+            tls_settings(side, config).unwrap().into_iter().map(|(k, _)| k).collect()
+        };
+        let listen = keys(Side::Learner, &config);
+        assert!(listen.contains(&"transport/link/tls/listen_certificate"), "{listen:?}");
+        let connect = keys(Side::Sims, &config);
+        assert!(!connect.iter().any(|k| k.contains("certificate") && !k.contains("root_ca")), "{connect:?}");
+        config.tls_mutual = true;
+        let connect = keys(Side::Sims, &config);
+        assert!(connect.contains(&"transport/link/tls/connect_private_key"), "{connect:?}");
+        config.tls_private_key = dir.join("missing.key").display().to_string();
+        let err = tls_settings(Side::Sims, &config).unwrap_err().to_string();
+        assert!(err.contains("gateway.tls_private_key") && err.contains("missing.key"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -33,6 +33,8 @@ struct Cli {
 
 fn main() -> ExitCode {
     protocol::signals::install();
+    // zenoh's own log (why a link does not come up: an address, a certificate) when RUST_LOG asks for it.
+    zenoh::try_init_log_from_env();
     let cli = Cli::parse();
     let result = cli
         .config

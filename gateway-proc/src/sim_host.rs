@@ -67,6 +67,7 @@ pub fn run(gateway: Gateway) -> Result<()> {
         weights_version: 0,
         stop_seen: false,
         sims_seen: false,
+        unreached_since: Some(Instant::now()),
         link,
         gateway: &gateway,
         ports: &ports,
@@ -96,6 +97,9 @@ struct SimHost<'a> {
     weights_version: u64,
     stop_seen: bool,
     sims_seen: bool,
+    /// Since when the learner host has not been heard from, until it is (then None): said once after a host
+    /// timeout, since a link that does not come up is otherwise silent.
+    unreached_since: Option<Instant>,
 }
 
 impl SimHost<'_> {
@@ -241,11 +245,23 @@ impl SimHost<'_> {
         for (theirs, heard) in self.peers.exchange(&status, &self.status_out, &self.status_in)? {
             match heard {
                 Heard::Joined if theirs.learner_host => {
+                    self.unreached_since = None;
                     self.gateway.say(&format!("learner host {:?} reached", theirs.host))
                 }
                 Heard::Refused(why) => self.gateway.say(&why),
                 _ => {}
             }
+        }
+        let timeout = Duration::from_millis(self.gateway.config.gateway.host_timeout_ms);
+        if self.unreached_since.is_some_and(|since| since.elapsed() >= timeout) {
+            self.unreached_since = None;
+            let endpoint = &self.gateway.config.gateway.endpoint;
+            self.gateway.say(&format!(
+                "the learner host at {endpoint} not reached after {:.1} s; trying on. Check its address and port \
+                 (is its gateway running?){}; RUST_LOG=zenoh=debug on this gateway shows zenoh's reason",
+                timeout.as_secs_f64(),
+                if endpoint.starts_with("tls/") { " and the certificates (docs/hosts.md)" } else { "" }
+            ));
         }
         for lost in self.peers.lost(Instant::now()) {
             if lost.status.learner_host {

@@ -614,9 +614,20 @@ impl Default for PipelineConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GatewayConfig {
-    /// The zenoh endpoint of the learner host, e.g. "tcp/10.0.0.1:7447" (TCP: the one zenoh transport built in;
-    /// an encrypted link, zenoh's TLS, would need its `transport_tls` feature).
+    /// The zenoh endpoint of the learner host: "tcp/10.0.0.1:7447", or "tls/10.0.0.1:7447" for links encrypted
+    /// with TLS (then the `tls_*` keys; the learner host's certificate must name that address).
     pub endpoint: String,
+    /// With a "tls/" endpoint: the PEM file of the certificate authority every host trusts (it signed the learner
+    /// host's certificate, and with `tls_mutual` every host's).
+    pub tls_root_ca: String,
+    /// With a "tls/" endpoint: this host's certificate and private key (PEM files). The learner host's gateway
+    /// presents them to every host that connects; the others present theirs only with `tls_mutual`. The same
+    /// paths on every host (the hosts compare their configs), each holding that host's own files.
+    pub tls_certificate: String,
+    pub tls_private_key: String,
+    /// The learner host also checks the certificate of every host that connects (mutual TLS): only hosts with a
+    /// certificate of `tls_root_ca` can join the run.
+    pub tls_mutual: bool,
     /// A zenoh JSON5 config file (interfaces, timeouts, queues) read before the endpoint and scouting are set;
     /// empty: zenoh's defaults.
     pub zenoh_config: String,
@@ -638,6 +649,10 @@ impl Default for GatewayConfig {
     fn default() -> Self {
         Self {
             endpoint: "tcp/127.0.0.1:7447".to_string(),
+            tls_root_ca: String::new(),
+            tls_certificate: String::new(),
+            tls_private_key: String::new(),
+            tls_mutual: false,
             zenoh_config: String::new(),
             heartbeat_ms: 100,
             host_timeout_ms: 3000,
@@ -1200,14 +1215,45 @@ impl Config {
     fn validate_gateway(&self) -> Result<(), Error> {
         let g = &self.gateway;
         let (scheme, address) = g.endpoint.split_once('/').unwrap_or(("", ""));
-        if scheme != "tcp" || !address.contains(':') {
+        if !matches!(scheme, "tcp" | "tls") || !address.contains(':') {
             return Err(Error::config(
                 "gateway.endpoint",
                 format!(
-                    "{:?} is not a TCP endpoint such as \"tcp/10.0.0.1:7447\" (zenoh is built with its TCP \
-                     transport only)",
+                    "{:?} is not a TCP or TLS endpoint such as \"tcp/10.0.0.1:7447\" or \"tls/10.0.0.1:7447\" \
+                     (zenoh is built with these two transports only)",
                     g.endpoint
                 ),
+            ));
+        }
+        let tls_files = [
+            ("gateway.tls_root_ca", &g.tls_root_ca),
+            ("gateway.tls_certificate", &g.tls_certificate),
+            ("gateway.tls_private_key", &g.tls_private_key),
+        ];
+        for (key, path) in tls_files {
+            if scheme == "tls" && path.is_empty() {
+                return Err(Error::config(
+                    key,
+                    format!(
+                        "the endpoint {:?} is TLS: give the PEM file (docs/hosts.md, \"Encrypted links\")",
+                        g.endpoint
+                    ),
+                ));
+            }
+            if scheme == "tcp" && !path.is_empty() {
+                return Err(Error::config(
+                    key,
+                    format!(
+                        "is set, but the endpoint {:?} is plain TCP: use a \"tls/\" endpoint to encrypt",
+                        g.endpoint
+                    ),
+                ));
+            }
+        }
+        if scheme == "tcp" && g.tls_mutual {
+            return Err(Error::config(
+                "gateway.tls_mutual",
+                format!("is set, but the endpoint {:?} is plain TCP: use a \"tls/\" endpoint", g.endpoint),
             ));
         }
         at_least("gateway.heartbeat_ms", g.heartbeat_ms as f64, 1.0)?;
@@ -1850,15 +1896,19 @@ mod tests {
     }
 
     #[test]
-    fn a_gateway_needs_a_tcp_endpoint_and_a_host_timeout_of_several_heartbeats() {
+    fn a_gateway_needs_a_tcp_or_tls_endpoint_and_a_host_timeout_of_several_heartbeats() {
         let refused = |set: &str| {
             Config::default()
                 .apply_overrides(&[set.to_string()])
                 .unwrap_err()
                 .to_string()
         };
+        let err = refused("gateway.endpoint=\"udp/10.0.0.1:7447\"");
+        assert!(err.contains("gateway.endpoint") && err.contains("TCP or TLS"), "{err}");
         let err = refused("gateway.endpoint=\"tls/10.0.0.1:7447\"");
-        assert!(err.contains("gateway.endpoint") && err.contains("TCP transport only"), "{err}");
+        assert!(err.contains("gateway.tls_root_ca") && err.contains("PEM"), "{err}");
+        let err = refused("gateway.tls_mutual=true");
+        assert!(err.contains("gateway.tls_mutual") && err.contains("plain TCP"), "{err}");
         let err = refused("gateway.endpoint=\"tcp/nowhere\"");
         assert!(err.contains("gateway.endpoint"), "{err}");
         let err = refused("gateway.host_timeout_ms=200");
@@ -1867,6 +1917,11 @@ mod tests {
         c.apply_overrides(&["gateway.endpoint=\"tcp/10.0.0.1:7447\"".to_string()])
             .unwrap();
         assert_eq!(c.gateway.endpoint, "tcp/10.0.0.1:7447");
+        let tls = ["gateway.endpoint=\"tls/10.0.0.1:7447\"", "gateway.tls_root_ca=\"ca.pem\"",
+                   "gateway.tls_certificate=\"host.pem\"", "gateway.tls_private_key=\"host.key\"",
+                   "gateway.tls_mutual=true"];
+        c.apply_overrides(&tls.map(String::from)).unwrap();
+        assert!(c.gateway.tls_mutual && c.gateway.tls_root_ca == "ca.pem");
     }
 
     #[test]
