@@ -74,6 +74,12 @@ impl Brain {
         self.origin
     }
 
+    /// Whether it has a policy to act with: a deterministic brain has none before its first weights (its random
+    /// actions then are exploration, which a deterministic actor was not asked for).
+    pub fn has_policy_for_deterministic(&self) -> bool {
+        !self.deterministic || self.origin != ParamsOrigin::None
+    }
+
     /// The weights version stamped on action batches (0: random actions).
     pub fn weights_version(&self) -> u64 {
         match self.origin {
@@ -243,6 +249,20 @@ mod tests {
             "{err:#}"
         );
         assert_eq!(brain.weights_version(), 1);
+    }
+
+    #[test]
+    fn a_deterministic_brain_has_no_policy_before_its_first_weights() {
+        let layout = layout();
+        let params = params(&layout);
+        let exploring = Brain::new(layout.clone(), 4, OBS_DIM, 1, false).unwrap();
+        assert!(exploring.has_policy_for_deterministic());
+        let mut deterministic = Brain::new(layout.clone(), 4, OBS_DIM, 1, true).unwrap();
+        assert!(!deterministic.has_policy_for_deterministic());
+        deterministic
+            .load_weights(&sealed(layout.hash, 1, 0, &params), &params)
+            .unwrap();
+        assert!(deterministic.has_policy_for_deterministic());
     }
 
     #[test]

@@ -106,9 +106,12 @@ impl NetArgs {
 /// The run and its service sizes (must match every other process of the run).
 #[derive(Args, Debug, Clone)]
 pub struct RunArgs {
-    /// The run's namespace: services `maneuver/<run>/...`.
+    /// The run's namespace: services `<service root>/<run>/...`.
     #[arg(long)]
     pub run: String,
+    /// The root of the run's service names (`pipeline.service_root`).
+    #[arg(long, default_value_t = ProtocolConfig::default().service_root)]
+    pub service_root: String,
     /// Envs per observation batch.
     #[arg(long, default_value_t = ProtocolConfig::default().num_envs)]
     pub num_envs: usize,
@@ -126,6 +129,7 @@ impl RunArgs {
             num_envs: self.num_envs,
             step_buffer: self.step_buffer,
             peer_timeout_ms: self.peer_timeout_ms,
+            service_root: self.service_root.clone(),
             ..ProtocolConfig::default()
         }
     }
@@ -135,7 +139,9 @@ impl RunArgs {
 #[command(group(
     ArgGroup::new("set_by_the_config")
         .multiple(true)
-        .args(["hidden", "no_batch_norm", "bn_eps", "log_std_min", "log_std_max", "num_envs", "seed"])
+        .args([
+            "hidden", "no_batch_norm", "bn_eps", "log_std_min", "log_std_max", "num_envs", "seed", "service_root"
+        ])
         .conflicts_with("config")
 ))]
 pub struct ServeArgs {
@@ -198,13 +204,12 @@ impl ServeArgs {
         }
         let config = self.load_config()?;
         let learner = &config.learner;
+        let flags = self.run.protocol();
         Ok(Resolved {
             protocol: ProtocolConfig {
-                num_envs: config.pipeline.num_envs,
-                observation_len: config.task.observation.len(),
-                service_root: config.pipeline.service_root.clone(),
-                config_hash: Some(config.hash()),
-                ..self.run.protocol()
+                step_buffer: flags.step_buffer,
+                peer_timeout_ms: flags.peer_timeout_ms,
+                ..ProtocolConfig::of_run(&config)
             },
             arch: PolicyArch::from_config(&config),
             seed: learner.seed,

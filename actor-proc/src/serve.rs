@@ -281,8 +281,14 @@ fn serve(
                 if pending.is_empty() {
                     log.say(&format!(
                         "sim {} asks for weights version {} or newer; waiting for them",
-                        header.sim_id, header.weights_version
+                        header.sim_id,
+                        header.weights_version.max(1)
                     ));
+                }
+                if !driver_has_policy(driver) {
+                    // A robot's bridge sends on without waiting for answers: only its newest observation is
+                    // worth answering once the first weights come (a sim has one batch out at a time).
+                    pending.retain(|p| p.header.sim_id != header.sim_id);
                 }
                 pending.push_back(Pending {
                     header,
@@ -298,10 +304,19 @@ fn serve(
     }
 }
 
-/// Whether the weights in use are as new as the batch asks (a policy file or the classical controller answer
-/// anything).
+/// Whether a batch can be answered now (a policy file or the classical controller answer anything): an actor on
+/// the learner's weights waits for the version the batch asks for, and a deterministic one (a robot watching a
+/// policy learn) also for the learner's first weights, so that the robot does not drive with random actions
+/// meanwhile.
 fn weights_ready(driver: &Driver, listen_to_learner: bool, header: &BatchHeader) -> bool {
-    !listen_to_learner || driver.weights_version() >= header.weights_version
+    !listen_to_learner || (driver_has_policy(driver) && driver.weights_version() >= header.weights_version)
+}
+
+fn driver_has_policy(driver: &Driver) -> bool {
+    match driver {
+        Driver::Policy(brain) => brain.has_policy_for_deterministic(),
+        Driver::Classical(_) => true,
+    }
 }
 
 fn take_newest_weights(

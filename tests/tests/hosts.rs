@@ -10,15 +10,15 @@
 //! Needs root (or CAP_SYS_ADMIN) for the namespaces, and the release binaries, as `scripts/test.sh` builds them.
 
 use std::path::Path;
-use std::process::Command;
 use std::time::Duration;
 
-use pipeline_tests::{Proc, ScratchDir, workspace_binary};
+use pipeline_tests::{Proc, ScratchDir};
 use shared::run_stats::{ActorStats, LearnerStats, SimStats};
 
 #[path = "support/hosts.rs"]
+#[allow(dead_code)] // the TLS files are for the robot host's test
 mod hosts;
-use hosts::{Host, Network};
+use hosts::{Network, actor_args, read, spawn};
 
 const RUN: &str = "hosts";
 
@@ -41,43 +41,17 @@ fn config_args(network: &Network) -> Vec<String> {
     args
 }
 
-fn spawn(host: &Host, name: &str, program: &str, args: &[String]) -> Proc {
-    let mut command = host.command(workspace_binary(program));
-    command.args(args);
-    Proc::spawn_command(&format!("{name}@{}", host.name), command)
-}
-
-fn gateway(host: &Host, side: &str, config: &[String]) -> Proc {
-    let mut args = vec!["--side".into(), side.into(), "--host".into(), host.name.clone(), "--run".into(), RUN.into()];
-    args.extend_from_slice(config);
-    spawn(host, "gateway", "gateway-proc", &args)
-}
-
-fn read<T: serde::de::DeserializeOwned>(path: &Path) -> T {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}\n{text}", path.display()))
-}
-
 #[test]
 fn a_run_across_three_hosts_survives_cuts_and_gateway_restarts() {
-    let network = Network::create("t", 2);
+    let network = Network::create("t", &["sims-1", "sims-2"]);
     let scratch = ScratchDir::new(&pipeline_tests::unique_run("hosts"));
     let dir = scratch.path();
     let config = config_args(&network);
-    let actor_args: Vec<String> = {
-        let out = Command::new(workspace_binary("learner-proc"))
-            .arg("train")
-            .args(&config)
-            .arg("--print-actor-args")
-            .output()
-            .expect("learner-proc --print-actor-args");
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        String::from_utf8(out.stdout).unwrap().split_whitespace().map(String::from).collect()
-    };
+    let actor_args = actor_args(&config);
     let [learner_host, sims_1, sims_2] = [&network.hosts[0], &network.hosts[1], &network.hosts[2]];
     let mut on_sim_hosts = Vec::new();
 
-    let mut learner_gateway = gateway(learner_host, "learner", &config);
+    let mut learner_gateway = hosts::gateway(learner_host, "learner", RUN, &config);
     learner_gateway.wait_for_line("listening on", Duration::from_secs(20));
     let mut learner_args = vec!["train".to_string(), "--run".into(), RUN.into(), "--run-dir".into()];
     learner_args.push(dir.join("run").display().to_string());
@@ -88,7 +62,7 @@ fn a_run_across_three_hosts_survives_cuts_and_gateway_restarts() {
     // Sim host `i`'s gateway, actor and sim (its `life`-th start); their stats files are named by both.
     let start_sim_host = |i: usize, life: usize| {
         let host = &network.hosts[i + 1];
-        let gateway = gateway(host, "sims", &config);
+        let gateway = hosts::gateway(host, "sims", RUN, &config);
         let mut actor = vec!["serve".to_string(), "--run".into(), RUN.into(), "--stats".into()];
         actor.push(dir.join(format!("actor-{i}-{life}.json")).display().to_string());
         actor.extend_from_slice(&actor_args);
@@ -120,13 +94,13 @@ fn a_run_across_three_hosts_survives_cuts_and_gateway_restarts() {
     std::thread::sleep(Duration::from_millis(300));
     on_sim_hosts[1].0.kill();
     std::thread::sleep(Duration::from_millis(500));
-    on_sim_hosts[1].0 = gateway(sims_2, "sims", &config);
+    on_sim_hosts[1].0 = hosts::gateway(sims_2, "sims", RUN, &config);
     progress(&mut learner);
 
     // The learner host's gateway killed: its successor does not know what was forwarded.
     learner_gateway.kill();
     std::thread::sleep(Duration::from_millis(500));
-    learner_gateway = gateway(learner_host, "learner", &config);
+    learner_gateway = hosts::gateway(learner_host, "learner", RUN, &config);
     for host in ["sims-1", "sims-2"] {
         learner_gateway.wait_for_line(&format!("host \"{host}\" joined"), Duration::from_secs(20));
     }

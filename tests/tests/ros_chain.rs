@@ -19,7 +19,7 @@ use shared::robot::RobotParams;
 
 #[path = "support/ros.rs"]
 mod ros;
-use ros::{free_port, parse, require_ros, spawn_robot, start_master};
+use ros::{free_port, here, parse, require_ros, spawn_robot, start_master};
 #[path = "support/chain.rs"]
 mod chain;
 use chain::{STATE_TIMEOUT_MS, last_state};
@@ -40,7 +40,7 @@ fn a_trained_policy_drives_the_ros_robot_and_a_killed_actor_stops_it() {
     let mut master = start_master(port, dir);
     let actor = chain::spawn_actor(&[], run.as_str(), &policy);
     let config = chain::bridge_config("");
-    let (mut bridge, mut standin, _) = spawn_robot(run.as_str(), &config, &params, &[], port, dir);
+    let (mut bridge, mut standin, _) = spawn_robot(&here, run.as_str(), &config, &params, &[], port, dir);
 
     chain::reach_goals(&mut bridge, &mut standin, period);
     let (mut actor, _) = chain::kill_actor_and_resume(&mut bridge, &mut standin, actor, period, || {
@@ -103,7 +103,7 @@ fn a_pose_goal_sent_as_a_ros_pose_is_reached_in_position_and_heading() {
     let mut actor = Proc::spawn_command("actor-proc", actor_cmd);
     actor.wait_for_next("serving", Duration::from_secs(20));
     let config = format!("{task}[safety]\nstate_timeout_ms = {STATE_TIMEOUT_MS}\n");
-    let (mut bridge, mut standin, _) = spawn_robot(run.as_str(), &config, &params, &[], port, dir);
+    let (mut bridge, mut standin, _) = spawn_robot(&here, run.as_str(), &config, &params, &[], port, dir);
 
     for goal in POSE_GOALS {
         standin.say(&format!("goal {} {} {}", goal[0], goal[1], goal[2]));

@@ -168,7 +168,7 @@ fn the_bridge_observes_the_robots_laser_and_stops_when_its_scans_stop() {
     let port = free_port();
     let _master = start_master(port, dir);
     scan_case(&run, "", |config, standin_args| {
-        ros::spawn_robot(run.as_str(), config, &RobotParams::default(), standin_args, port, dir)
+        ros::spawn_robot(&ros::here, run.as_str(), config, &RobotParams::default(), standin_args, port, dir)
     });
 }
 

@@ -4,8 +4,10 @@
 //! holds a bridge; every other host has a veth link to it, which a test can take down and up (a cut).
 
 use std::ffi::OsStr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
+
+use pipeline_tests::{Proc, workspace_binary};
 
 fn run(program: &str, args: &[&str]) {
     let out = Command::new(program)
@@ -55,7 +57,8 @@ pub struct Network {
 }
 
 impl Network {
-    pub fn create(tag: &str, sim_hosts: usize) -> Self {
+    /// The learner host and one host per name of `others`, each with its link to the learner host.
+    pub fn create(tag: &str, others: &[&str]) -> Self {
         let id = std::process::id() % 100_000;
         let mount_dir = PathBuf::from(format!("/run/mnv-hosts-{tag}-{id}"));
         std::fs::create_dir_all(&mount_dir).expect("create the mount-namespace directory under /run");
@@ -67,7 +70,7 @@ impl Network {
             hosts: Vec::new(),
             mount_dir,
         };
-        for i in 0..=sim_hosts {
+        for i in 0..=others.len() {
             let netns = format!("mnv{tag}{id}h{i}");
             let mount_ns = network.mount_dir.join(format!("h{i}"));
             run("ip", &["netns", "add", &netns]);
@@ -104,7 +107,7 @@ impl Network {
                 link = Some(end);
             }
             network.hosts.push(Host {
-                name: if i == 0 { "learner".into() } else { format!("sims-{i}") },
+                name: if i == 0 { "learner".into() } else { others[i - 1].into() },
                 address,
                 netns,
                 mount_ns,
@@ -125,4 +128,68 @@ impl Drop for Network {
         let _ = Command::new("umount").arg(&self.mount_dir).status();
         let _ = std::fs::remove_dir(&self.mount_dir);
     }
+}
+
+/// `program` of the workspace on `host`, named `name@host` in reports.
+pub fn spawn(host: &Host, name: &str, program: &str, args: &[String]) -> Proc {
+    let mut command = host.command(workspace_binary(program));
+    command.args(args);
+    Proc::spawn_command(&format!("{name}@{}", host.name), command)
+}
+
+/// The gateway of `host` on its `side` of `run`.
+pub fn gateway(host: &Host, side: &str, run: &str, config: &[String]) -> Proc {
+    let mut args = vec!["--side".into(), side.into(), "--host".into(), host.name.clone(), "--run".into(), run.into()];
+    args.extend_from_slice(config);
+    spawn(host, "gateway", "gateway-proc", &args)
+}
+
+/// `--print-actor-args` of the run's config.
+pub fn actor_args(config: &[String]) -> Vec<String> {
+    let out = Command::new(workspace_binary("learner-proc"))
+        .arg("train")
+        .args(config)
+        .arg("--print-actor-args")
+        .output()
+        .expect("learner-proc --print-actor-args");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap().split_whitespace().map(String::from).collect()
+}
+
+/// A stats file of a process.
+pub fn read<T: serde::de::DeserializeOwned>(path: &Path) -> T {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}\n{text}", path.display()))
+}
+
+/// A certificate authority and one certificate signed by it for `address` (an IP address, as zenoh checks the
+/// learner host's name against its endpoint), made with the openssl command in `dir`: the gateway's
+/// `tls_root_ca`, `tls_certificate` and `tls_private_key`. Every test host reads the same files (they share the
+/// file system), so the one certificate serves the learner host and, for mutual TLS, every other host.
+pub fn tls_files(dir: &Path, address: &str) -> [PathBuf; 3] {
+    let [ca, ca_key, certificate, key, request, extensions] =
+        ["ca.pem", "ca.key", "host.pem", "host.key", "host.csr", "host.ext"].map(|f| dir.join(f));
+    std::fs::write(
+        &extensions,
+        format!(
+            "subjectAltName=IP:{address}\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature\n\
+             extendedKeyUsage=serverAuth,clientAuth\n"
+        ),
+    )
+    .unwrap();
+    let [ca_s, ca_key_s, certificate_s, key_s, request_s, extensions_s] =
+        [&ca, &ca_key, &certificate, &key, &request, &extensions].map(|p| p.to_str().expect("utf-8").to_string());
+    let openssl = |args: &[&str]| {
+        let out = Command::new("openssl").args(args).output().expect("cannot run openssl (the TLS files)");
+        assert!(out.status.success(), "openssl {}: {}", args.join(" "), String::from_utf8_lossy(&out.stderr));
+    };
+    let new_key = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout"];
+    let authority = [ca_key_s.as_str(), "-out", &ca_s, "-days", "2", "-subj", "/CN=test-ca"];
+    openssl(&[&["req", "-x509"], &new_key[..], &authority].concat());
+    openssl(&[&["req"], &new_key[..], &[&key_s, "-out", &request_s, "-subj", "/CN=learner"]].concat());
+    openssl(&[
+        "x509", "-req", "-in", &request_s, "-CA", &ca_s, "-CAkey", &ca_key_s, "-CAcreateserial", "-out", &certificate_s,
+        "-days", "2", "-extfile", &extensions_s,
+    ]);
+    [ca, certificate, key]
 }

@@ -2,12 +2,21 @@
 //! environment that keeps ROS traffic on 127.0.0.1, the bridge and the rospy stand-in of the robot
 //! (`robot_standin.py`) started on it, and the stand-in's `tag T a b c` lines read back.
 
+use std::ffi::OsStr;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use pipeline_tests::{Proc, workspace_binary};
 use shared::robot::RobotParams;
+
+/// Makes the command that runs a program where the test wants it: on this machine ([`here`]), or on a test host
+/// of `support/hosts.rs` (`Host::command`).
+pub type Launch<'a> = &'a dyn Fn(&OsStr) -> Command;
+
+pub fn here(program: &OsStr) -> Command {
+    Command::new(program)
+}
 
 /// Fails the test, naming the install script, when ROS 1 is not installed.
 pub fn require_ros() {
@@ -62,12 +71,23 @@ pub fn parse(line: &str, tag: &str) -> Option<Vec<f64>> {
 
 /// `rosmaster --core` on `port`, once it listens.
 pub fn start_master(port: u16, home: &Path) -> Proc {
-    let mut master_cmd = Command::new("rosmaster");
+    start_master_on(&here, port, home)
+}
+
+/// `rosmaster --core` on `port` where `launch` runs it, once it answers a connection made there.
+pub fn start_master_on(launch: Launch, port: u16, home: &Path) -> Proc {
+    let mut master_cmd = launch(OsStr::new("rosmaster"));
     master_cmd.args(["--core", "-p", &port.to_string()]);
     ros_env(&mut master_cmd, port, home);
     let master = Proc::spawn_command("rosmaster", master_cmd);
     let up = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+    let listens = || {
+        let mut probe = launch(OsStr::new("/usr/bin/python3"));
+        probe.args(["-c", &format!("import socket; socket.create_connection(('127.0.0.1', {port}), 1)")]);
+        probe.stdout(Stdio::null()).stderr(Stdio::null());
+        probe.status().is_ok_and(|s| s.success())
+    };
+    while !listens() {
         assert!(
             up.elapsed() < Duration::from_secs(20),
             "rosmaster did not listen on port {port}"
@@ -87,8 +107,8 @@ pub fn ros_env(command: &mut Command, port: u16, home: &Path) {
 }
 
 /// The bridge on `run` with `config`, once it has reached the ROS master.
-fn spawn_bridge(run: &str, config: &Path, port: u16, home: &Path) -> Proc {
-    let mut bridge_cmd = Command::new(workspace_binary("bridge-proc"));
+fn spawn_bridge(launch: Launch, run: &str, config: &Path, port: u16, home: &Path) -> Proc {
+    let mut bridge_cmd = launch(workspace_binary("bridge-proc").as_os_str());
     bridge_cmd.args(["--run", run, "--config"]).arg(config);
     ros_env(&mut bridge_cmd, port, home);
     let mut bridge = Proc::spawn_command("bridge-proc", bridge_cmd);
@@ -111,9 +131,9 @@ pub fn standin_robot_args(params: &RobotParams) -> [String; 8] {
 }
 
 /// The rospy stand-in of the robot with `params` and its other arguments `extra`, once it is ready.
-fn spawn_standin(params: &RobotParams, extra: &[String], port: u16, home: &Path) -> Proc {
+fn spawn_standin(launch: Launch, params: &RobotParams, extra: &[String], port: u16, home: &Path) -> Proc {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/robot_standin.py");
-    let mut standin_cmd = Command::new("/usr/bin/python3");
+    let mut standin_cmd = launch(OsStr::new("/usr/bin/python3"));
     standin_cmd.arg(&script).args(standin_robot_args(params));
     standin_cmd.args(extra);
     ros_env(&mut standin_cmd, port, home);
@@ -124,9 +144,11 @@ fn spawn_standin(params: &RobotParams, extra: &[String], port: u16, home: &Path)
     standin
 }
 
-/// The bridge on `run` with the configuration `config` (TOML, written to `home`), and the stand-in with `params` and
-/// `standin_args`, once the bridge has the robot's state: (bridge, stand-in, the bridge's line saying so).
+/// The bridge on `run` with the configuration `config` (TOML, written to `home`), and the stand-in with `params`
+/// and `standin_args`, both where `launch` runs them, once the bridge has the robot's state: (bridge, stand-in,
+/// the bridge's line saying so).
 pub fn spawn_robot(
+    launch: Launch,
     run: &str,
     config: &str,
     params: &RobotParams,
@@ -136,8 +158,8 @@ pub fn spawn_robot(
 ) -> (Proc, Proc, String) {
     let path = home.join("bridge.toml");
     std::fs::write(&path, config).unwrap();
-    let mut bridge = spawn_bridge(run, &path, port, home);
-    let standin = spawn_standin(params, standin_args, port, home);
+    let mut bridge = spawn_bridge(launch, run, &path, port, home);
+    let standin = spawn_standin(launch, params, standin_args, port, home);
     let received = bridge.wait_for_next("robot state received", Duration::from_secs(20));
     (bridge, standin, received)
 }
