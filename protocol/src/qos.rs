@@ -79,12 +79,13 @@ impl Default for ProtocolConfig {
 }
 
 impl ProtocolConfig {
-    /// The protocol of a process that has the run's config: its env count, observation length and config hash,
-    /// the protocol's defaults otherwise (the actor's command line sets the same).
+    /// The protocol of a process that has the run's config: its env count, observation length, service root and
+    /// config hash, the protocol's defaults otherwise (the actor's command line sets the same).
     pub fn of_run(config: &shared::config::Config) -> Self {
         Self {
             num_envs: config.pipeline.num_envs,
             observation_len: config.task.observation.len(),
+            service_root: config.pipeline.service_root.clone(),
             config_hash: Some(config.hash()),
             ..Self::default()
         }

@@ -95,9 +95,8 @@ pub fn run(sim: &SimConfig, args: &EvalArgs) -> Result<()> {
     // One env: the protocol's runs are sequential and each goal's record is the runner's.
     let protocol_config = ProtocolConfig {
         num_envs: 1,
-        observation_len: sim.config.task.observation.len(),
-        service_root: sim.config.pipeline.service_root.clone(),
-        ..ProtocolConfig::default()
+        config_hash: None,
+        ..ProtocolConfig::of_run(&sim.config)
     };
     let node = RunNode::open(&run, Role::Sim, &protocol_config)?;
     let ports = StepPorts::open(&node)?;

@@ -294,6 +294,31 @@ fn end_refused_run(run: &RunName, learner: &mut Proc, sim: &mut Proc, actor: Opt
 }
 
 #[test]
+fn a_run_under_another_service_root_completes_with_every_process_on_it() {
+    // Each process must take the root from the config (the learner and the sim) or from the learner's actor
+    // arguments (an actor started as scripts/host.sh starts one): one on the default root would never meet the
+    // others, and the learner would not start.
+    let setup = Setup::new("root", 400);
+    let root = "pipeline.service_root=\"mnvroot\"";
+    let actor_args: Vec<String> = {
+        let args = ["train", "--config", setup.config(), "--set", root, "--print-actor-args"];
+        let out = Command::new(workspace_binary("learner-proc")).args(args).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout).unwrap().split_whitespace().map(String::from).collect()
+    };
+    assert!(actor_args.windows(2).any(|w| w == ["--service-root", "mnvroot"]), "{actor_args:?}");
+    let mut learner = setup.learner(&setup.run, &setup.dir("run"), &["--set", root]);
+    let mut args = vec!["serve".to_string(), "--run".into(), setup.run.as_str().into()];
+    args.extend(actor_args);
+    let mut actor = spawn("actor-proc", &args.iter().map(String::as_str).collect::<Vec<_>>());
+    let mut sim = setup.sim(&[root]);
+    learner.assert_success(RUN_TIMEOUT);
+    sim.assert_success(EXIT);
+    actor.terminate();
+    actor.assert_success(EXIT);
+}
+
+#[test]
 fn an_actor_of_another_config_is_refused_by_the_learner_naming_both_hashes() {
     let setup = Setup::new("cfgactor", 400);
     let (ours, theirs) = (setup.hash(&[]), setup.hash(&["learner.seed=7"]));
