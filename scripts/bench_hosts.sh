@@ -3,9 +3,12 @@
 # learner, first all on one host (one actor), then each sim with its own actor and gateway on its own host and
 # the learner with its gateway on another, over zenoh. Prints, per layout, the wall time, the learner's ingest
 # (env steps per second) and update rate, their ratio to the one-host run, and, across hosts, how long the
-# weights took from the learner host's gateway to each sim host (p50 / p99).
+# weights took from the learner host's gateway to each sim host (p50 / p99). The rates count over the learner's
+# serving time (from its first budget granted to its last update: zenoh's connection set-up and the stop are not
+# in it); the learner's waiting share is the part of it in which no update was owed and it waited for transitions.
+# Then the CPU time of the learner host's gateway, which shares the learner's CPUs.
 #
-#   scripts/bench_hosts.sh [--sim-hosts N] [--envs-per-sim N] [--steps N] [--bin-dir DIR]
+#   scripts/bench_hosts.sh [--sim-hosts N] [--envs-per-sim N] [--steps N] [--split-cores] [--bin-dir DIR]
 #   scripts/bench_hosts.sh --soak MINUTES [--cuts N] [--sim-hosts N] [--envs-per-sim N]
 #
 # --sim-hosts (default 3) sims and hosts of sims, --envs-per-sim (default 4) envs each, --steps (default 40000)
@@ -13,6 +16,10 @@
 # the updates, is what is measured. The hosts are network namespaces joined by veth links through a bridge, each
 # with its own /dev/shm (a mount namespace), as in tests/tests/hosts.rs: it needs root (or CAP_SYS_ADMIN). The
 # machine's CPU is printed first; with 2 cores, N sim hosts share them with the learner, as the one-host run does.
+# --split-cores gives the learner host the first half of the CPUs and the sim hosts the other half, in both
+# layouts (on one host: the learner on the first half, its actor and sims on the other), as if the learner host
+# were a machine of its own: the across-hosts layout's extra actors and gateways then take nothing from the
+# learner but its own gateway's share.
 # --soak runs across the hosts for MINUTES instead, with --cuts N (default 20) cuts of a random sim host's link,
 # 1-3 s each (zenoh's lease 1 s, so each cut closes the link and loses what was in flight on it), spread over the
 # run and seeded; then stops the learner (SIGINT) and checks the counts: per sim, the learner stored exactly the
@@ -28,6 +35,7 @@ steps=40000
 bin_dir=""
 soak_minutes=""
 cuts=20
+split_cores=""
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --sim-hosts)
@@ -45,8 +53,9 @@ while [[ $# -gt 0 ]]; do
         --cuts)
             [[ $# -ge 2 && "$2" =~ ^[0-9]+$ ]] || usage_error "--cuts needs a number"
             cuts="$2"; shift 2 ;;
+        --split-cores) split_cores=1; shift ;;
         --bin-dir) need_value "a DIR" "$@"; bin_dir="$2"; shift 2 ;;
-        -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,27p' "$0"; exit 0 ;;
         *) usage_error "unknown argument '$1' (see --help)" ;;
     esac
 done
@@ -74,8 +83,22 @@ cleanup() {
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 
-# `on_host I PROGRAM ARGS`, in the background: the program on host I, as the job itself (its pid is $!).
-on_host() { local i=$1; shift; exec nsenter --mount="$mount_dir/h$i" --net="/run/netns/mnv${tag}h$i" "$@"; }
+cores=$(nproc)
+learner_cpus="0-$(( cores - 1 ))"
+sim_cpus="$learner_cpus"
+if [[ -n "$split_cores" ]]; then
+    (( cores >= 2 )) || usage_error "--split-cores needs 2 CPUs or more"
+    learner_cpus="0-$(( cores / 2 - 1 ))"
+    sim_cpus="$(( cores / 2 ))-$(( cores - 1 ))"
+fi
+# `on_host I learner|sims PROGRAM ARGS`, in the background: the program on host I and on the CPUs of the learner
+# or of the sims (all of them without --split-cores), as the job itself (its pid is $!).
+on_host() {
+    local i=$1 cpus=$learner_cpus
+    [[ "$2" == sims ]] && cpus=$sim_cpus
+    shift 2
+    exec taskset -c "$cpus" nsenter --mount="$mount_dir/h$i" --net="/run/netns/mnv${tag}h$i" "$@"
+}
 make_hosts() {
     mkdir -p "$mount_dir" && mount --bind "$mount_dir" "$mount_dir" && mount --make-private "$mount_dir" || exit 1
     for ((i = 0; i <= sim_hosts; i++)); do
@@ -109,36 +132,45 @@ start_across_hosts() {
     local dir=$1 run=$2 i
     shift 2
     mkdir -p "$dir/stats"
-    on_host 0 "$bin_dir/gateway-proc" --side learner --host learner --run "$run" "$@" 2> "$dir/gateway-0.log" &
+    on_host 0 learner "$bin_dir/gateway-proc" --side learner --host learner --run "$run" "$@" 2> "$dir/gateway-0.log" &
     pids+=($!)
-    on_host 0 "$bin_dir/learner-proc" train --run "$run" --run-dir "$dir/run" "$@" 2> "$dir/learner.log" &
+    on_host 0 learner "$bin_dir/learner-proc" train --run "$run" --run-dir "$dir/run" "$@" 2> "$dir/learner.log" &
     learner=$!
     for ((i = 1; i <= sim_hosts; i++)); do
-        on_host "$i" "$bin_dir/gateway-proc" --side sims --host "sims-$i" --run "$run" "$@" \
+        on_host "$i" sims "$bin_dir/gateway-proc" --side sims --host "sims-$i" --run "$run" "$@" \
             2> "$dir/gateway-$i.log" &
         pids+=($!)
-        on_host "$i" "$bin_dir/actor-proc" serve --run "$run" "${actor_args[@]}" --stats "$dir/stats/actor-$i.json" \
+        on_host "$i" sims "$bin_dir/actor-proc" serve --run "$run" "${actor_args[@]}" \
+            --stats "$dir/stats/actor-$i.json" \
             2> "$dir/actor-$i.log" &
         pids+=($!)
-        on_host "$i" "$bin_dir/sim-proc" train --run "$run" --sim-id "$(( i - 1 ))" "$@" \
+        on_host "$i" sims "$bin_dir/sim-proc" train --run "$run" --sim-id "$(( i - 1 ))" "$@" \
             --stats "$dir/stats/sim-$(( i - 1 )).json" 2> "$dir/sim-$i.log" &
         pids+=($!)
     done
 }
 
-# `layout one|hosts`: one run; prints "seconds env_steps updates".
+# `cpu_seconds PID`: the CPU time the process took so far, in seconds.
+cpu_seconds() {
+    local stat
+    read -r -a stat < "/proc/$1/stat" || { echo 0; return; }
+    awk -v u="${stat[13]}" -v s="${stat[14]}" -v t="$(getconf CLK_TCK)" 'BEGIN{print (u + s) / t}'
+}
+
+# `layout one|hosts`: one run; prints "wall_seconds serving_seconds waiting_seconds env_steps updates".
 run_layout() {
     local layout=$1 dir="$work/$1" run="bench-$1-$tag" pids=() learner start end i
     mkdir -p "$dir"
     start=$(date +%s.%N)
     if [[ "$layout" == one ]]; then
-        on_host 0 "$bin_dir/learner-proc" train --run "$run" --run-dir "$dir/run" "${config_args[@]}" \
+        on_host 0 learner "$bin_dir/learner-proc" train --run "$run" --run-dir "$dir/run" "${config_args[@]}" \
             2> "$dir/learner.log" &
         learner=$!
-        on_host 0 "$bin_dir/actor-proc" serve --run "$run" "${actor_args[@]}" 2> "$dir/actor.log" &
+        on_host 0 sims "$bin_dir/actor-proc" serve --run "$run" "${actor_args[@]}" 2> "$dir/actor.log" &
         pids+=($!)
         for ((i = 0; i < sim_hosts; i++)); do
-            on_host 0 "$bin_dir/sim-proc" train --run "$run" --sim-id "$i" "${config_args[@]}" 2> "$dir/sim-$i.log" &
+            on_host 0 sims "$bin_dir/sim-proc" train --run "$run" --sim-id "$i" "${config_args[@]}" \
+                2> "$dir/sim-$i.log" &
             pids+=($!)
         done
     else
@@ -146,10 +178,13 @@ run_layout() {
     fi
     wait "$learner" || { echo "bench_hosts.sh: the $layout learner failed:" >&2; tail -5 "$dir/learner.log" >&2; exit 1; }
     end=$(date +%s.%N)
+    # The learner host's gateway (the first process across hosts) shares the learner's CPUs.
+    if [[ "$layout" == hosts ]]; then cpu_seconds "${pids[0]}" > "$work/gateway.cpu"; fi
     sleep 1
     kill -TERM "${pids[@]}" 2>/dev/null
     wait "${pids[@]}" 2>/dev/null
-    python3 -c 'import json,sys; s=json.load(open(sys.argv[1])); print(sys.argv[2], s["env_steps"], s["updates"])' \
+    python3 -c 'import json,sys; s=json.load(open(sys.argv[1]))
+print(sys.argv[2], s["serving_s"], s["waiting_s"], s["env_steps"], s["updates"])' \
         "$dir/run/learner_stats.json" "$(awk -v a="$start" -v b="$end" 'BEGIN{print b - a}')"
 }
 
@@ -210,24 +245,29 @@ PY
 }
 
 echo "bench_hosts.sh: CPU $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), $(nproc) cores;" \
-     "$sim_hosts sims x $envs envs, $steps env steps per run, configs/stress.toml"
+     "$sim_hosts sims x $envs envs, $steps env steps per run, configs/stress.toml;" \
+     "learner host on CPUs $learner_cpus, sims on CPUs $sim_cpus"
 make_hosts
 if [[ -n "$soak_minutes" ]]; then
     echo "bench_hosts.sh: soak of $soak_minutes min with $cuts cuts across $sim_hosts sim hosts"
     soak
     exit $?
 fi
-read -r t1 s1 u1 <<< "$(run_layout one)"
+read -r w1 t1 q1 s1 u1 <<< "$(run_layout one)"
 [[ -n "${u1:-}" ]] || exit 1
-read -r t2 s2 u2 <<< "$(run_layout hosts)"
+read -r w2 t2 q2 s2 u2 <<< "$(run_layout hosts)"
 [[ -n "${u2:-}" ]] || exit 1
 echo
-echo "| layout | wall s | env steps/s | updates/s | ingest vs one host |"
-echo "|---|---|---|---|---|"
-awk -v t="$t1" -v s="$s1" -v u="$u1" 'BEGIN{printf "| one host | %.1f | %.0f | %.0f | 1.00 |\n", t, s/t, u/t}'
-awk -v t="$t2" -v s="$s2" -v u="$u2" -v t1="$t1" -v s1="$s1" -v n="$sim_hosts" \
-    'BEGIN{printf "| %d sim hosts + learner host | %.1f | %.0f | %.0f | %.2f |\n", n, t, s/t, u/t, (s/t)/(s1/t1)}'
+echo "| layout | wall s | serving s | env steps/s | updates/s | learner waiting | ingest vs one host |"
+echo "|---|---|---|---|---|---|---|"
+row='BEGIN{printf "| %s | %.1f | %.1f | %.0f | %.0f | %.1f %% | %.2f |\n",
+           name, w, t, s/t, u/t, 100*q/t, (s/t)/(s1/t1)}'
+awk -v name="one host" -v w="$w1" -v t="$t1" -v q="$q1" -v s="$s1" -v u="$u1" -v t1="$t1" -v s1="$s1" "$row"
+awk -v name="$sim_hosts sim hosts + learner host" -v w="$w2" -v t="$t2" -v q="$q2" -v s="$s2" -v u="$u2" \
+    -v t1="$t1" -v s1="$s1" "$row"
 echo
+awk -v c="$(cat "$work/gateway.cpu")" -v t="$t2" \
+    'BEGIN{printf "the learner host'"'"'s gateway: %.1f CPU s, %.1f %% of a CPU over the serving time\n", c, 100 * c / t}'
 for ((i = 1; i <= sim_hosts; i++)); do
     grep -o "published [0-9]* weights versions.*p99 [0-9.]* ms" "$work/hosts/gateway-$i.log" | sed "s/^/sims-$i: /"
 done

@@ -40,7 +40,7 @@ use crate::run_dir;
 use feeds::SimFeeds;
 use outputs::RunOutputs;
 use pacing::Pacing;
-use progress::Progress;
+use progress::{Progress, ServingTime};
 use training_log::EpisodeSummary;
 
 /// File names in the run directory.
@@ -115,6 +115,9 @@ pub fn actor_args(config: &Config) -> Vec<String> {
         args.push("--no-batch-norm".into());
     }
     args.extend(["--features".into(), l.input_features.name().into()]);
+    if config.pipeline.service_root != shared::config::PipelineConfig::default().service_root {
+        args.extend(["--service-root".into(), config.pipeline.service_root.clone()]);
+    }
     if config.pipeline.realtime_priority > 0 {
         args.extend([
             "--realtime-priority".into(),
@@ -294,6 +297,7 @@ pub struct Learner {
     checkpoints_written: u64,
     /// The time they took, part of the training clock.
     checkpoint_time: Duration,
+    serving: ServingTime,
 }
 
 impl Learner {
@@ -324,6 +328,7 @@ impl Learner {
             schedules: config.learner.schedules(),
             checkpoints_written: 0,
             checkpoint_time: Duration::ZERO,
+            serving: ServingTime::default(),
         })
     }
 
@@ -339,6 +344,7 @@ impl Learner {
         let at = self.schedules.at(self.env_steps());
         let stats = self.core.update(at)?;
         self.outputs.add_update(&stats);
+        self.serving.updated();
         Ok(())
     }
 
@@ -404,6 +410,7 @@ impl Learner {
         // nothing published from now on can miss any of them.
         if ports.weights.receivers() > self.feeds.sims.len() {
             clock.started = true;
+            self.serving.start();
             self.say(&format!(
                 "{} simulator(s) and the actor attached: starting",
                 self.feeds.sims.len()
@@ -456,12 +463,14 @@ impl Learner {
         if let Some(signal) = protocol::signals::stop_requested() {
             return Ok(Some(signal));
         }
+        let wait_start = Instant::now();
         waitset
             .wait_and_process_once_with_timeout(
                 |_| CallbackProgression::Continue,
                 HISTORY_TICK.min(clock.peer_timeout),
             )
             .context("waiting for transitions")?;
+        self.serving.waited(wait_start.elapsed());
         if let Some(signal) = protocol::signals::stop_requested() {
             return Ok(Some(signal));
         }
@@ -679,6 +688,7 @@ impl Learner {
 
     /// Writes `learner_stats.json` (what was received from each sim and each of its processes).
     pub fn write_stats(&mut self, clean_exit: bool) -> Result<()> {
+        let (serving_s, waiting_s) = self.serving.seconds();
         let stats = LearnerStats {
             pid: std::process::id(),
             env_steps: self.env_steps(),
@@ -687,6 +697,8 @@ impl Learner {
             episodes: self.outputs.log.episodes,
             sims: self.feeds.receipts(),
             clean_exit,
+            serving_s,
+            waiting_s,
         };
         self.outputs.write_stats(&stats)
     }

@@ -204,6 +204,14 @@ pub struct LearnerStats {
     pub episodes: u64,
     pub sims: Vec<SimReceipt>,
     pub clean_exit: bool,
+    /// Seconds of this process from its first budget granted to its last update: the time its ingest is
+    /// measured over (peers attaching before, and the stop's drain after, are not in it).
+    #[serde(default)]
+    pub serving_s: f64,
+    /// The part of `serving_s` it waited with no update owed, for transitions: a learner that waits is fed
+    /// too slowly, one that does not is what limits the run.
+    #[serde(default)]
+    pub waiting_s: f64,
 }
 
 /// A stats file rewritten in place (see the module doc).

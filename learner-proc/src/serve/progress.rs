@@ -36,6 +36,42 @@ impl TrainingClock {
     }
 }
 
+/// How long this process served its peers, from the first budget granted to its last update, and how much of
+/// that it waited with no update owed (see `LearnerStats::waiting_s`).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ServingTime {
+    started: Option<Instant>,
+    last_update: Option<Instant>,
+    waiting: Duration,
+}
+
+impl ServingTime {
+    pub fn start(&mut self) {
+        self.started = Some(Instant::now());
+    }
+
+    pub fn updated(&mut self) {
+        self.last_update = Some(Instant::now());
+    }
+
+    pub fn waited(&mut self, wait: Duration) {
+        if self.started.is_some() {
+            self.waiting += wait;
+        }
+    }
+
+    /// (serving, waiting) in seconds; zero before the first update.
+    pub fn seconds(&self) -> (f64, f64) {
+        match (self.started, self.last_update) {
+            (Some(start), Some(last)) if last > start => {
+                let serving = (last - start).as_secs_f64();
+                (serving, self.waiting.as_secs_f64().min(serving))
+            }
+            _ => (0.0, 0.0),
+        }
+    }
+}
+
 pub struct Progress {
     clock: TrainingClock,
     total_steps: u64,
