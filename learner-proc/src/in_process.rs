@@ -59,7 +59,6 @@ pub fn run(
     let total = config.learner.total_steps;
     let interval = config.pipeline.checkpoint_interval.max(1);
     let mut next_checkpoint = (run.steps() / interval + 1) * interval;
-    let started = Instant::now();
     let mut clock = TrainingClock::start();
     clock.carry_on_from(run.training_seconds);
     let progress_interval = Duration::from_secs_f64(progress_interval_s.max(0.1));
@@ -143,7 +142,8 @@ pub fn run(
     }
     console::clear();
     point(&mut events, &mut scalars, &run, &log, last_progress);
-    let wall = started.elapsed().as_secs_f64();
+    // The run's training time, across resumes (as training.csv's wall_s), not this process's alone.
+    let wall = clock.seconds();
     let updates = run.agent().n_updates();
     let updates_per_s = run.core().updates_per_s();
     crate::export::export_agent(&run_dir.join(POLICY_NAME), run.agent(), &config.robot)?;

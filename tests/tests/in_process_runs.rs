@@ -48,7 +48,9 @@ fn a_stopped_in_process_run_resumes_to_the_policy_of_a_straight_run() {
 
     let mut run = train(&config, &stopped, true);
     assert!(run.wait_exit(RUN_TIMEOUT).success(), "{}", run.output());
-    assert!(run.output().contains("resumed from"), "{}", run.output());
+    let resumed = run.output();
+    assert!(resumed.contains("resumed from"), "{resumed}");
+
     let policy = |dir: &Path| shared::policy_file::load_policy(&dir.join("policy.safetensors")).unwrap().params;
     let (a, b) = (policy(&straight), policy(&stopped));
     assert!(a.len() == b.len() && a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
@@ -66,4 +68,9 @@ fn a_stopped_in_process_run_resumes_to_the_policy_of_a_straight_run() {
     let (before, after) = walls.split_at(csv_rows_before_resume);
     assert!(clock_at_stop > 0.0 && before.iter().all(|&w| w <= clock_at_stop), "{clock_at_stop} vs {before:?}");
     assert!(after.iter().all(|&w| w >= clock_at_stop), "the wall column went back at the resume: {walls:?}");
+    // The resumed process's last line gives the run's training time too (the part before the stop included),
+    // not its own alone: at least the wall time of the log's last row.
+    let last = resumed.lines().find(|l| l.starts_with("in-process loop:")).expect("the last line");
+    let seconds: f64 = last.split(" updates in ").nth(1).and_then(|t| t.split(' ').next()).unwrap().parse().unwrap();
+    assert!(seconds >= walls[walls.len() - 1], "{last}: the log's last row is at {} s", walls[walls.len() - 1]);
 }
