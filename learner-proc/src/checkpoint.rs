@@ -515,11 +515,12 @@ fn check_format(metadata: &BTreeMap<String, String>) -> Result<String, Checkpoin
 /// older than the key), and the collision monitor of the whole `[shield]` section, so that a trained policy can be
 /// trained on behind it. Every other key shapes the state in the checkpoint or the run's course, so a difference
 /// there is refused.
-pub const CHANGEABLE_ON_RESUME: [&str; 9] = [
+pub const CHANGEABLE_ON_RESUME: [&str; 10] = [
     "learner.total_steps",
     "learner.lr_decay_from",
     "learner.lr_final_scale",
     "learner.entropy_decay_from",
+    "learner.entropy_decay_until",
     "learner.target_entropy_final",
     "pipeline.checkpoint_interval",
     "pipeline.realtime_priority",

@@ -322,10 +322,14 @@ pub struct LearnerConfig {
     /// Target entropy H_target of the temperature loss.
     pub target_entropy: f64,
     /// Where the target entropy starts to fall, as a fraction of `total_steps`: from there it falls linearly to
-    /// `target_entropy_final` at `total_steps`. 1.0, the default, keeps it constant. A lower target late in
-    /// training makes the policy's mean action, which the evaluation drives with, do what its noise did.
+    /// `target_entropy_final` at `entropy_decay_until`. 1.0, the default, keeps it constant. A lower target late
+    /// in training makes the policy's mean action, which the evaluation drives with, do what its noise did.
     pub entropy_decay_from: f64,
-    /// The target entropy at `total_steps` when it decays.
+    /// Where the fall ends, as a fraction of `total_steps` (1.0, the default: at the end of the run); the target
+    /// is held at `target_entropy_final` from there, so that a last stretch of the run (under randomised
+    /// actuation faults, say) trains at the settled target.
+    pub entropy_decay_until: f64,
+    /// The target entropy at the end of its fall.
     pub target_entropy_final: f64,
     /// Temperature alpha at the start.
     pub initial_alpha: f64,
@@ -357,6 +361,7 @@ impl Default for LearnerConfig {
             lr_final_scale: 0.1,
             target_entropy: -2.0,
             entropy_decay_from: 1.0,
+            entropy_decay_until: 1.0,
             target_entropy_final: -6.0,
             initial_alpha: 1.0,
             log_std_min: -20.0,
@@ -378,12 +383,14 @@ impl LearnerConfig {
             lr_scale: LinearDecay {
                 total_steps: self.total_steps,
                 from: self.lr_decay_from,
+                until: 1.0,
                 start: 1.0,
                 end: self.lr_final_scale,
             },
             target_entropy: LinearDecay {
                 total_steps: self.total_steps,
                 from: self.entropy_decay_from,
+                until: self.entropy_decay_until,
                 start: self.target_entropy,
                 end: self.target_entropy_final,
             },
@@ -391,12 +398,13 @@ impl LearnerConfig {
     }
 }
 
-/// A value by env step: `start` up to `from * total_steps`, then linear to `end` at `total_steps`, and held
-/// there beyond. `from = 1` keeps it at `start`.
+/// A value by env step: `start` up to `from * total_steps`, then linear to `end` at `until * total_steps`, and
+/// held there beyond. `from = 1` keeps it at `start`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LinearDecay {
     pub total_steps: u64,
     pub from: f64,
+    pub until: f64,
     pub start: f64,
     pub end: f64,
 }
@@ -406,11 +414,12 @@ impl LinearDecay {
     pub fn at(&self, env_steps: u64) -> f64 {
         let total = self.total_steps as f64;
         let begin = self.from * total;
+        let end = self.until.clamp(self.from, 1.0) * total;
         let t = env_steps as f64;
         if self.from >= 1.0 || t <= begin {
             return self.start;
         }
-        let progress = ((t - begin) / (total - begin)).min(1.0);
+        let progress = ((t - begin) / (end - begin)).min(1.0);
         self.start + progress * (self.end - self.start)
     }
 }
@@ -1135,6 +1144,17 @@ impl Config {
         at_least("learner.utd", l.utd as f64, 1.0)?;
         in_closed("learner.lr_decay_from", l.lr_decay_from, 0.0, 1.0)?;
         in_closed("learner.entropy_decay_from", l.entropy_decay_from, 0.0, 1.0)?;
+        in_closed("learner.entropy_decay_until", l.entropy_decay_until, 0.0, 1.0)?;
+        if l.entropy_decay_from < 1.0 && l.entropy_decay_until <= l.entropy_decay_from {
+            return Err(Error::config(
+                "learner.entropy_decay_until",
+                format!(
+                    "{} is not after learner.entropy_decay_from ({}): the target entropy's fall must end after it \
+                     begins",
+                    l.entropy_decay_until, l.entropy_decay_from
+                ),
+            ));
+        }
         finite("learner.target_entropy_final", l.target_entropy_final)?;
         if !(l.lr_final_scale > 0.0 && l.lr_final_scale <= 1.0) {
             return Err(out_of_range(
@@ -1752,6 +1772,19 @@ mod tests {
         assert_eq!(h.at(400).target_entropy, -2.0);
         assert!((h.at(750).target_entropy + 3.0).abs() < 1e-12);
         assert_eq!(h.at(1000), ScheduleAt { lr_scale: 1.0, target_entropy: -4.0 });
+        let settled = LearnerConfig {
+            total_steps: 1000,
+            entropy_decay_from: 0.5,
+            entropy_decay_until: 0.7,
+            target_entropy_final: -4.0,
+            ..LearnerConfig::default()
+        }
+        .schedules();
+        assert!((settled.at(600).target_entropy + 3.0).abs() < 1e-12);
+        assert_eq!(settled.at(700).target_entropy, -4.0);
+        assert_eq!(settled.at(900).target_entropy, -4.0, "held after the fall ends");
+        let e = err_set(&["learner.entropy_decay_from=0.7", "learner.entropy_decay_until=0.7"]);
+        assert!(e.contains("learner.entropy_decay_until") && e.contains("not after"), "{e}");
         let e = err_set(&["learner.lr_final_scale=0"]);
         assert!(e.contains("learner.lr_final_scale") && e.contains("(0, 1]"), "{e}");
         let e = err_set(&["learner.lr_decay_from=1.5"]);
