@@ -57,13 +57,13 @@ done
 
 stamp="$(date -u +%Y%m%d-%H%M%S)"
 training_csv=""
+check_controller_target "$target"
 if [[ "$target" == classical ]]; then
     controller_args=(--classical)
     label="classical"
     out="${out:-runs/eval-classical-$stamp}"
 elif [[ -d "$target" ]]; then
     policy="$target/policy.safetensors"
-    [[ -f "$policy" ]] || usage_error "no policy.safetensors in the run directory $target"
     [[ -z "$config" && -f "$target/config.toml" ]] && config="$target/config.toml"
     [[ -f "$target/training.csv" ]] && training_csv="$target/training.csv"
     controller_args=(--policy "$policy" --deterministic)
@@ -73,8 +73,6 @@ elif [[ -f "$target" ]]; then
     controller_args=(--policy "$target" --deterministic)
     label="policy $target"
     out="${out:-$(dirname "$target")}"
-else
-    usage_error "'$target' is neither 'classical', a run directory nor a policy file"
 fi
 [[ -z "$config" || -f "$config" ]] || usage_error "config file '$config' does not exist"
 mkdir -p "$out" || exit 1

@@ -51,6 +51,22 @@ usage_error() {
     exit 2
 }
 
+# The controller argument of eval.sh and robustness.sh: exits 2 with what is wrong unless TARGET is 'classical',
+# a run directory with its policy or a policy file.
+check_controller_target() {
+    local target=$1
+    local hint="a run's snapshots are RUN_DIR/policies/*.safetensors, its chosen policy RUN_DIR/selected"
+    if [[ "$target" == classical || -f "$target" ]]; then
+        return 0
+    elif [[ -d "$target" ]]; then
+        [[ -f "$target/policy.safetensors" ]] || usage_error "no policy.safetensors in the run directory $target ($hint)"
+    elif [[ -e "$target" ]]; then
+        usage_error "'$target' is neither 'classical', a run directory nor a policy file"
+    else
+        usage_error "'$target' does not exist: give 'classical', a run directory or a policy file ($hint)"
+    fi
+}
+
 # In an option loop, `need_value WHAT "$@"` exits 2 naming the option ($1) unless a value follows it.
 need_value() {
     local what=$1

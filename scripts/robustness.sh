@@ -57,17 +57,14 @@ done
 
 # The same choice of config and output directory as eval.sh makes, so that the plan is made from the
 # config the evaluations will load.
+check_controller_target "$target"
 if [[ "$target" == classical ]]; then
     out="${out:-runs/robustness-classical-$(date -u +%Y%m%d-%H%M%S)}"
 elif [[ -d "$target" ]]; then
-    [[ -f "$target/policy.safetensors" ]] || usage_error "no policy.safetensors in the run directory $target"
     [[ -z "$config" && -f "$target/config.toml" ]] && config="$target/config.toml"
     out="${out:-$target}"
-elif [[ -f "$target" ]]; then
-    out="${out:-$(dirname "$target")}"
 else
-    echo "robustness.sh: '$target' is neither 'classical', a run directory nor a policy file" >&2
-    exit 2
+    out="${out:-$(dirname "$target")}"
 fi
 [[ -z "$config" || -f "$config" ]] || usage_error "config file '$config' does not exist"
 config_args=()

@@ -5,7 +5,8 @@
 //!   controller behind iceoryx2 replans at each new goal just as the in-process runner's reset makes it);
 //! - the classical controller reaches its goals (>= 99 % in setting i and at d_th 0.10 on the seen seed);
 //! - an absent controller, one killed mid-run, or one that stops answering is an error naming it, within its
-//!   deadline, not a hang.
+//!   deadline, not a hang;
+//! - a controller argument of eval.sh or robustness.sh that names nothing usable is refused, saying what is wrong.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -337,4 +338,29 @@ fn an_evaluation_without_a_terminal_prints_the_lines_of_old_whatever_its_progres
             "--progress {mode}:\n{output}\nwithout the flag:\n{plain}"
         );
     }
+}
+
+#[test]
+fn a_controller_argument_that_names_nothing_usable_is_refused_saying_what_is_wrong() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let empty = std::env::temp_dir().join(format!("maneuvernet-{}", unique_run("target").as_str()));
+    std::fs::create_dir_all(&empty).unwrap();
+    let missing = empty.join("policy-300000.safetensors");
+    for script in ["scripts/eval.sh", "scripts/robustness.sh"] {
+        for (target, expected) in [
+            (&missing, "does not exist: give 'classical', a run directory or a policy file"),
+            (&empty, "no policy.safetensors in the run directory"),
+        ] {
+            let out = std::process::Command::new("bash")
+                .current_dir(&root)
+                .arg(script)
+                .arg(target)
+                .output()
+                .expect("run the script");
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(2), "{script} {}: {stderr}", target.display());
+            assert!(stderr.contains(expected) && stderr.contains("RUN_DIR/policies"), "{script}: {stderr}");
+        }
+    }
+    std::fs::remove_dir_all(&empty).unwrap();
 }
