@@ -959,6 +959,20 @@ impl Config {
         }
         positive("task.stop_speed", t.stop_speed)?;
         at_least("task.hold_steps", t.hold_steps as f64, 1.0)?;
+        let near = &t.near_goals;
+        if !(near.share.is_finite() && (0.0..=1.0).contains(&near.share)) {
+            return Err(out_of_range("task.near_goals.share", near.share, "in [0, 1]"));
+        }
+        if !(near.radius.is_finite() && near.radius > t.d_th && near.radius <= t.goal_half_size) {
+            return Err(out_of_range(
+                "task.near_goals.radius",
+                near.radius,
+                &format!("above task.d_th = {} and at most task.goal_half_size = {}", t.d_th, t.goal_half_size),
+            ));
+        }
+        if !(near.heading.is_finite() && (0.0..=std::f64::consts::PI).contains(&near.heading)) {
+            return Err(out_of_range("task.near_goals.heading", near.heading, "in [0, pi]"));
+        }
         let has_heading = t.observation.goal_heading().is_some();
         match t.goal {
             GoalKind::Pose if !has_heading => Err(Error::config(
@@ -1739,6 +1753,9 @@ mod tests {
             (&format!("{pose}heading_th = 0.0\n"), "task.heading_th"),
             (&format!("{pose}hold_steps = 0\n"), "task.hold_steps"),
             (&format!("{pose}stop_speed = -1\n"), "task.stop_speed"),
+            (&format!("{pose}[task.near_goals]\nshare = 1.5\n"), "task.near_goals.share"),
+            (&format!("{pose}[task.near_goals]\nradius = 0.05\n"), "task.near_goals.radius"),
+            (&format!("{pose}[task.near_goals]\nheading = -0.1\n"), "task.near_goals.heading"),
             ("[task]\ngoal = \"heading\"\n", "goal"),
         ] {
             let e = Config::from_toml_str(text).unwrap_err().to_string();

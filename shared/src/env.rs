@@ -148,7 +148,7 @@ impl<P: Plant> Env<P> {
         collision: CollisionRule,
         seed: u64,
     ) -> Result<Self, Error> {
-        let goals = GoalSampler::new(seed, task.goal_half_size, task.d_th)?;
+        let goals = GoalSampler::new(seed, task.goal_half_size, task.d_th)?.with_near_goals(seed, task.near_goals);
         Ok(Self {
             plant,
             success: SuccessTest::of(&task),

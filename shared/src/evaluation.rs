@@ -419,6 +419,8 @@ fn run_config(config: &Config, run: &EvalRun) -> Config {
     // A run measures one actuation, the config's fixed faults: faults drawn anew per episode are for training,
     // and a run trained with them is evaluated on the nominal actuators (or a robustness condition's).
     c.actuation.randomise = false;
+    // Likewise goals drawn near the robot: every run draws the paper's goals.
+    c.task.near_goals.share = 0.0;
     c
 }
 

@@ -79,6 +79,32 @@ pub struct TaskConfig {
     pub stop_speed: f64,
     /// Success needs the goal held this many consecutive steps (1: reached once).
     pub hold_steps: u32,
+    /// Training only: a share of the goals drawn close to the robot ([`NearGoals`]; none by default).
+    pub near_goals: NearGoals,
+}
+
+/// Training goals drawn close to the robot, which the paper's goal space hardly holds: the last few centimetres
+/// and degrees of a pose. A deterministic pose policy that misses stops there, 10-15 cm and 0.2-0.3 rad off, and
+/// stays until the time limit, because it has hardly ever started an episode at rest that close to a goal: a
+/// goal of the 4 x 4 m square lies within 0.4 m of the start once in 34 draws, and within 0.6 rad of the robot's
+/// heading in a fifth of those. A share `share` of the episodes' goals lie uniformly in the disc of radius
+/// `radius` (outside `d_th`), with a heading within `heading` rad of the robot's. Every evaluation draws the
+/// paper's goals, whatever this says.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NearGoals {
+    /// Share of the goals drawn near (0: the paper's goals only).
+    pub share: f64,
+    /// Largest distance of a near goal (m).
+    pub radius: f64,
+    /// Largest heading difference of a near pose goal from the robot's heading (rad).
+    pub heading: f64,
+}
+
+impl Default for NearGoals {
+    fn default() -> Self {
+        Self { share: 0.0, radius: 0.4, heading: 0.6 }
+    }
 }
 
 impl Default for TaskConfig {
@@ -97,6 +123,7 @@ impl Default for TaskConfig {
             require_stop: false,
             stop_speed: 0.05,
             hold_steps: 1,
+            near_goals: NearGoals::default(),
         }
     }
 }
@@ -193,6 +220,8 @@ pub struct GoalSampler {
     rng: ChaCha8Rng,
     goal_half_size: f64,
     d_th: f64,
+    /// Near goals and their own stream, so that the paper's sequence is the same with them off.
+    near: Option<(NearGoals, ChaCha8Rng)>,
 }
 
 impl GoalSampler {
@@ -216,12 +245,27 @@ impl GoalSampler {
             rng: ChaCha8Rng::from_seed(key),
             goal_half_size,
             d_th,
+            near: None,
         })
+    }
+
+    /// The same sampler, with a share of its goals near the robot ([`NearGoals`]; off when the share is 0). The
+    /// near goals come from a stream of their own (the seed in the key's second 8 bytes).
+    pub fn with_near_goals(mut self, seed: u64, near: NearGoals) -> Self {
+        if near.share > 0.0 {
+            let mut key = [0u8; 32];
+            key[8..16].copy_from_slice(&seed.to_le_bytes());
+            self.near = Some((near, ChaCha8Rng::from_seed(key)));
+        }
+        self
     }
 
     /// The next goal of a task of `kind`, in the frame of the robot when it is drawn. A pose's heading is drawn
     /// after its position from the same stream, so a position task's sequence is unchanged.
     pub fn next(&mut self, kind: GoalKind) -> Pose2 {
+        if let Some(goal) = self.next_near(kind) {
+            return goal;
+        }
         let p = self.next_goal();
         match kind {
             GoalKind::Position => Pose2::at(p),
@@ -231,6 +275,25 @@ impl GoalSampler {
                 // pi - 2 pi u for u in [0, 1) is in (-pi, pi].
                 yaw: std::f64::consts::PI - std::f64::consts::TAU * unit_interval(self.rng.next_u64()),
             },
+        }
+    }
+
+    /// A near goal, when this draw is one of the near share.
+    fn next_near(&mut self, kind: GoalKind) -> Option<Pose2> {
+        let d_th = self.d_th;
+        let (near, rng) = self.near.as_mut()?;
+        if unit_interval(rng.next_u64()) >= near.share {
+            return None;
+        }
+        loop {
+            // Uniform in the disc: radius sqrt(u) R.
+            let r = near.radius * unit_interval(rng.next_u64()).sqrt();
+            let angle = std::f64::consts::TAU * unit_interval(rng.next_u64());
+            let heading = near.heading * (2.0 * unit_interval(rng.next_u64()) - 1.0);
+            if r >= d_th {
+                let yaw = if kind == GoalKind::Pose { heading } else { 0.0 };
+                return Some(Pose2 { x: r * angle.cos(), y: r * angle.sin(), yaw });
+            }
         }
     }
 
@@ -406,6 +469,33 @@ mod tests {
         assert!((back[0] - 1.0).abs() < 1e-12 && back[1].abs() < 1e-12);
         assert!((wrap_angle(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
         assert!((wrap_angle(-0.5) + 0.5).abs() < 1e-15);
+    }
+
+    #[test]
+    fn near_goals_are_their_share_close_by_and_leave_the_paper_sequence_alone() {
+        let paper = GoalSampler::new(9527, 2.0, 0.10).unwrap();
+        let off = paper.clone().with_near_goals(9527, NearGoals::default());
+        let near = NearGoals { share: 0.25, radius: 0.4, heading: 0.6 };
+        let (mut paper, mut off) = (paper, off);
+        for _ in 0..50 {
+            assert_eq!(paper.next(GoalKind::Pose), off.next(GoalKind::Pose));
+        }
+        let mut mixed = GoalSampler::new(9527, 2.0, 0.10).unwrap().with_near_goals(9527, near);
+        let goals: Vec<Pose2> = (0..4000).map(|_| mixed.next(GoalKind::Pose)).collect();
+        let close: Vec<&Pose2> = goals.iter().filter(|g| g.x.hypot(g.y) <= 0.4).collect();
+        // A quarter near, and a paper goal lies within 0.4 m once in about 34 draws: 0.25 + 0.75 * 0.029.
+        let share = close.len() as f64 / goals.len() as f64;
+        assert!((0.25..0.30).contains(&share), "{share}");
+        let near_ones = close.iter().filter(|g| g.yaw.abs() <= 0.6).count();
+        assert!(near_ones as f64 > 0.24 * goals.len() as f64, "{near_ones}");
+        assert!(goals.iter().all(|g| g.x.hypot(g.y) >= 0.10));
+        let mut all = GoalSampler::new(1, 2.0, 0.10).unwrap().with_near_goals(1, NearGoals { share: 1.0, ..near });
+        for _ in 0..200 {
+            let g = all.next(GoalKind::Pose);
+            let d = g.x.hypot(g.y);
+            assert!((0.10..=0.4).contains(&d) && g.yaw.abs() <= 0.6, "{g:?}");
+            assert_eq!(all.next(GoalKind::Position).yaw, 0.0);
+        }
     }
 
     #[test]

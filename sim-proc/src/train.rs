@@ -403,6 +403,15 @@ impl<'a> Rollout<'a> {
                 a.wheel_speed_gain_range
             ));
         }
+        let near = &sim.config.task.near_goals;
+        if near.share > 0.0 {
+            link.say(&format!(
+                "{:.0} % of the goals near the robot (task.near_goals): within {} m and {} rad of its heading",
+                100.0 * near.share,
+                near.radius,
+                near.heading
+            ));
+        }
         Ok(Self {
             link,
             pacing,
