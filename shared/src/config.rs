@@ -963,7 +963,9 @@ impl Config {
         if !(near.share.is_finite() && (0.0..=1.0).contains(&near.share)) {
             return Err(out_of_range("task.near_goals.share", near.share, "in [0, 1]"));
         }
-        if !(near.radius.is_finite() && near.radius > t.d_th && near.radius <= t.goal_half_size) {
+        // The radius matters only with a share: an evaluation at a wider d_th turns the share off.
+        if near.share > 0.0 && !(near.radius.is_finite() && near.radius > t.d_th && near.radius <= t.goal_half_size)
+        {
             return Err(out_of_range(
                 "task.near_goals.radius",
                 near.radius,
@@ -1754,7 +1756,7 @@ mod tests {
             (&format!("{pose}hold_steps = 0\n"), "task.hold_steps"),
             (&format!("{pose}stop_speed = -1\n"), "task.stop_speed"),
             (&format!("{pose}[task.near_goals]\nshare = 1.5\n"), "task.near_goals.share"),
-            (&format!("{pose}[task.near_goals]\nradius = 0.05\n"), "task.near_goals.radius"),
+            (&format!("{pose}[task.near_goals]\nshare = 0.2\nradius = 0.05\n"), "task.near_goals.radius"),
             (&format!("{pose}[task.near_goals]\nheading = -0.1\n"), "task.near_goals.heading"),
             ("[task]\ngoal = \"heading\"\n", "goal"),
         ] {

@@ -779,14 +779,16 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_run_measures_the_fixed_faults_even_of_a_config_that_trained_over_random_ones() {
+    fn a_run_measures_the_fixed_faults_and_the_paper_goals_even_of_a_config_that_trained_over_others() {
         let mut config = Config::default();
         config.actuation.randomise = true;
         config.actuation.servo_lag = 0.1;
+        config.task.near_goals.share = 0.3;
         let run = &protocol(&config)[0];
         let c = run_config(&config, run);
         assert!(!c.actuation.randomise);
         assert_eq!(c.actuation.servo_lag, 0.1);
+        assert_eq!(c.task.near_goals.share, 0.0);
     }
 
     #[test]
