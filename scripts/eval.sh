@@ -12,8 +12,8 @@
 # --steps N sets eval.steps_per_setting (default 100 000 per run of the protocol).
 #
 # Writes into --out (default: the run directory, the policy file's directory, or runs/eval-classical-<time>):
-# eval.md (table III's layout plus one line per run), eval.json (aggregates and one record per goal),
-# eval_config.toml, figures/ (trajectories per run, training curves) and the logs eval-sim.log and
+# eval.md (table III's layout, one line per run, and how the missed goals ended), eval.json (aggregates and one
+# record per goal), eval_config.toml, figures/ (trajectories per run, training curves) and the logs eval-sim.log and
 # eval-controller.log. Progress (run, goals, SR so far) is shown while it runs: a bar redrawn in place when stderr
 # is a terminal, the progress lines otherwise (eval-sim.log has the lines either way).
 # Ctrl-C stops both processes. Exits 0 only when both did; otherwise names the one that failed.

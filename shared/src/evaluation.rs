@@ -36,7 +36,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::Config;
 use crate::env::Env;
 use crate::error::Error;
-use crate::metrics::{EpisodeRecord, Summary, summarise};
+use crate::metrics::{EpisodeRecord, Misses, STOPPED_SPEED, Summary, summarise};
 use crate::policy::Policy;
 use crate::robot::Plant;
 use crate::scene::Obstacle;
@@ -733,7 +733,53 @@ pub fn markdown(report: &EvaluationReport) -> String {
         }
         let _ = writeln!(out, "{line}");
     }
+    write_misses(&mut out, report);
     out
+}
+
+/// How each run's missed goals ended ([`crate::metrics::Misses`]), for the runs that missed any.
+fn write_misses(out: &mut String, report: &EvaluationReport) {
+    let misses: Vec<(&RunResult, Misses)> = report
+        .runs
+        .iter()
+        .map(|r| {
+            let records: Vec<EpisodeRecord> = r.records.iter().map(|g| g.metrics).collect();
+            (r, Misses::of(&records, r.run.d_th, r.run.heading_th, r.run.max_episode_steps))
+        })
+        .filter(|(_, m)| m.missed > 0)
+        .collect();
+    if misses.is_empty() {
+        return;
+    }
+    let pose = report.runs.iter().any(|r| r.run.heading_th.is_some());
+    let near = if pose { "within 2 d_th (and twice the heading threshold)" } else { "within 2 d_th" };
+    let _ = writeln!(
+        out,
+        "\n## Misses\n\nHow the missed goals ended: at the time limit {near} of the goal, stopped (|v| < \
+         {STOPPED_SPEED} m/s) or moving; at the limit farther off; or before the limit (out of the workspace, or a \
+         collision that ends the episode).\n"
+    );
+    let (heading_header, heading_rule) = if pose { (" heading |", "---|") } else { ("", "") };
+    let _ = writeln!(
+        out,
+        "| setting | seed | d_th (cm) |{heading_header} missed | near, stopped | near, moving | farther | ended early |"
+    );
+    let _ = writeln!(out, "|---|---|---|{heading_rule}---|---|---|---|---|");
+    for (r, m) in misses {
+        let heading = if pose { format!(" {} |", r.run.heading_label(true)) } else { String::new() };
+        let _ = writeln!(
+            out,
+            "| {} | {} | {:.0} |{heading} {} | {} | {} | {} | {} |",
+            r.run.setting.label(),
+            r.run.seed,
+            100.0 * r.run.d_th,
+            m.missed,
+            m.near_stopped,
+            m.near_moving,
+            m.far,
+            m.ended_early
+        );
+    }
 }
 
 /// The JSON report: every run's description, aggregates, goal records and kept trajectories.
@@ -888,6 +934,14 @@ mod tests {
         for needle in ["| heading |", "0.20 rad (11 deg)", "0.09 rad (5 deg)", "position only", "successes stopped %"] {
             assert!(md.contains(needle), "{needle}: {md}");
         }
+        // Its misses at the strict rungs are listed, each counted once.
+        let first = &report.runs[0];
+        let failures = first.records.iter().filter(|g| !g.metrics.success).count();
+        let records: Vec<EpisodeRecord> = first.records.iter().map(|g| g.metrics).collect();
+        let m = Misses::of(&records, first.run.d_th, first.run.heading_th, first.run.max_episode_steps);
+        assert_eq!(m.missed, failures);
+        assert_eq!(m.near_stopped + m.near_moving + m.far + m.ended_early, failures);
+        assert!(md.contains("## Misses") && md.contains("| missed | near, stopped |"), "{md}");
         let round_trip = from_json(&to_json(&report)).unwrap();
         assert_eq!(markdown(&recomputed(&round_trip).unwrap()), md);
     }

@@ -185,6 +185,47 @@ pub fn summarise(records: &[EpisodeRecord]) -> Result<Summary, Error> {
     })
 }
 
+/// How the missed goals of a run ended: where a policy fails, at a glance. A goal that ran into the time limit
+/// "near" the goal ended within twice the success radius (and, for a pose, within twice the heading threshold);
+/// such a miss with the robot stopped is a fixed point of the controller, one still moving a slow approach or a
+/// rocking. "Ended early" is an episode that stopped before the limit without success: it left the workspace, or
+/// a collision ended it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Misses {
+    pub missed: usize,
+    pub near_stopped: usize,
+    pub near_moving: usize,
+    pub far: usize,
+    pub ended_early: usize,
+}
+
+impl Misses {
+    /// The misses among `records`, of a run at success radius `d_th`, heading threshold `heading_th` (none for a
+    /// position goal) and time limit `limit` (control steps).
+    pub fn of(records: &[EpisodeRecord], d_th: f64, heading_th: Option<f64>, limit: u32) -> Self {
+        let mut m = Misses::default();
+        for r in records.iter().filter(|r| !r.success) {
+            m.missed += 1;
+            let near_heading = match (heading_th, r.final_heading_error) {
+                (Some(th), Some(e)) => e.abs() < 2.0 * th,
+                _ => true,
+            };
+            if r.steps < limit {
+                m.ended_early += 1;
+            } else if r.final_distance < 2.0 * d_th && near_heading {
+                if r.final_speed < STOPPED_SPEED {
+                    m.near_stopped += 1;
+                } else {
+                    m.near_moving += 1;
+                }
+            } else {
+                m.far += 1;
+            }
+        }
+        m
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -283,5 +324,29 @@ mod tests {
             s.spl_rs > s.spl,
             "the kinematic shortest path makes a maneuver count as more efficient"
         );
+    }
+
+    #[test]
+    fn misses_are_told_apart_by_where_and_how_they_ended() {
+        let miss = |d: f64, heading: f64, speed: f64, steps: u32| EpisodeRecord {
+            final_heading_error: Some(heading),
+            final_speed: speed,
+            steps,
+            ..EpisodeRecord::new(false, d, 3.0, [1.0, 0.0], steps, r_min())
+        };
+        let hit = EpisodeRecord::new(true, 0.05, 1.2, [1.0, 0.0], 90, r_min());
+        let records = [
+            hit,
+            miss(0.15, 0.3, 0.0, 800),  // near, stopped
+            miss(0.12, -0.1, 0.2, 800), // near, rocking
+            miss(0.12, 0.5, 0.0, 800),  // position near, heading not
+            miss(0.9, 0.1, 0.0, 800),   // far
+            miss(0.15, 0.1, 0.0, 120),  // ended early
+        ];
+        let m = Misses::of(&records, 0.10, Some(0.2), 800);
+        assert_eq!(m, Misses { missed: 5, near_stopped: 1, near_moving: 1, far: 2, ended_early: 1 });
+        // A position goal ignores the heading.
+        let m = Misses::of(&records, 0.10, None, 800);
+        assert_eq!((m.near_stopped, m.near_moving, m.far), (2, 1, 1));
     }
 }
