@@ -17,7 +17,7 @@
 use std::path::Path;
 
 use rand_chacha::ChaCha8Rng;
-use shared::config::{Config, Schedules};
+use shared::config::{Config, Schedules, deterministic_episode};
 use shared::env::Env;
 use shared::robot::Plant;
 use shared::task::{EpisodeMode, unit_interval};
@@ -76,6 +76,8 @@ pub struct LoopSettings {
     pub batch_size: usize,
     pub buffer_size: usize,
     pub seed: u64,
+    /// `learner.deterministic_episodes`: the share of episodes acted with the mean action.
+    pub deterministic_episodes: f64,
     pub her: Option<HerConfig>,
     pub log_interval_episodes: u32,
     pub log_window_episodes: u32,
@@ -91,6 +93,7 @@ impl LoopSettings {
             batch_size: l.batch_size,
             buffer_size: l.buffer_size,
             seed: l.seed,
+            deterministic_episodes: l.deterministic_episodes,
             her: l.her.enabled.then(|| HerConfig::from_config(config)),
             log_interval_episodes: config.pipeline.log_interval_episodes,
             log_window_episodes: config.pipeline.log_window_episodes,
@@ -239,9 +242,12 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
                 *a = (2.0 * unit_interval(rand::Rng::next_u64(&mut self.action_rng)) - 1.0) as f32;
             }
         } else {
+            // The one env of the serial loop is env 0, as in a sim of one env.
+            let s = &self.settings;
+            let deterministic = deterministic_episode(s.seed, s.deterministic_episodes, 0, self.episodes);
             self.core
                 .agent
-                .act(&self.obs, &mut action, false, &mut self.action_rng)?;
+                .act(&self.obs, &mut action, deterministic, &mut self.action_rng)?;
         }
         self.env.set_run_env_steps(self.steps);
         let outcome = self.env.step(action)?;

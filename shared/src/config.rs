@@ -8,6 +8,8 @@
 
 use std::path::{Path, PathBuf};
 
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::actuation::ActuationConfig;
@@ -331,6 +333,12 @@ pub struct LearnerConfig {
     pub entropy_decay_until: f64,
     /// The target entropy at the end of its fall.
     pub target_entropy_final: f64,
+    /// The share of training episodes acted with the mean action tanh(mean), as the evaluation acts, instead of a
+    /// sample of the policy (0, the default: none). The deterministic pose policy stops short of the pose at
+    /// rest, at fixed points of its mean action that the sampled episodes never stay in; episodes driven by the
+    /// mean put those states, and the time their standing still costs, into the replay buffer. Which episodes is
+    /// [`LearnerConfig::deterministic_episode`]: the same in the three processes and the serial loop.
+    pub deterministic_episodes: f64,
     /// Temperature alpha at the start.
     pub initial_alpha: f64,
     /// log_std of the squashed Gaussian is clipped to [log_std_min, log_std_max].
@@ -345,6 +353,29 @@ pub struct LearnerConfig {
     pub crossq: CrossQConfig,
     pub sac: SacConfig,
     pub her: HerConfig,
+}
+
+impl LearnerConfig {
+    /// Whether episode `episode` (counted from 0) of env `env_id` is acted with the mean action
+    /// (`deterministic_episodes`; [`deterministic_episode`]).
+    pub fn deterministic_episode(&self, env_id: u32, episode: u64) -> bool {
+        deterministic_episode(self.seed, self.deterministic_episodes, env_id, episode)
+    }
+}
+
+/// Whether episode `episode` of env `env_id` is one of the `share` acted with the mean action: a draw below
+/// `share` from a ChaCha8 stream keyed by the learner seed, the env and the episode, so that a sim and the serial
+/// loop choose the same episodes without sharing any state.
+pub fn deterministic_episode(seed: u64, share: f64, env_id: u32, episode: u64) -> bool {
+    if share <= 0.0 {
+        return false;
+    }
+    let mut key = [0u8; 32];
+    key[..8].copy_from_slice(&seed.to_le_bytes());
+    key[8..12].copy_from_slice(&env_id.to_le_bytes());
+    key[16..24].copy_from_slice(&episode.to_le_bytes());
+    key[24..].copy_from_slice(b"determin");
+    crate::task::unit_interval(ChaCha8Rng::from_seed(key).next_u64()) < share
 }
 
 impl Default for LearnerConfig {
@@ -363,6 +394,7 @@ impl Default for LearnerConfig {
             entropy_decay_from: 1.0,
             entropy_decay_until: 1.0,
             target_entropy_final: -6.0,
+            deterministic_episodes: 0.0,
             initial_alpha: 1.0,
             log_std_min: -20.0,
             log_std_max: 2.0,
@@ -1172,6 +1204,19 @@ impl Config {
             ));
         }
         finite("learner.target_entropy_final", l.target_entropy_final)?;
+        if !(l.deterministic_episodes.is_finite() && (0.0..1.0).contains(&l.deterministic_episodes)) {
+            return Err(out_of_range("learner.deterministic_episodes", l.deterministic_episodes, "in [0, 1)"));
+        }
+        if l.deterministic_episodes > 0.0 && self.pipeline.num_envs > 1 {
+            return Err(Error::config(
+                "learner.deterministic_episodes",
+                format!(
+                    "needs pipeline.num_envs = 1 (got {}): a sim asks the actor for the mean action per batch of \
+                     its envs, whose episodes do not begin together; run more sims of one env instead",
+                    self.pipeline.num_envs
+                ),
+            ));
+        }
         if !(l.lr_final_scale > 0.0 && l.lr_final_scale <= 1.0) {
             return Err(out_of_range(
                 "learner.lr_final_scale",
@@ -1740,6 +1785,27 @@ mod tests {
         assert!(e.contains("task.mode") && e.contains("continual"), "{e}");
         let e = err("task = 3\n");
         assert!(e.contains("task"), "{e}");
+    }
+
+    #[test]
+    fn mean_action_episodes_are_their_share_and_the_same_for_every_process() {
+        let l = LearnerConfig { deterministic_episodes: 0.25, ..LearnerConfig::default() };
+        let picked = (0..4000u64).filter(|&e| l.deterministic_episode(3, e)).count();
+        assert!((900..1100).contains(&picked), "{picked}");
+        for e in 0..50u64 {
+            assert_eq!(l.deterministic_episode(3, e), deterministic_episode(l.seed, 0.25, 3, e));
+        }
+        let other_env = (0..200u64).filter(|&e| l.deterministic_episode(3, e) != l.deterministic_episode(4, e));
+        assert!(other_env.count() > 50, "envs draw apart");
+        assert!(!(0..200u64).any(|e| LearnerConfig::default().deterministic_episode(0, e)));
+        for (text, needle) in [
+            ("[learner]\ndeterministic_episodes = 1.0\n", "learner.deterministic_episodes"),
+            ("[learner]\ndeterministic_episodes = -0.1\n", "in [0, 1)"),
+            ("[learner]\ndeterministic_episodes = 0.2\n[pipeline]\nnum_envs = 4\n", "num_envs = 1"),
+        ] {
+            let e = Config::from_toml_str(text).unwrap_err().to_string();
+            assert!(e.contains(needle), "{text}: {e}");
+        }
     }
 
     #[test]

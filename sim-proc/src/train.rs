@@ -35,7 +35,7 @@ use protocol::{
     BatchHeader, ControlInlet, ControlKind, DeadPeers, FinishedEpisodeRecord, ObservationOutlet,
     ProtocolConfig, ReceiverWatch, Role, RunName, RunNode, SimPorts,
 };
-use shared::config::TimingMode;
+use shared::config::{TimingMode, deterministic_episode};
 use shared::metrics::EpisodeRecord as EpisodeFacts;
 use shared::run_stats::{SimStats, StatsSink};
 use sim_proc::env_pool::{EnvPool, PoolStep};
@@ -337,6 +337,8 @@ struct Rollout<'a> {
     tally: Tally,
     /// The pool step due.
     k: u64,
+    /// `learner.deterministic_episodes` and the learner seed that picks them.
+    deterministic_episodes: (u64, f64),
 }
 
 impl<'a> Rollout<'a> {
@@ -403,6 +405,13 @@ impl<'a> Rollout<'a> {
                 a.wheel_speed_gain_range
             ));
         }
+        let share = sim.config.learner.deterministic_episodes;
+        if share > 0.0 {
+            link.say(&format!(
+                "{:.0} % of the episodes acted with the policy's mean action (learner.deterministic_episodes)",
+                100.0 * share
+            ));
+        }
         let near = &sim.config.task.near_goals;
         if near.share > 0.0 {
             link.say(&format!(
@@ -420,6 +429,7 @@ impl<'a> Rollout<'a> {
             envs,
             tally,
             k: start,
+            deterministic_episodes: (sim.config.learner.seed, sim.config.learner.deterministic_episodes),
         })
     }
 
@@ -493,6 +503,7 @@ impl<'a> Rollout<'a> {
         let link = self.link;
         let obs_header = BatchHeader {
             weights_version: required,
+            flags: if self.deterministic_now() { BatchHeader::DETERMINISTIC } else { 0 },
             ..link.header_of(self.k)
         };
         send_observations(
@@ -506,6 +517,15 @@ impl<'a> Rollout<'a> {
         // two looks, so the watch compares receiver ids.
         self.watch.newcomers(&link.ports.observations);
         Ok((obs_header, obs_sent))
+    }
+
+    /// Whether the actor is to answer pool step `k` with the mean action: the current episode is one of
+    /// `learner.deterministic_episodes` (the config holds this sim to one env) and the policy acts already.
+    fn deterministic_now(&self) -> bool {
+        let (seed, share) = self.deterministic_episodes;
+        share > 0.0
+            && self.k >= self.link.random_pool_steps
+            && deterministic_episode(seed, share, self.link.env_base, self.envs.running[0].episode)
     }
 
     /// The actions of pool step `k`, and the weights version they were chosen with.

@@ -270,24 +270,25 @@ fn agent_state(
 
 #[test]
 fn lockstep_through_the_processes_is_the_in_process_loop() {
-    lockstep_equals_the_loop("same", "raw");
+    lockstep_equals_the_loop("same", "input_features = \"raw\"\n");
 }
 
-/// The actor process applies the policy file's input features exactly as the learner's networks see them.
+/// The actor process applies the policy file's input features exactly as the learner's networks see them, and
+/// the sim asks for the mean action in the same episodes as the loop takes it (`learner.deterministic_episodes`).
 #[test]
-fn lockstep_with_egocentric_features_is_the_in_process_loop() {
-    lockstep_equals_the_loop("ego", "egocentric");
+fn lockstep_with_egocentric_features_and_mean_action_episodes_is_the_in_process_loop() {
+    let share = 0.3;
+    // Of the first episodes (of 100 steps at most), some are acted with the mean and some sampled.
+    let picked: Vec<bool> = (0..4).map(|e| shared::config::deterministic_episode(9527, share, 0, e)).collect();
+    assert!(picked.contains(&true) && picked.contains(&false), "{picked:?}");
+    lockstep_equals_the_loop("ego", &format!("input_features = \"egocentric\"\ndeterministic_episodes = {share}\n"));
 }
 
-fn lockstep_equals_the_loop(tag: &str, features: &str) {
+fn lockstep_equals_the_loop(tag: &str, learner_keys: &str) {
     // No random phase: actor-proc draws its random actions from its own stream, the loop from another.
     let total = 400u64;
-    let toml = tiny_config(total, 0).replace(
-        "[learner]\n",
-        &format!("[learner]\ninput_features = \"{features}\"\n"),
-    );
+    let toml = tiny_config(total, 0).replace("[learner]\n", &format!("[learner]\n{learner_keys}"));
     let run = Run::new(tag, &toml);
-    assert_eq!(run.config.learner.input_features.name(), features);
     run.run_to_the_end();
 
     let c = &run.config;
