@@ -78,6 +78,8 @@ pub struct LoopSettings {
     pub seed: u64,
     /// `learner.deterministic_episodes`: the share of episodes acted with the mean action.
     pub deterministic_episodes: f64,
+    /// The step from which they are (`learner.deterministic_episodes_from`).
+    pub deterministic_from_step: u64,
     pub her: Option<HerConfig>,
     pub log_interval_episodes: u32,
     pub log_window_episodes: u32,
@@ -94,6 +96,7 @@ impl LoopSettings {
             buffer_size: l.buffer_size,
             seed: l.seed,
             deterministic_episodes: l.deterministic_episodes,
+            deterministic_from_step: l.deterministic_episodes_from_step(),
             her: l.her.enabled.then(|| HerConfig::from_config(config)),
             log_interval_episodes: config.pipeline.log_interval_episodes,
             log_window_episodes: config.pipeline.log_window_episodes,
@@ -244,7 +247,8 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
         } else {
             // The one env of the serial loop is env 0, as in a sim of one env.
             let s = &self.settings;
-            let deterministic = deterministic_episode(s.seed, s.deterministic_episodes, 0, self.episodes);
+            let deterministic = self.steps >= s.deterministic_from_step
+                && deterministic_episode(s.seed, s.deterministic_episodes, 0, self.episodes);
             self.core
                 .agent
                 .act(&self.obs, &mut action, deterministic, &mut self.action_rng)?;

@@ -339,6 +339,10 @@ pub struct LearnerConfig {
     /// mean put those states, and the time their standing still costs, into the replay buffer. Which episodes is
     /// [`LearnerConfig::deterministic_episode`]: the same in the three processes and the serial loop.
     pub deterministic_episodes: f64,
+    /// Where the episodes acted with the mean action begin, as a share of `total_steps` (0, the default: from
+    /// the first policy action). Early on the mean action explores nothing; the fixed points it is for appear
+    /// once the target entropy falls.
+    pub deterministic_episodes_from: f64,
     /// Temperature alpha at the start.
     pub initial_alpha: f64,
     /// log_std of the squashed Gaussian is clipped to [log_std_min, log_std_max].
@@ -360,6 +364,11 @@ impl LearnerConfig {
     /// (`deterministic_episodes`; [`deterministic_episode`]).
     pub fn deterministic_episode(&self, env_id: u32, episode: u64) -> bool {
         deterministic_episode(self.seed, self.deterministic_episodes, env_id, episode)
+    }
+
+    /// The run env step from which the episodes of `deterministic_episodes` are acted with the mean action.
+    pub fn deterministic_episodes_from_step(&self) -> u64 {
+        (self.deterministic_episodes_from * self.total_steps as f64).ceil() as u64
     }
 }
 
@@ -395,6 +404,7 @@ impl Default for LearnerConfig {
             entropy_decay_until: 1.0,
             target_entropy_final: -6.0,
             deterministic_episodes: 0.0,
+            deterministic_episodes_from: 0.0,
             initial_alpha: 1.0,
             log_std_min: -20.0,
             log_std_max: 2.0,
@@ -1207,6 +1217,13 @@ impl Config {
         if !(l.deterministic_episodes.is_finite() && (0.0..1.0).contains(&l.deterministic_episodes)) {
             return Err(out_of_range("learner.deterministic_episodes", l.deterministic_episodes, "in [0, 1)"));
         }
+        if !(l.deterministic_episodes_from.is_finite() && (0.0..1.0).contains(&l.deterministic_episodes_from)) {
+            return Err(out_of_range(
+                "learner.deterministic_episodes_from",
+                l.deterministic_episodes_from,
+                "in [0, 1) (a share of learner.total_steps)",
+            ));
+        }
         if l.deterministic_episodes > 0.0 && self.pipeline.num_envs > 1 {
             return Err(Error::config(
                 "learner.deterministic_episodes",
@@ -1801,6 +1818,7 @@ mod tests {
         for (text, needle) in [
             ("[learner]\ndeterministic_episodes = 1.0\n", "learner.deterministic_episodes"),
             ("[learner]\ndeterministic_episodes = -0.1\n", "in [0, 1)"),
+            ("[learner]\ndeterministic_episodes_from = 1.0\n", "learner.deterministic_episodes_from"),
             ("[learner]\ndeterministic_episodes = 0.2\n[pipeline]\nnum_envs = 4\n", "num_envs = 1"),
         ] {
             let e = Config::from_toml_str(text).unwrap_err().to_string();

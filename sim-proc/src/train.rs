@@ -337,8 +337,9 @@ struct Rollout<'a> {
     tally: Tally,
     /// The pool step due.
     k: u64,
-    /// `learner.deterministic_episodes` and the learner seed that picks them.
-    deterministic_episodes: (u64, f64),
+    /// `learner.deterministic_episodes`: the learner seed that picks them, their share, and the run env step
+    /// they begin at.
+    deterministic_episodes: (u64, f64, u64),
 }
 
 impl<'a> Rollout<'a> {
@@ -408,8 +409,10 @@ impl<'a> Rollout<'a> {
         let share = sim.config.learner.deterministic_episodes;
         if share > 0.0 {
             link.say(&format!(
-                "{:.0} % of the episodes acted with the policy's mean action (learner.deterministic_episodes)",
-                100.0 * share
+                "{:.0} % of the episodes acted with the policy's mean action from run env step {} on \
+                 (learner.deterministic_episodes, learner.deterministic_episodes_from)",
+                100.0 * share,
+                sim.config.learner.deterministic_episodes_from_step()
             ));
         }
         let near = &sim.config.task.near_goals;
@@ -429,7 +432,11 @@ impl<'a> Rollout<'a> {
             envs,
             tally,
             k: start,
-            deterministic_episodes: (sim.config.learner.seed, sim.config.learner.deterministic_episodes),
+            deterministic_episodes: (
+                sim.config.learner.seed,
+                sim.config.learner.deterministic_episodes,
+                sim.config.learner.deterministic_episodes_from_step(),
+            ),
         })
     }
 
@@ -522,9 +529,10 @@ impl<'a> Rollout<'a> {
     /// Whether the actor is to answer pool step `k` with the mean action: the current episode is one of
     /// `learner.deterministic_episodes` (the config holds this sim to one env) and the policy acts already.
     fn deterministic_now(&self) -> bool {
-        let (seed, share) = self.deterministic_episodes;
+        let (seed, share, from_step) = self.deterministic_episodes;
         share > 0.0
             && self.k >= self.link.random_pool_steps
+            && self.link.run_env_steps(self.k) >= from_step
             && deterministic_episode(seed, share, self.link.env_base, self.envs.running[0].episode)
     }
 

@@ -281,7 +281,11 @@ fn lockstep_with_egocentric_features_and_mean_action_episodes_is_the_in_process_
     // Of the first episodes (of 100 steps at most), some are acted with the mean and some sampled.
     let picked: Vec<bool> = (0..4).map(|e| shared::config::deterministic_episode(9527, share, 0, e)).collect();
     assert!(picked.contains(&true) && picked.contains(&false), "{picked:?}");
-    lockstep_equals_the_loop("ego", &format!("input_features = \"egocentric\"\ndeterministic_episodes = {share}\n"));
+    // From step 100 of 400 on: the first episode is sampled whatever its draw.
+    let keys = format!(
+        "input_features = \"egocentric\"\ndeterministic_episodes = {share}\ndeterministic_episodes_from = 0.25\n"
+    );
+    lockstep_equals_the_loop("ego", &keys);
 }
 
 fn lockstep_equals_the_loop(tag: &str, learner_keys: &str) {
