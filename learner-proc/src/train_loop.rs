@@ -17,7 +17,7 @@
 use std::path::Path;
 
 use rand_chacha::ChaCha8Rng;
-use shared::config::{Config, Schedules, deterministic_episode};
+use shared::config::{Config, MeanActionEpisodes, Schedules};
 use shared::env::Env;
 use shared::robot::Plant;
 use shared::task::{EpisodeMode, unit_interval};
@@ -76,10 +76,8 @@ pub struct LoopSettings {
     pub batch_size: usize,
     pub buffer_size: usize,
     pub seed: u64,
-    /// `learner.deterministic_episodes`: the share of episodes acted with the mean action.
-    pub deterministic_episodes: f64,
-    /// The step from which they are (`learner.deterministic_episodes_from`).
-    pub deterministic_from_step: u64,
+    /// The episodes acted with the mean action (`learner.deterministic_episodes`).
+    pub mean_action_episodes: MeanActionEpisodes,
     pub her: Option<HerConfig>,
     pub log_interval_episodes: u32,
     pub log_window_episodes: u32,
@@ -95,8 +93,7 @@ impl LoopSettings {
             batch_size: l.batch_size,
             buffer_size: l.buffer_size,
             seed: l.seed,
-            deterministic_episodes: l.deterministic_episodes,
-            deterministic_from_step: l.deterministic_episodes_from_step(),
+            mean_action_episodes: l.mean_action_episodes(),
             her: l.her.enabled.then(|| HerConfig::from_config(config)),
             log_interval_episodes: config.pipeline.log_interval_episodes,
             log_window_episodes: config.pipeline.log_window_episodes,
@@ -246,9 +243,7 @@ impl<P: Plant, A: Agent> TrainLoop<P, A> {
             }
         } else {
             // The one env of the serial loop is env 0, as in a sim of one env.
-            let s = &self.settings;
-            let deterministic = self.steps >= s.deterministic_from_step
-                && deterministic_episode(s.seed, s.deterministic_episodes, 0, self.episodes);
+            let deterministic = self.settings.mean_action_episodes.acts_with_mean(self.steps, 0, self.episodes);
             self.core
                 .agent
                 .act(&self.obs, &mut action, deterministic, &mut self.action_rng)?;

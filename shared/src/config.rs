@@ -337,7 +337,7 @@ pub struct LearnerConfig {
     /// sample of the policy (0, the default: none). The deterministic pose policy stops short of the pose at
     /// rest, at fixed points of its mean action that the sampled episodes never stay in; episodes driven by the
     /// mean put those states, and the time their standing still costs, into the replay buffer. Which episodes is
-    /// [`LearnerConfig::deterministic_episode`]: the same in the three processes and the serial loop.
+    /// [`MeanActionEpisodes`]: the same in the three processes and the serial loop.
     pub deterministic_episodes: f64,
     /// Where the episodes acted with the mean action begin, as a share of `total_steps` (0, the default: from
     /// the first policy action). Early on the mean action explores nothing; the fixed points it is for appear
@@ -360,15 +360,33 @@ pub struct LearnerConfig {
 }
 
 impl LearnerConfig {
-    /// Whether episode `episode` (counted from 0) of env `env_id` is acted with the mean action
-    /// (`deterministic_episodes`; [`deterministic_episode`]).
-    pub fn deterministic_episode(&self, env_id: u32, episode: u64) -> bool {
-        deterministic_episode(self.seed, self.deterministic_episodes, env_id, episode)
+    /// Which training episodes are acted with the mean action (`deterministic_episodes`, from
+    /// `deterministic_episodes_from`).
+    pub fn mean_action_episodes(&self) -> MeanActionEpisodes {
+        MeanActionEpisodes {
+            seed: self.seed,
+            share: self.deterministic_episodes,
+            from_step: (self.deterministic_episodes_from * self.total_steps as f64).ceil() as u64,
+        }
     }
+}
 
-    /// The run env step from which the episodes of `deterministic_episodes` are acted with the mean action.
-    pub fn deterministic_episodes_from_step(&self) -> u64 {
-        (self.deterministic_episodes_from * self.total_steps as f64).ceil() as u64
+/// The training episodes acted with the mean action: the one rule that the sims and the serial loop follow.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MeanActionEpisodes {
+    pub seed: u64,
+    pub share: f64,
+    /// The run env step from which they begin.
+    pub from_step: u64,
+}
+
+impl MeanActionEpisodes {
+    /// Whether run env step `run_env_step`, in episode `episode` (counted from 0) of env `env_id`, is acted with
+    /// the mean action.
+    pub fn acts_with_mean(&self, run_env_step: u64, env_id: u32, episode: u64) -> bool {
+        self.share > 0.0
+            && run_env_step >= self.from_step
+            && deterministic_episode(self.seed, self.share, env_id, episode)
     }
 }
 
@@ -1806,15 +1824,16 @@ mod tests {
 
     #[test]
     fn mean_action_episodes_are_their_share_and_the_same_for_every_process() {
-        let l = LearnerConfig { deterministic_episodes: 0.25, ..LearnerConfig::default() };
-        let picked = (0..4000u64).filter(|&e| l.deterministic_episode(3, e)).count();
+        let l = LearnerConfig { deterministic_episodes: 0.25, ..LearnerConfig::default() }.mean_action_episodes();
+        let picked = (0..4000u64).filter(|&e| l.acts_with_mean(0, 3, e)).count();
         assert!((900..1100).contains(&picked), "{picked}");
         for e in 0..50u64 {
-            assert_eq!(l.deterministic_episode(3, e), deterministic_episode(l.seed, 0.25, 3, e));
+            assert_eq!(l.acts_with_mean(0, 3, e), deterministic_episode(l.seed, 0.25, 3, e));
         }
-        let other_env = (0..200u64).filter(|&e| l.deterministic_episode(3, e) != l.deterministic_episode(4, e));
+        let other_env = (0..200u64).filter(|&e| l.acts_with_mean(0, 3, e) != l.acts_with_mean(0, 4, e));
         assert!(other_env.count() > 50, "envs draw apart");
-        assert!(!(0..200u64).any(|e| LearnerConfig::default().deterministic_episode(0, e)));
+        let none = LearnerConfig::default().mean_action_episodes();
+        assert!(!(0..200u64).any(|e| none.acts_with_mean(0, 0, e)));
         for (text, needle) in [
             ("[learner]\ndeterministic_episodes = 1.0\n", "learner.deterministic_episodes"),
             ("[learner]\ndeterministic_episodes = -0.1\n", "in [0, 1)"),

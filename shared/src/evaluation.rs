@@ -743,8 +743,8 @@ fn write_misses(out: &mut String, report: &EvaluationReport) {
         .runs
         .iter()
         .map(|r| {
-            let records: Vec<EpisodeRecord> = r.records.iter().map(|g| g.metrics).collect();
-            (r, Misses::of(&records, r.run.d_th, r.run.heading_th, r.run.max_episode_steps))
+            let records = r.records.iter().map(|g| &g.metrics);
+            (r, Misses::of(records, r.run.d_th, r.run.heading_th, r.run.max_episode_steps))
         })
         .filter(|(_, m)| m.missed > 0)
         .collect();
@@ -937,8 +937,8 @@ mod tests {
         // Its misses at the strict rungs are listed, each counted once.
         let first = &report.runs[0];
         let failures = first.records.iter().filter(|g| !g.metrics.success).count();
-        let records: Vec<EpisodeRecord> = first.records.iter().map(|g| g.metrics).collect();
-        let m = Misses::of(&records, first.run.d_th, first.run.heading_th, first.run.max_episode_steps);
+        let records = first.records.iter().map(|g| &g.metrics);
+        let m = Misses::of(records, first.run.d_th, first.run.heading_th, first.run.max_episode_steps);
         assert_eq!(m.missed, failures);
         assert_eq!(m.near_stopped + m.near_moving + m.far + m.ended_early, failures);
         assert!(md.contains("## Misses") && md.contains("| missed | near, stopped |"), "{md}");

@@ -202,9 +202,14 @@ pub struct Misses {
 impl Misses {
     /// The misses among `records`, of a run at success radius `d_th`, heading threshold `heading_th` (none for a
     /// position goal) and time limit `limit` (control steps).
-    pub fn of(records: &[EpisodeRecord], d_th: f64, heading_th: Option<f64>, limit: u32) -> Self {
+    pub fn of<'a>(
+        records: impl IntoIterator<Item = &'a EpisodeRecord>,
+        d_th: f64,
+        heading_th: Option<f64>,
+        limit: u32,
+    ) -> Self {
         let mut m = Misses::default();
-        for r in records.iter().filter(|r| !r.success) {
+        for r in records.into_iter().filter(|r| !r.success) {
             m.missed += 1;
             let near_heading = match (heading_th, r.final_heading_error) {
                 (Some(th), Some(e)) => e.abs() < 2.0 * th,

@@ -473,10 +473,9 @@ mod tests {
 
     #[test]
     fn near_goals_are_their_share_close_by_and_leave_the_paper_sequence_alone() {
-        let paper = GoalSampler::new(9527, 2.0, 0.10).unwrap();
-        let off = paper.clone().with_near_goals(9527, NearGoals::default());
+        let mut paper = GoalSampler::new(9527, 2.0, 0.10).unwrap();
+        let mut off = paper.clone().with_near_goals(9527, NearGoals::default());
         let near = NearGoals { share: 0.25, radius: 0.4, heading: 0.6 };
-        let (mut paper, mut off) = (paper, off);
         for _ in 0..50 {
             assert_eq!(paper.next(GoalKind::Pose), off.next(GoalKind::Pose));
         }

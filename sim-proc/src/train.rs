@@ -35,7 +35,7 @@ use protocol::{
     BatchHeader, ControlInlet, ControlKind, DeadPeers, FinishedEpisodeRecord, ObservationOutlet,
     ProtocolConfig, ReceiverWatch, Role, RunName, RunNode, SimPorts,
 };
-use shared::config::{TimingMode, deterministic_episode};
+use shared::config::{MeanActionEpisodes, TimingMode};
 use shared::metrics::EpisodeRecord as EpisodeFacts;
 use shared::run_stats::{SimStats, StatsSink};
 use sim_proc::env_pool::{EnvPool, PoolStep};
@@ -337,9 +337,8 @@ struct Rollout<'a> {
     tally: Tally,
     /// The pool step due.
     k: u64,
-    /// `learner.deterministic_episodes`: the learner seed that picks them, their share, and the run env step
-    /// they begin at.
-    deterministic_episodes: (u64, f64, u64),
+    /// The episodes acted with the mean action (`learner.deterministic_episodes`).
+    mean_action_episodes: MeanActionEpisodes,
 }
 
 impl<'a> Rollout<'a> {
@@ -406,13 +405,13 @@ impl<'a> Rollout<'a> {
                 a.wheel_speed_gain_range
             ));
         }
-        let share = sim.config.learner.deterministic_episodes;
-        if share > 0.0 {
+        let mean = sim.config.learner.mean_action_episodes();
+        if mean.share > 0.0 {
             link.say(&format!(
                 "{:.0} % of the episodes acted with the policy's mean action from run env step {} on \
                  (learner.deterministic_episodes, learner.deterministic_episodes_from)",
-                100.0 * share,
-                sim.config.learner.deterministic_episodes_from_step()
+                100.0 * mean.share,
+                mean.from_step
             ));
         }
         let near = &sim.config.task.near_goals;
@@ -432,11 +431,7 @@ impl<'a> Rollout<'a> {
             envs,
             tally,
             k: start,
-            deterministic_episodes: (
-                sim.config.learner.seed,
-                sim.config.learner.deterministic_episodes,
-                sim.config.learner.deterministic_episodes_from_step(),
-            ),
+            mean_action_episodes: sim.config.learner.mean_action_episodes(),
         })
     }
 
@@ -529,11 +524,12 @@ impl<'a> Rollout<'a> {
     /// Whether the actor is to answer pool step `k` with the mean action: the current episode is one of
     /// `learner.deterministic_episodes` (the config holds this sim to one env) and the policy acts already.
     fn deterministic_now(&self) -> bool {
-        let (seed, share, from_step) = self.deterministic_episodes;
-        share > 0.0
-            && self.k >= self.link.random_pool_steps
-            && self.link.run_env_steps(self.k) >= from_step
-            && deterministic_episode(seed, share, self.link.env_base, self.envs.running[0].episode)
+        self.k >= self.link.random_pool_steps
+            && self.mean_action_episodes.acts_with_mean(
+                self.link.run_env_steps(self.k),
+                self.link.env_base,
+                self.envs.running[0].episode,
+            )
     }
 
     /// The actions of pool step `k`, and the weights version they were chosen with.
