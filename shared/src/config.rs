@@ -352,7 +352,8 @@ pub struct LearnerConfig {
     pub seed: u64,
     /// Precision of the wide matrix products: "auto", "f32" or "bf16".
     pub matmul: MatMul,
-    /// What the networks see of an observation: "raw" (the paper) or "egocentric" (see `shared::features`).
+    /// What the networks see of an observation: "raw" (the paper), "egocentric" or "egocentric_near" (see
+    /// `shared::features`).
     pub input_features: InputFeatures,
     pub crossq: CrossQConfig,
     pub sac: SacConfig,

@@ -13,6 +13,13 @@
 //!   in its order, the centre velocity turned into the robot's frame (forward, lateral), the rest unchanged.
 //!   Two values more than the layout (16 for the paper's 14), all continuous (no angle wrap). A pose layout's
 //!   goal heading becomes the heading still to turn, as cos/sin of (goal heading - yaw): one more (18 for 15).
+//! - [`InputFeatures::EgocentricNear`]: the egocentric features, then the goal offset magnified near the goal:
+//!   `tanh(forward / s)`, `tanh(left / s)` and, for a pose layout, `tanh(heading to turn / s_h)`
+//!   ([`NEAR_SCALE_M`], [`NEAR_SCALE_RAD`]). In metres over the whole square, 0.15 m and 0.08 m from the goal are
+//!   nearly the same input once the batch is normalised (the offsets spread over metres), yet one misses a
+//!   0.10 m test and the other passes it; these saturate a few tenths of a metre out, so their spread is about
+//!   one and their slope near the goal about five per metre, ten times the plain offset's after normalisation.
+//!   Two or three values more than the egocentric features (18 for the paper's 14, 21 for the pose layout's 15).
 //!
 //! The transform is a pure function of one row, so relabelling a goal in the replay buffer (HER) needs no change:
 //! the features of the relabelled row are computed when the batch is drawn. The policy file names the transform,
@@ -23,6 +30,7 @@ use std::ops::Range;
 use serde::{Deserialize, Serialize};
 
 use crate::observation::{ObsField, ObservationLayout};
+use crate::task::wrap_angle;
 
 /// Which input transform the networks use (`learner.input_features`, and `--features` of the actor).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -34,7 +42,16 @@ pub enum InputFeatures {
     /// The goal in the robot's frame, its distance, the pose, the joints and the robot-frame velocity.
     #[serde(rename = "egocentric")]
     Egocentric,
+    /// The egocentric features and the goal offset through `tanh` at the scale of a success test.
+    #[serde(rename = "egocentric_near")]
+    #[value(name = "egocentric_near")]
+    EgocentricNear,
 }
+
+/// The distance (m) at which the near features of [`InputFeatures::EgocentricNear`] reach tanh(1) = 0.76.
+pub const NEAR_SCALE_M: f64 = 0.2;
+/// The heading still to turn (rad) at which the near heading feature reaches tanh(1).
+pub const NEAR_SCALE_RAD: f64 = 0.2;
 
 /// Egocentric values that replace the goal position, the robot position and the yaw, in order.
 const EGOCENTRIC_HEAD: [&str; 7] = [
@@ -56,6 +73,9 @@ impl InputFeatures {
             InputFeatures::Egocentric => {
                 layout.len() + EGOCENTRIC_HEAD.len() - 5 + layout.goal_heading().map_or(0, |_| 1)
             }
+            InputFeatures::EgocentricNear => {
+                InputFeatures::Egocentric.dim(layout) + 2 + layout.goal_heading().map_or(0, |_| 1)
+            }
         }
     }
 
@@ -63,6 +83,14 @@ impl InputFeatures {
     pub fn names(self, layout: &ObservationLayout) -> Vec<&'static str> {
         match self {
             InputFeatures::Raw => layout.value_names(),
+            InputFeatures::EgocentricNear => {
+                let mut names = InputFeatures::Egocentric.names(layout);
+                names.extend(["goal forward near", "goal left near"]);
+                if layout.goal_heading().is_some() {
+                    names.push("heading to turn near");
+                }
+                names
+            }
             InputFeatures::Egocentric => {
                 let mut names = EGOCENTRIC_HEAD.to_vec();
                 for &field in layout.fields() {
@@ -85,6 +113,7 @@ impl InputFeatures {
         match self {
             InputFeatures::Raw => "raw",
             InputFeatures::Egocentric => "egocentric",
+            InputFeatures::EgocentricNear => "egocentric_near",
         }
     }
 
@@ -93,6 +122,7 @@ impl InputFeatures {
         match name {
             "raw" => Some(InputFeatures::Raw),
             "egocentric" => Some(InputFeatures::Egocentric),
+            "egocentric_near" => Some(InputFeatures::EgocentricNear),
             _ => None,
         }
     }
@@ -110,8 +140,8 @@ impl InputFeatures {
         debug_assert_eq!(out.len(), obs.len() / len * dim);
         match self {
             InputFeatures::Raw => out.copy_from_slice(obs),
-            InputFeatures::Egocentric => {
-                let plan = EgocentricPlan::of(layout);
+            InputFeatures::Egocentric | InputFeatures::EgocentricNear => {
+                let plan = EgocentricPlan::of(layout, self == InputFeatures::EgocentricNear);
                 for (o, f) in obs.chunks_exact(len).zip(out.chunks_exact_mut(dim)) {
                     plan.row(o, f);
                 }
@@ -127,6 +157,8 @@ struct EgocentricPlan {
     yaw: usize,
     /// The other fields: (source range, how), in layout order.
     rest: Vec<(Range<usize>, Rest)>,
+    /// With the near features: `Some(goal heading index)` for a pose layout, `Some(None)` for a position one.
+    near: Option<Option<usize>>,
 }
 
 /// How the egocentric transform passes on a field that is not in its head.
@@ -140,7 +172,7 @@ enum Rest {
 }
 
 impl EgocentricPlan {
-    fn of(layout: &ObservationLayout) -> Self {
+    fn of(layout: &ObservationLayout, near: bool) -> Self {
         let rest = layout
             .fields()
             .iter()
@@ -160,6 +192,7 @@ impl EgocentricPlan {
             goal: layout.desired_goal().start,
             yaw: layout.yaw(),
             rest,
+            near: near.then(|| layout.goal_heading()),
         }
     }
 
@@ -192,6 +225,13 @@ impl EgocentricPlan {
                     out[k..k + range.len()].copy_from_slice(&obs[range.clone()]);
                     k += range.len();
                 }
+            }
+        }
+        if let Some(goal_heading) = self.near {
+            out[k] = (head[0] / NEAR_SCALE_M).tanh() as f32;
+            out[k + 1] = (head[1] / NEAR_SCALE_M).tanh() as f32;
+            if let Some(h) = goal_heading {
+                out[k + 2] = (wrap_angle(obs[h] as f64 - yaw) / NEAR_SCALE_RAD).tanh() as f32;
             }
         }
     }
@@ -368,8 +408,36 @@ mod tests {
     }
 
     #[test]
+    fn near_features_are_the_egocentric_ones_and_the_offset_through_tanh() {
+        let layout = ObservationLayout::pose();
+        let (ego, near) = (InputFeatures::Egocentric, InputFeatures::EgocentricNear);
+        assert_eq!(near.dim(&layout), 21);
+        assert_eq!(near.names(&layout).len(), 21);
+        assert_eq!((near.dim(&paper()), near.names(&paper()).len()), (18, 18));
+        // Facing +y, the goal 0.1 m ahead and 0.3 m to the right, its heading 0.1 rad to the left of the yaw.
+        let yaw = std::f64::consts::FRAC_PI_2;
+        let goal = crate::task::Pose2 { x: 1.3, y: 0.1, yaw: yaw + 0.1 };
+        let obs = layout.observe(&state(1.0, 0.0, yaw, 0.0, 0.0), goal, &Readings::default()).unwrap();
+        let (mut e, mut n) = (vec![0f32; 18], vec![0f32; 21]);
+        ego.row(&layout, &obs, &mut e);
+        near.row(&layout, &obs, &mut n);
+        assert_eq!(&n[..18], &e[..]);
+        let names = near.names(&layout);
+        let at = |name: &str| n[names.iter().position(|m| *m == name).unwrap()];
+        assert!((at("goal forward near") - 0.5f32.tanh()).abs() < 1e-5, "{n:?}");
+        assert!((at("goal left near") - (-1.5f32).tanh()).abs() < 1e-5, "{n:?}");
+        assert!((at("heading to turn near") - 0.5f32.tanh()).abs() < 1e-5, "{n:?}");
+        // Across the wrap: a goal heading 0.1 rad to the left of a yaw near pi is 0.1 rad to turn, not 0.1 - 2 pi.
+        let yaw = 3.1;
+        let goal = crate::task::Pose2 { x: 0.0, y: 0.0, yaw: crate::task::wrap_angle(yaw + 0.1) };
+        let obs = layout.observe(&state(0.0, 0.0, yaw, 0.0, 0.0), goal, &Readings::default()).unwrap();
+        near.row(&layout, &obs, &mut n);
+        assert!((n[20] - 0.5f32.tanh()).abs() < 1e-4, "{n:?}");
+    }
+
+    #[test]
     fn names_round_trip() {
-        for f in [InputFeatures::Raw, InputFeatures::Egocentric] {
+        for f in [InputFeatures::Raw, InputFeatures::Egocentric, InputFeatures::EgocentricNear] {
             assert_eq!(InputFeatures::from_name(f.name()), Some(f));
         }
         assert_eq!(InputFeatures::from_name("ego"), None);
