@@ -824,6 +824,29 @@ mod tests {
     }
 
     #[test]
+    fn a_near_feature_policy_names_its_features_through_the_file() {
+        let dim = InputFeatures::EgocentricNear.dim(&ObservationLayout::paper());
+        let layout = PolicyLayout::new(PolicyArch {
+            obs_dim: dim,
+            features: InputFeatures::EgocentricNear,
+            ..arch()
+        })
+        .unwrap();
+        let bytes = policy_to_bytes(&layout, &some_params(&layout), &RobotParams::default()).unwrap();
+        let back = policy_from_bytes(&bytes, Path::new("p.safetensors")).unwrap();
+        assert_eq!(back.layout.arch.features, InputFeatures::EgocentricNear);
+        assert_eq!((back.layout.input_len(), back.layout.arch.obs_dim), (OBS_DIM, dim));
+        // The egocentric features alone would be another first layer: another policy hash.
+        assert_ne!(back.layout.hash, PolicyLayout::new(PolicyArch {
+            obs_dim: EGOCENTRIC_DIM,
+            features: InputFeatures::Egocentric,
+            ..arch()
+        })
+        .unwrap()
+        .hash);
+    }
+
+    #[test]
     fn a_policy_of_another_layout_names_it_and_its_values_through_the_file() {
         use crate::observation::ObsField::*;
         let observation = ObservationLayout::from_fields(vec![
