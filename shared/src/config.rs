@@ -1741,7 +1741,10 @@ mod tests {
         assert!(presets >= 4, "{presets} presets in {}", dir.display());
         let pose = Config::load(Some(&dir.join("pose.toml")), &[]).unwrap();
         assert_eq!(pose.task.goal, crate::task::GoalKind::Pose);
-        assert_eq!((pose.task.d_th, pose.task.heading_th), (0.10, 0.2));
+        // Trained at a tighter test than the protocol's 0.10 m and 0.2 rad, with the near features.
+        assert_eq!((pose.task.d_th, pose.task.heading_th), (0.08, 0.15));
+        assert_eq!((pose.eval.d_th_values[1], pose.eval.heading_th_values[0]), (0.10, 0.2));
+        assert_eq!(pose.learner.input_features, InputFeatures::EgocentricNear);
         assert_eq!((pose.learner.entropy_decay_from, pose.learner.target_entropy_final), (0.7, -4.0));
         assert!(!pose.actuation.randomise);
     }
