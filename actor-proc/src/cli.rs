@@ -60,7 +60,8 @@ pub struct NetArgs {
     pub log_std_min: f32,
     #[arg(long, default_value_t = DEFAULT_LOG_STD_MAX, allow_hyphen_values = true)]
     pub log_std_max: f32,
-    /// What the network sees of an observation: raw (the paper) or egocentric (`learner.input_features`).
+    /// What the network sees of an observation: raw (the paper), egocentric or egocentric_near
+    /// (`learner.input_features`).
     #[arg(long, default_value = "raw", value_enum)]
     pub features: InputFeatures,
 }
