@@ -145,7 +145,8 @@ pub struct SimStats {
     pub sending: bool,
     pub pool_steps: u64,
     pub episodes: u64,
-    /// Answers to another incarnation's observations (a predecessor's, answered after it died), dropped.
+    /// Answers to another incarnation's observations (a predecessor's, answered after it died) or to an earlier
+    /// pool step's, dropped.
     pub stale_actions: u64,
     /// Observations sent to actions received, per pool step.
     pub latency: LatencyHistogram,

@@ -553,7 +553,14 @@ impl<'a> Rollout<'a> {
                     sink.stats.stale_actions += 1;
                     continue;
                 }
-                if header.seq != k {
+                if header.seq < k {
+                    // An answer to an earlier step's observations: an actor that joined late read them from the
+                    // service's history (one of another config, which the learner then refuses), or answered
+                    // after this sim moved on. The step's own answer is still to come.
+                    sink.stats.stale_actions += 1;
+                    continue;
+                }
+                if header.seq > k {
                     bail!("actions for pool step {} where {k} was due", header.seq);
                 }
                 if sample.payload().len() != num_envs {
