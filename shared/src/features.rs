@@ -157,8 +157,8 @@ struct EgocentricPlan {
     yaw: usize,
     /// The other fields: (source range, how), in layout order.
     rest: Vec<(Range<usize>, Rest)>,
-    /// With the near features: `Some(goal heading index)` for a pose layout, `Some(None)` for a position one.
-    near: Option<Option<usize>>,
+    /// Whether the near features follow the rest ([`InputFeatures::EgocentricNear`]).
+    near: bool,
 }
 
 /// How the egocentric transform passes on a field that is not in its head.
@@ -192,7 +192,7 @@ impl EgocentricPlan {
             goal: layout.desired_goal().start,
             yaw: layout.yaw(),
             rest,
-            near: near.then(|| layout.goal_heading()),
+            near,
         }
     }
 
@@ -207,6 +207,7 @@ impl EgocentricPlan {
             *o = v as f32;
         }
         let mut k = head.len();
+        let mut heading_to_turn = None;
         for (range, how) in &self.rest {
             match how {
                 Rest::Rotate => {
@@ -216,7 +217,9 @@ impl EgocentricPlan {
                     k += 2;
                 }
                 Rest::HeadingToTurn => {
-                    let (s_turn, c_turn) = (obs[range.start] as f64 - yaw).sin_cos();
+                    let turn = obs[range.start] as f64 - yaw;
+                    heading_to_turn = Some(turn);
+                    let (s_turn, c_turn) = turn.sin_cos();
                     out[k] = c_turn as f32;
                     out[k + 1] = s_turn as f32;
                     k += 2;
@@ -227,11 +230,11 @@ impl EgocentricPlan {
                 }
             }
         }
-        if let Some(goal_heading) = self.near {
+        if self.near {
             out[k] = (head[0] / NEAR_SCALE_M).tanh() as f32;
             out[k + 1] = (head[1] / NEAR_SCALE_M).tanh() as f32;
-            if let Some(h) = goal_heading {
-                out[k + 2] = (wrap_angle(obs[h] as f64 - yaw) / NEAR_SCALE_RAD).tanh() as f32;
+            if let Some(turn) = heading_to_turn {
+                out[k + 2] = (wrap_angle(turn) / NEAR_SCALE_RAD).tanh() as f32;
             }
         }
     }

@@ -548,15 +548,10 @@ impl<'a> Rollout<'a> {
         let wake = link.wait_until(pacing, "the actions", &mut |_| {
             while let Some(sample) = ports.actions.receive()? {
                 let header = *sample.user_header();
-                if header.incarnation != link.incarnation {
-                    // The answer to a predecessor's last observations, sent after it died.
-                    sink.stats.stale_actions += 1;
-                    continue;
-                }
-                if header.seq < k {
-                    // An answer to an earlier step's observations: an actor that joined late read them from the
-                    // service's history (one of another config, which the learner then refuses), or answered
-                    // after this sim moved on. The step's own answer is still to come.
+                // Stale, dropped: the answer to a predecessor's last observations, sent after it died; or to an
+                // earlier step's, from an actor that joined late and read them from the service's history (one of
+                // another config, which the learner then refuses). The step's own answer is still to come.
+                if header.incarnation != link.incarnation || header.seq < k {
                     sink.stats.stale_actions += 1;
                     continue;
                 }
