@@ -20,6 +20,11 @@
 //!   0.10 m test and the other passes it; these saturate a few tenths of a metre out, so their spread is about
 //!   one and their slope near the goal about five per metre, ten times the plain offset's after normalisation.
 //!   Two or three values more than the egocentric features (18 for the paper's 14, 21 for the pose layout's 15).
+//!   A layout with a range scan gains each beam's nearness, `exp(-range / s_scan)` ([`NEAR_SCALE_SCAN_M`]), after
+//!   them: the ranges spread over metres too, while a collision is a matter of centimetres at about 0.35-0.5 m
+//!   from the centre. Every 0.05 m closer multiplies a beam's nearness by the same factor (1.18), wherever the
+//!   footprint's edge lies along the beam, so once each beam's values are normalised in the batch the nearness
+//!   reads the same as a clearance of the footprint along the beam, without the features knowing the footprint.
 //!
 //! The transform is a pure function of one row, so relabelling a goal in the replay buffer (HER) needs no change:
 //! the features of the relabelled row are computed when the batch is drawn. The policy file names the transform,
@@ -52,6 +57,8 @@ pub enum InputFeatures {
 pub const NEAR_SCALE_M: f64 = 0.2;
 /// The heading still to turn (rad) at which the near heading feature reaches tanh(1).
 pub const NEAR_SCALE_RAD: f64 = 0.2;
+/// The range (m) over which a beam's nearness `exp(-range / s)` falls by a factor e.
+pub const NEAR_SCALE_SCAN_M: f64 = 0.3;
 
 /// Egocentric values that replace the goal position, the robot position and the yaw, in order.
 const EGOCENTRIC_HEAD: [&str; 7] = [
@@ -74,7 +81,10 @@ impl InputFeatures {
                 layout.len() + EGOCENTRIC_HEAD.len() - 5 + layout.goal_heading().map_or(0, |_| 1)
             }
             InputFeatures::EgocentricNear => {
-                InputFeatures::Egocentric.dim(layout) + 2 + layout.goal_heading().map_or(0, |_| 1)
+                InputFeatures::Egocentric.dim(layout)
+                    + 2
+                    + layout.goal_heading().map_or(0, |_| 1)
+                    + layout.range(ObsField::RangeScan).map_or(0, |r| r.len())
             }
         }
     }
@@ -89,6 +99,8 @@ impl InputFeatures {
                 if layout.goal_heading().is_some() {
                     names.push("heading to turn near");
                 }
+                let beams = layout.range(ObsField::RangeScan).map_or(0, |r| r.len());
+                names.extend(&nearness_names()[..beams]);
                 names
             }
             InputFeatures::Egocentric => {
@@ -159,6 +171,14 @@ struct EgocentricPlan {
     rest: Vec<(Range<usize>, Rest)>,
     /// Whether the near features follow the rest ([`InputFeatures::EgocentricNear`]).
     near: bool,
+    /// The scan's ranges, whose nearness ends the near features.
+    scan: Option<Range<usize>>,
+}
+
+/// The names of the beams' nearness features, "range near 0" to "range near {MAX_BEAMS - 1}", made once.
+fn nearness_names() -> &'static [&'static str] {
+    static NAMES: std::sync::OnceLock<Vec<&'static str>> = std::sync::OnceLock::new();
+    NAMES.get_or_init(|| (0..crate::scene::MAX_BEAMS).map(|k| &*format!("range near {k}").leak()).collect())
 }
 
 /// How the egocentric transform passes on a field that is not in its head.
@@ -193,6 +213,7 @@ impl EgocentricPlan {
             yaw: layout.yaw(),
             rest,
             near,
+            scan: layout.range(ObsField::RangeScan),
         }
     }
 
@@ -233,8 +254,15 @@ impl EgocentricPlan {
         if self.near {
             out[k] = (head[0] / NEAR_SCALE_M).tanh() as f32;
             out[k + 1] = (head[1] / NEAR_SCALE_M).tanh() as f32;
+            k += 2;
             if let Some(turn) = heading_to_turn {
-                out[k + 2] = (wrap_angle(turn) / NEAR_SCALE_RAD).tanh() as f32;
+                out[k] = (wrap_angle(turn) / NEAR_SCALE_RAD).tanh() as f32;
+                k += 1;
+            }
+            if let Some(scan) = &self.scan {
+                for (o, &range) in out[k..k + scan.len()].iter_mut().zip(&obs[scan.clone()]) {
+                    *o = (-(range as f64) / NEAR_SCALE_SCAN_M).exp() as f32;
+                }
             }
         }
     }
@@ -436,6 +464,35 @@ mod tests {
         let obs = layout.observe(&state(0.0, 0.0, yaw, 0.0, 0.0), goal, &Readings::default()).unwrap();
         near.row(&layout, &obs, &mut n);
         assert!((n[20] - 0.5f32.tanh()).abs() < 1e-4, "{n:?}");
+    }
+
+    #[test]
+    fn near_features_of_a_scan_layout_end_with_each_beams_nearness() {
+        use crate::observation::ObsField::*;
+        use crate::scene::ScanGeometry;
+        let geometry = ScanGeometry { beams: 4, fov_deg: 360.0, max_range: 4.5 };
+        let fields = vec![RobotPosition, GoalPosition, Yaw, RangeScan];
+        let layout = ObservationLayout::with_scan(fields, Some(geometry)).unwrap();
+        let near = InputFeatures::EgocentricNear;
+        // 7 of the head, the 4 ranges, 2 near goal values, 4 nearness values.
+        assert_eq!(near.dim(&layout), 17);
+        let names = near.names(&layout);
+        assert_eq!(names.len(), 17);
+        assert_eq!((names[7], names[13], names[16]), ("range 0", "range near 0", "range near 3"));
+        let ranges = [0.35, 0.40, 1.0, 4.5];
+        let readings = Readings { ranges: &ranges, ..Readings::default() };
+        let obs = layout.observe(&state(0.0, 0.0, 0.0, 0.0, 0.0), [1.0, 0.0], &readings).unwrap();
+        let mut f = vec![0f32; 17];
+        near.row(&layout, &obs, &mut f);
+        assert_eq!(&f[7..11], &ranges.map(|r| r as f32));
+        for (k, r) in ranges.iter().enumerate() {
+            let want = (-r / NEAR_SCALE_SCAN_M).exp() as f32;
+            assert!((f[13 + k] - want).abs() < 1e-6, "beam {k}: {f:?}");
+        }
+        // 5 cm closer is the same factor on every beam, wherever it starts.
+        assert!(((f[13] / f[14]) - (0.05 / NEAR_SCALE_SCAN_M).exp() as f32).abs() < 1e-5);
+        // Without a scan, nothing is added: the paper layout keeps its 18.
+        assert_eq!(near.dim(&paper()), 18);
     }
 
     #[test]
