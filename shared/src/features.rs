@@ -34,7 +34,7 @@ use std::ops::Range;
 
 use serde::{Deserialize, Serialize};
 
-use crate::observation::{ObsField, ObservationLayout};
+use crate::observation::{ObsField, ObservationLayout, range_nearness_names};
 use crate::task::wrap_angle;
 
 /// Which input transform the networks use (`learner.input_features`, and `--features` of the actor).
@@ -84,7 +84,7 @@ impl InputFeatures {
                 InputFeatures::Egocentric.dim(layout)
                     + 2
                     + layout.goal_heading().map_or(0, |_| 1)
-                    + layout.range(ObsField::RangeScan).map_or(0, |r| r.len())
+                    + beams(layout)
             }
         }
     }
@@ -99,8 +99,7 @@ impl InputFeatures {
                 if layout.goal_heading().is_some() {
                     names.push("heading to turn near");
                 }
-                let beams = layout.range(ObsField::RangeScan).map_or(0, |r| r.len());
-                names.extend(&nearness_names()[..beams]);
+                names.extend(&range_nearness_names()[..beams(layout)]);
                 names
             }
             InputFeatures::Egocentric => {
@@ -162,6 +161,11 @@ impl InputFeatures {
     }
 }
 
+/// The beams of the layout's scan, each of which gains a nearness feature (none without a scan).
+fn beams(layout: &ObservationLayout) -> usize {
+    layout.scan().map_or(0, |g| g.beams)
+}
+
 /// Where the egocentric transform reads and writes, worked out once per batch from the layout.
 struct EgocentricPlan {
     robot: usize,
@@ -173,12 +177,6 @@ struct EgocentricPlan {
     near: bool,
     /// The scan's ranges, whose nearness ends the near features.
     scan: Option<Range<usize>>,
-}
-
-/// The names of the beams' nearness features, "range near 0" to "range near {MAX_BEAMS - 1}", made once.
-fn nearness_names() -> &'static [&'static str] {
-    static NAMES: std::sync::OnceLock<Vec<&'static str>> = std::sync::OnceLock::new();
-    NAMES.get_or_init(|| (0..crate::scene::MAX_BEAMS).map(|k| &*format!("range near {k}").leak()).collect())
 }
 
 /// How the egocentric transform passes on a field that is not in its head.

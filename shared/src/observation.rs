@@ -149,7 +149,18 @@ impl ObsField {
 /// The names of a scan's ranges, "range 0" to "range {MAX_BEAMS - 1}", made once.
 fn range_names() -> &'static [&'static str] {
     static NAMES: OnceLock<Vec<&'static str>> = OnceLock::new();
-    NAMES.get_or_init(|| (0..MAX_BEAMS).map(|k| &*format!("range {k}").leak()).collect())
+    beam_names(&NAMES, "range")
+}
+
+/// The names of the beams' nearness features (`shared::features`), "range near 0" to "range near {MAX_BEAMS - 1}".
+pub(crate) fn range_nearness_names() -> &'static [&'static str] {
+    static NAMES: OnceLock<Vec<&'static str>> = OnceLock::new();
+    beam_names(&NAMES, "range near")
+}
+
+/// One name per beam, "{prefix} {k}", made once into `list`: feature names are `&'static str`.
+fn beam_names(list: &'static OnceLock<Vec<&'static str>>, prefix: &str) -> &'static [&'static str] {
+    list.get_or_init(|| (0..MAX_BEAMS).map(|k| &*format!("{prefix} {k}").leak()).collect())
 }
 
 /// What the robot's side knows at a step besides the state and the goal: the command it sent at the previous
